@@ -1,0 +1,10 @@
+"""selflearn: agents that learn from their own experience.
+
+Part A (``selflearn.rl``): Q-learning methods x replay memories x exploration functions, after
+"Evaluation of Reinforcement Learning Methods for a Self-learning System" (ICAART 2020).
+Part B (``selflearn.plan``, ``selflearn.pgp``): POMCPOW and preference-guided POMCPOW (CoRL 2023).
+"""
+
+__version__ = "0.1.0"
+
+from selflearn import envs as _envs  # noqa: F401  (registers the selflearn/ Gymnasium ids)

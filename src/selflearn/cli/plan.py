@@ -1,0 +1,1 @@
+"""selflearn CLI commands (plan); being written."""

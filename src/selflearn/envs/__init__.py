@@ -1,0 +1,15 @@
+"""Environments: Gymnasium envs (registered under ``selflearn/``) and POMDP models.
+
+Ids: ``selflearn/BitFlip-v0`` and ``selflearn/Pendulum-v0`` (the paper's pendulum, 300 steps).
+"""
+
+from gymnasium.envs.registration import register, registry
+
+_IDS = {
+    "selflearn/BitFlip-v0": dict(entry_point="selflearn.envs.bitflip:BitFlipEnv"),
+    "selflearn/Pendulum-v0": dict(entry_point="selflearn.envs.pendulum:PaperPendulumEnv", max_episode_steps=300),
+}
+
+for _id, _kwargs in _IDS.items():
+    if _id not in registry:
+        register(id=_id, **_kwargs)

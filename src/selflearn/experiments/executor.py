@@ -1,0 +1,128 @@
+"""Executors run many independent jobs (grid cells, planning episodes) and hand results back as they finish.
+
+* ``LocalExecutor(workers=N)``: N worker processes on this machine (one torch thread each); ``workers=1``
+  runs the jobs in this process, which is simplest to debug and profile.
+* ``RayExecutor(address)``: the same jobs as Ray tasks on a cluster (``ray`` from the ``ray`` extra).
+
+``make_executor(workers, ray_address)`` picks one; ``RAY_ADDRESS`` in the environment counts as an address.
+A job is ``fn(config) -> dict`` with ``fn`` importable at module level (so that it pickles by name).
+Exceptions inside a job come back as ``JobOutcome.error`` (one line plus the traceback), never raised,
+so one failing cell does not stop a grid.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from typing import Any
+
+from selflearn.errors import UserError
+
+Job = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+@dataclass
+class JobOutcome:
+    config: dict[str, Any]
+    result: dict[str, Any] | None
+    error: str | None
+    seconds: float
+
+
+def _single_thread_worker() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+        torch.set_num_interop_threads(1)
+    except (ImportError, RuntimeError):
+        pass
+
+
+def run_job(fn: Job, config: dict[str, Any]) -> JobOutcome:
+    """Run one job, timing it and turning an exception into an error string."""
+    start = time.perf_counter()
+    try:
+        result = fn(config)
+        return JobOutcome(config, result, None, time.perf_counter() - start)
+    except Exception as exc:  # noqa: BLE001 - a failing job is data, not a crash
+        tb = traceback.format_exc(limit=8)
+        return JobOutcome(config, None, f"{type(exc).__name__}: {exc}\n{tb}", time.perf_counter() - start)
+
+
+class LocalExecutor:
+    def __init__(self, workers: int = 1):
+        if workers < 1:
+            raise UserError(f"--workers must be >= 1, got {workers}")
+        self.workers = workers
+
+    def __repr__(self) -> str:
+        return f"LocalExecutor(workers={self.workers})"
+
+    def map_unordered(self, fn: Job, configs: Iterable[dict[str, Any]]) -> Iterator[JobOutcome]:
+        configs = list(configs)
+        if self.workers == 1:
+            _single_thread_worker()
+            for config in configs:
+                yield run_job(fn, config)
+            return
+        ctx = mp.get_context("spawn")  # no forked torch state; same behaviour on every OS
+        with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_single_thread_worker) as pool:
+            pending = {pool.submit(run_job, fn, c) for c in configs}
+            try:
+                while pending:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        yield future.result()
+            finally:
+                for future in pending:
+                    future.cancel()
+
+
+class RayExecutor:
+    def __init__(self, address: str, max_in_flight: int | None = None):
+        try:
+            import ray
+        except ImportError as exc:  # pragma: no cover - depends on the install
+            raise UserError("--ray-address needs Ray: pip install 'selflearn[ray]'") from exc
+        self.ray = ray
+        self.address = address
+        if not ray.is_initialized():
+            if address in ("local", "auto-local"):
+                ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+        self.max_in_flight = max_in_flight or max(2 * int(ray.cluster_resources().get("CPU", 1)), 1)
+
+    def __repr__(self) -> str:
+        return f"RayExecutor(address={self.address!r})"
+
+    def map_unordered(self, fn: Job, configs: Iterable[dict[str, Any]]) -> Iterator[JobOutcome]:
+        ray = self.ray
+
+        @ray.remote(num_cpus=1)
+        def remote(config: dict[str, Any]) -> JobOutcome:
+            _single_thread_worker()
+            return run_job(fn, config)
+
+        queue = list(configs)
+        in_flight: list[Any] = []
+        while queue or in_flight:
+            while queue and len(in_flight) < self.max_in_flight:
+                in_flight.append(remote.remote(queue.pop(0)))
+            done, in_flight = ray.wait(in_flight, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+
+
+def make_executor(workers: int = 1, ray_address: str | None = None) -> LocalExecutor | RayExecutor:
+    address = ray_address or os.environ.get("RAY_ADDRESS")
+    if address:
+        return RayExecutor(address)
+    return LocalExecutor(workers)
