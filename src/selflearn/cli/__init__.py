@@ -13,6 +13,18 @@ from selflearn.cli import pgp as _pgp  # noqa: F401  (pgp ...)
 from selflearn.cli import evaluate as _evaluate  # noqa: F401  (evaluate, report)
 from selflearn.errors import NonFiniteError, UserError
 
+try:  # typer >= 0.26 vendors its own click: its exceptions are not click's
+    import typer
+    from typer._click.exceptions import UsageError as _TyperUsageError
+
+    _USAGE_ERRORS: tuple[type[Exception], ...] = (click.exceptions.UsageError, _TyperUsageError)
+    _EXITS: tuple[type[BaseException], ...] = (click.exceptions.Exit, typer.Exit)
+    _ABORTS: tuple[type[BaseException], ...] = (click.exceptions.Abort, typer.Abort, KeyboardInterrupt)
+except ImportError:  # pragma: no cover - older typer uses click itself
+    _USAGE_ERRORS = (click.exceptions.UsageError,)
+    _EXITS = (click.exceptions.Exit,)
+    _ABORTS = (click.exceptions.Abort, KeyboardInterrupt)
+
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3
 
@@ -25,12 +37,15 @@ def fail(message: str, code: int = EXIT_USAGE) -> None:
 def main(argv: list[str] | None = None) -> None:
     try:
         result = app(args=argv, prog_name="selflearn", standalone_mode=False)
-    except click.exceptions.UsageError as exc:  # unknown option, bad value type, missing argument
+    except _USAGE_ERRORS as exc:  # unknown option, bad value type, missing argument
+        if type(exc).__name__ == "NoArgsIsHelpError" and exc.ctx is not None:  # bare `selflearn`: show the help
+            print(exc.ctx.get_help())
+            sys.exit(0)
         hint = f" (see 'selflearn {exc.ctx.info_name} --help')" if exc.ctx and exc.ctx.info_name != "selflearn" else ""
         fail(exc.format_message().replace("\n", " ") + hint)
-    except click.exceptions.Exit as exc:
+    except _EXITS as exc:
         sys.exit(exc.exit_code)
-    except (click.exceptions.Abort, KeyboardInterrupt):
+    except _ABORTS:
         print("selflearn: interrupted; finished work is kept, rerun the same command to resume", file=sys.stderr)
         sys.exit(130)
     except UserError as exc:

@@ -1,1 +1,74 @@
-"""selflearn CLI commands (evaluate); being written."""
+"""``selflearn evaluate`` (Part A's grid into the results store) and ``selflearn report`` (the lookup table)."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from selflearn.cli.app import app
+from selflearn.errors import UserError
+
+
+@app.command()
+def evaluate(
+    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~15 min on 2 cores) or paper (the full grid)"),
+    seeds: int = typer.Option(1, "--seeds", help="seeds per setting"),
+    workers: int = typer.Option(2, "--workers", help="local worker processes (one torch thread each)"),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run the cells as Ray tasks on this cluster "
+                                              "('local' starts a local Ray instance; RAY_ADDRESS works too)"),
+    store: Path = typer.Option(Path("results") / "partA.sqlite", "--store", help="SQLite results store"),
+    limit: Optional[int] = typer.Option(None, "--limit", help="run only the first N cells of the grid (ordered so "
+                                        "that a partial grid fills the lookup table first)"),
+    report: Optional[Path] = typer.Option(None, "--report", help="also write the report to this folder afterwards"),
+) -> None:
+    """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
+    seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
+    to finish the rest."""
+    from selflearn.experiments.partA import PRESETS, evaluate as run
+
+    if grid not in PRESETS:
+        raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
+    summary = run(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store, limit=limit)
+    print(f"{grid} grid: {summary.total} cells, {summary.skipped} already finished, {summary.ran} run, "
+          f"{summary.failed} failed; store {store}")
+    if summary.failed:
+        print(f"failed cells are kept with their error; rerun the same command to retry them", file=sys.stderr)
+    if report is not None:
+        _write(store, report, "selflearn " + " ".join(shlex.quote(a) for a in sys.argv[1:]), grid=grid, seeds=seeds)
+
+
+@app.command("report")
+def report_command(
+    store: Path = typer.Option(Path("results") / "partA.sqlite", "--store", help="SQLite results store"),
+    out: Path = typer.Option(..., "--out", help="folder for report.md, the CSVs and the PNG figures"),
+    no_figures: bool = typer.Option(False, "--no-figures", help="skip the PNG figures"),
+    grid: Optional[str] = typer.Option(None, "--grid", help="report only the cells of this grid (quick or paper); "
+                                       "default: every cell in the store"),
+    seeds: int = typer.Option(1, "--seeds", help="with --grid: the seeds the grid ran with"),
+) -> None:
+    """Write the Part A report: the lookup table (paper Table 1) computed from the store beside the paper's,
+    every setting's figures, CSVs of all results, and PNG figures in the spirit of the paper's Figures 3-9."""
+    command = f"selflearn report --store {shlex.quote(str(store))} --out {shlex.quote(str(out))}"
+    if grid is not None:
+        command += f" --grid {grid}" + (f" --seeds {seeds}" if seeds != 1 else "")
+    _write(store, out, command, figures=not no_figures, grid=grid, seeds=seeds)
+
+
+def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str | None = None, seeds: int = 1) -> None:
+    from selflearn.experiments.partA import PRESETS, grid_keys
+    from selflearn.experiments.report import write_report
+
+    if not store.is_file():
+        raise UserError(f"results store {str(store)!r} does not exist; run 'selflearn evaluate --store {store}' first")
+    keys = None
+    if grid is not None:
+        if grid not in PRESETS:
+            raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
+        keys = grid_keys(grid, seeds)
+    path = write_report(store, out, command=command, figures=figures, keys=keys,
+                        title=None if grid is None else f"Part A, {grid} grid")
+    print(f"report written to {path}")

@@ -1,1 +1,147 @@
-"""selflearn CLI commands (pgp); being written."""
+"""``selflearn pgp ...``: Part B learning (PGP, SF-PGP, IGP), issue 6.
+
+    selflearn pgp collect --episodes 100 --out results/pgp/data/histories.npz [--sims 100] [--workers 2]
+    selflearn pgp train --data results/pgp/data/histories.npz --method all --out results/pgp/models [--steps N]
+    selflearn pgp run [--out results/pgp] [--workers 2] [--quick]      # the whole pipeline with defaults
+    selflearn plan --planner pgp --model results/pgp/models --sims 10 --episodes 100
+
+``train --method all`` writes ``OUT/pgp``, ``OUT/sf-pgp`` and ``OUT/igp``; ``selflearn plan --model`` accepts
+either such a folder of folders or one model's folder. Importing this module registers the learned
+planners with the planning evaluator (no torch import).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from selflearn.cli.app import app
+from selflearn.errors import UserError
+from selflearn.pgp.registry import register
+
+register()
+
+pgp_app = typer.Typer(help="PGP: learn to guide POMCPOW from its own search trees (collect, train, run).",
+                      no_args_is_help=True)
+app.add_typer(pgp_app, name="pgp")
+
+
+def _params(pairs: list[str], hint: bool) -> dict:
+    out = {}
+    for p in pairs:
+        if "=" not in p:
+            raise UserError(f"malformed parameter {p!r}; write NAME=VALUE, e.g. c=10")
+        k, v = p.split("=", 1)
+        out[k.strip()] = v
+    if hint:
+        out["first_step_hint"] = "1"
+    from selflearn.plan.pomcpow import POMCPOWParams
+
+    return {k: v for k, v in POMCPOWParams.from_dict(out).to_dict().items() if k in out}  # validated, only given keys
+
+
+def _ints(text: str, name: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(sorted({int(x) for x in text.split(",") if x.strip()}))
+    except ValueError:
+        raise UserError(f"{name} {text!r}: expected positive integers like 10,100") from None
+    if not vals or min(vals) < 1:
+        raise UserError(f"{name} {text!r}: expected positive integers like 10,100")
+    return vals
+
+
+@pgp_app.command("collect")
+def collect_cmd(
+    episodes: int = typer.Option(100, "--episodes", help="planning episodes (the reference used 10, 100 and 1000)"),
+    out: Path = typer.Option(Path("results/pgp/data/histories.npz"), "--out", help="dataset file (.npz)"),
+    sims: int = typer.Option(100, "--sims", help="simulations per step of the unguided POMCPOW"),
+    seed: int = typer.Option(100_000, "--seed", help="first episode seed (evaluation uses 0..; keep them apart)"),
+    workers: int = typer.Option(1, "--workers", help="worker processes"),
+    ray_address: str = typer.Option(None, "--ray-address", help="collect on a Ray cluster"),
+    domain: str = typer.Option("lightdark", "--domain"),
+    param: list[str] = typer.Option([], "--param", "-p", help="POMCPOW parameter NAME=VALUE"),
+    hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint"),
+    keep_failures: float = typer.Option(1.0, "--keep-failures", help="share of failure histories kept (bounds large files)"),
+) -> None:
+    """Run unguided POMCPOW episodes and save every simulated history and executed episode."""
+    from selflearn.pgp.pipeline import collect
+
+    if sims < 1:
+        raise UserError(f"--sims must be >= 1, got {sims}")
+    ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), keep_failures=keep_failures,
+                 ray_address=ray_address, progress=True)
+    typer.echo(f"wrote {out}: {json.dumps(ds.summary())}")
+
+
+@pgp_app.command("train")
+def train_cmd(
+    data: Path = typer.Option(..., "--data", help="dataset file from 'selflearn pgp collect'"),
+    method: str = typer.Option("all", "--method", help="pgp, sf-pgp, igp or all"),
+    out: Path = typer.Option(Path("results/pgp/models"), "--out", help="model folder (with --method all: one subfolder each)"),
+    steps: int = typer.Option(None, "--steps", help="gradient steps (default 1500; early stopping may end sooner)"),
+    lr: float = typer.Option(None, "--lr", help="learning rate (default 1e-3; reference 1e-4)"),
+    episodes: int = typer.Option(None, "--episodes", help="train on the first N planning episodes of the data only"),
+    reference: bool = typer.Option(False, "--reference", help="the reference code's sizes (width 128, 3 layers, batch 4096, 64x64 VAE)"),
+    seed: int = typer.Option(0, "--seed"),
+) -> None:
+    """Train PGP, SF-PGP and/or IGP on a dataset; writes safetensors checkpoints and training-curve PNGs."""
+    from selflearn.pgp.dataset import HistoryDataset
+    from selflearn.pgp.pipeline import LEARNED, train
+
+    methods = LEARNED if method == "all" else (method,)
+    if any(m not in LEARNED for m in methods):
+        raise UserError(f"unknown method {method!r}; choose one of: all, {', '.join(LEARNED)}")
+    ds = HistoryDataset.load(data)
+    if episodes is not None:
+        ds = ds.subset_episodes(episodes)
+    over = {k: v for k, v in dict(steps=steps, lr=lr).items() if v is not None}
+    for m in methods:
+        target = out / m if method == "all" else out
+        res = train(ds, m, target, over, reference, seed, progress=True, dataset_path=str(data))
+        acc = ", ".join(f"{k} {v:.3f}" for k, v in res.heldout.items() if k.startswith("acc"))
+        typer.echo(f"{m}: {target} ({res.seconds:.0f} s, best step {res.best_step}; held-out {acc})")
+
+
+@pgp_app.command("run")
+def run_cmd(
+    out: Path = typer.Option(Path("results/pgp"), "--out", help="output folder (data, models, results, report)"),
+    workers: int = typer.Option(2, "--workers", help="worker processes"),
+    ray_address: str = typer.Option(None, "--ray-address", help="run the episodes on a Ray cluster"),
+    episodes: int = typer.Option(100, "--episodes", help="planning episodes of data (largest data size)"),
+    data_sizes: str = typer.Option("10,100", "--data-sizes", help="data-size study sizes (each <= --episodes)"),
+    eval_sims: str = typer.Option("1,10,20,40,60,80,100", "--sims", help="simulation budgets of the sweep"),
+    eval_episodes: int = typer.Option(100, "--eval-episodes", help="paired-seed episodes per point"),
+    study_sims: str = typer.Option("40", "--study-sims", help="budgets of the data-size study"),
+    keep_failures: float = typer.Option(1.0, "--keep-failures", help="share of failure histories kept in the data"),
+    steps: int = typer.Option(None, "--steps", help="gradient steps per model"),
+    reference: bool = typer.Option(False, "--reference", help="the reference code's network and batch sizes"),
+    param: list[str] = typer.Option([], "--param", "-p", help="POMCPOW parameter NAME=VALUE for every run"),
+    hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint"),
+    quick: bool = typer.Option(False, "--quick", help="a few-minute run: 10 episodes of data, short training, 20 episodes x 3 budgets"),
+    fresh: bool = typer.Option(False, "--fresh", help="recollect and retrain even if files exist"),
+) -> None:
+    """The whole pipeline: collect, train PGP/SF-PGP/IGP, evaluate the four planners, data-size study, report."""
+    import sys
+
+    from selflearn.pgp.pipeline import PipelineConfig, run_pipeline
+
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    common = dict(out=str(out), workers=workers, ray_address=ray_address, params=_params(param, hint), fresh=fresh,
+                  reference=reference)
+    if quick:
+        cfg = PipelineConfig.quick(**common)
+    else:
+        cfg = PipelineConfig(episodes=episodes, data_sizes=_ints(data_sizes, "--data-sizes"),
+                             eval_sims=_ints(eval_sims, "--sims"), eval_episodes=eval_episodes,
+                             study_sims=_ints(study_sims, "--study-sims") if study_sims.strip() else (),
+                             keep_failures=keep_failures, **common)
+    if steps is not None:
+        cfg.train = {**cfg.train, "steps": steps}
+    if eval_episodes < 1:
+        raise UserError(f"--eval-episodes must be >= 1, got {eval_episodes}")
+    result = run_pipeline(cfg, log=typer.echo, command=" ".join(["selflearn"] + sys.argv[1:]))
+    for c in result["claims"]:
+        typer.echo(f"- {c['claim']}: {c['measured']} -> {c['verdict']}")

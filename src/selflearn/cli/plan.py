@@ -1,1 +1,99 @@
-"""selflearn CLI commands (plan); being written."""
+"""``selflearn plan``: evaluate a planner on a POMDP domain (Part B, issue 5).
+
+    selflearn plan --domain lightdark --planner pomcpow --sims 100 --episodes 100 [--seed S] [--workers W]
+                   [--json] [--plot DIR] [--model DIR] [--param c=10 --param k_o=2] [--hint] [--store PATH]
+
+``--sims`` takes one budget, a comma list (``1,10,100``) or ``sweep`` (1,10,20,40,60,80,100,1000).
+Episodes are stored in the results store (one row per episode), so a rerun skips finished episodes.
+With ``--json`` the last stdout line is one JSON object (success_rate, mean_steps, mean_return,
+sims_per_second, episodes, ...; for several budgets those of the largest, and ``points`` for all).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+
+from selflearn.cli.app import app
+from selflearn.errors import UserError
+
+
+def parse_sims(text: str) -> list[int]:
+    from selflearn.experiments.planning import SWEEP_SIMS
+
+    if text.strip().lower() == "sweep":
+        return list(SWEEP_SIMS)
+    out = []
+    for part in text.split(","):
+        try:
+            n = int(part)
+        except ValueError:
+            raise UserError(f"--sims {text!r}: expected positive integers like 100 or 10,100, or 'sweep'") from None
+        if n < 1:
+            raise UserError(f"--sims must be positive, got {n}")
+        out.append(n)
+    return sorted(set(out))
+
+
+@app.command("plan")
+def plan(
+    domain: str = typer.Option("lightdark", "--domain", help="POMDP domain"),
+    planner: str = typer.Option("pomcpow", "--planner", help="pomcpow, or a learned planner (igp, sf-pgp, pgp) with --model"),
+    sims: str = typer.Option("100", "--sims", help="simulations per step: N, a list N1,N2,... or 'sweep'"),
+    episodes: int = typer.Option(100, "--episodes", help="episodes per budget (paired seeds seed..seed+E-1)"),
+    seed: int = typer.Option(0, "--seed", help="first episode seed"),
+    workers: int = typer.Option(1, "--workers", help="worker processes"),
+    ray_address: str = typer.Option(None, "--ray-address", help="run the episodes on a Ray cluster"),
+    as_json: bool = typer.Option(False, "--json", help="last stdout line: one JSON object"),
+    plot: Path = typer.Option(None, "--plot", help="directory for the sweep and trajectory PNGs"),
+    model: Path = typer.Option(None, "--model", help="model directory of a learned planner"),
+    param: list[str] = typer.Option([], "--param", "-p", help="POMCPOW parameter NAME=VALUE (c, k_a, alpha_a, k_o, alpha_o, max_depth, time_budget, first_step_hint)"),
+    hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint (towards the light)"),
+    particles: int = typer.Option(100, "--particles", help="particles of the belief"),
+    store: Path = typer.Option(None, "--store", help="SQLite results store (default results/partB.sqlite)"),
+) -> None:
+    """Evaluate a planner: success rate, steps, return, planning time (paired seeds, results stored)."""
+    from rich.console import Console
+
+    from selflearn.experiments import planning as P
+    from selflearn.experiments.executor import make_executor
+    from selflearn.experiments.store import ResultsStore
+
+    budgets = parse_sims(sims)
+    if episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {episodes}")
+    if particles < 1:
+        raise UserError(f"--particles must be >= 1, got {particles}")
+    params = P.parse_params(list(param) + (["first_step_hint=1"] if hint else []))
+    configs = P.plan_configs(domain, planner, budgets, episodes, seed, params,
+                             None if model is None else str(model), particles)
+    executor = make_executor(workers, ray_address)
+    with ResultsStore(store or P.DEFAULT_STORE) as st:
+        summary = P.evaluate(st, configs, executor)
+        rows = P.summarise(st, configs)
+    failed = summary.failed
+    console = Console(stderr=as_json, soft_wrap=True)
+    console.print(P.format_table(rows))
+    if failed:
+        console.print(f"[red]{failed} episode(s) failed; see the store's error column[/red]")
+    if plot is not None:
+        plot = Path(plot)
+        tag = "_hint" if params.first_step_hint else ""
+        P.plot_sweep(rows, plot / f"plan_{domain}_{planner}{tag}.png",
+                     title=f"{domain}: {planner}, first-step hint {'on' if params.first_step_hint else 'off'}")
+        traj_config = next(c for c in configs if c["params"]["sims"] == budgets[-1])
+        ep = P.trajectory_episode(traj_config)
+        P.plot_trajectory(ep, plot / f"trajectory_{domain}_{planner}{tag}_{budgets[-1]}sims_seed{ep.seed}.png",
+                          title=f"{planner}, {budgets[-1]} sims/step, seed {ep.seed}: "
+                                f"{'success' if ep.success else 'failure'} in {ep.steps} steps")
+        console.print(f"plots written to {plot}")
+    if as_json:
+        clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
+        points = [{k: clean(v) for k, v in r.items()} for r in rows]
+        last = points[-1] if points else {}
+        print(json.dumps({**last, "domain": domain, "failed": failed, "points": points}))
+    if failed:
+        raise typer.Exit(1)

@@ -8,6 +8,7 @@ from gymnasium.envs.registration import register, registry
 _IDS = {
     "selflearn/BitFlip-v0": dict(entry_point="selflearn.envs.bitflip:BitFlipEnv"),
     "selflearn/Pendulum-v0": dict(entry_point="selflearn.envs.pendulum:PaperPendulumEnv", max_episode_steps=300),
+    "selflearn/LightDark-v0": dict(entry_point="selflearn.envs.lightdark:LightDarkEnv"),  # PGP's light-dark room, 30 steps
 }
 
 for _id, _kwargs in _IDS.items():

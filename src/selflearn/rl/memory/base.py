@@ -148,6 +148,7 @@ class ReplayMemory:
     """A replay memory over flat observations: storage + sampler. ``UniformSampler`` makes it EXPR."""
 
     name = "expr"
+    requires_goal_env = False  # hindsight memories that need a goal-conditioned env say True
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, capacity: int,
                  sampler: Sampler | None = None, seed: int | None = None):

@@ -1,0 +1,109 @@
+"""Checkpoints of learned guides: ``model.safetensors`` (weights, no pickle) + ``config.json`` in one folder.
+
+``config.json`` holds the format tag, the method (``pgp``, ``sf-pgp`` or ``igp``), the network shapes,
+the training settings, the dataset's metadata and summary, the value calibration and the action box.
+Loading checks all of it: a missing, corrupt or mismatched file (wrong format, unknown method, weights
+that do not fit the shapes) is one ``UserError`` naming the file and what would fix it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from selflearn.errors import UserError
+from selflearn.pgp.networks import GuideModel, NetConfig
+
+FORMAT = "selflearn.pgp.checkpoint/1"
+METHODS = ("pgp", "sf-pgp", "igp")
+WEIGHTS, CONFIG = "model.safetensors", "config.json"
+
+
+@dataclass
+class Checkpoint:
+    method: str
+    model: GuideModel
+    train: dict[str, Any] = field(default_factory=dict)
+    dataset: dict[str, Any] = field(default_factory=dict)
+    calibration: dict[str, float] = field(default_factory=lambda: {"a": 1.0, "b": 0.0})
+    action_low: list[float] = field(default_factory=list)
+    action_high: list[float] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def save_checkpoint(ck: Checkpoint, directory: str | Path) -> Path:
+    from safetensors.torch import save_file
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().contiguous().cpu() for k, v in ck.model.state_dict().items()}
+    config = dict(format=FORMAT, method=ck.method, net=ck.model.cfg.to_dict(), train=ck.train, dataset=ck.dataset,
+                  calibration=ck.calibration, action_low=list(map(float, ck.action_low)),
+                  action_high=list(map(float, ck.action_high)), extra=ck.extra)
+    tmp_w, tmp_c = directory / (WEIGHTS + ".tmp"), directory / (CONFIG + ".tmp")
+    save_file(state, str(tmp_w), metadata={"format": FORMAT, "method": ck.method})
+    tmp_c.write_text(json.dumps(config, indent=2, default=str))
+    os.replace(tmp_w, directory / WEIGHTS)
+    os.replace(tmp_c, directory / CONFIG)
+    return directory
+
+
+def resolve_model_dir(directory: str | Path, method: str | None = None) -> Path:
+    """``directory`` itself if it holds a checkpoint, else ``directory/<method>`` (a pipeline's models folder)."""
+    directory = Path(directory)
+    if (directory / CONFIG).exists() or method is None:
+        return directory
+    if (directory / method / CONFIG).exists():
+        return directory / method
+    return directory
+
+
+def load_checkpoint(directory: str | Path, method: str | None = None) -> Checkpoint:
+    """Load and check a checkpoint folder; ``method`` (if given) must match the stored one."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file
+
+    directory = resolve_model_dir(directory, method)
+    cfg_path, w_path = directory / CONFIG, directory / WEIGHTS
+    fix = "retrain it with 'selflearn pgp train'"
+    if not cfg_path.exists() or not w_path.exists():
+        raise UserError(f"no checkpoint in {str(directory)!r} (need {CONFIG} and {WEIGHTS}); {fix}")
+    try:
+        config = json.loads(cfg_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"{str(cfg_path)!r} is not valid JSON ({exc.__class__.__name__}); {fix}") from exc
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        got = config.get("format") if isinstance(config, dict) else type(config).__name__
+        raise UserError(f"{str(cfg_path)!r} has checkpoint format {got!r}, expected {FORMAT!r}; {fix}")
+    stored = config.get("method")
+    if stored not in METHODS:
+        raise UserError(f"{str(cfg_path)!r} names method {stored!r}; expected one of: {', '.join(METHODS)}")
+    if method is not None and stored != method:
+        raise UserError(f"checkpoint {str(directory)!r} is a {stored!r} model, not {method!r}; "
+                        f"pass the folder of a {method!r} model")
+    try:
+        net_cfg = NetConfig(**config["net"])
+        model = GuideModel(net_cfg)
+    except (KeyError, TypeError, ValueError, AssertionError) as exc:
+        raise UserError(f"{str(cfg_path)!r} has malformed network settings ({exc}); {fix}") from exc
+    try:
+        state = load_file(str(w_path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
+        raise UserError(f"{str(w_path)!r} is not a readable safetensors file ({exc.__class__.__name__}); {fix}") from exc
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "shape mismatch"
+        raise UserError(f"{str(w_path)!r} does not match the shapes in {CONFIG} ({first}); {fix}") from exc
+    if any(not bool(torch.isfinite(v).all()) for v in state.values() if v.is_floating_point()):
+        raise UserError(f"{str(w_path)!r} holds non-finite weights; {fix}")
+    model.eval()
+    return Checkpoint(method=stored, model=model, train=config.get("train", {}), dataset=config.get("dataset", {}),
+                      calibration=config.get("calibration", {"a": 1.0, "b": 0.0}),
+                      action_low=config.get("action_low", []), action_high=config.get("action_high", []),
+                      extra=config.get("extra", {}))

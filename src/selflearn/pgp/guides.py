@@ -1,0 +1,144 @@
+"""Learned guides for POMCPOW: PGP, SF-PGP and IGP (SPEC B.7, B.8), behind the planner's guide interface.
+
+``LearnedGuide(checkpoint)`` answers POMCPOW's two questions with the trained ``GuideModel``:
+
+* ``value(node, s')``: the node's history h_t is encoded *incrementally*: its parent's cached per-layer
+  keys/values plus one token (a_t, o_t) (``HistoryNet.encode_step``), which equals encoding the whole
+  history; the result is kept in ``node.cache`` for the node's own children and action proposals. The
+  estimate is ``value_scale * sigmoid(a V(h) + b)`` with the checkpoint's monotone calibration (identity
+  for IGP, whose V is trained as a success probability); ``value_scale`` defaults to 100, the goal
+  reward. No rollout is run.
+* ``propose_action(node)``: new actions come from the VAE policy, one decoder pass ``a = dec(z_h, u)``,
+  ``u ~ N(0, I)``; ``proposals`` (default 8) are decoded in one batched call the first time a node is
+  widened and kept in ``node.cache``. Every ``uniform_every``-th new action (ref: every 4th) is the
+  model's uniform action instead. Decoded actions are clipped to the domain (``model.clip_action`` if
+  it has one, else the action box).
+* ``begin_step(tree)``: encodes the executed prefix once (the root's cache).
+
+Inside the tree the network runs as ``FastEncoder``, a float32 numpy copy of the trained weights (one
+node at a time, where torch's per-call overhead would dominate; equal to the torch model up to float
+rounding). Random numbers come from the planner's numpy Generator, so the same seed gives the same
+episode. ``use_value=False`` / ``use_policy=False`` turn either half off (ablations).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selflearn.pgp.checkpoint import Checkpoint, load_checkpoint, resolve_model_dir
+from selflearn.pgp.networks import FastEncoder
+from selflearn.plan.guide import random_rollout
+
+
+class LearnedGuide:
+    def __init__(self, checkpoint: Checkpoint, value_scale: float = 100.0, uniform_every: int = 4, proposals: int = 8,
+                 first_step_hint: bool = False, use_value: bool = True, use_policy: bool = True):
+        self.ck = checkpoint
+        self.method = checkpoint.method
+        self.fast = FastEncoder(checkpoint.model.eval())  # numpy copy of the trained weights
+        self.a = float(checkpoint.calibration.get("a", 1.0))
+        self.b = float(checkpoint.calibration.get("b", 0.0))
+        self.value_scale = float(value_scale)
+        self.uniform_every = int(uniform_every)
+        self.proposals = max(int(proposals), 1)
+        self.first_step_hint = bool(first_step_hint)
+        self.use_value, self.use_policy = use_value, use_policy
+        self.latent = checkpoint.model.vae.latent_dim
+        self.calls = dict(encode=0, value=0, decode=0, uniform=0, rollout=0)
+
+    # ---- encodings ----------------------------------------------------------------------------------
+    def begin_step(self, tree: Any) -> None:
+        acts, obs = tree.root.history()
+        tree.root.cache["enc"] = self.fast.encode(tree.goal, acts, obs)  # the executed prefix, once per step
+        self.calls["encode"] += 1
+
+    def encoding(self, node: Any):
+        """The node's encoding state, from its parent's cached state plus one step (recursively if needed)."""
+        enc = node.cache.get("enc")
+        if enc is not None:
+            return enc
+        parent = node.parent_obs
+        if parent is None:  # a root that begin_step did not see
+            acts, obs = node.history()
+            enc = self.fast.encode(node.tree.goal, acts, obs)
+        else:
+            enc = self.fast.step(self.encoding(parent), node.a, node.o)  # parent's keys/values + (a_t, o_t)
+        self.calls["encode"] += 1
+        node.cache["enc"] = enc
+        return enc
+
+    # ---- the guide interface ------------------------------------------------------------------------
+    def value(self, node: Any, state: np.ndarray, rng: np.random.Generator):
+        if not self.use_value:  # ablation: learned policy, random rollouts
+            self.calls["rollout"] += 1
+            return random_rollout(node.tree.model, state, node.steps_left, rng, node.tree.recording)
+        v = self.fast.value(self.encoding(node)[0])
+        self.calls["value"] += 1
+        p = 1.0 / (1.0 + math.exp(-max(min(self.a * v + self.b, 60.0), -60.0)))  # calibrated success probability
+        return self.value_scale * p
+
+    def propose_action(self, node: Any, rng: np.random.Generator) -> np.ndarray:
+        k = node.cache.get("n_new", 0)
+        node.cache["n_new"] = k + 1
+        model = node.tree.model
+        if not self.use_policy or (self.uniform_every > 0 and k % self.uniform_every == self.uniform_every - 1):
+            self.calls["uniform"] += 1  # every 4th new action is uniform (ref)
+            return model.sample_action(rng, hint=self.first_step_hint and node.step == 0)
+        queue = node.cache.get("proposals")
+        if not queue:
+            queue = node.cache["proposals"] = self._decode(node, rng)
+        return queue.pop()
+
+    def _decode(self, node: Any, rng: np.random.Generator) -> list[np.ndarray]:
+        z = self.encoding(node)[0]
+        acts = self.fast.decode(z, rng.standard_normal((self.proposals, self.latent))).astype(float)  # a = dec(z, u)
+        self.calls["decode"] += 1
+        model = node.tree.model
+        clip = getattr(model, "clip_action", None)
+        if clip is not None:
+            out = [np.asarray(clip(a), dtype=float) for a in acts]
+        else:
+            low, high = np.asarray(model.action_low, float), np.asarray(model.action_high, float)
+            out = [np.clip(a, low, high) for a in acts]
+        return out[::-1]  # popped from the end: first decoded first
+
+
+_CACHE: dict[tuple[str, str, float], Checkpoint] = {}
+
+
+def load_guide_checkpoint(model_dir: str | Path, method: str) -> Checkpoint:
+    """Load (once per process) the checkpoint of ``method`` from ``model_dir`` (or ``model_dir/<method>``)."""
+    directory = resolve_model_dir(model_dir, method)
+    cfg = Path(directory) / "config.json"
+    stamp = os.path.getmtime(cfg) if cfg.exists() else 0.0
+    key = (str(Path(directory).resolve()), method, stamp)
+    if key not in _CACHE:
+        _CACHE[key] = load_checkpoint(directory, method)
+    return _CACHE[key]
+
+
+def make_guide(method: str, model_dir: str | Path, params: Any = None, **options: Any) -> LearnedGuide:
+    """The guide of ``method`` (``pgp``, ``sf-pgp``, ``igp``) from a checkpoint folder."""
+    ck = load_guide_checkpoint(model_dir, method)
+    hint = bool(getattr(params, "first_step_hint", False)) if params is not None else False
+    return LearnedGuide(ck, first_step_hint=hint, **options)
+
+
+def pgp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
+    """Planner factory (``selflearn.experiments.planning`` registry): PGP."""
+    return make_guide("pgp", model_dir, params)
+
+
+def sfpgp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
+    """Planner factory: SF-PGP (success-vs-failure preferences only)."""
+    return make_guide("sf-pgp", model_dir, params)
+
+
+def igp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
+    """Planner factory: IGP (imitation policy, regressed value)."""
+    return make_guide("igp", model_dir, params)

@@ -1,0 +1,139 @@
+"""Preference labels between history nodes (PGP slide 11, SPEC B.4), sampled on the fly from a dataset.
+
+A node is a history prefix h_t on a history that either reached the goal (success, with ``remaining``
+= steps left to the goal) or did not (failure). The label y = P(node i preferred to node j):
+
+1. i on a success history, j not            -> y = 1   (and j success, i not -> y = 0)
+2. both success, equal remaining steps       -> y = 0.5 (equally preferred)
+3. both success, i closer to the goal        -> y = 1   (fewer remaining steps preferred)
+Two failure nodes are never compared (no label). SF-PGP uses rule 1 alone: it compares only a success
+node with a failure node.
+
+``PairSampler`` draws pairs over a set of histories: node i uniformly from the success nodes, node j
+from the failure nodes (rule 1) or, for PGP with probability ``success_pair_prob`` (default 0.5), from
+the success nodes (rules 2 and 3), then the pair's order is shuffled. Success nodes are rare in search
+trees (a few success histories among many failures), so drawing j uniformly from all nodes would make
+rules 2-3 almost never fire; the mixing probability is the documented choice here (the slides leave the
+pair distribution open). Pairs never mix two failure nodes by construction, and every label is
+computed by ``preference_labels``, which refuses such pairs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from selflearn.errors import UserError
+from selflearn.pgp.dataset import HistoryDataset
+
+RULES = ("pgp", "sf-pgp")
+
+
+def preference_label(success_i: bool, remaining_i: int, success_j: bool, remaining_j: int, rule: str = "pgp") -> float | None:
+    """y = P(i preferred to j) by the rules above; None when the pair is never compared."""
+    y = preference_labels(np.array([success_i]), np.array([remaining_i]), np.array([success_j]), np.array([remaining_j]),
+                          rule)[0]
+    return None if np.isnan(y) else float(y)
+
+
+def preference_labels(success_i: np.ndarray, remaining_i: np.ndarray, success_j: np.ndarray, remaining_j: np.ndarray,
+                      rule: str = "pgp") -> np.ndarray:
+    """Vectorised labels: 1, 0, 0.5, or NaN where the pair is not compared (both failures; under SF-PGP
+    also both successes)."""
+    if rule not in RULES:
+        raise UserError(f"unknown preference rule {rule!r}; choose one of: {', '.join(RULES)}")
+    si, sj = np.asarray(success_i, bool), np.asarray(success_j, bool)
+    ri, rj = np.asarray(remaining_i), np.asarray(remaining_j)
+    y = np.full(si.shape, np.nan)
+    y[si & ~sj] = 1.0  # rule 1: success preferred to failure
+    y[~si & sj] = 0.0
+    if rule == "pgp":
+        both = si & sj
+        y[both & (ri == rj)] = 0.5  # rule 2: same remaining steps, equally preferred
+        y[both & (ri < rj)] = 1.0  # rule 3: closer to the goal preferred
+        y[both & (ri > rj)] = 0.0
+    return y  # both failures stay NaN: never compared
+
+
+class NodePool:
+    """Uniform sampling over every node (history, depth) of a set of histories without listing them:
+    a node index u ~ U[0, total) is mapped to its history by a search in the cumulative node counts, so
+    memory is O(histories), not O(nodes)."""
+
+    def __init__(self, ds: HistoryDataset, hist_ids: np.ndarray):
+        ids = np.asarray(hist_ids, dtype=np.int64)
+        count = np.maximum(ds.h_len[ids] - ds.h_first_node[ids] + 1, 0)
+        keep = count > 0
+        self.ids, self.count = ids[keep], count[keep]
+        self.first = ds.h_first_node[self.ids]
+        self.cum = np.cumsum(self.count)
+        self.total = int(self.cum[-1]) if len(self.cum) else 0
+
+    def __len__(self) -> int:
+        return self.total
+
+    def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        u = rng.integers(self.total, size=n)
+        k = np.searchsorted(self.cum, u, side="right")
+        return self.ids[k], self.first[k] + (u - (self.cum[k] - self.count[k]))
+
+
+@dataclass
+class Pairs:
+    hist_i: np.ndarray
+    t_i: np.ndarray
+    hist_j: np.ndarray
+    t_j: np.ndarray
+    y: np.ndarray  # float32 P(i preferred to j)
+
+    def __len__(self) -> int:
+        return len(self.y)
+
+
+class PairSampler:
+    """Draws labelled node pairs from the histories ``hist_ids`` of a dataset with a numpy Generator."""
+
+    def __init__(self, ds: HistoryDataset, hist_ids: np.ndarray, rule: str = "pgp", success_pair_prob: float = 0.5,
+                 rng: np.random.Generator | None = None):
+        if rule not in RULES:
+            raise UserError(f"unknown preference rule {rule!r}; choose one of: {', '.join(RULES)}")
+        self.ds, self.rule = ds, rule
+        self.success_pair_prob = success_pair_prob if rule == "pgp" else 0.0
+        self.rng = rng if rng is not None else np.random.default_rng(0)
+        ids = np.asarray(hist_ids, dtype=np.int64)
+        ok = ds.h_success[ids]
+        self.succ = NodePool(ds, ids[ok])
+        self.fail = NodePool(ds, ids[~ok])
+        if len(self.succ) == 0:
+            raise UserError("the dataset has no success history to learn preferences from; "
+                            "collect more planning episodes (or more simulations per step)")
+        if len(self.fail) == 0:
+            if rule == "sf-pgp":
+                raise UserError("the dataset has no failure history, so SF-PGP has no success-vs-failure pair")
+            self.success_pair_prob = 1.0
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.succ) + len(self.fail)
+
+    def remaining(self, hist: np.ndarray, t: np.ndarray) -> np.ndarray:
+        return np.where(self.ds.h_success[hist], self.ds.h_len[hist] - t, -1)
+
+    def sample(self, n: int) -> Pairs:
+        rng = self.rng
+        hi, ti = self.succ.sample(n, rng)  # node i: a success node
+        from_success = rng.random(n) < self.success_pair_prob
+        hs, ts = self.succ.sample(n, rng)
+        if len(self.fail):
+            hf, tf = self.fail.sample(n, rng)
+            hj, tj = np.where(from_success, hs, hf), np.where(from_success, ts, tf)
+        else:
+            hj, tj = hs, ts
+        swap = rng.random(n) < 0.5
+        hi, hj = np.where(swap, hj, hi), np.where(swap, hi, hj)
+        ti, tj = np.where(swap, tj, ti), np.where(swap, ti, tj)
+        y = preference_labels(self.ds.h_success[hi], self.remaining(hi, ti), self.ds.h_success[hj],
+                              self.remaining(hj, tj), self.rule)
+        assert not np.isnan(y).any(), "a pair of two failure nodes was drawn"
+        return Pairs(hi, ti, hj, tj, y.astype(np.float32))

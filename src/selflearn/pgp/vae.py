@@ -1,0 +1,68 @@
+"""Conditional VAE over actions, the policy of PGP and IGP (slides 13-16; SPEC B.6, B.8).
+
+The VAE is conditioned on the history encoding ``z_h`` of the backbone (``pgp.networks``):
+
+    encoder  q(u | z_h, a) = N(mu, diag(exp(logvar)))          latent u of ``latent_dim`` (ref 16)
+    decoder  p(a | z_h, u) = N(dec(z_h, u), I)                 so -log p = 0.5 ||a - dec||^2 + const
+    prior    p(u) = N(0, I)
+
+Per sample: ``recon = 0.5 ||a - dec(z_h, u)||^2`` with ``u = mu + sigma * eps`` and
+``kl = KL(q || p) = 0.5 sum(mu^2 + sigma^2 - 1 - log sigma^2)``.
+
+* IGP (imitation): the plain ELBO over actions of success histories, ``mean(recon + beta * kl)``.
+* PGP (Q-energy, slide 15-16): target pi(a | h) ~ exp(Q(h, a) / tau). Draw N uniform actions per history,
+  weight them by self-normalised importance weights ``w = softmax(Q / tau)`` over the N (the proposal is
+  uniform, so its density cancels), and minimise ``sum_n w_n (recon_n + beta * kl_n)`` per history,
+  averaged over histories. With uniform weights (w = 1/N) this is exactly the plain ELBO on the N actions.
+
+Sampling the policy is one decoder pass: u ~ N(0, I), a = dec(z_h, u). Defaults (ref): tau = 1, beta = 1.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class ActionVAE(nn.Module):
+    def __init__(self, cond_dim: int, act_dim: int, latent_dim: int = 16, hidden: int = 128):
+        super().__init__()
+        self.latent_dim = latent_dim
+        self.enc = nn.Sequential(nn.Linear(cond_dim + act_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, 2 * latent_dim))
+        self.dec = nn.Sequential(nn.Linear(cond_dim + latent_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                                 nn.Linear(hidden, act_dim))
+
+    def loss_terms(self, cond: torch.Tensor, a: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-sample reconstruction and KL terms for conditions (..., c), actions (..., a), noise (..., latent)."""
+        mu, logvar = self.enc(torch.cat([cond, a], dim=-1)).chunk(2, dim=-1)
+        logvar = logvar.clamp(-10.0, 6.0)
+        u = mu + torch.exp(0.5 * logvar) * eps  # reparameterisation
+        a_hat = self.dec(torch.cat([cond, u], dim=-1))
+        recon = 0.5 * ((a - a_hat) ** 2).sum(-1)  # -log N(a; a_hat, I) up to a constant
+        kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1)  # KL(q(u|h,a) || N(0, I))
+        return recon, kl
+
+    def decode(self, cond: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.dec(torch.cat([cond, u], dim=-1))
+
+
+def elbo_loss(vae: ActionVAE, cond: torch.Tensor, a: torch.Tensor, eps: torch.Tensor, beta: float = 1.0) -> torch.Tensor:
+    """Plain (negative) ELBO averaged over samples: mean(recon + beta * kl). IGP's policy loss."""
+    recon, kl = vae.loss_terms(cond, a, eps)
+    return (recon + beta * kl).mean()
+
+
+def weighted_elbo_loss(vae: ActionVAE, cond: torch.Tensor, a: torch.Tensor, eps: torch.Tensor, weights: torch.Tensor,
+                       beta: float = 1.0) -> torch.Tensor:
+    """Q-weighted VAE loss of PGP: cond (B, N, c), actions (B, N, a), weights (B, N) summing to 1 over N.
+
+    loss = mean_b sum_n w_bn (recon_bn + beta * kl_bn)      (slide 15: the Q-function-weighted loss)
+    """
+    recon, kl = vae.loss_terms(cond, a, eps)
+    return (weights * (recon + beta * kl)).sum(-1).mean()
+
+
+def q_weights(q: torch.Tensor, tau: float = 1.0) -> torch.Tensor:
+    """Self-normalised importance weights of N uniform proposals for pi ~ exp(Q / tau): softmax over the last dim."""
+    return torch.softmax(q / tau, dim=-1)

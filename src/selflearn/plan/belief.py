@@ -1,0 +1,140 @@
+"""Weighted particle beliefs and the bootstrap particle filter for the executed steps (SPEC B.1).
+
+``BootstrapFilter.update(b, a, o, rng)`` is sequential importance resampling (Gordon et al. 1993):
+
+    s'_i ~ T(. | s_i, a)                         (model.step_batch: each particle moves itself)
+    w'_i  ∝ w_i * Z(o | s_i, a, s'_i)            (model.obs_loglik: the noise of the particle's own s'_i)
+    resample (systematic) when ESS = 1 / sum w'^2 < resample_threshold * n
+
+Particle deprivation (no particle explains o; the reference code lets every weight underflow and then
+crashes) is handled in two documented steps, so the filter never collapses to nothing:
+
+1. Weights live in log space and are normalised with log-sum-exp, so they never all underflow to 0:
+   the best-explaining particles always keep their weight.
+2. Recovery: when the model offers ``observation_proposal(o, n, rng)`` (states that could have produced
+   o), the filter compares the belief's predictive likelihood p(o | b) = sum_i w_i Z_i with that of n
+   proposal particles, p(o | q) = mean_j Z(o | q_j). If p(o | b) < ``deprivation_ratio`` * p(o | q), the
+   belief cannot explain o: the proposal particles join the weighted particle set (weight Z / n each) and
+   n particles are resampled from the union, so particles near the truth come back. ``b.recoveries``
+   counts these events. A model without a proposal keeps step 1 only (and, if even that fails because
+   every likelihood is exactly zero, keeps the predicted particles with uniform weights and counts it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class ParticleBelief:
+    """Particles (n, state_dim) with normalised weights (n,); ``recoveries`` counts deprivation recoveries."""
+
+    particles: np.ndarray
+    weights: np.ndarray
+    recoveries: int = 0
+
+    @classmethod
+    def uniform(cls, particles: np.ndarray) -> "ParticleBelief":
+        n = len(particles)
+        return cls(np.asarray(particles, dtype=float), np.full(n, 1.0 / n))
+
+    def __len__(self) -> int:
+        return len(self.particles)
+
+    @property
+    def ess(self) -> float:
+        """Effective sample size 1 / sum w_i^2."""
+        return float(1.0 / np.sum(self.weights ** 2))
+
+    def mean(self) -> np.ndarray:
+        return self.weights @ self.particles
+
+    def cov(self) -> np.ndarray:
+        d = self.particles - self.mean()
+        return (self.weights[:, None] * d).T @ d
+
+    def sample_many(self, k: int, rng: np.random.Generator) -> np.ndarray:
+        """k states drawn i.i.d. by weight (rows of a new array)."""
+        cum = np.cumsum(self.weights)
+        idx = np.searchsorted(cum, rng.random(k) * cum[-1], side="right")
+        return self.particles[np.minimum(idx, len(cum) - 1)]
+
+    def sample(self, rng: np.random.Generator) -> np.ndarray:
+        return self.sample_many(1, rng)[0]
+
+
+def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of n draws by systematic resampling (one uniform offset, n evenly spaced pointers)."""
+    cum = np.cumsum(weights)
+    cum /= cum[-1]
+    positions = (rng.random() + np.arange(n)) / n
+    return np.minimum(np.searchsorted(cum, positions, side="right"), len(weights) - 1)
+
+
+def _normalise(logw: np.ndarray) -> np.ndarray:
+    w = np.exp(logw - np.max(logw))
+    return w / w.sum()
+
+
+def _logsumexp(x: np.ndarray) -> float:
+    m = float(np.max(x))
+    if not np.isfinite(m):
+        return m
+    return m + float(np.log(np.sum(np.exp(x - m))))
+
+
+class BootstrapFilter:
+    """Bootstrap particle filter over a :class:`~selflearn.plan.model.POMDPModel` (see module docstring).
+
+    Defaults: 100 particles (SPEC B.1), resampling below ESS = n/2, deprivation ratio 1e-5.
+    """
+
+    def __init__(self, model, n_particles: int = 100, resample_threshold: float = 0.5,
+                 deprivation_ratio: float = 1e-5, recover: bool = True):
+        if n_particles < 1:
+            raise ValueError(f"n_particles must be >= 1, got {n_particles}")
+        self.model = model
+        self.n = int(n_particles)
+        self.resample_threshold = float(resample_threshold)
+        self.log_ratio = float(np.log(deprivation_ratio))
+        self.recover = recover and hasattr(model, "observation_proposal")
+
+    def initial(self, o0: np.ndarray | None, rng: np.random.Generator) -> ParticleBelief:
+        """b0 from the model, conditioned on o_0 when there is one (weights Z(o_0 | s))."""
+        belief = ParticleBelief.uniform(self.model.initial_belief(self.n, rng))
+        if o0 is None:
+            return belief
+        P = belief.particles
+        return self._correct(belief, P, self.model.obs_loglik(o0, P, None, P), o0, rng)
+
+    def update(self, belief: ParticleBelief, a: np.ndarray, o: np.ndarray, rng: np.random.Generator) -> ParticleBelief:
+        P = belief.particles
+        SP, _, _, _ = self.model.step_batch(P, np.asarray(a, dtype=float), rng)   # s'_i ~ T(. | s_i, a)
+        loglik = self.model.obs_loglik(o, P, a, SP)                               # log Z(o | s_i, a, s'_i)
+        prior = ParticleBelief(SP, belief.weights, belief.recoveries)
+        return self._correct(prior, SP, loglik, o, rng)
+
+    def _correct(self, prior: ParticleBelief, SP: np.ndarray, loglik: np.ndarray, o: np.ndarray,
+                 rng: np.random.Generator) -> ParticleBelief:
+        recoveries = prior.recoveries
+        with np.errstate(divide="ignore"):
+            logw = np.log(prior.weights) + loglik                                 # w'_i ∝ w_i Z_i
+        log_pred = _logsumexp(logw)                                               # log p(o | b)
+        if self.recover:
+            Q = self.model.observation_proposal(o, self.n, rng)
+            logq = self.model.obs_loglik(o, Q, None, Q)
+            log_pred_q = _logsumexp(logq) - np.log(self.n)                        # log p(o | proposal)
+            if not np.isfinite(log_pred) or log_pred < log_pred_q + self.log_ratio:
+                union = np.concatenate([SP, Q])
+                union_logw = np.concatenate([logw, logq - np.log(self.n)])
+                idx = systematic_resample(_normalise(union_logw), self.n, rng)
+                return ParticleBelief(union[idx].copy(), np.full(self.n, 1.0 / self.n), recoveries + 1)
+        if not np.isfinite(log_pred):  # every likelihood exactly zero and nothing to recover from
+            return ParticleBelief(SP, np.full(len(SP), 1.0 / len(SP)), recoveries + 1)
+        w = _normalise(logw)
+        if 1.0 / np.sum(w ** 2) < self.resample_threshold * len(w):
+            idx = systematic_resample(w, self.n, rng)
+            return ParticleBelief(SP[idx].copy(), np.full(self.n, 1.0 / self.n), recoveries)
+        return ParticleBelief(SP, w, recoveries)

@@ -1,0 +1,120 @@
+"""Run one planning episode: sample a problem, filter the belief, plan every step, execute, record.
+
+``run_episode(domain, seed, params, guide)`` is the loop every evaluation and data collection uses:
+
+    model, s_0 = domain.sample_problem(rng_problem);  o_0 ~ Z(. | s_0);  b_0 = filter.initial(o_0)
+    for t in 0 .. horizon-1:
+        a_t = POMCPOW(params, guide).plan(model, b_t, executed prefix)      (planning rng)
+        s_{t+1}, o_{t+1}, r_t = model.step(s_t, a_t)                         (environment rng)
+        b_{t+1} = filter.update(b_t, a_t, o_{t+1});  stop when s_{t+1} is in the goal
+
+Seeds: ``SeedSequence(seed).spawn(3)`` gives the problem, environment and planning streams, so episodes
+with the same seed are *paired* across planners and budgets (same start, goal and observation noise
+sequence) and the same seed, config and guide give the same episode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from selflearn.plan.belief import BootstrapFilter, ParticleBelief
+from selflearn.plan.history import HistoryBatch, pack
+from selflearn.plan.model import ExecutedHistory
+from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    goal: np.ndarray
+    states: np.ndarray        # (T+1, sdim) true states s_0 .. s_T
+    actions: np.ndarray       # (T, adim)
+    observations: np.ndarray  # (T+1, odim) o_0 .. o_T
+    rewards: np.ndarray       # (T,)
+    success: bool
+    plan_seconds: list[float]
+    sims: list[int]
+    recoveries: int = 0
+    beliefs: list[ParticleBelief] | None = None  # b_0 .. b_T when kept
+    simulated: HistoryBatch | None = None        # every simulated history when recorded
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.actions)
+
+    @property
+    def total_return(self) -> float:
+        return float(self.rewards.sum())
+
+    def metrics(self) -> dict[str, Any]:
+        """Scalars for the results store: success, steps, return, planning seconds and sims per second."""
+        secs = float(sum(self.plan_seconds))
+        sims = int(sum(self.sims))
+        return {"success": bool(self.success), "steps": self.steps, "return": self.total_return,
+                "plan_seconds_per_step": secs / max(self.steps, 1), "sims_per_second": sims / secs if secs > 0 else 0.0,
+                "sims_total": sims, "recoveries": self.recoveries,
+                "path": np.round(self.states, 4).tolist(), "goal": self.goal.tolist()}
+
+    def executed_batch(self) -> HistoryBatch:
+        """The executed episode as a one-row HistoryBatch (prefix = length, tree_steps = 0)."""
+        t = self.steps
+        b = pack(np.zeros((0, self.actions.shape[1])), self.observations[:1], np.zeros(0),
+                 [(self.actions, self.observations[1:], self.rewards, 0, self.success)], self.goal, self.seed)
+        b.prefix[:] = t
+        return b
+
+
+def episode_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
+    """(problem, environment, planning) generators of an episode seed."""
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(3))  # type: ignore[return-value]
+
+
+def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=None, n_particles: int = 100,
+                record: bool = False, keep_beliefs: bool = False, problem_options: dict[str, Any] | None = None,
+                filter_options: dict[str, Any] | None = None) -> EpisodeResult:
+    """One seeded episode on ``domain`` with POMCPOW(``params``, ``guide``; default: unguided)."""
+    params = params or POMCPOWParams()
+    rng_problem, rng_env, rng_plan = episode_rngs(seed)
+    model, s = domain.sample_problem(rng_problem, **(problem_options or {}))
+    planner = POMCPOW(params, guide)
+    pf = BootstrapFilter(model, n_particles, **(filter_options or {}))
+    o = model.initial_observation(s, rng_env)
+    belief = pf.initial(o, rng_plan)
+    executed = ExecutedHistory(goal=np.asarray(model.goal, dtype=float), action_dim=model.action_dim,
+                               obs_dim=model.obs_dim, observations=[o])
+    states, beliefs = [np.asarray(s, dtype=float)], ([belief] if keep_beliefs else None)
+    plan_seconds, sims, simulated = [], [], []
+    success = False
+    for _ in range(model.horizon):
+        t0 = time.perf_counter()
+        res = planner.plan(model, belief, executed, rng_plan, record=record)
+        plan_seconds.append(time.perf_counter() - t0)
+        sims.append(res.sims)
+        if record:
+            a0, o0, r0 = executed.arrays()
+            simulated.append(pack(a0, o0, r0, [(r.actions, r.observations, r.rewards, r.tree_steps, r.success)
+                                               for r in res.simulations], executed.goal, seed))
+        a = res.action
+        s, o, r, done = model.step(s, a, rng_env)                 # execute on the true state
+        executed.actions.append(a)
+        executed.observations.append(o)
+        executed.rewards.append(float(r))
+        states.append(np.asarray(s, dtype=float))
+        success = bool(done and model.is_success(s))
+        if done:
+            break
+        belief = pf.update(belief, a, o, rng_plan)
+        if keep_beliefs:
+            beliefs.append(belief)
+    A, O, R = executed.arrays()
+    sim_batch = None
+    if record:
+        sim_batch = (HistoryBatch.concat(simulated) if any(len(b) for b in simulated)
+                     else HistoryBatch.empty(model.action_dim, model.obs_dim, len(executed.goal)))
+    return EpisodeResult(int(seed), executed.goal.copy(), np.asarray(states), A, O, R, success, plan_seconds, sims,
+                         belief.recoveries, beliefs, sim_batch)

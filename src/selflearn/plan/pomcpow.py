@@ -1,0 +1,400 @@
+"""POMCPOW (Sunberg and Kochenderfer, ICAPS 2018) with pluggable guidance (SPEC B.2).
+
+One simulation, in POMCPOW.jl's order (``simulate(h, s, d)``)::
+
+    if d == 0 or s is terminal: return 0
+    if |C(h)| <= k_a N(h)^alpha_a:  C(h) += guide.propose_action(h)          # action widening
+    a  = argmax_{ha in C(h)} Q(ha) + c sqrt(log N(h) / N(ha))                  # UCB, unvisited first
+    s', o, r = G(s, a)
+    if |C(ha)| <= k_o N(ha)^alpha_o:                                           # observation widening
+        new node hao with label o; B(hao) = {(s', r)} with weight Z(o | s, a, s')
+        R = r + gamma * guide.value(hao, s')                                   # rollout or learned V
+    else:
+        hao = an existing child, picked in proportion to how often it was generated
+        B(hao) += (s', r) with weight Z(o_hao | s, a, s')
+        s', r ~ B(hao) by weight
+        R = r + gamma * simulate(hao, s', d - 1)
+    N(h) += 1;  N(ha) += 1;  Q(ha) += (R - Q(ha)) / N(ha)
+    return R
+
+Each simulation starts from s ~ b (the particle belief of the executed steps). The executed action is
+the root's highest Q. Light-dark defaults are the reference's: c = 10, k_a = alpha_a = 0.5, k_o = 2,
+alpha_o = 0.5, depth = the steps left in the 30-step episode, 100 simulations per step.
+
+Recording (``record=True``): every simulation's history (tree path + rollout, each step's reward, and
+whether it reached the goal) is kept in ``PlanResult.simulations``; :mod:`selflearn.plan.history`
+turns them, with the executed prefix, into padded arrays for learning.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from selflearn.errors import UserError
+from selflearn.plan.model import ExecutedHistory, Rollout
+
+
+@dataclass(frozen=True)
+class POMCPOWParams:
+    """Solver parameters. Defaults: light-dark settings of the PGP reference (SPEC B.2).
+
+    ``max_depth`` None = the steps left in the episode (horizon - t). ``sims`` simulations per executed
+    step; ``time_budget`` (seconds per step), when set, stops the search earlier (``sims`` None = until
+    the time is up). ``first_step_hint`` is the (ref) first-step action hint of the default guide.
+    POMCPOW.jl's defaults, for reference: 1000 queries, c = 1, k = 10, alpha = 0.5.
+    """
+
+    c: float = 10.0
+    k_a: float = 0.5
+    alpha_a: float = 0.5
+    k_o: float = 2.0
+    alpha_o: float = 0.5
+    max_depth: int | None = None
+    sims: int | None = 100
+    time_budget: float | None = None
+    first_step_hint: bool = False
+
+    def __post_init__(self) -> None:
+        if self.sims is None and self.time_budget is None:
+            raise UserError("POMCPOW needs sims or time_budget; give e.g. sims=100")
+        if self.sims is not None and (not isinstance(self.sims, (int, np.integer)) or self.sims < 1):
+            raise UserError(f"sims must be a positive integer, got {self.sims!r}")
+        if self.time_budget is not None and not self.time_budget > 0:
+            raise UserError(f"time_budget must be > 0 seconds, got {self.time_budget!r}")
+        if self.max_depth is not None and self.max_depth < 1:
+            raise UserError(f"max_depth must be >= 1, got {self.max_depth!r}")
+        for name in ("c", "k_a", "alpha_a", "k_o", "alpha_o"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise UserError(f"POMCPOW parameter {name} must be a finite number >= 0, got {v!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "POMCPOWParams":
+        """Build from strings or values (``{'c': '10', 'max_depth': 'none'}``); unknown keys are one error."""
+        known = {f.name: f for f in fields(cls)}
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            if k not in known:
+                raise UserError(f"unknown POMCPOW parameter {k!r}; choose from: {', '.join(known)}")
+            out[k] = _parse_param(k, v)
+        return cls(**out)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _parse_param(name: str, v: Any) -> Any:
+    if not isinstance(v, str):
+        return v
+    s = v.strip().lower()
+    try:
+        if name in ("max_depth", "sims", "time_budget") and s in ("none", "null", ""):
+            return None
+        if name == "first_step_hint":
+            if s in ("1", "true", "yes", "on"):
+                return True
+            if s in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(v)
+        if name in ("max_depth", "sims"):
+            return int(s)
+        return float(s)
+    except ValueError:
+        raise UserError(f"POMCPOW parameter {name}={v!r} is not a valid value") from None
+
+
+class ActionNode:
+    """Node ha: action ``a``, visit count ``n``, value ``q``, observation children, generation list."""
+
+    __slots__ = ("parent", "a", "n", "q", "children", "generated")
+
+    def __init__(self, parent: "ObsNode", a: np.ndarray):
+        self.parent = parent
+        self.a = a
+        self.n = 0
+        self.q = 0.0
+        self.children: list[ObsNode] = []
+        self.generated: list[ObsNode] = []  # one entry per generation (a child may repeat)
+
+
+class ObsNode:
+    """Node h (a belief node): label ``o``, its weighted belief B(h) of (s', r), action children, cache.
+
+    See :mod:`selflearn.plan.guide` for what a guide may read. ``depth`` counts actions from the root;
+    ``steps_left`` is the search depth left below the node.
+    """
+
+    __slots__ = ("tree", "parent", "o", "depth", "steps_left", "children", "total_n", "states", "rewards",
+                 "cum", "cache")
+
+    def __init__(self, tree: "SearchTree", parent: ActionNode | None, o: np.ndarray, depth: int, steps_left: int):
+        self.tree = tree
+        self.parent = parent
+        self.o = o
+        self.depth = depth
+        self.steps_left = steps_left
+        self.children: list[ActionNode] = []
+        self.total_n = 0
+        self.states: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.cum: list[float] = []  # cumulative weights of the belief B(h)
+        self.cache: dict[str, Any] = {}
+
+    # ---- belief B(h) ------------------------------------------------------------------------------
+    def push(self, sp: np.ndarray, r: float, w: float) -> None:
+        """Append s' (with its reward) to B(h) with weight w = Z(o | s, a, s')."""
+        self.states.append(sp)
+        self.rewards.append(r)
+        self.cum.append((self.cum[-1] if self.cum else 0.0) + w)
+
+    def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """(s', r) drawn from B(h) by weight (uniformly if every weight underflowed to 0)."""
+        cum = self.cum
+        total = cum[-1]
+        if total > 0.0:
+            i = _bisect_right(cum, rng.random() * total)
+            if i >= len(cum):
+                i = len(cum) - 1
+        else:
+            i = int(rng.integers(len(cum)))
+        return self.states[i], self.rewards[i]
+
+    def belief_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """(states (m, sdim), normalised weights (m,)) of B(h)."""
+        w = np.diff(np.asarray([0.0] + self.cum))
+        total = w.sum()
+        return np.asarray(self.states), (w / total if total > 0 else np.full(len(w), 1.0 / len(w)))
+
+    # ---- history ----------------------------------------------------------------------------------
+    @property
+    def a(self) -> np.ndarray | None:
+        return None if self.parent is None else self.parent.a
+
+    @property
+    def parent_obs(self) -> "ObsNode | None":
+        return None if self.parent is None else self.parent.parent
+
+    @property
+    def step(self) -> int:
+        """t of h_t counted from the episode start (executed steps + depth in the tree)."""
+        return self.tree.executed.step + self.depth
+
+    def path(self) -> list["ObsNode"]:
+        """Observation nodes from just below the root down to this one."""
+        nodes, h = [], self
+        while h.parent is not None:
+            nodes.append(h)
+            h = h.parent.parent
+        return nodes[::-1]
+
+    def history(self) -> tuple[np.ndarray, np.ndarray]:
+        """(actions (t, adim), observations (t+1, odim)) from the episode start to this node."""
+        a0, o0, _ = self.tree.executed.arrays()
+        path = self.path()
+        if not path:
+            return a0, o0
+        return (np.concatenate([a0, np.asarray([h.a for h in path], dtype=float)]),
+                np.concatenate([o0, np.asarray([h.o for h in path], dtype=float)]))
+
+
+def _bisect_right(a: list[float], x: float) -> int:
+    lo, hi = 0, len(a)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if x < a[mid]:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+try:  # the C version when available (same semantics)
+    from bisect import bisect_right as _bisect_right  # noqa: F811
+except ImportError:  # pragma: no cover
+    pass
+
+
+class SearchTree:
+    """The tree of one executed step: its root, the model, the executed prefix, the goal."""
+
+    def __init__(self, model, executed: ExecutedHistory, max_depth: int, recording: bool):
+        self.model = model
+        self.executed = executed
+        self.goal = executed.goal
+        self.recording = recording
+        o_root = executed.observations[-1] if executed.observations else np.zeros(model.obs_dim)
+        self.root = ObsNode(self, None, o_root, 0, max_depth)
+
+    def size(self) -> tuple[int, int]:
+        """(observation nodes, action nodes) in the tree."""
+        n_obs, n_act, stack = 0, 0, [self.root]
+        while stack:
+            h = stack.pop()
+            n_obs += 1
+            for ha in h.children:
+                n_act += 1
+                stack.extend(ha.children)
+        return n_obs, n_act
+
+
+@dataclass
+class SimulationRecord:
+    """One simulated history below the root: tree steps (a, o, r), then the rollout's, and the outcome."""
+
+    actions: np.ndarray       # (k, adim): tree path then rollout
+    observations: np.ndarray  # (k, odim)
+    rewards: np.ndarray       # (k,)
+    tree_steps: int           # how many of the k steps lie in the tree (the rest is the rollout)
+    success: bool             # the simulated state entered the goal (at the last step)
+
+
+@dataclass
+class PlanResult:
+    action: np.ndarray
+    sims: int
+    seconds: float
+    tree: SearchTree | None
+    simulations: list[SimulationRecord] | None
+
+    @property
+    def sims_per_second(self) -> float:
+        return self.sims / self.seconds if self.seconds > 0 else float("inf")
+
+
+class POMCPOW:
+    """``POMCPOW(params, guide).plan(model, belief, executed, rng) -> PlanResult``.
+
+    ``belief`` is anything with ``sample_many(k, rng)`` (a :class:`~selflearn.plan.belief.ParticleBelief`).
+    ``keep_tree`` hands back the search tree; ``record`` every simulated history.
+    """
+
+    def __init__(self, params: POMCPOWParams | None = None, guide=None):
+        from selflearn.plan.guide import RandomGuide
+
+        self.params = params or POMCPOWParams()
+        self.guide = guide if guide is not None else RandomGuide(self.params.first_step_hint)
+
+    def plan(self, model, belief, executed: ExecutedHistory, rng: np.random.Generator,
+             record: bool = False, keep_tree: bool = False) -> PlanResult:
+        p = self.params
+        depth = p.max_depth if p.max_depth is not None else model.horizon - executed.step
+        depth = max(int(depth), 1)
+        tree = SearchTree(model, executed, depth, record)
+        begin = getattr(self.guide, "begin_step", None)
+        if begin is not None:
+            begin(tree)
+        self._model, self._rng, self._gamma = model, rng, float(model.discount)
+        self._records: list[SimulationRecord] | None = [] if record else None
+        limit = p.sims if p.sims is not None else 1 << 62
+        deadline = None if p.time_budget is None else time.perf_counter() + p.time_budget
+        start = time.perf_counter()
+        done, chunk = 0, 64
+        while done < limit:
+            states = belief.sample_many(min(chunk, limit - done), rng)  # s ~ b, drawn in batches
+            for s in states:
+                if record:
+                    self._trace: list[tuple[np.ndarray, np.ndarray, float]] = []
+                    self._rollout: Rollout | None = None
+                    self._success = False
+                self.simulate(tree.root, s, depth)
+                if record:
+                    self._store_record()
+                done += 1
+                if deadline is not None and time.perf_counter() >= deadline:
+                    limit = done
+                    break
+        seconds = time.perf_counter() - start
+        if tree.root.children:
+            action = best_action(tree.root)
+        else:  # every sampled state was terminal (the belief thinks the goal is reached): the guide's action
+            action = np.asarray(self.guide.propose_action(tree.root, rng), dtype=float)
+        return PlanResult(action, done, seconds, tree if keep_tree else None, self._records)
+
+    # ---- one simulation ---------------------------------------------------------------------------
+    def simulate(self, h: ObsNode, s: np.ndarray, d: int) -> float:
+        model, p, rng = self._model, self.params, self._rng
+        if d <= 0 or model.is_terminal(s):
+            if self._records is not None:
+                self._success = bool(model.is_success(s))
+            return 0.0
+        # action progressive widening: new action while |C(h)| <= k_a N(h)^alpha_a
+        if len(h.children) <= p.k_a * h.total_n ** p.alpha_a:
+            h.children.append(ActionNode(h, np.asarray(self.guide.propose_action(h, rng), dtype=float)))
+        ha = select_ucb(h, p.c, rng)                       # argmax Q + c sqrt(log N(h) / N(ha))
+        a = ha.a
+        sp, o, r, terminal = model.step(s, a, rng)         # s', o, r ~ G(s, a)
+        if len(ha.children) <= p.k_o * ha.n ** p.alpha_o:  # observation widening: new node hao
+            hao = ObsNode(h.tree, ha, o, h.depth + 1, d - 1)
+            hao.push(sp, r, model.obs_lik(o, s, a, sp))    # B(hao) = {s'} with weight Z(o | s, a, s')
+            ha.children.append(hao)
+            ha.generated.append(hao)
+            if self._records is not None:
+                self._trace.append((a, o, r))
+            if terminal or d - 1 <= 0:
+                if self._records is not None:
+                    self._success = bool(terminal and model.is_success(sp))
+                R = r
+            else:
+                est = self.guide.value(hao, sp, rng)        # rollout or learned V of the new node
+                if isinstance(est, Rollout):
+                    if self._records is not None:
+                        self._rollout = est
+                        self._success = est.reached
+                    est = est.value
+                R = r + self._gamma * float(est)            # R = r + gamma * estimate
+        else:
+            gen = ha.generated                              # existing child, by generation frequency
+            hao = gen[int(rng.integers(len(gen)))]
+            hao.push(sp, r, model.obs_lik(hao.o, s, a, sp))  # B(hao) += s' with weight Z(o | s, a, s')
+            sp, r = hao.sample(rng)                         # s', r ~ B(hao)
+            if self._records is not None:
+                self._trace.append((a, hao.o, r))
+            R = r + self._gamma * self.simulate(hao, sp, d - 1)
+        ha.n += 1
+        h.total_n += 1
+        ha.q += (R - ha.q) / ha.n                           # running mean of the returns
+        return R
+
+    def _store_record(self) -> None:
+        model = self._model
+        k = len(self._trace)
+        acts = np.asarray([t[0] for t in self._trace], dtype=float).reshape(k, model.action_dim)
+        obs = np.asarray([t[1] for t in self._trace], dtype=float).reshape(k, model.obs_dim)
+        rews = np.asarray([t[2] for t in self._trace], dtype=float)
+        ro = self._rollout
+        if ro is not None and ro.steps > 0 and ro.actions is not None:
+            acts = np.concatenate([acts, ro.actions])
+            obs = np.concatenate([obs, ro.observations])
+            rews = np.concatenate([rews, ro.rewards])
+        self._records.append(SimulationRecord(acts, obs, rews, k, bool(self._success)))
+
+
+def select_ucb(h: ObsNode, c: float, rng: np.random.Generator) -> ActionNode:
+    """UCB1 over h's actions: Q + c sqrt(log N(h) / N(ha)); unvisited actions first; ties at random."""
+    ltn = math.log(h.total_n) if h.total_n > 0 else 0.0
+    best_val, best = -math.inf, None
+    tied: list[ActionNode] | None = None
+    for ha in h.children:
+        n = ha.n
+        val = math.inf if n == 0 else ha.q + c * math.sqrt(ltn / n)
+        if val > best_val:
+            best_val, best, tied = val, ha, None
+        elif val == best_val:
+            if tied is None:
+                tied = [best, ha]
+            else:
+                tied.append(ha)
+    if tied is not None:
+        return tied[int(rng.integers(len(tied)))]
+    return best
+
+
+def best_action(root: ObsNode) -> np.ndarray:
+    """The executed action: the root child with the highest Q (visited ones; the first of equals)."""
+    visited = [ha for ha in root.children if ha.n > 0] or root.children
+    return max(visited, key=lambda ha: ha.q).a.copy()

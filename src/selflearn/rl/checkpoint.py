@@ -1,0 +1,110 @@
+"""Checkpoints: safetensors for every array (weights, optimizer moments, replay memory) plus JSON for the
+config and the counters / generator states. Nothing is ever pickled or unpickled.
+
+A checkpoint folder holds::
+
+    config.json          the RunConfig (``RunConfig.to_dict()``)
+    state.json           trainer counters, metrics so far, exploration / env / memory generator states,
+                         optimizer hyper-parameters
+    weights.safetensors  the method's networks and optimizer moments
+    memory.safetensors   the replay memory's storage and sampler arrays
+
+Each file is written under a temporary name and renamed into place; the two safetensors files carry the
+id of the state.json they belong to, so a folder mixed from two saves is refused as corrupt.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.numpy import load_file as load_numpy
+from safetensors.numpy import save_file as save_numpy
+from safetensors.torch import load_file as load_torch
+from safetensors.torch import save_file as save_torch
+
+from selflearn.errors import UserError
+from selflearn.rl.config import RunConfig
+
+FORMAT = 1
+FILES = ("config.json", "state.json", "weights.safetensors", "memory.safetensors")
+
+
+@dataclass
+class Checkpoint:
+    config: RunConfig
+    state: dict[str, Any]
+    weights: dict[str, torch.Tensor]
+    memory: dict[str, np.ndarray]
+
+
+def _replace(tmp: Path, final: Path) -> None:
+    os.replace(tmp, final)
+
+
+def save_checkpoint(directory: str | Path, config: RunConfig, state: dict[str, Any], weights: dict[str, torch.Tensor],
+                    memory: dict[str, np.ndarray]) -> Path:
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    cid = uuid.uuid4().hex
+    meta = {"checkpoint_id": cid, "format": str(FORMAT)}
+    tmp = {name: directory / f".{name}.{cid}.tmp" for name in FILES}
+    tmp["config.json"].write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
+    tmp["state.json"].write_text(json.dumps({"format": FORMAT, "checkpoint_id": cid, **state}))
+    save_torch({k: v.contiguous() for k, v in weights.items()}, str(tmp["weights.safetensors"]), metadata=meta)
+    save_numpy({k: np.ascontiguousarray(v) for k, v in memory.items()}, str(tmp["memory.safetensors"]), metadata=meta)
+    for name in ("weights.safetensors", "memory.safetensors", "config.json", "state.json"):  # state.json last
+        _replace(tmp[name], directory / name)
+    return directory
+
+
+def read_config(directory: str | Path) -> RunConfig:
+    """The RunConfig stored in a checkpoint folder (UserError when missing or malformed)."""
+    path = Path(directory) / "config.json"
+    if not Path(directory).is_dir():
+        raise UserError(f"checkpoint folder {str(directory)!r} does not exist; pass a folder written by --save")
+    if not path.is_file():
+        raise UserError(f"no checkpoint in {str(directory)!r}: config.json is missing; pass a folder written by --save")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: config.json is not valid JSON ({exc.msg})") from None
+    try:
+        return RunConfig.from_dict(data)
+    except UserError as exc:
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: {exc}") from None
+
+
+def load_checkpoint(directory: str | Path) -> Checkpoint:
+    directory = Path(directory)
+    config = read_config(directory)
+    for name in FILES:
+        if not (directory / name).is_file():
+            raise UserError(f"no checkpoint in {str(directory)!r}: {name} is missing; pass a folder written by --save")
+    try:
+        state = json.loads((directory / "state.json").read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json is not valid JSON") from None
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json has no format {FORMAT} header")
+    try:
+        from safetensors import safe_open
+
+        for name in ("weights.safetensors", "memory.safetensors"):
+            with safe_open(str(directory / name), framework="numpy") as f:
+                if (f.metadata() or {}).get("checkpoint_id") != state.get("checkpoint_id"):
+                    raise UserError(f"corrupt checkpoint {str(directory)!r}: {name} belongs to another save")
+        weights = load_torch(str(directory / "weights.safetensors"))
+        memory = load_numpy(str(directory / "memory.safetensors"))
+    except (SafetensorError, OSError, ValueError) as exc:
+        if isinstance(exc, UserError):
+            raise
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: {str(exc).splitlines()[0]}") from None
+    return Checkpoint(config, state, weights, memory)

@@ -1,0 +1,302 @@
+"""The one interaction loop for every method x memory x exploration combination (paper section 5.2).
+
+    for each episode:
+        obs = env.reset(); exploration.reset()
+        for each step t:
+            x = memory.policy_input(obs)                     # flat float32 network input (goal appended by HER)
+            a = exploration.select(method.act, x, t)         # method.act is greedy, no autograd
+            obs', r, terminated, truncated = env.step(a)
+            memory.add(obs, a, r, obs', terminated)
+            every train_freq steps once learning_starts is passed:
+                batch = memory.sample(batch_size)
+                td = method.update(batch)                    # per-sample loss x importance weights
+                memory.update_priorities(batch.indices, td)
+        memory.end_episode(); greedy evaluation every eval_every episodes; callback(event)
+
+``train(config)`` returns a JSON-able result: greedy evaluation, episodes, env steps, seconds, the
+per-episode metrics and the evaluation curve. ``evaluate_greedy`` is the reusable greedy test. A run
+saves checkpoints (``save_dir``) and continues one exactly (``resume_dir``): same config and seed, same
+numbers, interrupted or not.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+from selflearn.errors import NonFiniteError, UserError
+from selflearn.rl.build import Parts, build, episode_limit
+from selflearn.rl.checkpoint import load_checkpoint, save_checkpoint
+from selflearn.rl.config import RunConfig
+
+BUDGET_KEYS = ("episodes", "steps")
+EVAL_SEED_OFFSET = 1_000_003
+
+
+class Agent:
+    """The greedy policy of a run: env observation -> the method's greedy action."""
+
+    def __init__(self, method: Any, memory: Any):
+        self.method, self.memory = method, memory
+
+    def act(self, obs: Any) -> Any:
+        return self.method.act(self.memory.policy_input(obs))
+
+
+def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | None = None,
+                    seed: int | None = None) -> dict[str, Any]:
+    """Run the greedy policy for ``episodes`` episodes (at most ``max_steps`` steps each, else until the env
+    ends them). Returns mean/std of the summed rewards, mean length, and the success rate when the env
+    reports ``info["is_success"]`` (success = the last step's flag: the bit-flip test env ends on success).
+    ``seed`` seeds the first reset, so an evaluation is reproducible on its own."""
+    returns, lengths, successes = [], [], []
+    for i in range(episodes):
+        obs, info = env.reset(seed=seed if i == 0 else None)
+        total, n, success = 0.0, 0, info.get("is_success")
+        while True:
+            obs, reward, terminated, truncated, info = env.step(agent.act(obs))
+            total += float(reward)
+            n += 1
+            success = info.get("is_success", success)
+            if terminated or truncated or (max_steps is not None and n >= max_steps):
+                break
+        returns.append(total)
+        lengths.append(n)
+        successes.append(success)
+    has_success = all(s is not None for s in successes)
+    return {
+        "episodes": episodes,
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "success_rate": float(np.mean([bool(s) for s in successes])) if has_success else None,
+        "returns": [float(r) for r in returns],
+    }
+
+
+def _env_rng_state(env: gym.Env) -> dict[str, Any]:
+    return env.unwrapped.np_random.bit_generator.state
+
+
+def _set_env_rng_state(env: gym.Env, state: dict[str, Any]) -> None:
+    bit_generator = getattr(np.random, state["bit_generator"])()
+    bit_generator.state = state
+    env.unwrapped.np_random = np.random.Generator(bit_generator)
+
+
+def _check_resumable(saved: RunConfig, config: RunConfig) -> None:
+    a = {k: v for k, v in saved.to_dict().items() if k not in BUDGET_KEYS}
+    b = {k: v for k, v in config.to_dict().items() if k not in BUDGET_KEYS}
+    diff = sorted(k for k in a if a[k] != b.get(k))
+    if diff:
+        raise UserError(f"the checkpoint was trained with another config ({', '.join(f'{k}={a[k]!r}' for k in diff[:4])}); "
+                        f"resume with the same settings (only episodes/steps may change)")
+
+
+class Trainer:
+    """One run. ``train()`` below is the functional entry point; this class keeps the pieces for tests."""
+
+    def __init__(self, config: RunConfig):
+        torch.set_num_threads(1)
+        self.config = config
+        self.parts: Parts = build(config)
+        self.env, self.eval_env = self.parts.env, self.parts.eval_env
+        self.memory, self.method, self.exploration = self.parts.memory, self.parts.method, self.parts.exploration
+        self.agent = Agent(self.method, self.memory)
+        self.episode = 0
+        self.env_steps = 0
+        self.updates = 0
+        self.seconds = 0.0
+        self.metrics: list[dict[str, Any]] = []
+        self.eval_curve: list[dict[str, Any]] = []
+        self.eval_max_steps = None  # the eval env carries its own limit
+
+    # -- checkpoints ---------------------------------------------------------------------------------
+    def save(self, directory: str | Path) -> None:
+        weights, method_meta = self.method.state_dict()
+        state = {
+            "episode": self.episode, "env_steps": self.env_steps, "updates": self.updates, "seconds": self.seconds,
+            "metrics": self.metrics, "eval_curve": self.eval_curve, "method": method_meta,
+            "exploration": self.exploration.state(), "env_rng": _env_rng_state(self.env),
+            "memory_rng": self.memory.rng.bit_generator.state if hasattr(self.memory, "rng") else None,
+        }
+        save_checkpoint(directory, self.config, state, weights, self.memory.state_dict())
+
+    def load(self, directory: str | Path) -> None:
+        ckpt = load_checkpoint(directory)
+        _check_resumable(ckpt.config, self.config)
+        s = ckpt.state
+        try:
+            self.method.load_state_dict(ckpt.weights, s["method"])
+            self.memory.load_state_dict(ckpt.memory)
+            self.exploration.load_state(s["exploration"])
+            _set_env_rng_state(self.env, s["env_rng"])
+            if s.get("memory_rng") is not None:
+                self.memory.rng.bit_generator.state = s["memory_rng"]
+            self.episode, self.env_steps, self.updates = int(s["episode"]), int(s["env_steps"]), int(s["updates"])
+            self.seconds, self.metrics, self.eval_curve = float(s["seconds"]), list(s["metrics"]), list(s["eval_curve"])
+        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+            raise UserError(f"corrupt checkpoint {str(directory)!r}: it does not match its config "
+                            f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
+
+    # -- evaluation ----------------------------------------------------------------------------------
+    def evaluate(self, episodes: int | None = None, tag: int | None = None) -> dict[str, Any]:
+        """Greedy test, seeded by (seed, tag) so that it does not depend on earlier evaluations."""
+        tag = self.episode if tag is None else tag
+        seed = (self.config.seed * EVAL_SEED_OFFSET + tag) % (2**31)
+        return evaluate_greedy(self.agent, self.eval_env, episodes or self.config.eval_episodes, None, seed=seed)
+
+    # -- the loop ------------------------------------------------------------------------------------
+    def run(self, callback: Callable[[dict[str, Any]], Any] | None = None, save_dir: str | Path | None = None,
+            checkpoint_every: int = 0, progress: bool = False) -> dict[str, Any]:
+        c = self.config
+        env, memory, method, exploration = self.env, self.memory, self.method, self.exploration
+        act, policy_input, add, sample = method.act, memory.policy_input, memory.add, memory.sample
+        update, update_priorities = method.update, memory.update_priorities
+        batch_size, learning_starts, train_freq, gradient_steps = c.batch_size, c.learning_starts, c.train_freq, c.gradient_steps
+        max_episodes = c.episodes if c.episodes is not None else math.inf
+        max_steps = c.steps if c.steps is not None else math.inf
+        t = self.env_steps
+        stopped_early = False
+        start = time.perf_counter()
+        seconds_before = self.seconds
+        bar = _Progress(c, progress, self.episode, t)
+        try:
+            while self.episode < max_episodes and t < max_steps and not stopped_early:
+                obs, info = env.reset(seed=c.seed if self.episode == 0 else None)
+                exploration.reset()
+                ep_return, ep_len, td_sum, td_count = 0.0, 0, 0.0, 0
+                success = info.get("is_success")
+                while True:
+                    x = policy_input(obs)
+                    action = exploration.select(act, x, t)
+                    next_obs, reward, terminated, truncated, info = env.step(action)
+                    add(obs, action, reward, next_obs, terminated, info)
+                    obs = next_obs
+                    t += 1
+                    ep_return += reward
+                    ep_len += 1
+                    if info.get("is_success"):
+                        success = True
+                    elif success is None and "is_success" in info:
+                        success = False
+                    if t >= learning_starts and t % train_freq == 0 and len(memory) >= batch_size:
+                        for _ in range(gradient_steps):
+                            batch = sample(batch_size)
+                            td = update(batch)
+                            update_priorities(batch.indices, td)
+                            td_sum += float(td.sum())
+                            td_count += td.shape[0]
+                    if terminated or truncated or t >= max_steps:
+                        break
+                memory.end_episode()
+                self.updates += td_count // batch_size
+                if not math.isfinite(td_sum) or not math.isfinite(ep_return):
+                    raise NonFiniteError(f"non-finite TD error or return in episode {self.episode} ({c.method} on {c.env}); "
+                                         f"try a smaller lr; the last saved checkpoint is kept")
+                self.env_steps = t
+                self.seconds = seconds_before + time.perf_counter() - start
+                m = {"episode": self.episode, "return": float(ep_return), "length": ep_len, "env_steps": t,
+                     "success": success, "explore": exploration.level(t),
+                     "td_abs_mean": td_sum / td_count if td_count else None, "seconds": self.seconds}
+                self.metrics.append(m)
+                self.episode += 1
+                ev = None
+                if c.eval_every and self.episode % c.eval_every == 0:
+                    ev = self.evaluate()
+                    self.eval_curve.append({"episode": self.episode, "env_steps": t,
+                                            **{k: v for k, v in ev.items() if k != "returns"}})
+                bar.advance(self.episode, t, m, ev)
+                if callback is not None:
+                    event = {**m, "eval": ev, "agent": self.agent, "trainer": self}
+                    if callback(event) is True:
+                        stopped_early = True
+                if save_dir is not None and checkpoint_every and self.episode % checkpoint_every == 0:
+                    self.save(save_dir)
+        finally:
+            bar.close()
+        self.seconds = seconds_before + time.perf_counter() - start
+        if save_dir is not None:
+            self.save(save_dir)
+        final = self.evaluate(tag=-1)
+        return self.result(final, stopped_early)
+
+    def result(self, final: dict[str, Any], stopped_early: bool = False) -> dict[str, Any]:
+        c = self.config
+        return {
+            "config": c.to_dict(),
+            "env": c.env, "method": c.method, "memory": c.memory, "explore": c.explore,
+            "success_rate": final["success_rate"],
+            "mean_return": final["mean_return"],
+            "std_return": final["std_return"],
+            "final_eval": final,
+            "episodes": self.episode,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "seconds": self.seconds,
+            "steps_per_second": self.env_steps / self.seconds if self.seconds > 0 else None,
+            "stopped_early": stopped_early,
+            "episode_limit": episode_limit(self.env),
+            "metrics": self.metrics,
+            "eval_curve": self.eval_curve,
+        }
+
+
+def train(config: RunConfig, callback: Callable[[dict[str, Any]], Any] | None = None,
+          save_dir: str | Path | None = None, resume_dir: str | Path | None = None,
+          checkpoint_every: int = 0, progress: bool = False) -> dict[str, Any]:
+    """Run one training run described by ``config``; see the module docstring.
+
+    ``callback(event)`` is called after every episode with the episode's metrics plus ``eval`` (the
+    greedy evaluation when one ran, else None), ``agent`` (for protocols' own greedy tests) and
+    ``trainer``; returning True stops the run. ``save_dir`` gets a checkpoint every ``checkpoint_every``
+    episodes and at the end; ``resume_dir`` continues a saved run (only episodes/steps may differ).
+    """
+    trainer = Trainer(config)
+    if resume_dir is not None:
+        trainer.load(resume_dir)
+    return trainer.run(callback=callback, save_dir=save_dir, checkpoint_every=checkpoint_every, progress=progress)
+
+
+def train_job(config: dict[str, Any]) -> dict[str, Any]:
+    """Executor job (importable by name): a config dict in, a result dict out."""
+    return train(RunConfig.from_dict(config))
+
+
+class _Progress:
+    """A rich progress bar on stderr over episodes (or env steps), with the latest return / evaluation."""
+
+    def __init__(self, config: RunConfig, enabled: bool, episode: int, t: int):
+        self.progress = None
+        if not enabled:
+            return
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.by_steps = config.steps is not None
+        total = config.steps if self.by_steps else config.episodes
+        self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TextColumn("eta"),
+                                 TimeRemainingColumn(), console=Console(stderr=True), transient=False)
+        self.progress.start()
+        label = f"{config.method}+{config.memory}+{config.explore} on {config.env}"
+        self.task = self.progress.add_task(label, total=total, completed=t if self.by_steps else episode, info="")
+
+    def advance(self, episode: int, t: int, m: dict[str, Any], ev: dict[str, Any] | None) -> None:
+        if self.progress is None:
+            return
+        info = f"return {m['return']:.2f}"
+        if ev is not None:
+            info += f"  greedy {ev['mean_return']:.2f}" + (f" ({ev['success_rate']:.0%} success)" if ev["success_rate"] is not None else "")
+        self.progress.update(self.task, completed=t if self.by_steps else episode, info=info)
+
+    def close(self) -> None:
+        if self.progress is not None:
+            self.progress.stop()

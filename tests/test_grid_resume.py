@@ -1,0 +1,104 @@
+"""Grid runner: skip finished cells, record failures and go on, survive SIGKILL mid-grid and resume."""
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+
+from selflearn.experiments import testing_jobs
+from selflearn.experiments.executor import LocalExecutor
+from selflearn.experiments.grid import run_grid
+from selflearn.experiments.store import ResultsStore, config_key
+
+
+def test_failing_cell_is_recorded_and_the_grid_goes_on_then_is_retried(tmp_path):
+    configs = [{"x": i, "fail": i == 2} for i in range(5)]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", configs, testing_jobs.square, LocalExecutor(1), show_progress=False)
+        assert (s.total, s.skipped, s.ran, s.failed) == (5, 0, 5, 1)
+        failed = store.rows("g", status="failed")
+        assert [r["config"]["x"] for r in failed] == [2] and "asked to fail" in failed[0]["error"]
+        assert sorted(r["result"]["y"] for r in store.rows("g")) == [0, 1, 9, 16]
+        # the same grid again: finished cells skipped, the failed one retried (and fails again)
+        s = run_grid(store, "g", configs, testing_jobs.square, LocalExecutor(1), show_progress=False)
+        assert (s.skipped, s.ran, s.failed) == (4, 1, 1)
+        assert store.count("g") == 5
+
+
+def test_duplicate_configs_run_once(tmp_path):
+    log = tmp_path / "log.txt"
+    configs = [{"x": i % 3, "log": str(log)} for i in range(9)]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), show_progress=False)
+        assert (s.total, s.ran) == (3, 3)
+        assert sorted(log.read_text().split("\n")[:-1]) == sorted([f"start {i}" for i in range(3)] + [f"end {i}" for i in range(3)])
+
+
+DRIVER = textwrap.dedent("""
+    import sys
+    from selflearn.experiments import testing_jobs
+    from selflearn.experiments.executor import LocalExecutor
+    from selflearn.experiments.grid import run_grid
+    from selflearn.experiments.store import ResultsStore
+    store_path, log, n, workers = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
+    configs = [{"x": i, "sleep": 0.15, "log": log} for i in range(n)]
+    with ResultsStore(store_path) as store:
+        s = run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(workers), show_progress=False)
+    print(s.total, s.skipped, s.ran, s.failed)
+""")
+
+
+def _ok_count(path):
+    try:
+        db = sqlite3.connect(path, timeout=5)
+        try:
+            return db.execute("SELECT COUNT(*) FROM runs WHERE status = 'ok'").fetchone()[0]
+        finally:
+            db.close()
+    except sqlite3.OperationalError:  # the table is not there yet
+        return 0
+
+
+def _started(log):
+    lines = log.read_text().splitlines() if log.exists() else []
+    return [int(line.split()[1]) for line in lines if line.startswith("start")]
+
+
+def test_sigkill_mid_grid_then_rerun_recomputes_nothing_and_duplicates_nothing(tmp_path):
+    n = 16
+    store_path, log = tmp_path / "r.sqlite", tmp_path / "cells.log"  # the log path is part of each config
+    # the driver and its worker processes in a fresh process group, so SIGKILL takes them all (a crash)
+    proc = subprocess.Popen([sys.executable, "-c", DRIVER, str(store_path), str(log), str(n), "2"],
+                            start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 90
+    while _ok_count(store_path) < 5 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()
+
+    with ResultsStore(store_path) as store:
+        done_before = {r["config"]["x"] for r in store.rows("g")}
+    assert 5 <= len(done_before) < n, "the kill must land mid-grid"
+    started_first = _started(log)
+    assert set(started_first) >= done_before
+
+    rerun = subprocess.run([sys.executable, "-c", DRIVER, str(store_path), str(log), str(n), "2"],
+                           capture_output=True, text=True, timeout=120)
+    assert rerun.returncode == 0, rerun.stderr
+    total, skipped, ran, failed = map(int, rerun.stdout.split())
+    assert (total, skipped, ran, failed) == (n, len(done_before), n - len(done_before), 0)
+
+    rerun_started = _started(log)[len(started_first):]
+    assert not set(rerun_started) & done_before, "a finished cell was recomputed"
+    assert sorted(rerun_started) == sorted(set(range(n)) - done_before)  # the rest ran, each once
+    db = sqlite3.connect(store_path)
+    keys = [k for (k,) in db.execute("SELECT key FROM runs WHERE kind = 'g'")]
+    db.close()
+    assert len(keys) == n == len(set(keys))  # complete, no duplicate
+    assert set(keys) == {config_key({"x": i, "sleep": 0.15, "log": str(log)}) for i in range(n)}
+    with ResultsStore(store_path) as store:
+        assert sorted(r["result"]["y"] for r in store.rows("g")) == [i * i for i in range(n)]

@@ -1,0 +1,136 @@
+"""Part A grid: presets enumerate every valid combination, cells are unique and ordered, protocols run."""
+
+import itertools
+
+import pytest
+
+from selflearn.errors import UserError
+from selflearn.experiments import partA
+from selflearn.experiments.report import ACTION_SPACE, STATE_SPACE
+from selflearn.experiments.store import config_key
+
+
+def combos(cells, protocol):
+    return {(c["method"], c["memory"], c["base"], c["exploration"]) for c in cells if c["protocol"] == protocol}
+
+
+def test_paper_grid_is_every_valid_combination():
+    cells = partA.grid_configs("paper", seeds=1)
+    bit = [c for c in cells if c["protocol"] == "bitflip"]
+    pend = [c for c in cells if c["protocol"] == "pendulum"]
+    ou = [c for c in cells if c["protocol"] == "ou-study"]
+    # methods with their valid explorations: dqn/ddqn take eg; ddpg takes egc, ou, oua
+    method_explore = {("dqn", "eg"), ("ddqn", "eg"), ("ddpg", "egc"), ("ddpg", "ou"), ("ddpg", "oua")}
+    memories = {("expr", None), ("prank", None), ("pprop", None)} | {(h, b) for h in ("her", "hergd") for b in ("expr", "prank", "pprop")}
+    assert combos(bit, "bitflip") == {(m, mem, b, e) for (m, e), (mem, b) in itertools.product(method_explore, memories)}
+    # no goal-conditioned pendulum: HER is refused there by the run builder; HERGD discovers its goal
+    pend_memories = memories - {("her", b) for b in ("expr", "prank", "pprop")}
+    assert combos(pend, "pendulum") == {(m, mem, b, e) for (m, e), (mem, b) in itertools.product(method_explore, pend_memories)}
+    assert len(bit) == 5 * 9 * 2 * 4 and len(pend) == 5 * 6 * 2 * 4 and len(ou) == 4
+    assert {c["batch_size"] for c in bit} == {16, 32, 64, 128} and {c["reward"] for c in bit} == {"shaped", "non-shaped"}
+    # the paper's protocols
+    assert {(c["attempts"], c["episodes"], c["flips"]) for c in bit} == {(5, 50, 200)}
+    assert {(c["episodes"], c["steps"], c["test_every"], c["test_episodes"]) for c in pend} == {(250, 300, 10, 20)}
+    keys = [config_key(c) for c in cells]
+    assert len(set(keys)) == len(keys)
+
+
+def test_seeds_multiply_and_order_fills_the_table_first():
+    one, three = partA.grid_configs("paper", 1), partA.grid_configs("paper", 3)
+    train = lambda cells: [c for c in cells if c["protocol"] != "ou-study"]  # noqa: E731
+    assert len(train(three)) == 3 * len(train(one))
+    assert [c["seed"] for c in train(three)][: len(train(one))] == [0] * len(train(one))
+    # within a seed, batch 64 comes first, then 32, then 128, then 16
+    batches = [c["batch_size"] for c in train(one)]
+    firsts = [batches.index(b) for b in (64, 32, 128, 16)]
+    assert firsts == sorted(firsts)
+    with pytest.raises(UserError, match="--seeds"):
+        partA.grid_configs("quick", seeds=0)
+
+
+def test_quick_grid_covers_every_lookup_table_cell():
+    cells = partA.grid_configs("quick")
+    covered = {(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"]) for c in cells if c["protocol"] != "ou-study"}
+    assert covered == {(a, s, r) for a in ("continuous", "discrete") for s in ("continuous", "discrete")
+                       for r in ("non-shaped", "shaped")}
+    # the paper's picks are in the quick grid, so agreement can be measured
+    memories = {(c["method"], c["memory"], c["base"]) for c in cells if c["protocol"] == "bitflip"}
+    assert {("ddqn", "hergd", "pprop"), ("ddpg", "hergd", "pprop"), ("ddqn", "pprop", None), ("ddpg", "expr", None)} <= memories
+    assert len(cells) < len(partA.grid_configs("paper"))
+    assert len({c["batch_size"] for c in cells if c["protocol"] == "bitflip"}) >= 2  # some batch-size study
+
+
+def test_run_config_of_a_cell():
+    c = next(c for c in partA.grid_configs("paper") if c["protocol"] == "bitflip" and c["memory"] == "hergd"
+             and c["method"] == "ddpg" and c["exploration"] == "oua")
+    rc = partA.run_config(c, n_bits=5)
+    assert (rc.env, rc.method, rc.memory, rc.memory_base, rc.explore, rc.n_bits) == ("bitflip", "ddpg", "hergd", c["base"], "oua", 5)
+    assert rc.batch_size == c["batch_size"] and rc.max_episode_steps == 200 and rc.episodes == 50
+    assert rc.oua_decay_steps == 50 * 200  # exploration ends with the training budget (paper 5.2)
+
+
+def test_cell_dispatch_and_unknown_protocol():
+    ou = next(c for c in partA.grid_configs("quick") if c["protocol"] == "ou-study")
+    result = partA.cell({**ou, "steps": 100})
+    assert len(result["trace"]) == 100
+    with pytest.raises(UserError, match="unknown protocol"):
+        partA.cell({"protocol": "chess"})
+    with pytest.raises(UserError, match="unknown grid"):
+        partA.evaluate("huge")
+
+
+TINY = partA.Preset(
+    name="tiny", methods=("ddqn", "ddpg"), memories=(("expr", None), ("hergd", "pprop")), batch_sizes=(8,),
+    explorations=("eg", "ou"), rewards=("shaped",), pendulum_memories=(("expr", None),),
+    attempts=2, episodes=2, flips=4, max_n=2, pendulum_episodes=2, pendulum_steps=10, test_every=1, test_episodes=2,
+    ou_steps=50, run=dict(learning_starts=4, hidden=(8,)))
+
+
+def test_pendulum_protocol_test_schedule():
+    from selflearn.experiments.protocols import pendulum_protocol
+
+    c = partA._cell_config(TINY, "pendulum", "ddqn", "expr", None, "eg", "shaped", 8, 0)
+    rc = partA.run_config(c)
+    out = pendulum_protocol(rc, episodes=7, test_every=3, test_episodes=2, steps=10)
+    assert out["eval_episodes"] == [3, 6] and out["episodes"] == 7 and out["env_steps"] == 70
+    assert len(out["eval_mean"]) == len(out["eval_std"]) == 2 and all(s >= 0 for s in out["eval_std"])
+    assert all(-16.3 * 10 <= m <= 0 for m in out["eval_mean"])  # shaped reward in [-16.27, 0] per step
+    again = pendulum_protocol(rc, episodes=7, test_every=3, test_episodes=2, steps=10)
+    assert again["eval_mean"] == out["eval_mean"]  # same config and seed, same numbers
+    with pytest.raises(UserError):
+        pendulum_protocol(rc, episodes=7, test_every=0)
+
+
+def test_evaluate_and_report_cli_on_a_tiny_grid(tmp_path, monkeypatch, capsys):
+    from selflearn.cli import main
+
+    monkeypatch.setitem(partA.PRESETS, "quick", TINY)
+    store, out = tmp_path / "r.sqlite", tmp_path / "report"
+    main(["evaluate", "--grid", "quick", "--workers", "1", "--store", str(store)])
+    first = capsys.readouterr().out
+    n = len(partA.grid_configs(TINY))
+    assert f"{n} cells, 0 already finished, {n} run, 0 failed" in first
+    main(["evaluate", "--grid", "quick", "--workers", "1", "--store", str(store), "--report", str(out)])
+    assert f"{n} cells, {n} already finished, 0 run" in capsys.readouterr().out  # nothing recomputed
+    text = (out / "report.md").read_text()
+    assert "## The lookup table" in text and "not measured" in text  # the tiny grid has no non-shaped cells
+    assert (out / "results.csv").is_file() and (out / "lookup.csv").is_file()
+    from selflearn.experiments.store import ResultsStore
+
+    with ResultsStore(store) as s:
+        rows = s.rows(partA.KIND)
+    assert len(rows) == n
+    bit = [r["result"] for r in rows if r["config"]["protocol"] == "bitflip"]
+    assert bit and all(0 <= r["largest_n"] <= 2 and 0 <= r["success_rate"] <= 1 for r in bit)
+
+
+def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    from selflearn.cli import main
+
+    for argv, needle in ((["evaluate", "--grid", "huge"], "unknown grid 'huge'"),
+                         (["report", "--store", str(tmp_path / "none.sqlite"), "--out", str(tmp_path)], "does not exist")):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert needle in err and len(err.splitlines()) == 1

@@ -1,0 +1,97 @@
+"""PGP checkpoints: safetensors + JSON config round trip; corrupt or mismatched files are one UserError."""
+
+import json
+
+import pytest
+import torch
+
+from selflearn.errors import UserError
+from selflearn.pgp.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+from selflearn.pgp.networks import GuideModel, NetConfig
+
+CFG = NetConfig(d_model=16, n_layers=1, n_heads=1, d_ff=32, max_len=32, head_hidden=16, vae_hidden=16, latent_dim=4)
+
+
+def make(tmp_path, method="pgp"):
+    torch.manual_seed(0)
+    model = GuideModel(CFG)
+    ck = Checkpoint(method=method, model=model, train={"steps": 3}, dataset={"episodes": 2, "domain": "lightdark"},
+                    calibration={"a": 0.5, "b": -1.0}, action_low=[-2, -2], action_high=[2, 2])
+    return model, save_checkpoint(ck, tmp_path / method)
+
+
+def test_round_trip_restores_weights_config_and_calibration(tmp_path):
+    model, d = make(tmp_path)
+    ck = load_checkpoint(d)
+    assert ck.method == "pgp" and ck.model.cfg == CFG
+    assert ck.calibration == {"a": 0.5, "b": -1.0} and ck.dataset["episodes"] == 2 and ck.train["steps"] == 3
+    for (k, v), (k2, v2) in zip(model.state_dict().items(), ck.model.state_dict().items()):
+        assert k == k2 and torch.equal(v, v2)
+    x = torch.randn(1, 2), torch.randn(1, 4, 2), torch.randn(1, 4, 2)
+    model.eval()
+    with torch.no_grad():
+        assert torch.allclose(model.net.encode(*x), ck.model.net.encode(*x))
+    # a folder of folders resolves by method; a wrong method is refused
+    assert load_checkpoint(tmp_path, "pgp").method == "pgp"
+    with pytest.raises(UserError, match="is a 'pgp' model, not 'igp'"):
+        load_checkpoint(d, "igp")
+
+
+def test_corrupt_weights_are_one_clear_error(tmp_path):
+    _, d = make(tmp_path)
+    raw = (d / "model.safetensors").read_bytes()
+    (d / "model.safetensors").write_bytes(raw[: len(raw) // 2])  # truncated
+    with pytest.raises(UserError, match="not a readable safetensors file"):
+        load_checkpoint(d)
+    (d / "model.safetensors").write_bytes(b"\x00" * 64)
+    with pytest.raises(UserError, match="not a readable safetensors file"):
+        load_checkpoint(d)
+
+
+def test_corrupt_or_mismatched_config_is_one_clear_error(tmp_path):
+    _, d = make(tmp_path)
+    cfg_path = d / "config.json"
+    good = json.loads(cfg_path.read_text())
+    cfg_path.write_text("{not json")
+    with pytest.raises(UserError, match="not valid JSON"):
+        load_checkpoint(d)
+    cfg_path.write_text(json.dumps({**good, "format": "something-else"}))
+    with pytest.raises(UserError, match="checkpoint format"):
+        load_checkpoint(d)
+    cfg_path.write_text(json.dumps({**good, "method": "dqn"}))
+    with pytest.raises(UserError, match="names method"):
+        load_checkpoint(d)
+    cfg_path.write_text(json.dumps({**good, "net": {**good["net"], "d_model": 32}}))  # weights are 16 wide
+    with pytest.raises(UserError, match="does not match the shapes"):
+        load_checkpoint(d)
+    cfg_path.write_text(json.dumps({**good, "net": {**good["net"], "width": 3}}))
+    with pytest.raises(UserError, match="malformed network settings"):
+        load_checkpoint(d)
+
+
+def test_missing_checkpoint_and_non_finite_weights(tmp_path):
+    with pytest.raises(UserError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "nothing")
+    model, _ = make(tmp_path)
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    save_checkpoint(Checkpoint(method="igp", model=model), tmp_path / "nan")
+    with pytest.raises(UserError, match="non-finite"):
+        load_checkpoint(tmp_path / "nan")
+
+
+def test_guide_factory_refuses_a_corrupt_checkpoint_and_cli_reports_a_corrupt_dataset(tmp_path, capsys):
+    from selflearn.cli import main
+    from selflearn.pgp.guides import make_guide
+
+    _, d = make(tmp_path)
+    (d / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(UserError, match="not a readable safetensors file"):
+        make_guide("pgp", tmp_path)
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"garbage")
+    with pytest.raises(SystemExit) as exc:
+        main(["pgp", "train", "--data", str(bad), "--out", str(tmp_path / "m")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2
+    assert len(err) == 1 and "not a readable selflearn PGP dataset" in err[0]

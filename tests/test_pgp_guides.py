@@ -1,0 +1,138 @@
+"""Learned guides in POMCPOW (SPEC B.7, B.8), the CLI, and a tiny end-to-end pipeline run."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from selflearn.plan import get_domain
+from selflearn.plan.episode import run_episode
+from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
+
+torch.set_num_threads(1)
+TINY_NET = dict(d_model=16, n_layers=1, n_heads=1, d_ff=32, head_hidden=16, vae_hidden=16, latent_dim=4)
+TINY_TRAIN = dict(steps=12, eval_every=6, batch_pairs=32, value_batch=32, policy_batch=32, vae_histories=8,
+                  vae_actions=8, heldout_pairs=64, net=TINY_NET)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    from selflearn.pgp.pipeline import collect, train
+
+    root = tmp_path_factory.mktemp("pgp")
+    ds = collect(root / "data.npz", episodes=3, sims=10, seed=500, workers=1, progress=False)
+    for m in ("pgp", "sf-pgp", "igp"):
+        train(ds, m, root / "models" / m, TINY_TRAIN, progress=False)
+    return root
+
+
+@pytest.mark.parametrize("method", ["pgp", "sf-pgp", "igp"])
+def test_each_learned_guide_plugs_into_pomcpow_and_plans(models, method):
+    from selflearn.pgp.guides import make_guide
+
+    guide = make_guide(method, models / "models")
+    ep = run_episode(get_domain("lightdark"), seed=3, params=POMCPOWParams(sims=12), guide=guide)
+    assert ep.steps >= 1 and len(ep.sims) == ep.steps and all(n == 12 for n in ep.sims)
+    assert np.all(np.hypot(ep.actions[:, 0], ep.actions[:, 1]) <= 2.0 + 1e-9)  # VAE actions clipped to the domain
+    c = guide.calls
+    assert c["value"] > 0 and c["decode"] > 0 and c["rollout"] == 0  # learned V instead of rollouts, VAE proposals
+    # same seed, same episode
+    again = run_episode(get_domain("lightdark"), seed=3, params=POMCPOWParams(sims=12), guide=make_guide(method, models / "models"))
+    np.testing.assert_array_equal(ep.actions, again.actions)
+
+
+def test_tree_encodings_are_incremental_and_equal_full_history_encoding(models):
+    from selflearn.pgp.guides import make_guide
+
+    guide = make_guide("pgp", models / "models")
+    domain = get_domain("lightdark")
+    ep = run_episode(domain, seed=1, params=POMCPOWParams(sims=5), guide=guide)  # a few executed steps first
+    from selflearn.plan.belief import BootstrapFilter
+    from selflearn.plan.model import ExecutedHistory
+
+    rng = np.random.default_rng(0)
+    model, s = domain.sample_problem(rng)
+    executed = ExecutedHistory(goal=model.goal, action_dim=2, obs_dim=2, observations=[ep.observations[0]])
+    for a, o in zip(ep.actions[:2], ep.observations[1:3]):
+        executed.actions.append(a), executed.observations.append(o), executed.rewards.append(-1.0)
+    belief = BootstrapFilter(model, 50).initial(executed.observations[0], rng)
+    before = guide.calls["encode"]
+    res = POMCPOW(POMCPOWParams(sims=40), guide).plan(model, belief, executed, rng, keep_tree=True)
+    nodes, stack = [], [res.tree.root]
+    while stack:
+        h = stack.pop()
+        nodes.append(h)
+        for ha in h.children:
+            stack.extend(ha.children)
+    encoded = [h for h in nodes if "enc" in h.cache]
+    assert len(encoded) > 10
+    # one new encoding per encoded node (each child adds one step to its parent's cache)
+    assert guide.calls["encode"] - before == len(encoded)
+    for h in encoded:
+        acts, obs = h.history()
+        full = guide.fast.encode(model.goal, acts, obs)[0]
+        np.testing.assert_allclose(h.cache["enc"][0], full, atol=2e-5)
+        assert h.cache["enc"][1][0].shape[0] == len(obs) + 1  # goal + o_0 + one token per action
+
+
+def test_every_fourth_new_action_is_uniform(models):
+    from selflearn.pgp.guides import make_guide
+    from selflearn.plan.model import ExecutedHistory
+    from selflearn.plan.pomcpow import SearchTree
+
+    guide = make_guide("pgp", models / "models")
+    model, s = get_domain("lightdark").sample_problem(np.random.default_rng(0))
+    tree = SearchTree(model, ExecutedHistory(goal=model.goal, action_dim=2, obs_dim=2, observations=[s]), 30, False)
+    guide.begin_step(tree)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        guide.propose_action(tree.root, rng)
+    assert guide.calls["uniform"] == 3 and guide.calls["decode"] == 2  # 9 VAE actions from batches of 8
+
+
+def test_plan_cli_runs_a_learned_planner(models, tmp_path, capsys):
+    from selflearn.cli import main
+
+    main(["plan", "--planner", "sf-pgp", "--model", str(models / "models"), "--sims", "4", "--episodes", "2", "--json",
+          "--store", str(tmp_path / "s.sqlite")])
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    out = json.loads(last)
+    assert out["episodes"] == 2 and 0.0 <= out["success_rate"] <= 1.0 and out["sims_per_second"] > 0
+
+
+def test_value_is_monotone_in_the_preference_score(models):
+    """The calibration keeps the learned ranking: a higher V gives a higher node value."""
+    from selflearn.pgp.guides import make_guide
+
+    guide = make_guide("pgp", models / "models")
+    assert guide.a > 0
+    vals = []
+    for v in (-3.0, 0.0, 3.0):
+        p = 1 / (1 + np.exp(-(guide.a * v + guide.b)))
+        vals.append(guide.value_scale * p)
+    assert vals[0] < vals[1] < vals[2] <= 100.0
+
+
+@pytest.mark.slow
+def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
+    from selflearn.cli import main
+    from selflearn.pgp.pipeline import PipelineConfig, run_pipeline
+
+    data = tmp_path / "h.npz"
+    main(["pgp", "collect", "--episodes", "2", "--sims", "6", "--out", str(data)])
+    assert "wrote" in capsys.readouterr().out and data.exists()
+    main(["pgp", "train", "--data", str(data), "--method", "igp", "--steps", "4", "--out", str(tmp_path / "m")])
+    assert (tmp_path / "m" / "model.safetensors").exists() and (tmp_path / "m" / "training_curve.png").exists()
+    cfg = PipelineConfig(out=str(tmp_path / "run"), episodes=3, collect_sims=8, data_sizes=(2, 3), eval_sims=(3,),
+                         eval_episodes=2, study_sims=(3,), trajectory_sims=3, train=TINY_TRAIN, workers=1, progress=False)
+    result = run_pipeline(cfg, log=lambda *_: None, command="test")
+    report = (tmp_path / "run" / "report.md").read_text()
+    for part in ("## Success rate and steps", "| pgp | 3 |", "| igp | 3 |", "| pomcpow | 3 |", "## Checks", "Data-size study",
+                 "sweep.png", "trajectory_pgp_seed0.png"):
+        assert part in report, part
+    assert (tmp_path / "run" / "sweep.png").exists() and (tmp_path / "run" / "data_size.png").exists()
+    assert {c["claim"].split(":")[0] for c in result["claims"]} >= {"target", "slides"}
+    # rerun: everything is reused / skipped, same numbers
+    again = run_pipeline(cfg, log=lambda *_: None, command="test")
+    assert again["rows"] == result["rows"]

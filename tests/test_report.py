@@ -1,0 +1,162 @@
+"""Report: the lookup table follows from the rows (rule, ties, best setting, agreement), files are written."""
+
+import csv
+
+import pytest
+
+from selflearn.experiments import report
+from selflearn.experiments.ou_study import ou_cell, ou_configs
+from selflearn.experiments.store import ResultsStore
+
+
+def bit(method, memory, reward, n, rate, secs, batch=32, seed=0, base=None, explore=None):
+    config = dict(protocol="bitflip", method=method, memory=memory, base=base or ("expr" if memory in ("her", "hergd") else None),
+                  exploration=explore or ("egc" if method == "ddpg" else "eg"), reward=reward, batch_size=batch, seed=seed)
+    return config, dict(largest_n=n, success_rate=rate, train_seconds=secs, attempts=5, successes=int(5 * rate))
+
+
+def pend(method, memory, reward, curve, secs=10.0, batch=32, seed=0, explore=None):
+    config = dict(protocol="pendulum", method=method, memory=memory, base=None,
+                  exploration=explore or ("ou" if method == "ddpg" else "eg"), reward=reward, batch_size=batch, seed=seed)
+    return config, dict(eval_episodes=[10 * (i + 1) for i in range(len(curve))], eval_mean=curve,
+                        eval_std=[5.0] * len(curve), train_seconds=secs)
+
+
+ROWS = [
+    # disc. A x disc. S, non-shaped: DDQN+HERGD(PPROP) wins on n (agrees with the paper)
+    bit("ddqn", "hergd", "non-shaped", 6, 0.5, 30.0, base="pprop"),
+    bit("ddqn", "hergd", "non-shaped", 8, 0.7, 30.0, base="pprop", seed=1),  # mean n = 7
+    bit("ddqn", "expr", "non-shaped", 5, 0.9, 5.0),
+    bit("dqn", "pprop", "non-shaped", 3, 1.0, 2.0),
+    bit("dqn", "pprop", "non-shaped", 3, 1.0, 2.0, seed=1),
+    # disc. A x disc. S, shaped: a tie on n and success rate, decided by training time: DQN+EXPR (faster)
+    bit("ddqn", "pprop", "shaped", 9, 0.8, 20.0),
+    bit("dqn", "expr", "shaped", 9, 0.8, 4.0),
+    # ... and a combination whose best setting (batch 128) is what counts, not its bad batch-16 one
+    bit("dqn", "prank", "shaped", 2, 0.2, 1.0, batch=16),
+    bit("dqn", "prank", "shaped", 8, 0.9, 3.0, batch=128),
+    # cont. A x disc. S, non-shaped: DDPG only, HER(EXPR) beats EXPR -> method only
+    bit("ddpg", "her", "non-shaped", 4, 0.6, 50.0, base="expr", explore="ou"),
+    bit("ddpg", "expr", "non-shaped", 2, 0.6, 20.0),
+    # pendulum, shaped: DDPG+EXPR has the best *final* tests although DDPG+PPROP peaked higher
+    pend("ddpg", "expr", "shaped", [-900, -600, -300, -200, -150]),  # last 3 mean: -216.7
+    pend("ddpg", "pprop", "shaped", [-900, -100, -250, -250, -250]),  # last 3 mean: -250
+    pend("ddqn", "expr", "shaped", [-1200, -1100, -1000, -900, -800]),
+    pend("dqn", "pprop", "shaped", [-1200, -1000, -700, -650, -600]),  # disc. A winner: DQN, PPROP
+    # pendulum, non-shaped: only DDQN measured for discrete actions
+    pend("ddqn", "expr", "non-shaped", [-300, -280, -250, -200, -100]),
+]
+
+
+@pytest.fixture
+def store_path(tmp_path):
+    path = tmp_path / "results.sqlite"
+    with ResultsStore(path) as store:
+        for config, result in ROWS:
+            store.put(report.KIND, config, result, seconds=result["train_seconds"])
+        store.put(report.KIND, dict(protocol="bitflip", method="ddqn", memory="pprop", base=None, exploration="eg",
+                                    reward="shaped", batch_size=64, seed=0), None, error="RuntimeError: exploded")
+        for c in ou_configs(steps=300):
+            store.put(report.KIND, c, ou_cell(c))
+    return path
+
+
+def rows_of(path):
+    with ResultsStore(path) as store:
+        return store.rows(report.KIND)
+
+
+def test_labels_and_agreement():
+    assert report.memory_label("hergd", "pprop") == "HERGD(PPROP)"
+    assert report.memory_label("her", None) == "HER(EXPR)"
+    assert report.memory_label("pprop", None) == "PPROP"
+    assert report.agreement(("DDQN", "EXPR"), ("DDQN", "EXPR")) == "agree"
+    assert report.agreement(("DQN", "EXPR"), ("DDQN", "EXPR")) == "memory only"
+    assert report.agreement(("DDQN", "PPROP"), ("DDQN", "EXPR")) == "method only"
+    assert report.agreement(("DQN", "PPROP"), ("DDQN", "EXPR")) == "disagree"
+    assert report.agreement(None, ("DDQN", "EXPR")) == "not measured"
+
+
+def test_settings_average_over_seeds(store_path):
+    sets = {(s["env"], s["reward"], s["method"], s["memory"], s["batch_size"]): s for s in report.settings(rows_of(store_path))}
+    hergd = sets[("bitflip", "non-shaped", "DDQN", "HERGD(PPROP)", 32)]
+    assert hergd["seeds"] == 2 and hergd["largest_n"] == 7.0 and hergd["success_rate"] == pytest.approx(0.6)
+    assert (hergd["largest_n_min"], hergd["largest_n_max"]) == (6, 8)
+    assert sets[("pendulum", "shaped", "DDPG", "EXPR", 32)]["final_return"] == pytest.approx(-650 / 3)
+    assert not any(s["env"] == "ou-study" for s in sets.values())
+
+
+def test_lookup_table_follows_from_the_rows(store_path):
+    table = report.lookup_table(rows_of(store_path))
+    assert set(table) == {(a, s, r) for a, s in report.CELLS for r in report.REWARDS}
+    dd_ns = table[("discrete", "discrete", "non-shaped")]
+    assert dd_ns["ours"] == ("DDQN", "HERGD(PPROP)") and dd_ns["agreement"] == "agree" and dd_ns["paper_rank"] == 1
+    assert dd_ns["candidates"] == 3
+    dd_s = table[("discrete", "discrete", "shaped")]
+    assert dd_s["ours"] == ("DQN", "EXPR"), "tie on n and success rate goes to the shorter training time"
+    assert dd_s["agreement"] == "disagree" and dd_s["paper_rank"] == 2 and dd_s["decided_by"] == "training time"
+    assert dd_ns["decided_by"] == "largest n"
+    ranked = report.combinations(report.settings(rows_of(store_path)))[("discrete", "discrete", "shaped")]
+    prank = next(s for s in ranked if s["memory"] == "PRANK")
+    assert prank["batch_size"] == 128, "a combination is scored by its best setting"
+    cd_ns = table[("continuous", "discrete", "non-shaped")]
+    assert cd_ns["ours"] == ("DDPG", "HER(EXPR)") and cd_ns["agreement"] == "method only" and cd_ns["paper_rank"] is None
+    cc_s = table[("continuous", "continuous", "shaped")]
+    assert cc_s["ours"] == ("DDPG", "EXPR") and cc_s["agreement"] == "agree", "final tests, not the peak, count"
+    dc_s = table[("discrete", "continuous", "shaped")]
+    assert dc_s["ours"] == ("DQN", "PPROP") and dc_s["agreement"] == "disagree" and dc_s["paper_rank"] == 2
+    assert table[("discrete", "continuous", "non-shaped")]["agreement"] == "agree"
+    assert table[("discrete", "continuous", "non-shaped")]["decided_by"] == "only one"
+    assert cc_s["decided_by"] == "final return"
+    assert table[("continuous", "continuous", "non-shaped")]["ours"] is None
+    assert table[("continuous", "continuous", "non-shaped")]["agreement"] == "not measured"
+    assert table[("continuous", "discrete", "shaped")]["agreement"] == "not measured"
+
+
+def test_changing_a_row_changes_the_table(tmp_path):
+    rows = [dict(config=c, result=r) for c, r in ROWS]
+    assert report.lookup_table(rows)[("discrete", "discrete", "non-shaped")]["ours"] == ("DDQN", "HERGD(PPROP)")
+    better = bit("dqn", "pprop", "non-shaped", 12, 0.2, 2.0, batch=64)
+    rows.append(dict(config=better[0], result=better[1]))
+    assert report.lookup_table(rows)[("discrete", "discrete", "non-shaped")]["ours"] == ("DQN", "PPROP")
+
+
+def test_write_report_files(store_path, tmp_path):
+    out = tmp_path / "report"
+    md = report.write_report(store_path, out, command="selflearn report --out report")
+    text = md.read_text()
+    assert "Made by: `selflearn report --out report`" in text
+    assert "**DDQN, HERGD(PPROP)** / DDQN, HERGD(PPROP): agree" in text
+    assert "**DQN, EXPR** / DDQN, PPROP: disagree" in text
+    assert "3 of 6 measured cells agree" in text
+    assert "largest n solved" in report.RULE or "largest n" in report.RULE
+    assert "exploded" in text and "Failed cells" in text
+    assert "OU theta>sigma" in text
+    with (out / "lookup.csv").open() as f:
+        lookup = list(csv.DictReader(f))
+    assert len(lookup) == 8
+    row = next(r for r in lookup if (r["action_space"], r["state_space"], r["reward"]) == ("discrete", "discrete", "shaped"))
+    assert (row["ours_method"], row["ours_memory"], row["agreement"]) == ("DQN", "EXPR", "disagree")
+    with (out / "results.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == len(ROWS) + 1 + 4
+    pngs = {p.name for p in out.glob("*.png")}
+    assert {"bitflip_non-shaped_largest_n.png", "bitflip_shaped_success_rate.png", "bitflip_training_time.png",
+            "ou_oua_traces.png", "pendulum_shaped_curves.png", "pendulum_non-shaped_curves.png"} <= pngs
+    assert all((out / p).stat().st_size > 5000 for p in pngs)
+    for p in pngs:
+        assert f"]({p})" in text
+
+
+def test_ou_study_shapes_of_the_processes():
+    cells = {c["name"]: ou_cell(c) for c in ou_configs(steps=3000)}
+    assert all(len(r["trace"]) == 3000 and max(map(abs, r["trace"])) <= 1.0 for r in cells.values())
+    # theta > sigma keeps the output near zero; theta < sigma reaches the bounds far more often
+    assert cells["OU theta>sigma"]["frac_near_zero"] > cells["OU theta<sigma"]["frac_near_zero"]
+    assert cells["OU theta<sigma"]["frac_near_bounds"] > cells["OU theta>sigma"]["frac_near_bounds"]
+    # OUA is annealed towards zero: its last tenth is much quieter than its first, unlike plain OU
+    oua = cells["OUA theta<sigma"]
+    assert oua["mean_abs_last"] < 0.25 * oua["mean_abs_first"]
+    assert cells["OU theta<sigma"]["mean_abs_last"] > 0.5 * cells["OU theta<sigma"]["mean_abs_first"]
+    # same config, same numbers
+    c = ou_configs(steps=200)[0]
+    assert ou_cell(c)["trace"] == ou_cell(c)["trace"]
