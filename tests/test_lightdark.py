@@ -137,3 +137,12 @@ def test_gymnasium_view():
         if term:
             break
     assert term and r == 100.0 and info["is_success"]
+
+
+def test_a_part_a_agent_trains_on_the_gymnasium_view(capsys):
+    from selflearn.cli import main
+
+    main(["train", "--env", "selflearn/LightDark-v0", "--method", "ddpg", "--memory", "expr", "--explore", "ou",
+          "--episodes", "2", "--learning-starts", "10", "--seed", "1"])
+    out = capsys.readouterr().out
+    assert "env steps" in out and "greedy success rate" in out

@@ -307,3 +307,36 @@ def test_her_works_on_any_goal_env_through_the_registry():
     np.testing.assert_allclose(b.reward, env.unwrapped.compute_reward(b.next_obs[:, :4], b.goal))
     memory.update_priorities(b.indices, np.abs(b.reward) + 1.0)
     assert memory.sampler.max_priority >= 1.0
+
+
+# -- the command line ----------------------------------------------------------------------------------
+def _cli(argv, capsys):
+    from selflearn.cli import main
+
+    try:
+        main(argv)
+        code = 0
+    except SystemExit as exc:
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+def test_cli_list_shows_memories_and_where_they_are_valid(capsys):
+    code, out, _ = _cli(["list"], capsys)
+    assert code == 0
+    for name in MEMORIES:
+        assert f" {name} " in out
+    assert "goal-conditioned" in out and "do not give the goal" in out and "sum-tree" in out
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["train", "--memory", "her", "--env", "CartPole-v1", "--episodes", "1"], ["goal-conditioned"]),
+    (["train", "--memory", "her", "--memory-base", "pper", "--episodes", "1"], ["pper", "pprop"]),
+])
+def test_cli_refuses_impossible_memories_with_one_line(capsys, argv, words):
+    code, _, err = _cli(argv, capsys)
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1
+    for w in words:
+        assert w in err

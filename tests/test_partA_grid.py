@@ -44,6 +44,9 @@ def test_seeds_multiply_and_order_fills_the_table_first():
     batches = [c["batch_size"] for c in train(one)]
     firsts = [batches.index(b) for b in (64, 32, 128, 16)]
     assert firsts == sorted(firsts)
+    # and the first 8 cells already cover the 8 cells of the lookup table
+    first8 = {(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"]) for c in train(one)[:8]}
+    assert len(first8) == 8
     with pytest.raises(UserError, match="--seeds"):
         partA.grid_configs("quick", seeds=0)
 
@@ -134,3 +137,17 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
         assert exc.value.code == 2
         err = capsys.readouterr().err.strip()
         assert needle in err and len(err.splitlines()) == 1
+
+
+def test_run_quick_grid_and_report_is_the_main_job(tmp_path, monkeypatch):
+    tiny = partA.Preset(name="tiny", methods=("dqn",), memories=(("expr", None),), batch_sizes=(8,), explorations=("eg",),
+                        rewards=("shaped",), attempts=1, episodes=2, flips=4, max_n=2, pendulum_episodes=2,
+                        pendulum_steps=5, test_every=1, test_episodes=1, ou_steps=20,
+                        run=dict(learning_starts=4, hidden=(8,)))
+    monkeypatch.setitem(partA.PRESETS, "quick", tiny)
+    md = partA.run_quick_grid_and_report(tmp_path / "demo", workers=1, show_progress=False)
+    assert md == tmp_path / "demo" / "report.md"
+    text = md.read_text()
+    assert text.startswith("# Part A, quick grid") and "--grid quick --workers 1" in text
+    assert f"{len(partA.grid_configs(tiny))} finished cells" in text
+    assert (tmp_path / "demo" / "partA.sqlite").is_file() and (tmp_path / "demo" / "ou_oua_traces.png").is_file()

@@ -135,4 +135,4 @@ def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
     assert {c["claim"].split(":")[0] for c in result["claims"]} >= {"target", "slides"}
     # rerun: everything is reused / skipped, same numbers
     again = run_pipeline(cfg, log=lambda *_: None, command="test")
-    assert again["rows"] == result["rows"]
+    assert json.dumps(again["rows"]) == json.dumps(result["rows"])  # NaN-safe comparison

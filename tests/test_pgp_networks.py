@@ -164,3 +164,17 @@ def test_q_weighted_vae_learns_the_high_q_mode():
     dist = (samples - target).norm(dim=-1).mean()
     uniform = (torch.from_numpy(rng.uniform(-2, 2, size=(500, 2)).astype(np.float32)) - target).norm(dim=-1).mean()
     assert float(dist) < 0.6 * float(uniform)
+
+
+def test_reference_settings_stay_available():
+    from selflearn.pgp.train import TrainConfig
+
+    ref = TrainConfig.reference("pgp")
+    assert (ref.lr, ref.vae_histories, ref.vae_actions, 2 * ref.batch_pairs, ref.tau, ref.beta) == (1e-4, 64, 64, 4096, 1.0, 1.0)
+    net = NetConfig(**{**NetConfig().to_dict(), **ref.net})
+    assert (net.d_model, net.n_layers, net.n_heads, net.d_ff, net.dropout, net.latent_dim) == (128, 3, 1, 512, 0.1, 16)
+    assert NetConfig.reference().d_model == 128
+    model = GuideModel(net)
+    assert len(model.net.blocks) == 3
+    with pytest.raises(Exception, match="unknown method"):
+        TrainConfig(method="ppo")

@@ -272,3 +272,39 @@ def test_the_planner_imports_no_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_episode_can_hand_back_its_search_trees():
+    ep = run_episode(LightDarkDomain(), 5, POMCPOWParams(sims=30), keep_trees=True)
+    trees = ep.extra["trees"]
+    assert len(trees) == ep.steps
+    for t, tree in enumerate(trees):
+        assert tree.executed.step == t and tree.root.step == 0 + t    # each tree keeps its own prefix
+        assert tree.root.total_n <= 30 and tree.size()[0] > 1
+        assert np.array_equal(tree.root.history()[0], ep.actions[:t])
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(k_a=st.floats(0.2, 4.0), alpha_a=st.floats(0.0, 0.9), k_o=st.floats(0.2, 4.0), alpha_o=st.floats(0.0, 0.9),
+       c=st.floats(0.0, 50.0), sims=st.integers(1, 150), seed=st.integers(0, 10_000))
+def test_tree_invariants_hold_for_any_parameters(k_a, alpha_a, k_o, alpha_o, c, sims, seed):
+    m, belief, executed, rng = setup(seed=seed)
+    params = POMCPOWParams(sims=sims, c=c, k_a=k_a, alpha_a=alpha_a, k_o=k_o, alpha_o=alpha_o)
+    res = POMCPOW(params).plan(m, belief, executed, rng, keep_tree=True)
+    root = res.tree.root
+    assert res.sims == sims and root.total_n == sims
+    for h in walk(root):
+        assert h.total_n == sum(ha.n for ha in h.children)          # every visit goes through one action
+        assert np.all(np.diff(h.cum) >= 0) if h.cum else True
+        for ha in h.children:
+            assert len(ha.children) == widening_count(ha.n, k_o, alpha_o)
+            # each visit made a new node or descended into a child (which counts it unless it ended there:
+            # a terminal state or the depth limit)
+            assert ha.n >= len(ha.children) + sum(child.total_n for child in ha.children)
+            if h.steps_left > 2 and ha.children and not any(r == 100.0 for child in ha.children for r in child.rewards):
+                assert ha.n == len(ha.children) + sum(child.total_n for child in ha.children)
+            assert -30.0 <= ha.q <= 100.0                           # returns of light-dark (discount 1)

@@ -160,3 +160,15 @@ def test_ou_study_shapes_of_the_processes():
     # same config, same numbers
     c = ou_configs(steps=200)[0]
     assert ou_cell(c)["trace"] == ou_cell(c)["trace"]
+
+
+def test_pendulum_tie_on_final_return_goes_to_the_better_curve():
+    rows = [dict(config=c, result=r) for c, r in (
+        pend("ddqn", "expr", "non-shaped", [-300, -300, -300, -300], secs=1.0),
+        pend("ddqn", "pprop", "non-shaped", [-100, -300, -300, -300], secs=50.0),
+        pend("dqn", "expr", "non-shaped", [-300, -300, -300, -300], secs=9.0))]
+    cell = report.lookup_table(rows)[("discrete", "continuous", "non-shaped")]
+    assert cell["ours"] == ("DDQN", "PPROP") and cell["decided_by"] == "curve mean"
+    rows = rows[:1] + rows[2:]  # without it: a tie on both, the shorter training time wins
+    cell = report.lookup_table(rows)[("discrete", "continuous", "non-shaped")]
+    assert cell["ours"] == ("DDQN", "EXPR") and cell["decided_by"] == "training time"

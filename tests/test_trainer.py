@@ -77,7 +77,8 @@ def test_evaluate_greedy_on_bitflip_success_within_n_flips():
 
 @pytest.mark.parametrize("kw", [dict(env="CartPole-v1", method="dqn"), dict(env="Pendulum-v1", method="ddpg", explore="oua"),
                                 dict(env="MountainCarContinuous-v0", method="ddqn"), dict(env="pendulum", method="ddqn"),
-                                dict(env="bitflip", method="ddpg", explore="egc")])
+                                dict(env="bitflip", method="ddpg", explore="egc"),
+                                dict(env="gymnasium.envs.classic_control:CartPole-v1", method="ddqn")])
 def test_any_gymnasium_env_trains(kw):
     r = train(RunConfig(steps=120, learning_starts=32, batch_size=16, hidden=(16,), eval_episodes=1, eval_max_steps=50, **kw))
     assert r["env_steps"] == 120 and r["updates"] > 0 and np.isfinite(r["mean_return"])
@@ -98,7 +99,8 @@ def test_checkpoint_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("kw", [dict(method="ddqn", target="random"), dict(method="ddpg", explore="ou"),
-                                dict(env="pendulum", method="ddpg", explore="oua", max_episode_steps=20)])
+                                dict(env="pendulum", method="ddpg", explore="oua", max_episode_steps=20),
+                                dict(method="ddqn", memory="pprop"), dict(method="dqn", memory="her", target="random")])
 def test_resume_continues_the_same_run(tmp_path, kw):
     c = RunConfig(**{**SMALL, "episodes": 5, **kw})
     straight = train(c)
@@ -160,3 +162,19 @@ def test_her_needs_a_goal_env():
         train(RunConfig(env="CartPole-v1", method="dqn", memory="her", steps=10))
     env = make_env(RunConfig(memory="her", n_bits=3))
     assert set(env.observation_space.spaces) == {"observation", "achieved_goal", "desired_goal"}
+
+
+def test_evaluate_greedy_counts_success_reached_within_max_steps_on_a_training_env():
+    from selflearn.envs.bitflip import BitFlipEnv
+
+    env = BitFlipEnv(n_bits=3)  # training form: 200 flips, does not end on success
+    goal = env.goal
+
+    class Oracle:
+        def act(self, obs):
+            wrong = np.flatnonzero(obs != goal)
+            return int(wrong[0]) if len(wrong) else 0     # at the target it flips away again
+
+    r = evaluate_greedy(Oracle(), env, episodes=1, max_steps=3)
+    assert r["success_rate"] == 1.0 and r["mean_length"] == 3
+    assert evaluate_greedy(Oracle(), env, episodes=1, max_steps=int(goal.sum()) - 1)["success_rate"] == 0.0 or goal.sum() == 1

@@ -94,6 +94,7 @@ def plan(
         clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731
         points = [{k: clean(v) for k, v in r.items()} for r in rows]
         last = points[-1] if points else {}
-        print(json.dumps({**last, "domain": domain, "failed": failed, "points": points}))
+        print(json.dumps({**last, "domain": domain, "params": params.to_dict() | {"sims": last.get("sims")},
+                          "failed": failed, "points": points}))
     if failed:
         raise typer.Exit(1)

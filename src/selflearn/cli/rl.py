@@ -212,15 +212,15 @@ def write_demo_report(rows: list[dict[str, Any]], out: Path) -> tuple[Path, Path
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    lines = ["# selflearn demo", "", "Greedy evaluation after training (bit-flip: target within n flips; pendulum: "
-             "mean summed reward of 5 episodes of 300 steps).", "",
+    lines = ["# selflearn demo", "", "Greedy evaluation after training (bit-flip: success = target within n flips; "
+             "pendulum: summed reward over 300 steps, mean +- std of 5 episodes).", "",
              "| env | method | memory | explore | reward | greedy success | greedy return | episodes | env steps | seconds |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     rows = sorted(rows, key=lambda r: (r["config"]["env"], r["config"]["method"], r["config"]["explore"]))
     for r in rows:
         c, res = r["config"], r["result"]
         env = f"bitflip n={c['n_bits']}" if c["env"] == "bitflip" else c["env"]
-        sr = "-" if res["success_rate"] is None else f"{res['success_rate']:.0%}"
+        sr = "-" if res["success_rate"] is None or c["env"] != "bitflip" else f"{res['success_rate']:.0%}"
         lines.append(f"| {env} | {c['method']} | {c['memory']} | {c['explore']} | {c['reward']} | {sr} | "
                      f"{res['mean_return']:.2f} +- {res['std_return']:.2f} | {res['episodes']} | {res['env_steps']} | "
                      f"{res['seconds']:.1f} |")
@@ -229,6 +229,8 @@ def write_demo_report(rows: list[dict[str, Any]], out: Path) -> tuple[Path, Path
     envs = sorted({r["config"]["env"] for r in rows})
     fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(6 * max(len(envs), 1), 4), squeeze=False)
     for ax, env in zip(axes[0], envs):
+        # bit-flip: the paper's test (target within n flips); elsewhere the mean greedy return with a +-1 std band
+        by_success = env == "bitflip"
         for r in rows:
             c, res = r["config"], r["result"]
             if c["env"] != env:
@@ -236,13 +238,18 @@ def write_demo_report(rows: list[dict[str, Any]], out: Path) -> tuple[Path, Path
             final = {"episode": res["episodes"], **res["final_eval"]}
             curve = [p for p in res["eval_curve"] if p["episode"] < res["episodes"]] + [final]
             x = [p["episode"] for p in curve]
+            label = f"{c['method']}+{c['memory']}+{c['explore']}"
+            if by_success:
+                ax.plot(x, [p["success_rate"] for p in curve], marker="o", label=label)
+                continue
             y = [p["mean_return"] for p in curve]
             s = [p["std_return"] for p in curve]
-            line, = ax.plot(x, y, label=f"{c['method']}+{c['memory']}+{c['explore']}")
+            line, = ax.plot(x, y, label=label)
             ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], alpha=0.2, color=line.get_color())
-        ax.set_title(f"{env} ({rows[0]['config']['reward']} reward)")
+        reward = next(r["config"]["reward"] for r in rows if r["config"]["env"] == env)
+        ax.set_title(f"{env} ({reward} reward)")
         ax.set_xlabel("training episode")
-        ax.set_ylabel("greedy return")
+        ax.set_ylabel("greedy success rate" if by_success else "greedy return (mean +- std)")
         ax.legend(fontsize=8)
     fig.tight_layout()
     figure = out / "learning_curves.png"

@@ -166,12 +166,13 @@ class LightDark:
             value = STEP_REWARD * float(self._cum_powers[depth])
         if not record:
             return Rollout(value, steps, reached)
-        pos = np.stack([z.real[:steps] + self.gx, z.imag[:steps] + self.gy], axis=1)
-        obs = pos + np.sqrt(noise_var(pos[:, 0]))[:, None] * rng.standard_normal((steps, 2))
+        pos = (z[:steps] + complex(self.gx, self.gy)).view(np.float64).reshape(steps, 2)  # (x, y) rows
+        std = np.sqrt(NOISE_SCALE * (pos[:, 0] - LIGHT_X) ** 4 + NOISE_FLOOR)
+        obs = pos + std[:, None] * rng.standard_normal((steps, 2))
         rewards = np.full(steps, STEP_REWARD)
         if reached:
             rewards[-1] = GOAL_REWARD
-        actions = np.stack([disp.real[:steps], disp.imag[:steps]], axis=1)
+        actions = disp[:steps].view(np.float64).reshape(steps, 2)
         return Rollout(value, steps, reached, actions, obs, rewards)
 
 

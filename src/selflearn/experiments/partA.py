@@ -118,7 +118,7 @@ def _valid(env: str, method: str, memory: str, base: str | None, exploration: st
 def grid_configs(preset: str | Preset = "quick", seeds: int = 1, protocols: tuple[str, ...] = ("bitflip", "pendulum", "ou-study")
                  ) -> list[dict[str, Any]]:
     """Every cell of a preset, ordered so that a partly run grid already fills the lookup table: seed
-    first, then the batch sizes nearest 64 first, then env, reward and combination."""
+    first, then the batch sizes nearest 64 first, then round-robin over the table's cells."""
     p = PRESETS[preset] if isinstance(preset, str) else preset
     if seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {seeds}")
@@ -127,6 +127,7 @@ def grid_configs(preset: str | Preset = "quick", seeds: int = 1, protocols: tupl
     cells: list[dict[str, Any]] = []
     valid_cache: dict[tuple, bool] = {}
     for seed, batch in itertools.product(range(seeds), order):
+        block: list[dict[str, Any]] = []
         for env in ("bitflip", "pendulum"):
             if env not in protocols:
                 continue
@@ -142,12 +143,25 @@ def grid_configs(preset: str | Preset = "quick", seeds: int = 1, protocols: tupl
                     valid_cache[key] = _valid(*key)
                 if not valid_cache[key]:
                     continue
-                cells.append(_cell_config(p, env, method, memory, base, exploration, reward, batch, seed))
+                block.append(_cell_config(p, env, method, memory, base, exploration, reward, batch, seed))
+        cells.extend(_round_robin(block))
     if "ou-study" in protocols:
         from selflearn.experiments.ou_study import ou_configs
 
         cells.extend(ou_configs(steps=p.ou_steps))
     return cells
+
+
+def _round_robin(block: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Interleave the lookup table's cells (env x reward x action space): the first cells of a block cover
+    every table cell once, then again, and so on."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for c in block:
+        groups.setdefault((c["protocol"], c["reward"], c["method"] == "ddpg"), []).append(c)
+    out = []
+    for layer in itertools.zip_longest(*groups.values()):
+        out.extend(c for c in layer if c is not None)
+    return out
 
 
 def _cell_config(p: Preset, env: str, method: str, memory: str, base: str | None, exploration: str, reward: str,

@@ -394,15 +394,24 @@ def _figures(rows: Sequence[dict[str, Any]], sets: Sequence[dict[str, Any]], out
     for reward in REWARDS:
         sub = [s for s in bit if s["reward"] == reward]
         if sub:
-            files.append(_bar_by_batch(plt, sub, "largest_n", "largest n solved (mean over seeds)",
+            files.append(_bar_by_batch(plt, sub, "largest_n", "largest n solved (mean over seeds; bars: min-max)",
                                        f"Bit-flip, {reward} reward: largest n per combination and batch size",
                                        out / f"bitflip_{reward}_largest_n.png", errors=True))
             files.append(_bar_by_batch(plt, sub, "success_rate", "success rate (successful / attempts)",
                                        f"Bit-flip, {reward} reward: success rate",
                                        out / f"bitflip_{reward}_success_rate.png"))
-    if bit:
-        files.append(_bar_by_batch(plt, bit, "train_seconds", "training time per cell (s)",
-                                   "Bit-flip: training time per combination and batch size", out / "bitflip_training_time.png"))
+    for env, name in (("bitflip", "Bit-flip"), ("pendulum", "Pendulum")):
+        sub = [s for s in sets if s["env"] == env]
+        if sub:  # paper Figure 4: training time per combination (both rewards pooled per batch size)
+            pooled: dict[tuple, dict[str, Any]] = {}
+            for s in sub:
+                k = (s["method"], s["memory"], s["exploration"], s["batch_size"])
+                acc = pooled.setdefault(k, dict(method=k[0], memory=k[1], exploration=k[2], batch_size=k[3], t=[]))
+                acc["t"].extend([s["train_seconds"]] * s["seeds"])
+            rows_t = [dict(v, train_seconds=float(np.mean(v["t"]))) for v in pooled.values()]
+            files.append(_bar_by_batch(plt, rows_t, "train_seconds", "training time per cell (s, wall clock)",
+                                       f"{name}: training time per combination and batch size",
+                                       out / f"{env}_training_time.png"))
     ou = sorted((r for r in rows if r["config"].get("protocol") == "ou-study"), key=lambda r: r["config"]["name"])
     if ou:
         fig, axes = plt.subplots(len(ou), 1, figsize=(8, 1.9 * len(ou)), sharex=True, squeeze=False)
@@ -437,29 +446,31 @@ def _figures(rows: Sequence[dict[str, Any]], sets: Sequence[dict[str, Any]], out
     return files
 
 
-def _bar_by_batch(plt, sub, field, ylabel, title, path, errors=False):
-    combos = sorted({(s["method"], s["memory"], s["exploration"]) for s in sub})
+def _bar_by_batch(plt, sub, field, xlabel, title, path, errors=False):
+    """Horizontal bars: one row per (method, memory, exploration), one bar per batch size."""
+    combos = sorted({(s["method"], s["memory"], s["exploration"]) for s in sub}, reverse=True)
     batches = sorted({s["batch_size"] for s in sub})
     by = {(s["method"], s["memory"], s["exploration"], s["batch_size"]): s for s in sub}
-    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(combos) * max(1, len(batches)) / 2 + 3), 4.5))
-    width = 0.8 / len(batches)
+    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.28 * len(combos) * max(1.0, len(batches) / 2)))
+    height = 0.8 / len(batches)
     for j, b in enumerate(batches):
-        xs, ys, lo, hi = [], [], [], []
+        ys, xs, lo, hi = [], [], [], []
         for i, c in enumerate(combos):
             s = by.get((*c, b))
             if s is None:
                 continue
-            xs.append(i + (j - (len(batches) - 1) / 2) * width)
-            ys.append(s[field])
+            ys.append(i + (j - (len(batches) - 1) / 2) * height)
+            xs.append(s[field])
             if errors:
                 lo.append(s[field] - s["largest_n_min"])
                 hi.append(s["largest_n_max"] - s[field])
-        ax.bar(xs, ys, width=width, label=f"batch {b}", yerr=[lo, hi] if errors else None, capsize=2)
-    ax.set_xticks(range(len(combos)))
-    ax.set_xticklabels([f"{m}\n{mem}\n{e}" for m, mem, e in combos], fontsize=7)
-    ax.set_ylabel(ylabel)
+        ax.barh(ys, xs, height=height, label=f"batch {b}", xerr=[lo, hi] if errors and any(lo + hi) else None, capsize=2)
+    ax.set_yticks(range(len(combos)))
+    ax.set_yticklabels([f"{m}, {mem}, {e}" for m, mem, e in combos], fontsize=8)
+    ax.set_xlabel(xlabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8)
+    ax.grid(axis="x", alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     return _save(plt, fig, path)
 

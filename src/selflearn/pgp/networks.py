@@ -38,7 +38,7 @@ class NetConfig:
     act_dim: int = 2
     goal_dim: int = 2
     d_model: int = 64
-    n_layers: int = 2
+    n_layers: int = 1
     n_heads: int = 1
     d_ff: int = 256
     dropout: float = 0.1

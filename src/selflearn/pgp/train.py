@@ -32,7 +32,9 @@ strict pairs, rule-1 pairs, rule-3 pairs) is recorded for every method, IGP incl
 stick of the training curves.
 
 CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()``, SPEC B.5/B.6):
-width 64 / 2 layers / feed-forward 256 instead of 128 / 3 / 512; 128 pairs per step instead of batch
+width 64 / 1 layer / feed-forward 256 instead of 128 / 3 / 512 (inside the search every new node costs
+one token through every layer, and on a CPU core a layer costs about 45 us per node, so one layer
+keeps a guided simulation within a few times an unguided one); 128 pairs per step instead of batch
 4096; lr 1e-3 instead of 1e-4 (fewer steps); 32 histories x 32 actions for the VAE instead of 64 x 64.
 """
 
@@ -62,7 +64,7 @@ ActionSampler = Callable[[int, np.random.Generator], np.ndarray]
 @dataclass(frozen=True)
 class TrainConfig:
     method: str = "pgp"
-    steps: int = 1500
+    steps: int = 1000
     batch_pairs: int = 128  # preference pairs per step (PGP, SF-PGP)
     value_batch: int = 128  # executed-episode nodes per step (IGP value)
     policy_batch: int = 128  # success nodes per step (IGP imitation)

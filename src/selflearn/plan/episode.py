@@ -76,8 +76,12 @@ def episode_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, n
 
 def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=None, n_particles: int = 100,
                 record: bool = False, keep_beliefs: bool = False, problem_options: dict[str, Any] | None = None,
-                filter_options: dict[str, Any] | None = None) -> EpisodeResult:
-    """One seeded episode on ``domain`` with POMCPOW(``params``, ``guide``; default: unguided)."""
+                filter_options: dict[str, Any] | None = None, keep_trees: bool = False) -> EpisodeResult:
+    """One seeded episode on ``domain`` with POMCPOW(``params``, ``guide``; default: unguided).
+
+    ``record``: every simulated history in ``result.simulated``; ``keep_beliefs``: b_0 .. b_T in
+    ``result.beliefs``; ``keep_trees``: each step's search tree in ``result.extra["trees"]``.
+    """
     params = params or POMCPOWParams()
     rng_problem, rng_env, rng_plan = episode_rngs(seed)
     model, s = domain.sample_problem(rng_problem, **(problem_options or {}))
@@ -88,12 +92,14 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
     executed = ExecutedHistory(goal=np.asarray(model.goal, dtype=float), action_dim=model.action_dim,
                                obs_dim=model.obs_dim, observations=[o])
     states, beliefs = [np.asarray(s, dtype=float)], ([belief] if keep_beliefs else None)
-    plan_seconds, sims, simulated = [], [], []
+    plan_seconds, sims, simulated, trees = [], [], [], []
     success = False
     for _ in range(model.horizon):
         t0 = time.perf_counter()
-        res = planner.plan(model, belief, executed, rng_plan, record=record)
+        res = planner.plan(model, belief, executed, rng_plan, record=record, keep_tree=keep_trees)
         plan_seconds.append(time.perf_counter() - t0)
+        if keep_trees:
+            trees.append(res.tree)
         sims.append(res.sims)
         if record:
             a0, o0, r0 = executed.arrays()
@@ -117,4 +123,4 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
         sim_batch = (HistoryBatch.concat(simulated) if any(len(b) for b in simulated)
                      else HistoryBatch.empty(model.action_dim, model.obs_dim, len(executed.goal)))
     return EpisodeResult(int(seed), executed.goal.copy(), np.asarray(states), A, O, R, success, plan_seconds, sims,
-                         belief.recoveries, beliefs, sim_batch)
+                         belief.recoveries, beliefs, sim_batch, {"trees": trees} if keep_trees else {})

@@ -46,6 +46,8 @@ class POMCPOWParams:
     ``max_depth`` None = the steps left in the episode (horizon - t). ``sims`` simulations per executed
     step; ``time_budget`` (seconds per step), when set, stops the search earlier (``sims`` None = until
     the time is up). ``first_step_hint`` is the (ref) first-step action hint of the default guide.
+    The discount gamma is the model's (``model.discount``; light-dark: 1), as in POMDPs.jl, so that the
+    tree backups and the model's rollouts always agree.
     POMCPOW.jl's defaults, for reference: 1000 queries, c = 1, k = 10, alpha = 0.5.
     """
 
@@ -284,6 +286,8 @@ class POMCPOW:
         p = self.params
         depth = p.max_depth if p.max_depth is not None else model.horizon - executed.step
         depth = max(int(depth), 1)
+        executed = ExecutedHistory(executed.goal, executed.action_dim, executed.obs_dim, list(executed.actions),
+                                   list(executed.observations), list(executed.rewards))  # this step's snapshot
         tree = SearchTree(model, executed, depth, record)
         begin = getattr(self.guide, "begin_step", None)
         if begin is not None:
@@ -361,16 +365,16 @@ class POMCPOW:
         return R
 
     def _store_record(self) -> None:
-        model = self._model
-        k = len(self._trace)
-        acts = np.asarray([t[0] for t in self._trace], dtype=float).reshape(k, model.action_dim)
-        obs = np.asarray([t[1] for t in self._trace], dtype=float).reshape(k, model.obs_dim)
-        rews = np.asarray([t[2] for t in self._trace], dtype=float)
-        ro = self._rollout
-        if ro is not None and ro.steps > 0 and ro.actions is not None:
-            acts = np.concatenate([acts, ro.actions])
-            obs = np.concatenate([obs, ro.observations])
-            rews = np.concatenate([rews, ro.rewards])
+        model, trace, ro = self._model, self._trace, self._rollout
+        k = len(trace)
+        extra = ro.steps if ro is not None and ro.actions is not None else 0
+        acts = np.empty((k + extra, model.action_dim))
+        obs = np.empty((k + extra, model.obs_dim))
+        rews = np.empty(k + extra)
+        for i, (a, o, r) in enumerate(trace):
+            acts[i], obs[i], rews[i] = a, o, r
+        if extra:
+            acts[k:], obs[k:], rews[k:] = ro.actions, ro.observations, ro.rewards
         self._records.append(SimulationRecord(acts, obs, rews, k, bool(self._success)))
 
 

@@ -54,7 +54,8 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
                     seed: int | None = None) -> dict[str, Any]:
     """Run the greedy policy for ``episodes`` episodes (at most ``max_steps`` steps each, else until the env
     ends them). Returns mean/std of the summed rewards, mean length, and the success rate when the env
-    reports ``info["is_success"]`` (success = the last step's flag: the bit-flip test env ends on success).
+    reports ``info["is_success"]`` (success = the flag was set at some step of the episode, e.g. bit-flip's
+    target reached within ``max_steps`` = n flips; the bit-flip test env also ends the episode there).
     ``seed`` seeds the first reset, so an evaluation is reproducible on its own."""
     returns, lengths, successes = [], [], []
     for i in range(episodes):
@@ -64,7 +65,9 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
             obs, reward, terminated, truncated, info = env.step(agent.act(obs))
             total += float(reward)
             n += 1
-            success = info.get("is_success", success)
+            flag = info.get("is_success")
+            if flag is not None:
+                success = bool(success) or bool(flag)
             if terminated or truncated or (max_steps is not None and n >= max_steps):
                 break
         returns.append(total)

@@ -10,6 +10,10 @@ Actions live in the normalised box [-1, 1]^d; the trainer's action adapter maps 
 (rescaled to a Box's bounds, or split into n equal sections for a Discrete(n) env, paper 5.1.1).
 The importance weights multiply the critic's per-sample TD loss, the quantity whose error they
 correct (Schaul et al. 2016); the actor's loss is the plain mean.
+
+Speed: the gradients of these losses are written out (``FlatParams.backward``: the chain rule through
+the MLP, no autograd graph) and Adam runs on one flat buffer; ``tests/test_methods.py`` checks both
+against autograd and ``torch.optim.Adam``.
 """
 
 from __future__ import annotations

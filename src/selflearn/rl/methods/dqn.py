@@ -7,6 +7,10 @@ Q-networks do not include a second neural net"), so its bootstrap target comes f
 
 Defaults (paper): Adam, lr = 0.001, gamma = 0.98, ReLU hidden layers. ``update`` returns |TD error| per
 sample, which a prioritized memory turns into priorities.
+
+Speed: the gradients of these losses are written out (``FlatParams.backward``: the chain rule through
+the MLP, no autograd graph) and Adam runs on one flat buffer; ``tests/test_methods.py`` checks both
+against autograd and ``torch.optim.Adam``.
 """
 
 from __future__ import annotations
