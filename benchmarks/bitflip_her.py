@@ -14,12 +14,20 @@ Three parts (``--part``), each prints its figures:
   the largest n each solves, the success rate and the training time.
 
 HER paper settings (Andrychowicz et al. 2017, bit-flipping): one hidden layer of 256 ReLU units, batch
-128, Adam lr 1e-3, discount 0.98, HER "future" with k = 4, episodes of n flips. One torch thread.
-Exploration: epsilon-greedy from 1 to 0.02 over the first ``--eps-fraction`` of the budget.
+128, Adam lr 1e-3, discount 0.98, HER "future" with k = 4, episodes of n flips. One torch thread. One
+update every ``--train-freq`` env steps (the recorded figures use 4 and, for compare, also 1).
+Exploration: epsilon-greedy from 1 to 0.02 over the first ``--eps-fraction`` of the budget (compare) or
+``--eps-steps`` env steps (sweep). Compare prints speeds per CPU second of the process as well as per
+wall second: on a shared machine the former is the robust one.
 
-    python benchmarks/bitflip_her.py --part compare [--steps 20000]
-    python benchmarks/bitflip_her.py --part sweep [--n 10 20 30 40 50] [--minutes 6]
-    python benchmarks/bitflip_her.py --part curriculum [--minutes 12] [--max-n 30]
+The runs recorded in docs/benchmarks.md:
+
+    python benchmarks/bitflip_her.py --part compare --steps 20000 --train-freq 4 --seeds 0 1
+    python benchmarks/bitflip_her.py --part compare --steps 20000 --train-freq 1 --seeds 0
+    python benchmarks/bitflip_her.py --part sweep --n 10 20 30 40 --minutes 6 --train-freq 4
+    python benchmarks/bitflip_her.py --part sweep --n 50 --minutes 25 --train-freq 4 [--seeds 1]
+    python benchmarks/bitflip_her.py --part curriculum --minutes 12 --max-n 30 [--seeds 1]
+    python benchmarks/bitflip_her.py --part curriculum --minutes 10 --combos hergd:expr pprop:expr
 """
 
 from __future__ import annotations
@@ -58,12 +66,11 @@ def ours_compare(n: int, steps: int, seed: int, train_freq: int, eps_fraction: f
     from selflearn.rl.trainer import Trainer
 
     trainer = Trainer(her_config(n, steps, seed, train_freq, eps_fraction))
-    start = time.perf_counter()
+    cpu = time.process_time()
     out = trainer.run()
-    seconds = out["seconds"]
-    wall = time.perf_counter() - start
+    cpu = time.process_time() - cpu
     success = greedy_success(trainer.agent, trainer.eval_env)
-    return dict(success=success, steps_per_s=out["env_steps"] / seconds, seconds=seconds, wall=wall)
+    return dict(success=success, steps_per_s=out["env_steps"] / out["seconds"], steps_per_cpu_s=out["env_steps"] / cpu)
 
 
 def sb3_compare(n: int, steps: int, seed: int, net: list[int], batch: int, train_freq: int,
@@ -78,9 +85,9 @@ def sb3_compare(n: int, steps: int, seed: int, net: list[int], batch: int, train
                 train_freq=train_freq, gradient_steps=1, exploration_fraction=eps_fraction,
                 exploration_initial_eps=1.0, exploration_final_eps=0.02, policy_kwargs=dict(net_arch=net),
                 seed=seed, device="cpu", verbose=0)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    seconds = time.perf_counter() - start
+    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
     test = BitFlippingEnv(n_bits=n, continuous=False, max_steps=n)
     test.reset(seed=12345)
     wins = 0
@@ -92,7 +99,7 @@ def sb3_compare(n: int, steps: int, seed: int, net: list[int], batch: int, train
             if terminated or truncated:
                 break
         wins += bool(info.get("is_success", False))
-    return dict(success=wins / 100, steps_per_s=steps / seconds, seconds=seconds)
+    return dict(success=wins / 100, steps_per_s=steps / seconds, steps_per_cpu_s=steps / cpu)
 
 
 def part_compare(args) -> None:
@@ -103,19 +110,21 @@ def part_compare(args) -> None:
         spec = sb3_compare(n, steps, seed, [64, 64], 64, 1, args.eps_fraction)
         same = sb3_compare(n, steps, seed, [256], 128, args.train_freq, args.eps_fraction)
         rows.append((seed, ours, spec, same))
-        print(f"seed {seed}: ours success {ours['success']:.0%} {ours['steps_per_s']:.0f} steps/s | "
-              f"SB3 (SPEC settings) {spec['success']:.0%} {spec['steps_per_s']:.0f} steps/s | "
-              f"SB3 (our settings) {same['success']:.0%} {same['steps_per_s']:.0f} steps/s", flush=True)
+        print(f"seed {seed}: ours success {ours['success']:.0%} {ours['steps_per_cpu_s']:.0f} steps/cpu-s | "
+              f"SB3 (SPEC settings) {spec['success']:.0%} {spec['steps_per_cpu_s']:.0f} steps/cpu-s | "
+              f"SB3 (our settings) {same['success']:.0%} {same['steps_per_cpu_s']:.0f} steps/cpu-s", flush=True)
     mean = lambda k, i: float(np.mean([r[i][k] for r in rows]))  # noqa: E731
-    print(f"\nn = {n}, {steps} env steps, seeds {args.seeds}, greedy success over 100 test episodes (mean over seeds)")
-    print(f"  ours DDQN+HER(EXPR)  [256] batch 128 train_freq {args.train_freq}: success {mean('success', 1):.0%}  "
-          f"{mean('steps_per_s', 1):.0f} env steps/s")
-    print(f"  SB3 DQN+HER          [64,64] batch 64 train_freq 1:  success {mean('success', 2):.0%}  "
-          f"{mean('steps_per_s', 2):.0f} env steps/s")
-    print(f"  SB3 DQN+HER          [256] batch 128 train_freq {args.train_freq}: success {mean('success', 3):.0%}  "
-          f"{mean('steps_per_s', 3):.0f} env steps/s")
-    print(f"  steps/s ratio ours / SB3 (SPEC settings): {mean('steps_per_s', 1) / mean('steps_per_s', 2):.2f}x; "
-          f"ours / SB3 (our settings): {mean('steps_per_s', 1) / mean('steps_per_s', 3):.2f}x")
+    print(f"\nn = {n}, {steps} env steps, seeds {args.seeds}; greedy success over 100 test episodes; speed in env "
+          f"steps per CPU second of the training process (robust on a shared machine) and per wall second")
+    labels = [f"ours DDQN+HER(EXPR) [256] batch 128 train_freq {args.train_freq}",
+              "SB3 DQN+HER [64,64] batch 64 train_freq 1 (SPEC A.6)",
+              f"SB3 DQN+HER [256] batch 128 train_freq {args.train_freq} (ours)"]
+    for i, label in enumerate(labels, start=1):
+        print(f"  {label:55s} success {mean('success', i):4.0%}  {mean('steps_per_cpu_s', i):6.0f} steps/cpu-s  "
+              f"{mean('steps_per_s', i):6.0f} steps/s")
+    for key in ("steps_per_cpu_s", "steps_per_s"):
+        print(f"  ratio ours / SB3 ({key}): SPEC settings {mean(key, 1) / mean(key, 2):.2f}x, "
+              f"our settings {mean(key, 1) / mean(key, 3):.2f}x")
 
 
 # -- sweep: n = 10 .. 50 -----------------------------------------------------------------------------
@@ -183,7 +192,7 @@ def part_curriculum(args) -> None:
     print(f"\nbit-flip curriculum (paper 5.3.1), non-shaped, table target, DDQN [64,64] batch {args.batch}, "
           f"5 attempts x 50 episodes x 200 flips, limit {args.minutes} min each")
     for memory, base, out in rows:
-        name = memory.upper() if memory == "expr" else f"{memory.upper()}({base.upper()})"
+        name = f"{memory.upper()}({base.upper()})" if memory in ("her", "hergd") else memory.upper()
         note = " (stopped by the time limit)" if out["stopped_by_time"] else ""
         print(f"  {name:12s} largest n solved {out['largest_n']}{note}; success rate {out['success_rate']:.0%} "
               f"({out['successes']}/{out['attempts']}); training time {out['train_seconds']:.0f} s")

@@ -1,6 +1,6 @@
 """Grid scaling: Part A cells per minute with 1 and 2 local worker processes, and with Ray on a local instance.
 
-    python benchmarks/grid_scaling.py [--cells 12] [--episodes 20] [--no-ray]
+    python benchmarks/grid_scaling.py [--cells 12] [--episodes 60] [--no-ray]
 
 Every executor runs the same real Part A cells (pendulum protocol, DDQN + EXPR + EG, shaped reward,
 batch 64, one seed per cell) through ``run_grid`` into a fresh results store, so the figure includes
@@ -46,7 +46,7 @@ def timed(executor, configs, label: str) -> float:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cells", type=int, default=12)
-    ap.add_argument("--episodes", type=int, default=20, help="training episodes of 200 steps per cell")
+    ap.add_argument("--episodes", type=int, default=60, help="training episodes of 200 steps per cell")
     ap.add_argument("--no-ray", action="store_true")
     args = ap.parse_args(argv)
     configs = cells(args.cells, args.episodes)

@@ -6,7 +6,8 @@ priorities with new |TD errors|. Capacity 100k, memory pre-filled to capacity (s
 overwrites), transitions of a 4-float observation (CartPole-sized), alpha 0.6, beta annealed from 0.4.
 cpprb's ``PrioritizedReplayBuffer`` is the peer (proportional, sum-tree, C++); its uniform
 ``ReplayBuffer`` is shown for EXPR. Rounds alternate between the memories; the median of ``--rounds``
-is printed with the ratio ours / cpprb.
+is printed with the ratio ours / cpprb. Rates are per CPU second of the process (``time.process_time``),
+which other jobs on a shared machine disturb far less than wall time.
 
     python benchmarks/memory.py [--cycles 20000] [--rounds 3] [--capacity 100000]
 """
@@ -39,12 +40,12 @@ def ours(kind: str, capacity: int, cycles: int, seed: int = 0) -> float:
         memory.add(obs[i % 1024], i % 2, 1.0, obs[(i + 1) % 1024], False)
     td = rng.random((256, BATCH))
     memory.sample(BATCH)  # compile / warm up outside the clock
-    start = time.perf_counter()
+    start = time.process_time()
     for i in range(cycles):
         memory.add(obs[i % 1024], i % 2, 1.0, obs[(i + 1) % 1024], False)
         batch = memory.sample(BATCH)
         memory.update_priorities(batch.indices, td[i % 256])
-    return cycles / (time.perf_counter() - start)
+    return cycles / (time.process_time() - start)
 
 
 def cpprb(kind: str, capacity: int, cycles: int, seed: int = 0) -> float:
@@ -59,7 +60,7 @@ def cpprb(kind: str, capacity: int, cycles: int, seed: int = 0) -> float:
         buffer.add(obs=obs[i % 1024], act=i % 2, rew=1.0, next_obs=obs[(i + 1) % 1024], done=0.0)
     td = rng.random((256, BATCH))
     total = capacity + cycles
-    start = time.perf_counter()
+    start = time.process_time()
     for i in range(cycles):
         buffer.add(obs=obs[i % 1024], act=i % 2, rew=1.0, next_obs=obs[(i + 1) % 1024], done=0.0)
         if kind == "pprop":
@@ -68,7 +69,7 @@ def cpprb(kind: str, capacity: int, cycles: int, seed: int = 0) -> float:
             buffer.update_priorities(batch["indexes"], td[i % 256])
         else:
             buffer.sample(BATCH)
-    return cycles / (time.perf_counter() - start)
+    return cycles / (time.process_time() - start)
 
 
 def main() -> None:
@@ -88,7 +89,7 @@ def main() -> None:
             rates[name].append(run())
     med = {name: statistics.median(r) for name, r in rates.items()}
     print(f"capacity {args.capacity}, batch {BATCH}, {args.cycles} cycles x {args.rounds} rounds "
-          f"(add + sample + update priorities; median cycles/s)")
+          f"(add + sample + update priorities; median cycles per CPU second)")
     for name, r in rates.items():
         print(f"  {name:32s} {med[name]:10.0f} cycles/s   (rounds: {', '.join(f'{x:.0f}' for x in r)})")
     peer = med["cpprb PrioritizedReplayBuffer"]

@@ -340,3 +340,21 @@ def test_cli_refuses_impossible_memories_with_one_line(capsys, argv, words):
     assert len(err.strip().splitlines()) == 1
     for w in words:
         assert w in err
+
+
+# -- through the trainer: priorities from every update, exact resume ------------------------------------
+@pytest.mark.parametrize("memory, base", [("pprop", "expr"), ("hergd", "pprop"), ("her", "prank")])
+def test_trainer_resumes_prioritized_and_hindsight_memories_exactly(memory, base, tmp_path):
+    import torch
+
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.trainer import train
+
+    torch.set_num_threads(1)
+    rc = RunConfig(env="bitflip", memory=memory, memory_base=base, episodes=4, max_episode_steps=40, learning_starts=20,
+                   batch_size=16, hidden=(16,), n_bits=4, reward="non-shaped", target="random" if memory == "her" else "table")
+    full = train(rc)
+    train(rc, save_dir=tmp_path, callback=lambda event: event["episode"] == 1)  # interrupted after 2 episodes
+    resumed = train(rc, resume_dir=tmp_path)
+    assert [m["td_abs_mean"] for m in full["metrics"]] == [m["td_abs_mean"] for m in resumed["metrics"]]
+    assert full["updates"] > 0

@@ -151,3 +151,32 @@ def test_run_quick_grid_and_report_is_the_main_job(tmp_path, monkeypatch):
     assert text.startswith("# Part A, quick grid") and "--grid quick --workers 1" in text
     assert f"{len(partA.grid_configs(tiny))} finished cells" in text
     assert (tmp_path / "demo" / "partA.sqlite").is_file() and (tmp_path / "demo" / "ou_oua_traces.png").is_file()
+
+
+def test_bitflip_cell_runs_the_curriculum_and_stops_at_the_first_failing_n(monkeypatch):
+    import selflearn.rl.trainer as trainer
+
+    seen = []
+
+    def fake_train(config, callback=None, **_):
+        # attempt 0 of n <= 3 passes its greedy test after episode 2; everything else fails for 25 episodes
+        seen.append((config.n_bits, config.seed, config.max_episode_steps, config.batch_size, config.memory_base))
+        solves = config.n_bits <= 3 and len([s for s in seen if s[0] == config.n_bits]) == 1
+        episodes = 0
+        for episode in range(config.episodes):
+            episodes += 1
+            ok = solves and episode == 1
+            if callback({"episode": episode, "eval": {"success_rate": 1.0 if ok else 0.0}}):
+                break
+        return {"seconds": 0.5, "env_steps": episodes * config.max_episode_steps}
+
+    monkeypatch.setattr(trainer, "train", fake_train)
+    c = next(c for c in partA.grid_configs("quick") if c["protocol"] == "bitflip" and c["memory"] == "hergd")
+    out = partA.cell(c)
+    assert out["largest_n"] == 3 and out["attempts"] == 4 * c["attempts"] and out["successes"] == 3
+    assert [p["n"] for p in out["per_n"]] == [1, 2, 3, 4]  # n = 4 failed every attempt: the curriculum stopped
+    assert out["per_n"][0]["episodes_to_solve"] == [2] + [None] * (c["attempts"] - 1)
+    assert out["env_steps"] == (3 * (2 + (c["attempts"] - 1) * c["episodes"]) + c["attempts"] * c["episodes"]) * c["flips"]
+    assert out["train_seconds"] == 0.5 * 4 * c["attempts"]
+    assert len({s[1] for s in seen}) == len(seen), "a fresh seed per attempt"
+    assert {(s[2], s[3], s[4]) for s in seen} == {(c["flips"], c["batch_size"], c["base"])}

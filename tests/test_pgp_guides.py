@@ -136,3 +136,16 @@ def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
     # rerun: everything is reused / skipped, same numbers
     again = run_pipeline(cfg, log=lambda *_: None, command="test")
     assert json.dumps(again["rows"]) == json.dumps(result["rows"])  # NaN-safe comparison
+
+
+def test_root_encoding_is_carried_from_step_to_step(models):
+    """begin_step adds the executed step to the previous root's encoding: equal to a full encoding."""
+    from selflearn.pgp.guides import make_guide
+
+    guide = make_guide("igp", models / "models")
+    ep = run_episode(get_domain("lightdark"), seed=2, params=POMCPOWParams(sims=3), guide=guide)
+    goal, acts, obs, state = guide._executed
+    assert len(acts) == ep.steps - 1  # the last search ran before the last executed step
+    full = guide.fast.encode(goal, acts, obs)[0]
+    np.testing.assert_allclose(state[0], full, atol=2e-5)
+    assert state[1][0].shape[0] == len(obs) + 1

@@ -172,3 +172,23 @@ def test_pendulum_tie_on_final_return_goes_to_the_better_curve():
     rows = rows[:1] + rows[2:]  # without it: a tie on both, the shorter training time wins
     cell = report.lookup_table(rows)[("discrete", "continuous", "non-shaped")]
     assert cell["ours"] == ("DDQN", "EXPR") and cell["decided_by"] == "training time"
+
+
+def test_report_of_some_keys_only(store_path, tmp_path):
+    from selflearn.experiments.store import config_key
+
+    keys = {config_key(ROWS[0][0]), config_key(ROWS[5][0])}
+    md = report.write_report(store_path, tmp_path / "some", keys=keys, title="Two cells", figures=False, note="A note.")
+    text = md.read_text()
+    assert text.startswith("# Two cells") and "2 finished cells, 0 failed" in text and "\nA note.\n" in text
+    assert "Failed cells" not in text and not list((tmp_path / "some").glob("*.png"))
+    with (tmp_path / "some" / "results.csv").open() as f:
+        assert len(list(csv.DictReader(f))) == 2
+
+
+def test_a_curriculum_that_reached_max_n_is_flagged():
+    config, result = bit("ddqn", "pprop", "shaped", 12, 1.0, 3.0)
+    rows = [dict(config=config, result={**result, "capped": True})]
+    (s,) = report.settings(rows)
+    assert s["capped"] is True
+    assert "n=12.0 (reached max n)" in report.lookup_markdown(report.lookup_table(rows))

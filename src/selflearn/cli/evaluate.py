@@ -49,16 +49,19 @@ def report_command(
     grid: Optional[str] = typer.Option(None, "--grid", help="report only the cells of this grid (quick or paper); "
                                        "default: every cell in the store"),
     seeds: int = typer.Option(1, "--seeds", help="with --grid: the seeds the grid ran with"),
+    note: Optional[str] = typer.Option(None, "--note", help="a paragraph to put under the title (e.g. the evaluate "
+                                       "command and the machine that produced the store)"),
 ) -> None:
     """Write the Part A report: the lookup table (paper Table 1) computed from the store beside the paper's,
     every setting's figures, CSVs of all results, and PNG figures in the spirit of the paper's Figures 3-9."""
     command = f"selflearn report --store {shlex.quote(str(store))} --out {shlex.quote(str(out))}"
     if grid is not None:
         command += f" --grid {grid}" + (f" --seeds {seeds}" if seeds != 1 else "")
-    _write(store, out, command, figures=not no_figures, grid=grid, seeds=seeds)
+    _write(store, out, command, figures=not no_figures, grid=grid, seeds=seeds, note=note)
 
 
-def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str | None = None, seeds: int = 1) -> None:
+def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str | None = None, seeds: int = 1,
+           note: str | None = None) -> None:
     from selflearn.experiments.partA import PRESETS, grid_keys
     from selflearn.experiments.report import write_report
 
@@ -70,5 +73,5 @@ def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str
             raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
         keys = grid_keys(grid, seeds)
     path = write_report(store, out, command=command, figures=figures, keys=keys,
-                        title=None if grid is None else f"Part A, {grid} grid")
+                        title=None if grid is None else f"Part A, {grid} grid", note=note)
     print(f"report written to {path}")

@@ -42,7 +42,7 @@ def list_command() -> None:
     for e in EXPLORATIONS:
         t.add_row(e, DESCRIPTIONS[e], ", ".join(m for m, ex in VALID_EXPLORATIONS.items() if e in ex))
     out.print(t)
-    t = Table(title="memories (--memory; her/hergd over --memory-base expr|prank|pprop)")
+    t = Table(title="memories (--memory; her/hergd over --base expr|prank|pprop)")
     t.add_column("name"), t.add_column("where valid")
     info = getattr(mem, "MEMORY_INFO", {})
     for m in ("expr", "prank", "pprop", "her", "hergd"):
@@ -76,7 +76,7 @@ def train(
     env: Optional[str] = typer.Option(None, help="bitflip, pendulum or a Gymnasium id (module:Id-v0 allowed)"),
     method: Optional[str] = typer.Option(None, help="dqn, ddqn or ddpg"),
     memory: Optional[str] = typer.Option(None, help="expr, prank, pprop, her or hergd"),
-    memory_base: Optional[str] = typer.Option(None, help="base memory of her/hergd: expr, prank or pprop"),
+    memory_base: Optional[str] = typer.Option(None, "--base", "--memory-base", help="base memory of her/hergd: expr, prank or pprop"),
     explore: Optional[str] = typer.Option(None, help="eg (dqn, ddqn); egc, ou, oua (ddpg)"),
     reward: Optional[str] = typer.Option(None, help="shaped or non-shaped (bitflip, pendulum)"),
     n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),

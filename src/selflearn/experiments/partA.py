@@ -5,10 +5,10 @@ A *cell* is one JSON config; ``cell(config)`` runs its protocol and returns a JS
 * ``protocol="bitflip"``: the bit-flip curriculum (``protocols.bitflip_curriculum``): n = 1, 2, ...; five
   attempts of up to 50 episodes (200 flips each) per n, greedy test after every episode, go on while at
   least one attempt of that n succeeds. Result: ``largest_n``, ``success_rate``, ``attempts``,
-  ``successes``, ``train_seconds``, ``per_n``.
+  ``successes``, ``train_seconds``, ``capped``, ``per_n``, ``env_steps``.
 * ``protocol="pendulum"``: the pendulum protocol (``protocols.pendulum_protocol``): 250 episodes of 300
   steps, a greedy test of 20 episodes after every 10th. Result: ``eval_episodes``, ``eval_mean``,
-  ``eval_std``, ``train_seconds``.
+  ``eval_std``, ``train_seconds``, ``env_steps``.
 * ``protocol="ou-study"``: one OU / OUA noise trace (``ou_study.ou_cell``).
 
 The grid is every *valid* combination of method x memory (hindsight memories over each base) x
@@ -19,9 +19,14 @@ rewards, stays in.
 
 Presets:
 
-* ``paper``: the paper's full grid and protocols (batch sizes 16, 32, 64, 128).
-* ``quick``: a subset that covers every cell of the lookup table and finishes in about 15 minutes on
-  2 cores: fewer memories and batch sizes, shorter protocols (see ``QUICK``).
+* ``paper``: the paper's full grid and protocols (batch sizes 16, 32, 64, 128; 5 attempts x 50 episodes x
+  200 flips up to n = 30; pendulum 250 x 300 with 20 test episodes every 10th): 360 bit-flip and 240
+  pendulum cells per seed, plus the four OU / OUA traces.
+* ``quick``: 54 cells that cover every cell of the lookup table (about 15 minutes on 2 idle cores):
+  DQN, DDQN (EG) and DDPG (EGC, OU) x EXPR, PPROP, HER(EXPR), HERGD(PPROP) x both rewards at batch 64
+  on bit-flip (curriculum of 3 attempts x 25 episodes x 100 flips up to n = 12), plus DDQN + PPROP at
+  batch 16, 32 and 128; DDQN and DDPG x EXPR, PPROP on the pendulum (40 episodes of 200 steps, 5 test
+  episodes every 5th); the four OU / OUA traces.
 
 The cell config holds everything that changes the numbers (the preset name does not: a quick cell and a
 paper cell with the same settings would be the same row), so ``config_key`` identifies it in the store.
@@ -215,8 +220,14 @@ def _pendulum_cell(c: dict[str, Any]) -> dict[str, Any]:
 def _bitflip_cell(c: dict[str, Any]) -> dict[str, Any]:
     from selflearn.experiments.protocols import attempt_seed, bitflip_curriculum
 
-    return bitflip_curriculum(lambda n, attempt: run_config(c, n_bits=n, seed=attempt_seed(c["seed"], n, attempt)),
-                              attempts=c["attempts"], max_n=c["max_n"])
+    steps = [0]
+
+    def count_steps(attempt: dict[str, Any]) -> None:
+        steps[0] += attempt["env_steps"]
+
+    out = bitflip_curriculum(lambda n, attempt: run_config(c, n_bits=n, seed=attempt_seed(c["seed"], n, attempt)),
+                             attempts=c["attempts"], max_n=c["max_n"], on_attempt=count_steps)
+    return {**out, "env_steps": steps[0]}
 
 
 def evaluate(grid: str = "quick", seeds: int = 1, workers: int = 1, ray_address: str | None = None,

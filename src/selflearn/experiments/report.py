@@ -131,11 +131,14 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                                  exploration=exploration.upper(), batch_size=batch, seeds=len(members), budget=bud,
                                  action_space=ACTION_SPACE[method], state_space=STATE_SPACE[env],
                                  train_seconds=float(np.mean([r["train_seconds"] for r in results])))
+        if all(r.get("env_steps") for r in results):  # older bit-flip rows may lack the step count
+            s["ms_per_step"] = 1000.0 * float(np.mean([r["train_seconds"] / r["env_steps"] for r in results]))
         if env == "bitflip":
             s["largest_n"] = float(np.mean([r["largest_n"] for r in results]))
             s["largest_n_min"] = int(min(r["largest_n"] for r in results))
             s["largest_n_max"] = int(max(r["largest_n"] for r in results))
             s["success_rate"] = float(np.mean([r["success_rate"] for r in results]))
+            s["capped"] = any(r.get("capped") for r in results)  # reached the curriculum's max_n: n is a lower bound
             s["score"] = (s["largest_n"], s["success_rate"], -s["train_seconds"])
         else:
             finals = [final_return(r) for r in results]
@@ -201,7 +204,8 @@ def lookup_table(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], d
 # Markdown
 def _score_text(s: dict[str, Any]) -> str:
     if s["env"] == "bitflip":
-        return f"n={s['largest_n']:.1f}, success {100 * s['success_rate']:.0f}%, {s['train_seconds']:.1f}s"
+        cap = " (reached max n)" if s.get("capped") else ""
+        return f"n={s['largest_n']:.1f}{cap}, success {100 * s['success_rate']:.0f}%, {s['train_seconds']:.1f}s"
     return f"return {s['final_return']:.1f}, {s['train_seconds']:.1f}s"
 
 
@@ -248,7 +252,8 @@ def lookup_markdown(table: dict[tuple[str, str, str], dict[str, Any]]) -> str:
 
 
 def write_report(store_path: str | Path, out_dir: str | Path, command: str | None = None,
-                 figures: bool = True, keys: set[str] | None = None, title: str | None = None) -> Path:
+                 figures: bool = True, keys: set[str] | None = None, title: str | None = None,
+                 note: str | None = None) -> Path:
     """Write ``report.md``, ``results.csv`` (the cells reported), ``settings.csv``, ``lookup.csv`` and the PNG
     figures to ``out_dir``; return the path of ``report.md``. ``keys`` limits the report to those cells
     (e.g. one preset's grid); None reports every cell of the store."""
@@ -269,6 +274,8 @@ def write_report(store_path: str | Path, out_dir: str | Path, command: str | Non
                  f"`{Path(store_path).name}`: {len(rows)} finished cells, {len(failed)} failed.")
     if command:
         parts += ["", f"Made by: `{command}`"]
+    if note:
+        parts += ["", note]
     budgets = sorted({budget(r["config"]) for r in rows} - {""})
     if budgets:
         parts += ["", f"Protocol budgets in these cells: {'; '.join(budgets)} (bit-flip: attempts x episodes x flips; "
@@ -300,7 +307,8 @@ def _describe(c: dict[str, Any]) -> str:
 
 def _bitflip_table(sets: Sequence[dict[str, Any]]) -> str:
     body = [(s["reward"], s["method"], s["memory"], s["exploration"], s["batch_size"], s["budget"], s["seeds"],
-             f"{s['largest_n']:.1f} [{s['largest_n_min']}, {s['largest_n_max']}]", f"{100 * s['success_rate']:.0f}%",
+             f"{s['largest_n']:.1f} [{s['largest_n_min']}, {s['largest_n_max']}]" + (" (max n)" if s["capped"] else ""),
+             f"{100 * s['success_rate']:.0f}%",
              f"{s['train_seconds']:.1f}")
             for s in sorted((s for s in sets if s["env"] == "bitflip"), key=lambda s: (s["reward"], [-x for x in s["score"]]))]
     if not body:
@@ -322,12 +330,17 @@ def _pendulum_table(sets: Sequence[dict[str, Any]]) -> str:
 
 def _time_table(sets: Sequence[dict[str, Any]]) -> str:
     acc: dict[tuple, list[float]] = defaultdict(list)
+    per_step: dict[tuple, list[float]] = defaultdict(list)
     for s in sets:
         acc[(s["env"], s["method"], s["memory"])].extend([s["train_seconds"]] * s["seeds"])
+        if s.get("ms_per_step") is not None:
+            per_step[(s["env"], s["method"], s["memory"])].append(s["ms_per_step"])
     if not acc:
         return "No training cells in the store."
-    return _table(["env", "method", "memory", "mean train s per cell", "cells"],
-                  ((e, m, mem, f"{np.mean(v):.1f}", len(v)) for (e, m, mem), v in sorted(acc.items())))
+    return _table(["env", "method", "memory", "mean train s per cell", "ms per env step (tests included)", "cells"],
+                  ((e, m, mem, f"{np.mean(v):.1f}",
+                    f"{np.mean(per_step[(e, m, mem)]):.2f}" if per_step.get((e, m, mem)) else "",
+                    len(v)) for (e, m, mem), v in sorted(acc.items())))
 
 
 def _ou_summary(rows: Sequence[dict[str, Any]]) -> str:

@@ -13,7 +13,8 @@
   widened and kept in ``node.cache``. Every ``uniform_every``-th new action (ref: every 4th) is the
   model's uniform action instead. Decoded actions are clipped to the domain (``model.clip_action`` if
   it has one, else the action box).
-* ``begin_step(tree)``: encodes the executed prefix once (the root's cache).
+* ``begin_step(tree)``: encodes the executed prefix once per step (the root's cache), incrementally from
+  the previous step's root when the episode grew by one executed step.
 
 Inside the tree the network runs as ``FastEncoder``, a float32 numpy copy of the trained weights (one
 node at a time, where torch's per-call overhead would dominate; equal to the torch model up to float
@@ -50,11 +51,21 @@ class LearnedGuide:
         self.use_value, self.use_policy = use_value, use_policy
         self.latent = checkpoint.model.vae.latent_dim
         self.calls = dict(encode=0, value=0, decode=0, uniform=0, rollout=0)
+        self._executed = None  # (goal, actions, observations, encoding) of the last root, for begin_step
 
     # ---- encodings ----------------------------------------------------------------------------------
     def begin_step(self, tree: Any) -> None:
+        """Encode the executed prefix (the root) once per step: one new token when the episode only grew by
+        the last executed step since the previous call, the whole history otherwise."""
         acts, obs = tree.root.history()
-        tree.root.cache["enc"] = self.fast.encode(tree.goal, acts, obs)  # the executed prefix, once per step
+        last = self._executed
+        if (last is not None and len(acts) == len(last[1]) + 1 and np.array_equal(last[0], tree.goal)
+                and np.array_equal(last[1], acts[:-1]) and np.array_equal(last[2], obs[:-1])):
+            state = self.fast.step(last[3], acts[-1], obs[-1])
+        else:
+            state = self.fast.encode(tree.goal, acts, obs)
+        self._executed = (np.array(tree.goal, copy=True), acts, obs, state)
+        tree.root.cache["enc"] = state
         self.calls["encode"] += 1
 
     def encoding(self, node: Any):

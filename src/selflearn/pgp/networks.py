@@ -46,6 +46,7 @@ class NetConfig:
     head_hidden: int = 64
     latent_dim: int = 16  # VAE latent (pgp.vae)
     vae_hidden: int = 128
+    vae_sigma: float = 0.1  # decoder standard deviation (pgp.vae: 1.0 collapses to the mean action)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -199,7 +200,7 @@ class GuideModel(nn.Module):
 
         self.cfg = cfg
         self.net = HistoryNet(cfg)
-        self.vae = ActionVAE(cfg.d_model, cfg.act_dim, cfg.latent_dim, cfg.vae_hidden)
+        self.vae = ActionVAE(cfg.d_model, cfg.act_dim, cfg.latent_dim, cfg.vae_hidden, cfg.vae_sigma)
 
 
 class FastEncoder:

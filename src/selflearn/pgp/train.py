@@ -315,7 +315,8 @@ def train_model(ds: HistoryDataset, cfg: TrainConfig, action_sampler: ActionSamp
                                      f"kept the best weights (step {best[1]}); lower --lr")
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)  # clipped apart, so the VAE's larger
+            torch.nn.utils.clip_grad_norm_(model.vae.parameters(), 1.0)  # loss scale cannot shrink V/Q's steps
             opt.step()
             running.append(loss.item())
             if step % cfg.eval_every == 0 or step == cfg.steps:

@@ -3,10 +3,10 @@
 The VAE is conditioned on the history encoding ``z_h`` of the backbone (``pgp.networks``):
 
     encoder  q(u | z_h, a) = N(mu, diag(exp(logvar)))          latent u of ``latent_dim`` (ref 16)
-    decoder  p(a | z_h, u) = N(dec(z_h, u), I)                 so -log p = 0.5 ||a - dec||^2 + const
+    decoder  p(a | z_h, u) = N(dec(z_h, u), sigma^2 I)         so -log p = 0.5 ||a - dec||^2 / sigma^2 + const
     prior    p(u) = N(0, I)
 
-Per sample: ``recon = 0.5 ||a - dec(z_h, u)||^2`` with ``u = mu + sigma * eps`` and
+Per sample: ``recon = 0.5 ||a - dec(z_h, u)||^2 / sigma^2`` with ``u = mu + std * eps`` and
 ``kl = KL(q || p) = 0.5 sum(mu^2 + sigma^2 - 1 - log sigma^2)``.
 
 * IGP (imitation): the plain ELBO over actions of success histories, ``mean(recon + beta * kl)``.
@@ -16,6 +16,10 @@ Per sample: ``recon = 0.5 ||a - dec(z_h, u)||^2`` with ``u = mu + sigma * eps`` 
   averaged over histories. With uniform weights (w = 1/N) this is exactly the plain ELBO on the N actions.
 
 Sampling the policy is one decoder pass: u ~ N(0, I), a = dec(z_h, u). Defaults (ref): tau = 1, beta = 1.
+The decoder's standard deviation ``sigma`` defaults to 0.1 (actions lie in [-2, 2]^2). With a unit-variance
+decoder (sigma = 1) the KL term outweighs the reconstruction, the posterior collapses and every decoded
+action is close to the weighted mean action: measured here, decoded actions then had a mean length of
+0.24-0.37 against 1.0 for uniform actions, and the guided planners crawled (about 25 steps per success).
 """
 
 from __future__ import annotations
@@ -25,9 +29,10 @@ from torch import nn
 
 
 class ActionVAE(nn.Module):
-    def __init__(self, cond_dim: int, act_dim: int, latent_dim: int = 16, hidden: int = 128):
+    def __init__(self, cond_dim: int, act_dim: int, latent_dim: int = 16, hidden: int = 128, sigma: float = 0.1):
         super().__init__()
         self.latent_dim = latent_dim
+        self.inv_var = 1.0 / float(sigma) ** 2
         self.enc = nn.Sequential(nn.Linear(cond_dim + act_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
                                  nn.Linear(hidden, 2 * latent_dim))
         self.dec = nn.Sequential(nn.Linear(cond_dim + latent_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
@@ -39,7 +44,7 @@ class ActionVAE(nn.Module):
         logvar = logvar.clamp(-10.0, 6.0)
         u = mu + torch.exp(0.5 * logvar) * eps  # reparameterisation
         a_hat = self.dec(torch.cat([cond, u], dim=-1))
-        recon = 0.5 * ((a - a_hat) ** 2).sum(-1)  # -log N(a; a_hat, I) up to a constant
+        recon = 0.5 * self.inv_var * ((a - a_hat) ** 2).sum(-1)  # -log N(a; a_hat, sigma^2 I) up to a constant
         kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(-1)  # KL(q(u|h,a) || N(0, I))
         return recon, kl
 
