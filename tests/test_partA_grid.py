@@ -44,9 +44,10 @@ def test_seeds_multiply_and_order_fills_the_table_first():
     batches = [c["batch_size"] for c in train(one)]
     firsts = [batches.index(b) for b in (64, 32, 128, 16)]
     assert firsts == sorted(firsts)
-    # and the first 8 cells already cover the 8 cells of the lookup table
-    first8 = {(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"]) for c in train(one)[:8]}
-    assert len(first8) == 8
+    # and the first 12 cells already measure every method in each of the 8 cells of the lookup table
+    first = train(one)[:12]
+    assert len({(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"]) for c in first}) == 8
+    assert len({(c["protocol"], c["reward"], c["method"]) for c in first}) == 12
     with pytest.raises(UserError, match="--seeds"):
         partA.grid_configs("quick", seeds=0)
 

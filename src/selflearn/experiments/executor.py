@@ -84,25 +84,31 @@ class LocalExecutor:
         todo, breaks = configs, 0
         while todo:
             broken = False
-            with ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_single_thread_worker) as pool:
-                futures = {pool.submit(run_job, fn, c): c for c in todo}
-                pending = set(futures)
-                try:
-                    while pending and not broken:
-                        done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for future in done:
-                            try:
-                                outcome = future.result()
-                            except BrokenProcessPool:  # a worker died (killed, out of memory): every future fails
-                                broken = True
-                                pending.add(future)
-                                continue
-                            except Exception as exc:  # noqa: BLE001 - e.g. a result that does not unpickle
-                                outcome = JobOutcome(futures[future], None, f"{type(exc).__name__}: {exc}", 0.0)
-                            yield outcome
-                finally:
-                    for future in pending:
-                        future.cancel()
+            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_single_thread_worker)
+            futures = {pool.submit(run_job, fn, c): c for c in todo}
+            pending = set(futures)
+            finished = False
+            try:
+                while pending and not broken:
+                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        try:
+                            outcome = future.result()
+                        except BrokenProcessPool:  # a worker died (killed, out of memory): every future fails
+                            broken = True
+                            pending.add(future)
+                            continue
+                        except Exception as exc:  # noqa: BLE001 - e.g. a result that does not unpickle
+                            outcome = JobOutcome(futures[future], None, f"{type(exc).__name__}: {exc}", 0.0)
+                        yield outcome
+                finished = True
+            finally:
+                for future in pending:
+                    future.cancel()
+                if finished:
+                    pool.shutdown(wait=True)
+                else:  # Ctrl-C, or the caller stopped early: stop the workers now instead of waiting for their jobs
+                    _terminate_workers(pool)
             todo = [futures[f] for f in pending]
             if broken:
                 breaks += 1
@@ -111,6 +117,18 @@ class LocalExecutor:
                         yield JobOutcome(config, None, f"BrokenProcessPool: worker processes died {breaks} times; "
                                                        f"this job was not finished", 0.0)
                     return
+
+
+def _terminate_workers(pool: ProcessPoolExecutor) -> None:
+    """Kill a pool's worker processes and shut it down without waiting. (A worker catches KeyboardInterrupt
+    as a job's error and goes on to the next job, so Ctrl-C alone would leave the driver waiting.)"""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # private, but the only handle
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(timeout=5)
 
 
 class RayExecutor:

@@ -158,11 +158,11 @@ def grid_configs(preset: str | Preset = "quick", seeds: int = 1, protocols: tupl
 
 
 def _round_robin(block: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Interleave the lookup table's cells (env x reward x action space): the first cells of a block cover
-    every table cell once, then again, and so on."""
+    """Interleave (env x reward x method): the first 12 cells of a block measure every method in every cell
+    of the lookup table once, the next 12 once more, and so on."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for c in block:
-        groups.setdefault((c["protocol"], c["reward"], c["method"] == "ddpg"), []).append(c)
+        groups.setdefault((c["protocol"], c["reward"], c["method"]), []).append(c)
     out = []
     for layer in itertools.zip_longest(*groups.values()):
         out.extend(c for c in layer if c is not None)

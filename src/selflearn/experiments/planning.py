@@ -48,6 +48,18 @@ class PlannerSpec:
     factory: Callable[[Any, POMCPOWParams, str | None], Any] | str
     needs_model: bool = False
     description: str = ""
+    #: ``validate(name, model_dir)`` (or a ``"module:function"`` string): raises UserError for a missing,
+    #: corrupt or mismatched model, so the driver refuses it before any episode starts
+    validator: Callable[[str, str], None] | str | None = None
+
+    def validate(self, name: str, model_dir: str) -> None:
+        validator = self.validator
+        if validator is None:
+            return
+        if isinstance(validator, str):
+            module, attr = validator.split(":")
+            validator = getattr(import_module(module), attr)
+        validator(name, model_dir)
 
     def make(self, domain: Any, params: POMCPOWParams, model_dir: str | None) -> Any:
         factory = self.factory
@@ -83,12 +95,13 @@ def _load_plugins() -> None:
 
 
 def register_planner(name: str, factory: Callable[..., Any] | str, needs_model: bool = False,
-                     description: str = "") -> None:
-    PLANNERS[name] = PlannerSpec(factory, needs_model, description)
+                     description: str = "", validator: Callable[[str, str], None] | str | None = None) -> None:
+    PLANNERS[name] = PlannerSpec(factory, needs_model, description, validator)
 
 
-def check_planner(name: str, model_dir: str | Path | None) -> PlannerSpec:
-    """The planner's spec; an unknown name, or a learned planner without --model, is one UserError."""
+def check_planner(name: str, model_dir: str | Path | None, validate: bool = False) -> PlannerSpec:
+    """The planner's spec; an unknown name, a learned planner without --model, or (``validate``) a model
+    that does not load is one UserError."""
     if name not in PLANNERS:
         _load_plugins()
     if name not in PLANNERS:
@@ -98,6 +111,8 @@ def check_planner(name: str, model_dir: str | Path | None) -> PlannerSpec:
         raise UserError(f"planner {name!r} is learned and needs --model DIR (a directory made by 'selflearn pgp train')")
     if spec.needs_model and not Path(model_dir).exists():
         raise UserError(f"--model {str(model_dir)!r} does not exist; train one with 'selflearn pgp train'")
+    if validate and spec.needs_model:
+        spec.validate(name, str(model_dir))
     return spec
 
 
@@ -123,7 +138,7 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
                  n_particles: int = 100) -> list[dict[str, Any]]:
     """One job per (budget, episode): keyed by domain, planner, params (sims included), model, seed."""
     get_domain(domain)
-    check_planner(planner, model_dir)
+    check_planner(planner, model_dir, validate=True)
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
     base = (params or POMCPOWParams()).to_dict()

@@ -19,7 +19,15 @@ def register() -> None:
 
     for name, (factory, description) in LEARNED_PLANNERS.items():
         if name not in planning.PLANNERS:
-            planning.register_planner(name, factory, needs_model=True, description=description)
+            planning.register_planner(name, factory, needs_model=True, description=description,
+                                      validator="selflearn.pgp.registry:validate_model")
+
+
+def validate_model(name: str, model_dir: str) -> None:
+    """Load the checkpoint once in the driver: a missing, corrupt or mismatched one is one UserError."""
+    from selflearn.pgp.guides import load_guide_checkpoint
+
+    load_guide_checkpoint(model_dir, name)
 
 
 def plan_episode_job(config: dict) -> dict:

@@ -35,7 +35,9 @@ CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()
 width 64 / 1 layer / feed-forward 256 instead of 128 / 3 / 512 (inside the search every new node costs
 one token through every layer, and on a CPU core a layer costs about 45 us per node, so one layer
 keeps a guided simulation within a few times an unguided one); 128 pairs per step instead of batch
-4096; lr 1e-3 instead of 1e-4 (fewer steps); 32 histories x 32 actions for the VAE instead of 64 x 64.
+4096; lr 1e-3 instead of 1e-4 (fewer steps); 1000 steps; 32 histories x 32 actions for the VAE instead of
+64 x 64. Both presets use a VAE decoder standard deviation of 0.1 (``NetConfig.vae_sigma``; see
+``pgp.vae`` for why not 1) and clip the gradients of the history network and of the VAE apart.
 """
 
 from __future__ import annotations
