@@ -106,17 +106,3 @@ def test_missing_and_corrupt_checkpoint(tmp_path, capsys):
     (ck / "config.json").write_text("{not json")
     code, _, err = run(["train", "--resume", str(ck)], capsys)
     assert code == 2 and "corrupt checkpoint" in err
-
-
-@pytest.mark.slow
-def test_demo_writes_report_and_figure(tmp_path, capsys):
-    out_dir = tmp_path / "demo"
-    code, out, _ = run(["demo", "--out", str(out_dir), "--workers", "1", "--bitflip-episodes", "2",
-                        "--pendulum-episodes", "1", "--n-bits", "3"], capsys)
-    assert code == 0
-    report = (out_dir / "report.md").read_text()
-    assert report.count("\n| ") >= 7 and "ddpg" in report and "pendulum" in report
-    assert (out_dir / "learning_curves.png").stat().st_size > 1000
-    code, out, _ = run(["demo", "--out", str(out_dir), "--workers", "1", "--bitflip-episodes", "2",
-                        "--pendulum-episodes", "1", "--n-bits", "3"], capsys)
-    assert code == 0 and "skipped 6 finished" in out

@@ -150,109 +150,36 @@ def _print_summary(result: dict[str, Any]) -> None:
     Console().print(t)
 
 
-DEMO_CELLS = [
-    # (env, method, explore, extra): a handful of the paper's combinations, small enough for a few minutes
-    ("bitflip", "dqn", "eg", {}),
-    ("bitflip", "ddqn", "eg", {}),
-    ("bitflip", "ddpg", "egc", {}),
-    ("pendulum", "ddqn", "eg", {}),
-    ("pendulum", "ddpg", "ou", {}),
-    ("pendulum", "ddpg", "oua", {}),
-]
-
-
-def demo_configs(bitflip_episodes: int = 50, pendulum_episodes: int = 30, n_bits: int = 8, seed: int = 0) -> list[dict[str, Any]]:
-    from selflearn.rl.config import RunConfig
-
-    configs = []
-    for env, method, explore, extra in DEMO_CELLS:
-        if env == "bitflip":
-            c = RunConfig(env=env, method=method, explore=explore, n_bits=n_bits, reward="shaped",
-                          episodes=bitflip_episodes, eval_every=5, eval_episodes=1, seed=seed, **extra)
-        else:
-            c = RunConfig(env=env, method=method, explore=explore, reward="shaped", episodes=pendulum_episodes,
-                          eval_every=5, eval_episodes=5, epsilon_decay_steps=pendulum_episodes * 150,
-                          oua_decay_steps=pendulum_episodes * 300, seed=seed, **extra)
-        configs.append(c.to_dict())
-    return configs
-
-
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("results/demo"), help="results folder (store, report.md, learning_curves.png)"),
+    out: Path = typer.Option(Path("results/demo"), help="results folder: partA/ and pgp/ reports, index README.md"),
     workers: int = typer.Option(2, help="worker processes"),
-    bitflip_episodes: int = typer.Option(50, help="training episodes per bit-flip run (paper budget: 50)"),
-    pendulum_episodes: int = typer.Option(30, help="training episodes per pendulum run"),
-    n_bits: int = typer.Option(8, help="bit-flip length"),
-    seed: int = typer.Option(0),
+    part_a: bool = typer.Option(True, "--part-a/--no-part-a", help="run Part A's quick grid and its report"),
+    part_b: bool = typer.Option(True, "--part-b/--no-part-b", help="run a small PGP pipeline and its report"),
 ) -> None:
-    """The main job for now: train a handful of combinations on bit-flip and pendulum and write a report."""
-    from selflearn.experiments.executor import make_executor
-    from selflearn.experiments.grid import run_grid
-    from selflearn.experiments.store import ResultsStore
-    from selflearn.rl.trainer import train_job
+    """The main job: Part A's quick grid with its lookup table, then a small PGP run (collect, train, evaluate).
 
-    configs = demo_configs(bitflip_episodes, pendulum_episodes, n_bits, seed)
+    Both halves are resumable: rerunning the same command skips the finished grid cells and episodes."""
+    from selflearn.experiments.partA import run_quick_grid_and_report
+
+    if not (part_a or part_b):
+        raise UserError("nothing to run: drop --no-part-a or --no-part-b")
     out.mkdir(parents=True, exist_ok=True)
-    with ResultsStore(out / "results.sqlite") as store:
-        summary = run_grid(store, "rl-demo", configs, train_job, make_executor(workers), description="demo runs",
-                           show_progress=True)
-        keys = {json.dumps(c, sort_keys=True) for c in configs}
-        rows = [r for r in store.rows("rl-demo") if json.dumps(r["config"], sort_keys=True) in keys]
-    report, figure = write_demo_report(rows, out)
-    Console().print(f"ran {summary.ran}, skipped {summary.skipped} finished, failed {summary.failed}; "
-                    f"report: {report}  figure: {figure}")
-    print(report.read_text())
+    console = Console(stderr=True)
+    index = ["# selflearn demo", "", f"Made by `selflearn demo --out {out} --workers {workers}`.", ""]
+    if part_a:
+        console.print("[bold]Part A[/bold]: the quick grid (bit-flip curriculum, pendulum protocol, OU study)")
+        report_a = run_quick_grid_and_report(out / "partA", workers=workers)
+        index.append(f"- Part A, quick grid and lookup table: [{report_a.relative_to(out)}]({report_a.relative_to(out)})")
+        console.print(f"Part A report: {report_a}")
+    if part_b:
+        from selflearn.pgp.pipeline import PipelineConfig, run_pipeline
 
-
-def write_demo_report(rows: list[dict[str, Any]], out: Path) -> tuple[Path, Path]:
-    """Markdown table + PNG learning curves, computed from the stored results."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    lines = ["# selflearn demo", "", "Greedy evaluation after training (bit-flip: success = target within n flips; "
-             "pendulum: summed reward over 300 steps, mean +- std of 5 episodes).", "",
-             "| env | method | memory | explore | reward | greedy success | greedy return | episodes | env steps | seconds |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    rows = sorted(rows, key=lambda r: (r["config"]["env"], r["config"]["method"], r["config"]["explore"]))
-    for r in rows:
-        c, res = r["config"], r["result"]
-        env = f"bitflip n={c['n_bits']}" if c["env"] == "bitflip" else c["env"]
-        sr = "-" if res["success_rate"] is None or c["env"] != "bitflip" else f"{res['success_rate']:.0%}"
-        lines.append(f"| {env} | {c['method']} | {c['memory']} | {c['explore']} | {c['reward']} | {sr} | "
-                     f"{res['mean_return']:.2f} +- {res['std_return']:.2f} | {res['episodes']} | {res['env_steps']} | "
-                     f"{res['seconds']:.1f} |")
-    report = out / "report.md"
-    report.write_text("\n".join(lines) + "\n\n![learning curves](learning_curves.png)\n")
-    envs = sorted({r["config"]["env"] for r in rows})
-    fig, axes = plt.subplots(1, max(len(envs), 1), figsize=(6 * max(len(envs), 1), 4), squeeze=False)
-    for ax, env in zip(axes[0], envs):
-        # bit-flip: the paper's test (target within n flips); elsewhere the mean greedy return with a +-1 std band
-        by_success = env == "bitflip"
-        for r in rows:
-            c, res = r["config"], r["result"]
-            if c["env"] != env:
-                continue
-            final = {"episode": res["episodes"], **res["final_eval"]}
-            curve = [p for p in res["eval_curve"] if p["episode"] < res["episodes"]] + [final]
-            x = [p["episode"] for p in curve]
-            label = f"{c['method']}+{c['memory']}+{c['explore']}"
-            if by_success:
-                ax.plot(x, [p["success_rate"] for p in curve], marker="o", label=label)
-                continue
-            y = [p["mean_return"] for p in curve]
-            s = [p["std_return"] for p in curve]
-            line, = ax.plot(x, y, label=label)
-            ax.fill_between(x, [a - b for a, b in zip(y, s)], [a + b for a, b in zip(y, s)], alpha=0.2, color=line.get_color())
-        reward = next(r["config"]["reward"] for r in rows if r["config"]["env"] == env)
-        ax.set_title(f"{env} ({reward} reward)")
-        ax.set_xlabel("training episode")
-        ax.set_ylabel("greedy success rate" if by_success else "greedy return (mean +- std)")
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    figure = out / "learning_curves.png"
-    fig.savefig(figure, dpi=100)
-    plt.close(fig)
-    return report, figure
+        console.print("[bold]Part B[/bold]: a small PGP run (10 episodes of data, short training, 3 budgets)")
+        cfg = PipelineConfig.quick(out=str(out / "pgp"), workers=workers)
+        run_pipeline(cfg, log=lambda *a: console.print(*a), command=f"selflearn demo --out {out} --workers {workers}")
+        report_b = out / "pgp" / "report.md"
+        index.append(f"- Part B, PGP on light-dark (small run): [{report_b.relative_to(out)}]({report_b.relative_to(out)})")
+        console.print(f"Part B report: {report_b}")
+    (out / "README.md").write_text("\n".join(index) + "\n")
+    print((out / "README.md").read_text())
