@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-import click
+import typer
 
 from selflearn.cli.app import app
 from selflearn.cli import rl as _rl  # noqa: F401  (train, list, demo)
@@ -13,17 +13,25 @@ from selflearn.cli import pgp as _pgp  # noqa: F401  (pgp ...)
 from selflearn.cli import evaluate as _evaluate  # noqa: F401  (evaluate, report)
 from selflearn.errors import NonFiniteError, UserError
 
-try:  # typer >= 0.26 vendors its own click: its exceptions are not click's
-    import typer
-    from typer._click.exceptions import UsageError as _TyperUsageError
 
-    _USAGE_ERRORS: tuple[type[Exception], ...] = (click.exceptions.UsageError, _TyperUsageError)
-    _EXITS: tuple[type[BaseException], ...] = (click.exceptions.Exit, typer.Exit)
-    _ABORTS: tuple[type[BaseException], ...] = (click.exceptions.Abort, typer.Abort, KeyboardInterrupt)
-except ImportError:  # pragma: no cover - older typer uses click itself
-    _USAGE_ERRORS = (click.exceptions.UsageError,)
-    _EXITS = (click.exceptions.Exit,)
-    _ABORTS = (click.exceptions.Abort, KeyboardInterrupt)
+def _click_exceptions() -> tuple[tuple[type[BaseException], ...], ...]:
+    """(usage errors, exits, aborts) of the click that typer runs on: typer >= 0.26 vendors its own copy
+    (``typer._click``, and click itself may not be installed at all); older typer uses click."""
+    usage: list[type[BaseException]] = []
+    exits: list[type[BaseException]] = [typer.Exit]
+    aborts: list[type[BaseException]] = [typer.Abort, KeyboardInterrupt]
+    for module in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            exceptions = __import__(module, fromlist=["UsageError"])
+        except ImportError:
+            continue
+        usage.append(exceptions.UsageError)
+        exits.extend(e for e in (getattr(exceptions, "Exit", None),) if e is not None)
+        aborts.extend(e for e in (getattr(exceptions, "Abort", None),) if e is not None)
+    return tuple(usage), tuple(exits), tuple(aborts)
+
+
+_USAGE_ERRORS, _EXITS, _ABORTS = _click_exceptions()
 
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3
