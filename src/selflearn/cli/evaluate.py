@@ -15,7 +15,7 @@ from selflearn.errors import UserError
 
 @app.command()
 def evaluate(
-    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~15 min on 2 cores) or paper (the full grid)"),
+    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~4 min on 2 idle cores) or paper (the full grid)"),
     seeds: int = typer.Option(1, "--seeds", help="seeds per setting"),
     workers: int = typer.Option(2, "--workers", help="local worker processes (one torch thread each)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run the cells as Ray tasks on this cluster "

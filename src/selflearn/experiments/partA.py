@@ -22,7 +22,7 @@ Presets:
 * ``paper``: the paper's full grid and protocols (batch sizes 16, 32, 64, 128; 5 attempts x 50 episodes x
   200 flips up to n = 30; pendulum 250 x 300 with 20 test episodes every 10th): 360 bit-flip and 240
   pendulum cells per seed, plus the four OU / OUA traces.
-* ``quick``: 54 cells that cover every cell of the lookup table (about 15 minutes on 2 idle cores):
+* ``quick``: 54 cells that cover every cell of the lookup table (about 4 minutes on 2 idle cores):
   DQN, DDQN (EG) and DDPG (EGC, OU) x EXPR, PPROP, HER(EXPR), HERGD(PPROP) x both rewards at batch 64
   on bit-flip (curriculum of 3 attempts x 25 episodes x 100 flips up to n = 12), plus DDQN + PPROP at
   batch 16, 32 and 128; DDQN and DDPG x EXPR, PPROP on the pendulum (40 episodes of 200 steps, 5 test
@@ -97,7 +97,7 @@ QUICK = Preset(
     pendulum_memories=(("expr", None), ("pprop", None)),
     batch_study=(("ddqn", "pprop", None, "eg"),), batch_study_sizes=(16, 32, 128),
     attempts=3, episodes=25, flips=100, max_n=12,
-    pendulum_episodes=40, pendulum_steps=200, test_every=5, test_episodes=5,
+    pendulum_episodes=70, pendulum_steps=300, test_every=10, test_episodes=5,  # 21k steps: DDPG swings up
     run=dict(learning_starts=100),
 )
 
