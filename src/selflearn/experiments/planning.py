@@ -259,12 +259,7 @@ def plot_sweep(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "l
         ax.legend()
     ax1.set_ylim(0, 100)
     fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save_figure(fig, path)
 
 
 def plot_trajectory(episode: EpisodeResult, path: str | Path, belief_steps: int = 4, title: str | None = None) -> Path:
@@ -299,14 +294,21 @@ def plot_trajectory(episode: EpisodeResult, path: str | Path, belief_steps: int 
     outcome = f"success in {episode.steps} steps" if episode.success else f"failure after {episode.steps} steps"
     ax.set_title(title or f"seed {episode.seed}: {outcome}")
     ax.legend(loc="upper left", fontsize=7)
+    return _save_figure(fig, path)
+
+
+def trajectory_episode(config: dict[str, Any]) -> EpisodeResult:
+    """Rerun a stored episode config with its beliefs kept (same seed, same episode) for plotting."""
+    return _episode_from_config(config, keep_beliefs=True)
+
+
+def _save_figure(fig: Any, path: str | Path) -> Path:
+    """Lay out, write as PNG (creating the folder) and close a figure; returns its path."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
-
-
-def trajectory_episode(config: dict[str, Any]) -> EpisodeResult:
-    """Rerun a stored episode config with its beliefs kept (same seed, same episode) for plotting."""
-    return _episode_from_config(config, keep_beliefs=True)
