@@ -1,0 +1,211 @@
+"""One registry per kind of component: a component is one file that registers itself.
+
+A registry maps a name (``"pprop"``, ``"oua"``, ``"fetch-known"``, ``"pgp"``) to an :class:`Entry`: the
+object that builds the component (a class or a factory function), its parameter model (a frozen
+pydantic model: defaults, validation, one-line errors), a one-line description, and free-form
+``info`` saying what the component is valid for (``{"actions": ("discrete",)}``, ``{"role": "base"}``).
+
+Adding a component is adding one module that does::
+
+    from selflearn.rl.memory.registry import MEMORIES
+
+    class MyParams(ComponentParams):
+        width: int = Field(4, ge=1)
+
+    @MEMORIES.register("mine", params=MyParams, description="my sampler", role="base")
+    class MySampler: ...
+
+Registries discover their components by importing every module of the packages they were told to
+scan (``discover=("selflearn.rl.memory",)``) on first lookup, so a new file in such a package is found
+without editing any list. A component outside the package is named ``"module:Name"``: the module is
+imported (which runs its ``register`` calls) and ``Name`` is either a registered name or the attribute
+itself, wrapped in an entry on the fly (its ``Params`` attribute, if any, is its parameter model).
+
+This module sits at the bottom of the layer order with :mod:`selflearn.errors`; it imports nothing
+of selflearn's own but errors.
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from selflearn.errors import UserError, unknown
+
+T = TypeVar("T")
+
+
+class ComponentParams(BaseModel):
+    """Base of every component's parameter model: frozen, unknown keys refused, floats finite."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class NoParams(ComponentParams):
+    """The parameter model of a component without parameters."""
+
+
+def describe_validation_error(exc: ValidationError, model: type[BaseModel] | None = None, where: str = "") -> str:
+    """One line for the first problem of a pydantic ValidationError."""
+    err = exc.errors()[0]
+    loc = ".".join(str(x) for x in err.get("loc", ()) if not isinstance(x, int))
+    if where:
+        loc = f"{where}.{loc}" if loc else where
+    msg = str(err.get("msg", "invalid value"))
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if err.get("type") == "extra_forbidden":
+        valid = ", ".join(model.model_fields) if model is not None else ""
+        return f"unknown key {loc!r}" + (f"; valid keys: {valid}" if valid else "; this component takes no parameters")
+    if not loc:
+        return msg
+    return f"bad value for {loc}: {msg} (got {err.get('input')!r})"
+
+
+@dataclass(frozen=True)
+class Entry(Generic[T]):
+    """One registered component."""
+
+    kind: str
+    name: str
+    obj: T
+    params: type[ComponentParams] = NoParams
+    description: str = ""
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    def make_params(self, values: Mapping[str, Any] | BaseModel | None = None) -> ComponentParams:
+        """The validated parameter model from a dict (missing keys take their defaults)."""
+        if isinstance(values, self.params):
+            return values
+        if isinstance(values, BaseModel):
+            values = values.model_dump()
+        try:
+            return self.params(**dict(values or {}))
+        except ValidationError as exc:
+            raise UserError(describe_validation_error(exc, self.params, f"{self.kind} {self.name}")) from None
+
+
+class Registry(Generic[T]):
+    """Name -> :class:`Entry` for one kind of component (see the module docstring)."""
+
+    def __init__(self, kind: str, discover: tuple[str, ...] = ()):
+        self.kind = kind
+        self._entries: dict[str, Entry[T]] = {}
+        self._discover = list(discover)
+        self._discovered: set[str] = set()
+
+    # -- registering -------------------------------------------------------------------------------
+    def register(self, name: str, *, params: type[ComponentParams] = NoParams, description: str = "",
+                 **info: Any) -> Callable[[T], T]:
+        """Decorator: ``@REGISTRY.register("name", params=P, description="...", key=value)``."""
+
+        def deco(obj: T) -> T:
+            self.add(name, obj, params=params, description=description, **info)
+            return obj
+
+        return deco
+
+    def add(self, name: str, obj: T, *, params: type[ComponentParams] = NoParams, description: str = "",
+            **info: Any) -> Entry[T]:
+        if not name or ":" in name:
+            raise ValueError(f"{self.kind} name {name!r} must be non-empty and contain no ':'")
+        old = self._entries.get(name)
+        if old is not None and _qualname(old.obj) != _qualname(obj):
+            raise ValueError(f"{self.kind} {name!r} is registered twice ({_qualname(old.obj)} and {_qualname(obj)})")
+        entry = Entry(self.kind, name, obj, params, description or _first_line(obj), dict(info))
+        self._entries[name] = entry
+        return entry
+
+    def discover(self, *packages: str) -> None:
+        """Also scan these packages (imported on the next lookup)."""
+        for p in packages:
+            if p not in self._discover:
+                self._discover.append(p)
+
+    # -- looking up --------------------------------------------------------------------------------
+    def get(self, name: str) -> Entry[T]:
+        """The entry for a registered name or a ``module:Name`` reference; unknown is one UserError."""
+        if not isinstance(name, str) or not name:
+            raise UserError(f"a {self.kind} name must be a non-empty string; choose one of: {', '.join(self.names())}")
+        if ":" in name:
+            return self._external(name)
+        self._scan()
+        if name not in self._entries:
+            raise unknown(self.kind, name, self.names())
+        return self._entries[name]
+
+    def __contains__(self, name: object) -> bool:
+        if not isinstance(name, str):
+            return False
+        if ":" in name:
+            try:
+                self._external(name)
+                return True
+            except UserError:
+                return False
+        self._scan()
+        return name in self._entries
+
+    def names(self, **where: Any) -> list[str]:
+        """Registered names in registration order, optionally only those whose info matches ``where``."""
+        return [e.name for e in self.entries(**where)]
+
+    def entries(self, **where: Any) -> list[Entry[T]]:
+        self._scan()
+        out = list(self._entries.values())
+        for k, v in where.items():
+            out = [e for e in out if e.info.get(k) == v]
+        return out
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.names())
+
+    # -- internals ---------------------------------------------------------------------------------
+    def _scan(self) -> None:
+        for package in self._discover:
+            if package in self._discovered:
+                continue
+            self._discovered.add(package)
+            pkg = importlib.import_module(package)
+            for mod in pkgutil.iter_modules(getattr(pkg, "__path__", []), prefix=package + "."):
+                if not mod.name.rsplit(".", 1)[-1].startswith("_"):
+                    importlib.import_module(mod.name)
+
+    def _external(self, ref: str) -> Entry[T]:
+        module_name, _, attr = ref.rpartition(":")
+        if not module_name or not attr:
+            raise UserError(f"{self.kind} reference {ref!r} must look like module:Name")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as exc:
+            raise UserError(f"cannot import module {module_name!r} for {self.kind} {ref!r}: {exc}") from None
+        if attr in self._entries and _qualname(self._entries[attr].obj).startswith(module_name + "."):
+            return self._entries[attr]
+        for entry in self._entries.values():  # the module registered the object under another name
+            if getattr(entry.obj, "__name__", None) == attr and getattr(entry.obj, "__module__", None) == module_name:
+                return entry
+        if not hasattr(module, attr):
+            raise UserError(f"module {module_name!r} has no {attr!r}; a {self.kind} reference is module:Name")
+        obj = getattr(module, attr)
+        params = getattr(obj, "Params", NoParams)
+        if not (isinstance(params, type) and issubclass(params, ComponentParams)):
+            params = NoParams
+        info = dict(getattr(obj, "registry_info", {}) or {})
+        return Entry(self.kind, ref, obj, params, _first_line(obj), info)
+
+
+def _qualname(obj: Any) -> str:
+    return f"{getattr(obj, '__module__', '?')}.{getattr(obj, '__qualname__', repr(obj))}"
+
+
+def _first_line(obj: Any) -> str:
+    doc = (getattr(obj, "__doc__", None) or "").strip()
+    return doc.splitlines()[0] if doc else ""
+
+
+__all__ = ["ComponentParams", "Entry", "NoParams", "Registry", "describe_validation_error"]
