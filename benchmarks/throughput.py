@@ -2,11 +2,16 @@
 
 Settings (issue 2): train every env step, batch 64, hidden [64, 64], one torch thread, learning starts
 after 1000 steps; DQN on CartPole-v1 and DDPG on Pendulum-v1. Each measurement runs in its own
-subprocess (fresh interpreter, one thread), ours and SB3's alternating, ``--repeats`` times; the median
-steps/s of each and the ratio are printed, per wall-clock second and per CPU second of the process (the
-second is the fairer figure on a machine that other jobs share).
+subprocess (fresh interpreter, one thread), ours (written-out backward), ours with ``backward="autograd"``
+(the same flat buffers, the same fused Adam, only the gradient computed by torch's autograd) and SB3's
+alternating, ``--repeats`` times; the median steps/s of each and the ratios are printed, per wall-clock
+second and per CPU second of the process (the second is the fairer figure on a machine that other jobs
+share). ``manual / autograd`` is how much of the speed the written-out backward gives.
 
-    python benchmarks/throughput.py [--steps 6000] [--repeats 3]
+``--before SRC`` adds a fourth peer: ours as it was in another source tree (e.g. ``git worktree add
+/tmp/before HEAD~1``, then ``--before /tmp/before/src``), to check that a change kept the speed.
+
+    python benchmarks/throughput.py [--steps 6000] [--repeats 3] [--no-sb3] [--before SRC]
 """
 
 from __future__ import annotations
@@ -23,13 +28,14 @@ CASES = {"dqn": ("CartPole-v1", "dqn", "eg"), "ddpg": ("Pendulum-v1", "ddpg", "o
 LEARNING_STARTS = 1000
 
 
-def ours(case: str, steps: int) -> float:
+def ours(case: str, steps: int, backward: str = "manual") -> float:
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import train
 
     env, method, explore = CASES[case]
+    extra = {} if backward == "manual" else {"backward": backward}   # the default: any source tree runs it
     config = RunConfig(env=env, method=method, explore=explore, steps=steps, batch_size=64, hidden=(64, 64),
-                       learning_starts=LEARNING_STARTS, train_freq=1, eval_episodes=1, capacity=100_000, seed=0)
+                       learning_starts=LEARNING_STARTS, train_freq=1, eval_episodes=1, capacity=100_000, seed=0, **extra)
     cpu = time.process_time()
     result = train(config)
     cpu = time.process_time() - cpu
@@ -56,9 +62,22 @@ def sb3(case: str, steps: int) -> float:
     return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
 
 
-def measure(which: str, case: str, steps: int) -> tuple[float, float]:
-    """Run one measurement in a fresh single-threaded interpreter: (steps per wall second, per CPU second)."""
+def ours_autograd(case: str, steps: int) -> float:
+    return ours(case, steps, backward="autograd")
+
+
+def before(case: str, steps: int) -> float:
+    """Ours from the ``--before`` source tree (the subprocess imports selflearn from there; the default
+    backward, so that a tree without the ``backward`` key runs too)."""
+    return ours(case, steps)
+
+
+def measure(which: str, case: str, steps: int, src: str | None = None) -> tuple[float, float]:
+    """Run one measurement in a fresh single-threaded interpreter: (steps per wall second, per CPU second).
+    ``src``: import selflearn from this source tree instead of the installed one."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    if src is not None:
+        env["PYTHONPATH"] = os.path.abspath(src)
     code = (f"import torch; torch.set_num_threads(1); import sys; sys.path.insert(0, {os.path.dirname(__file__)!r}); "
             f"import throughput as t; print(t.{which}({case!r}, {steps}))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
@@ -66,27 +85,50 @@ def measure(which: str, case: str, steps: int) -> tuple[float, float]:
     return float(wall), float(cpu)
 
 
+def _median(runs: list[tuple[float, float]]) -> tuple[float, float]:
+    return statistics.median(x for x, _ in runs), statistics.median(c for _, c in runs)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=6000)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--cases", default="dqn,ddpg")
+    parser.add_argument("--no-sb3", action="store_true", help="only ours: written-out backward vs autograd")
+    parser.add_argument("--before", metavar="SRC", help="also measure ours from this source tree (the code before a change)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    which = ("ours", "ours_autograd") + (() if args.no_sb3 else ("sb3",)) + (("before",) if args.before else ())
     rows = []
     for case in args.cases.split(","):
-        mine, theirs = [], []
+        runs: dict[str, list[tuple[float, float]]] = {w: [] for w in which}
         for _ in range(args.repeats):
-            mine.append(measure("ours", case, args.steps))
-            theirs.append(measure("sb3", case, args.steps))
-        m, s = statistics.median(x for x, _ in mine), statistics.median(x for x, _ in theirs)
-        mc, sc = statistics.median(c for _, c in mine), statistics.median(c for _, c in theirs)
-        env_id, method, explore = CASES[case]
-        rows.append(dict(case=f"{method.upper()} on {env_id}", ours=m, sb3=s, ratio=m / s, ours_cpu=mc, sb3_cpu=sc,
-                         ratio_cpu=mc / sc, ours_all=[round(x) for x, _ in mine], sb3_all=[round(x) for x, _ in theirs]))
-        print(f"{method.upper():5s} {env_id:13s} selflearn {m:7.0f} steps/s  SB3 {s:7.0f} steps/s  ratio {m / s:4.2f}x  "
-              f"| per CPU-second: {mc:7.0f} vs {sc:7.0f}, ratio {mc / sc:4.2f}x  "
-              f"(wall runs: ours {rows[-1]['ours_all']}, sb3 {rows[-1]['sb3_all']})", flush=True)
+            for w in which:                         # alternating, so that every peer meets the same load
+                runs[w].append(measure(w, case, args.steps, args.before if w == "before" else None))
+        med = {w: _median(r) for w, r in runs.items()}
+        env_id, method, _ = CASES[case]
+        row = dict(case=f"{method.upper()} on {env_id}", **{w: med[w][0] for w in which},
+                   **{f"{w}_cpu": med[w][1] for w in which}, **{f"{w}_all": [round(x) for x, _ in runs[w]] for w in which})
+        row["manual_over_autograd"] = med["ours"][0] / med["ours_autograd"][0]
+        row["manual_over_autograd_cpu"] = med["ours"][1] / med["ours_autograd"][1]
+        line = (f"{method.upper():5s} {env_id:13s} manual {med['ours'][0]:7.0f} steps/s  autograd "
+                f"{med['ours_autograd'][0]:7.0f}  manual/autograd {row['manual_over_autograd']:4.2f}x "
+                f"(CPU {row['manual_over_autograd_cpu']:4.2f}x)")
+        if "sb3" in med:
+            for w in ("ours", "ours_autograd"):
+                row[f"{w}_over_sb3"] = med[w][0] / med["sb3"][0]
+                row[f"{w}_over_sb3_cpu"] = med[w][1] / med["sb3"][1]
+            line += (f"  | SB3 {med['sb3'][0]:7.0f}: manual/SB3 {row['ours_over_sb3']:4.2f}x "
+                     f"(CPU {row['ours_over_sb3_cpu']:4.2f}x), autograd/SB3 {row['ours_autograd_over_sb3']:4.2f}x "
+                     f"(CPU {row['ours_autograd_over_sb3_cpu']:4.2f}x)")
+        if "before" in med:
+            row["ours_over_before"] = med["ours"][0] / med["before"][0]
+            row["ours_over_before_cpu"] = med["ours"][1] / med["before"][1]
+            line += (f"  | before {med['before'][0]:7.0f}: now/before {row['ours_over_before']:4.2f}x "
+                     f"(CPU {row['ours_over_before_cpu']:4.2f}x)")
+        line += "  (wall runs: " + ", ".join(f"{w} {row[f'{w}_all']}" for w in which) + ")"
+        rows.append(row)
+        print(line, flush=True)
     if args.json:
         print(json.dumps(rows))
 

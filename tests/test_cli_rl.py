@@ -48,7 +48,7 @@ def test_save_resume_and_config_file(tmp_path, capsys):
                    'learning_starts = 8\neval_episodes = 1\n')
     ck = tmp_path / "ck"
     code, out, _ = run(["train", "--config", str(cfg), "--save", str(ck), "--json", "--quiet"], capsys)
-    assert code == 0 and json.loads(out.splitlines()[-1])["config"]["method"] == "ddpg"
+    assert code == 0 and json.loads(out.splitlines()[-1])["config"]["method"]["name"] == "ddpg"
     code, out, _ = run(["train", "--resume", str(ck), "--episodes", "2", "--json", "--quiet"], capsys)
     result = json.loads(out.splitlines()[-1])
     assert code == 0 and result["episodes"] == 2 and result["env_steps"] == 400 and result["explore"] == "egc"

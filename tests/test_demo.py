@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from selflearn.experiments import partA
-from selflearn.pgp import pipeline
+from selflearn.experiments import pgp_pipeline as pipeline
 
 TINY_GRID = partA.Preset(name="tiny", methods=("dqn",), memories=(("expr", None),), batch_sizes=(8,),
                          explorations=("eg",), rewards=("shaped",), attempts=1, episodes=2, flips=4, max_n=2,

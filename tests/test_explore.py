@@ -5,7 +5,8 @@ import pytest
 
 from selflearn.errors import UserError
 from selflearn.rl.explore import (EpsilonGreedy, EpsilonGreedyContinuous, OrnsteinUhlenbeck, OrnsteinUhlenbeckAnnealed,
-                                  check_combination, linear, ou_trace)
+                                  linear, ou_trace)
+from selflearn.rl.rules import check_method_explore as check_combination
 
 GREEDY_D = 3
 

@@ -124,3 +124,18 @@ def test_ctrl_c_stops_at_once_keeps_finished_cells_and_the_rerun_finishes(tmp_pa
                            capture_output=True, text=True, timeout=120)
     assert rerun.returncode == 0, rerun.stderr
     assert list(map(int, rerun.stdout.split())) == [n, done, n - done, 0]
+
+
+def test_progress_off_a_terminal_is_plain_lines(tmp_path, capsys):
+    configs = [{"x": i, "fail": i == 1} for i in range(4)]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        run_grid(store, "g", configs, testing_jobs.square, LocalExecutor(1), description="cells")
+        err = capsys.readouterr().err.splitlines()
+        assert err[0].startswith("cells: 4 in all, 0 already finished, 4 to run on 1 worker(s); store ")
+        assert any(line.startswith("failed ") and "asked to fail" in line for line in err)
+        assert err[-1].startswith("cells: 4/4 (100%) elapsed ") and " eta " in err[-1] and "failed 1" in err[-1]
+        assert not any("\x1b[" in line for line in err), "no terminal control codes in a log"
+        run_grid(store, "g", configs[:1], testing_jobs.square, LocalExecutor(1), description="cells")
+        assert capsys.readouterr().err == "", "nothing to run: nothing printed"
+        run_grid(store, "g", configs, testing_jobs.square, LocalExecutor(1), show_progress=False)
+        assert capsys.readouterr().err == ""

@@ -14,8 +14,19 @@ from scipy import stats
 
 from selflearn.envs.bitflip import BitFlipEnv
 from selflearn.errors import UserError
-from selflearn.rl.memory import (BASE_MEMORIES, HINDSIGHT_MEMORIES, MEMORIES, GoalDiscoveryMemory, HindsightMemory,
-                                 ReplayMemory, build_memory, memory_valid_for)
+from selflearn.rl.memory import (MEMORIES, GoalDiscoveryMemory, HindsightMemory, ReplayMemory, base_names,
+                                 build_memory, transform_names)
+from selflearn.rl.rules import check_memory_env
+
+BASE_MEMORIES = tuple(base_names())
+
+
+def memory_valid_for(name, env):
+    try:
+        check_memory_env(name, env)
+        return True
+    except UserError:
+        return False
 
 
 class ClockGoalEnv(gym.Env):
@@ -68,7 +79,7 @@ def run_episodes(env, memory, episodes, rng, end_last=True):
 def test_her_relabelled_rewards_equal_compute_reward(n_bits, base, strategy, reward, seed):
     env = BitFlipEnv(n_bits, target="random", reward=reward, goal_conditioned=True, max_steps=n_bits + 1)
     memory = build_memory("her", env, 500, base=base, seed=seed, her_strategy=strategy)
-    assert isinstance(memory, HindsightMemory) and memory.requires_goal_env
+    assert isinstance(memory, HindsightMemory)
     run_episodes(env, memory, 6, np.random.default_rng(seed))
     batch = memory.sample(64)
     state = batch.obs[:, :n_bits]
@@ -189,7 +200,7 @@ def _transition(memory, state, next_state, reward, action=0):
 def test_hergd_gives_no_goal_before_discovery_and_the_discovered_one_after():
     env = BitFlipEnv(3, target="table", max_steps=50)  # plain observation: the env never shows the goal
     memory = build_memory("hergd", env, 100, base="expr", seed=0)
-    assert isinstance(memory, GoalDiscoveryMemory) and not memory.requires_goal_env
+    assert isinstance(memory, GoalDiscoveryMemory)
     assert memory.input_dim == 3 + 3 + 1
     _transition(memory, [0, 0, 0], [1, 0, 0], -1.0)
     _transition(memory, [1, 0, 0], [1, 1, 0], -1.0)
@@ -264,15 +275,15 @@ def test_hergd_property_discovery_on_bitflip(n_bits, base, seed):
 
 # -- build_memory: names and refusals ----------------------------------------------------------------
 def test_names_are_accurate():
-    assert BASE_MEMORIES == ("expr", "prank", "pprop") and HINDSIGHT_MEMORIES == ("her", "hergd")
-    assert MEMORIES == BASE_MEMORIES + HINDSIGHT_MEMORIES
+    assert BASE_MEMORIES == ("expr", "prank", "pprop") and tuple(transform_names()) == ("her", "hergd")
+    assert MEMORIES.names() == list(BASE_MEMORIES) + transform_names()
     plain = BitFlipEnv(4)
     goal = BitFlipEnv(4, goal_conditioned=True)
     for name in MEMORIES:
         for env in (plain, goal):
             if memory_valid_for(name, env):
                 m = build_memory(name, env, 16, base="prank")
-                assert m.requires_goal_env == (name == "her")
+                assert isinstance(m, HindsightMemory) == (name == "her")
             else:
                 with pytest.raises(UserError):
                     build_memory(name, env, 16)

@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from selflearn.errors import UserError
 from selflearn.rl.build import adapt_actions, section_index, torque_values
@@ -56,26 +57,26 @@ def test_ddqn_online_selects_target_evaluates():
     assert not torch.equal(m.q[0].weight.detach(), online_before)
 
 
-def test_importance_weights_multiply_the_loss():
-    a, b = DQN(2, 2, hidden=(4,)), DQN(2, 2, hidden=(4,))
-    b.load_state_dict(*a.state_dict())
+def _gradient_of_update(m, batch):
+    """The flat gradient ``update()`` writes just before its optimizer steps (the step itself skipped)."""
+    seen = []
+    m.optimizer.step = lambda: seen.append(m.q_flat.grad.clone())
+    m.update(batch)
+    return seen[0]
+
+
+@pytest.mark.parametrize("backward", ["manual", "autograd"])
+def test_importance_weights_multiply_the_loss(backward):
+    a = DQN(2, 2, hidden=(4,), backward=backward)
     before = [p.detach().clone() for p in a.q.parameters()]
     a.update(_batch([1, 2], 0, 1.0, [3, 5], weights=0.0))      # weight 0: no gradient, no change
     assert all(torch.equal(p, q) for p, q in zip(a.q.parameters(), before))
-    # plain SGD check of the scale: gradient with weight 2 is twice the gradient with weight 1
     grads = []
-    for w in (1.0, 2.0):
-        m = DQN(2, 2, hidden=(4,))
-        m.load_state_dict(*b.state_dict())
-        batch = _batch([1, 2], 0, 1.0, [3, 5], weights=w)
-        obs, act = torch.from_numpy(batch.obs), torch.from_numpy(batch.action)
-        with torch.no_grad():
-            y = m.target(torch.from_numpy(batch.reward), torch.from_numpy(batch.next_obs), torch.from_numpy(batch.done))
-        q = m.q(obs).gather(1, act.view(-1, 1)).view(-1)
-        loss = (torch.from_numpy(batch.weights) * (q - y).square()).mean()
-        loss.backward()
-        grads.append(m.q[0].weight.grad.clone())
-    assert torch.allclose(grads[1], 2 * grads[0])
+    for w in (1.0, 2.0):                                         # the update's gradient scales with the weight
+        m = DQN(2, 2, hidden=(4,), backward=backward)
+        m.load_state_dict(*a.state_dict())
+        grads.append(_gradient_of_update(m, _batch([1, 2], 0, 1.0, [3, 5], weights=w)))
+    assert grads[0].abs().sum() > 0 and torch.allclose(grads[1], 2 * grads[0])
 
 
 def test_ddpg_update_hand_computed():
@@ -187,49 +188,41 @@ def _random_batch(rng, n, obs_dim, act, discrete):
                  indices=np.arange(n))
 
 
-@pytest.mark.parametrize("name", ["dqn", "ddqn"])
-def test_written_out_gradient_equals_autograd_q(name):
+@pytest.mark.parametrize("name,size,hidden", [("dqn", 3, (7, 6)), ("ddqn", 3, (7, 6)), ("ddpg", 2, (7, 6)),
+                                               ("dqn", 2, ()), ("ddpg", 1, ())])
+def test_written_out_backward_equals_autograd_through_update(name, size, hidden):
+    """Both backward paths, each through the method's own update(): same TD errors, same parameters after a
+    few updates (Adam, targets and soft updates included)."""
+    rng = np.random.default_rng(0)
     torch.manual_seed(0)
-    m = build_method(name, 5, 3, hidden=(7, 6))
-    b = _random_batch(np.random.default_rng(0), 11, 5, 3, True)
-    obs, act, w = torch.from_numpy(b.obs), torch.from_numpy(b.action), torch.from_numpy(b.weights)
-    with torch.no_grad():
-        y = m.target(torch.from_numpy(b.reward), torch.from_numpy(b.next_obs), torch.from_numpy(b.done))
-    m.q_flat.grad.zero_()
-    loss = (w * (m.q(obs).gather(1, act.view(-1, 1)).view(-1) - y).square()).mean()
-    loss.backward()
-    autograd = m.q_flat.grad.clone()
-    with torch.no_grad():
-        q_all, inputs = m.q_flat.forward_train(obs)
-        td = q_all.gather(1, act.view(-1, 1)).view(-1) - y
-        m.q_flat.backward(inputs, torch.zeros_like(q_all).scatter_(1, act.view(-1, 1), (2 * w * td / 11).view(-1, 1)))
-    assert torch.allclose(m.q_flat.grad, autograd, atol=1e-6)
+    cls = {"dqn": DQN, "ddqn": DDQN, "ddpg": DDPG}[name]
+    manual = cls(5, size, hidden=hidden, backward="manual")
+    torch.manual_seed(1)
+    autograd = cls(5, size, hidden=hidden, backward="autograd")
+    autograd.load_state_dict(*manual.state_dict())
+    for _ in range(4):
+        batch = _random_batch(rng, 11, 5, size, name != "ddpg")
+        assert np.allclose(manual.update(batch), autograd.update(batch), atol=1e-5)
+    a_tensors, _ = manual.state_dict()
+    b_tensors, _ = autograd.state_dict()
+    assert a_tensors.keys() == b_tensors.keys()
+    for key in a_tensors:
+        assert torch.allclose(a_tensors[key], b_tensors[key], atol=1e-5), key
+    torch.manual_seed(0)
+    untrained, _ = cls(5, size, hidden=hidden).state_dict()
+    assert not torch.allclose(untrained[next(iter(untrained))], a_tensors[next(iter(untrained))])  # it did learn
 
 
-def test_written_out_gradient_equals_autograd_ddpg():
-    torch.manual_seed(0)
-    m = DDPG(4, 2, hidden=(7, 6))
-    b = _random_batch(np.random.default_rng(1), 9, 4, 2, False)
-    obs, act, w = torch.from_numpy(b.obs), torch.from_numpy(b.action), torch.from_numpy(b.weights)
-    with torch.no_grad():
-        y = torch.from_numpy(b.reward) + m.gamma * (1 - torch.from_numpy(b.done)) * m.critic_target(
-            torch.cat([torch.from_numpy(b.next_obs), m.actor_target(torch.from_numpy(b.next_obs))], 1)).view(-1)
-    critic_loss = (w * (m.critic(torch.cat([obs, act], 1)).view(-1) - y).square()).mean()
-    actor_loss = -m.critic(torch.cat([obs, m.actor(obs)], 1)).mean()
-    m.critic_flat.grad.zero_()
-    critic_loss.backward()
-    critic_grad = m.critic_flat.grad.clone()
-    m.actor_flat.grad.zero_()
-    actor_loss.backward()
-    actor_grad = m.actor_flat.grad.clone()
-    # the method's own update: compare the gradients it writes before its optimizer steps
-    steps = []
-    m.critic_optimizer.step = lambda: steps.append(m.critic_flat.grad.clone())
-    m.actor_optimizer.step = lambda: steps.append(m.actor_flat.grad.clone())
-    td = m.update(b)
-    assert torch.allclose(steps[0], critic_grad, atol=1e-6)
-    assert torch.allclose(steps[1], actor_grad, atol=1e-6)
-    assert np.allclose(td, (m.critic(torch.cat([obs, act], 1)).view(-1) - y).abs().detach().numpy(), atol=1e-6)
+def test_flat_params_refuses_what_it_cannot_back_propagate():
+    from selflearn.rl.methods.networks import FlatParams
+
+    for net in (nn.Sequential(nn.Linear(2, 3), nn.Sigmoid(), nn.Linear(3, 1)),
+                nn.Sequential(nn.Linear(2, 3), nn.LayerNorm(3), nn.ReLU(), nn.Linear(3, 1)),
+                nn.Sequential(nn.Linear(2, 3, bias=False)),
+                nn.Sequential(nn.Linear(2, 3), nn.ReLU()),
+                nn.Sequential(nn.Linear(2, 3), nn.Tanh(), nn.Linear(3, 1))):
+        with pytest.raises(TypeError, match="FlatParams supports|ends with a Linear"):
+            FlatParams(net)
 
 
 def test_flat_adam_matches_torch_adam():
@@ -250,19 +243,6 @@ def test_flat_adam_matches_torch_adam():
         ref.zero_grad()
         b(x).square().sum().backward()
         ref.step()
+    assert ours.t == 5
     for p, q in zip(a.parameters(), b.parameters()):
         assert torch.allclose(p, q, atol=1e-6)
-    ours._fused = False  # the written-out formula gives the same step
-    other = mlp(3, 2, (4,))
-    other.load_state_dict(a.state_dict())
-    flat2 = FlatParams(other)
-    alt = FlatAdam(flat2, 1e-2)
-    alt.m.copy_(ours.m); alt.v.copy_(ours.v); alt.t = ours.t; alt._step.fill_(ours.t)  # noqa: E702
-    alt._fused = False
-    flat.grad.zero_(); a(x).square().sum().backward()  # noqa: E702
-    flat2.grad.copy_(flat.grad)
-    with torch.no_grad():
-        ours._fused = True
-        ours.step()
-        alt.step()
-    assert torch.allclose(flat.flat, flat2.flat, atol=1e-6)

@@ -6,7 +6,7 @@ import pytest
 
 from selflearn.errors import UserError
 from selflearn.experiments import partA
-from selflearn.experiments.report import ACTION_SPACE, STATE_SPACE
+from selflearn.experiments.report import action_space, state_space
 from selflearn.experiments.store import config_key
 
 
@@ -46,7 +46,7 @@ def test_seeds_multiply_and_order_fills_the_table_first():
     assert firsts == sorted(firsts)
     # and the first 12 cells already measure every method in each of the 8 cells of the lookup table
     first = train(one)[:12]
-    assert len({(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"]) for c in first}) == 8
+    assert len({(action_space(c["method"]), state_space(c["protocol"]), c["reward"]) for c in first}) == 8
     assert len({(c["protocol"], c["reward"], c["method"]) for c in first}) == 12
     with pytest.raises(UserError, match="--seeds"):
         partA.grid_configs("quick", seeds=0)
@@ -54,7 +54,7 @@ def test_seeds_multiply_and_order_fills_the_table_first():
 
 def test_quick_grid_covers_every_lookup_table_cell():
     cells = partA.grid_configs("quick")
-    covered = {(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"]) for c in cells if c["protocol"] != "ou-study"}
+    covered = {(action_space(c["method"]), state_space(c["protocol"]), c["reward"]) for c in cells if c["protocol"] != "ou-study"}
     assert covered == {(a, s, r) for a in ("continuous", "discrete") for s in ("continuous", "discrete")
                        for r in ("non-shaped", "shaped")}
     # the paper's picks are in the quick grid, so agreement can be measured

@@ -94,4 +94,4 @@ def test_guide_factory_refuses_a_corrupt_checkpoint_and_cli_reports_a_corrupt_da
         main(["pgp", "train", "--data", str(bad), "--out", str(tmp_path / "m")])
     err = capsys.readouterr().err.strip().splitlines()
     assert exc.value.code == 2
-    assert len(err) == 1 and "not a readable selflearn PGP dataset" in err[0]
+    assert len(err) == 1 and "not a selflearn history file" in err[0]

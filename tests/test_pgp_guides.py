@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from selflearn.plan import get_domain
+from selflearn.experiments.planning import get_domain  # the layer that discovers the domains
 from selflearn.plan.episode import run_episode
 from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
 
@@ -18,7 +18,7 @@ TINY_TRAIN = dict(steps=12, eval_every=6, batch_pairs=32, value_batch=32, policy
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    from selflearn.pgp.pipeline import collect, train
+    from selflearn.experiments.pgp_pipeline import collect, train
 
     root = tmp_path_factory.mktemp("pgp")
     ds = collect(root / "data.npz", episodes=3, sims=10, seed=500, workers=1, progress=False)
@@ -117,7 +117,7 @@ def test_value_is_monotone_in_the_preference_score(models):
 @pytest.mark.slow
 def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
     from selflearn.cli import main
-    from selflearn.pgp.pipeline import PipelineConfig, run_pipeline
+    from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
 
     data = tmp_path / "h.npz"
     main(["pgp", "collect", "--episodes", "2", "--sims", "6", "--out", str(data)])
@@ -149,3 +149,30 @@ def test_root_encoding_is_carried_from_step_to_step(models):
     full = guide.fast.encode(goal, acts, obs)[0]
     np.testing.assert_allclose(state[0], full, atol=2e-5)
     assert state[1][0].shape[0] == len(obs) + 1
+
+
+def test_plan_model_retrained_into_the_same_folder_gets_fresh_results(models, tmp_path, capsys):
+    """Stored episodes are keyed by the hash of the checkpoint files: a retrained model is re-evaluated."""
+    import shutil
+
+    from selflearn.cli import main
+    from selflearn.experiments import planning as P
+    from selflearn.experiments.pgp_pipeline import train
+    from selflearn.experiments.store import ResultsStore
+    from selflearn.plan.history import HistoryBatch
+
+    folder = tmp_path / "igp"
+    shutil.copytree(models / "models" / "igp", folder)
+    args = ["plan", "--planner", "igp", "--model", str(folder), "--sims", "4", "--episodes", "2", "--json",
+            "--store", str(tmp_path / "s.sqlite")]
+    main(args)
+    main(args)  # unchanged model: every episode is reused
+    with ResultsStore(tmp_path / "s.sqlite") as store:
+        first = {r["config"]["model"] for r in store.rows(P.KIND)}
+        assert store.count(P.KIND) == 2 and len(first) == 1
+    train(HistoryBatch.load(models / "data.npz"), "igp", folder, dict(TINY_TRAIN, seed=1), progress=False)
+    main(args)
+    capsys.readouterr()
+    with ResultsStore(tmp_path / "s.sqlite") as store:
+        keys = {r["config"]["model"] for r in store.rows(P.KIND)}
+        assert store.count(P.KIND) == 4 and len(keys) == 2 and first < keys  # fresh episodes for the new model

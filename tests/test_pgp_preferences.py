@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from selflearn.errors import UserError
-from selflearn.pgp.dataset import DatasetBuilder, HistoryDataset, add_collected_episode
+from selflearn.plan.history import ARRAYS, HistoryBatch, executed_episode, pack
 from selflearn.pgp.preferences import NodePool, PairSampler, preference_label, preference_labels
 
 
@@ -49,25 +49,34 @@ def test_unknown_rule_is_a_user_error():
         preference_labels(np.array([True]), np.array([1]), np.array([False]), np.array([1]), "pairwise")
 
 
-def hand_built_dataset() -> HistoryDataset:
-    """Two episodes; episode 0: 3 executed steps (success); its trees hold one success and one failure history."""
-    b = DatasetBuilder(2, 2, 2, meta={"domain": "toy", "horizon": 10})
+def _episode(acts, obs, goal, success, seed, sims):
+    """An executed episode and its simulated histories: each (prefix, actions, observations, success)."""
+    rows = [executed_episode(acts, obs, -np.ones(len(acts)), success, goal, seed)]
+    for prefix, a, o, ok in sims:
+        rows.append(pack(acts[:prefix], obs[: prefix + 1], -np.ones(prefix), [(a, o, -np.ones(len(a)), len(a), ok)],
+                         goal, seed))
+    return rows
+
+
+def hand_built_dataset() -> HistoryBatch:
+    """Two episodes; episode 0: 3 executed steps (success); its trees hold one success and one failure history.
+    Rows 0, 1 are the executed episodes, rows 2..5 the simulated histories."""
     acts = np.arange(6, dtype=float).reshape(3, 2)
     obs = 10 + np.arange(8, dtype=float).reshape(4, 2)
     sims = [(0, np.full((2, 2), 0.5), np.full((2, 2), 1.5), True),   # root at t=0, reaches goal at step 2
             (1, np.full((4, 2), -0.5), np.full((4, 2), -1.5), False),  # root at t=1, fails after 4 more steps
             (2, np.full((1, 2), 0.25), np.full((1, 2), 0.75), True)]   # root at t=2, goal in one step
-    b.add_episode(acts, obs, goal=[1.0, -1.0], success=True, seed=7, simulated=sims)
-    b.add_episode(np.ones((2, 2)), np.zeros((3, 2)), goal=[0.0, 0.0], success=False, seed=8,
-                  simulated=[(1, np.ones((3, 2)), np.ones((3, 2)), False)])
-    return b.build()
+    ep0 = _episode(acts, obs, [1.0, -1.0], True, 7, sims)
+    ep1 = _episode(np.ones((2, 2)), np.zeros((3, 2)), [0.0, 0.0], False, 8, [(1, np.ones((3, 2)), np.ones((3, 2)), False)])
+    return HistoryBatch.concat([ep0[0], ep1[0], *ep0[1:], *ep1[1:]], meta={"domain": "toy", "horizon": 10})
 
 
-def test_dataset_reassembles_prefix_plus_suffix_and_counts_remaining_steps(tmp_path):
+def test_dataset_holds_prefix_plus_suffix_and_counts_remaining_steps(tmp_path):
     ds = hand_built_dataset()
-    assert ds.n_episodes == 2 and ds.n_histories == 6
-    g, a, o = ds.history(3)  # simulated history with prefix 1 of episode 0
-    assert ds.h_len[3] == 5 and ds.h_prefix[3] == 1
+    assert ds.n_episodes == 2 and len(ds) == 6
+    g, a, o = ds.gather(np.array([3]), int(ds.lengths[3]))  # simulated history with prefix 1 of episode 0
+    g, a, o = g[0], a[0], o[0]
+    assert ds.lengths[3] == 5 and ds.prefix[3] == 1
     np.testing.assert_array_equal(g, [1.0, -1.0])
     np.testing.assert_array_equal(a[0], [0, 0])  # position 0 is (0, o_0)
     np.testing.assert_array_equal(o[:2], [[10, 11], [12, 13]])  # o_0, o_1 from the executed episode
@@ -77,36 +86,48 @@ def test_dataset_reassembles_prefix_plus_suffix_and_counts_remaining_steps(tmp_p
     h, t = ds.nodes(np.array([3]))
     np.testing.assert_array_equal(t, [2, 3, 4, 5])
     # remaining steps on a success history: len - t
-    sampler = PairSampler(ds, np.arange(ds.n_histories), rng=np.random.default_rng(0))
+    sampler = PairSampler(ds, np.arange(len(ds)), rng=np.random.default_rng(0))
     assert list(sampler.remaining(np.array([2, 2, 4]), np.array([1, 2, 3]))) == [1, 0, 0]
     assert sampler.remaining(np.array([3]), np.array([2]))[0] == -1
     # round trip through the file
-    path = ds.save(tmp_path / "d.npz")
-    ds2 = HistoryDataset.load(path)
-    for k in ("act", "obs", "sim_prefix", "sim_success", "ep_goal"):
+    ds2 = HistoryBatch.load(ds.save(tmp_path / "d.npz"))
+    for k in ARRAYS:
         np.testing.assert_array_equal(getattr(ds, k), getattr(ds2, k))
     assert ds2.meta["domain"] == "toy"
+    # the first n episodes keep their own simulated histories only
+    one = ds.subset_episodes(1)
+    assert one.n_episodes == 1 and len(one) == 4 and set(one.episode) == {7} and one.meta["episodes"] == 1
+    with pytest.raises(UserError, match="cannot take 3"):
+        ds.subset_episodes(3)
+
+
+def test_episode_split_keeps_whole_episodes_apart():
+    ds = HistoryBatch.concat([r for e in range(10) for r in _episode(np.ones((2, 2)), np.zeros((3, 2)), [0, 0], True, e,
+                                                                      [(1, np.ones((1, 2)), np.ones((1, 2)), e % 2 == 0)])])
+    train, held = ds.episode_split(0.3, seed=0)
+    assert len(set(ds.episode[train]) & set(ds.episode[held])) == 0 and len(set(ds.episode[held])) == 3
+    assert sorted(np.concatenate([train, held])) == list(range(len(ds)))
 
 
 def test_corrupt_or_foreign_dataset_file_is_one_user_error(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(UserError, match="not a readable"):
-        HistoryDataset.load(bad)
+    with pytest.raises(UserError, match="not a selflearn history file"):
+        HistoryBatch.load(bad)
     other = tmp_path / "other.npz"
     np.savez(other, x=np.arange(3))
     with pytest.raises(UserError):
-        HistoryDataset.load(other)
+        HistoryBatch.load(other)
     with pytest.raises(UserError, match="does not exist"):
-        HistoryDataset.load(tmp_path / "missing.npz")
+        HistoryBatch.load(tmp_path / "missing.npz")
 
 
 def test_sampler_never_pairs_two_failures_and_labels_follow_the_rules():
     ds = hand_built_dataset()
-    ids = np.arange(ds.n_histories)
+    ids = np.arange(len(ds))
     for rule in ("pgp", "sf-pgp"):
         pairs = PairSampler(ds, ids, rule, rng=np.random.default_rng(1)).sample(4000)
-        si, sj = ds.h_success[pairs.hist_i], ds.h_success[pairs.hist_j]
+        si, sj = ds.success[pairs.hist_i], ds.success[pairs.hist_j]
         assert (si | sj).all()  # never two failure nodes
         if rule == "sf-pgp":
             assert (si ^ sj).all()  # success vs failure only
@@ -115,16 +136,16 @@ def test_sampler_never_pairs_two_failures_and_labels_follow_the_rules():
             assert (si & sj).any() and (si ^ sj).any()
             assert 0.5 in set(np.unique(pairs.y))  # ties happen (equal remaining steps)
         # every label agrees with the scalar rule
-        rem = lambda h, t: int(ds.h_len[h] - t) if ds.h_success[h] else -1  # noqa: E731
+        rem = lambda h, t: int(ds.lengths[h] - t) if ds.success[h] else -1  # noqa: E731
         for k in range(0, 4000, 97):
             hi, ti, hj, tj = (int(x[k]) for x in (pairs.hist_i, pairs.t_i, pairs.hist_j, pairs.t_j))
             assert pairs.y[k] == preference_label(bool(si[k]), rem(hi, ti), bool(sj[k]), rem(hj, tj), rule)
-            assert ds.h_first_node[hi] <= ti <= ds.h_len[hi] and ds.h_first_node[hj] <= tj <= ds.h_len[hj]
+            assert ds.first_node[hi] <= ti <= ds.lengths[hi] and ds.first_node[hj] <= tj <= ds.lengths[hj]
 
 
 def test_node_pool_samples_nodes_uniformly():
     ds = hand_built_dataset()
-    pool = NodePool(ds, np.arange(ds.n_histories))
+    pool = NodePool(ds, np.arange(len(ds)))
     h_all, t_all = ds.nodes()
     assert len(pool) == len(h_all)
     h, t = pool.sample(60000, np.random.default_rng(0))
@@ -137,31 +158,7 @@ def test_node_pool_samples_nodes_uniformly():
 
 
 def test_no_success_history_is_a_clear_error():
-    b = DatasetBuilder(2, 2, 2)
-    b.add_episode(np.ones((2, 2)), np.zeros((3, 2)), [0, 0], False, 0, [(0, np.ones((2, 2)), np.ones((2, 2)), False)])
-    ds = b.build()
+    ds = HistoryBatch.concat(_episode(np.ones((2, 2)), np.zeros((3, 2)), [0, 0], False, 0,
+                                      [(0, np.ones((2, 2)), np.ones((2, 2)), False)]))
     with pytest.raises(UserError, match="no success history"):
-        PairSampler(ds, np.arange(ds.n_histories))
-
-
-def test_collected_history_batch_converts_without_loss():
-    """The planner's padded HistoryBatch (prefix included) -> compact dataset -> the same histories."""
-    from selflearn.plan.history import pack
-
-    rng = np.random.default_rng(3)
-    pa, po, pr = rng.normal(size=(2, 2)), rng.normal(size=(3, 2)), -np.ones(2)
-    conts = [(rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), -np.ones(k), 1, k == 3) for k in (1, 3, 5)]
-    sim = pack(pa, po, pr, conts, np.array([0.5, 0.5]), 11)
-    executed = pack(np.zeros((0, 2)), po[:1], np.zeros(0), [(pa, po[1:], pr, 0, True)], np.array([0.5, 0.5]), 11)
-    executed.prefix[:] = 2
-    as_dict = lambda b: {k: getattr(b, k) for k in b.__dataclass_fields__}  # noqa: E731
-    builder = DatasetBuilder(2, 2, 2)
-    add_collected_episode(builder, as_dict(executed), as_dict(sim))
-    ds = builder.build()
-    assert ds.n_histories == 4
-    for i in range(3):
-        _, a, o = ds.history(1 + i)
-        a_ref, o_ref, _ = sim.history(i)
-        np.testing.assert_allclose(a[1:], a_ref, rtol=1e-6)
-        np.testing.assert_allclose(o, o_ref, rtol=1e-6)
-    assert list(ds.sim_success) == [False, True, False]
+        PairSampler(ds, np.arange(len(ds)))

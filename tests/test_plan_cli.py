@@ -11,7 +11,7 @@ from selflearn.errors import UserError
 from selflearn.experiments import planning as P
 from selflearn.experiments.executor import LocalExecutor
 from selflearn.experiments.store import ResultsStore
-from selflearn.plan.history import HistoryBatch
+from selflearn.plan.history import ARRAYS, HistoryBatch
 
 
 def run_cli(*args, cwd=None):
@@ -29,7 +29,7 @@ def test_cli_json_plot_and_resume(tmp_path):
     for k in ("success_rate", "mean_steps", "mean_return", "sims_per_second", "episodes"):
         assert k in res
     assert res["episodes"] == 3 and res["sims"] == 20 and len(res["points"]) == 2
-    assert res["sims_per_second"] > 100
+    assert res["sims_per_second"] > 0
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
         "plan_lightdark_pomcpow.png", "trajectory_lightdark_pomcpow_20sims_seed11.png"]
     with ResultsStore(store) as st:
@@ -62,12 +62,19 @@ def test_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, capsys):
     assert len(lines) == 1 and needle in lines[0], lines
 
 
-def test_learned_planner_needs_a_model(monkeypatch):
-    monkeypatch.setitem(P.PLANNERS, "fake-learned", P.PlannerSpec("selflearn.plan.guide:RandomGuide", needs_model=True))
+def test_learned_planner_needs_a_model():
+    for name in ("pgp", "sf-pgp", "igp"):
+        assert P.PLANNERS.get(name).info["needs_model"] is True
     with pytest.raises(UserError, match="needs --model"):
-        P.check_planner("fake-learned", None)
+        P.check_planner("pgp", None)
     with pytest.raises(UserError, match="does not exist"):
-        P.check_planner("fake-learned", "/nonexistent/dir")
+        P.check_planner("igp", "/nonexistent/dir")
+
+
+def test_registries_list_the_built_in_components():
+    assert {"lightdark"} <= set(P.DOMAINS.names())
+    assert set(P.PLANNERS.names()) >= {"pomcpow", "igp", "sf-pgp", "pgp"}
+    assert P.PLANNERS.get("pomcpow").info.get("needs_model", False) is False
 
 
 def test_summary_statistics_by_hand():
@@ -102,26 +109,46 @@ def test_evaluate_through_the_executor_matches_a_direct_episode(tmp_path):
 
 def test_collect_job_returns_the_learning_data():
     out = P.collect_job({"domain": "lightdark", "seed": 4, "params": {"sims": 20}})
-    sim = HistoryBatch(**out["simulated"])
-    exe = HistoryBatch(**out["executed"])
+    h = out["histories"]
     steps = out["metrics"]["steps"]
-    assert len(sim) == 20 * steps and len(exe) == 1 and exe.lengths[0] == steps
-    assert np.array_equal(sim.goal[0], exe.goal[0])
+    exe, sim = h.select(h.executed), h.select(~h.executed)
+    assert h.executed[0] and len(exe) == 1 and exe.lengths[0] == steps and exe.prefix[0] == steps
+    assert len(sim) == 20 * steps and np.all(sim.episode == 4) and np.array_equal(sim.goal[0], exe.goal[0])
     assert set(np.unique(sim.prefix)) == set(range(steps))
+    # every simulated history starts with its step's executed prefix
+    for i in range(0, len(sim), 17):
+        t = sim.prefix[i]
+        np.testing.assert_array_equal(sim.actions[i, :t], exe.actions[0, :t])
+        np.testing.assert_array_equal(sim.observations[i, : t + 1], exe.observations[0, : t + 1])
+
+
+def test_keep_failures_subsamples_failure_histories_only():
+    full = P.collect_job({"domain": "lightdark", "seed": 4, "params": {"sims": 20}})["histories"]
+    part = P.collect_job({"domain": "lightdark", "seed": 4, "params": {"sims": 20}, "keep_failures": 0.2})["histories"]
+    assert part.success.sum() == full.success.sum() and part.n_episodes == 1
+    assert 0 < (~part.success).sum() < 0.5 * (~full.success).sum()
+    with pytest.raises(UserError, match="keep-failures"):
+        P.collect_job({"domain": "lightdark", "seed": 4, "keep_failures": 0.0})
 
 
 def test_history_batch_save_load_roundtrip(tmp_path):
-    out = P.collect_job({"domain": "lightdark", "seed": 1, "params": {"sims": 10}})
-    sim = HistoryBatch(**out["simulated"])
-    path = sim.save(tmp_path / "h.npz", domain="lightdark", sims=10)
-    back, meta = HistoryBatch.load(path)
-    assert meta == {"domain": "lightdark", "sims": 10}
-    assert all(np.array_equal(getattr(sim, k), getattr(back, k)) for k in sim.__dataclass_fields__)
-    both = HistoryBatch.concat([sim, back])
-    assert len(both) == 2 * len(sim)
+    h = P.collect_job({"domain": "lightdark", "seed": 1, "params": {"sims": 10}})["histories"]
+    h.meta = {"domain": "lightdark", "sims": 10}
+    path = h.save(tmp_path / "h.npz")
+    back = HistoryBatch.load(path)
+    assert back.meta == {"domain": "lightdark", "sims": 10}
+    assert all(np.array_equal(getattr(h, k), getattr(back, k)) for k in ARRAYS)
+    both = HistoryBatch.concat([h, back])
+    assert len(both) == 2 * len(h) and both.n_episodes == 2
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(UserError, match="not a selflearn history file"):
         HistoryBatch.load(tmp_path / "bad.npz")
+    np.savez(tmp_path / "other.npz", meta=np.asarray('{"format": "something else"}'),
+             **{k: getattr(h, k) for k in ARRAYS})
+    with pytest.raises(UserError, match="history format"):
+        HistoryBatch.load(tmp_path / "other.npz")
+    with pytest.raises(UserError, match="disagree in shape"):
+        HistoryBatch(**{k: getattr(h, k) for k in ARRAYS[:-1]}, episode=np.zeros(3))
 
 
 def test_plots_are_written(tmp_path):

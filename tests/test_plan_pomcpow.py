@@ -1,6 +1,5 @@
 """POMCPOW (SPEC B.2): widening, UCB, node beliefs, final action, guidance, recording, determinism."""
 
-import time
 
 import numpy as np
 import pytest
@@ -163,11 +162,29 @@ def test_recorded_histories_are_complete_and_labelled():
     assert len(e) == 1 and e.lengths[0] == ep.steps and e.success[0] == ep.success
 
 
-def test_time_budget_stops_the_search():
+class FakeClock:
+    """A perf_counter that moves 10 ms per call, so the deadline logic is tested without timing anything."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self):
+        self.now += 0.01
+        return self.now
+
+
+def test_time_budget_stops_the_search(monkeypatch):
+    import selflearn.plan.pomcpow as pomcpow_module
+
+    sims = {}
+    for budget in (0.05, 0.5):
+        monkeypatch.setattr(pomcpow_module, "time", FakeClock())
+        m, belief, executed, rng = setup()
+        sims[budget] = POMCPOW(POMCPOWParams(sims=None, time_budget=budget)).plan(m, belief, executed, rng).sims
+    assert 1 <= sims[0.05] < sims[0.5] < 60          # stops at the deadline, later for a larger budget
+    monkeypatch.setattr(pomcpow_module, "time", FakeClock())
     m, belief, executed, rng = setup()
-    t0 = time.perf_counter()
-    res = POMCPOW(POMCPOWParams(sims=None, time_budget=0.05)).plan(m, belief, executed, rng)
-    assert 0.04 < time.perf_counter() - t0 < 0.5 and res.sims > 10
+    assert POMCPOW(POMCPOWParams(sims=7, time_budget=100.0)).plan(m, belief, executed, rng).sims == 7  # sims first
 
 
 def test_params_are_validated():

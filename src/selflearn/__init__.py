@@ -8,3 +8,4 @@ Part B (``selflearn.plan``, ``selflearn.pgp``): POMCPOW and preference-guided PO
 __version__ = "0.1.0"
 
 from selflearn import envs as _envs  # noqa: F401  (registers the selflearn/ Gymnasium ids)
+from selflearn.agent import Agent  # noqa: E402,F401  (the public agent API; imports torch only on use)

@@ -6,6 +6,9 @@
 * :func:`atomic_path`: ``with atomic_path(p) as tmp: write(tmp)`` writes a temporary file beside ``p``
   and renames it over ``p`` only when the write succeeded; on any failure (a full disk included) the
   temporary file is removed and ``p`` keeps its last good content. A full disk is one UserError.
+* :func:`atomic_files`: the same for several files of one folder written together (a checkpoint):
+  every file is written under a temporary name first, and only when all of them are written are they
+  renamed into place, in the order given; on a failure no temporary file is left and the old files stay.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 from selflearn.errors import UserError
 
@@ -80,10 +83,42 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         if exc.errno == errno.ENOSPC:
-            raise UserError(f"no space left on the device while writing {str(path)!r}; its last good version is kept") from None
+            raise _no_space(path) from None
         raise
     except BaseException:
         tmp.unlink(missing_ok=True)
+        raise
+
+
+def _no_space(path: Path) -> UserError:
+    return UserError(f"no space left on the device while writing {str(path)!r}; its last good version is kept")
+
+
+@contextmanager
+def atomic_files(directory: str | Path, names: Iterable[str]) -> Iterator[dict[str, Path]]:
+    """``with atomic_files(d, ["a.json", "b.bin"]) as tmp: write(tmp["a.json"]); ...``: temporary paths in
+    ``d``, renamed over ``d/name`` in the order of ``names`` once the block succeeds; removed on failure."""
+    directory = Path(directory)
+    names = list(names)
+    directory.mkdir(parents=True, exist_ok=True)
+    tmp: dict[str, Path] = {}
+    try:
+        for name in names:
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=directory)
+            os.close(fd)
+            tmp[name] = Path(tmp_name)
+        yield tmp
+        for name in names:
+            os.replace(tmp[name], directory / name)
+    except OSError as exc:
+        for path in tmp.values():
+            path.unlink(missing_ok=True)
+        if exc.errno == errno.ENOSPC:
+            raise _no_space(directory) from None
+        raise
+    except BaseException:
+        for path in tmp.values():
+            path.unlink(missing_ok=True)
         raise
 
 
@@ -97,4 +132,4 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
-__all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "check_output_dir", "check_output_file"]
+__all__ = ["atomic_files", "atomic_path", "atomic_write_bytes", "atomic_write_text", "check_output_dir", "check_output_file"]

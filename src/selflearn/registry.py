@@ -16,8 +16,9 @@ Adding a component is adding one module that does::
     class MySampler: ...
 
 Registries discover their components by importing every module of the packages they were told to
-scan (``discover=("selflearn.rl.memory",)``) on first lookup, so a new file in such a package is found
-without editing any list. A component outside the package is named ``"module:Name"``: the module is
+scan (``discover=("selflearn.rl.memory",)``) on the first lookup of a name not registered yet (and on
+any listing), so a new file in such a package is found without editing any list, and looking up a
+component that is already registered imports nothing more. A component outside the package is named ``"module:Name"``: the module is
 imported (which runs its ``register`` calls) and ``Name`` is either a registered name or the attribute
 itself, wrapped in an entry on the fly (its ``Params`` attribute, if any, is its parameter model).
 
@@ -31,7 +32,7 @@ import importlib
 import pkgutil
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
@@ -41,9 +42,19 @@ T = TypeVar("T")
 
 
 class ComponentParams(BaseModel):
-    """Base of every component's parameter model: frozen, unknown keys refused, floats finite."""
+    """Base of every component's parameter model: frozen, unknown keys refused, floats finite.
+
+    ``flat_names`` maps a field to the name it has in a flat config (``{"sigma": "ou_sigma"}``): the
+    key users write in TOML, on the command line or as a keyword when the component's own name is not
+    spelled out. A field without an entry keeps its own name."""
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+    flat_names: ClassVar[dict[str, str]] = {}
+
+    @classmethod
+    def flat_keys(cls) -> dict[str, str]:
+        """flat key -> field, for every field of the model."""
+        return {cls.flat_names.get(f, f): f for f in cls.model_fields}
 
 
 class NoParams(ComponentParams):
@@ -51,17 +62,17 @@ class NoParams(ComponentParams):
 
 
 def describe_validation_error(exc: ValidationError, model: type[BaseModel] | None = None, where: str = "") -> str:
-    """One line for the first problem of a pydantic ValidationError."""
+    """One line for the first problem of a pydantic ValidationError (``where``: whose parameters)."""
     err = exc.errors()[0]
-    loc = ".".join(str(x) for x in err.get("loc", ()) if not isinstance(x, int))
-    if where:
-        loc = f"{where}.{loc}" if loc else where
+    field_loc = ".".join(str(x) for x in err.get("loc", ()) if not isinstance(x, int))
     msg = str(err.get("msg", "invalid value"))
     if msg.startswith("Value error, "):
         msg = msg[len("Value error, "):]
     if err.get("type") == "extra_forbidden":
         valid = ", ".join(model.model_fields) if model is not None else ""
-        return f"unknown key {loc!r}" + (f"; valid keys: {valid}" if valid else "; this component takes no parameters")
+        return (f"unknown key {field_loc!r}" + (f" for {where}" if where else "")
+                + (f"; valid keys: {valid}" if valid else "; this component takes no parameters"))
+    loc = f"{where}.{field_loc}" if where and field_loc else (where or field_loc)
     if not loc:
         return msg
     return f"bad value for {loc}: {msg} (got {err.get('input')!r})"
@@ -134,6 +145,8 @@ class Registry(Generic[T]):
             raise UserError(f"a {self.kind} name must be a non-empty string; choose one of: {', '.join(self.names())}")
         if ":" in name:
             return self._external(name)
+        if name in self._entries:  # already registered: no scan (a scan may import heavy modules, e.g. torch)
+            return self._entries[name]
         self._scan()
         if name not in self._entries:
             raise unknown(self.kind, name, self.names())
@@ -148,7 +161,8 @@ class Registry(Generic[T]):
                 return True
             except UserError:
                 return False
-        self._scan()
+        if name not in self._entries:
+            self._scan()
         return name in self._entries
 
     def names(self, **where: Any) -> list[str]:

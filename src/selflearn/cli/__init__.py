@@ -11,6 +11,9 @@ from selflearn.cli import rl as _rl  # noqa: F401  (train, list, demo)
 from selflearn.cli import plan as _plan  # noqa: F401  (plan)
 from selflearn.cli import pgp as _pgp  # noqa: F401  (pgp ...)
 from selflearn.cli import evaluate as _evaluate  # noqa: F401  (evaluate, report)
+from selflearn.cli import agent as _agent  # noqa: F401  (play, export)
+from selflearn.cli import auto as _auto  # noqa: F401  (auto)
+from selflearn.cli import fetch as _fetch  # noqa: F401  (fetch check)
 from selflearn.errors import NonFiniteError, UserError
 
 

@@ -6,8 +6,8 @@
     selflearn plan --planner pgp --model results/pgp/models --sims 10 --episodes 100
 
 ``train --method all`` writes ``OUT/pgp``, ``OUT/sf-pgp`` and ``OUT/igp``; ``selflearn plan --model`` accepts
-either such a folder of folders or one model's folder. Importing this module registers the learned
-planners with the planning evaluator (no torch import).
+either such a folder of folders or one model's folder. The work is done by
+:mod:`selflearn.experiments.pgp_pipeline`; this module only reads the flags.
 """
 
 from __future__ import annotations
@@ -19,9 +19,6 @@ import typer
 
 from selflearn.cli.app import app
 from selflearn.errors import UserError
-from selflearn.pgp.registry import register
-
-register()
 
 pgp_app = typer.Typer(help="PGP: learn to guide POMCPOW from its own search trees (collect, train, run).",
                       no_args_is_help=True)
@@ -29,17 +26,12 @@ app.add_typer(pgp_app, name="pgp")
 
 
 def _params(pairs: list[str], hint: bool) -> dict:
-    out = {}
-    for p in pairs:
-        if "=" not in p:
-            raise UserError(f"malformed parameter {p!r}; write NAME=VALUE, e.g. c=10")
-        k, v = p.split("=", 1)
-        out[k.strip()] = v
-    if hint:
-        out["first_step_hint"] = "1"
-    from selflearn.plan.pomcpow import POMCPOWParams
+    """The POMCPOW parameters given on the command line (validated; only the keys given)."""
+    from selflearn.experiments.planning import parse_params
 
-    return {k: v for k, v in POMCPOWParams.from_dict(out).to_dict().items() if k in out}  # validated, only given keys
+    given = {p.split("=", 1)[0].strip() for p in pairs}
+    params = parse_params(list(pairs) + (["first_step_hint=1"] if hint else [])).to_dict()
+    return {k: v for k, v in params.items() if k in given or (hint and k == "first_step_hint")}
 
 
 def _ints(text: str, name: str) -> tuple[int, ...]:
@@ -66,10 +58,8 @@ def collect_cmd(
     keep_failures: float = typer.Option(1.0, "--keep-failures", help="share of failure histories kept (bounds large files)"),
 ) -> None:
     """Run unguided POMCPOW episodes and save every simulated history and executed episode."""
-    from selflearn.pgp.pipeline import collect
+    from selflearn.experiments.pgp_pipeline import collect
 
-    if sims < 1:
-        raise UserError(f"--sims must be >= 1, got {sims}")
     ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), keep_failures=keep_failures,
                  ray_address=ray_address, progress=True)
     typer.echo(f"wrote {out}: {json.dumps(ds.summary())}")
@@ -87,16 +77,23 @@ def train_cmd(
     seed: int = typer.Option(0, "--seed"),
 ) -> None:
     """Train PGP, SF-PGP and/or IGP on a dataset; writes safetensors checkpoints and training-curve PNGs."""
-    from selflearn.pgp.dataset import HistoryDataset
-    from selflearn.pgp.pipeline import LEARNED, train
+    from selflearn.experiments.pgp_pipeline import LEARNED, train, train_config
+    from selflearn.experiments.planning import check_counts
+    from selflearn.fileio import check_output_dir
+    from selflearn.plan.history import HistoryBatch
 
     methods = LEARNED if method == "all" else (method,)
     if any(m not in LEARNED for m in methods):
         raise UserError(f"unknown method {method!r}; choose one of: all, {', '.join(LEARNED)}")
-    ds = HistoryDataset.load(data)
+    over = {k: v for k, v in dict(steps=steps, lr=lr).items() if v is not None}
+    for m in methods:  # every flag is checked before the data is read
+        train_config(m, over, reference, seed)
+    if episodes is not None:
+        check_counts(episodes=episodes)
+    check_output_dir(out, "--out")
+    ds = HistoryBatch.load(data)
     if episodes is not None:
         ds = ds.subset_episodes(episodes)
-    over = {k: v for k, v in dict(steps=steps, lr=lr).items() if v is not None}
     for m in methods:
         target = out / m if method == "all" else out
         res = train(ds, m, target, over, reference, seed, progress=True, dataset_path=str(data))
@@ -125,23 +122,21 @@ def run_cmd(
     """The whole pipeline: collect, train PGP/SF-PGP/IGP, evaluate the four planners, data-size study, report."""
     import sys
 
-    from selflearn.pgp.pipeline import PipelineConfig, run_pipeline
+    from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
+    from selflearn.experiments.planning import check_counts
 
-    if workers < 1:
-        raise UserError(f"--workers must be >= 1, got {workers}")
     common = dict(out=str(out), workers=workers, ray_address=ray_address, params=_params(param, hint), fresh=fresh,
                   reference=reference)
+    sizes, budgets = _ints(data_sizes, "--data-sizes"), _ints(eval_sims, "--sims")
+    study = _ints(study_sims, "--study-sims") if study_sims.strip() else ()
+    check_counts(episodes=episodes, eval_episodes=eval_episodes)  # checked even where --quick replaces them
     if quick:
         cfg = PipelineConfig.quick(**common)
     else:
-        cfg = PipelineConfig(episodes=episodes, data_sizes=_ints(data_sizes, "--data-sizes"),
-                             eval_sims=_ints(eval_sims, "--sims"), eval_episodes=eval_episodes,
-                             study_sims=_ints(study_sims, "--study-sims") if study_sims.strip() else (),
-                             keep_failures=keep_failures, **common)
+        cfg = PipelineConfig(episodes=episodes, data_sizes=sizes, eval_sims=budgets, eval_episodes=eval_episodes,
+                             study_sims=study, keep_failures=keep_failures, **common)
     if steps is not None:
         cfg.train = {**cfg.train, "steps": steps}
-    if eval_episodes < 1:
-        raise UserError(f"--eval-episodes must be >= 1, got {eval_episodes}")
     result = run_pipeline(cfg, log=typer.echo, command=" ".join(["selflearn"] + sys.argv[1:]))
     for c in result["claims"]:
         typer.echo(f"- {c['claim']}: {c['measured']} -> {c['verdict']}")

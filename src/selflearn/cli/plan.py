@@ -3,7 +3,10 @@
     selflearn plan --domain lightdark --planner pomcpow --sims 100 --episodes 100 [--seed S] [--workers W]
                    [--json] [--plot DIR] [--model DIR] [--param c=10 --param k_o=2] [--hint] [--store PATH]
 
-``--sims`` takes one budget, a comma list (``1,10,100``) or ``sweep`` (1,10,20,40,60,80,100,1000).
+``--domain`` and ``--planner`` take a registered name (``selflearn.plan.registry``) or a user's
+``module:Class`` domain / ``module:factory`` planner (the module must be importable: installed, or on
+``PYTHONPATH``). ``--sims`` takes one budget, a comma list (``1,10,100``) or ``sweep``
+(1,10,20,40,60,80,100,1000).
 Episodes are stored in the results store (one row per episode), so a rerun skips finished episodes.
 With ``--json`` the last stdout line is one JSON object (success_rate, mean_steps, mean_return,
 sims_per_second, episodes, ...; for several budgets those of the largest, and ``points`` for all).
@@ -38,10 +41,16 @@ def parse_sims(text: str) -> list[int]:
     return sorted(set(out))
 
 
+def _file_part(name: str) -> str:
+    """A registered name as it is, a ``module:Name`` reference as ``Name`` (file names stay plain)."""
+    return name.rpartition(":")[2]
+
+
 @app.command("plan")
 def plan(
-    domain: str = typer.Option("lightdark", "--domain", help="POMDP domain"),
-    planner: str = typer.Option("pomcpow", "--planner", help="pomcpow, or a learned planner (igp, sf-pgp, pgp) with --model"),
+    domain: str = typer.Option("lightdark", "--domain", help="POMDP domain: a registered name or module:Class"),
+    planner: str = typer.Option("pomcpow", "--planner",
+                                help="pomcpow, a learned planner (igp, sf-pgp, pgp) with --model, or module:factory"),
     sims: str = typer.Option("100", "--sims", help="simulations per step: N, a list N1,N2,... or 'sweep'"),
     episodes: int = typer.Option(100, "--episodes", help="episodes per budget (paired seeds seed..seed+E-1)"),
     seed: int = typer.Option(0, "--seed", help="first episode seed"),
@@ -62,12 +71,12 @@ def plan(
     from selflearn.experiments.executor import make_executor
     from selflearn.experiments.store import ResultsStore
 
+    from selflearn.fileio import check_output_dir
+
     budgets = parse_sims(sims)
-    if episodes < 1:
-        raise UserError(f"--episodes must be >= 1, got {episodes}")
-    if particles < 1:
-        raise UserError(f"--particles must be >= 1, got {particles}")
-    params = P.parse_params(list(param) + (["first_step_hint=1"] if hint else []))
+    if plot is not None:
+        check_output_dir(plot, "--plot")
+    params = P.parse_params(P.domain_defaults(domain) + list(param) + (["first_step_hint=1"] if hint else []))
     configs = P.plan_configs(domain, planner, budgets, episodes, seed, params,
                              None if model is None else str(model), particles)
     executor = make_executor(workers, ray_address)
@@ -82,13 +91,14 @@ def plan(
     if plot is not None:
         plot = Path(plot)
         tag = "_hint" if params.first_step_hint else ""
-        P.plot_sweep(rows, plot / f"plan_{domain}_{planner}{tag}.png",
+        name = f"{_file_part(domain)}_{_file_part(planner)}{tag}"
+        P.plot_sweep(rows, plot / f"plan_{name}.png",
                      title=f"{domain}: {planner}, first-step hint {'on' if params.first_step_hint else 'off'}")
         traj_config = next(c for c in configs if c["params"]["sims"] == budgets[-1])
         ep = P.trajectory_episode(traj_config)
-        P.plot_trajectory(ep, plot / f"trajectory_{domain}_{planner}{tag}_{budgets[-1]}sims_seed{ep.seed}.png",
+        P.plot_trajectory(ep, plot / f"trajectory_{name}_{budgets[-1]}sims_seed{ep.seed}.png",
                           title=f"{planner}, {budgets[-1]} sims/step, seed {ep.seed}: "
-                                f"{'success' if ep.success else 'failure'} in {ep.steps} steps")
+                                f"{'success' if ep.success else 'failure'} in {ep.steps} steps", domain=domain)
         console.print(f"plots written to {plot}")
     if as_json:
         clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731

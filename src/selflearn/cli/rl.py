@@ -5,6 +5,7 @@ Bad input raises ``UserError``; ``selflearn.cli.main`` prints its one line and e
 
 from __future__ import annotations
 
+import inspect
 import json
 import sys
 from pathlib import Path
@@ -17,51 +18,63 @@ from rich.table import Table
 from selflearn.cli.app import app
 from selflearn.errors import UserError
 
-OUR_ENV_OPTIONS = {"reward": ("bitflip", "pendulum"), "n_bits": ("bitflip",), "target": ("bitflip",)}
+def _defaults(entry) -> str:
+    """A component's parameters as ``flat_key=default`` (what TOML, keywords and --set take)."""
+    fields = entry.params.model_fields
+    return " ".join(f"{entry.params.flat_names.get(f, f)}={info.default!r}" for f, info in fields.items())
 
 
 @app.command("list")
 def list_command() -> None:
-    """Every method, memory, exploration and environment, and which combinations are valid."""
-    from selflearn.rl import memory as mem
-    from selflearn.rl.explore import DESCRIPTIONS, EXPLORATIONS, VALID_EXPLORATIONS
+    """Every method, memory, exploration and environment (read from their registries), and which
+    combinations are valid."""
+    from selflearn.envs.registry import ENVS
+    from selflearn.rl.explore import EXPLORATIONS, valid_for
+    from selflearn.rl.memory import MEMORIES
     from selflearn.rl.methods import METHODS
 
-    out = Console()
-    t = Table(title="methods (--method)")
-    t.add_column("name"), t.add_column("actions"), t.add_column("valid --explore"), t.add_column("action conversion")
-    conv = {"dqn": "1-D Box env -> 21 evenly spaced values (paper pendulum: -1.0..1.0 step 0.1)",
-            "ddqn": "1-D Box env -> 21 evenly spaced values (paper pendulum: -1.0..1.0 step 0.1)",
-            "ddpg": "Discrete(n) env -> [-1, 1] split into n equal sections"}
-    kind = {"dqn": "discrete (no target network)", "ddqn": "discrete (soft target, tau)", "ddpg": "continuous (actor-critic)"}
-    for m in METHODS:
-        t.add_row(m, kind[m], ", ".join(VALID_EXPLORATIONS[m]), conv[m])
+    out = Console(width=None if sys.stdout.isatty() else 200)  # a log or a pipe gets whole rows
+    t = _table("methods (--method NAME or module:Name)", "name", "actions", "valid --explore", "what", "parameters")
+    for e in METHODS.entries():
+        t.add_row(e.name, str(e.info.get("actions", "")), ", ".join(valid_for(e.info.get("actions", ""))),
+                  e.description, _defaults(e))
     out.print(t)
-    t = Table(title="explorations (--explore)")
-    t.add_column("name"), t.add_column("what"), t.add_column("valid with")
-    for e in EXPLORATIONS:
-        t.add_row(e, DESCRIPTIONS[e], ", ".join(m for m, ex in VALID_EXPLORATIONS.items() if e in ex))
+    t = _table("explorations (--explore NAME or module:Name)", "name", "what", "valid with", "parameters")
+    for e in EXPLORATIONS.entries():
+        users = [m.name for m in METHODS.entries() if m.info.get("actions") in e.info.get("actions", ())]
+        t.add_row(e.name, e.description, ", ".join(users), _defaults(e))
     out.print(t)
-    t = Table(title="memories (--memory; her/hergd over --base expr|prank|pprop)")
-    t.add_column("name"), t.add_column("where valid")
-    info = getattr(mem, "MEMORY_INFO", {})
-    for m in ("expr", "prank", "pprop", "her", "hergd"):
-        t.add_row(m, info.get(m, "not built yet" if m not in mem.MEMORIES else ""))
+    t = _table("memories (--memory NAME or module:Name; a transform goes over --memory-base, a base memory)",
+               "name", "role", "where valid", "parameters")
+    for e in MEMORIES.entries():
+        t.add_row(e.name, str(e.info.get("role", "")), e.description, _defaults(e))
     out.print(t)
-    t = Table(title="environments (--env)")
-    t.add_column("name"), t.add_column("what"), t.add_column("options")
-    t.add_row("bitflip", "n bits from zeros to a target; Discrete(n) actions; 200 flips per episode "
-              "(goal-conditioned automatically for --memory her)", "--reward --n-bits --target")
-    t.add_row("pendulum", "Gymnasium pendulum, torque in [-1, 1], 300 steps, random start", "--reward")
+    t = _table("environments (--env)", "name", "what", "options")
+    flags = set(inspect.signature(train).parameters)  # the options with a flag of their own
+    for e in ENVS.entries():
+        t.add_row(e.name, e.description, " ".join(f"--{k.replace('_', '-')}" if k in flags else f"--set {k}=..."
+                                                  for k in e.params.flat_keys()))
     t.add_row("any Gymnasium id", "e.g. CartPole-v1, Pendulum-v1, MountainCarContinuous-v0; module:Id-v0 imports "
               "module first; Box or Discrete spaces", "")
     out.print(t)
-    out.print("Valid combinations: every method x memory pair, with --explore eg for dqn/ddqn and egc|ou|oua for ddpg; "
-              "her needs a goal-conditioned env (bitflip), hergd an env that does not give the goal; "
-              "dqn/ddqn need a Discrete or 1-D Box action space.")
+    goal_envs = ", ".join(e.name for e in ENVS.entries() if e.info.get("goal_option")) or "none"
+    out.print("Valid combinations: every method with the explorations of its action kind ("
+              + "; ".join(f"{m.name}: {' '.join(valid_for(m.info.get('actions', '')))}" for m in METHODS.entries())
+              + "); memories by observation: "
+              + ", ".join(e.name for e in MEMORIES.entries() if e.info.get("needs") == "goal")
+              + f" need a goal-conditioned env ({goal_envs} or a goal-conditioned Gymnasium env), the others a flat "
+                "observation; dqn/ddqn need a Discrete or 1-D Box action space. Parameters go in a TOML file, as "
+                "keywords or with --set key=value.")
 
 
-def _split_budget(base: dict[str, Any], episodes: Optional[int], steps: Optional[int]) -> dict[str, Any]:
+def _table(title: str, *columns: str) -> Table:
+    t = Table(title=title)
+    for c in columns:
+        t.add_column(c)
+    return t
+
+
+def _split_budget(episodes: Optional[int], steps: Optional[int]) -> dict[str, Any]:
     if episodes is not None and steps is not None:
         raise UserError("give either --episodes or --steps, not both")
     if episodes is not None:
@@ -71,13 +84,45 @@ def _split_budget(base: dict[str, Any], episodes: Optional[int], steps: Optional
     return {}
 
 
+def _parse_sets(pairs: list[str]) -> dict[str, Any]:
+    """``--set ou_sigma=0.2 --set her_strategy=final``: values read as TOML literals, else as strings."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or not key.strip():
+            raise UserError(f"--set takes key=value (a run key such as ou_sigma=0.2), got {pair!r}")
+        try:
+            out[key.strip().replace("-", "_")] = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip().replace("-", "_")] = text
+    return out
+
+
+def _check_env_options(given: dict[str, Any], env_name: str) -> None:
+    """A flag of one env alias (``--n-bits``) given for another env is refused, naming the envs it fits."""
+    from selflearn.envs.registry import ENVS
+    from selflearn.rl.config import is_alias
+
+    own = set(ENVS.get(env_name).params.flat_keys()) if is_alias(env_name) else set()
+    for key in given:
+        envs = [e.name for e in ENVS.entries() if key in e.params.flat_keys()]
+        if envs and key not in own:
+            raise UserError(f"--{key.replace('_', '-')} applies to {' and '.join(envs)} only, not to env {env_name!r}")
+
+
 @app.command()
 def train(
-    env: Optional[str] = typer.Option(None, help="bitflip, pendulum or a Gymnasium id (module:Id-v0 allowed)"),
-    method: Optional[str] = typer.Option(None, help="dqn, ddqn or ddpg"),
-    memory: Optional[str] = typer.Option(None, help="expr, prank, pprop, her or hergd"),
-    memory_base: Optional[str] = typer.Option(None, "--base", "--memory-base", help="base memory of her/hergd: expr, prank or pprop"),
-    explore: Optional[str] = typer.Option(None, help="eg (dqn, ddqn); egc, ou, oua (ddpg)"),
+    env: Optional[str] = typer.Option(None, help="an env alias (bitflip, pendulum; see selflearn list) or a Gymnasium id "
+                                      "(module:Id-v0 allowed)"),
+    method: Optional[str] = typer.Option(None, help="a method from selflearn list (dqn, ddqn, ddpg) or module:Name"),
+    memory: Optional[str] = typer.Option(None, help="a memory from selflearn list (expr, prank, pprop, her, hergd) or "
+                                         "module:Name"),
+    memory_base: Optional[str] = typer.Option(None, "--base", "--memory-base", help="base memory of a transform such "
+                                              "as her/hergd (expr, prank, pprop or module:Name)"),
+    explore: Optional[str] = typer.Option(None, help="an exploration from selflearn list (eg for dqn/ddqn; egc, ou, oua "
+                                          "for ddpg) or module:Name"),
     reward: Optional[str] = typer.Option(None, help="shaped or non-shaped (bitflip, pendulum)"),
     n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),
     target: Optional[str] = typer.Option(None, help="bit-flip target: table (paper) or random (HER paper)"),
@@ -88,11 +133,14 @@ def train(
     lr: Optional[float] = typer.Option(None, help="Adam learning rate (0.001)"),
     gamma: Optional[float] = typer.Option(None, help="discount (0.98)"),
     tau: Optional[float] = typer.Option(None, help="soft target update (0.001)"),
+    backward: Optional[str] = typer.Option(None, help="manual (the written-out chain rule, fast; default) or autograd"),
     capacity: Optional[int] = typer.Option(None, help="replay memory capacity (100000)"),
     learning_starts: Optional[int] = typer.Option(None, help="env steps before the first update (200)"),
     eval_every: Optional[int] = typer.Option(None, help="greedy evaluation every N episodes (0: at the end only)"),
     eval_episodes: Optional[int] = typer.Option(None, help="episodes per greedy evaluation (10)"),
     seed: Optional[int] = typer.Option(None, help="seed (0)"),
+    set_: list[str] = typer.Option([], "--set", help="any run key as key=value, e.g. --set ou_sigma=0.2 (repeatable; "
+                                   "selflearn list shows every component's keys)"),
     save: Optional[Path] = typer.Option(None, help="write a checkpoint (safetensors + JSON) to this folder"),
     resume: Optional[Path] = typer.Option(None, help="continue the run saved in this folder"),
     config: Optional[Path] = typer.Option(None, help="TOML file of run keys; flags override it"),
@@ -109,24 +157,20 @@ def train(
 
     torch.set_num_threads(1)
     if resume is not None:
-        base = read_config(resume).to_dict()
+        base = read_config(resume).to_flat()
     elif config is not None:
-        base = RunConfig.from_toml(config).to_dict()
+        base = RunConfig.from_toml(config).to_flat()
     else:
         base = {}
     flags = dict(env=env, method=method, memory=memory, memory_base=memory_base, explore=explore, reward=reward,
                  n_bits=n_bits, target=target, batch_size=batch_size, hidden=hidden, lr=lr, gamma=gamma, tau=tau,
-                 capacity=capacity, learning_starts=learning_starts, eval_every=eval_every,
+                 backward=backward, capacity=capacity, learning_starts=learning_starts, eval_every=eval_every,
                  eval_episodes=eval_episodes, seed=seed)
-    given = {k: v for k, v in flags.items() if v is not None}
-    env_name = given.get("env", base.get("env", "bitflip"))
-    for key, envs in OUR_ENV_OPTIONS.items():
-        if key in given and env_name not in envs:
-            raise UserError(f"--{key.replace('_', '-')} applies to {' and '.join(envs)} only, not to env {env_name!r}")
+    given = {**_parse_sets(set_), **{k: v for k, v in flags.items() if v is not None}}
+    _check_env_options(given, given.get("env", base.get("env", "bitflip")))
     if "method" in given and "explore" not in given and base.get("method") != given["method"]:
         base.pop("explore", None)  # let the new method get its default exploration
-    data = {**base, **given, **_split_budget(base, episodes, steps)}
-    run_config = RunConfig.from_dict(data)
+    run_config = RunConfig.from_dict({**base, **given, **_split_budget(episodes, steps)})
     save_dir = save if save is not None else resume
     result = run_training(run_config, save_dir=save_dir, resume_dir=resume, checkpoint_every=checkpoint_every,
                           progress=not quiet)
@@ -173,7 +217,7 @@ def demo(
         index.append(f"- Part A, quick grid and lookup table: [{report_a.relative_to(out)}]({report_a.relative_to(out)})")
         console.print(f"Part A report: {report_a}")
     if part_b:
-        from selflearn.pgp.pipeline import PipelineConfig, run_pipeline
+        from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
 
         console.print("[bold]Part B[/bold]: a small PGP run (10 episodes of data, short training, 3 budgets)")
         cfg = PipelineConfig.quick(out=str(out / "pgp"), workers=workers)

@@ -16,13 +16,16 @@ relabelled goals, as hindsight replay needs.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from pydantic import Field
 
+from selflearn.envs.registry import ENVS, EnvSpec
 from selflearn.errors import UserError
+from selflearn.registry import ComponentParams
 
 REWARDS = ("non-shaped", "shaped")
 TARGETS = ("table", "random")
@@ -127,3 +130,32 @@ class BitFlipEnv(gym.Env):
 
     def render(self):
         return "".join(map(str, self.state)) + " -> " + "".join(map(str, self.goal))
+
+
+# -- the ``bitflip`` alias: the paper's options and protocol limits ---------------------------------------
+class BitFlipOptions(ComponentParams):
+    """Bit-flip options of a run (paper section 5.1.1): shaped reward, n = 8, the look-up-table target."""
+
+    reward: Literal["shaped", "non-shaped"] = "shaped"
+    n_bits: int = Field(8, ge=1)
+    target: Literal["table", "random"] = "table"
+    end_on_success: bool = False
+
+
+TRAIN_FLIPS = 200  # paper 5.1.1: an episode is 200 flips
+
+
+@ENVS.register("bitflip", params=BitFlipOptions, goal_option=True, states="discrete", default_explore={"ddpg": "egc"},
+               description="n bits from zeros to a target; Discrete(n) actions; 200 flips per episode "
+                           "(goal-conditioned automatically for --memory her)")
+def bitflip_alias(options: BitFlipOptions, *, max_episode_steps: int | None, eval_max_steps: int | None,
+                  goal_conditioned: bool, evaluation: bool) -> EnvSpec:
+    """Training: ``max_episode_steps`` (200) flips. The greedy test: the target within ``eval_max_steps``
+    (n) flips, ending on success."""
+    if evaluation:
+        limit, end = eval_max_steps or options.n_bits, True
+    else:
+        limit, end = max_episode_steps or TRAIN_FLIPS, options.end_on_success
+    return EnvSpec("selflearn/BitFlip-v0", dict(n_bits=options.n_bits, target=options.target, reward=options.reward,
+                                                 goal_conditioned=goal_conditioned, end_on_success=end),
+                   limit=limit, limit_kwarg="max_steps")

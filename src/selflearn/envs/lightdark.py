@@ -15,7 +15,7 @@ The robot is at an unknown position s = (x, y) and must enter a goal disk it kno
   default; the planner's ``first_step_hint`` parameter turns it on.
 
 ``LightDark`` is one problem (one goal) implementing :class:`selflearn.plan.model.POMDPModel`;
-``LightDarkDomain`` samples problems; ``LightDarkEnv`` (``selflearn/LightDark-v0``) is the Gymnasium view:
+``LightDarkDomain`` samples problems (registered as the planning domain ``lightdark``); ``LightDarkEnv`` (``selflearn/LightDark-v0``) is the Gymnasium view:
 observation = (o_x, o_y, g_x, g_y), action = Box([-2, 2]^2), info["state"] = the true position.
 """
 
@@ -29,6 +29,7 @@ import numpy as np
 from gymnasium import spaces
 
 from selflearn.plan.model import Rollout
+from selflearn.plan.registry import DOMAINS
 
 LIGHT_X = 4.0
 NOISE_SCALE = 0.01
@@ -176,6 +177,7 @@ class LightDark:
         return Rollout(value, steps, reached, actions, obs, rewards)
 
 
+@DOMAINS.register("lightdark", description="PGP's 2-D light-dark room (quartic noise, light at x = 4)")
 class LightDarkDomain:
     """Samples light-dark problems: goal centre U([-2, -1] x [-0.5, 0.5]), start U([0, 2] x [3, 5])."""
 

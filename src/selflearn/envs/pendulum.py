@@ -10,11 +10,15 @@ Rewards, both computed on the state the action was applied in (as Gymnasium does
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
+from selflearn.envs.registry import ENVS, EnvSpec
 from selflearn.errors import UserError
+from selflearn.registry import ComponentParams
 
 UPRIGHT = np.deg2rad(1.0)
 
@@ -36,3 +40,22 @@ class PaperPendulumEnv(PendulumEnv):
         if self.reward_mode == "shaped":
             return obs, float(shaped_reward), terminated, truncated, info
         return obs, 1.0 if upright else -1.0, terminated, truncated, info
+
+
+# -- the ``pendulum`` alias ---------------------------------------------------------------------------------
+class PendulumOptions(ComponentParams):
+    """Pendulum options of a run (paper section 5.1.2): the shaped (Gymnasium) reward by default."""
+
+    reward: Literal["shaped", "non-shaped"] = "shaped"
+
+
+EPISODE_STEPS = 300  # paper 5.1.2: 300 steps per episode
+
+
+@ENVS.register("pendulum", params=PendulumOptions, states="continuous",
+               description="Gymnasium pendulum, torque in [-1, 1], 300 steps, random start")
+def pendulum_alias(options: PendulumOptions, *, max_episode_steps: int | None, eval_max_steps: int | None,
+                   goal_conditioned: bool, evaluation: bool) -> EnvSpec:
+    """Episodes of ``max_episode_steps`` (300) steps; the greedy test's ``eval_max_steps`` if given."""
+    limit = (eval_max_steps if evaluation else None) or max_episode_steps or EPISODE_STEPS
+    return EnvSpec("selflearn/Pendulum-v0", dict(reward=options.reward), limit=limit)

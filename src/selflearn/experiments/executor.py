@@ -4,6 +4,12 @@
   runs the jobs in this process, which is simplest to debug and profile.
   A worker that dies (killed, out of memory) breaks the pool: the unfinished jobs are rerun in a fresh
   pool, up to ``max_pool_restarts`` times, after which they come back as failed.
+  Workers never outlive their driver: on Linux each one asks the kernel for SIGKILL when the driver
+  dies (``prctl(PR_SET_PDEATHSIG)``), and everywhere a thread in each worker exits it within a second
+  of its parent pid changing; the multiprocessing resource tracker then sees its pipe close and ends
+  too. Ctrl-C is left to the driver (workers ignore SIGINT): it stops the workers at once, so an
+  interrupted job is neither waited for nor recorded as failed.
+  Configs are read lazily, one when a worker is free, so a caller may lease each job as it starts.
 * ``RayExecutor(address)``: the same jobs as Ray tasks on a cluster (``ray`` from the ``ray`` extra);
   ``address="local"`` starts a local Ray instance (``close()`` shuts it down again).
 
@@ -17,6 +23,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator
@@ -49,6 +58,42 @@ def _single_thread_worker() -> None:
         pass
 
 
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PARENT_POLL_S = 1.0  # how often a worker checks that its driver still lives (where prctl is not available)
+
+
+def _die_with_parent(parent_pid: int, use_prctl: bool) -> None:
+    """Make this worker end when its driver ``parent_pid`` dies, even by SIGKILL: on Linux the kernel sends
+    the worker SIGKILL (``prctl(PR_SET_PDEATHSIG)``); everywhere a daemon thread also watches the parent pid
+    and exits the worker once it has changed (the worker was reparented)."""
+    if use_prctl and sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no libc prctl: the thread below still works
+            pass
+    if os.getppid() != parent_pid:  # the driver died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(PARENT_POLL_S)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="selflearn-parent-watch", daemon=True).start()
+
+
+def _init_worker(parent_pid: int, use_prctl: bool) -> None:
+    """Worker initializer: end with the driver, leave Ctrl-C to the driver (it stops the workers itself,
+    so a cell is never recorded as failed because of the interrupt), one torch thread."""
+    _die_with_parent(parent_pid, use_prctl)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _single_thread_worker()
+
+
 def run_job(fn: Job, config: dict[str, Any]) -> JobOutcome:
     """Run one job, timing it and turning an exception into an error string."""
     start = time.perf_counter()
@@ -74,49 +119,73 @@ class LocalExecutor:
         """Nothing to release: the process pool lives only inside ``map_unordered``."""
 
     def map_unordered(self, fn: Job, configs: Iterable[dict[str, Any]]) -> Iterator[JobOutcome]:
-        configs = list(configs)
+        """Run ``fn`` on every config, yielding outcomes as they finish. ``configs`` is read lazily: a config
+        is taken only when a worker is free for it (so a caller can lease each job just before it runs)."""
+        source = iter(configs)
         if self.workers == 1:
             _single_thread_worker()
-            for config in configs:
+            for config in source:
                 yield run_job(fn, config)
             return
         ctx = mp.get_context("spawn")  # no forked torch state; same behaviour on every OS
-        todo, breaks = configs, 0
-        while todo:
-            broken = False
-            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_single_thread_worker)
-            futures = {pool.submit(run_job, fn, c): c for c in todo}
-            pending = set(futures)
-            finished = False
+        # PR_SET_PDEATHSIG fires when the *thread* that started a worker ends: arm it only from the main thread
+        initargs = (os.getpid(), threading.current_thread() is threading.main_thread())
+        rerun: list[dict[str, Any]] = []  # jobs in flight when a worker died: run them first in the next pool
+        breaks = 0
+        while True:
+            pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
+                                       initargs=initargs)
+            futures: dict[Any, dict[str, Any]] = {}
+            broken = exhausted = finished = False
+
+            def submit_more() -> None:
+                nonlocal exhausted
+                while len(futures) < self.workers and not exhausted:
+                    if rerun:
+                        config = rerun.pop(0)
+                    else:
+                        config = next(source, _END)
+                        if config is _END:
+                            exhausted = True
+                            return
+                    futures[pool.submit(run_job, fn, config)] = config
+
             try:
-                while pending and not broken:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                submit_more()
+                while futures and not broken:
+                    done, _ = wait(set(futures), return_when=FIRST_COMPLETED)
                     for future in done:
                         try:
                             outcome = future.result()
                         except BrokenProcessPool:  # a worker died (killed, out of memory): every future fails
                             broken = True
-                            pending.add(future)
                             continue
                         except Exception as exc:  # noqa: BLE001 - e.g. a result that does not unpickle
                             outcome = JobOutcome(futures[future], None, f"{type(exc).__name__}: {exc}", 0.0)
+                        del futures[future]
                         yield outcome
-                finished = True
+                    if not broken:
+                        submit_more()
+                finished = not broken
             finally:
-                for future in pending:
+                for future in futures:
                     future.cancel()
                 if finished:
                     pool.shutdown(wait=True)
-                else:  # Ctrl-C, or the caller stopped early: stop the workers now instead of waiting for their jobs
+                else:  # a dead worker, Ctrl-C, or the caller stopped early: stop the workers now
                     _terminate_workers(pool)
-            todo = [futures[f] for f in pending]
-            if broken:
-                breaks += 1
-                if breaks > self.max_pool_restarts:  # a job that kills its worker every time: give up on the rest
-                    for config in todo:
-                        yield JobOutcome(config, None, f"BrokenProcessPool: worker processes died {breaks} times; "
-                                                       f"this job was not finished", 0.0)
-                    return
+            if not broken:
+                return
+            rerun = list(futures.values()) + rerun
+            breaks += 1
+            if breaks > self.max_pool_restarts:  # a job that kills its worker every time: give up on the rest
+                for config in rerun + list(source):
+                    yield JobOutcome(config, None, f"BrokenProcessPool: worker processes died {breaks} times; "
+                                                   f"this job was not finished", 0.0)
+                return
+
+
+_END = object()
 
 
 def _terminate_workers(pool: ProcessPoolExecutor) -> None:
@@ -159,13 +228,19 @@ class RayExecutor:
             _single_thread_worker()
             return run_job(fn, config)
 
-        queue = list(reversed(list(configs)))  # pop() from the end = submission in the given order
+        source = iter(configs)  # read lazily, like LocalExecutor: a config is taken when a slot is free
         in_flight: dict[Any, dict[str, Any]] = {}
+        exhausted = False
         try:
-            while queue or in_flight:
-                while queue and len(in_flight) < self.max_in_flight:
-                    config = queue.pop()
+            while True:
+                while not exhausted and len(in_flight) < self.max_in_flight:
+                    config = next(source, _END)
+                    if config is _END:
+                        exhausted = True
+                        break
                     in_flight[remote.remote(config)] = config
+                if not in_flight:
+                    return
                 done, _ = ray.wait(list(in_flight), num_returns=1)
                 for ref in done:
                     config = in_flight.pop(ref)

@@ -42,15 +42,20 @@ from pathlib import Path
 from typing import Any
 
 from selflearn.errors import UserError, unknown
+from selflearn.rl.explore import EXPLORATIONS
+from selflearn.rl.memory import MEMORIES
+from selflearn.rl.methods import METHODS
 
 KIND = "partA"
 DEFAULT_STORE = Path("results") / "partA.sqlite"
-METHODS = ("dqn", "ddqn", "ddpg")
-BASE_MEMORIES = ("expr", "prank", "pprop")
-HINDSIGHT = ("her", "hergd")
-EXPLORATIONS = ("eg", "egc", "ou", "oua")
-REWARDS = ("non-shaped", "shaped")
+REWARDS = ("non-shaped", "shaped")  # the paper's two reward settings (every env alias of its grid takes both)
 BATCH_SIZES = (16, 32, 64, 128)
+
+
+def shipped(registry: Any, **where: Any) -> tuple[str, ...]:
+    """The components selflearn itself registers (in registration order): the paper's grid covers these;
+    a user's own ``module:Name`` components are run by name, not swept."""
+    return tuple(e.name for e in registry.entries(**where) if getattr(e.obj, "__module__", "").startswith("selflearn."))
 
 
 @dataclass(frozen=True)
@@ -62,7 +67,7 @@ class Preset:
     memories: tuple[tuple[str, str | None], ...]
     batch_sizes: tuple[int, ...]
     rewards: tuple[str, ...] = REWARDS
-    explorations: tuple[str, ...] = EXPLORATIONS
+    explorations: tuple[str, ...] = ()  # the explorations of the grid (the presets below name theirs)
     pendulum_methods: tuple[str, ...] | None = None  # None: same as methods
     pendulum_memories: tuple[tuple[str, str | None], ...] | None = None
     pendulum_batch_sizes: tuple[int, ...] | None = None
@@ -83,13 +88,15 @@ class Preset:
     run: dict[str, Any] = field(default_factory=dict)  # RunConfig overrides common to every cell
 
 
-ALL_MEMORIES = tuple((m, None) for m in BASE_MEMORIES) + tuple((h, b) for h in HINDSIGHT for b in BASE_MEMORIES)
+_BASES = shipped(MEMORIES, role="base")
+ALL_MEMORIES = tuple((m, None) for m in _BASES) + tuple((h, b) for h in shipped(MEMORIES, role="transform") for b in _BASES)
 
-PAPER = Preset(name="paper", methods=METHODS, memories=ALL_MEMORIES, batch_sizes=BATCH_SIZES)
+PAPER = Preset(name="paper", methods=shipped(METHODS), memories=ALL_MEMORIES, batch_sizes=BATCH_SIZES,
+               explorations=shipped(EXPLORATIONS))
 
 QUICK = Preset(
     name="quick",
-    methods=METHODS,
+    methods=shipped(METHODS),
     memories=(("expr", None), ("pprop", None), ("her", "expr"), ("hergd", "pprop")),
     batch_sizes=(64,),
     explorations=("eg", "egc", "ou"),

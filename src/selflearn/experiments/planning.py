@@ -1,119 +1,96 @@
-"""The planning evaluator (SPEC B.9, issue 5): paired-seed episodes per planner and simulation budget.
+"""The planning evaluator (SPEC B.9): paired-seed episodes per planner and simulation budget.
 
-* ``PLANNERS``: planner name -> :class:`PlannerSpec`, whose factory ``(domain, params, model_dir) -> guide``
-  builds the guide POMCPOW uses (``pomcpow`` = the random guide). A learned planner is registered with
-  ``needs_model=True`` and a factory given as ``"module:function"`` (imported in the worker on first use,
-  so this module and ``selflearn.plan`` never import torch). Modules listed in ``PLANNER_PLUGINS``
-  (``selflearn.pgp.registry``) are asked to ``register()`` when a name is not known yet.
-* ``plan_configs`` -> one job config per (simulation budget, episode seed); ``plan_episode_job`` runs one
-  episode (a job for the executor); ``evaluate`` runs the configs through ``run_grid`` into the results
-  store (kind ``plan_episode``; a sweep resumes where it stopped); ``summarise`` turns stored episodes into
-  one row per budget: success rate, mean steps of successful episodes, mean return, planning seconds per
-  step, simulations per second, each with its standard error.
-* ``collect_job``: one unguided episode with every simulated history recorded (the learning data of
-  SPEC B.3), returned as numpy arrays; a job for the executor.
-* ``plot_sweep`` (success rate and steps against simulations) and ``plot_trajectory`` (light band, goal
-  disk, true path, belief particles at a few steps).
+Domains and planners come from the registries of :mod:`selflearn.plan.registry`; this layer tells them
+to discover the modules of ``selflearn.envs`` (domains) and ``selflearn.pgp`` (the learned guides), so
+a new domain or guide file there is found without editing a list, in this process and in every worker
+process (a worker unpickles a job function of this module, which runs the two ``discover`` calls).
+``module:Name`` references name a user's domain class or guide factory from outside the package.
+
+* ``plan_configs`` -> one job config per (simulation budget, episode seed), keyed in the results store
+  by domain, planner, POMCPOW parameters, the *content hash* of the model's files (never its path:
+  a model retrained into the same folder is a new model) and seed. ``evaluate`` runs them through
+  ``run_grid`` (kind ``plan_episode``; a sweep resumes where it stopped); ``summarise`` turns stored
+  episodes into one row per budget with standard errors.
+* ``plan_episode_job`` (one evaluation episode -> its metrics) and ``collect_job`` (one episode with
+  every simulated history recorded -> a :class:`~selflearn.plan.history.HistoryBatch`) are executor jobs.
+* ``plot_sweep`` (success rate and steps against simulations) and ``plot_trajectory`` (the true path and
+  belief particles; on light-dark with the light band and the goal disk).
 
 Episode seeds are ``seed + i`` for i < episodes, the same for every planner and budget (paired).
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from importlib import import_module
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError, unknown
+from selflearn.errors import UserError
 from selflearn.experiments.store import ResultsStore, config_key
+from selflearn.figures import new_figure, save_figure
+from selflearn.limits import check_seed
 from selflearn.plan import get_domain
 from selflearn.plan.episode import EpisodeResult, run_episode
-from selflearn.plan.guide import RandomGuide
+from selflearn.plan.history import HistoryBatch
 from selflearn.plan.pomcpow import POMCPOWParams
+from selflearn.plan.registry import DOMAINS, PLANNERS
+from selflearn.registry import Entry
+
+DOMAINS.discover("selflearn.envs")
+PLANNERS.discover("selflearn.pgp")
 
 KIND = "plan_episode"
 DEFAULT_STORE = Path("results") / "partB.sqlite"
 SWEEP_SIMS = (1, 10, 20, 40, 60, 80, 100, 1000)
+DEFAULT_PARTICLES = 100
+
+#: content hash -> model folder, for the models this (driver) process has seen in ``plan_configs``; the
+#: store keys hold the hash, and ``evaluate`` hands the folder to the workers beside the config
+_MODEL_DIRS: dict[str, str] = {}
 
 
-@dataclass(frozen=True)
-class PlannerSpec:
-    """``factory(domain, params, model_dir) -> guide``, or a ``"module:function"`` string naming one."""
-
-    factory: Callable[[Any, POMCPOWParams, str | None], Any] | str
-    needs_model: bool = False
-    description: str = ""
-    #: ``validate(name, model_dir)`` (or a ``"module:function"`` string): raises UserError for a missing,
-    #: corrupt or mismatched model, so the driver refuses it before any episode starts
-    validator: Callable[[str, str], None] | str | None = None
-
-    def validate(self, name: str, model_dir: str) -> None:
-        validator = self.validator
-        if validator is None:
-            return
-        if isinstance(validator, str):
-            module, attr = validator.split(":")
-            validator = getattr(import_module(module), attr)
-        validator(name, model_dir)
-
-    def make(self, domain: Any, params: POMCPOWParams, model_dir: str | None) -> Any:
-        factory = self.factory
-        if isinstance(factory, str):
-            module, attr = factory.split(":")
-            factory = getattr(import_module(module), attr)
-        return factory(domain, params, model_dir)
+# ---- planners and models ----------------------------------------------------------------------------
+def check_planner(name: str, model_dir: str | Path | None, validate: bool = False) -> Entry:
+    """The planner's registry entry; an unknown name, a learned planner without --model, or
+    (``validate``) a model that does not load is one UserError."""
+    entry = PLANNERS.get(name)
+    if entry.info.get("needs_model", False):
+        if not model_dir:
+            raise UserError(f"planner {name!r} is learned and needs --model DIR (a folder made by 'selflearn pgp train')")
+        if not Path(model_dir).exists():
+            raise UserError(f"--model {str(model_dir)!r} does not exist; train one with 'selflearn pgp train'")
+        if validate and entry.info.get("validate") is not None:
+            entry.info["validate"](name, str(model_dir))
+    return entry
 
 
-def _random_guide(domain: Any, params: POMCPOWParams, model_dir: str | None) -> RandomGuide:
-    return RandomGuide(first_step_hint=params.first_step_hint)
+def model_hash(entry: Entry, model_dir: str | Path) -> str:
+    """SHA-256 (16 hex digits) of the files that are the model: the planner's ``model_files`` if it names
+    them, else every file under ``model_dir``; the relative names are hashed with the contents."""
+    base = Path(model_dir)
+    pick = entry.info.get("model_files")
+    files = [Path(f) for f in pick(entry.name, str(model_dir))] if pick is not None else (
+        sorted(p for p in base.rglob("*") if p.is_file()) if base.is_dir() else [base])
+    h = hashlib.sha256()
+    for f in sorted(files):
+        name = f.relative_to(base) if base.is_dir() and f.is_relative_to(base) else Path(f.name)
+        h.update(str(name).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
-PLANNERS: dict[str, PlannerSpec] = {
-    "pomcpow": PlannerSpec(_random_guide, description="unguided POMCPOW: uniform actions, random rollouts"),
-}
-
-
-#: modules with a ``register()`` that adds planners (imported only when a name is not known yet, so that
-#: spawned or Ray worker processes find the learned planners too; registering imports no torch)
-PLANNER_PLUGINS: list[str] = ["selflearn.pgp.registry"]
-
-
-def _load_plugins() -> None:
-    for name in PLANNER_PLUGINS:
-        try:
-            module = import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:  # the plugin is not installed: nothing to register
-                continue
-            raise
-        module.register()
-
-
-def register_planner(name: str, factory: Callable[..., Any] | str, needs_model: bool = False,
-                     description: str = "", validator: Callable[[str, str], None] | str | None = None) -> None:
-    PLANNERS[name] = PlannerSpec(factory, needs_model, description, validator)
-
-
-def check_planner(name: str, model_dir: str | Path | None, validate: bool = False) -> PlannerSpec:
-    """The planner's spec; an unknown name, a learned planner without --model, or (``validate``) a model
-    that does not load is one UserError."""
-    if name not in PLANNERS:
-        _load_plugins()
-    if name not in PLANNERS:
-        raise unknown("planner", name, PLANNERS)
-    spec = PLANNERS[name]
-    if spec.needs_model and not model_dir:
-        raise UserError(f"planner {name!r} is learned and needs --model DIR (a directory made by 'selflearn pgp train')")
-    if spec.needs_model and not Path(model_dir).exists():
-        raise UserError(f"--model {str(model_dir)!r} does not exist; train one with 'selflearn pgp train'")
-    if validate and spec.needs_model:
-        spec.validate(name, str(model_dir))
-    return spec
+def make_guide(config: dict[str, Any], domain: Any, params: POMCPOWParams) -> Any:
+    """The guide of a job config (its planner's factory, with the model folder when it has one)."""
+    model_dir = config.get("model_dir")
+    if config.get("model") is not None and model_dir is None:
+        model_dir = _MODEL_DIRS.get(config["model"])
+        if model_dir is None:
+            raise UserError(f"no model folder known for model {config['model']!r}; build the configs with plan_configs")
+    return check_planner(config["planner"], model_dir).obj(domain, params, model_dir)
 
 
 def parse_params(pairs: Sequence[str] | dict[str, Any] | None, sims: int | None = None) -> POMCPOWParams:
@@ -132,21 +109,49 @@ def parse_params(pairs: Sequence[str] | dict[str, Any] | None, sims: int | None 
     return POMCPOWParams.from_dict(d)
 
 
+def domain_defaults(domain: str) -> list[str]:
+    """The domain's own POMCPOW settings (registry info ``pomcpow_defaults``) as NAME=VALUE pairs, to be
+    given before the user's ``--param`` pairs (which override them); [] for a domain without any."""
+    defaults = DOMAINS.get(domain).info.get("pomcpow_defaults") or {}
+    return [f"{k}={v}" for k, v in defaults.items()]
+
+
+def check_counts(**counts: int) -> None:
+    """Each named count (``episodes=3``) must be an integer >= 1: one UserError naming the flag."""
+    for name, n in counts.items():
+        if not isinstance(n, (int, np.integer)) or n < 1:
+            raise UserError(f"--{name.replace('_', '-')} must be >= 1, got {n!r}")
+
+
+def check_fraction(name: str, value: float) -> float:
+    """A share in (0, 1], e.g. --keep-failures; anything else (NaN included) is one UserError."""
+    if not (isinstance(value, (int, float)) and 0.0 < value <= 1.0):
+        raise UserError(f"--{name} must be in (0, 1], got {value!r}")
+    return float(value)
+
+
 # ---- jobs -------------------------------------------------------------------------------------------
 def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, seed: int = 0,
-                 params: POMCPOWParams | None = None, model_dir: str | None = None,
-                 n_particles: int = 100) -> list[dict[str, Any]]:
-    """One job per (budget, episode): keyed by domain, planner, params (sims included), model, seed."""
-    get_domain(domain)
-    check_planner(planner, model_dir, validate=True)
-    if episodes < 1:
-        raise UserError(f"--episodes must be >= 1, got {episodes}")
+                 params: POMCPOWParams | None = None, model_dir: str | Path | None = None,
+                 n_particles: int = DEFAULT_PARTICLES) -> list[dict[str, Any]]:
+    """One job per (budget, episode): keyed by domain, planner, params (sims included), model hash, seed."""
+    DOMAINS.get(domain)
+    entry = check_planner(planner, model_dir, validate=True)
+    check_counts(episodes=episodes, particles=n_particles)
+    check_seed(seed, "--seed", count=episodes)
+    model = None
+    if model_dir is not None and not entry.info.get("needs_model", False):
+        raise UserError(f"planner {planner!r} takes no --model; only a learned planner does "
+                        f"({', '.join(PLANNERS.names(needs_model=True))})")
+    if entry.info.get("needs_model", False):
+        model = model_hash(entry, model_dir)
+        _MODEL_DIRS[model] = str(model_dir)
     base = (params or POMCPOWParams()).to_dict()
     out = []
     for n in sims:
         p = POMCPOWParams.from_dict({**base, "sims": n}).to_dict()
         for i in range(episodes):
-            out.append({"domain": domain, "planner": planner, "params": p, "model": None if model_dir is None else str(model_dir),
+            out.append({"domain": domain, "planner": planner, "params": p, "model": model,
                         "n_particles": int(n_particles), "seed": int(seed) + i})
     return out
 
@@ -154,9 +159,8 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
 def _episode_from_config(config: dict[str, Any], record: bool = False, keep_beliefs: bool = False) -> EpisodeResult:
     domain = get_domain(config["domain"])
     params = POMCPOWParams.from_dict(config["params"])
-    guide = check_planner(config["planner"], config.get("model")).make(domain, params, config.get("model"))
-    return run_episode(domain, int(config["seed"]), params, guide, int(config.get("n_particles", 100)),
-                       record=record, keep_beliefs=keep_beliefs)
+    return run_episode(domain, int(config["seed"]), params, make_guide(config, domain, params),
+                       int(config.get("n_particles", DEFAULT_PARTICLES)), record=record, keep_beliefs=keep_beliefs)
 
 
 def plan_episode_job(config: dict[str, Any]) -> dict[str, Any]:
@@ -167,21 +171,47 @@ def plan_episode_job(config: dict[str, Any]) -> dict[str, Any]:
 def collect_job(config: dict[str, Any]) -> dict[str, Any]:
     """Executor job: one episode (default: unguided POMCPOW) recording every simulated history.
 
-    ``config``: ``domain``, ``seed``, optional ``planner`` (default pomcpow), ``params``, ``model``,
-    ``n_particles``. Returns ``{"metrics", "simulated": {field: array}, "executed": {field: array}}``,
-    both in :class:`selflearn.plan.history.HistoryBatch` form.
+    ``config``: ``domain``, ``seed``, optional ``planner`` (default pomcpow), ``params``, ``model``
+    (a hash from ``plan_configs``) or ``model_dir``, ``n_particles``, ``keep_failures`` (the share of
+    failure histories kept, seeded by the episode; success histories and the executed episode always
+    stay). Returns ``{"metrics": ..., "histories": HistoryBatch}``: the executed episode first, then
+    the kept simulated histories.
     """
-    config = {"planner": "pomcpow", "params": POMCPOWParams().to_dict(), "model": None, "n_particles": 100, **config}
+    config = {"planner": "pomcpow", "params": POMCPOWParams().to_dict(), "model": None,
+              "n_particles": DEFAULT_PARTICLES, "keep_failures": 1.0, **config}
+    keep_failures = check_fraction("keep-failures", config["keep_failures"])
     ep = _episode_from_config(config, record=True)
-    as_dict = lambda b: {k: getattr(b, k) for k in b.__dataclass_fields__}  # noqa: E731
-    return {"metrics": ep.metrics(), "simulated": as_dict(ep.simulated), "executed": as_dict(ep.executed_batch())}
+    histories = HistoryBatch.concat([ep.executed_batch(), ep.simulated])
+    if keep_failures < 1.0:
+        rng = np.random.default_rng(int(config["seed"]))
+        histories = histories.select(histories.executed | histories.success
+                                     | (rng.random(len(histories)) < keep_failures))
+    metrics = {k: v for k, v in ep.metrics().items() if k != "path"}
+    return {"metrics": metrics, "histories": histories}
 
 
-def evaluate(store: ResultsStore, configs: Sequence[dict[str, Any]], executor: Any, show_progress: bool | None = None):
+class _WithModelDirs:
+    """An executor that adds each config's model folder (``model_dir``) to the job it runs and hands
+    back outcomes with the config as the store keys it (the model's hash, no path)."""
+
+    def __init__(self, executor: Any):
+        self.executor = executor
+
+    def __getattr__(self, name: str) -> Any:  # workers, max_in_flight, ... of the wrapped executor
+        return getattr(self.executor, name)
+
+    def map_unordered(self, fn: Any, configs: Iterable[dict[str, Any]]) -> Iterator[Any]:
+        jobs = [dict(c, model_dir=_MODEL_DIRS.get(c["model"])) if c.get("model") else c for c in configs]
+        for outcome in self.executor.map_unordered(fn, jobs):
+            yield replace(outcome, config={k: v for k, v in outcome.config.items() if k != "model_dir"})
+
+
+def evaluate(store: ResultsStore, configs: Sequence[dict[str, Any]], executor: Any, show_progress: bool | None = None,
+             description: str = "planning episodes"):
     """Run the episode configs (skipping those already stored) -> GridSummary."""
     from selflearn.experiments.grid import run_grid
 
-    return run_grid(store, KIND, configs, plan_episode_job, executor, description="planning episodes",
+    return run_grid(store, KIND, configs, plan_episode_job, _WithModelDirs(executor), description=description,
                     show_progress=show_progress)
 
 
@@ -239,12 +269,7 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
 # ---- plots ------------------------------------------------------------------------------------------
 def plot_sweep(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "light-dark") -> Path:
     """Success rate (%) and mean steps of successful episodes against simulations per step, per planner."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    fig, (ax1, ax2) = new_figure(1, 2, size=(10, 4))
     for planner in sorted({r["planner"] for r in rows}):
         rs = sorted((r for r in rows if r["planner"] == planner), key=lambda r: r["sims"])
         x = [r["sims"] for r in rs]
@@ -259,56 +284,62 @@ def plot_sweep(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "l
         ax.legend()
     ax1.set_ylim(0, 100)
     fig.suptitle(title)
-    return _save_figure(fig, path)
+    return save_figure(fig, path)
 
 
-def plot_trajectory(episode: EpisodeResult, path: str | Path, belief_steps: int = 4, title: str | None = None) -> Path:
-    """Light-dark map: light band (noise std), goal disk, true path, belief particles at a few steps."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def _draw_lightdark(ax: Any, episode: EpisodeResult) -> None:
+    """The light band (brighter where the noise is small) and the goal disk of light-dark."""
     from matplotlib.patches import Circle
 
     from selflearn.envs.lightdark import GOAL_RADIUS, noise_var
 
-    fig, ax = plt.subplots(figsize=(7, 5))
-    xs = np.linspace(-3, 6, 300)
-    ys = np.linspace(-3, 7, 2)
-    light = -np.log(noise_var(xs))[None, :].repeat(2, axis=0)  # bright where the noise is small
+    xs, ys = np.linspace(-3, 6, 300), np.linspace(-3, 7, 2)
+    light = -np.log(noise_var(xs))[None, :].repeat(2, axis=0)
     ax.imshow(light, extent=(xs[0], xs[-1], ys[0], ys[-1]), origin="lower", aspect="auto", cmap="gray", alpha=0.6)
     ax.add_patch(Circle(tuple(episode.goal), GOAL_RADIUS, color="tab:green", alpha=0.5, label="goal"))
-    if episode.beliefs:
-        idx = np.unique(np.linspace(0, len(episode.beliefs) - 1, belief_steps).round().astype(int))
-        cmap = plt.get_cmap("autumn")
-        for j, t in enumerate(idx):
-            P = episode.beliefs[t].particles
-            ax.scatter(P[:, 0], P[:, 1], s=4, color=cmap(j / max(len(idx) - 1, 1)), alpha=0.6, label=f"belief t={t}")
-    S = episode.states
-    ax.plot(S[:, 0], S[:, 1], "-o", color="tab:blue", ms=3, label="true path")
-    ax.plot(S[0, 0], S[0, 1], "s", color="tab:blue", ms=7)
     ax.set_xlim(xs[0], xs[-1])
     ax.set_ylim(ys[0], ys[-1])
     ax.set_xlabel("x (light at x = 4)")
     ax.set_ylabel("y")
+
+
+def plot_trajectory(episode: EpisodeResult, path: str | Path, belief_steps: int = 4, title: str | None = None,
+                    domain: str = "lightdark") -> Path:
+    """The true path and belief particles at a few steps: the plane for 2-D states (on light-dark with its
+    light band and goal disk), the first coordinate against the step otherwise."""
+    own = getattr(get_domain(domain), "plot_episode", None)       # a domain that draws its own episodes
+    if own is not None:
+        return own(episode, path, title)
+    fig, ax = new_figure(size=(7, 5))
+    S = episode.states
+    planar = S.shape[1] >= 2
+    if domain == "lightdark":
+        _draw_lightdark(ax, episode)
+    if episode.beliefs:
+        idx = np.unique(np.linspace(0, len(episode.beliefs) - 1, belief_steps).round().astype(int))
+        for j, t in enumerate(idx):
+            P = episode.beliefs[t].particles
+            colour = _autumn(j / max(len(idx) - 1, 1))
+            xy = (P[:, 0], P[:, 1]) if planar else (np.full(len(P), t), P[:, 0])
+            ax.scatter(*xy, s=4, color=colour, alpha=0.6, label=f"belief t={t}")
+    xy = (S[:, 0], S[:, 1]) if planar else (np.arange(len(S)), S[:, 0])
+    ax.plot(*xy, "-o", color="tab:blue", ms=3, label="true path")
+    ax.plot(xy[0][0], xy[1][0], "s", color="tab:blue", ms=7)
+    if not planar:
+        ax.set_xlabel("step")
+        ax.set_ylabel("state")
     outcome = f"success in {episode.steps} steps" if episode.success else f"failure after {episode.steps} steps"
     ax.set_title(title or f"seed {episode.seed}: {outcome}")
     ax.legend(loc="upper left", fontsize=7)
-    return _save_figure(fig, path)
+    return save_figure(fig, path)
+
+
+def _autumn(x: float):
+    from selflearn.figures import pyplot
+
+    return pyplot().get_cmap("autumn")(x)
 
 
 def trajectory_episode(config: dict[str, Any]) -> EpisodeResult:
     """Rerun a stored episode config with its beliefs kept (same seed, same episode) for plotting."""
     return _episode_from_config(config, keep_beliefs=True)
-
-
-def _save_figure(fig: Any, path: str | Path) -> Path:
-    """Lay out, write as PNG (creating the folder) and close a figure; returns its path."""
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path

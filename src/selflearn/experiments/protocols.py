@@ -23,11 +23,16 @@ from selflearn.errors import UserError
 ATTEMPTS = 5  # paper 5.3.1: "After five tries ..."
 EPISODES = 50  # "... fails to solve a certain bit vector within 50 episodes"
 FLIPS = 200  # "... each episode, which is exactly after 200 bit flips"
+# An attempt's seed is (seed * SEED_STRIDE + n * N_STRIDE + attempt) mod SEED_MODULUS: the strides are primes
+# larger than any attempt count (resp. any n times N_STRIDE), so distinct (seed, n, attempt) get distinct seeds.
+SEED_STRIDE = 1_000_003
+N_STRIDE = 1_009
+SEED_MODULUS = 2**31
 
 
 def attempt_seed(seed: int, n: int, attempt: int) -> int:
     """A distinct, reproducible seed for every (seed, n, attempt): each attempt is a fresh agent."""
-    return (seed * 1_000_003 + n * 1_009 + attempt) % (2**31)
+    return (seed * SEED_STRIDE + n * N_STRIDE + attempt) % SEED_MODULUS
 
 
 def curriculum_config(template: Any, n: int, attempt: int, episodes: int = EPISODES, flips: int = FLIPS) -> Any:

@@ -34,12 +34,14 @@ from typing import Any
 
 import numpy as np
 
+from selflearn.envs.registry import ENVS
 from selflearn.experiments.store import ResultsStore
+from selflearn.figures import new_figure, save_figure
+from selflearn.rl.memory import MEMORIES
+from selflearn.rl.methods import method_actions
 
 KIND = "partA"
 FINAL_TESTS = 3
-ACTION_SPACE = {"dqn": "discrete", "ddqn": "discrete", "ddpg": "continuous"}
-STATE_SPACE = {"bitflip": "discrete", "pendulum": "continuous"}
 REWARDS = ("non-shaped", "shaped")
 CELLS = [(a, s) for a in ("continuous", "discrete") for s in ("continuous", "discrete")]  # paper's row order
 
@@ -74,10 +76,20 @@ RULE = """\
 # ----------------------------------------------------------------------------------------------------------
 # names
 def memory_label(memory: str, base: str | None = None) -> str:
-    """``expr`` -> ``EXPR``; hindsight memories show their base as the paper does: ``HERGD(PPROP)``."""
-    if memory in ("her", "hergd"):
-        return f"{memory.upper()}({(base or 'expr').upper()})"
-    return memory.upper()
+    """``expr`` -> ``EXPR``; a relabelling transform shows its base as the paper does: ``HERGD(PPROP)``."""
+    if base is None and memory in MEMORIES and MEMORIES.get(memory).info.get("role") == "transform":
+        base = "expr"
+    return f"{memory.upper()}({base.upper()})" if base else memory.upper()
+
+
+def action_space(method: str) -> str:
+    """A table cell's action space: the method's action kind (its registry entry)."""
+    return method_actions(method)
+
+
+def state_space(env: str) -> str:
+    """A table cell's state space: the env alias's ``states`` info (bit-flip discrete, pendulum continuous)."""
+    return str(ENVS.get(env).info.get("states", "continuous"))
 
 
 def combination_label(method: str, memory: str, base: str | None = None) -> str:
@@ -129,7 +141,7 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         results = [m["result"] for m in members]
         s: dict[str, Any] = dict(env=env, reward=reward, method=method.upper(), memory=memory,
                                  exploration=exploration.upper(), batch_size=batch, seeds=len(members), budget=bud,
-                                 action_space=ACTION_SPACE[method], state_space=STATE_SPACE[env],
+                                 action_space=action_space(method), state_space=state_space(env),
                                  train_seconds=float(np.mean([r["train_seconds"] for r in results])))
         if all(r.get("env_steps") for r in results):  # older bit-flip rows may lack the step count
             s["ms_per_step"] = 1000.0 * float(np.mean([r["train_seconds"] / r["env_steps"] for r in results]))
@@ -397,22 +409,27 @@ def _write_lookup_csv(path: Path, table: dict[tuple[str, str, str], dict[str, An
 # ----------------------------------------------------------------------------------------------------------
 # figures (in the spirit of the paper's Figures 3 to 9)
 def _figures(rows: Sequence[dict[str, Any]], sets: Sequence[dict[str, Any]], out: Path) -> list[Path]:
-    import matplotlib
+    """Every figure of the report, in the spirit of the paper's Figures 3 to 9."""
+    return _bitflip_figures(sets, out) + _time_figures(sets, out) + _ou_figure(rows, out) + _pendulum_figures(sets, out)
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
+def _bitflip_figures(sets: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     files: list[Path] = []
     bit = [s for s in sets if s["env"] == "bitflip"]
     for reward in REWARDS:
         sub = [s for s in bit if s["reward"] == reward]
         if sub:
-            files.append(_bar_by_batch(plt, sub, "largest_n", "largest n solved (mean over seeds; bars: min-max)",
+            files.append(_bar_by_batch(sub, "largest_n", "largest n solved (mean over seeds; bars: min-max)",
                                        f"Bit-flip, {reward} reward: largest n per combination and batch size",
                                        out / f"bitflip_{reward}_largest_n.png", errors=True))
-            files.append(_bar_by_batch(plt, sub, "success_rate", "success rate (successful / attempts)",
+            files.append(_bar_by_batch(sub, "success_rate", "success rate (successful / attempts)",
                                        f"Bit-flip, {reward} reward: success rate",
                                        out / f"bitflip_{reward}_success_rate.png"))
+    return files
+
+
+def _time_figures(sets: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    files: list[Path] = []
     for env, name in (("bitflip", "Bit-flip"), ("pendulum", "Pendulum")):
         sub = [s for s in sets if s["env"] == env]
         if sub:  # paper Figure 4: training time per combination (both rewards pooled per batch size)
@@ -422,19 +439,27 @@ def _figures(rows: Sequence[dict[str, Any]], sets: Sequence[dict[str, Any]], out
                 acc = pooled.setdefault(k, dict(method=k[0], memory=k[1], exploration=k[2], batch_size=k[3], t=[]))
                 acc["t"].extend([s["train_seconds"]] * s["seeds"])
             rows_t = [dict(v, train_seconds=float(np.mean(v["t"]))) for v in pooled.values()]
-            files.append(_bar_by_batch(plt, rows_t, "train_seconds", "training time per cell (s, wall clock)",
+            files.append(_bar_by_batch(rows_t, "train_seconds", "training time per cell (s, wall clock)",
                                        f"{name}: training time per combination and batch size",
                                        out / f"{env}_training_time.png"))
+    return files
+
+
+def _ou_figure(rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     ou = sorted((r for r in rows if r["config"].get("protocol") == "ou-study"), key=lambda r: r["config"]["name"])
-    if ou:
-        fig, axes = plt.subplots(len(ou), 1, figsize=(8, 1.9 * len(ou)), sharex=True, squeeze=False)
-        for ax, r in zip(axes[:, 0], ou):
-            ax.plot(r["result"]["trace"], lw=0.6)
-            ax.set_ylim(-1.1, 1.1)
-            ax.set_title(f"{r['config']['name']}: theta={r['result']['theta']}, sigma={r['result']['sigma']}", fontsize=9)
-        axes[-1, 0].set_xlabel("time step")
-        fig.tight_layout()
-        files.append(_save(plt, fig, out / "ou_oua_traces.png"))
+    if not ou:
+        return []
+    fig, axes = new_figure(len(ou), 1, size=(8, 1.9 * len(ou)), sharex=True, squeeze=False)
+    for ax, r in zip(axes[:, 0], ou):
+        ax.plot(r["result"]["trace"], lw=0.6)
+        ax.set_ylim(-1.1, 1.1)
+        ax.set_title(f"{r['config']['name']}: theta={r['result']['theta']}, sigma={r['result']['sigma']}", fontsize=9)
+    axes[-1, 0].set_xlabel("time step")
+    return [save_figure(fig, out / "ou_oua_traces.png")]
+
+
+def _pendulum_figures(sets: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    files: list[Path] = []
     pend = [s for s in sets if s["env"] == "pendulum"]
     for reward in REWARDS:
         sub = [s for s in pend if s["reward"] == reward]
@@ -445,7 +470,7 @@ def _figures(rows: Sequence[dict[str, Any]], sets: Sequence[dict[str, Any]], out
             k = (s["method"], s["memory"], s["exploration"])
             if k not in best or s["score"] > best[k]["score"]:
                 best[k] = s
-        fig, ax = plt.subplots(figsize=(9, 5))
+        fig, ax = new_figure(size=(9, 5))
         for (method, memory, exploration), s in sorted(best.items()):
             x, m, sd = np.array(s["eval_episodes"]), np.array(s["curve_mean"]), np.array(s["curve_std"])
             line, = ax.plot(x, m, label=f"{method}, {memory}, {exploration} (b{s['batch_size']})", lw=1.2)
@@ -454,17 +479,16 @@ def _figures(rows: Sequence[dict[str, Any]], sets: Sequence[dict[str, Any]], out
         ax.set_ylabel("greedy test return (mean ± std over test episodes)")
         ax.set_title(f"Pendulum, {reward} reward: learning curves")
         ax.legend(fontsize=7, ncol=2)
-        fig.tight_layout()
-        files.append(_save(plt, fig, out / f"pendulum_{reward}_curves.png"))
+        files.append(save_figure(fig, out / f"pendulum_{reward}_curves.png"))
     return files
 
 
-def _bar_by_batch(plt, sub, field, xlabel, title, path, errors=False):
+def _bar_by_batch(sub, field, xlabel, title, path, errors=False):
     """Horizontal bars: one row per (method, memory, exploration), one bar per batch size."""
     combos = sorted({(s["method"], s["memory"], s["exploration"]) for s in sub}, reverse=True)
     batches = sorted({s["batch_size"] for s in sub})
     by = {(s["method"], s["memory"], s["exploration"], s["batch_size"]): s for s in sub}
-    fig, ax = plt.subplots(figsize=(8, 1.2 + 0.28 * len(combos) * max(1.0, len(batches) / 2)))
+    fig, ax = new_figure(size=(8, 1.2 + 0.28 * len(combos) * max(1.0, len(batches) / 2)))
     height = 0.8 / len(batches)
     for j, b in enumerate(batches):
         ys, xs, lo, hi = [], [], [], []
@@ -484,14 +508,7 @@ def _bar_by_batch(plt, sub, field, xlabel, title, path, errors=False):
     ax.set_title(title, fontsize=10)
     ax.grid(axis="x", alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    return _save(plt, fig, path)
-
-
-def _save(plt, fig, path: Path) -> Path:
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 __all__ = ["PAPER_TABLE", "RULE", "agreement", "combination_label", "combinations", "lookup_table", "memory_label",

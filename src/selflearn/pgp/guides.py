@@ -20,6 +20,10 @@ Inside the tree the network runs as ``FastEncoder``, a float32 numpy copy of the
 node at a time, where torch's per-call overhead would dominate; equal to the torch model up to float
 rounding). Random numbers come from the planner's numpy Generator, so the same seed gives the same
 episode. ``use_value=False`` / ``use_policy=False`` turn either half off (ablations).
+
+The factories ``igp``, ``sf-pgp`` and ``pgp`` register themselves in
+:data:`selflearn.plan.registry.PLANNERS` (learned: they need ``--model DIR``, which ``validate_model``
+checks in the driver, and their stored results are keyed by the hash of ``model_files``).
 """
 
 from __future__ import annotations
@@ -31,14 +35,25 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.pgp.checkpoint import Checkpoint, load_checkpoint, resolve_model_dir
+from selflearn.pgp.checkpoint import CONFIG, WEIGHTS, Checkpoint, load_checkpoint, resolve_model_dir
 from selflearn.pgp.networks import FastEncoder
 from selflearn.plan.guide import random_rollout
+from selflearn.plan.registry import PLANNERS
+
+#: the calibrated logit a V(h) + b is clipped to +-LOGIT_CLIP before the sigmoid: sigmoid(60) = 1 - 9e-27
+#: is 1 in float64 already, and the clip keeps math.exp from overflowing on a wild score
+LOGIT_CLIP = 60.0
+#: the guide values a node by VALUE_SCALE * p(success): light-dark's goal reward
+VALUE_SCALE = 100.0
+#: every UNIFORM_EVERY-th new action of a node is the model's uniform action (ref: every 4th)
+UNIFORM_EVERY = 4
+#: VAE actions decoded in one batched call the first time a node is widened
+PROPOSALS = 8
 
 
 class LearnedGuide:
-    def __init__(self, checkpoint: Checkpoint, value_scale: float = 100.0, uniform_every: int = 4, proposals: int = 8,
-                 first_step_hint: bool = False, use_value: bool = True, use_policy: bool = True):
+    def __init__(self, checkpoint: Checkpoint, value_scale: float = VALUE_SCALE, uniform_every: int = UNIFORM_EVERY,
+                 proposals: int = PROPOSALS, first_step_hint: bool = False, use_value: bool = True, use_policy: bool = True):
         self.ck = checkpoint
         self.method = checkpoint.method
         self.fast = FastEncoder(checkpoint.model.eval())  # numpy copy of the trained weights
@@ -50,6 +65,8 @@ class LearnedGuide:
         self.first_step_hint = bool(first_step_hint)
         self.use_value, self.use_policy = use_value, use_policy
         self.latent = checkpoint.model.vae.latent_dim
+        #: how often each part ran (encodings, values, decoder calls, uniform actions, rollouts): what a
+        #: profile of the guide's cost reads, and how the tests see that a learned V replaced the rollouts
         self.calls = dict(encode=0, value=0, decode=0, uniform=0, rollout=0)
         self._executed = None  # (goal, actions, observations, encoding) of the last root, for begin_step
 
@@ -90,7 +107,8 @@ class LearnedGuide:
             return random_rollout(node.tree.model, state, node.steps_left, rng, node.tree.recording)
         v = self.fast.value(self.encoding(node)[0])
         self.calls["value"] += 1
-        p = 1.0 / (1.0 + math.exp(-max(min(self.a * v + self.b, 60.0), -60.0)))  # calibrated success probability
+        logit = max(min(self.a * v + self.b, LOGIT_CLIP), -LOGIT_CLIP)
+        p = 1.0 / (1.0 + math.exp(-logit))  # calibrated success probability sigmoid(a V + b)
         return self.value_scale * p
 
     def propose_action(self, node: Any, rng: np.random.Generator) -> np.ndarray:
@@ -119,15 +137,15 @@ class LearnedGuide:
         return out[::-1]  # popped from the end: first decoded first
 
 
-_CACHE: dict[tuple[str, str, float], Checkpoint] = {}
+_CACHE: dict[tuple[str, str, int, int], Checkpoint] = {}
 
 
 def load_guide_checkpoint(model_dir: str | Path, method: str) -> Checkpoint:
-    """Load (once per process) the checkpoint of ``method`` from ``model_dir`` (or ``model_dir/<method>``)."""
-    directory = resolve_model_dir(model_dir, method)
-    cfg = Path(directory) / "config.json"
-    stamp = os.path.getmtime(cfg) if cfg.exists() else 0.0
-    key = (str(Path(directory).resolve()), method, stamp)
+    """Load (once per process and file version) the checkpoint of ``method`` from ``model_dir`` (or
+    ``model_dir/<method>``); a retrained model (new file times or sizes) is loaded again."""
+    directory = Path(resolve_model_dir(model_dir, method))
+    stamp = [os.stat(f) for f in (directory / CONFIG, directory / WEIGHTS) if f.exists()]
+    key = (str(directory.resolve()), method, sum(st.st_mtime_ns for st in stamp), sum(st.st_size for st in stamp))
     if key not in _CACHE:
         _CACHE[key] = load_checkpoint(directory, method)
     return _CACHE[key]
@@ -140,16 +158,34 @@ def make_guide(method: str, model_dir: str | Path, params: Any = None, **options
     return LearnedGuide(ck, first_step_hint=hint, **options)
 
 
-def pgp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
-    """Planner factory (``selflearn.experiments.planning`` registry): PGP."""
-    return make_guide("pgp", model_dir, params)
+def validate_model(name: str, model_dir: str) -> None:
+    """Load the checkpoint once in the driver: a missing, corrupt or mismatched one is one UserError."""
+    load_guide_checkpoint(model_dir, name)
 
 
+def model_files(name: str, model_dir: str) -> list[Path]:
+    """The files that are the model of ``name`` (its weights and config; not the training curves)."""
+    directory = Path(resolve_model_dir(model_dir, name))
+    return [directory / CONFIG, directory / WEIGHTS]
+
+
+_LEARNED = dict(needs_model=True, validate=validate_model, model_files=model_files)
+
+
+@PLANNERS.register("igp", description="IGP: imitation VAE policy and a value regressed on episode outcomes", **_LEARNED)
+def igp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
+    """Planner factory: IGP (imitation policy, regressed value)."""
+    return make_guide("igp", model_dir, params)
+
+
+@PLANNERS.register("sf-pgp", description="SF-PGP: PGP trained on success-vs-failure preferences only", **_LEARNED)
 def sfpgp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
     """Planner factory: SF-PGP (success-vs-failure preferences only)."""
     return make_guide("sf-pgp", model_dir, params)
 
 
-def igp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
-    """Planner factory: IGP (imitation policy, regressed value)."""
-    return make_guide("igp", model_dir, params)
+@PLANNERS.register("pgp", description="PGP: Preference-V values new nodes, the Q-weighted VAE proposes actions",
+                   **_LEARNED)
+def pgp_guide(domain: Any, params: Any, model_dir: str | None) -> LearnedGuide:
+    """Planner factory: PGP."""
+    return make_guide("pgp", model_dir, params)

@@ -175,21 +175,6 @@ def bradley_terry_loss(f_i: torch.Tensor, f_j: torch.Tensor, y: torch.Tensor) ->
     return -(target * F.log_softmax(logits, dim=-1)).sum(-1).mean()
 
 
-def preference_accuracy(f_i: torch.Tensor, f_j: torch.Tensor, y: torch.Tensor) -> float:
-    """Share of strict pairs (y != 0.5) whose preferred side scores higher."""
-    strict = y != 0.5
-    if not bool(strict.any()):
-        return float("nan")
-    right = (f_i > f_j) == (y > 0.5)
-    return float(right[strict].float().mean())
-
-
-def count_parameters(module: nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
-
-
-
-
 class GuideModel(nn.Module):
     """Everything a learned guide needs: the history network (backbone, V and Q heads) and the action VAE
     conditioned on the backbone's encoding ``z_h``."""
@@ -311,5 +296,4 @@ class FastEncoder:
         return self._mlp(np.concatenate([np.broadcast_to(z, (len(U), self.d)), U], axis=1), self.dec)
 
 
-__all__ = ["NetConfig", "HistoryNet", "GuideModel", "FastEncoder", "CausalBlock", "bradley_terry_loss",
-           "preference_accuracy", "count_parameters"]
+__all__ = ["NetConfig", "HistoryNet", "GuideModel", "FastEncoder", "CausalBlock", "bradley_terry_loss"]

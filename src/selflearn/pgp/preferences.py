@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from selflearn.errors import UserError
-from selflearn.pgp.dataset import HistoryDataset
+from selflearn.plan.history import HistoryBatch
 
 RULES = ("pgp", "sf-pgp")
 
@@ -61,12 +61,12 @@ class NodePool:
     a node index u ~ U[0, total) is mapped to its history by a search in the cumulative node counts, so
     memory is O(histories), not O(nodes)."""
 
-    def __init__(self, ds: HistoryDataset, hist_ids: np.ndarray):
+    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray):
         ids = np.asarray(hist_ids, dtype=np.int64)
-        count = np.maximum(ds.h_len[ids] - ds.h_first_node[ids] + 1, 0)
+        count = np.maximum(ds.lengths[ids] - ds.first_node[ids] + 1, 0)
         keep = count > 0
         self.ids, self.count = ids[keep], count[keep]
-        self.first = ds.h_first_node[self.ids]
+        self.first = ds.first_node[self.ids]
         self.cum = np.cumsum(self.count)
         self.total = int(self.cum[-1]) if len(self.cum) else 0
 
@@ -94,7 +94,7 @@ class Pairs:
 class PairSampler:
     """Draws labelled node pairs from the histories ``hist_ids`` of a dataset with a numpy Generator."""
 
-    def __init__(self, ds: HistoryDataset, hist_ids: np.ndarray, rule: str = "pgp", success_pair_prob: float = 0.5,
+    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, rule: str = "pgp", success_pair_prob: float = 0.5,
                  rng: np.random.Generator | None = None):
         if rule not in RULES:
             raise UserError(f"unknown preference rule {rule!r}; choose one of: {', '.join(RULES)}")
@@ -102,7 +102,7 @@ class PairSampler:
         self.success_pair_prob = success_pair_prob if rule == "pgp" else 0.0
         self.rng = rng if rng is not None else np.random.default_rng(0)
         ids = np.asarray(hist_ids, dtype=np.int64)
-        ok = ds.h_success[ids]
+        ok = ds.success[ids]
         self.succ = NodePool(ds, ids[ok])
         self.fail = NodePool(ds, ids[~ok])
         if len(self.succ) == 0:
@@ -118,7 +118,7 @@ class PairSampler:
         return len(self.succ) + len(self.fail)
 
     def remaining(self, hist: np.ndarray, t: np.ndarray) -> np.ndarray:
-        return np.where(self.ds.h_success[hist], self.ds.h_len[hist] - t, -1)
+        return self.ds.remaining_steps(t, hist)
 
     def sample(self, n: int) -> Pairs:
         rng = self.rng
@@ -130,10 +130,10 @@ class PairSampler:
             hj, tj = np.where(from_success, hs, hf), np.where(from_success, ts, tf)
         else:
             hj, tj = hs, ts
-        swap = rng.random(n) < 0.5
+        swap = rng.random(n) < 0.5  # a fair coin: node i is the success node in half of the pairs
         hi, hj = np.where(swap, hj, hi), np.where(swap, hi, hj)
         ti, tj = np.where(swap, tj, ti), np.where(swap, ti, tj)
-        y = preference_labels(self.ds.h_success[hi], self.remaining(hi, ti), self.ds.h_success[hj],
+        y = preference_labels(self.ds.success[hi], self.remaining(hi, ti), self.ds.success[hj],
                               self.remaining(hj, tj), self.rule)
         assert not np.isnan(y).any(), "a pair of two failure nodes was drawn"
         return Pairs(hi, ti, hj, tj, y.astype(np.float32))

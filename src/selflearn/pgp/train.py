@@ -1,4 +1,4 @@
-"""Training of the three learned guides from one ``HistoryDataset`` (SPEC B.5, B.6, B.8).
+"""Training of the three learned guides from one ``HistoryBatch`` of search-tree histories (SPEC B.5, B.6, B.8).
 
 * ``pgp``:    Preference-V and Preference-Q, one backbone, Bradley-Terry loss on pairs of all three rules
               (``pgp.preferences``), plus the Q-weighted VAE (N uniform actions per success history,
@@ -42,6 +42,7 @@ keeps a guided simulation within a few times an unguided one); 128 pairs per ste
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
@@ -54,13 +55,33 @@ import torch
 import torch.nn.functional as F
 
 from selflearn.errors import NonFiniteError, UserError
+from selflearn.figures import new_figure, save_figure
+from selflearn.fileio import atomic_write_text
 from selflearn.pgp.checkpoint import METHODS, Checkpoint, save_checkpoint
-from selflearn.pgp.dataset import HistoryDataset
 from selflearn.pgp.networks import GuideModel, NetConfig, bradley_terry_loss
 from selflearn.pgp.preferences import NodePool, Pairs, PairSampler
 from selflearn.pgp.vae import elbo_loss, q_weights, weighted_elbo_loss
+from selflearn.plan.history import HistoryBatch
+from selflearn.progress import progress as progress_bar
 
 ActionSampler = Callable[[int, np.random.Generator], np.ndarray]
+
+#: gradients of the history network and of the VAE are clipped apart to this norm, so the VAE's larger
+#: loss scale cannot shrink V's and Q's steps
+GRAD_CLIP_NORM = 1.0
+#: a held-out loss counts as better than the best so far only when lower by more than this
+MIN_IMPROVEMENT = 1e-4
+#: the fixed held-out draws come from seed + offset, apart from the training stream (seed itself):
+#: the held-out PGP pairs of the accuracy curve, the held-out batch of the early-stopping loss, and the
+#: VAE noise of that loss
+EVAL_PAIRS_SEED, HELDOUT_BATCH_SEED, HELDOUT_NOISE_SEED = 1, 2, 3
+#: the held-out batch of the early-stopping loss is this many training batches
+HELDOUT_BATCHES = 4
+#: nodes encoded per network call outside training (accuracy, calibration)
+ENCODE_CHUNK = 512
+#: calibration: at most this many executed-episode nodes, L2 penalty on log a, L-BFGS iterations
+CALIBRATION_MAX_NODES, CALIBRATION_L2, CALIBRATION_ITERS = 20_000, 1e-4, 200
+IDENTITY_CALIBRATION = {"a": 1.0, "b": 0.0}
 
 
 @dataclass(frozen=True)
@@ -106,14 +127,15 @@ class TrainConfig:
         return replace(base, **overrides)
 
 
-def net_config_for(ds: HistoryDataset, overrides: dict[str, Any]) -> NetConfig:
-    horizon = int(ds.meta.get("horizon", ds.max_steps))
-    max_len = max(horizon, ds.max_steps) + 2  # goal + o_0 + steps
-    return NetConfig(**{**dict(obs_dim=ds.obs_dim, act_dim=ds.act_dim, goal_dim=ds.goal_dim, max_len=max_len), **overrides})
+def net_config_for(ds: HistoryBatch, overrides: dict[str, Any]) -> NetConfig:
+    horizon = int(ds.meta.get("horizon", ds.max_length))
+    max_len = max(horizon, ds.max_length) + 2  # goal + o_0 + steps
+    return NetConfig(**{**dict(obs_dim=ds.obs_dim, act_dim=ds.action_dim, goal_dim=ds.goal_dim, max_len=max_len),
+                        **overrides})
 
 
 # ---- batches ----------------------------------------------------------------------------------------
-def _encode_nodes(model: GuideModel, ds: HistoryDataset, hist: np.ndarray, t: np.ndarray):
+def _encode_nodes(model: GuideModel, ds: HistoryBatch, hist: np.ndarray, t: np.ndarray):
     """z_t (node), z_{t-1} (its parent, where a_t was chosen) and a_t for nodes (hist, t), t >= 1."""
     T = int(t.max())
     g, a, o = ds.gather(hist, T)
@@ -123,7 +145,7 @@ def _encode_nodes(model: GuideModel, ds: HistoryDataset, hist: np.ndarray, t: np
     return z[idx, tt + 1], z[idx, tt], torch.from_numpy(a)[idx, tt]
 
 
-def pair_scores(model: GuideModel, ds: HistoryDataset, pairs: Pairs):
+def pair_scores(model: GuideModel, ds: HistoryBatch, pairs: Pairs):
     """(V_i, V_j, Q_i, Q_j, z_parent, success) for a batch of pairs, one backbone pass."""
     hist = np.concatenate([pairs.hist_i, pairs.hist_j])
     t = np.concatenate([pairs.t_i, pairs.t_j])
@@ -131,7 +153,7 @@ def pair_scores(model: GuideModel, ds: HistoryDataset, pairs: Pairs):
     v = model.net.value(z_t)
     q = model.net.q_value(z_prev, a_t)
     n = len(pairs)
-    return v[:n], v[n:], q[:n], q[n:], z_prev, ds.h_success[hist]
+    return v[:n], v[n:], q[:n], q[n:], z_prev, ds.success[hist]
 
 
 def _pgp_vae_loss(model: GuideModel, cond: torch.Tensor, cfg: TrainConfig, action_sampler: ActionSampler,
@@ -159,10 +181,10 @@ def _pgp_step(model, ds, sampler: PairSampler, cfg: TrainConfig, action_sampler,
 class _IGPSampler:
     """Nodes of executed episodes (value targets = episode outcome) and of success histories (imitation)."""
 
-    def __init__(self, ds: HistoryDataset, hist_ids: np.ndarray, rng: np.random.Generator):
+    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, rng: np.random.Generator):
         ids = np.asarray(hist_ids, dtype=np.int64)
-        self.value_pool = NodePool(ds, ids[ds.h_executed[ids]])
-        self.policy_pool = NodePool(ds, ids[ds.h_success[ids]])
+        self.value_pool = NodePool(ds, ids[ds.executed[ids]])
+        self.policy_pool = NodePool(ds, ids[ds.success[ids]])
         self.ds, self.rng = ds, rng
         if len(self.value_pool) == 0:
             raise UserError("the dataset has no executed episode to regress IGP's value on")
@@ -179,7 +201,7 @@ def _igp_step(model, ds, sampler: _IGPSampler, cfg: TrainConfig, gen, batch=None
     vh, vt, ph, pt = batch if batch is not None else sampler.sample(cfg.value_batch, cfg.policy_batch)
     z_t, z_prev, a_t = _encode_nodes(model, ds, np.concatenate([vh, ph]), np.concatenate([vt, pt]))
     n = len(vh)
-    target = torch.from_numpy(ds.h_success[vh].astype(np.float32))
+    target = torch.from_numpy(ds.success[vh].astype(np.float32))
     loss_v = F.mse_loss(torch.sigmoid(model.net.value(z_t[:n])), target)  # (V(h) - 1[success])^2
     eps = torch.randn(len(ph), model.vae.latent_dim, generator=gen)
     loss_pi = elbo_loss(model.vae, z_prev[n:], a_t[n:], eps, cfg.beta)  # imitate a_t on success histories
@@ -188,7 +210,7 @@ def _igp_step(model, ds, sampler: _IGPSampler, cfg: TrainConfig, gen, batch=None
 
 # ---- evaluation -------------------------------------------------------------------------------------
 @torch.no_grad()
-def pair_accuracy(model: GuideModel, ds: HistoryDataset, pairs: Pairs, chunk: int = 512) -> dict[str, float]:
+def pair_accuracy(model: GuideModel, ds: HistoryBatch, pairs: Pairs, chunk: int = ENCODE_CHUNK) -> dict[str, float]:
     """Accuracy of V on strict pairs: all, success-vs-failure (rule 1), success-vs-success (rule 3)."""
     was = model.training
     model.eval()
@@ -196,11 +218,12 @@ def pair_accuracy(model: GuideModel, ds: HistoryDataset, pairs: Pairs, chunk: in
     for s in range(0, len(pairs), chunk):
         part = Pairs(*(x[s:s + chunk] for x in (pairs.hist_i, pairs.t_i, pairs.hist_j, pairs.t_j, pairs.y)))
         a, b, *_ = pair_scores(model, ds, part)
-        vi.append(a); vj.append(b)
+        vi.append(a)
+        vj.append(b)
     model.train(was)
     v_i, v_j = torch.cat(vi).numpy(), torch.cat(vj).numpy()
     y = pairs.y
-    both = ds.h_success[pairs.hist_i] & ds.h_success[pairs.hist_j]
+    both = ds.success[pairs.hist_i] & ds.success[pairs.hist_j]
     right = (v_i > v_j) == (y > 0.5)
     out = {}
     for name, mask in (("acc", y != 0.5), ("acc_sf", (y != 0.5) & ~both), ("acc_steps", (y != 0.5) & both)):
@@ -209,31 +232,31 @@ def pair_accuracy(model: GuideModel, ds: HistoryDataset, pairs: Pairs, chunk: in
 
 
 @torch.no_grad()
-def calibrate(model: GuideModel, ds: HistoryDataset, hist_ids: np.ndarray, method: str, max_nodes: int = 20000,
-              seed: int = 0) -> dict[str, float]:
+def calibrate(model: GuideModel, ds: HistoryBatch, rows: np.ndarray, method: str,
+              max_nodes: int = CALIBRATION_MAX_NODES, seed: int = 0) -> dict[str, float]:
     """Monotone map p = sigmoid(a V + b), a > 0, fitted on executed-episode nodes (identity for IGP)."""
     if method == "igp":
-        return {"a": 1.0, "b": 0.0}
-    ids = np.asarray(hist_ids, dtype=np.int64)
-    h, t = ds.nodes(ids[ds.h_executed[ids]])
+        return dict(IDENTITY_CALIBRATION)
+    ids = np.asarray(rows, dtype=np.int64)
+    h, t = ds.nodes(ids[ds.executed[ids]])
     if len(h) > max_nodes:
         pick = np.random.default_rng(seed).choice(len(h), max_nodes, replace=False)
         h, t = h[pick], t[pick]
-    y = ds.h_success[h].astype(np.float64)
+    y = ds.success[h].astype(np.float64)
     if len(h) == 0 or y.min() == y.max():  # nothing to fit: keep the ranking, centred
-        return {"a": 1.0, "b": 0.0}
+        return dict(IDENTITY_CALIBRATION)
     model.eval()
-    v = torch.cat([model.net.value(_encode_nodes(model, ds, h[s:s + 512], t[s:s + 512])[0]) for s in range(0, len(h), 512)])
-    v = v.double()
+    v = torch.cat([model.net.value(_encode_nodes(model, ds, h[s:s + ENCODE_CHUNK], t[s:s + ENCODE_CHUNK])[0])
+                   for s in range(0, len(h), ENCODE_CHUNK)]).double()
     log_a = torch.zeros((), dtype=torch.float64, requires_grad=True)
     b = torch.zeros((), dtype=torch.float64, requires_grad=True)
     yt = torch.from_numpy(y)
-    opt = torch.optim.LBFGS([log_a, b], max_iter=200, line_search_fn="strong_wolfe")
+    opt = torch.optim.LBFGS([log_a, b], max_iter=CALIBRATION_ITERS, line_search_fn="strong_wolfe")
 
     def closure():
         opt.zero_grad()
         with torch.enable_grad():
-            loss = F.binary_cross_entropy_with_logits(log_a.exp() * v + b, yt) + 1e-4 * log_a**2
+            loss = F.binary_cross_entropy_with_logits(log_a.exp() * v + b, yt) + CALIBRATION_L2 * log_a**2
             loss.backward()
         return loss
 
@@ -241,7 +264,7 @@ def calibrate(model: GuideModel, ds: HistoryDataset, hist_ids: np.ndarray, metho
         opt.step(closure)
     a_val, b_val = float(log_a.exp()), float(b)
     if not (math.isfinite(a_val) and math.isfinite(b_val)):
-        return {"a": 1.0, "b": 0.0}
+        return dict(IDENTITY_CALIBRATION)
     return {"a": a_val, "b": b_val}
 
 
@@ -255,93 +278,150 @@ class TrainResult:
     heldout: dict[str, float]
 
 
-def train_model(ds: HistoryDataset, cfg: TrainConfig, action_sampler: ActionSampler, out_dir: str | Path | None = None,
+@dataclass
+class _Split:
+    """Rows to train on and to hold out (whole planning episodes); ``heldout_is_train`` when too little
+    data was there to hold any out (then the held-out figures are measured on training data)."""
+
+    train: np.ndarray
+    heldout: np.ndarray
+    heldout_is_train: bool
+
+
+def split_rows(ds: HistoryBatch, cfg: TrainConfig) -> _Split:
+    train_ids, held_ids = ds.episode_split(cfg.heldout_fraction, cfg.seed)
+    if not ds.success[train_ids].any():  # the held-out episodes hold every success: train on everything
+        train_ids = np.arange(len(ds))
+    if len(held_ids) == 0 or not ds.success[held_ids].any():
+        return _Split(train_ids, train_ids, True)
+    return _Split(train_ids, held_ids, False)
+
+
+@dataclass
+class _Objective:
+    """One method's loss: ``step(batch=None, gen, rng) -> (loss, parts)`` on a fresh training batch or on a
+    given one, and the fixed held-out batch early stopping measures."""
+
+    step: Callable[..., tuple[torch.Tensor, dict[str, float]]]
+    heldout_batch: Any
+
+
+def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split: _Split,
+                   action_sampler: ActionSampler, rng: np.random.Generator, gen: torch.Generator) -> _Objective:
+    """PGP / SF-PGP: Bradley-Terry on their pair rule plus the Q-weighted VAE; IGP: regression + ELBO."""
+    held_rng = np.random.default_rng(cfg.seed + HELDOUT_BATCH_SEED)
+    if cfg.method in ("pgp", "sf-pgp"):
+        sampler = PairSampler(ds, split.train, cfg.method, cfg.success_pair_prob, rng)
+        held = PairSampler(ds, split.heldout, cfg.method, cfg.success_pair_prob, held_rng).sample(
+            min(cfg.heldout_pairs, HELDOUT_BATCHES * cfg.batch_pairs))
+
+        def step(batch=None, g=gen, r=rng):
+            return _pgp_step(model, ds, sampler, cfg, action_sampler, r, g, batch)
+
+        return _Objective(step, held)
+    sampler = _IGPSampler(ds, split.train, rng)
+    held = _IGPSampler(ds, split.heldout, held_rng).sample(HELDOUT_BATCHES * cfg.value_batch,
+                                                          HELDOUT_BATCHES * cfg.policy_batch)
+
+    def igp_step(batch=None, g=gen, r=rng):
+        return _igp_step(model, ds, sampler, cfg, g, batch)
+
+    return _Objective(igp_step, held)
+
+
+def heldout_loss(model: GuideModel, objective: _Objective, cfg: TrainConfig) -> float:
+    """The objective on its fixed held-out batch, in eval mode, with fixed VAE noise."""
+    model.eval()
+    with torch.no_grad():
+        loss, _ = objective.step(objective.heldout_batch, torch.Generator().manual_seed(cfg.seed + HELDOUT_NOISE_SEED),
+                                 np.random.default_rng(cfg.seed + HELDOUT_NOISE_SEED))
+    model.train()
+    return float(loss)
+
+
+class _Best:
+    """The best weights so far by held-out loss, and the patience count of early stopping."""
+
+    def __init__(self, model: GuideModel, patience: int):
+        self.loss, self.step, self.bad = math.inf, 0, 0
+        self.patience = patience
+        self.state = {k: v.clone() for k, v in model.state_dict().items()}
+
+    def update(self, model: GuideModel, loss: float, step: int) -> bool:
+        """Record an evaluation; True when training should stop (patience exhausted)."""
+        if loss < self.loss - MIN_IMPROVEMENT:
+            self.loss, self.step, self.bad = loss, step, 0
+            self.state = {k: v.clone() for k, v in model.state_dict().items()}
+            return False
+        self.bad += 1
+        return self.bad >= self.patience
+
+
+def _gradient_step(model: GuideModel, opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.net.parameters(), GRAD_CLIP_NORM)  # clipped apart (GRAD_CLIP_NORM)
+    torch.nn.utils.clip_grad_norm_(model.vae.parameters(), GRAD_CLIP_NORM)
+    opt.step()
+
+
+def fit(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, objective: _Objective, eval_pairs: Pairs,
+        show_progress: bool, on_non_finite: Callable[[_Best, list], None]) -> tuple[_Best, list[dict[str, float]]]:
+    """The gradient steps with periodic held-out evaluation and early stopping; returns the best weights
+    and the curve. A non-finite loss calls ``on_non_finite(best, curve)`` (which saves) and raises."""
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    best, curve, running, start = _Best(model, cfg.patience), [], [], time.perf_counter()
+    model.train()
+    with progress_bar(f"train {cfg.method}", total=cfg.steps, enabled=show_progress) as bar:
+        for step in range(1, cfg.steps + 1):
+            loss, parts = objective.step()
+            if not torch.isfinite(loss):
+                on_non_finite(best, curve)
+                raise NonFiniteError(f"{cfg.method} training loss became {float(loss)} at step {step}; "
+                                     f"kept the best weights (step {best.step}); lower --lr")
+            _gradient_step(model, opt, loss)
+            running.append(loss.item())
+            bar.advance(1)
+            if step % cfg.eval_every and step != cfg.steps:
+                continue
+            held = heldout_loss(model, objective, cfg)
+            acc = pair_accuracy(model, ds, eval_pairs)
+            curve.append(dict(step=step, train_loss=float(np.mean(running)), heldout_loss=held, **acc, **parts,
+                              seconds=time.perf_counter() - start))
+            running = []
+            bar.update(info=f"held-out loss {held:.3f} acc {acc['acc']:.3f}")
+            if best.update(model, held, step):
+                break
+    return best, curve
+
+
+def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSampler, out_dir: str | Path | None = None,
                 progress: bool = False, action_low=None, action_high=None, dataset_path: str | None = None) -> TrainResult:
     """Train one guide (``cfg.method``) on ``ds``; save it to ``out_dir`` (with curves) if given."""
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
-    net_cfg = net_config_for(ds, cfg.net)
-    model = GuideModel(net_cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    train_ids, held_ids = ds.episode_split(cfg.heldout_fraction, cfg.seed)
-    if not ds.h_success[train_ids].any():  # the held-out episodes hold every success: train on everything
-        train_ids = np.arange(ds.n_histories)
-    if len(held_ids) == 0 or not ds.h_success[held_ids].any():
-        held_ids = train_ids  # too little data to hold any out: measure on training data (recorded below)
-    heldout_is_train = held_ids is train_ids
+    model = GuideModel(net_config_for(ds, cfg.net))
+    split = split_rows(ds, cfg)
+    # the common yard stick of every method: held-out PGP pairs (all rules)
+    eval_pairs = PairSampler(ds, split.heldout, "pgp", 0.5, np.random.default_rng(cfg.seed + EVAL_PAIRS_SEED)).sample(
+        cfg.heldout_pairs)
+    objective = make_objective(model, ds, cfg, split, action_sampler, rng, gen)
+    start = time.perf_counter()
 
-    # the common yard stick: held-out PGP pairs (all rules)
-    eval_pairs = PairSampler(ds, held_ids, "pgp", 0.5, np.random.default_rng(cfg.seed + 1)).sample(cfg.heldout_pairs)
-    if cfg.method in ("pgp", "sf-pgp"):
-        rule = "pgp" if cfg.method == "pgp" else "sf-pgp"
-        sampler = PairSampler(ds, train_ids, rule, cfg.success_pair_prob, rng)
-        held_batch = PairSampler(ds, held_ids, rule, cfg.success_pair_prob, np.random.default_rng(cfg.seed + 2)).sample(
-            min(cfg.heldout_pairs, 4 * cfg.batch_pairs))
-
-        def step_fn(batch=None, g=gen, r=rng):
-            return _pgp_step(model, ds, sampler, cfg, action_sampler, r, g, batch)
-    else:
-        sampler = _IGPSampler(ds, train_ids, rng)
-        held_sampler = _IGPSampler(ds, held_ids, np.random.default_rng(cfg.seed + 2))
-        held_batch = held_sampler.sample(4 * cfg.value_batch, 4 * cfg.policy_batch)
-
-        def step_fn(batch=None, g=gen, r=rng):
-            return _igp_step(model, ds, sampler, cfg, g, batch)
-
-    def heldout_loss() -> float:
+    def save(best: _Best, curve: list, final: dict | None = None) -> Checkpoint:
+        model.load_state_dict(best.state)
         model.eval()
-        with torch.no_grad():
-            loss, _ = step_fn(held_batch, torch.Generator().manual_seed(cfg.seed + 3), np.random.default_rng(cfg.seed + 3))
-        model.train()
-        return float(loss)
+        return _save(model, cfg, ds, split.train, out_dir, action_low, action_high, dataset_path, curve, best.step, final)
 
-    curve: list[dict[str, float]] = []
-    best = (math.inf, 0, {k: v.clone() for k, v in model.state_dict().items()})
-    bad_evals, running, start = 0, [], time.perf_counter()
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    with Progress(TextColumn(f"[bold]train {cfg.method}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("loss {task.fields[loss]:.3f} held-out acc {task.fields[acc]:.3f}"), TimeElapsedColumn(),
-                  TextColumn("eta"), TimeRemainingColumn(), disable=not progress) as bar:
-        task = bar.add_task("train", total=cfg.steps, loss=float("nan"), acc=float("nan"))
-        model.train()
-        for step in range(1, cfg.steps + 1):
-            loss, parts = step_fn()
-            if not torch.isfinite(loss):
-                model.load_state_dict(best[2])
-                if out_dir is not None:
-                    _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best[1])
-                raise NonFiniteError(f"{cfg.method} training loss became {float(loss)} at step {step}; "
-                                     f"kept the best weights (step {best[1]}); lower --lr")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.net.parameters(), 1.0)  # clipped apart, so the VAE's larger
-            torch.nn.utils.clip_grad_norm_(model.vae.parameters(), 1.0)  # loss scale cannot shrink V/Q's steps
-            opt.step()
-            running.append(loss.item())
-            if step % cfg.eval_every == 0 or step == cfg.steps:
-                held = heldout_loss()
-                acc = pair_accuracy(model, ds, eval_pairs)
-                curve.append(dict(step=step, train_loss=float(np.mean(running)), heldout_loss=held, **acc, **parts,
-                                  seconds=time.perf_counter() - start))
-                running = []
-                bar.update(task, loss=held, acc=acc["acc"])
-                if held < best[0] - 1e-4:
-                    best, bad_evals = (held, step, {k: v.clone() for k, v in model.state_dict().items()}), 0
-                else:
-                    bad_evals += 1
-                    if bad_evals >= cfg.patience:
-                        bar.update(task, completed=cfg.steps)
-                        break
-            bar.update(task, advance=1)
-    model.load_state_dict(best[2])
+    best, curve = fit(model, ds, cfg, objective, eval_pairs, progress, on_non_finite=lambda b, c: save(b, c))
+    model.load_state_dict(best.state)
     model.eval()
     final = pair_accuracy(model, ds, eval_pairs)
-    final["heldout_is_train"] = float(heldout_is_train)
-    ck = _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best[1], final)
-    return TrainResult(checkpoint=ck, curve=curve, seconds=time.perf_counter() - start, best_step=best[1], heldout=final)
+    final["heldout_is_train"] = float(split.heldout_is_train)
+    ck = save(best, curve, final)
+    return TrainResult(checkpoint=ck, curve=curve, seconds=time.perf_counter() - start, best_step=best.step, heldout=final)
 
 
 def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best_step, final=None):
@@ -356,9 +436,7 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
     if out_dir is not None:
         out_dir = Path(out_dir)
         save_checkpoint(ck, out_dir)
-        import json
-
-        (out_dir / "curve.json").write_text(json.dumps(curve, indent=1))
+        atomic_write_text(out_dir / "curve.json", json.dumps(curve, indent=1))
         if curve:
             plot_curve(curve, out_dir / "training_curve.png", title=f"{cfg.method} training")
     return ck
@@ -366,23 +444,19 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
 
 def plot_curve(curve: list[dict[str, float]], path: str | Path, title: str = "training") -> Path:
     """Loss (train and held-out) and held-out preference accuracy against gradient steps, as one PNG."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     steps = [c["step"] for c in curve]
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(9, 3.4))
+    fig, (ax1, ax2) = new_figure(1, 2, size=(9, 3.4))
     ax1.plot(steps, [c["train_loss"] for c in curve], label="train")
     ax1.plot(steps, [c["heldout_loss"] for c in curve], label="held-out")
-    ax1.set_xlabel("gradient step"); ax1.set_ylabel("loss"); ax1.legend(); ax1.set_title(title)
+    ax1.set_xlabel("gradient step")
+    ax1.set_ylabel("loss")
+    ax1.legend()
+    ax1.set_title(title)
     for key, label in (("acc", "all strict pairs"), ("acc_sf", "success vs failure"), ("acc_steps", "fewer steps to goal")):
         ax2.plot(steps, [c.get(key, float("nan")) for c in curve], label=label)
     ax2.axhline(0.5, color="grey", lw=0.8, ls=":")
-    ax2.set_xlabel("gradient step"); ax2.set_ylabel("held-out preference accuracy of V"); ax2.set_ylim(0, 1)
+    ax2.set_xlabel("gradient step")
+    ax2.set_ylabel("held-out preference accuracy of V")
+    ax2.set_ylim(0, 1)
     ax2.legend(fontsize=8)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.plan.belief import BootstrapFilter, ParticleBelief
-from selflearn.plan.history import HistoryBatch, pack
+from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory
 from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
 
@@ -61,12 +61,8 @@ class EpisodeResult:
                 "path": np.round(self.states, 4).tolist(), "goal": self.goal.tolist()}
 
     def executed_batch(self) -> HistoryBatch:
-        """The executed episode as a one-row HistoryBatch (prefix = length, tree_steps = 0)."""
-        t = self.steps
-        b = pack(np.zeros((0, self.actions.shape[1])), self.observations[:1], np.zeros(0),
-                 [(self.actions, self.observations[1:], self.rewards, 0, self.success)], self.goal, self.seed)
-        b.prefix[:] = t
-        return b
+        """The executed episode as a one-row HistoryBatch (``executed`` set, prefix = length)."""
+        return executed_episode(self.actions, self.observations, self.rewards, self.success, self.goal, self.seed)
 
 
 def episode_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, np.random.Generator]:
@@ -87,7 +83,8 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
     model, s = domain.sample_problem(rng_problem, **(problem_options or {}))
     planner = POMCPOW(params, guide)
     pf = BootstrapFilter(model, n_particles, **(filter_options or {}))
-    o = model.initial_observation(s, rng_env)
+    world = model.world(s) if hasattr(model, "world") else None   # a simulator that executes, if the model has one
+    o = model.initial_observation(s, rng_env) if world is None else world.observe(rng_env)
     belief = pf.initial(o, rng_plan)
     executed = ExecutedHistory(goal=np.asarray(model.goal, dtype=float), action_dim=model.action_dim,
                                obs_dim=model.obs_dim, observations=[o])
@@ -102,11 +99,12 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
             trees.append(res.tree)
         sims.append(res.sims)
         if record:
-            a0, o0, r0 = executed.arrays()
-            simulated.append(pack(a0, o0, r0, [(r.actions, r.observations, r.rewards, r.tree_steps, r.success)
-                                               for r in res.simulations], executed.goal, seed))
+            simulated.append(res.simulations)
         a = res.action
-        s, o, r, done = model.step(s, a, rng_env)                 # execute on the true state
+        if world is None:
+            s, o, r, done = model.step(s, a, rng_env)             # execute on the true state
+        else:
+            s, o, r, done = world.execute(a, rng_env)             # execute in the model's world (e.g. MuJoCo)
         executed.actions.append(a)
         executed.observations.append(o)
         executed.rewards.append(float(r))
@@ -120,7 +118,6 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
     A, O, R = executed.arrays()
     sim_batch = None
     if record:
-        sim_batch = (HistoryBatch.concat(simulated) if any(len(b) for b in simulated)
-                     else HistoryBatch.empty(model.action_dim, model.obs_dim, len(executed.goal)))
+        sim_batch = HistoryBatch.concat(simulated).with_episode(seed)
     return EpisodeResult(int(seed), executed.goal.copy(), np.asarray(states), A, O, R, success, plan_seconds, sims,
                          belief.recoveries, beliefs, sim_batch, {"trees": trees} if keep_trees else {})

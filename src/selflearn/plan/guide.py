@@ -30,6 +30,9 @@ draw K actions for a node in one network call the first time it is widened and k
 reuse it for the value and for later proposals; precompute the executed prefix's encoding in
 ``begin_step`` (the root's cache survives only for the step's search). The planner imports no torch:
 a learned guide is just an object with these methods.
+
+A planner is a guide factory registered in :data:`selflearn.plan.registry.PLANNERS`; this module
+registers ``pomcpow`` (:func:`random_guide`).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from selflearn.plan.model import Rollout
+from selflearn.plan.registry import PLANNERS
 
 
 class Guide(Protocol):
@@ -91,3 +95,14 @@ class RandomGuide:
 
     def value(self, node: Any, state: np.ndarray, rng: np.random.Generator) -> Rollout:
         return random_rollout(node.tree.model, state, node.steps_left, rng, node.tree.recording)
+
+
+@PLANNERS.register("pomcpow", description="unguided POMCPOW: uniform actions, random rollouts")
+def random_guide(domain: Any, params: Any, model_dir: str | None) -> RandomGuide:
+    """Planner factory of unguided POMCPOW (``params.first_step_hint`` turns the first-step hint on).
+    A domain whose uniform actions depend on the belief (object fetching) offers its own random guide
+    as ``domain.random_guide(params)``; it is used instead."""
+    own = getattr(domain, "random_guide", None)
+    if own is not None:
+        return own(params)
+    return RandomGuide(first_step_hint=bool(getattr(params, "first_step_hint", False)))

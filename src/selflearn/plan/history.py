@@ -1,7 +1,7 @@
-"""Compact numpy form of histories: every simulated history of a search, and the executed episodes.
+"""Histories as padded numpy arrays: the one form from the planner's recording to the learning data.
 
 A :class:`HistoryBatch` holds M action-observation histories h = (o_0, a_1, o_1, ..., a_L, o_L) from the
-*episode start*, padded to a common length L_max:
+*episode start*, padded with zeros to a common length L_max:
 
 =================  ======================  ===============================================================
 ``actions``        (M, L_max, adim) f32    a_1 .. a_L (row j is a_{j+1}); zero padding after ``lengths``
@@ -12,24 +12,44 @@ A :class:`HistoryBatch` holds M action-observation histories h = (o_0, a_1, o_1,
 ``tree_steps``     (M,) i32                steps inside the search tree; the rest (L - prefix -
                                            tree_steps) is the rollout
 ``success``        (M,) bool               the history reached the goal (at its last step L)
+``executed``       (M,) bool               an executed episode (prefix = L, tree_steps = 0), not a
+                                           simulated history of a search tree
 ``goal``           (M, gdim) f32           what the agent knew of its task
 ``episode``        (M,) i64                episode id (its seed)
 =================  ======================  ===============================================================
 
-The node after j actions of a success history is ``goal_step - j`` steps from the goal
-(:meth:`HistoryBatch.remaining_steps`), which the preference rules of SPEC B.4 need. Executed episodes use
-the same form with ``prefix = lengths`` and ``tree_steps = 0``. ``save``/``load`` use ``.npz`` (no pickle).
+plus ``meta``, a JSON-able dict (the domain, the planner settings, the action box, ...).
+
+The same type is what POMCPOW records (one row per simulation, ``PlanResult.simulations``), what an
+episode returns (``EpisodeResult.simulated`` and ``executed_batch()``), what a collection job hands
+back, what ``selflearn pgp collect`` saves as one ``.npz`` file and what training samples from.
+Every check of the arrays is in ``__post_init__`` (shapes, dtypes, lengths), and every check of a file
+in :meth:`HistoryBatch.load` (it never unpickles).
+
+Learning reads *nodes*: node (i, t) is the prefix h_t of history i. When history i reached the goal
+its node t is ``lengths[i] - t`` steps from it (:meth:`remaining_steps`), which the preference rules
+need. The nodes a search tree can value are those below the root: depths ``prefix + 1 .. L`` of a
+simulated history, ``1 .. L`` of an executed episode (:attr:`first_node`, :meth:`nodes`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+import json
+import zipfile
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from selflearn.errors import UserError
+from selflearn.fileio import atomic_path
+
+FORMAT = "selflearn.histories/1"
+_DTYPES = {"actions": np.float32, "observations": np.float32, "rewards": np.float32, "lengths": np.int32,
+           "prefix": np.int32, "tree_steps": np.int32, "success": bool, "executed": bool, "goal": np.float32,
+           "episode": np.int64}
+ARRAYS = tuple(_DTYPES)
 
 
 @dataclass
@@ -41,60 +61,147 @@ class HistoryBatch:
     prefix: np.ndarray
     tree_steps: np.ndarray
     success: np.ndarray
+    executed: np.ndarray
     goal: np.ndarray
     episode: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        """The one validation of the arrays: dtypes, shapes that agree, lengths within the padding."""
+        for name, dtype in _DTYPES.items():
+            setattr(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        m = len(self.lengths)
+        A, O = self.actions, self.observations
+        shapes_ok = (A.ndim == 3 and O.ndim == 3 and self.rewards.ndim == 2 and self.goal.ndim == 2
+                     and len(A) == len(O) == len(self.rewards) == len(self.goal) == m
+                     and O.shape[1] == A.shape[1] + 1 and self.rewards.shape[1] == A.shape[1]
+                     and all(getattr(self, k).shape == (m,) for k in
+                             ("lengths", "prefix", "tree_steps", "success", "executed", "episode")))
+        if not shapes_ok:
+            raise UserError("history arrays disagree in shape: " + ", ".join(
+                f"{k} {getattr(self, k).shape}" for k in ARRAYS))
+        if m and not (np.all(self.lengths >= 0) and np.all(self.lengths <= A.shape[1])
+                      and np.all(self.prefix >= 0) and np.all(self.tree_steps >= 0)
+                      and np.all(self.prefix + self.tree_steps <= self.lengths)):
+            raise UserError("history lengths must satisfy 0 <= prefix + tree_steps <= lengths <= padded length")
 
     def __len__(self) -> int:
         return len(self.lengths)
 
+    # ---- sizes -----------------------------------------------------------------------------------
+    @property
+    def action_dim(self) -> int:
+        return self.actions.shape[2]
+
+    @property
+    def obs_dim(self) -> int:
+        return self.observations.shape[2]
+
+    @property
+    def goal_dim(self) -> int:
+        return self.goal.shape[1]
+
+    @property
+    def max_length(self) -> int:
+        """The longest history (number of actions)."""
+        return int(self.lengths.max()) if len(self) else 0
+
+    @property
+    def n_episodes(self) -> int:
+        """Executed episodes in the batch."""
+        return int(self.executed.sum())
+
+    def summary(self) -> dict[str, Any]:
+        sim = ~self.executed
+        return dict(episodes=self.n_episodes, executed_successes=int((self.success & self.executed).sum()),
+                    simulated_histories=int(sim.sum()), simulated_successes=int((self.success & sim).sum()),
+                    max_steps=self.max_length)
+
+    # ---- nodes -----------------------------------------------------------------------------------
     @property
     def goal_step(self) -> np.ndarray:
         """Step at which each history entered the goal (= its length), -1 for failures."""
         return np.where(self.success, self.lengths, -1)
 
-    def remaining_steps(self, j: np.ndarray | int) -> np.ndarray:
+    def remaining_steps(self, j: np.ndarray | int, rows: np.ndarray | slice = slice(None)) -> np.ndarray:
         """Steps from the node after j actions to the goal, per history (-1 on failure histories)."""
-        return np.where(self.success, self.lengths - np.asarray(j), -1)
+        return np.where(self.success[rows], self.lengths[rows] - np.asarray(j), -1)
+
+    @property
+    def first_node(self) -> np.ndarray:
+        """The first depth a search tree can value: 1 for executed episodes, prefix + 1 below a tree root."""
+        return np.where(self.executed, 1, self.prefix.astype(np.int64) + 1)
+
+    def nodes(self, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Every node a tree can value, as (row, depth) arrays, over ``rows`` (default all)."""
+        ids = np.arange(len(self)) if rows is None else np.asarray(rows, dtype=np.int64)
+        first, last = self.first_node[ids], self.lengths[ids].astype(np.int64)
+        count = np.maximum(last - first + 1, 0)
+        node_row = np.repeat(ids, count)
+        starts = np.repeat(np.cumsum(count) - count, count)
+        node_t = np.repeat(first, count) + (np.arange(count.sum()) - starts)
+        return node_row.astype(np.int64), node_t.astype(np.int64)
 
     def history(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(actions (L, adim), observations (L+1, odim), rewards (L,)) of history i, unpadded."""
         n = int(self.lengths[i])
         return self.actions[i, :n], self.observations[i, : n + 1], self.rewards[i, :n]
 
-    def save(self, path: str | Path, **metadata: Any) -> Path:
-        """Write an .npz; ``metadata`` (JSON-able values) is stored under ``meta_<key>`` as strings."""
-        import json
+    def gather(self, rows: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Goals (B, g) and positions 0..steps of actions and observations (B, steps + 1, .) of ``rows``:
+        position 0 is (0, o_0), position p is (a_p, o_p) (the network's tokens). Past a history's length
+        the arrays hold the zero padding, which a causal encoding read at or before the length never sees.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        act = np.zeros((len(rows), steps + 1, self.action_dim), np.float32)
+        act[:, 1:] = self.actions[rows, :steps]
+        return self.goal[rows], act, self.observations[rows, : steps + 1]
 
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {f.name: getattr(self, f.name) for f in fields(self)}
-        arrays.update({f"meta_{k}": np.asarray(json.dumps(v)) for k, v in metadata.items()})
-        np.savez_compressed(path, **arrays)
-        return path
+    # ---- subsets ---------------------------------------------------------------------------------
+    def select(self, rows: np.ndarray) -> "HistoryBatch":
+        """The histories ``rows`` (indices or a boolean mask), same meta, padding cut to the longest."""
+        rows = np.flatnonzero(rows) if np.asarray(rows).dtype == bool else np.asarray(rows, dtype=np.int64)
+        L = int(self.lengths[rows].max()) if len(rows) else 0
+        arrays = {k: getattr(self, k)[rows] for k in ARRAYS}
+        arrays["actions"], arrays["rewards"] = arrays["actions"][:, :L], arrays["rewards"][:, :L]
+        arrays["observations"] = arrays["observations"][:, : L + 1]
+        return HistoryBatch(**arrays, meta=dict(self.meta))
+
+    def episode_ids(self) -> np.ndarray:
+        """Ids of the executed episodes, in the order they are stored."""
+        return self.episode[self.executed]
+
+    def episode_split(self, heldout_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """Rows of (train, held-out) by whole planning episodes (no leak between a tree and its episode)."""
+        eps = self.episode_ids()
+        E = len(eps)
+        n_held = int(round(heldout_fraction * E)) if E > 1 else 0
+        n_held = min(max(n_held, 1 if (E > 1 and heldout_fraction > 0) else 0), max(E - 1, 0))
+        held_eps = eps[np.random.default_rng(seed).permutation(E)[:n_held]]
+        held = np.isin(self.episode, held_eps)
+        return np.flatnonzero(~held), np.flatnonzero(held)
+
+    def subset_episodes(self, n: int) -> "HistoryBatch":
+        """The histories of the first ``n`` executed episodes (the data-size study)."""
+        if not 1 <= n <= self.n_episodes:
+            raise UserError(f"the histories hold {self.n_episodes} episodes, cannot take {n}; "
+                            "collect more or ask for fewer")
+        out = self.select(np.isin(self.episode, self.episode_ids()[:n]))
+        out.meta.update(episodes=n, subset_of=self.meta.get("episodes", self.n_episodes))
+        return out
+
+    # ---- building --------------------------------------------------------------------------------
+    @classmethod
+    def empty(cls, action_dim: int, obs_dim: int, goal_dim: int, meta: dict[str, Any] | None = None) -> "HistoryBatch":
+        z = np.zeros(0)
+        return cls(np.zeros((0, 0, action_dim)), np.zeros((0, 1, obs_dim)), np.zeros((0, 0)), z, z, z, z, z,
+                   np.zeros((0, goal_dim)), z, dict(meta or {}))
 
     @classmethod
-    def load(cls, path: str | Path) -> tuple["HistoryBatch", dict[str, Any]]:
-        import json
-
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                batch = cls(**{f.name: z[f.name] for f in fields(cls)})
-                meta = {k[5:]: json.loads(str(z[k])) for k in z.files if k.startswith("meta_")}
-        except (OSError, KeyError, ValueError) as exc:
-            raise UserError(f"{path} is not a selflearn history file ({exc}); collect one with 'selflearn pgp collect'") from None
-        return batch, meta
-
-    @classmethod
-    def empty(cls, action_dim: int, obs_dim: int, goal_dim: int) -> "HistoryBatch":
-        return cls(np.zeros((0, 0, action_dim), np.float32), np.zeros((0, 1, obs_dim), np.float32),
-                   np.zeros((0, 0), np.float32), *(np.zeros(0, np.int32) for _ in range(3)),
-                   np.zeros(0, bool), np.zeros((0, goal_dim), np.float32), np.zeros(0, np.int64))
-
-    @classmethod
-    def concat(cls, batches: list["HistoryBatch"]) -> "HistoryBatch":
-        batches = [b for b in batches if len(b)]
+    def concat(cls, batches: list["HistoryBatch"], meta: dict[str, Any] | None = None) -> "HistoryBatch":
+        """One batch of all rows, padded to the longest; ``meta`` (default: the first batch's)."""
         if not batches:
-            raise ValueError("concat needs at least one non-empty batch")
+            raise ValueError("concat needs at least one batch")
         L = max(b.actions.shape[1] for b in batches)
 
         def pad(x: np.ndarray, width: int) -> np.ndarray:
@@ -104,18 +211,57 @@ class HistoryBatch:
             out[:, : x.shape[1]] = x
             return out
 
-        return cls(np.concatenate([pad(b.actions, L) for b in batches]),
-                   np.concatenate([pad(b.observations, L + 1) for b in batches]),
-                   np.concatenate([pad(b.rewards, L) for b in batches]),
-                   *(np.concatenate([getattr(b, k) for b in batches])
-                     for k in ("lengths", "prefix", "tree_steps", "success", "goal", "episode")))
+        widths = {"actions": L, "observations": L + 1, "rewards": L}
+        arrays = {k: np.concatenate([pad(getattr(b, k), widths[k]) if k in widths else getattr(b, k) for b in batches])
+                  for k in ARRAYS}
+        return cls(**arrays, meta=dict(batches[0].meta if meta is None else meta))
+
+    def with_episode(self, episode: int) -> "HistoryBatch":
+        """The same rows labelled with episode id ``episode``."""
+        return replace(self, episode=np.full(len(self), episode, np.int64), meta=dict(self.meta))
+
+    # ---- files -----------------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write one compressed ``.npz`` (atomically); ``meta`` is stored as JSON with the format tag."""
+        path = Path(path)
+        meta = dict(self.meta, format=FORMAT, summary=self.summary())
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as f:
+                np.savez_compressed(f, meta=np.asarray(json.dumps(meta, default=str)),
+                                    **{k: getattr(self, k) for k in ARRAYS})
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "HistoryBatch":
+        """Read a file written by :meth:`save`; anything else is one UserError (no unpickling)."""
+        path = Path(path)
+        fix = "collect one with 'selflearn pgp collect'"
+        if not path.is_file():
+            raise UserError(f"history file {str(path)!r} does not exist; {fix}")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                if not isinstance(meta, dict) or meta.get("format") != FORMAT:  # before the arrays: an older
+                    got = meta.get("format") if isinstance(meta, dict) else None  # format is named as such
+                    raise UserError(f"{str(path)!r} has history format {got!r}, expected {FORMAT!r}; {fix}")
+                arrays = {k: z[k] for k in ARRAYS}
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            if isinstance(exc, UserError):
+                raise
+            raise UserError(f"{str(path)!r} is not a selflearn history file ({type(exc).__name__}); {fix}") from None
+        meta.pop("format"), meta.pop("summary", None)
+        try:
+            return cls(**arrays, meta=meta)
+        except UserError as exc:
+            raise UserError(f"{str(path)!r} is not a consistent history file ({exc}); {fix}") from None
 
 
 def pack(prefix_actions: np.ndarray, prefix_obs: np.ndarray, prefix_rewards: np.ndarray,
          continuations: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]],
-         goal: np.ndarray, episode: int) -> HistoryBatch:
-    """Histories that share one executed prefix: each continuation is (actions, obs, rewards, tree_steps,
-    success), appended after the prefix (``prefix_obs`` has one more row than ``prefix_actions``)."""
+         goal: np.ndarray, episode: int = 0) -> HistoryBatch:
+    """Simulated histories that share one executed prefix: each continuation is (actions (k, adim),
+    observations (k, odim), rewards (k,), tree_steps, success), appended after the prefix
+    (``prefix_obs`` has one more row than ``prefix_actions``)."""
     t, adim = prefix_actions.shape
     odim = prefix_obs.shape[1]
     M = len(continuations)
@@ -128,7 +274,17 @@ def pack(prefix_actions: np.ndarray, prefix_obs: np.ndarray, prefix_rewards: np.
     for i, (a, o, r, _, _) in enumerate(continuations):
         k = len(a)
         A[i, t : t + k], O[i, t + 1 : t + 1 + k], R[i, t : t + k] = a, o, r
-    return HistoryBatch(A, O, R, lens, np.full(M, t, np.int32),
-                        np.array([c[3] for c in continuations], dtype=np.int32),
-                        np.array([c[4] for c in continuations], dtype=bool),
-                        np.tile(np.asarray(goal, np.float32), (M, 1)), np.full(M, episode, np.int64))
+    return HistoryBatch(A, O, R, lens, np.full(M, t), np.array([c[3] for c in continuations], dtype=np.int32),
+                        np.array([c[4] for c in continuations], dtype=bool), np.zeros(M, bool),
+                        np.tile(np.asarray(goal, np.float32), (M, 1)), np.full(M, episode))
+
+
+def executed_episode(actions: np.ndarray, observations: np.ndarray, rewards: np.ndarray, success: bool,
+                     goal: np.ndarray, episode: int) -> HistoryBatch:
+    """An executed episode as a one-row batch (``observations`` has one more row than ``actions``)."""
+    T = len(actions)
+    return HistoryBatch(np.asarray(actions)[None], np.asarray(observations)[None], np.asarray(rewards)[None], [T], [T],
+                        [0], [bool(success)], [True], np.asarray(goal, np.float32)[None], [episode])
+
+
+__all__ = ["ARRAYS", "FORMAT", "HistoryBatch", "executed_episode", "pack"]

@@ -21,22 +21,31 @@ Each simulation starts from s ~ b (the particle belief of the executed steps). T
 the root's highest Q. Light-dark defaults are the reference's: c = 10, k_a = alpha_a = 0.5, k_o = 2,
 alpha_o = 0.5, depth = the steps left in the 30-step episode, 100 simulations per step.
 
-Recording (``record=True``): every simulation's history (tree path + rollout, each step's reward, and
-whether it reached the goal) is kept in ``PlanResult.simulations``; :mod:`selflearn.plan.history`
-turns them, with the executed prefix, into padded arrays for learning.
+Recording (``record=True``): every simulation's history (executed prefix + tree path + rollout, each
+step's reward, and whether it reached the goal) comes back in ``PlanResult.simulations`` as a
+:class:`~selflearn.plan.history.HistoryBatch`, the padded arrays that learning reads.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import time
+from bisect import bisect_right
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
 
 from selflearn.errors import UserError
+from selflearn.plan.guide import RandomGuide
+from selflearn.plan.history import HistoryBatch, pack
 from selflearn.plan.model import ExecutedHistory, Rollout
+
+#: root states are drawn from the belief this many at a time (one numpy call per chunk, not per simulation)
+BELIEF_DRAW_CHUNK = 64
+#: the simulation count when only ``time_budget`` stops the search ("no limit")
+UNLIMITED_SIMS = sys.maxsize
 
 
 @dataclass(frozen=True)
@@ -159,7 +168,7 @@ class ObsNode:
         cum = self.cum
         total = cum[-1]
         if total > 0.0:
-            i = _bisect_right(cum, rng.random() * total)
+            i = bisect_right(cum, rng.random() * total)
             if i >= len(cum):
                 i = len(cum) - 1
         else:
@@ -204,23 +213,6 @@ class ObsNode:
                 np.concatenate([o0, np.asarray([h.o for h in path], dtype=float)]))
 
 
-def _bisect_right(a: list[float], x: float) -> int:
-    lo, hi = 0, len(a)
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if x < a[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
-try:  # the C version when available (same semantics)
-    from bisect import bisect_right as _bisect_right  # noqa: F811
-except ImportError:  # pragma: no cover
-    pass
-
-
 class SearchTree:
     """The tree of one executed step: its root, the model, the executed prefix, the goal."""
 
@@ -245,23 +237,13 @@ class SearchTree:
 
 
 @dataclass
-class SimulationRecord:
-    """One simulated history below the root: tree steps (a, o, r), then the rollout's, and the outcome."""
-
-    actions: np.ndarray       # (k, adim): tree path then rollout
-    observations: np.ndarray  # (k, odim)
-    rewards: np.ndarray       # (k,)
-    tree_steps: int           # how many of the k steps lie in the tree (the rest is the rollout)
-    success: bool             # the simulated state entered the goal (at the last step)
-
-
-@dataclass
 class PlanResult:
     action: np.ndarray
     sims: int
     seconds: float
     tree: SearchTree | None
-    simulations: list[SimulationRecord] | None
+    #: every simulated history when recording (executed prefix + tree path + rollout), episode id 0
+    simulations: HistoryBatch | None
 
     @property
     def sims_per_second(self) -> float:
@@ -276,8 +258,6 @@ class POMCPOW:
     """
 
     def __init__(self, params: POMCPOWParams | None = None, guide=None):
-        from selflearn.plan.guide import RandomGuide
-
         self.params = params or POMCPOWParams()
         self.guide = guide if guide is not None else RandomGuide(self.params.first_step_hint)
 
@@ -293,13 +273,13 @@ class POMCPOW:
         if begin is not None:
             begin(tree)
         self._model, self._rng, self._gamma = model, rng, float(model.discount)
-        self._records: list[SimulationRecord] | None = [] if record else None
-        limit = p.sims if p.sims is not None else 1 << 62
+        self._records: list[tuple[np.ndarray, np.ndarray, np.ndarray, int, bool]] | None = [] if record else None
+        limit = p.sims if p.sims is not None else UNLIMITED_SIMS
         deadline = None if p.time_budget is None else time.perf_counter() + p.time_budget
         start = time.perf_counter()
-        done, chunk = 0, 64
+        done = 0
         while done < limit:
-            states = belief.sample_many(min(chunk, limit - done), rng)  # s ~ b, drawn in batches
+            states = belief.sample_many(min(BELIEF_DRAW_CHUNK, limit - done), rng)  # s ~ b, drawn in batches
             for s in states:
                 if record:
                     self._trace: list[tuple[np.ndarray, np.ndarray, float]] = []
@@ -317,7 +297,10 @@ class POMCPOW:
             action = best_action(tree.root)
         else:  # every sampled state was terminal (the belief thinks the goal is reached): the guide's action
             action = np.asarray(self.guide.propose_action(tree.root, rng), dtype=float)
-        return PlanResult(action, done, seconds, tree if keep_tree else None, self._records)
+        simulations = None
+        if record:
+            simulations = pack(*executed.arrays(), self._records, executed.goal)
+        return PlanResult(action, done, seconds, tree if keep_tree else None, simulations)
 
     # ---- one simulation ---------------------------------------------------------------------------
     def simulate(self, h: ObsNode, s: np.ndarray, d: int) -> float:
@@ -375,7 +358,7 @@ class POMCPOW:
             acts[i], obs[i], rews[i] = a, o, r
         if extra:
             acts[k:], obs[k:], rews[k:] = ro.actions, ro.observations, ro.rewards
-        self._records.append(SimulationRecord(acts, obs, rews, k, bool(self._success)))
+        self._records.append((acts, obs, rews, k, bool(self._success)))  # a continuation of plan.history.pack
 
 
 def select_ucb(h: ObsNode, c: float, rng: np.random.Generator) -> ActionNode:

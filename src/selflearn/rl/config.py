@@ -1,81 +1,100 @@
 """``RunConfig``: one frozen, validated pydantic model that fully describes one training run.
 
 A run *is* its config: ``config_key(config.to_dict())`` is its identity in the results store, and the
-same config (seed included) gives the same numbers. Defaults are the paper's (ICAART 2020, section 5.2):
-Adam lr = 0.001, gamma = 0.98, tau = 0.001, ReLU layers; alpha = 0.6 and beta annealed from 0.4 to 1 for
-prioritized replay; HER "future" with k = 4; OU theta = 0.15, sigma = 0.3, mu = 0; 50 training episodes
-(the bit-flip budget) unless ``episodes`` or ``steps`` says otherwise.
+same config (seed included) gives the same numbers. The config holds each component as ``{name,
+params}``: ``config.env``, ``config.method``, ``config.memory`` (with ``config.memory.base`` under a
+relabelling transform such as HER) and ``config.explore``, each params a validated model from the
+component's registry entry; the trainer's own settings (batch size, budget, evaluation, seed) sit
+beside them. Defaults are the paper's (ICAART 2020, section 5.2), declared by each component.
 
-Bad input raises ``UserError`` with one line (unknown key, bad value, impossible combination).
+The flat keys users know keep working, in Python, TOML and on the command line::
+
+    RunConfig(method="ddqn", memory="hergd", memory_base="pprop", alpha=0.6, ou_sigma=0.3, n_bits=12)
+
+A flat key goes to the chosen component whose parameters declare it (``alpha`` to the base sampler,
+``n_bits`` to the ``bitflip`` env, ``ou_sigma`` to ``ou``/``oua``); a key that only components *not*
+in this run declare (``ou_sigma`` with ``eg``) has no effect, as before; a key no component declares
+is a one-line error listing the valid ones. Reading works the same way (``config.n_bits``,
+``config.memory_base``), and a component compares equal to its name (``config.memory == "her"``).
+Nested dicts (what ``to_dict`` writes) are read back as they are.
+
+Bad input raises ``UserError`` with one line (unknown key or name, bad value, impossible combination).
 """
 
 from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny, ValidationError, model_validator
 
-from selflearn.errors import UserError, unknown
-from selflearn.rl.explore import EXPLORATIONS, check_combination
-from selflearn.rl.methods import METHODS
+from selflearn.envs.registry import ENVS
+from selflearn.errors import UserError
+from selflearn.registry import ComponentParams, Entry, NoParams, Registry
+from selflearn.rl.explore.registry import EXPLORATIONS
+from selflearn.rl.memory.registry import MEMORIES
+from selflearn.rl.methods.registry import METHODS
+from selflearn.rl.rules import check_method_explore, memory_entries
 
-MEMORY_NAMES = ("expr", "prank", "pprop", "her", "hergd")
-BASE_MEMORY_NAMES = ("expr", "prank", "pprop")
-HINDSIGHT_NAMES = ("her", "hergd")
-HER_STRATEGIES = ("future", "final", "episode", "random")
-OUR_ENVS = ("bitflip", "pendulum")
 DEFAULT_EPISODES = 50
+DEFAULTS = {"env": "bitflip", "method": "ddqn", "memory": "expr"}
+KINDS = ("env", "method", "memory", "explore")
+REGISTRIES: dict[str, Registry] = {"method": METHODS, "memory": MEMORIES, "explore": EXPLORATIONS, "env": ENVS}
+
+
+class ComponentSpec(BaseModel):
+    """One component of a run: its registered name (or ``module:Name``) and its validated parameters."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+    name: str
+    params: SerializeAsAny[ComponentParams] = NoParams()
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, str):
+            return self.name == other
+        return isinstance(other, ComponentSpec) and self.model_dump() == other.model_dump()
+
+    def __hash__(self) -> int:
+        return hash(self.name)
+
+    def __str__(self) -> str:
+        return self.name
+
+
+class MemorySpec(ComponentSpec):
+    """A memory: a base sampler (``base`` None) or a relabelling transform over ``base``."""
+
+    base: ComponentSpec | None = None
 
 
 def default_exploration(method: str, env: str) -> str:
-    """eg for dqn/ddqn; for ddpg the paper uses EGC on bit-flip (5.1.1) and OU elsewhere."""
-    if method == "ddpg":
-        return "egc" if env == "bitflip" else "ou"
-    return "eg"
+    """The method's ``default_explore`` unless the env alias names one for it: EG for DQN/DDQN; for DDPG
+    the paper uses EGC on bit-flip (5.1.1) and OU elsewhere."""
+    per_env = ENVS.get(env).info.get("default_explore", {}) if is_alias(env) else {}
+    return per_env.get(method) or METHODS.get(method).info.get("default_explore") or EXPLORATIONS.names()[0]
+
+
+def is_alias(env: str) -> bool:
+    """Whether ``env`` is a registered alias (else it is a Gymnasium id)."""
+    return isinstance(env, str) and ":" not in env and env in ENVS
 
 
 class RunConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    # environment
-    env: str = Field("bitflip", description="bitflip, pendulum, or any Gymnasium id (module:Id-v0 allowed)")
-    reward: Literal["shaped", "non-shaped"] = "shaped"
-    n_bits: int = Field(8, ge=1)
-    target: Literal["table", "random"] = "table"
-    max_episode_steps: int | None = Field(None, ge=1, description="None: 200 (bit-flip), 300 (pendulum), the env's own limit")
-    end_on_success: bool = False
-    # method
-    method: str = "ddqn"
-    hidden: tuple[int, ...] = (64, 64)
-    lr: float = Field(1e-3, gt=0)
-    gamma: float = Field(0.98, ge=0, le=1)
-    tau: float = Field(1e-3, gt=0, le=1)
+    # the components: {name, params}
+    env: ComponentSpec = Field(description="bitflip, pendulum, or any Gymnasium id (module:Id-v0 allowed)")
+    method: ComponentSpec
+    memory: MemorySpec
+    explore: ComponentSpec
+    # the trainer's settings
+    max_episode_steps: int | None = Field(None, ge=1, description="None: the env alias's (200 bit-flip, 300 pendulum) or the env's own limit")
+    capacity: int = Field(100_000, ge=1, description="replay memory capacity")
     batch_size: int = Field(64, ge=1)
     learning_starts: int = Field(200, ge=0, description="env steps before the first update")
     train_freq: int = Field(1, ge=1, description="update every train_freq env steps")
     gradient_steps: int = Field(1, ge=1, description="updates per training step")
-    # memory
-    memory: str = "expr"
-    memory_base: str = "expr"
-    capacity: int = Field(100_000, ge=1)
-    alpha: float = Field(0.6, ge=0)
-    beta0: float = Field(0.4, ge=0, le=1)
-    her_strategy: str = "future"
-    her_k: int = Field(4, ge=0)
-    # exploration
-    explore: str | None = None
-    epsilon_start: float = Field(1.0, ge=0, le=1)
-    epsilon_end: float = Field(0.05, ge=0, le=1)
-    epsilon_decay_steps: int = Field(5000, ge=0)
-    ou_theta: float = Field(0.15, ge=0)
-    ou_sigma: float = Field(0.3, ge=0)
-    ou_mu: float = 0.0
-    ou_dt: float = Field(1.0, gt=0)
-    oua_start: float = Field(1.0, ge=0)
-    oua_end: float = Field(0.0, ge=0)
-    oua_decay_steps: int = Field(10_000, ge=0)
     # budget and evaluation
     episodes: int | None = Field(None, ge=1)
     steps: int | None = Field(None, ge=1)
@@ -92,63 +111,70 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="before")
     @classmethod
-    def _fill_defaults(cls, data: Any) -> Any:
+    def _components(cls, data: Any) -> Any:
         if not isinstance(data, dict):
             return data
-        data = dict(data)
-        if data.get("explore") is None:
-            data["explore"] = default_exploration(data.get("method", "ddqn"), data.get("env", "bitflip"))
-        if data.get("episodes") is None and data.get("steps") is None:
-            data["episodes"] = DEFAULT_EPISODES
-        return data
-
-    @field_validator("hidden", mode="before")
-    @classmethod
-    def _parse_hidden(cls, v: Any) -> Any:
-        if isinstance(v, str):
-            try:
-                v = tuple(int(x) for x in v.replace(" ", "").split(",") if x)
-            except ValueError:
-                raise ValueError(f"hidden must be comma-separated layer widths such as 64,64") from None
-        if isinstance(v, (list, tuple)) and (not v or any(not isinstance(x, int) or x < 1 for x in v)):
-            raise ValueError(f"hidden must be one or more positive layer widths such as 64,64")
-        return v
+        return _normalise(dict(data))
 
     @model_validator(mode="after")
     def _check(self) -> "RunConfig":
-        if not self.env:
-            raise UserError("env must be bitflip, pendulum or a Gymnasium id such as CartPole-v1")
-        if self.method not in METHODS:
-            raise unknown("method", self.method, METHODS)
-        if self.memory not in MEMORY_NAMES:
-            raise unknown("memory", self.memory, MEMORY_NAMES)
-        if self.memory_base not in BASE_MEMORY_NAMES:
-            raise unknown("memory base", self.memory_base, BASE_MEMORY_NAMES)
-        if self.her_strategy not in HER_STRATEGIES:
-            raise unknown("HER strategy", self.her_strategy, HER_STRATEGIES)
-        assert self.explore is not None
-        if self.explore not in EXPLORATIONS:
-            raise unknown("exploration", self.explore, EXPLORATIONS)
-        check_combination(self.method, self.explore)
+        check_method_explore(self.method.name, self.explore.name)
         if self.episodes is not None and self.steps is not None:
             raise UserError("give either episodes or steps, not both")
         return self
 
+    # -- flat reading: config.n_bits, config.memory_base, config.ou_sigma ... -------------------------
+    def __getattr__(self, name: str) -> Any:
+        if not name.startswith("_"):
+            flat = self.flat_params()
+            if name in flat:
+                return flat[name]
+            if name == "memory_base":
+                return self.memory.base.name if self.memory.base is not None else None
+        return super().__getattr__(name)  # type: ignore[misc]
+
+    def components(self) -> dict[str, ComponentSpec]:
+        """kind -> spec, the memory's base as ``"memory_base"`` when there is one."""
+        out: dict[str, ComponentSpec] = {k: getattr(self, k) for k in KINDS}
+        if self.memory.base is not None:
+            out["memory_base"] = self.memory.base
+        return out
+
+    def flat_params(self) -> dict[str, Any]:
+        """Every chosen component's parameters under their flat keys."""
+        flat: dict[str, Any] = {}
+        for spec in self.components().values():
+            names = type(spec.params).flat_names
+            flat.update({names.get(f, f): v for f, v in spec.params.model_dump().items()})
+        return flat
+
     # -- helpers ---------------------------------------------------------------------------------------
     @property
     def env_kind(self) -> str:
-        return self.env if self.env in OUR_ENVS else "gym"
+        return self.env.name if is_alias(self.env.name) else "gym"
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (the run's identity for ``config_key``)."""
+        """Plain JSON-able nested dict (the run's identity for ``config_key``)."""
         return self.model_dump(mode="json")
 
+    def to_flat(self) -> dict[str, Any]:
+        """The same run as flat keys (component names, every parameter under its flat key, the trainer's
+        settings): what ``replace`` and the command line start from."""
+        out: dict[str, Any] = {k: getattr(self, k).name for k in KINDS}
+        if self.memory.base is not None:
+            out["memory_base"] = self.memory.base.name
+        out.update(self.flat_params())
+        out.update({k: getattr(self, k) for k in type(self).model_fields if k not in KINDS})
+        return out
+
     def replace(self, **changes: Any) -> "RunConfig":
-        """A validated copy with some fields changed."""
-        return RunConfig(**{**self.to_dict(), **changes})
+        """A validated copy with some flat keys changed (parameters carry over to a new component of the
+        same kind where it declares them, e.g. ``ou_sigma`` from ``ou`` to ``oua``)."""
+        return RunConfig(**{**self.to_flat(), **changes})
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "RunConfig":
+        """From ``to_dict``'s nested form, from flat keys, or from a mix (an old flat checkpoint config)."""
         if not isinstance(data, dict):
             raise UserError(f"a run config must be a table of keys, got {type(data).__name__}")
         return cls(**data)
@@ -168,15 +194,127 @@ class RunConfig(BaseModel):
         return cls.from_dict(data)
 
 
+TRAINER_KEYS = tuple(k for k in RunConfig.model_fields if k not in KINDS)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# flat keys and nested dicts -> {name, params} specs
+def _split(value: Any, kind: str) -> tuple[str | None, dict[str, Any], Any]:
+    """A component value (a name, a nested dict, a spec or None) -> (name, explicit params, nested base)."""
+    if value is None or isinstance(value, str):
+        return value, {}, None
+    if isinstance(value, ComponentSpec):
+        value = value.model_dump()
+    if isinstance(value, dict) and isinstance(value.get("name"), str) and set(value) <= {"name", "params", "base"}:
+        params = value.get("params") or {}
+        if isinstance(params, BaseModel):
+            params = params.model_dump()
+        if not isinstance(params, dict):
+            raise UserError(f"{kind} params must be a table of keys, got {type(params).__name__}")
+        return value["name"], dict(params), value.get("base")
+    raise UserError(f"{kind} must be a name such as {REGISTRIES[kind].names()[0]!r} or a table with name and params, "
+                    f"got {value!r}")
+
+
+def _entries(names: dict[str, str | None]) -> dict[str, Entry | None]:
+    """kind -> registry entry of the chosen components (None: an env that is a plain Gymnasium id, or no base)."""
+    memory, base = memory_entries(names["memory"], names["memory_base"])
+    entries: dict[str, Entry | None] = {
+        "env": ENVS.get(names["env"]) if is_alias(names["env"]) else None,
+        "method": METHODS.get(names["method"]),
+        "memory": memory,
+        "memory_base": base,
+        "explore": EXPLORATIONS.get(names["explore"]),
+    }
+    if not names["env"]:
+        raise UserError("env must be bitflip, pendulum or a Gymnasium id such as CartPole-v1")
+    return entries
+
+
+def _all_flat_keys() -> set[str]:
+    """Every flat key any registered component declares (a key only another component takes is inert)."""
+    return {k for registry in REGISTRIES.values() for e in registry.entries() for k in e.params.flat_keys()}
+
+
+def _route(flat: dict[str, Any], entries: dict[str, Entry | None]) -> dict[str, dict[str, Any]]:
+    """Flat keys -> per-kind params (field names); ambiguous or unknown keys are one-line errors."""
+    routed: dict[str, dict[str, Any]] = {kind: {} for kind in entries}
+    for key, value in flat.items():
+        takers = [kind for kind, e in entries.items() if e is not None and key in e.params.flat_keys()]
+        if len(takers) > 1:
+            raise UserError(f"config key {key!r} is ambiguous: it is a parameter of {' and '.join(takers)}; "
+                            f"give it inside one of them, e.g. {takers[0]} = {{name = ..., params = {{...}}}}")
+        if takers:
+            entry = entries[takers[0]]
+            routed[takers[0]][entry.params.flat_keys()[key]] = value
+        elif key not in _all_flat_keys():
+            valid = sorted(set(TRAINER_KEYS) | set(KINDS) | {"memory_base"} |
+                           {k for e in entries.values() if e is not None for k in e.params.flat_keys()})
+            raise UserError(f"unknown config key {key!r}; valid keys: {', '.join(valid)}")
+    return routed
+
+
+def _params(entry: Entry | None, kind: str, values: dict[str, Any]) -> ComponentParams:
+    """The validated parameter model; errors name the flat key the user wrote."""
+    if entry is None:
+        if values:
+            raise UserError(f"{kind} takes no parameters here, got {', '.join(values)}")
+        return NoParams()
+    try:
+        return entry.params(**values)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = str(err["loc"][0]) if err.get("loc") else ""
+        if err.get("type") == "extra_forbidden":
+            raise UserError(f"unknown key {field!r} for {kind} {entry.name}; valid keys: "
+                            f"{', '.join(entry.params.model_fields) or 'none'}") from None
+        msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
+        raise UserError(f"bad value for {entry.params.flat_names.get(field, field)}: {msg} "
+                        f"(got {err.get('input')!r})") from None
+
+
+def _normalise(data: dict[str, Any]) -> dict[str, Any]:
+    """Flat keys and nested dicts -> the four component specs plus the trainer's settings."""
+    names: dict[str, str | None] = {}
+    explicit: dict[str, dict[str, Any]] = {}
+    nested_base = None
+    for kind in KINDS:
+        names[kind], explicit[kind], base = _split(data.pop(kind, None), kind)
+        nested_base = base if kind == "memory" else nested_base
+    base_name, explicit["memory_base"], _ = _split(nested_base, "memory base")
+    flat_base = data.pop("memory_base", None)
+    names["memory_base"] = flat_base if flat_base is not None else base_name
+    for kind, default in DEFAULTS.items():
+        names[kind] = names[kind] or default
+    names["explore"] = names["explore"] or default_exploration(names["method"], names["env"])
+    entries = _entries(names)
+    flat = {k: data.pop(k) for k in list(data) if k not in TRAINER_KEYS}
+    routed = _route(flat, entries)
+    specs = {kind: {**explicit.get(kind, {}), **routed[kind]} for kind in entries}
+    params = {kind: _params(entries[kind], kind, specs[kind]) for kind in entries}
+    base = None
+    if entries["memory_base"] is not None:
+        base = ComponentSpec(name=names["memory_base"] or "expr", params=params["memory_base"])
+    data.update(env=ComponentSpec(name=names["env"], params=params["env"]),
+                method=ComponentSpec(name=names["method"], params=params["method"]),
+                memory=MemorySpec(name=names["memory"], params=params["memory"], base=base),
+                explore=ComponentSpec(name=names["explore"], params=params["explore"]))
+    if data.get("episodes") is None and data.get("steps") is None:
+        data["episodes"] = DEFAULT_EPISODES
+    return data
+
+
 def describe_validation_error(exc: ValidationError) -> str:
     """One line for the first problem of a pydantic ValidationError."""
     err = exc.errors()[0]
     loc = ".".join(str(x) for x in err.get("loc", ()) if not isinstance(x, int))
-    msg = str(err.get("msg", "invalid value"))
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
+    msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
     if err.get("type") == "extra_forbidden":
         return f"unknown config key {loc!r}; valid keys: {', '.join(RunConfig.model_fields)}"
     if not loc:
         return msg
     return f"bad value for {loc}: {msg} (got {err.get('input')!r})"
+
+
+__all__ = ["ComponentSpec", "DEFAULT_EPISODES", "MemorySpec", "RunConfig", "TRAINER_KEYS", "default_exploration",
+           "is_alias"]

@@ -32,12 +32,13 @@ import numpy as np
 import torch
 
 from selflearn.errors import NonFiniteError, UserError
+from selflearn.progress import progress as progress_bar
 from selflearn.rl.build import Parts, build, episode_limit
 from selflearn.rl.checkpoint import load_checkpoint, save_checkpoint
 from selflearn.rl.config import RunConfig
 
 BUDGET_KEYS = ("episodes", "steps")
-EVAL_SEED_OFFSET = 1_000_003
+EVAL_SEED_STRIDE = 1_000_003  # evaluation seed = seed * stride + tag: distinct per (seed, evaluation), a prime
 
 
 class Agent:
@@ -95,8 +96,8 @@ def _set_env_rng_state(env: gym.Env, state: dict[str, Any]) -> None:
 
 
 def _check_resumable(saved: RunConfig, config: RunConfig) -> None:
-    a = {k: v for k, v in saved.to_dict().items() if k not in BUDGET_KEYS}
-    b = {k: v for k, v in config.to_dict().items() if k not in BUDGET_KEYS}
+    a = {k: v for k, v in saved.to_flat().items() if k not in BUDGET_KEYS}
+    b = {k: v for k, v in config.to_flat().items() if k not in BUDGET_KEYS}
     diff = sorted(k for k in a if a[k] != b.get(k))
     if diff:
         raise UserError(f"the checkpoint was trained with another config ({', '.join(f'{k}={a[k]!r}' for k in diff[:4])}); "
@@ -119,7 +120,6 @@ class Trainer:
         self.seconds = 0.0
         self.metrics: list[dict[str, Any]] = []
         self.eval_curve: list[dict[str, Any]] = []
-        self.eval_max_steps = None  # the eval env carries its own limit
 
     # -- checkpoints ---------------------------------------------------------------------------------
     def save(self, directory: str | Path) -> None:
@@ -153,89 +153,98 @@ class Trainer:
     def evaluate(self, episodes: int | None = None, tag: int | None = None) -> dict[str, Any]:
         """Greedy test, seeded by (seed, tag) so that it does not depend on earlier evaluations."""
         tag = self.episode if tag is None else tag
-        seed = (self.config.seed * EVAL_SEED_OFFSET + tag) % (2**31)
+        seed = (self.config.seed * EVAL_SEED_STRIDE + tag) % (2**31)
         return evaluate_greedy(self.agent, self.eval_env, episodes or self.config.eval_episodes, None, seed=seed)
 
     # -- the loop ------------------------------------------------------------------------------------
     def run(self, callback: Callable[[dict[str, Any]], Any] | None = None, save_dir: str | Path | None = None,
             checkpoint_every: int = 0, progress: bool = False) -> dict[str, Any]:
         c = self.config
-        env, memory, method, exploration = self.env, self.memory, self.method, self.exploration
-        act, policy_input, add, sample = method.act, memory.policy_input, memory.add, memory.sample
-        update, update_priorities = method.update, memory.update_priorities
-        batch_size, learning_starts, train_freq, gradient_steps = c.batch_size, c.learning_starts, c.train_freq, c.gradient_steps
         max_episodes = c.episodes if c.episodes is not None else math.inf
         max_steps = c.steps if c.steps is not None else math.inf
-        t = self.env_steps
         stopped_early = False
-        start = time.perf_counter()
-        seconds_before = self.seconds
-        bar = _Progress(c, progress, self.episode, t)
-        try:
-            while self.episode < max_episodes and t < max_steps and not stopped_early:
-                obs, info = env.reset(seed=c.seed if self.episode == 0 else None)
-                exploration.reset()
-                ep_return, ep_len, td_sum, td_count = 0.0, 0, 0.0, 0
-                success = info.get("is_success")
-                while True:
-                    x = policy_input(obs)
-                    action = exploration.select(act, x, t)
-                    next_obs, reward, terminated, truncated, info = env.step(action)
-                    add(obs, action, reward, next_obs, terminated, info)
-                    obs = next_obs
-                    t += 1
-                    ep_return += reward
-                    ep_len += 1
-                    if info.get("is_success"):
-                        success = True
-                    elif success is None and "is_success" in info:
-                        success = False
-                    if t >= learning_starts and t % train_freq == 0 and len(memory) >= batch_size:
-                        for _ in range(gradient_steps):
-                            batch = sample(batch_size)
-                            td = update(batch)
-                            update_priorities(batch.indices, td)
-                            td_sum += float(td.sum())
-                            td_count += td.shape[0]
-                    if terminated or truncated or t >= max_steps:
-                        break
-                memory.end_episode()
-                self.updates += td_count // batch_size
-                if not math.isfinite(td_sum) or not math.isfinite(ep_return):
-                    raise NonFiniteError(f"non-finite TD error or return in episode {self.episode} ({c.method} on {c.env}); "
-                                         f"try a smaller lr; the last saved checkpoint is kept")
-                self.env_steps = t
+        start, seconds_before = time.perf_counter(), self.seconds
+        by_steps = c.steps is not None
+        label = f"{c.method}+{c.memory}+{c.explore} on {c.env}"
+        with progress_bar(label, total=int(c.steps if by_steps else c.episodes or 0),
+                          completed=self.env_steps if by_steps else self.episode, enabled=progress) as bar:
+            while self.episode < max_episodes and self.env_steps < max_steps and not stopped_early:
+                m = self._episode(max_steps)
                 self.seconds = seconds_before + time.perf_counter() - start
-                m = {"episode": self.episode, "return": float(ep_return), "length": ep_len, "env_steps": t,
-                     "success": success, "explore": exploration.level(t),
-                     "td_abs_mean": td_sum / td_count if td_count else None, "seconds": self.seconds}
+                m["seconds"] = self.seconds
                 self.metrics.append(m)
                 self.episode += 1
-                ev = None
-                if c.eval_every and self.episode % c.eval_every == 0:
-                    ev = self.evaluate()
-                    self.eval_curve.append({"episode": self.episode, "env_steps": t,
-                                            **{k: v for k, v in ev.items() if k != "returns"}})
-                bar.advance(self.episode, t, m, ev)
-                if callback is not None:
-                    event = {**m, "eval": ev, "agent": self.agent, "trainer": self}
-                    if callback(event) is True:
-                        stopped_early = True
+                ev = self._periodic_evaluation()
+                bar.update(self.env_steps if by_steps else self.episode, info=_progress_info(m, ev))
+                if callback is not None and callback({**m, "eval": ev, "agent": self.agent, "trainer": self}) is True:
+                    stopped_early = True
                 if save_dir is not None and checkpoint_every and self.episode % checkpoint_every == 0:
                     self.save(save_dir)
-        finally:
-            bar.close()
         self.seconds = seconds_before + time.perf_counter() - start
         if save_dir is not None:
             self.save(save_dir)
         final = self.evaluate(tag=-1)
         return self.result(final, stopped_early)
 
+    def _episode(self, max_steps: float) -> dict[str, Any]:
+        """One training episode (the loop of the module docstring); returns its metrics."""
+        c = self.config
+        env, memory, exploration = self.env, self.memory, self.exploration
+        act, policy_input, add, sample = self.method.act, memory.policy_input, memory.add, memory.sample
+        update, update_priorities = self.method.update, memory.update_priorities
+        batch_size, learning_starts, train_freq, gradient_steps = c.batch_size, c.learning_starts, c.train_freq, c.gradient_steps
+        t = self.env_steps
+        obs, info = env.reset(seed=c.seed if self.episode == 0 else None)
+        exploration.reset()
+        ep_return, ep_len, td_sum, td_count = 0.0, 0, 0.0, 0
+        success = info.get("is_success")
+        while True:
+            x = policy_input(obs)
+            action = exploration.select(act, x, t)
+            next_obs, reward, terminated, truncated, info = env.step(action)
+            add(obs, action, reward, next_obs, terminated, info)
+            obs = next_obs
+            t += 1
+            ep_return += reward
+            ep_len += 1
+            if info.get("is_success"):
+                success = True
+            elif success is None and "is_success" in info:
+                success = False
+            if t >= learning_starts and t % train_freq == 0 and len(memory) >= batch_size:
+                for _ in range(gradient_steps):
+                    batch = sample(batch_size)
+                    td = update(batch)
+                    update_priorities(batch.indices, td)
+                    td_sum += float(td.sum())
+                    td_count += td.shape[0]
+            if terminated or truncated or t >= max_steps:
+                break
+        memory.end_episode()
+        self.updates += td_count // batch_size
+        if not math.isfinite(td_sum) or not math.isfinite(ep_return):
+            raise NonFiniteError(f"non-finite TD error or return in episode {self.episode} ({c.method} on {c.env}); "
+                                 f"try a smaller lr; the last saved checkpoint is kept")
+        self.env_steps = t
+        return {"episode": self.episode, "return": float(ep_return), "length": ep_len, "env_steps": t,
+                "success": success, "explore": exploration.level(t),
+                "td_abs_mean": td_sum / td_count if td_count else None, "seconds": None}
+
+    def _periodic_evaluation(self) -> dict[str, Any] | None:
+        """The greedy evaluation every ``eval_every`` episodes (None when none is due), added to the curve."""
+        every = self.config.eval_every
+        if not every or self.episode % every:
+            return None
+        ev = self.evaluate()
+        self.eval_curve.append({"episode": self.episode, "env_steps": self.env_steps,
+                                **{k: v for k, v in ev.items() if k != "returns"}})
+        return ev
+
     def result(self, final: dict[str, Any], stopped_early: bool = False) -> dict[str, Any]:
         c = self.config
         return {
             "config": c.to_dict(),
-            "env": c.env, "method": c.method, "memory": c.memory, "explore": c.explore,
+            "env": c.env.name, "method": c.method.name, "memory": c.memory.name, "explore": c.explore.name,
             "success_rate": final["success_rate"],
             "mean_return": final["mean_return"],
             "std_return": final["std_return"],
@@ -273,33 +282,9 @@ def train_job(config: dict[str, Any]) -> dict[str, Any]:
     return train(RunConfig.from_dict(config))
 
 
-class _Progress:
-    """A rich progress bar on stderr over episodes (or env steps), with the latest return / evaluation."""
-
-    def __init__(self, config: RunConfig, enabled: bool, episode: int, t: int):
-        self.progress = None
-        if not enabled:
-            return
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-        self.by_steps = config.steps is not None
-        total = config.steps if self.by_steps else config.episodes
-        self.progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                 TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TextColumn("eta"),
-                                 TimeRemainingColumn(), console=Console(stderr=True), transient=False)
-        self.progress.start()
-        label = f"{config.method}+{config.memory}+{config.explore} on {config.env}"
-        self.task = self.progress.add_task(label, total=total, completed=t if self.by_steps else episode, info="")
-
-    def advance(self, episode: int, t: int, m: dict[str, Any], ev: dict[str, Any] | None) -> None:
-        if self.progress is None:
-            return
-        info = f"return {m['return']:.2f}"
-        if ev is not None:
-            info += f"  greedy {ev['mean_return']:.2f}" + (f" ({ev['success_rate']:.0%} success)" if ev["success_rate"] is not None else "")
-        self.progress.update(self.task, completed=t if self.by_steps else episode, info=info)
-
-    def close(self) -> None:
-        if self.progress is not None:
-            self.progress.stop()
+def _progress_info(m: dict[str, Any], ev: dict[str, Any] | None) -> str:
+    """The latest return (and greedy evaluation) beside the progress bar."""
+    info = f"return {m['return']:.2f}"
+    if ev is not None:
+        info += f"  greedy {ev['mean_return']:.2f}" + (f" ({ev['success_rate']:.0%} success)" if ev["success_rate"] is not None else "")
+    return info

@@ -25,6 +25,8 @@ from typing import Any, Protocol
 import numpy as np
 from gymnasium import spaces
 
+from selflearn.rl.memory.registry import MEMORIES
+
 
 @dataclass
 class Batch:
@@ -110,8 +112,13 @@ class Sampler(Protocol):
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None: ...
 
 
+@MEMORIES.register("expr", role="base", needs="flat",
+                   description="uniform experience replay; any env with a flat observation")
 class UniformSampler:
     """EXPR: every stored transition equally likely; importance weights are all one."""
+
+    def __init__(self, capacity: int | None = None, total_steps: int | None = None):
+        """Takes the arguments every base sampler is built with, and needs none of them."""
 
     def on_add(self, index: int) -> None:
         pass
@@ -148,7 +155,6 @@ class ReplayMemory:
     """A replay memory over flat observations: storage + sampler. ``UniformSampler`` makes it EXPR."""
 
     name = "expr"
-    requires_goal_env = False  # hindsight memories that need a goal-conditioned env say True
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, capacity: int,
                  sampler: Sampler | None = None, seed: int | None = None):

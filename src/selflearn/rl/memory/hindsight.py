@@ -49,13 +49,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from gymnasium import spaces
 
+from pydantic import Field
+
 from selflearn.errors import UserError
+from selflearn.registry import ComponentParams
 from selflearn.rl.memory.base import Batch, Sampler, Storage, UniformSampler, action_field, flat_dim, flatten_obs
+from selflearn.rl.memory.registry import MEMORIES
 
 STRATEGIES = ("future", "final", "episode", "random")
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -83,14 +87,9 @@ class _Hindsight:
     """What HER and HERGD share: storage, base sampler, the relabel fraction and the virtual-goal draw."""
 
     name = "hindsight"
-    requires_goal_env = False
 
     def __init__(self, capacity: int, fields: dict, sampler: Sampler | None, strategy: str, k: int,
                  seed: int | None):
-        if strategy not in STRATEGIES:
-            raise UserError(f"unknown HER strategy {strategy!r}; choose one of: {', '.join(STRATEGIES)}")
-        if not isinstance(k, (int, np.integer)) or k < 0:
-            raise UserError(f"her_k must be an integer >= 0, got {k!r}")
         self.strategy = strategy
         self.k = int(k)
         self.relabel_fraction = self.k / (self.k + 1.0)  # k = 4: 80% of a batch gets a virtual goal
@@ -153,14 +152,10 @@ class HindsightMemory(_Hindsight):
     """
 
     name = "her"
-    requires_goal_env = True
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, capacity: int,
                  compute_reward: Callable[[np.ndarray, np.ndarray, Any], Any], sampler: Sampler | None = None,
                  strategy: str = "future", k: int = 4, seed: int | None = None, terminate_on_success: bool = False):
-        if not is_goal_env(observation_space):
-            raise UserError("memory 'her' needs a goal-conditioned env (dict observation with observation, "
-                            "achieved_goal, desired_goal, and compute_reward); use 'hergd' or expr/prank/pprop")
         self.observation_space = observation_space
         self.state_space = observation_space["observation"]
         self.goal_space = _goal_shape_space(observation_space["desired_goal"], "desired_goal")
@@ -227,17 +222,10 @@ class GoalDiscoveryMemory(_Hindsight):
     """HERGD over a base sampler: HER whose main goal is discovered (see the module docstring)."""
 
     name = "hergd"
-    requires_goal_env = False
 
     def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, capacity: int,
                  sampler: Sampler | None = None, strategy: str = "future", k: int = 4, seed: int | None = None,
                  discovery_threshold: float = 0.0, goal_tolerance: float = 0.0):
-        if is_goal_env(observation_space):
-            raise UserError("memory 'hergd' is for envs that do not give the goal; this env is goal-conditioned, "
-                            "use memory 'her' (or a plain observation)")
-        if isinstance(observation_space, spaces.Dict | spaces.Tuple):
-            raise UserError("memory 'hergd' needs a Box, Discrete, MultiBinary or MultiDiscrete observation, "
-                            f"got {type(observation_space).__name__}")
         if goal_tolerance < 0:
             raise UserError(f"goal_tolerance must be >= 0, got {goal_tolerance}")
         self.observation_space = observation_space
@@ -306,3 +294,33 @@ class GoalDiscoveryMemory(_Hindsight):
 
 
 __all__ = ["HindsightMemory", "GoalDiscoveryMemory", "HindsightBatch", "STRATEGIES", "is_goal_env"]
+
+
+# -- the registry entries: HER and HERGD as relabelling transforms over any base sampler ------------------
+class HindsightParams(ComponentParams):
+    """HER paper defaults: the "future" strategy with k = 4 virtual goals per real one (80% relabelled)."""
+
+    strategy: Literal["future", "final", "episode", "random"] = "future"
+    k: int = Field(4, ge=0)
+    flat_names: ClassVar[dict[str, str]] = {"strategy": "her_strategy", "k": "her_k"}
+
+
+@MEMORIES.register("her", params=HindsightParams, role="transform", needs="goal",
+                   description="hindsight replay over a base memory (--memory-base); goal-conditioned envs only "
+                               "(dict observation + compute_reward)")
+def her(env: Any, sampler: Sampler, *, capacity: int, seed: int | None, strategy: str = "future",
+        k: int = 4) -> HindsightMemory:
+    """HER over ``sampler`` for a goal-conditioned ``env``; a relabelled sample terminates at its goal when
+    the env ends episodes on success."""
+    return HindsightMemory(env.observation_space, env.action_space, capacity,
+                           env.unwrapped.compute_reward, sampler=sampler, strategy=strategy, k=k, seed=seed,
+                           terminate_on_success=bool(getattr(env.unwrapped, "end_on_success", False)))
+
+
+@MEMORIES.register("hergd", params=HindsightParams, role="transform", needs="flat",
+                   description="hindsight replay with goal discovery over a base memory; envs that do not give the goal")
+def hergd(env: Any, sampler: Sampler, *, capacity: int, seed: int | None, strategy: str = "future",
+          k: int = 4) -> GoalDiscoveryMemory:
+    """HERGD over ``sampler`` for an env with a plain (flat) observation."""
+    return GoalDiscoveryMemory(env.observation_space, env.action_space, capacity, sampler=sampler, strategy=strategy,
+                               k=k, seed=seed)

@@ -37,8 +37,11 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from pydantic import Field
 
 from selflearn.errors import NonFiniteError
+from selflearn.registry import ComponentParams
+from selflearn.rl.memory.registry import MEMORIES
 
 DEFAULT_ALPHA = 0.6  # Schaul et al.; the ICAART paper uses 0.6 as well
 DEFAULT_BETA0 = 0.4  # Schaul et al. (proportional variant)
@@ -57,6 +60,8 @@ def _sum_set(tree, offset, indices, values):  # pragma: no cover  (compiled)
             pos >>= 1
 
 
+# _min_set repeats _sum_set with min in place of +: a numba kernel with the reduction passed in as a function
+# would be slower in the hot path of every priority update, so the two stay written out.
 @njit(cache=True)
 def _min_set(tree, offset, indices, values):  # pragma: no cover  (compiled)
     for j in range(indices.shape[0]):
@@ -305,6 +310,13 @@ class _PrioritizedBase:
         self.max_priority, self.steps, self.beta0, self.eps = max_priority, int(steps), beta0, eps
 
 
+class PrioritizedParams(ComponentParams):
+    """Schaul et al. 2016 (and the ICAART paper): alpha = 0.6, beta annealed from beta0 = 0.4 to 1."""
+
+    alpha: float = Field(DEFAULT_ALPHA, ge=0)
+    beta0: float = Field(DEFAULT_BETA0, ge=0, le=1)
+
+
 class ProportionalSampler(_PrioritizedBase):
     """PPROP: P(i) proportional to (|delta_i| + eps)^alpha, on a sum-tree (see the module docstring)."""
 
@@ -448,3 +460,9 @@ class RankSampler(_PrioritizedBase):
 
 
 __all__ = ["SumTree", "MinTree", "ProportionalSampler", "RankSampler", "DEFAULT_ALPHA", "DEFAULT_BETA0", "DEFAULT_EPS"]
+
+
+MEMORIES.add("prank", RankSampler, params=PrioritizedParams, role="base", needs="flat",
+             description="prioritized replay, rank-based (1/rank of |TD error|); any env")
+MEMORIES.add("pprop", ProportionalSampler, params=PrioritizedParams, role="base", needs="flat",
+             description="prioritized replay, proportional (|TD error| + eps, sum-tree); any env")

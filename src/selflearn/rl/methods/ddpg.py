@@ -11,9 +11,10 @@ Actions live in the normalised box [-1, 1]^d; the trainer's action adapter maps 
 The importance weights multiply the critic's per-sample TD loss, the quantity whose error they
 correct (Schaul et al. 2016); the actor's loss is the plain mean.
 
-Speed: the gradients of these losses are written out (``FlatParams.backward``: the chain rule through
-the MLP, no autograd graph) and Adam runs on one flat buffer; ``tests/test_methods.py`` checks both
-against autograd and ``torch.optim.Adam``.
+Speed: with ``backward="manual"`` (the default) the gradients of these losses are written out
+(``FlatParams.backward``: the chain rule through the MLP, no autograd graph); ``backward="autograd"``
+computes them with torch's autograd on the same flat buffers. Adam runs on one flat buffer either way;
+``tests/test_methods.py`` checks that both paths give the same parameters.
 """
 
 from __future__ import annotations
@@ -25,17 +26,20 @@ import torch
 from torch import nn
 
 from selflearn.rl.memory.base import Batch
-from selflearn.rl.methods.networks import FlatAdam, FlatParams, as_tensor, mlp
+from selflearn.rl.methods.networks import FlatAdam, FlatParams, as_tensor, check_backward, mlp
+from selflearn.rl.methods.registry import METHODS, MethodParams
 
 
+@METHODS.register("ddpg", params=MethodParams, actions="continuous", default_explore="ou",
+                  description="DDPG: deterministic actor and critic, both with soft-updated target networks")
 class DDPG:
     name = "ddpg"
-    discrete = False
 
     def __init__(self, input_dim: int, action_dim: int, hidden: Sequence[int] = (64, 64), lr: float = 1e-3,
-                 gamma: float = 0.98, tau: float = 1e-3, critic_lr: float | None = None):
+                 gamma: float = 0.98, tau: float = 1e-3, critic_lr: float | None = None, backward: str = "manual"):
         self.input_dim, self.action_dim = int(input_dim), int(action_dim)
         self.gamma, self.tau = float(gamma), float(tau)
+        self.backward = check_backward(backward)
         self.actor = mlp(self.input_dim, self.action_dim, hidden, out_activation=nn.Tanh)
         self.critic = mlp(self.input_dim + self.action_dim, 1, hidden)
         self.actor_target = mlp(self.input_dim, self.action_dim, hidden, out_activation=nn.Tanh)
@@ -52,7 +56,7 @@ class DDPG:
 
     def act(self, x: np.ndarray) -> np.ndarray:
         """Greedy action mu(x) in [-1, 1]^d for one flat float32 input: numpy on the live weights, no autograd."""
-        return np.tanh(self.actor_flat.forward_np(x))
+        return self.actor_flat.forward_np(x)
 
     @torch.no_grad()
     def q_values(self, x: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -63,31 +67,54 @@ class DDPG:
         obs, action, next_obs = as_tensor(batch.obs), as_tensor(batch.action), as_tensor(batch.next_obs)
         reward, done, weights = as_tensor(batch.reward), as_tensor(batch.done), as_tensor(batch.weights)
         action = action.view(-1, self.action_dim)
-        n = obs.shape[0]
+        manual = self.backward == "manual"
 
         # critic: y = r + gamma (1 - d) Q'(s', mu'(s'))
-        next_action = torch.tanh(self.actor_target_flat.forward(next_obs))
-        next_q = self.critic_target_flat.forward(torch.cat([next_obs, next_action], dim=1)).view(-1)
-        y = reward + self.gamma * (1.0 - done) * next_q
-        q, critic_inputs = self.critic_flat.forward_train(torch.cat([obs, action], dim=1))
-        td = q.view(-1) - y
-        # L_Q = (1/B) sum_i w_i delta_i^2  ->  dL_Q/dQ_i = 2 w_i delta_i / B
-        self.critic_flat.backward(critic_inputs, (weights * td).mul_(2.0 / n).view(-1, 1))
+        next_action = self.actor_target_flat.forward(next_obs)
+        y = reward + self.gamma * (1.0 - done) * self.critic_target_flat.forward(torch.cat([next_obs, next_action], 1)).view(-1)
+        td = self._critic_gradient(obs, action, weights, y) if manual else self._critic_gradient_autograd(obs, action, weights, y)
         self.critic_optimizer.step()
 
-        # actor: L_mu = -(1/B) sum_i Q(s_i, mu(s_i)); dL/dmu = -(1/B) dQ/da; through tanh: * (1 - mu^2)
-        pre, actor_inputs = self.actor_flat.forward_train(obs)
-        mu = torch.tanh(pre)
-        _, q_inputs = self.critic_flat.forward_train(torch.cat([obs, mu], dim=1))
-        d_sa = self.critic_flat.backward(q_inputs, torch.full((n, 1), -1.0 / n), params=False, input_grad=True)
-        d_pre = d_sa[:, self.input_dim:].mul_(1.0 - mu.square())
-        self.actor_flat.backward(actor_inputs, d_pre)
+        # actor: L_mu = -(1/B) sum_i Q(s_i, mu(s_i)), through the critic just updated
+        self._actor_gradient(obs) if manual else self._actor_gradient_autograd(obs)
         self.actor_optimizer.step()
 
         # theta' <- tau theta + (1 - tau) theta'
         self.actor_target_flat.flat.lerp_(self.actor_flat.flat, self.tau)
         self.critic_target_flat.flat.lerp_(self.critic_flat.flat, self.tau)
         return td.abs_().numpy()
+
+    # -- the written-out gradients (fast path) ---------------------------------------------------------
+    def _critic_gradient(self, obs, action, weights, y) -> torch.Tensor:
+        keep: list[torch.Tensor] = []
+        td = self.critic_flat.forward(torch.cat([obs, action], dim=1), keep).view(-1) - y
+        # L_Q = (1/B) sum_i w_i delta_i^2  ->  dL_Q/dQ_i = 2 w_i delta_i / B
+        self.critic_flat.backward(keep, (weights * td).mul_(2.0 / td.shape[0]).view(-1, 1))
+        return td
+
+    def _actor_gradient(self, obs) -> None:
+        n = obs.shape[0]
+        actor_keep: list[torch.Tensor] = []
+        mu = self.actor_flat.forward(obs, actor_keep)
+        critic_keep: list[torch.Tensor] = []
+        self.critic_flat.forward(torch.cat([obs, mu], dim=1), critic_keep)
+        # dL_mu/dmu = -(1/B) dQ/da (the critic's input gradient, its parameters untouched); tanh inside backward
+        d_sa = self.critic_flat.backward(critic_keep, torch.full((n, 1), -1.0 / n), params=False, input_grad=True)
+        self.actor_flat.backward(actor_keep, d_sa[:, self.input_dim:])
+
+    # -- the same gradients by autograd (reference path, ``backward="autograd"``) -------------------------
+    def _critic_gradient_autograd(self, obs, action, weights, y) -> torch.Tensor:
+        with torch.enable_grad():
+            td = self.critic(torch.cat([obs, action], dim=1)).view(-1) - y
+            self.critic_flat.grad.zero_()
+            (weights * td.square()).mean().backward()
+        return td.detach()
+
+    def _actor_gradient_autograd(self, obs) -> None:
+        with torch.enable_grad():
+            loss = -self.critic(torch.cat([obs, self.actor(obs)], dim=1)).mean()
+            self.actor_flat.grad.zero_()
+            loss.backward(inputs=list(self.actor.parameters()))  # the critic's gradient stays as it was
 
     def state_dict(self) -> tuple[dict[str, torch.Tensor], dict]:
         tensors: dict[str, torch.Tensor] = {}

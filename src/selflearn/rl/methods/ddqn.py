@@ -16,14 +16,17 @@ import torch
 
 from selflearn.rl.methods.dqn import DQN
 from selflearn.rl.methods.networks import FlatParams, mlp
+from selflearn.rl.methods.registry import METHODS, MethodParams
 
 
+@METHODS.register("ddqn", params=MethodParams, actions="discrete", default_explore="eg",
+                  description="Double DQN: online network selects, soft-updated target network evaluates")
 class DDQN(DQN):
     name = "ddqn"
 
     def __init__(self, input_dim: int, n_actions: int, hidden: Sequence[int] = (64, 64), lr: float = 1e-3,
-                 gamma: float = 0.98, tau: float = 1e-3):
-        super().__init__(input_dim, n_actions, hidden, lr, gamma, tau)
+                 gamma: float = 0.98, tau: float = 1e-3, backward: str = "manual"):
+        super().__init__(input_dim, n_actions, hidden, lr, gamma, tau, backward)
         self.q_target = mlp(self.input_dim, self.n_actions, hidden)
         self.q_target_flat = FlatParams(self.q_target)
         self.q_target_flat.flat.copy_(self.q_flat.flat)                     # theta' <- theta at the start

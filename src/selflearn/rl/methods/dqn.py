@@ -8,9 +8,10 @@ Q-networks do not include a second neural net"), so its bootstrap target comes f
 Defaults (paper): Adam, lr = 0.001, gamma = 0.98, ReLU hidden layers. ``update`` returns |TD error| per
 sample, which a prioritized memory turns into priorities.
 
-Speed: the gradients of these losses are written out (``FlatParams.backward``: the chain rule through
-the MLP, no autograd graph) and Adam runs on one flat buffer; ``tests/test_methods.py`` checks both
-against autograd and ``torch.optim.Adam``.
+Speed: with ``backward="manual"`` (the default) the gradient of L is written out (``FlatParams.backward``:
+the chain rule through the MLP, no autograd graph); ``backward="autograd"`` computes the same loss with
+torch's autograd on the same flat buffers. Adam runs on one flat buffer either way;
+``tests/test_methods.py`` checks that both paths give the same parameters.
 """
 
 from __future__ import annotations
@@ -21,19 +22,22 @@ import numpy as np
 import torch
 
 from selflearn.rl.memory.base import Batch
-from selflearn.rl.methods.networks import FlatAdam, FlatParams, as_tensor, mlp
+from selflearn.rl.methods.networks import FlatAdam, FlatParams, as_tensor, check_backward, mlp
+from selflearn.rl.methods.registry import METHODS, MethodParams
 
 
+@METHODS.register("dqn", params=MethodParams, actions="discrete", default_explore="eg",
+                  description="DQN: one Q-network, its own max as the target (no target network)")
 class DQN:
     """Q-learning with a neural Q-function over a ``Discrete(n_actions)`` action space."""
 
     name = "dqn"
-    discrete = True
 
     def __init__(self, input_dim: int, n_actions: int, hidden: Sequence[int] = (64, 64), lr: float = 1e-3,
-                 gamma: float = 0.98, tau: float = 1e-3):
+                 gamma: float = 0.98, tau: float = 1e-3, backward: str = "manual"):
         self.input_dim, self.n_actions = int(input_dim), int(n_actions)
         self.gamma, self.tau, self.lr = float(gamma), float(tau), float(lr)
+        self.backward = check_backward(backward)
         self.q = mlp(self.input_dim, self.n_actions, hidden)
         self.q_flat = FlatParams(self.q)               # one buffer: fast Adam, numpy views for acting
         self.optimizer = FlatAdam(self.q_flat, lr)
@@ -56,15 +60,30 @@ class DQN:
         obs, action = as_tensor(batch.obs), as_tensor(batch.action).view(-1, 1)
         weights = as_tensor(batch.weights)
         y = self.target(as_tensor(batch.reward), as_tensor(batch.next_obs), as_tensor(batch.done))
-        q_all, inputs = self.q_flat.forward_train(obs)
-        q = q_all.gather(1, action).view(-1)                    # Q(s_i, a_i)
-        td = q - y                                              # TD error delta_i
-        # L = (1/B) sum_i w_i delta_i^2  ->  dL/dQ(s_i, a_i) = 2 w_i delta_i / B, zero for the other actions
-        d_q = torch.zeros_like(q_all).scatter_(1, action, (weights * td).mul_(2.0 / td.shape[0]).view(-1, 1))
-        self.q_flat.backward(inputs, d_q)
+        if self.backward == "manual":
+            td = self._gradient_written_out(obs, action, weights, y)
+        else:
+            td = self._gradient_autograd(obs, action, weights, y)
         self.optimizer.step()
         self.after_step()
         return td.abs_().numpy()
+
+    def _gradient_written_out(self, obs, action, weights, y) -> torch.Tensor:
+        keep: list[torch.Tensor] = []
+        q_all = self.q_flat.forward(obs, keep)
+        td = q_all.gather(1, action).view(-1) - y               # TD error delta_i = Q(s_i, a_i) - y_i
+        # L = (1/B) sum_i w_i delta_i^2  ->  dL/dQ(s_i, a_i) = 2 w_i delta_i / B, zero for the other actions
+        d_q = torch.zeros_like(q_all).scatter_(1, action, (weights * td).mul_(2.0 / td.shape[0]).view(-1, 1))
+        self.q_flat.backward(keep, d_q)
+        return td
+
+    def _gradient_autograd(self, obs, action, weights, y) -> torch.Tensor:
+        with torch.enable_grad():
+            td = self.q(obs).gather(1, action).view(-1) - y
+            loss = (weights * td.square()).mean()               # L = (1/B) sum_i w_i delta_i^2
+            self.q_flat.grad.zero_()
+            loss.backward()                                     # into the flat gradient's views
+        return td.detach()
 
     def after_step(self) -> None:
         """Hook for DDQN's soft target update; DQN has no target network."""

@@ -1,0 +1,87 @@
+"""Lockstep training against sequential single-agent runs: aggregate agent env-steps per second.
+
+For each combination (DQN+EXPR, DDQN+EXPR, DDQN+PPROP, DDQN+HER on bit-flip, DDPG+EXPR on the paper
+pendulum), K agents that differ only in their seed train (a) one after another with ``trainer.train``
+and (b) together in one lockstep group (``selflearn.rl.lockstep.train_group``), for K = 1, 4, 8, 16.
+Same configs, same budgets, same process, one torch thread; the sequential time for K is the sum of the
+first K single runs' times, measured interleaved with the lockstep runs so both see the same load.
+Aggregate agent env-steps per second = (sum of the agents' env steps) / wall seconds, greedy tests
+included. Printed: one row per (combination, K) and the ratio lockstep / sequential.
+
+    python benchmarks/lockstep.py                 # default budgets (~5 min on 2 idle cores)
+    python benchmarks/lockstep.py --episodes 2    # shorter
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import torch
+
+from selflearn.rl.config import RunConfig
+from selflearn.rl.lockstep import train_group
+from selflearn.rl.trainer import train
+
+COMBOS = {
+    "DQN+EXPR bit-flip": dict(env="bitflip", method="dqn", memory="expr", explore="eg"),
+    "DDQN+EXPR bit-flip": dict(env="bitflip", method="ddqn", memory="expr", explore="eg"),
+    "DDPG+EXPR pendulum": dict(env="pendulum", method="ddpg", memory="expr", explore="egc"),
+    "DDQN+PPROP bit-flip": dict(env="bitflip", method="ddqn", memory="pprop", explore="eg"),
+    "DDQN+HER bit-flip": dict(env="bitflip", method="ddqn", memory="her", explore="eg"),
+}
+
+
+def configs(combo: dict, k: int, episodes: int, n_bits: int) -> list[RunConfig]:
+    common = dict(batch_size=64, hidden=(64, 64), learning_starts=200, episodes=episodes, eval_every=1,
+                  eval_episodes=1)
+    if combo["env"] == "bitflip":
+        common.update(n_bits=n_bits, max_episode_steps=200, reward="shaped")
+    else:
+        common.update(max_episode_steps=300, eval_episodes=2)
+    return [RunConfig(**combo, **common, seed=s) for s in range(k)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=3, help="training episodes per agent (200 flips / 300 steps)")
+    ap.add_argument("--n-bits", type=int, default=10)
+    ap.add_argument("--ks", default="1,4,8,16")
+    ap.add_argument("--combos", default=",".join(COMBOS), help="comma-separated names from: " + ", ".join(COMBOS))
+    ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    ks = [int(k) for k in a.ks.split(",")]
+    print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}")
+    print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio |")
+    print("|---|---|---|---|---|")
+    rows = []
+    for name in a.combos.split(","):
+        combo = COMBOS[name.strip()]
+        all_cfgs = configs(combo, max(ks), a.episodes, a.n_bits)
+        train(all_cfgs[0].replace(episodes=1))                      # warm-up (numba, torch)
+        single_s: list[float] = []
+        single_steps: list[int] = []
+        for k in ks:
+            while len(single_s) < k:                               # the sequential runs of the first k configs
+                t0 = time.perf_counter()
+                out = train(all_cfgs[len(single_s)])
+                single_s.append(time.perf_counter() - t0)
+                single_steps.append(int(out["env_steps"]))
+            t0 = time.perf_counter()
+            group = train_group(all_cfgs[:k])
+            lock_s = time.perf_counter() - t0
+            seq = sum(single_steps[:k]) / sum(single_s[:k])
+            lock = sum(int(r["env_steps"]) for r in group) / lock_s
+            rows.append(dict(combination=name, k=k, sequential=seq, lockstep=lock, ratio=lock / seq))
+            print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {lock / seq:.2f}x |", flush=True)
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(rows, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,89 @@
+"""``selflearn auto``: characterise an env, look its cell up in the lookup table, and (with ``--budget``)
+race the cell's best combinations with tuned hyperparameters, then train and save the winner.
+
+See ``selflearn.experiments.auto`` for the method. Bad input is one line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Optional
+
+import typer
+
+from selflearn.cli.app import app
+
+
+def _print_decision(summary: dict[str, Any]) -> None:
+    ch, d = summary["characterisation"], summary["decision"]
+    print(f"environment {summary['env']['env']}:")
+    for line in ch["evidence"]:
+        print(f"  - {line}")
+    print(f"cell: {' / '.join(ch['cell'])} (action space / state space / reward); "
+          f"memories that run here: {', '.join(ch['memories_available'])}")
+    rec, ru = d["recommended"], d["runner_up"]
+    print(f"table: {d['table']} ({d['source']})")
+    print(f"recommended: {rec['label']} (method {rec['method']}, memory {rec['memory']}"
+          + (f" over {rec['base']}" if rec["memory"] in ("her", "hergd") else "")
+          + f", exploration {rec['explore']}, batch size {rec['batch_size']}); evidence: {rec['score']}"
+          + (f"; {rec['note']}" if rec["note"] else ""))
+    if ru is not None:
+        print(f"runner-up:   {ru['label']}; evidence: {ru['score']}")
+    for s in d["skipped"]:
+        print(f"  skipped {s}")
+
+
+@app.command()
+def auto(
+    env: str = typer.Option(..., help="bitflip, pendulum or any Gymnasium id (module:Id-v0 imports module first)"),
+    reward: Optional[str] = typer.Option(None, help="shaped or non-shaped (bitflip, pendulum)"),
+    n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),
+    table: str = typer.Option("measured", help="lookup table: measured (from the grid's store) or paper (Table 1)"),
+    race: int = typer.Option(3, help="race the cell's top K combinations (with --budget)"),
+    budget: Optional[int] = typer.Option(None, help="total env steps for the race and the winner's training"),
+    seeds: int = typer.Option(2, help="seeds per arm of the race (>= 2)"),
+    out: Optional[Path] = typer.Option(None, help="folder for the store, checkpoints and report (results/auto/ENV)"),
+    save: Optional[Path] = typer.Option(None, help="copy the trained winner (an agent folder) here"),
+    workers: int = typer.Option(1, help="worker processes"),
+    ray_address: Optional[str] = typer.Option(None, help="run the race's jobs on this Ray cluster"),
+    seed: int = typer.Option(0, help="seed of the probe, the Optuna sampler and the first run"),
+    json_out: bool = typer.Option(False, "--json", help="print the decision and the final result as one JSON object"),
+) -> None:
+    """Pick (and with --budget race, tune and train) the right combination for an environment."""
+    import torch
+
+    from selflearn.experiments.auto import base_config, run_auto
+
+    torch.set_num_threads(1)
+    env_keys = base_config(env, reward, n_bits)
+    if out is None:
+        out = Path("results") / "auto" / env.replace("/", "_").replace(":", "_")
+    log = (lambda msg: print(msg, file=sys.stderr)) if json_out else print
+    if budget is None:
+        summary = run_auto(env_keys, out, table=table, seed=seed, log=log)
+    else:
+        from selflearn.experiments.auto import decide_env
+
+        if not json_out:
+            _print_decision({"env": env_keys, **_decision_only(decide_env(env_keys, table, seed=seed))})
+        summary = run_auto(env_keys, out, budget=budget, race=race, seeds=seeds, table=table, workers=workers,
+                           ray_address=ray_address, save=save, seed=seed, log=log)
+    if json_out:
+        sys.stdout.write(json.dumps(summary, default=float) + "\n")
+        return
+    if budget is None:
+        _print_decision(summary)
+        print("give --budget STEPS to race the top combinations on this env and train the winner")
+        return
+    f, w = summary["final"], summary["winner"]
+    print(f"winner: {w['combination']} (gamma {w['params']['gamma']:.4g}, tau {w['params']['tau']:.3g}, "
+          f"lr {w['params']['lr']:.3g}, width {w['params']['width']}); trained {f['env_steps']} env steps; "
+          f"greedy return {f['mean_return']:.3f} +- {f['std_return']:.3f}"
+          + ("" if f.get("success_rate") is None else f", success rate {100 * f['success_rate']:.0f}%"))
+    print(f"saved agent: {summary['saved']}; report: {summary['report']}")
+
+
+def _decision_only(decision: Any) -> dict[str, Any]:
+    return {"characterisation": decision.characterisation.to_dict(), "decision": decision.to_dict()}

@@ -1,0 +1,98 @@
+"""Object-fetching reports (SPEC B.10): how the stored planning episodes ended, per planner and budget.
+
+``python -m selflearn.experiments.fetch_report STORE --domain fetch-known [--out docs/results/fetch-known]``
+
+reads the ``plan_episode`` rows of a results store (written by ``selflearn plan --domain fetch-...``) and
+prints (or writes as ``OUT/outcomes.md``) one row per (planner, simulations per step): episodes, success
+rate and steps of successful episodes with standard errors, planning seconds per step, and how the
+failures ended: infeasible action, a fall, a *rash fetch* (an object fell while the target was dragged
+out: the failure the slides name as IGP's), a non-target in the goal, or the 8 actions used up. The end
+of each episode is read from its last true state (the ``path`` of the stored metrics).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selflearn.envs import fetch_common as F
+
+ENDINGS = ("success", "infeasible", "fell", "rash fetch", "non-target in goal", "out of actions")
+
+
+def ending(result: dict[str, Any]) -> str:
+    """How one stored episode ended (from the global fields of its last true state)."""
+    held, status, failure = result["path"][-1][-3:]
+    if int(status) == F.SUCCESS:
+        return "success"
+    if int(status) == F.RUNNING:
+        return "out of actions"
+    return F.FAILURE_NAMES[int(failure)]
+
+
+def _se(p: float, n: int) -> float:
+    return math.sqrt(p * (1 - p) / n) if n else float("nan")
+
+
+def outcome_rows(rows: list[dict[str, Any]], domain: str) -> list[dict[str, Any]]:
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        c = r["config"]
+        if c.get("domain") == domain:
+            groups[(c["planner"], int(c["params"]["sims"]))].append(r["result"])
+    out = []
+    for (planner, sims), res in sorted(groups.items()):
+        n = len(res)
+        ends = [ending(r) for r in res]
+        succ = np.array([e == "success" for e in ends], dtype=float)
+        steps = np.array([r["steps"] for r, e in zip(res, ends) if e == "success"], dtype=float)
+        secs = np.array([r["plan_seconds_per_step"] for r in res], dtype=float)
+        fails = n - int(succ.sum())
+        counts = {e: ends.count(e) for e in ENDINGS}
+        out.append({"planner": planner, "sims": sims, "episodes": n, "success": float(succ.mean()),
+                    "success_se": _se(float(succ.mean()), n),
+                    "steps": float(steps.mean()) if len(steps) else float("nan"),
+                    "steps_se": float(steps.std(ddof=1) / math.sqrt(len(steps))) if len(steps) > 1 else float("nan"),
+                    "plan_seconds": float(secs.mean()), "plan_seconds_se": float(secs.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0,
+                    "endings": counts, "rash_share": counts["rash fetch"] / fails if fails else float("nan")})
+    return out
+
+
+def format_outcomes(rows: list[dict[str, Any]]) -> str:
+    head = ("| planner | sims | episodes | success % (±se) | steps of successes (±se) | s / step (±se) | "
+            + " | ".join(ENDINGS[1:]) + " | rash share of failures |")
+    lines = [head, "|" + "---|" * (7 + len(ENDINGS) - 1)]
+    for r in rows:
+        e = r["endings"]
+        lines.append(f"| {r['planner']} | {r['sims']} | {r['episodes']} | {100 * r['success']:.0f} ± {100 * r['success_se']:.0f} "
+                     f"| {r['steps']:.2f} ± {r['steps_se']:.2f} | {r['plan_seconds']:.3f} ± {r['plan_seconds_se']:.3f} | "
+                     + " | ".join(str(e[k]) for k in ENDINGS[1:])
+                     + f" | {100 * r['rash_share']:.0f} % |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    from selflearn.experiments.store import ResultsStore
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("store")
+    ap.add_argument("--domain", default="fetch-known")
+    ap.add_argument("--out", default=None, help="folder to write outcomes.md into")
+    args = ap.parse_args()
+    with ResultsStore(args.store, readonly=True) as st:
+        rows = outcome_rows(st.rows("plan_episode"), args.domain)
+    text = format_outcomes(rows)
+    print(text)
+    if args.out:
+        from selflearn.fileio import atomic_write_text
+
+        atomic_write_text(Path(args.out) / "outcomes.md", f"# {args.domain}: how the episodes ended\n\n{text}\n")
+
+
+if __name__ == "__main__":
+    main()

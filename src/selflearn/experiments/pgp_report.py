@@ -1,0 +1,328 @@
+"""The PGP report (SPEC B.9): tables and PNG figures computed from the results store, never typed in.
+
+``write_report`` writes ``report.md`` with: the command and machine, the dataset, the training runs
+(time, held-out preference accuracy, curves), the sweep (success rate and mean steps of successful
+episodes with standard errors, planning time per step, simulations per second, for every planner and
+budget), the cost of a guided simulation against an unguided one, the data-size study (preference
+against regression), trajectory plots per planner, and a check of the targets and the slides' three
+claims (:func:`claims`, one named check each), each marked supported or not from the measured numbers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selflearn.experiments import planning
+from selflearn.figures import new_figure, save_figure
+from selflearn.fileio import atomic_write_text
+
+#: the learned guides the PGP experiment trains and compares (the methods of ``selflearn.pgp.train``)
+LEARNED = ("pgp", "sf-pgp", "igp")
+#: a guided simulation may cost at most this many unguided ones (the target of the PGP experiment)
+MAX_GUIDED_COST = 4.0
+#: the pipeline's time target on two CPU cores, in minutes
+PIPELINE_MINUTES = 60
+#: the smallest budget the comparisons between planners read (1 simulation per step is noise)
+MIN_COMPARED_SIMS = 10
+
+Rows = list[dict]
+Claim = dict[str, str]
+
+
+def _verdict(diff: float, se: float, higher_is_better: bool = True) -> str:
+    """'supported' when the difference has the claimed sign and exceeds 2 standard errors."""
+    if not (math.isfinite(diff) and math.isfinite(se)):
+        return "not measurable"
+    d = diff if higher_is_better else -diff
+    if d > 2 * se:
+        return "supported"
+    if d >= 0:
+        return "same direction, within noise (not significant)"
+    if d > -2 * se:
+        return "not supported (opposite direction, within noise)"
+    return "not supported (significantly opposite)"
+
+
+def _row(rows: Rows, planner: str, sims: int) -> dict | None:
+    return next((r for r in rows if r["planner"] == planner and r["sims"] == sims), None)
+
+
+def _pct(r: dict | None) -> str:
+    return "n/a" if r is None else f"{100 * r['success_rate']:.0f} ± {100 * r['success_se']:.0f} %"
+
+
+def _finite_steps(*rows: dict | None) -> bool:
+    return all(r is not None and math.isfinite(r["mean_steps"]) for r in rows)
+
+
+def _mean_and_se(diffs: list[tuple[float, float]]) -> tuple[float, float]:
+    """Mean of per-budget differences and its standard error (the budgets' errors combined)."""
+    return float(np.mean([d for d, _ in diffs])), float(math.sqrt(sum(e * e for _, e in diffs)) / len(diffs))
+
+
+# ---- the checks, one function each --------------------------------------------------------------------
+def pgp_at_10_matches_pomcpow_at_most(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
+    """Target: PGP with 10 simulations reaches at least the success of POMCPOW with the largest budget."""
+    sims_all = sorted({r["sims"] for r in rows})
+    a, b = _row(rows, "pgp", 10), _row(rows, "pomcpow", max(sims_all) if sims_all else 100)
+    if not (a and b):
+        return []
+    d, se = a["success_rate"] - b["success_rate"], math.hypot(a["success_se"], b["success_se"])
+    return [dict(claim=f"target: PGP with 10 simulations reaches at least the success of POMCPOW with {b['sims']}",
+                 measured=f"PGP@10 {_pct(a)}, POMCPOW@{b['sims']} {_pct(b)}",
+                 verdict=f"{'met' if d >= 0 else 'not met'} ({_verdict(d, se)})")]
+
+
+def pgp_beats_igp_everywhere(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
+    """Target: PGP's success rate >= IGP's at every budget from 10 up, and its mean steps lower."""
+    succ_ok, steps_ok, parts = True, True, []
+    for s in budgets:
+        p, i = _row(rows, "pgp", s), _row(rows, "igp", s)
+        if not (p and i):
+            continue
+        succ_ok &= p["success_rate"] >= i["success_rate"]
+        steps_ok &= _finite_steps(p, i) and bool(p["mean_steps"] < i["mean_steps"])
+        parts.append(f"{s}: {100 * p['success_rate']:.0f}/{100 * i['success_rate']:.0f} %, "
+                     f"{p['mean_steps']:.1f}/{i['mean_steps']:.1f} steps")
+    if not parts:
+        return []
+    return [dict(claim="target: PGP's success rate >= IGP's at every budget from 10 up, and its mean steps lower",
+                 measured="PGP/IGP per budget: " + "; ".join(parts),
+                 verdict=f"success: {'met' if succ_ok else 'not met'}, steps: {'met' if steps_ok else 'not met'}")]
+
+
+def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
+    """Target: a guided simulation costs at most MAX_GUIDED_COST unguided ones."""
+    ratios = []
+    for s in budgets:
+        u = _row(rows, "pomcpow", s)
+        for g in LEARNED:
+            r = _row(rows, g, s)
+            if u and r and r["sims_per_second"] > 0:
+                ratios.append((u["sims_per_second"] / r["sims_per_second"], g, s))
+    if not ratios:
+        return []
+    worst = max(ratios)
+    top = max(budgets)
+    at_top = ", ".join(f"{g} {x:.2f}x" for x, g, s in ratios if s == top)
+    return [dict(claim=f"target: a guided simulation costs at most {MAX_GUIDED_COST:g}x an unguided one",
+                 measured=f"worst ratio {worst[0]:.2f}x ({worst[1]} at {worst[2]} simulations); at {top}: {at_top}",
+                 verdict="met" if worst[0] <= MAX_GUIDED_COST else "not met")]
+
+
+def pipeline_time(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
+    """Target: collect, train and evaluate within PIPELINE_MINUTES on two cores."""
+    if "pipeline" not in timings:
+        return []
+    mins = timings["pipeline"] / 60
+    return [dict(claim=f"target: the pipeline (collect, train, evaluate) finishes within {PIPELINE_MINUTES} minutes "
+                       "on 2 cores",
+                 measured=f"{mins:.1f} min (collect {timings.get('collect', 0) / 60:.1f}, train "
+                          f"{timings.get('train', 0) / 60:.1f}, evaluate {timings.get('evaluate', 0) / 60:.1f})",
+                 verdict="met" if mins <= PIPELINE_MINUTES else "not met")]
+
+
+def preference_guides_take_fewer_steps(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
+    """Slides' claim 1: PGP and SF-PGP reach the goal in fewer steps than IGP."""
+    out = []
+    for g in ("pgp", "sf-pgp"):
+        diffs = []
+        for s in budgets:
+            p, i = _row(rows, g, s), _row(rows, "igp", s)
+            if _finite_steps(p, i):
+                diffs.append((p["mean_steps"] - i["mean_steps"], math.hypot(p["steps_se"], i["steps_se"])))
+        if diffs:
+            d, se = _mean_and_se(diffs)
+            out.append(dict(claim=f"slides: {g.upper()} reaches the goal in fewer steps than IGP",
+                            measured=f"mean difference over budgets >= {MIN_COMPARED_SIMS}: {d:+.2f} steps (se {se:.2f}); "
+                                     f"fewer at {sum(x < 0 for x, _ in diffs)} of {len(diffs)} budgets",
+                            verdict=_verdict(d, se, higher_is_better=False)))
+    return out
+
+
+def pgp_has_highest_success(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
+    """Slides' claim 2: PGP has the highest success rate."""
+    wins, margins = 0, []
+    for s in budgets:
+        p = _row(rows, "pgp", s)
+        others = [r for r in (_row(rows, x, s) for x in ("pomcpow", "igp", "sf-pgp")) if r]
+        if p and others:
+            best = max(others, key=lambda r: r["success_rate"])
+            wins += p["success_rate"] >= best["success_rate"]
+            margins.append((p["success_rate"] - best["success_rate"], math.hypot(p["success_se"], best["success_se"])))
+    if not margins:
+        return []
+    d, se = _mean_and_se(margins)
+    total = len(margins)
+    verdict = "supported" if wins == total and d > 2 * se else ("partly supported" if wins > 0 else "not supported")
+    return [dict(claim="slides: PGP has the highest success rate",
+                 measured=f"highest (or tied) at {wins} of {total} budgets >= {MIN_COMPARED_SIMS}; mean margin over the "
+                          f"best other {100 * d:+.1f} points (se {100 * se:.1f})",
+                 verdict=verdict)]
+
+
+def preference_robust_with_little_data(study_rows: dict[int, Rows]) -> list[Claim]:
+    """Slides' claim 3: preference learning is more robust than regression with little data."""
+    if not study_rows:
+        return []
+    small = min(study_rows)
+    parts, diffs = [], []
+    for s in sorted({r["sims"] for r in study_rows[small]}):
+        p, i = _row(study_rows[small], "pgp", s), _row(study_rows[small], "igp", s)
+        if p and i:
+            diffs.append((p["success_rate"] - i["success_rate"], math.hypot(p["success_se"], i["success_se"])))
+            parts.append(f"{small} episodes, {s} sims: PGP {_pct(p)}, IGP {_pct(i)}")
+    if not diffs:
+        return []
+    d, se = diffs[0]
+    return [dict(claim="slides: preference learning is more robust than regression with little data",
+                 measured="; ".join(parts), verdict=_verdict(d, se))]
+
+
+SWEEP_CHECKS: tuple[Callable[[Rows, list[int], dict], list[Claim]], ...] = (
+    pgp_at_10_matches_pomcpow_at_most, pgp_beats_igp_everywhere, guided_simulation_cost, pipeline_time,
+    preference_guides_take_fewer_steps, pgp_has_highest_success)
+
+
+def claims(rows: Rows, study_rows: dict[int, Rows], timings: dict[str, float]) -> list[Claim]:
+    """The targets and the slides' claims, each with the measured numbers and a verdict."""
+    budgets = [s for s in sorted({r["sims"] for r in rows}) if s >= MIN_COMPARED_SIMS]
+    out = [c for check in SWEEP_CHECKS for c in check(rows, budgets, timings)]
+    return out + preference_robust_with_little_data(study_rows)
+
+
+# ---- figures ----------------------------------------------------------------------------------------
+def _plot_study(study_rows: dict[int, Rows], train_info: dict[str, Any], path: Path) -> Path:
+    sizes = sorted(study_rows)
+    methods = sorted({r["planner"] for rs in study_rows.values() for r in rs})
+    fig, (ax1, ax2) = new_figure(1, 2, size=(10, 4))
+    for m in methods:
+        for s in sorted({r["sims"] for rs in study_rows.values() for r in rs}):
+            pts = [(n, r) for n in sizes if (r := _row(study_rows[n], m, s))]
+            ax1.errorbar([n for n, _ in pts], [100 * r["success_rate"] for _, r in pts],
+                         yerr=[100 * r["success_se"] for _, r in pts], marker="o", capsize=3, label=f"{m} ({s} sims)")
+        accs = [(n, a) for n in sizes if (a := train_info.get(f"{m}@{n}", {}).get("heldout", {}).get("acc")) is not None]
+        ax2.plot([n for n, _ in accs], [a for _, a in accs], marker="o", label=m)
+    for ax in (ax1, ax2):
+        ax.set_xscale("log")
+        ax.set_xlabel("planning episodes of data")
+        ax.legend()
+        ax.grid(alpha=0.3)
+    ax1.set_ylabel("success rate (%)")
+    ax1.set_ylim(0, 100)
+    ax2.set_ylabel("held-out preference accuracy of V")
+    ax2.axhline(0.5, color="grey", ls=":", lw=0.8)
+    ax2.set_ylim(0.3, 1.0)
+    fig.suptitle("data-size study: preference (PGP) against regression (IGP)")
+    return save_figure(fig, path)
+
+
+def _trajectory_figures(out: Path, cfg: Any, sweep: list[dict]) -> list[str]:
+    """One trajectory PNG per planner and trajectory seed (the stored episode, rerun with its beliefs)."""
+    names = []
+    for planner in cfg.planners:
+        for seed in cfg.trajectory_seeds:
+            c = next((c for c in sweep if c["planner"] == planner and c["params"]["sims"] == cfg.trajectory_sims
+                      and c["seed"] == seed), None)
+            if c is None:
+                continue
+            ep = planning.trajectory_episode(c)
+            name = f"trajectory_{planner}_seed{seed}.png"
+            outcome = f"success in {ep.steps} steps" if ep.success else f"failure after {ep.steps} steps"
+            planning.plot_trajectory(ep, out / name, title=f"{planner}, {cfg.trajectory_sims} sims, seed {seed}: {outcome}",
+                                     domain=cfg.domain)
+            names.append(name)
+    return names
+
+
+# ---- the report -------------------------------------------------------------------------------------
+def _setup_lines(cfg: Any, ds: Any, timings: dict[str, float], command: str) -> list[str]:
+    params = ds.meta.get("params", {})
+    pomcpow = json.dumps(cfg.params) if cfg.params else "default (c=10, k_a=alpha_a=0.5, k_o=2, alpha_o=0.5, hint off)"
+    executed_success = float(ds.success[ds.executed].mean()) if ds.n_episodes else float("nan")
+    return [
+        "# PGP on light-dark: measured results", "",
+        f"Generated by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
+        f"machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, no GPU used; "
+        f"{cfg.workers} worker process(es). Every number below is read from `results.sqlite` and the checkpoints.", "",
+        "## Setup", "",
+        f"- Data: {ds.n_episodes} unguided POMCPOW planning episodes ({params.get('sims')} simulations per "
+        f"step, seeds from {ds.meta.get('first_seed')}, first-step hint {params.get('first_step_hint')}); "
+        f"summary: {json.dumps(ds.summary())}; executed success rate {100 * executed_success:.0f} %.",
+        f"- Evaluation: {cfg.eval_episodes} paired-seed episodes per point (seeds {cfg.eval_seed}.."
+        f"{cfg.eval_seed + cfg.eval_episodes - 1}), POMCPOW parameters {pomcpow}, 100 particles.",
+        f"- Training: {'reference' if cfg.reference else 'CPU'} settings"
+        + (f", overrides {json.dumps(cfg.train)}" if cfg.train else "")
+        + " (see `selflearn.pgp.train` for each deviation from SPEC B.5/B.6).",
+        f"- Time: collect {timings.get('collect', 0) / 60:.1f} min, train {timings.get('train', 0) / 60:.1f} min, "
+        f"evaluate {timings.get('evaluate', 0) / 60:.1f} min, total {timings.get('pipeline', 0) / 60:.1f} min.", ""]
+
+
+def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
+    lines = ["## Training", "", "| model | data episodes | seconds | best step | held-out acc (all) | success vs failure "
+             "| fewer steps |", "|---|---|---|---|---|---|---|"]
+    for _, info in sorted(train_info.items()):
+        h = info.get("heldout", {}) or {}
+        acc = [f"{h[k]:.3f}" if isinstance(h.get(k), (int, float)) and math.isfinite(h[k]) else "n/a"
+               for k in ("acc", "acc_sf", "acc_steps")]
+        secs = info.get("seconds")
+        secs = f"{secs:.0f}" if isinstance(secs, (int, float)) else "n/a"
+        lines.append(f"| {info['method']} | {info['episodes']} | {secs} | {info.get('best_step', 'n/a')} | "
+                     + " | ".join(acc) + " |")
+    lines += ["", "Held-out accuracy: share of held-out PGP preference pairs (whole planning episodes held out) that V "
+              "orders correctly; IGP's regressed value is scored on the same pairs.", ""]
+    return lines + [f"![training {m}](training_{m}.png)" for m in LEARNED if (out / f"training_{m}.png").exists()]
+
+
+def _results_lines(rows: Rows, verdicts: list[Claim], study_rows: dict[int, Rows], traj: list[str]) -> list[str]:
+    lines = ["", "## Success rate and steps against simulations per step", "", planning.format_table(rows), "",
+             "![sweep](sweep.png)", "", "## Checks", "", "| claim | measured | verdict |", "|---|---|---|"]
+    lines += [f"| {v['claim']} | {v['measured']} | {v['verdict']} |" for v in verdicts]
+    if study_rows:
+        lines += ["", "## Data-size study (preference against regression)", ""]
+        for n in sorted(study_rows):
+            lines += [f"**{n} planning episodes of data**", "", planning.format_table(study_rows[n]), ""]
+        lines += ["![data size](data_size.png)", ""]
+    if traj:
+        lines += ["## Trajectories", ""] + [f"![{t}]({t})" for t in traj]
+    return lines
+
+
+def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict[int, list[dict]],
+                 train_info: dict[str, Any], ds: Any, timings: dict[str, float], log=print,
+                 command: str | None = None) -> dict[str, Any]:
+    """report.md, its figures and summary.json under ``out``, all read from the store and the checkpoints."""
+    out = Path(out)
+    rows = planning.summarise(store, sweep)
+    planning.plot_sweep(rows, out / "sweep.png", title=f"{cfg.domain}: success and steps against simulations per step")
+    study_rows = {n: planning.summarise(store, cs) for n, cs in study.items()} if study else {}
+    figures = ["sweep.png"]
+    if study_rows:
+        _plot_study(study_rows, train_info, out / "data_size.png")
+        figures.append("data_size.png")
+    for m in LEARNED:
+        src = out / "models" / m / "training_curve.png"
+        if src.exists():
+            shutil.copyfile(src, out / f"training_{m}.png")
+    traj = _trajectory_figures(out, cfg, sweep)
+    verdicts = claims(rows, study_rows, timings)
+    cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
+    lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
+    lines += _results_lines(rows, verdicts, study_rows, traj)
+    atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
+    result = dict(rows=rows, study={str(k): v for k, v in study_rows.items()}, claims=verdicts, timings=timings,
+                  train={k: dict(v) for k, v in train_info.items()}, figures=figures + traj)
+    atomic_write_text(out / "summary.json", json.dumps(result, indent=1, default=str))
+    log(f"report: {out / 'report.md'}")
+    return result

@@ -1,0 +1,67 @@
+"""Ctrl-C and SIGTERM during a training run: finish the episode, save, say so, stop.
+
+``with stop_signals() as stop:`` installs handlers for SIGINT and SIGTERM that only *ask* the run to
+stop: ``stop.requested`` becomes the signal's number. The trainer looks at it after every episode, saves
+a checkpoint of that last finished episode (when it has a folder to save to) and raises
+:class:`TrainingInterrupted`, whose one-line message says what was kept and how to resume; the CLI
+prints it and exits with 130 (SIGINT) or 143 (SIGTERM), the shell's codes for those signals. A second
+signal while the episode is finishing stops at once (the default behaviour is restored), and so does
+anything outside the ``with`` block. Handlers are installed only from the main thread; elsewhere (a
+worker thread) nothing changes.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
+SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """A run stopped by a signal; ``str()`` is the one line to print, ``exit_code`` the status to exit with."""
+
+    def __init__(self, message: str, exit_code: int = 130):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
+class StopRequest:
+    def __init__(self) -> None:
+        self.requested: int | None = None
+
+    def describe(self) -> str:
+        return SIGNAL_NAMES.get(self.requested, f"signal {self.requested}") if self.requested else ""
+
+    def exit_code(self) -> int:
+        return EXIT_CODES.get(self.requested, 130)
+
+
+@contextmanager
+def stop_signals(enabled: bool = True) -> Iterator[StopRequest]:
+    stop = StopRequest()
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    previous = {sig: signal.getsignal(sig) for sig in EXIT_CODES}
+
+    def ask_to_stop(signum: int, frame: object) -> None:
+        if stop.requested is not None:  # a second signal: stop now
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            raise KeyboardInterrupt
+        stop.requested = signum
+
+    for sig in EXIT_CODES:
+        signal.signal(sig, ask_to_stop)
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+__all__ = ["StopRequest", "TrainingInterrupted", "stop_signals"]

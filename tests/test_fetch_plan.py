@@ -1,0 +1,55 @@
+"""`selflearn plan` on the fetching domains: the reference's POMCPOW settings, MuJoCo as the world, pictures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from selflearn.envs import fetch_common as F
+from selflearn.envs.fetch_known import POMCPOW_DEFAULTS, FetchKnownDomain
+
+
+def test_plan_command_runs_a_fetch_episode_with_pictures(tmp_path, capsys):
+    from selflearn.cli import main
+
+    main(["plan", "--domain", "fetch-known", "--planner", "pomcpow", "--sims", "3", "--episodes", "1",
+          "--particles", "20", "--store", str(tmp_path / "s.sqlite"), "--plot", str(tmp_path / "plots"), "--json"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["episodes"] == 1 and out["domain"] == "fetch-known"
+    assert out["params"]["c"] == POMCPOW_DEFAULTS["c"] and out["params"]["k_a"] == POMCPOW_DEFAULTS["k_a"]
+    pictures = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert any(p.startswith("trajectory_fetch-known") for p in pictures) and any(p.startswith("plan_") for p in pictures)
+
+
+def test_episode_executes_in_mujoco_and_the_filter_follows():
+    from selflearn.plan.episode import run_episode
+    from selflearn.plan.guide import random_guide
+    from selflearn.plan.pomcpow import POMCPOWParams
+
+    dom = FetchKnownDomain()
+    params = POMCPOWParams(**{**POMCPOW_DEFAULTS, "sims": 5})
+    ep = run_episode(dom, 3, params, random_guide(dom, params, None), n_particles=20, keep_beliefs=True)
+    assert 1 <= ep.steps <= 8 and len(ep.observations) == ep.steps + 1
+    for t, a in enumerate(ep.actions):                        # every action is the kind the hand allowed
+        holding = ep.observations[t][-1] > 0.5
+        assert (a[0] >= 0.5) == holding or F.glob(ep.states[t + 1])[2] == F.FAIL_INFEASIBLE
+    for b in ep.beliefs:
+        assert np.all(np.isfinite(b.weights)) and abs(b.weights.sum() - 1) < 1e-9
+
+
+def test_report_reads_how_episodes_ended():
+    from selflearn.experiments.fetch_report import ending, format_outcomes, outcome_rows
+
+    def row(seed, status, failure, steps=3):
+        last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(status), float(failure)]
+        return {"config": {"domain": "fetch-known", "planner": "pomcpow", "params": {"sims": 10}, "seed": seed},
+                "result": {"path": [last], "steps": steps, "plan_seconds_per_step": 0.5}}
+
+    rows = [row(0, F.SUCCESS, F.FAIL_NONE, 4), row(1, F.FAILURE, F.FAIL_RASH), row(2, F.FAILURE, F.FAIL_RASH),
+            row(3, F.FAILURE, F.FAIL_INFEASIBLE), row(4, F.RUNNING, F.FAIL_NONE, 8)]
+    assert [ending(r["result"]) for r in rows] == ["success", "rash fetch", "rash fetch", "infeasible", "out of actions"]
+    (out,) = outcome_rows(rows, "fetch-known")
+    assert out["success"] == 0.2 and out["steps"] == 4 and out["rash_share"] == 0.5
+    assert "| pomcpow | 10 | 5 |" in format_outcomes([out])
+    assert outcome_rows(rows, "fetch-unknown") == []

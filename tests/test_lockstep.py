@@ -1,0 +1,158 @@
+"""Lockstep training is purely a speed-up: an agent of a group learns what it learns alone.
+
+* one update: the same batch and parameters give the same TD errors and parameters in a group of 3 as
+  alone (float tolerance: batched kernels may round differently), for DQN, DDQN, DDPG x EXPR, PPROP, HER,
+  and the stacked memory samples exactly the batch each agent's own memory samples;
+* K = 1: a group of one is bitwise the single-agent trainer (same seed, same learning curve);
+* K = 4: the seeds' learning curves in a group and alone are statistically indistinguishable.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from selflearn.errors import UserError
+from selflearn.rl.build import build
+from selflearn.rl.config import RunConfig
+from selflearn.rl.lockstep import LockstepGroup, partition, train_group
+from selflearn.rl.trainer import train
+
+METHODS = ("dqn", "ddqn", "ddpg")
+MEMORIES = ("expr", "pprop", "her")
+
+
+def small(method: str, memory: str, **kw) -> dict:
+    base = dict(env="bitflip", method=method, memory=memory, n_bits=4, hidden=(16,), batch_size=8, learning_starts=20,
+                max_episode_steps=30, episodes=4, eval_every=2, eval_episodes=1, capacity=500)
+    if method == "ddpg":
+        base["explore"] = "egc"
+    base.update(kw)
+    return base
+
+
+def curve(result: dict) -> tuple:
+    """Everything of a result that is not wall-clock time."""
+    metrics = [{k: v for k, v in m.items() if k != "seconds"} for m in result["metrics"]]
+    return metrics, result["eval_curve"], result["final_eval"], result["episodes"], result["env_steps"], result["updates"]
+
+
+@pytest.mark.parametrize("memory", MEMORIES)
+@pytest.mark.parametrize("method", METHODS)
+def test_one_update_in_a_group_equals_the_update_alone(method, memory):
+    torch.set_num_threads(1)
+    configs = [RunConfig(**small(method, memory), seed=s, reward="shaped" if s % 2 else "non-shaped") for s in range(3)]
+    group = LockstepGroup(configs)
+    alone = [build(c) for c in configs]                     # fresh agents: the same initial networks
+    rng = np.random.default_rng(7)
+    for p, (c, parts) in enumerate(zip(configs, alone)):
+        group.env.reset(p, seed=c.seed)
+    obs = [parts.env.reset(seed=c.seed)[0] for c, parts in zip(configs, alone)]
+    for _ in range(40):                                     # the same transitions into both memories
+        state, _, desired = group.env.obs()
+        if method == "ddpg":
+            action = rng.uniform(-1, 1, size=(3, 1)).astype(np.float32)
+        else:
+            action = rng.integers(0, 4, size=3)
+        reward, terminated, truncated, _ = group.env.step(action)
+        next_state, next_achieved, _ = group.env.obs()
+        group.memory.add(state, action, reward, next_state, terminated.astype(np.float32), desired, next_achieved)
+        for p, parts in enumerate(alone):
+            a = action[p] if method == "ddpg" else int(action[p])
+            nxt, r, term, trunc, info = parts.env.step(a)
+            assert r == reward[p] and term == terminated[p] and trunc == truncated[p]
+            parts.memory.add(obs[p], a, r, nxt, term, info)
+            obs[p] = nxt
+    batch = group.memory.sample(8)
+    singles = [parts.memory.sample(8) for parts in alone]
+    for p, b in enumerate(singles):                         # the stacked memory samples each agent's own batch
+        for name in ("obs", "action", "reward", "next_obs", "done", "weights", "indices"):
+            np.testing.assert_array_equal(batch[name][p], getattr(b, name), err_msg=name)
+    td = group.method.update(batch["obs"], batch["action"], batch["reward"], batch["next_obs"], batch["done"],
+                             batch["weights"])
+    for p, (parts, b) in enumerate(zip(alone, singles)):
+        np.testing.assert_allclose(td[p], parts.method.update(b), rtol=1e-5, atol=1e-6)
+        group.method.write_back(p)
+        mine, theirs = group.method.singles[p], parts.method
+        for net in ("actor", "critic") if method == "ddpg" else ("q",):
+            for x, y in zip(getattr(mine, net).parameters(), getattr(theirs, net).parameters()):
+                torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("memory", MEMORIES)
+@pytest.mark.parametrize("method", METHODS)
+def test_a_group_of_one_is_bitwise_the_single_trainer(method, memory):
+    config = RunConfig(**small(method, memory), seed=3)
+    assert curve(train_group([config])[0]) == curve(train(config))
+
+
+def test_a_group_of_one_is_bitwise_the_single_trainer_on_the_pendulum_and_with_hergd():
+    for kw in (dict(env="pendulum", method="ddpg", memory="pprop", explore="ou", max_episode_steps=40, eval_episodes=2),
+               dict(env="pendulum", method="ddqn", memory="hergd", memory_base="pprop", reward="non-shaped",
+                    max_episode_steps=40, eval_episodes=2),
+               dict(method="dqn", memory="hergd", memory_base="expr", reward="non-shaped")):
+        config = RunConfig(**{**small(kw.pop("method"), kw.pop("memory")), **kw}, seed=5)
+        assert curve(train_group([config])[0]) == curve(train(config)), kw
+
+
+def test_learning_curves_in_a_group_and_alone_are_statistically_indistinguishable():
+    """DDPG on the pendulum (continuous actions: rounding differences do propagate). Per seed, the paired
+    difference of the mean training return (group - alone) must be small against the spread between
+    seeds, and the pooled per-episode returns must pass a two-sample Kolmogorov-Smirnov test."""
+    from scipy.stats import ks_2samp
+
+    seeds = range(4)
+    configs = [RunConfig(env="pendulum", method="ddpg", memory="expr", explore="ou", hidden=(32, 32), batch_size=16,
+                         learning_starts=50, max_episode_steps=100, episodes=6, eval_every=3, eval_episodes=2, seed=s)
+               for s in seeds]
+    grouped = train_group(configs)
+    alone = [train(c) for c in configs]
+    g = np.array([[m["return"] for m in r["metrics"]] for r in grouped])
+    a = np.array([[m["return"] for m in r["metrics"]] for r in alone])
+    paired = g.mean(axis=1) - a.mean(axis=1)
+    spread = a.mean(axis=1).std() + 1e-9
+    assert np.abs(paired).max() <= 0.5 * spread, (paired, spread)
+    assert ks_2samp(g.ravel(), a.ravel()).pvalue > 0.05
+
+
+def test_agents_leave_the_group_when_done():
+    """A callback that stops agent 1 after its first episode, and different budgets: each agent's result
+    is its own (episodes, steps), the others go on."""
+    configs = [RunConfig(**small("dqn", "expr", episodes=e), seed=s) for s, e in ((0, 4), (1, 4), (2, 2))]
+
+    def stop(event):
+        return event["index"] == 1 and event["episode"] == 0
+
+    out = train_group(configs, callback=stop)
+    assert [r["episodes"] for r in out] == [4, 1, 2]
+    assert [r["stopped_early"] for r in out] == [False, True, False]
+    single = train(configs[2])                            # its budget ran out in the group: as alone
+    assert (out[2]["episodes"], out[2]["env_steps"]) == (single["episodes"], single["env_steps"])
+
+
+def test_groups_are_made_of_compatible_runs_only():
+    a = RunConfig(**small("dqn", "expr"), seed=0)
+    b = RunConfig(**small("dqn", "expr", reward="non-shaped"), seed=1)
+    c = RunConfig(**small("dqn", "expr", n_bits=5), seed=2)
+    assert partition([a, b, c]) == [[0, 1], [2]]
+    with pytest.raises(UserError):
+        LockstepGroup([a, c])
+
+
+def test_a_rerun_of_a_group_gives_the_same_cells():
+    """The grid's unit of work (``partA_lockstep.group_job``): the same cells give the same results again,
+    and a cell's curriculum follows the paper's rule (go on while an attempt of n succeeds)."""
+    from selflearn.experiments import partA_lockstep as P
+
+    p = P.Preset("tiny", (), attempts=2, episodes=3, flips=30, max_n=3)
+    combo = P.Combo("bitflip", "dqn", "expr", None, "eg", ("shaped",), (8,))
+    cells = [P.cell_config(p, combo, "shaped", 8, s) | {"run": {"learning_starts": 20, "hidden": [16]}} for s in range(2)]
+    drop = ("train_seconds", "wall_seconds", "group_wall_seconds")
+    first, again = (P.group_job({"cells": cells})["results"] for _ in range(2))
+    assert [{k: v for k, v in r.items() if k not in drop} for r in first] == \
+           [{k: v for k, v in r.items() if k not in drop} for r in again]
+    for r in first:
+        solved = [n["successes"] > 0 for n in r["per_n"]]
+        assert r["largest_n"] == sum(solved) and all(solved[:-1])          # stops after the first failed n
+        assert r["attempts"] == 2 * len(r["per_n"])

@@ -1,0 +1,107 @@
+"""The lookup table that says how sure it is (``experiments.lookup_stats``) and the faithful paper preset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from selflearn.experiments import lookup_stats as L
+from selflearn.experiments import partA_lockstep as P
+
+
+def bit_row(method, memory, reward, seed, n, success=1.0, eps=5, base=None, batch=64, exploration=None, seconds=10.0):
+    config = dict(protocol="bitflip", method=method, memory=memory, base=base, reward=reward, batch_size=batch,
+                  exploration=exploration or P.PAPER_EXPLORE[method], seed=seed, attempts=5, episodes=50, flips=200,
+                  max_n=30, run={}, engine="lockstep")
+    per_n = [dict(n=i, successes=1, episodes_to_solve=[eps]) for i in range(1, n + 1)]
+    return dict(key=f"{method}{memory}{reward}{seed}{batch}", config=config,
+                result=dict(largest_n=n, success_rate=success, per_n=per_n, train_seconds=seconds, env_steps=1000))
+
+
+def pend_row(method, memory, reward, seed, final, exploration=None):
+    config = dict(protocol="pendulum", method=method, memory=memory, base=None, reward=reward, batch_size=64,
+                  exploration=exploration or P.PAPER_EXPLORE[method], seed=seed, episodes=250, steps=300,
+                  test_every=10, test_episodes=20, run={}, engine="lockstep")
+    return dict(key=f"p{method}{memory}{reward}{seed}{config['exploration']}", config=config,
+                result=dict(eval_episodes=[10, 20, 30], eval_mean=[final - 10, final, final], eval_std=[1, 1, 1],
+                            train_seconds=5.0, env_steps=100))
+
+
+def cell(doc, action, state, reward):
+    return next(e for e in doc["table"] if (e["action_space"], e["state_space"], e["reward"]) == (action, state, reward))
+
+
+def test_winner_seed_count_runner_up_and_noise():
+    rows = []
+    for s in range(3):
+        rows.append(bit_row("ddqn", "pprop", "shaped", s, 12 + s))          # clearly best on every seed
+        rows.append(bit_row("dqn", "expr", "shaped", s, 5))
+        rows.append(bit_row("ddqn", "expr", "shaped", s, 9 if s else 14))    # beats the winner on seed 0
+    doc = L.document(rows, "test.sqlite", "paper-faithful", 3)
+    e = cell(doc, "discrete", "discrete", "shaped")
+    assert e["winner"]["method"] == "DDQN" and e["winner"]["memory"] == "PPROP"
+    assert (e["seeds"], e["seeds_picking_winner"]) == (3, 2)
+    assert e["runner_up"]["memory"] == "EXPR" and e["runner_up"]["method"] == "DDQN"
+    assert e["difference"]["criterion"] == "largest_n"
+    assert np.isclose(e["difference"]["estimate"], 13 - 32 / 3)
+    assert e["within_noise"]                                                 # 3 seeds: sign-flip p >= 0.25
+    assert e["agreement"] == "agree"                                         # the paper's DDQN, PPROP
+    assert cell(doc, "continuous", "continuous", "shaped")["agreement"] == "not measured"
+    json.dumps(doc)                                                          # the package data is plain JSON
+    ranked = doc["cells"]["discrete/discrete/shaped"]                        # what selflearn auto reads
+    assert [(c["method"], c["memory"], c["base"]) for c in ranked][:2] == [("ddqn", "pprop", "pprop"), ("ddqn", "expr", "expr")]
+    assert set(ranked[0]) == {"method", "memory", "base", "explore", "batch_size", "label", "score", "seeds", "note"}
+
+
+def test_a_tie_at_the_cap_is_broken_by_episodes_to_solve_not_time():
+    rows = []
+    for s in range(3):
+        rows.append(bit_row("dqn", "expr", "shaped", s, 30, eps=3, seconds=100.0))   # faster learner, slower clock
+        rows.append(bit_row("dqn", "pprop", "shaped", s, 30, eps=9, seconds=1.0))
+    e = cell(L.document(rows, "s", None, None), "discrete", "discrete", "shaped")
+    assert e["winner"]["memory"] == "EXPR"
+    assert e["difference"]["criterion"] == "episodes_to_solve"
+
+
+def test_only_the_lookup_setting_competes():
+    """Batch-size study and exploration study cells never enter the table (no best-of-many draws)."""
+    rows = [bit_row("dqn", "expr", "shaped", s, 6) for s in range(3)]
+    rows += [bit_row("dqn", "pprop", "shaped", s, 20, batch=128) for s in range(3)]   # batch study: ignored
+    rows += [pend_row("ddpg", "expr", "shaped", s, -150.0, exploration="ou") for s in range(3)]
+    rows += [pend_row("ddpg", "expr", "shaped", s, -400.0) for s in range(3)]
+    doc = L.document(rows, "s", None, None)
+    assert cell(doc, "discrete", "discrete", "shaped")["winner"]["memory"] == "EXPR"
+    assert cell(doc, "continuous", "continuous", "shaped")["winner"]["exploration"] == "EGC"
+
+
+def test_claims_are_paired_over_seeds():
+    rows = []
+    for s in range(6):                      # 6 seeds: the smallest sign-flip p is 2 / 64 < 0.05
+        for memory in ("expr", "pprop"):
+            rows.append(pend_row("ddpg", memory, "shaped", s, -200.0 + s))
+            rows.append(pend_row("ddpg", memory, "shaped", s, -600.0 + s, exploration="ou"))
+            rows.append(pend_row("ddpg", memory, "shaped", s, -610.0 - 5 * s, exploration="oua"))
+    by = {c["claim"]: c for c in L.claims(rows)}
+    egc = by["EGC beats OU on the pendulum (DDPG)"]
+    assert np.isclose(egc["estimate"], 400.0) and egc["verdict"] == "supported" and egc["seeds"] == 6
+    oua = by["OUA does not improve on OU (DDPG, pendulum)"]
+    assert oua["estimate"] < 0 and oua["verdict"] == "supported"
+    assert by["DDQN solves bit-flip more consistently than DQN"]["verdict"] == "not measured"
+
+
+def test_paper_preset_is_what_the_paper_ran():
+    cells = P.grid_configs("paper-faithful", seeds=1)
+    train = [c for c in cells if c["protocol"] != "ou-study"]
+    bit = [c for c in train if c["protocol"] == "bitflip"]
+    assert {c["exploration"] for c in bit if c["method"] == "ddpg"} == {"egc"}          # no DDPG+OU/OUA on bit-flip
+    assert not [c for c in train if c["protocol"] == "pendulum" and c["memory"] in ("her", "hergd")
+                and c["reward"] == "shaped"]                                             # discarded by the paper
+    assert not [c for c in train if c["memory"] == "prank"]                              # introduced, not reported
+    per_combo = {}
+    for c in bit:
+        per_combo.setdefault((c["method"], c["memory"], c["reward"]), set()).add(c["batch_size"])
+    assert set(map(frozenset, per_combo.values())) == {frozenset(P.BATCH_SIZES)}         # same settings for all
+    extra = P.grid_configs("paper-extra", seeds=1)
+    assert not {P.config_key_of(c) for c in extra} & {P.config_key_of(c) for c in cells}
+    assert {c["protocol"] for c in cells} == {"bitflip", "pendulum", "ou-study"}

@@ -1,0 +1,52 @@
+"""The PGP verdicts read paired episodes from the store and never call a tie supported."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from selflearn.experiments import verdicts as V
+from selflearn.experiments.planning import KIND
+from selflearn.experiments.store import config_key
+
+
+class FakeStore:
+    def __init__(self, results: dict[str, dict]):
+        self.results = results
+
+    def rows(self, kind: str):
+        assert kind == KIND
+        return [{"key": k, "result": r} for k, r in self.results.items()]
+
+
+def _configs_and_store(rates: dict[tuple[str, int], float], n: int = 100, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    configs, results = [], {}
+    for (planner, sims), p in rates.items():
+        wins = rng.random(n) < p
+        for i in range(n):
+            c = {"domain": "lightdark", "planner": planner, "params": {"sims": sims}, "model": None, "n_particles": 100,
+                 "seed": i}
+            configs.append(c)
+            results[config_key(c)] = {"success": bool(wins[i]), "steps": int(10 + rng.integers(10)),
+                                      "return": 100.0 if wins[i] else -30.0}
+    return configs, FakeStore(results)
+
+
+def test_outcomes_are_keyed_by_planner_budget_and_seed():
+    configs, store = _configs_and_store({("pgp", 10): 0.5, ("pomcpow", 100): 0.5}, n=20)
+    table = V.outcomes(store, configs)
+    assert set(table) == {("pgp", 10), ("pomcpow", 100)}
+    assert sorted(table[("pgp", 10)]) == list(range(20))
+
+
+def test_a_tie_is_within_noise_and_a_large_gap_is_supported():
+    rates = {("pgp", 10): 0.5, ("pomcpow", 100): 0.5, ("igp", 10): 0.1, ("pgp", 100): 0.9, ("igp", 100): 0.2,
+             ("sf-pgp", 10): 0.5, ("sf-pgp", 100): 0.9, ("pomcpow", 10): 0.05}
+    configs, store = _configs_and_store(rates)
+    claims = {c["claim"].split(" (")[0]: c for c in V.paired_claims(V.outcomes(store, configs))}
+    target = claims["target: PGP with 10 simulations at least as successful as POMCPOW with 100"]
+    assert target["verdict"].startswith("within noise") and "CI" in target["verdict"]
+    igp = claims["target: PGP's success rate >= IGP's at every budget from 10 up, and fewer steps"]
+    assert "success over budgets: supported" in igp["verdict"]
+    highest = claims["slides: PGP has the highest success rate"]
+    assert highest["verdict"].startswith("within noise")  # tied with SF-PGP
