@@ -13,6 +13,10 @@ same seeds: DQN on CartPole-v1 (Zoo: 5e4 steps) and DDPG on Pendulum-v1 (Zoo: 2e
 own budget, so it is context, not a like-for-like comparison.
 
     python benchmarks/auto.py [--budget 50000] [--seeds 3] [--envs cartpole,pendulum,reach] [--sb3] [--out DIR]
+        [--sides auto,single,adapted]
+
+Side ``adapted`` is an ablation: the single recommended combination with only auto's adapted discount and
+tau (no race, no kept checkpoint), to show where a difference comes from.
 
 Every finished run is appended to ``OUT/runs.jsonl`` at once; rerunning skips what is there, so a
 bounded run (``timeout``) loses nothing and the summary covers what finished.
@@ -63,6 +67,27 @@ def run_single_side(env_id: str, budget: int, seed: int) -> dict:
             "figure": figure(test), "total_env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t}
 
 
+def run_adapted_side(env_id: str, budget: int, seed: int) -> dict:
+    """Ablation: the single recommended combination with auto's adapted defaults (the discount against the
+    episode length, tau 0.005; everything else the paper's), no race, no kept best checkpoint."""
+    from selflearn.experiments.auto import adapted_gamma, decide_env
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.trainer import Trainer
+
+    decision = decide_env({"env": env_id}, seed=seed)
+    rec = decision.recommended
+    gamma = adapted_gamma(decision.characterisation.episode_limit)
+    t = time.perf_counter()
+    trainer = Trainer(RunConfig(env=env_id, method=rec.method, memory=rec.memory, memory_base=rec.base,
+                                explore=rec.explore, batch_size=rec.batch_size, steps=budget, seed=seed,
+                                gamma=gamma, tau=0.005))
+    trainer.run()
+    test = trainer.evaluate(episodes=20, tag=-2)
+    return {"side": "adapted", "combination": rec.label, "params": {"gamma": gamma, "tau": 0.005},
+            "final": {k: test[k] for k in ("mean_return", "std_return", "success_rate")},
+            "figure": figure(test), "total_env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t}
+
+
 def run_sb3_side(env_key: str, seed: int) -> dict | None:
     """RL Zoo's tuned hyperparameters (rl-baselines3-zoo hyperparams/dqn.yml, ddpg.yml)."""
     import gymnasium as gym
@@ -95,6 +120,8 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--envs", default="cartpole,pendulum,reach")
     p.add_argument("--sb3", action="store_true", help="also run SB3 with RL Zoo's tuned hyperparameters (context)")
+    p.add_argument("--sides", default="auto,single",
+                   help="auto, single (paper defaults), adapted (single with auto's adapted gamma and tau)")
     p.add_argument("--out", type=Path, default=Path("results/bench-auto"))
     args = p.parse_args()
     torch.set_num_threads(1)
@@ -107,7 +134,7 @@ def main() -> None:
             done[(r["env"], r["side"], r["seed"], r["budget"])] = r
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
     seeds = [100 * i for i in range(args.seeds)]  # the race uses seed and seed + 1 for its two seeds per arm
-    sides = ["auto", "single"] + (["sb3-zoo"] if args.sb3 else [])
+    sides = [x.strip() for x in args.sides.split(",") if x.strip()] + (["sb3-zoo"] if args.sb3 else [])
     for side in sides:
         for seed in seeds:
             for env in envs:
@@ -119,6 +146,8 @@ def main() -> None:
                     r = run_auto_side(ENVS[env], args.budget, seed, args.out)
                 elif side == "single":
                     r = run_single_side(ENVS[env], args.budget, seed)
+                elif side == "adapted":
+                    r = run_adapted_side(ENVS[env], args.budget, seed)
                 else:
                     r = run_sb3_side(env, seed)
                     if r is None:

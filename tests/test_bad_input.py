@@ -79,7 +79,7 @@ def inputs(tmp_path_factory) -> Path:
     (root / "ok.toml").write_text('method = "dqn"\nepisodes = 2\n')
     # a checkpoint of a tiny run, and copies of it broken in different ways
     code, _, err = run_cli(["train", "--env", "bitflip", "--n-bits", "4", "--method", "ddqn", "--episodes", "2",
-                            "--quiet", "--save", str(root / "ck")])
+                            "--capacity", "1000", "--quiet", "--save", str(root / "ck")])
     assert code == 0, err
     for name in ("ck_dqn", "ck_badjson"):
         (root / name).mkdir()

@@ -125,7 +125,13 @@ def test_a_full_disk_keeps_the_last_checkpoint_and_leaves_no_temporary_file(tmp_
     monkeypatch.undo()
     lines = err.strip().splitlines()
     assert code == 2 and len(lines) == 1 and "no space left on the device" in lines[0], err
-    assert _files(ck) == before, "the last good checkpoint is intact and no temporary file is left"
+    after = _files(ck)
+    log = (after.pop("metrics.csv"), before.pop("metrics.csv"))  # the log records every finished episode
+    assert after == before, "the last good checkpoint is intact and no temporary file is left"
+    assert log[0] != log[1] and len(_csv_rows(ck / "metrics.csv")) == 3
+    code, _, err = run_cli(["train", "--quiet", "--resume", str(ck), "--episodes", "3"])  # disk freed again
+    assert code == 0, err
+    assert json.loads((ck / "state.json").read_text())["episode"] == 3 and len(_csv_rows(ck / "metrics.csv")) == 3
 
 
 def test_save_writes_per_episode_metrics_as_csv(tmp_path):
@@ -137,3 +143,42 @@ def test_save_writes_per_episode_metrics_as_csv(tmp_path):
     assert [int(r["episode"]) for r in rows] == [m["episode"] for m in metrics] == [0, 1, 2]
     assert [float(r["return"]) for r in rows] == pytest.approx([m["return"] for m in metrics])
     assert {"episode", "return", "length", "env_steps", "success", "td_abs_mean", "seconds"} <= set(rows[0])
+
+
+class _NanAfterThreeSteps:
+    """A tiny env whose 4th observation is NaN (as a broken simulator's would be)."""
+
+    def __new__(cls, *args, **kwargs):
+        import gymnasium as gym
+        import numpy as np
+
+        class Env(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+            action_space = gym.spaces.Discrete(2)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                self.t = 0
+                return np.zeros(2, np.float32), {}
+
+            def step(self, action):
+                self.t += 1
+                obs = np.full(2, np.nan if self.t == 4 else 0.1 * self.t, np.float32)
+                return obs, 0.0, False, self.t >= 20, {}
+
+        return Env()
+
+
+def test_an_env_that_returns_nan_is_named_as_the_cause(tmp_path):
+    import gymnasium as gym
+
+    from selflearn.errors import NonFiniteError
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.trainer import train
+
+    gym.register("SelflearnNanObs-v0", entry_point=_NanAfterThreeSteps)
+    config = RunConfig(env="SelflearnNanObs-v0", method="dqn", memory="expr", episodes=2, learning_starts=1,
+                       batch_size=2)
+    with pytest.raises(NonFiniteError, match=r"env 'SelflearnNanObs-v0' returned a non-finite observation at step 3") as e:
+        train(config)
+    assert "lr" not in str(e.value), "not a learning-rate problem"

@@ -53,3 +53,37 @@ def test_report_reads_how_episodes_ended():
     assert out["success"] == 0.2 and out["steps"] == 4 and out["rash_share"] == 0.5
     assert "| pomcpow | 10 | 5 |" in format_outcomes([out])
     assert outcome_rows(rows, "fetch-unknown") == []
+
+
+def test_learned_guides_propose_only_places_and_picks_stay_uniform():
+    m, s = FetchKnownDomain().sample_problem(np.random.default_rng(0), world="analytic")
+    rng = np.random.default_rng(1)
+
+    class Node:
+        def __init__(self, o):
+            self.o, self.states, self.cache = o, [], {}
+            self.tree = type("T", (), {"model": m})()
+
+    empty = Node(m.initial_observation(s, rng))
+    a = m.node_action(empty, rng, np.array([1.0, 0.5, 0.1, 0.3]))     # a proposed PLACE with an empty hand
+    assert a[0] == F.PICK                                                # becomes the domain's uniform PICK
+    held, _ = F.transition(s[None], np.array([[F.PICK, *F.objects(s)[2, :2], 0.0]]))
+    full = Node(m.initial_observation(held[0], rng))
+    assert full.o[-1] == 1.0
+    a = m.node_action(full, rng, np.array([0.0, 0.45, -0.2, 0.3]))      # kind forced to PLACE, the rest kept
+    assert a[0] == F.PLACE and np.allclose(a[1:], (0.45, -0.2, 0.3))
+    assert m.node_action(full, rng, None)[0] == F.PLACE
+
+
+def test_report_states_the_claims_as_paired_verdicts():
+    from selflearn.experiments.fetch_report import paired_claims
+
+    def row(planner, seed, ok):
+        last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(F.SUCCESS if ok else F.FAILURE), float(F.FAIL_NONE if ok else F.FAIL_RASH)]
+        return {"config": {"domain": "fetch-known", "planner": planner, "params": {"sims": 100}, "seed": seed},
+                "result": {"path": [last], "steps": 4 if ok else 2, "plan_seconds_per_step": 0.1}}
+
+    rows = [row("pgp", i, True) for i in range(20)] + [row("igp", i, i < 2) for i in range(20)]
+    claims = paired_claims(rows, "fetch-known", 100)
+    assert claims[0].startswith("pgp succeeds more often than igp at 100 sims: supported")
+    assert len(claims) == 2 and "fewer steps" in claims[1]

@@ -87,11 +87,13 @@ def test_a_group_of_one_is_bitwise_the_single_trainer(method, memory):
     assert curve(train_group([config])[0]) == curve(train(config))
 
 
-def test_a_group_of_one_is_bitwise_the_single_trainer_on_the_pendulum_and_with_hergd():
+def test_a_group_of_one_is_bitwise_the_single_trainer_on_the_pendulum_with_hergd_and_at_full_size():
     for kw in (dict(env="pendulum", method="ddpg", memory="pprop", explore="ou", max_episode_steps=40, eval_episodes=2),
                dict(env="pendulum", method="ddqn", memory="hergd", memory_base="pprop", reward="non-shaped",
                     max_episode_steps=40, eval_episodes=2),
-               dict(method="dqn", memory="hergd", memory_base="expr", reward="non-shaped")):
+               dict(method="dqn", memory="hergd", memory_base="expr", reward="non-shaped"),
+               dict(env="pendulum", method="ddpg", memory="expr", explore="egc", hidden=(64, 64), batch_size=64,
+                    max_episode_steps=40, learning_starts=64, eval_episodes=2)):  # the grid's network size
         config = RunConfig(**{**small(kw.pop("method"), kw.pop("memory")), **kw}, seed=5)
         assert curve(train_group([config])[0]) == curve(train(config)), kw
 

@@ -21,7 +21,7 @@ from selflearn.rl.rules import check_memory_env
 BASE_MEMORIES = tuple(base_names())
 
 
-def memory_valid_for(name, env):
+def memory_fits(name, env):
     try:
         check_memory_env(name, env)
         return True
@@ -281,14 +281,14 @@ def test_names_are_accurate():
     goal = BitFlipEnv(4, goal_conditioned=True)
     for name in MEMORIES:
         for env in (plain, goal):
-            if memory_valid_for(name, env):
+            if memory_fits(name, env):
                 m = build_memory(name, env, 16, base="prank")
                 assert isinstance(m, HindsightMemory) == (name == "her")
             else:
                 with pytest.raises(UserError):
                     build_memory(name, env, 16)
-    assert [n for n in MEMORIES if memory_valid_for(n, plain)] == ["expr", "prank", "pprop", "hergd"]
-    assert [n for n in MEMORIES if memory_valid_for(n, goal)] == ["her"]
+    assert [n for n in MEMORIES if memory_fits(n, plain)] == ["expr", "prank", "pprop", "hergd"]
+    assert [n for n in MEMORIES if memory_fits(n, goal)] == ["her"]
     assert isinstance(build_memory("pprop", plain, 8), ReplayMemory)
 
 

@@ -225,8 +225,13 @@ def test_flat_params_refuses_what_it_cannot_back_propagate():
             FlatParams(net)
 
 
-def test_flat_adam_matches_torch_adam():
+@pytest.mark.parametrize("kernel", ["fused kernel", "public function"])
+def test_flat_adam_matches_torch_adam(kernel, monkeypatch):
+    from selflearn.rl.methods import networks
     from selflearn.rl.methods.networks import FlatAdam, FlatParams, mlp
+
+    if kernel == "public function":
+        monkeypatch.setattr(networks, "_FUSED_ADAM_KERNEL", None)
 
     torch.manual_seed(0)
     a = mlp(3, 2, (4,))

@@ -176,9 +176,8 @@ def test_a_new_file_in_a_scanned_package_is_found(tmp_path, monkeypatch):
     from toy_components.registry import THINGS
 
     assert THINGS.names() == ["mine"] and THINGS.get("mine").description == "my thing"
-    monkeypatch.delitem(sys.modules, "toy_components.mine")
-    monkeypatch.delitem(sys.modules, "toy_components.registry")
-    monkeypatch.delitem(sys.modules, "toy_components")
+    for name in ("toy_components.mine", "toy_components.registry", "toy_components"):
+        sys.modules.pop(name, None)
 
 
 @pytest.mark.parametrize("kwargs, words", [

@@ -335,3 +335,17 @@ def test_the_lease_keeper_renews_while_the_driver_lives(tmp_path):
             while store.leases()[0]["expires_at"] == first and time.time() < deadline:
                 time.sleep(0.05)
         assert store.leases()[0]["expires_at"] > first
+
+
+def test_plan_says_which_store_it_used_and_how_many_episodes_it_reused(tmp_path):
+    from clirun import run_cli
+
+    store = tmp_path / "b.sqlite"
+    argv = ["plan", "--episodes", "2", "--sims", "2", "--store", str(store), "--json"]
+    code, out, err = run_cli(argv)
+    assert code == 0, err
+    assert f"results store {store}: 0 of 2 episode(s) reused from earlier runs, 2 run now" in err
+    code, out2, err = run_cli(argv)
+    assert code == 0, err
+    assert f"results store {store}: 2 of 2 episode(s) reused from earlier runs, 0 run now" in err
+    assert json.loads(out.splitlines()[-1])["points"] == json.loads(out2.splitlines()[-1])["points"]

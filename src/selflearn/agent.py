@@ -129,17 +129,19 @@ class Agent:
 
         from selflearn.rl.build import make_base_env
 
-        config = self.config if env_id is None or env_id == self.config.env else self.config.replace(env=env_id)
+        same = env_id is None or env_id == str(self.config.env)
+        config = self.config if same else self.config.replace(env=env_id)
+        name = str(config.env)  # the env's name (a component spec prints as its name)
         if render_mode is None:
             return make_base_env(config, evaluation=True)
-        if config.env == "pendulum":
+        if name == "pendulum":
             from gymnasium.wrappers import TimeLimit
 
             from selflearn.envs.pendulum import PaperPendulumEnv
 
             limit = config.eval_max_steps or config.max_episode_steps or 300
             return TimeLimit(PaperPendulumEnv(reward=config.reward, render_mode=render_mode), max_episode_steps=limit)
-        if config.env == "bitflip":
+        if name == "bitflip":
             from selflearn.envs.bitflip import BitFlipEnv
 
             return BitFlipEnv(n_bits=config.n_bits, target=config.target, reward=config.reward,
@@ -149,17 +151,17 @@ class Agent:
         if config.eval_max_steps or config.max_episode_steps:
             kwargs["max_episode_steps"] = config.eval_max_steps or config.max_episode_steps
         try:
-            return gym.make(config.env, **kwargs)
+            return gym.make(name, **kwargs)
         except (gym.error.Error, ImportError, TypeError, AttributeError) as exc:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-            raise UserError(f"cannot make env {config.env!r} with render_mode={render_mode!r} ({first})") from None
+            raise UserError(f"cannot make env {name!r} with render_mode={render_mode!r} ({first})") from None
 
     def check_env(self, env: Any) -> None:
         """Refuse an env whose spaces differ from the ones the agent was trained on (one line)."""
         obs_space, act_space = self.observation_space, self.action_space
         if not _same_space(env.observation_space, obs_space) or not _same_space(env.action_space, act_space):
             raise UserError(f"the env's spaces ({env.observation_space}, {env.action_space}) differ from the agent's "
-                            f"({obs_space}, {act_space}); use the env it was trained on ({self.config.env!r})")
+                            f"({obs_space}, {act_space}); use the env it was trained on ({str(self.config.env)!r})")
 
     def __repr__(self) -> str:
         c = self.config

@@ -45,6 +45,24 @@ def fail(message: str, code: int = EXIT_USAGE) -> None:
     sys.exit(code)
 
 
+INTERRUPTED = ("selflearn: interrupted; finished work is kept (checkpoints, stored cells and episodes); "
+               "rerun the same command to resume")
+
+
+def _interrupted(exit_code: int = 130) -> None:
+    """Ctrl-C or SIGTERM: one line saying what was kept. A training run that saved its last finished episode
+    raised ``TrainingInterrupted`` with its own line and status (typer reports any KeyboardInterrupt as a
+    bare exit status 130, so the run's exception is looked up, not caught)."""
+    from selflearn.rl.interrupt import last_interruption
+
+    stopped = last_interruption()
+    if stopped is not None:
+        print(f"selflearn: {stopped}", file=sys.stderr)
+        sys.exit(stopped.exit_code)
+    print(INTERRUPTED, file=sys.stderr)
+    sys.exit(exit_code)
+
+
 def main(argv: list[str] | None = None) -> None:
     try:
         result = app(args=argv, prog_name="selflearn", standalone_mode=False)
@@ -57,11 +75,12 @@ def main(argv: list[str] | None = None) -> None:
     except _EXITS as exc:
         sys.exit(exc.exit_code)
     except _ABORTS:
-        print("selflearn: interrupted; finished work is kept, rerun the same command to resume", file=sys.stderr)
-        sys.exit(130)
+        _interrupted()
     except UserError as exc:
         fail(str(exc))
     except NonFiniteError as exc:
         fail(str(exc), EXIT_NONFINITE)
+    if result == 130:  # typer's answer to a KeyboardInterrupt (no command returns 130 itself)
+        _interrupted()
     if isinstance(result, int) and result:
         sys.exit(result)

@@ -85,6 +85,9 @@ def plan(
         rows = P.summarise(st, configs)
     failed = summary.failed
     console = Console(stderr=as_json, soft_wrap=True)
+    console.print(f"results store {st.path}: {summary.skipped} of {summary.total} episode(s) reused from earlier runs, "
+                  f"{summary.ran} run now" + (f", {summary.elsewhere} by another process" if summary.elsewhere else ""),
+                  markup=False, highlight=False)
     console.print(P.format_table(rows))
     if failed:
         console.print(f"[red]{failed} episode(s) failed; see the store's error column[/red]")

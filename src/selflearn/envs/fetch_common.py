@@ -318,7 +318,7 @@ def transition(S: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             Pk = {key: v[rows, k][:, None, :] for key, v in parts.items()}          # (B, 1, 2)
             hits = objects_meet(Pk, parts, sweep=2.0) & present & (idx != k[:, None])
             # a glancing hit pushes an object aside; it is carried off the shelf (and falls) when its
-            # centre of mass lies in the corridor the dragged object sweeps (widened by PUSH_MARGIN)
+            # centre of mass lies in the corridor the dragged object sweeps (narrowed by -PUSH_MARGIN a side)
             ylo = np.where(Pk["valid"], Pk["cy"] - _radius(Pk, np.zeros(1), np.ones(1))[..., 0], np.inf).min(-1)
             yhi = np.where(Pk["valid"], Pk["cy"] + _radius(Pk, np.zeros(1), np.ones(1))[..., 0], -np.inf).max(-1)
             hits &= (O[..., Y] >= ylo - PUSH_MARGIN) & (O[..., Y] <= yhi + PUSH_MARGIN)
@@ -812,6 +812,20 @@ class FetchModel:
             x, y = uniform_in(rng, ((0.55, 0.2), (0.0, 0.2)), ())
             return np.array([PICK, x, y, 0.0])
         return sample_place(rng)
+
+    def node_action(self, node: Any, rng: np.random.Generator, proposal: np.ndarray | None = None) -> np.ndarray:
+        """The action a learned guide adds at search node h (reference): with an empty hand a PICK from
+        the domain's random guide (uniform on a visible top face; the learned policy does not propose
+        picks), while holding a PLACE at the learned ``proposal``'s (x, y, delta yaw), or the reference's
+        uniform PLACE when there is no proposal."""
+        r = self.image ** 2
+        if node.o[2 * r] <= 0.5:
+            return FetchGuide().propose_action(node, rng)
+        if proposal is None:
+            return sample_place(rng)
+        a = np.clip(np.asarray(proposal, dtype=float), self.action_low, self.action_high)
+        a[0] = PLACE
+        return a
 
     def is_success(self, s) -> bool:
         return bool(glob(np.asarray(s))[1] == SUCCESS)

@@ -1,9 +1,9 @@
 """Point reach: a small goal-conditioned env with continuous states and actions (Gymnasium-Robotics
 convention), for trying ``selflearn auto`` on a goal-conditioned problem selflearn was not tuned on.
 
-A point in the square [-1, 1]^2 moves by 0.1 * action per step (action in [-1, 1]^2), clipped to the
+A point in the square [-1, 1]^2 moves by ``step`` (0.1) * action per step (action in [-1, 1]^2), clipped to the
 square. Each episode draws a start and a goal uniformly in the square (at least 0.3 apart). Sparse
-reward as in the HER paper's tasks: r = 0 when the point is within 0.1 of the goal, else -1;
+reward as in the HER paper's tasks: r = 0 when the point is within ``tolerance`` (0.1) of the goal, else -1;
 ``info["is_success"]`` says the same. 50 steps per episode, never terminating early.
 
 Registered as ``selflearn/PointReach-v0`` when this module is imported, so
@@ -28,7 +28,8 @@ EPISODE_STEPS = 50
 class PointReachEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self):
+    def __init__(self, step: float = STEP, tolerance: float = TOLERANCE):
+        self.step_size, self.tolerance = float(step), float(tolerance)
         box = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -36,9 +37,9 @@ class PointReachEnv(gym.Env):
         self.goal = np.zeros(2, np.float32)
 
     def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any = None) -> Any:
-        """0 within ``TOLERANCE`` of the goal, else -1 (vectorised over leading axes, for HER)."""
+        """0 within ``tolerance`` of the goal, else -1 (vectorised over leading axes, for HER)."""
         d = np.linalg.norm(np.asarray(achieved_goal, np.float64) - np.asarray(desired_goal, np.float64), axis=-1)
-        r = np.where(d <= TOLERANCE, 0.0, -1.0).astype(np.float32)
+        r = np.where(d <= self.tolerance, 0.0, -1.0).astype(np.float32)
         return r if r.ndim else float(r)
 
     def _obs(self) -> dict[str, np.ndarray]:
@@ -55,7 +56,7 @@ class PointReachEnv(gym.Env):
 
     def step(self, action):
         a = np.clip(np.asarray(action, np.float32).reshape(2), -1.0, 1.0)
-        self.position = np.clip(self.position + STEP * a, -1.0, 1.0).astype(np.float32)
+        self.position = np.clip(self.position + self.step_size * a, -1.0, 1.0).astype(np.float32)
         reward = float(self.compute_reward(self.position, self.goal))
         return self._obs(), reward, False, False, {"is_success": reward == 0.0}
 

@@ -424,6 +424,7 @@ def race_job(job: dict[str, Any]) -> dict[str, Any]:
                 t.save(best_dir)
 
     result = trainer.run(save_dir=checkpoint, callback=callback)
+    last_score = score_of(result)  # the last policy's end-of-run greedy test
     kept = "last"
     if best["env_steps"] is not None and best["score"] > score_of(result):
         kept = f"best greedy test during training, at {best['env_steps']} env steps"
@@ -437,7 +438,8 @@ def race_job(job: dict[str, Any]) -> dict[str, Any]:
     return {"mean_return": result["mean_return"], "std_return": result["std_return"],
             "success_rate": result["success_rate"], "env_steps": result["env_steps"], "episodes": result["episodes"],
             "seconds": result["seconds"], "score": score_of(result), "curve": curve, "kept": kept,
-            "kept_env_steps": best["env_steps"] if kept != "last" else result["env_steps"]}
+            "kept_env_steps": best["env_steps"] if kept != "last" else result["env_steps"],
+            "last_policy_score": last_score, "best_tested_score": None if best["env_steps"] is None else best["score"]}
 
 
 @dataclass

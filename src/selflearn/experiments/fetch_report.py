@@ -76,6 +76,33 @@ def format_outcomes(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def paired_claims(rows: list[dict[str, Any]], domain: str, sims: int) -> list[str]:
+    """The target claims at one budget, each as a paired verdict (``selflearn.experiments.stats``) over
+    the seeds every planner ran: PGP's success >= IGP's and >= unguided POMCPOW's, PGP's steps <= IGP's."""
+    from selflearn.experiments.stats import compare_success, steps_difference, verdict
+
+    by: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
+    for r in rows:
+        c = r["config"]
+        if c.get("domain") == domain and int(c["params"]["sims"]) == sims:
+            by[c["planner"]][int(c["seed"])] = r["result"]
+    out = []
+    for a, b in (("pgp", "igp"), ("pgp", "pomcpow"), ("pgp", "sf-pgp"), ("igp", "pomcpow")):
+        if a not in by or b not in by:
+            continue
+        seeds = sorted(set(by[a]) & set(by[b]))
+        sa = np.array([ending(by[a][i]) == "success" for i in seeds], dtype=float)
+        sb = np.array([ending(by[b][i]) == "success" for i in seeds], dtype=float)
+        _, _, v = compare_success(sa, sb)
+        out.append(f"{a} succeeds more often than {b} at {sims} sims: {v}")
+        if (a, b) == ("pgp", "igp"):
+            ta = np.array([by[a][i]["steps"] for i in seeds], dtype=float)
+            tb = np.array([by[b][i]["steps"] for i in seeds], dtype=float)
+            iv = steps_difference(ta, sa.astype(bool), tb, sb.astype(bool))
+            out.append(f"{a} needs fewer steps than {b} at {sims} sims (seeds both succeeded): {verdict(iv, False, unit='steps')}")
+    return out
+
+
 def main() -> None:
     from selflearn.experiments.store import ResultsStore
 
@@ -83,10 +110,14 @@ def main() -> None:
     ap.add_argument("store")
     ap.add_argument("--domain", default="fetch-known")
     ap.add_argument("--out", default=None, help="folder to write outcomes.md into")
+    ap.add_argument("--claims", default="", help="budgets (comma list) at which to print the paired claims")
     args = ap.parse_args()
     with ResultsStore(args.store, readonly=True) as st:
-        rows = outcome_rows(st.rows("plan_episode"), args.domain)
+        stored = st.rows("plan_episode")
+    rows = outcome_rows(stored, args.domain)
     text = format_outcomes(rows)
+    for sims in [int(x) for x in args.claims.split(",") if x.strip()]:
+        text += "\n\n" + "\n".join(f"* {c}" for c in paired_claims(stored, args.domain, sims))
     print(text)
     if args.out:
         from selflearn.fileio import atomic_write_text

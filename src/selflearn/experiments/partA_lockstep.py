@@ -343,7 +343,8 @@ def run_grid(grid: str = "paper-faithful", seeds: int = 3, workers: int = 2, ray
 
 
 def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = "paper-faithful", seeds: int = 3,
-                       command: str | None = None, package_data: bool = False, figures: bool = True) -> Path:
+                       command: str | None = None, package_data: bool = False, figures: bool = True,
+                       note: str | None = None) -> Path:
     """``report.md`` (the lookup table with its certainty, the claims, the run's progress and wall times),
     ``lookup_table.json`` (``lookup_stats`` schema), and every setting's figures and CSVs
     (``settings_report.md`` by ``experiments.report``), all from the store; ``package_data`` also writes
@@ -381,6 +382,8 @@ def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = 
              f"({len(finished_groups)} of {len(all_groups)} lockstep groups), {len(failed)} failed.", ""]
     if command:
         lines += [f"Made by: `{command}`", ""]
+    if note:
+        lines += [note, ""]
     lines += ["## The lookup table (paper Table 1 layout), with its certainty", "", lookup_stats.RULE, "",
               lookup_stats.markdown(doc), "",
               "Every setting's figures, CSVs and plots: [settings_report.md](settings_report.md) (its own table there "
@@ -410,11 +413,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--store", default=str(DEFAULT_STORE))
     ap.add_argument("--report", default=None, help="only write the report of the store to this folder (no training)")
     ap.add_argument("--package-data", action="store_true", help="with --report: also update the package's lookup table")
+    ap.add_argument("--note", default=None, help="with --report: a paragraph under the title (how the store was made)")
     a = ap.parse_args(argv)
     if a.report:
         command = (f"python -m selflearn.experiments.partA_lockstep --grid {a.grid} --seeds {a.seeds} --store {a.store} "
                    f"--report {a.report}")
-        print(f"report written to {write_paper_report(a.store, a.report, a.grid, a.seeds, command, a.package_data)}")
+        path = write_paper_report(a.store, a.report, a.grid, a.seeds, command, a.package_data, note=a.note)
+        print(f"report written to {path}")
         return 0
     try:
         s = run_grid(a.grid, a.seeds, a.workers, a.ray_address, a.store, log=lambda m: print(m, flush=True))

@@ -5,7 +5,8 @@
 episodes with standard errors, planning time per step, simulations per second, for every planner and
 budget), the cost of a guided simulation against an unguided one, the data-size study (preference
 against regression), trajectory plots per planner, and a check of the targets and the slides' three
-claims (:func:`claims`, one named check each), each marked supported or not from the measured numbers.
+claims (:func:`claims`): comparisons between planners from paired episodes with the interval printed
+beside each verdict (``selflearn.experiments.verdicts``), the cost and time targets from the summaries.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.experiments import planning
+from selflearn.experiments import verdicts as paired
 from selflearn.figures import new_figure, save_figure
 from selflearn.fileio import atomic_write_text
 
@@ -40,68 +42,11 @@ Rows = list[dict]
 Claim = dict[str, str]
 
 
-def _verdict(diff: float, se: float, higher_is_better: bool = True) -> str:
-    """'supported' when the difference has the claimed sign and exceeds 2 standard errors."""
-    if not (math.isfinite(diff) and math.isfinite(se)):
-        return "not measurable"
-    d = diff if higher_is_better else -diff
-    if d > 2 * se:
-        return "supported"
-    if d >= 0:
-        return "same direction, within noise (not significant)"
-    if d > -2 * se:
-        return "not supported (opposite direction, within noise)"
-    return "not supported (significantly opposite)"
-
-
 def _row(rows: Rows, planner: str, sims: int) -> dict | None:
     return next((r for r in rows if r["planner"] == planner and r["sims"] == sims), None)
 
 
-def _pct(r: dict | None) -> str:
-    return "n/a" if r is None else f"{100 * r['success_rate']:.0f} ± {100 * r['success_se']:.0f} %"
-
-
-def _finite_steps(*rows: dict | None) -> bool:
-    return all(r is not None and math.isfinite(r["mean_steps"]) for r in rows)
-
-
-def _mean_and_se(diffs: list[tuple[float, float]]) -> tuple[float, float]:
-    """Mean of per-budget differences and its standard error (the budgets' errors combined)."""
-    return float(np.mean([d for d, _ in diffs])), float(math.sqrt(sum(e * e for _, e in diffs)) / len(diffs))
-
-
 # ---- the checks, one function each --------------------------------------------------------------------
-def pgp_at_10_matches_pomcpow_at_most(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
-    """Target: PGP with 10 simulations reaches at least the success of POMCPOW with the largest budget."""
-    sims_all = sorted({r["sims"] for r in rows})
-    a, b = _row(rows, "pgp", 10), _row(rows, "pomcpow", max(sims_all) if sims_all else 100)
-    if not (a and b):
-        return []
-    d, se = a["success_rate"] - b["success_rate"], math.hypot(a["success_se"], b["success_se"])
-    return [dict(claim=f"target: PGP with 10 simulations reaches at least the success of POMCPOW with {b['sims']}",
-                 measured=f"PGP@10 {_pct(a)}, POMCPOW@{b['sims']} {_pct(b)}",
-                 verdict=f"{'met' if d >= 0 else 'not met'} ({_verdict(d, se)})")]
-
-
-def pgp_beats_igp_everywhere(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
-    """Target: PGP's success rate >= IGP's at every budget from 10 up, and its mean steps lower."""
-    succ_ok, steps_ok, parts = True, True, []
-    for s in budgets:
-        p, i = _row(rows, "pgp", s), _row(rows, "igp", s)
-        if not (p and i):
-            continue
-        succ_ok &= p["success_rate"] >= i["success_rate"]
-        steps_ok &= _finite_steps(p, i) and bool(p["mean_steps"] < i["mean_steps"])
-        parts.append(f"{s}: {100 * p['success_rate']:.0f}/{100 * i['success_rate']:.0f} %, "
-                     f"{p['mean_steps']:.1f}/{i['mean_steps']:.1f} steps")
-    if not parts:
-        return []
-    return [dict(claim="target: PGP's success rate >= IGP's at every budget from 10 up, and its mean steps lower",
-                 measured="PGP/IGP per budget: " + "; ".join(parts),
-                 verdict=f"success: {'met' if succ_ok else 'not met'}, steps: {'met' if steps_ok else 'not met'}")]
-
-
 def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
     """Target: a guided simulation costs at most MAX_GUIDED_COST unguided ones."""
     ratios = []
@@ -133,73 +78,19 @@ def pipeline_time(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
                  verdict="met" if mins <= PIPELINE_MINUTES else "not met")]
 
 
-def preference_guides_take_fewer_steps(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
-    """Slides' claim 1: PGP and SF-PGP reach the goal in fewer steps than IGP."""
-    out = []
-    for g in ("pgp", "sf-pgp"):
-        diffs = []
-        for s in budgets:
-            p, i = _row(rows, g, s), _row(rows, "igp", s)
-            if _finite_steps(p, i):
-                diffs.append((p["mean_steps"] - i["mean_steps"], math.hypot(p["steps_se"], i["steps_se"])))
-        if diffs:
-            d, se = _mean_and_se(diffs)
-            out.append(dict(claim=f"slides: {g.upper()} reaches the goal in fewer steps than IGP",
-                            measured=f"mean difference over budgets >= {MIN_COMPARED_SIMS}: {d:+.2f} steps (se {se:.2f}); "
-                                     f"fewer at {sum(x < 0 for x, _ in diffs)} of {len(diffs)} budgets",
-                            verdict=_verdict(d, se, higher_is_better=False)))
-    return out
+#: the checks read from summary rows (costs and times, not comparisons of success between planners)
+SWEEP_CHECKS: tuple[Callable[[Rows, list[int], dict], list[Claim]], ...] = (guided_simulation_cost, pipeline_time)
 
 
-def pgp_has_highest_success(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
-    """Slides' claim 2: PGP has the highest success rate."""
-    wins, margins = 0, []
-    for s in budgets:
-        p = _row(rows, "pgp", s)
-        others = [r for r in (_row(rows, x, s) for x in ("pomcpow", "igp", "sf-pgp")) if r]
-        if p and others:
-            best = max(others, key=lambda r: r["success_rate"])
-            wins += p["success_rate"] >= best["success_rate"]
-            margins.append((p["success_rate"] - best["success_rate"], math.hypot(p["success_se"], best["success_se"])))
-    if not margins:
-        return []
-    d, se = _mean_and_se(margins)
-    total = len(margins)
-    verdict = "supported" if wins == total and d > 2 * se else ("partly supported" if wins > 0 else "not supported")
-    return [dict(claim="slides: PGP has the highest success rate",
-                 measured=f"highest (or tied) at {wins} of {total} budgets >= {MIN_COMPARED_SIMS}; mean margin over the "
-                          f"best other {100 * d:+.1f} points (se {100 * se:.1f})",
-                 verdict=verdict)]
-
-
-def preference_robust_with_little_data(study_rows: dict[int, Rows]) -> list[Claim]:
-    """Slides' claim 3: preference learning is more robust than regression with little data."""
-    if not study_rows:
-        return []
-    small = min(study_rows)
-    parts, diffs = [], []
-    for s in sorted({r["sims"] for r in study_rows[small]}):
-        p, i = _row(study_rows[small], "pgp", s), _row(study_rows[small], "igp", s)
-        if p and i:
-            diffs.append((p["success_rate"] - i["success_rate"], math.hypot(p["success_se"], i["success_se"])))
-            parts.append(f"{small} episodes, {s} sims: PGP {_pct(p)}, IGP {_pct(i)}")
-    if not diffs:
-        return []
-    d, se = diffs[0]
-    return [dict(claim="slides: preference learning is more robust than regression with little data",
-                 measured="; ".join(parts), verdict=_verdict(d, se))]
-
-
-SWEEP_CHECKS: tuple[Callable[[Rows, list[int], dict], list[Claim]], ...] = (
-    pgp_at_10_matches_pomcpow_at_most, pgp_beats_igp_everywhere, guided_simulation_cost, pipeline_time,
-    preference_guides_take_fewer_steps, pgp_has_highest_success)
-
-
-def claims(rows: Rows, study_rows: dict[int, Rows], timings: dict[str, float]) -> list[Claim]:
-    """The targets and the slides' claims, each with the measured numbers and a verdict."""
+def claims(rows: Rows, timings: dict[str, float], sweep_episodes: paired.Table,
+           study_episodes: dict[int, paired.Table] | None = None) -> list[Claim]:
+    """The targets and the slides' claims. Comparisons between planners come from the paired episodes
+    (:func:`selflearn.experiments.verdicts.paired_claims`: paired bootstrap over seeds, McNemar, steps on
+    the seeds where both succeeded, "within noise" whenever the interval contains 0); the cost and time
+    targets from the summary rows."""
     budgets = [s for s in sorted({r["sims"] for r in rows}) if s >= MIN_COMPARED_SIMS]
-    out = [c for check in SWEEP_CHECKS for c in check(rows, budgets, timings)]
-    return out + preference_robust_with_little_data(study_rows)
+    out = paired.paired_claims(sweep_episodes, study_episodes)
+    return out + [c for check in SWEEP_CHECKS for c in check(rows, budgets, timings)]
 
 
 # ---- figures ----------------------------------------------------------------------------------------
@@ -316,7 +207,8 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict
         if src.exists():
             shutil.copyfile(src, out / f"training_{m}.png")
     traj = _trajectory_figures(out, cfg, sweep)
-    verdicts = claims(rows, study_rows, timings)
+    verdicts = claims(rows, timings, paired.outcomes(store, sweep),
+                      {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None)
     cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
     lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
     lines += _results_lines(rows, verdicts, study_rows, traj)

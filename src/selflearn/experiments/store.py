@@ -122,8 +122,11 @@ def inspect_store(path: str | Path) -> int | None:
     main_tables = _tables(path, "immutable=1")
     if main_tables and not main_tables & _OWN_TABLES:
         raise _refuse(path, f"it is a SQLite database of another program, with tables: {_shown(main_tables)}")
-    # 2. ours (or being created): read it properly, with the changes another driver may not have merged yet
-    db = _connect(path, "mode=ro")
+    # 2. ours (or being created): read it whole. With no -wal file beside it no driver has it open and the main
+    # file is all there is: read it as immutable again (nothing created); else read-only through the WAL
+    # (which also sees the changes a running driver has not merged into the main file yet)
+    in_use = Path(f"{path}-wal").exists()
+    db = _connect(path, "mode=ro" if in_use else "immutable=1")
     try:
         try:
             check = db.execute("PRAGMA quick_check").fetchone()

@@ -49,7 +49,7 @@ def _matrix(table: Table, planner: str, budgets: Sequence[int], seeds: Sequence[
 
 def _common_seeds(table: Table, keys: Sequence[tuple[str, int]]) -> list[int]:
     sets = [set(table[k]) for k in keys if k in table]
-    if len(sets) < len(keys):
+    if not keys or len(sets) < len(keys):
         return []
     return sorted(set.intersection(*sets))
 
@@ -69,8 +69,10 @@ def success_claim(table: Table, a: tuple[str, int], b: tuple[str, int], claim: s
 def over_budgets(table: Table, a: str, b: str, budgets: Sequence[int], field: str) -> stats.Interval | None:
     """Paired difference a - b of ``field`` ('success', 'return' or 'steps'), averaged over budgets per seed."""
     budgets = [s for s in budgets if (a, s) in table and (b, s) in table]
+    if not budgets:
+        return None
     seeds = _common_seeds(table, [(a, s) for s in budgets] + [(b, s) for s in budgets])
-    if not budgets or not seeds:
+    if not seeds:
         return None
     if field == "steps":
         return stats.steps_difference(_matrix(table, a, budgets, seeds, "steps"), _matrix(table, a, budgets, seeds, "success"),

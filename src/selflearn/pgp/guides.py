@@ -115,13 +115,17 @@ class LearnedGuide:
         k = node.cache.get("n_new", 0)
         node.cache["n_new"] = k + 1
         model = node.tree.model
+        adapt = getattr(model, "node_action", None)  # a domain that decides which actions the policy may propose
         if not self.use_policy or (self.uniform_every > 0 and k % self.uniform_every == self.uniform_every - 1):
             self.calls["uniform"] += 1  # every 4th new action is uniform (ref)
+            if adapt is not None:
+                return adapt(node, rng, None)
             return model.sample_action(rng, hint=self.first_step_hint and node.step == 0)
         queue = node.cache.get("proposals")
         if not queue:
             queue = node.cache["proposals"] = self._decode(node, rng)
-        return queue.pop()
+        a = queue.pop()
+        return a if adapt is None else adapt(node, rng, a)
 
     def _decode(self, node: Any, rng: np.random.Generator) -> list[np.ndarray]:
         z = self.encoding(node)[0]

@@ -7,8 +7,11 @@
 * ``sf-pgp``: the same with success-vs-failure pairs only (rule 1).
 * ``igp``:    imitation-guided (AlphaGo style): V = sigmoid(head) regressed by MSE on the 0/1 outcome of
               the executed episodes (every node of an executed episode gets its episode's outcome), and
-              the VAE trained by the plain ELBO on the actions of success histories. The backbone is
-              shared by value and policy and trained by both (its value data alone is a few hundred nodes).
+              the VAE trained by the plain ELBO on the actions of success histories. Same structure as
+              PGP: the VAE reads a *detached* backbone encoding, so the backbone is trained by the value
+              loss alone (the reference trains its imitation policy and its MSE value as separate
+              networks, so neither loss shapes the other's encoder), and the weights kept are those of
+              the lowest held-out *value* loss.
 
 One gradient step of PGP, top to bottom (``_pgp_step``):
     pairs (h_i, h_j, y) ~ PairSampler                                   y = P(h_i preferred to h_j)
@@ -25,18 +28,22 @@ probability by a monotone two-parameter logistic fit (Platt scaling, ``a > 0``) 
 episodes' nodes, the same targets IGP regresses on; the guide values a node by ``value_scale * p``
 (default 100, the goal reward). The ranking the preferences learned is kept unchanged.
 
-Early stopping (ref): every ``eval_every`` steps the method's own loss on a fixed held-out set (whole
-planning episodes held out) is measured; the best weights are kept and training stops after
-``patience`` evaluations without improvement. The preference accuracy of V on held-out PGP pairs (all
-strict pairs, rule-1 pairs, rule-3 pairs) is recorded for every method, IGP included, as the common yard
-stick of the training curves.
+Early stopping (ref): every ``eval_every`` steps a selection score on held-out data (whole planning
+episodes held out) is measured; the best weights are kept and training stops after ``patience``
+evaluations without improvement, or at the ``steps`` cap (recorded in the checkpoint with the best
+step). The score: PGP and SF-PGP, the preference accuracy of V on the held-out PGP pairs (all strict
+pairs; SF-PGP on its success-vs-failure pairs; training runs until it stops improving); IGP, its
+held-out value loss (the MSE it minimises).
+The method's own held-out loss and the held-out accuracy (all strict pairs, rule-1 pairs, rule-3 pairs)
+are recorded for every method, IGP included, as the common yard stick of the training curves.
 
 CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()``, SPEC B.5/B.6):
 width 64 / 1 layer / feed-forward 256 instead of 128 / 3 / 512 (inside the search every new node costs
 one token through every layer, and on a CPU core a layer costs about 45 us per node, so one layer
 keeps a guided simulation within a few times an unguided one); 128 pairs per step instead of batch
-4096; lr 1e-3 instead of 1e-4 (fewer steps); 1000 steps; 32 histories x 32 actions for the VAE instead of
-64 x 64. Both presets use a VAE decoder standard deviation of 0.1 (``NetConfig.vae_sigma``; see
+4096; lr 1e-3 instead of 1e-4 (fewer steps); at most 2000 steps, patience 5 evaluations (the first
+round capped training at 1000 steps, where PGP's best step was the cap, so early stopping never
+fired); 32 histories x 32 actions for the VAE instead of 64 x 64. Both presets use a VAE decoder standard deviation of 0.1 (``NetConfig.vae_sigma``; see
 ``pgp.vae`` for why not 1) and clip the gradients of the history network and of the VAE apart.
 """
 
@@ -87,7 +94,7 @@ IDENTITY_CALIBRATION = {"a": 1.0, "b": 0.0}
 @dataclass(frozen=True)
 class TrainConfig:
     method: str = "pgp"
-    steps: int = 1000
+    steps: int = 2000  # the cap; early stopping usually ends training before it
     batch_pairs: int = 128  # preference pairs per step (PGP, SF-PGP)
     value_batch: int = 128  # executed-episode nodes per step (IGP value)
     policy_batch: int = 128  # success nodes per step (IGP imitation)
@@ -101,7 +108,7 @@ class TrainConfig:
     heldout_fraction: float = 0.1
     heldout_pairs: int = 1024
     eval_every: int = 100
-    patience: int = 6
+    patience: int = 5
     seed: int = 0
     net: dict[str, Any] = field(default_factory=dict)  # NetConfig overrides
 
@@ -204,7 +211,8 @@ def _igp_step(model, ds, sampler: _IGPSampler, cfg: TrainConfig, gen, batch=None
     target = torch.from_numpy(ds.success[vh].astype(np.float32))
     loss_v = F.mse_loss(torch.sigmoid(model.net.value(z_t[:n])), target)  # (V(h) - 1[success])^2
     eps = torch.randn(len(ph), model.vae.latent_dim, generator=gen)
-    loss_pi = elbo_loss(model.vae, z_prev[n:], a_t[n:], eps, cfg.beta)  # imitate a_t on success histories
+    # imitate a_t on success histories; the encoding is detached (as PGP's VAE), so only V trains the backbone
+    loss_pi = elbo_loss(model.vae, z_prev[n:].detach(), a_t[n:], eps, cfg.beta)
     return loss_v + loss_pi, dict(loss_v=loss_v.item(), loss_pi=loss_pi.item())
 
 
@@ -304,6 +312,9 @@ class _Objective:
 
     step: Callable[..., tuple[torch.Tensor, dict[str, float]]]
     heldout_batch: Any
+    #: the held-out score that selects the weights (lower is better): PGP / SF-PGP minus the held-out
+    #: preference accuracy, IGP its held-out value loss; from (held-out loss parts, accuracy dict)
+    selection: Callable[[dict[str, float], dict[str, float]], float] = lambda parts, acc: -acc["acc"]
 
 
 def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split: _Split,
@@ -318,7 +329,8 @@ def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split:
         def step(batch=None, g=gen, r=rng):
             return _pgp_step(model, ds, sampler, cfg, action_sampler, r, g, batch)
 
-        return _Objective(step, held)
+        key = "acc" if cfg.method == "pgp" else "acc_sf"  # SF-PGP is judged on the pairs it learns (rule 1)
+        return _Objective(step, held, selection=lambda parts, acc: -(acc[key] if math.isfinite(acc[key]) else acc["acc"]))
     sampler = _IGPSampler(ds, split.train, rng)
     held = _IGPSampler(ds, split.heldout, held_rng).sample(HELDOUT_BATCHES * cfg.value_batch,
                                                           HELDOUT_BATCHES * cfg.policy_batch)
@@ -326,21 +338,21 @@ def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split:
     def igp_step(batch=None, g=gen, r=rng):
         return _igp_step(model, ds, sampler, cfg, g, batch)
 
-    return _Objective(igp_step, held)
+    return _Objective(igp_step, held, selection=lambda parts, acc: parts["loss_v"])
 
 
-def heldout_loss(model: GuideModel, objective: _Objective, cfg: TrainConfig) -> float:
-    """The objective on its fixed held-out batch, in eval mode, with fixed VAE noise."""
+def heldout_loss(model: GuideModel, objective: _Objective, cfg: TrainConfig) -> tuple[float, dict[str, float]]:
+    """The objective on its fixed held-out batch, in eval mode, with fixed VAE noise: (loss, its parts)."""
     model.eval()
     with torch.no_grad():
-        loss, _ = objective.step(objective.heldout_batch, torch.Generator().manual_seed(cfg.seed + HELDOUT_NOISE_SEED),
-                                 np.random.default_rng(cfg.seed + HELDOUT_NOISE_SEED))
+        loss, parts = objective.step(objective.heldout_batch, torch.Generator().manual_seed(cfg.seed + HELDOUT_NOISE_SEED),
+                                     np.random.default_rng(cfg.seed + HELDOUT_NOISE_SEED))
     model.train()
-    return float(loss)
+    return float(loss), parts
 
 
 class _Best:
-    """The best weights so far by held-out loss, and the patience count of early stopping."""
+    """The best weights so far by held-out selection score (lower is better), and the patience count."""
 
     def __init__(self, model: GuideModel, patience: int):
         self.loss, self.step, self.bad = math.inf, 0, 0
@@ -384,13 +396,14 @@ def fit(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, objective: _Objec
             bar.advance(1)
             if step % cfg.eval_every and step != cfg.steps:
                 continue
-            held = heldout_loss(model, objective, cfg)
+            held, held_parts = heldout_loss(model, objective, cfg)
             acc = pair_accuracy(model, ds, eval_pairs)
-            curve.append(dict(step=step, train_loss=float(np.mean(running)), heldout_loss=held, **acc, **parts,
-                              seconds=time.perf_counter() - start))
+            score = objective.selection(held_parts, acc)
+            curve.append(dict(step=step, train_loss=float(np.mean(running)), heldout_loss=held, selection=score,
+                              **acc, **parts, seconds=time.perf_counter() - start))
             running = []
             bar.update(info=f"held-out loss {held:.3f} acc {acc['acc']:.3f}")
-            if best.update(model, held, step):
+            if best.update(model, score, step):
                 break
     return best, curve
 

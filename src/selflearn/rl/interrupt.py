@@ -27,6 +27,16 @@ class TrainingInterrupted(KeyboardInterrupt):
     def __init__(self, message: str, exit_code: int = 130):
         super().__init__(message)
         self.exit_code = exit_code
+        _LAST[:] = [self]
+
+
+_LAST: list[TrainingInterrupted] = []
+
+
+def last_interruption() -> TrainingInterrupted | None:
+    """The last ``TrainingInterrupted`` raised in this process, taken (None when there was none). Typer turns
+    a KeyboardInterrupt into a bare exit status 130 and drops the exception; the CLI asks here instead."""
+    return _LAST.pop() if _LAST else None
 
 
 class StopRequest:
@@ -64,4 +74,4 @@ def stop_signals(enabled: bool = True) -> Iterator[StopRequest]:
             signal.signal(sig, handler)
 
 
-__all__ = ["StopRequest", "TrainingInterrupted", "stop_signals"]
+__all__ = ["StopRequest", "TrainingInterrupted", "last_interruption", "stop_signals"]

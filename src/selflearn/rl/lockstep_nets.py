@@ -65,28 +65,60 @@ class StackedParams:
         self.layout, self.tanh_out = layouts[0]
         if len({tuple(f.flat.shape) for _, f in nets}) != 1 or any(l != layouts[0] for l in layouts):
             raise ValueError("lockstep agents must have networks of the same shape")
-        self.flat = torch.stack([f.flat for _, f in nets]).contiguous()
+        self.flat = torch.stack([self._to_stack(f.flat) for _, f in nets]).contiguous()
         self.grad = torch.zeros_like(self.flat)
         self._views()
+
+    # Each weight block is stored transposed, W^T (in, out) row-major, inside an agent's row: the batched
+    # matmuls then read it without a strided transpose (about twice as fast for [64, 64] layers). Adam and
+    # the soft update are elementwise, so the layout changes none of their numbers; on our BLAS the matmuls
+    # give the same bits for either layout (checked when this layout was introduced).
+    def _to_stack(self, single: torch.Tensor) -> torch.Tensor:
+        out = single.clone()
+        for w_off, _, n_out, n_in in self.layout:
+            out[w_off:w_off + n_out * n_in] = single[w_off:w_off + n_out * n_in].view(n_out, n_in).t().reshape(-1)
+        return out
+
+    def _from_stack(self, row: torch.Tensor) -> torch.Tensor:
+        out = row.clone()
+        for w_off, _, n_out, n_in in self.layout:
+            out[w_off:w_off + n_out * n_in] = row[w_off:w_off + n_out * n_in].view(n_in, n_out).t().reshape(-1)
+        return out
 
     def _views(self) -> None:
         k = self.flat.shape[0]
         flat_np = self.flat.numpy()
-        self.w, self.w_t, self.b, self.b3, self.gw, self.gb, self.w_t_np, self.b_np = ([] for _ in range(8))
+        self.w, self.w_t, self.b, self.b3, self.gw_t, self.gb, self.w_t_np, self.b_np = ([] for _ in range(8))
         for w_off, b_off, n_out, n_in in self.layout:
-            w = self.flat[:, w_off:w_off + n_out * n_in].view(k, n_out, n_in)
+            w_t = self.flat[:, w_off:w_off + n_out * n_in].view(k, n_in, n_out)       # W^T, rows contiguous
             b = self.flat[:, b_off:b_off + n_out]
-            self.w.append(w)
-            self.w_t.append(w.transpose(1, 2))
+            self.w_t.append(w_t)
+            self.w.append(w_t.transpose(1, 2))
             self.b.append(b)
             self.b3.append(b.unsqueeze(1))
-            self.gw.append(self.grad[:, w_off:w_off + n_out * n_in].view(k, n_out, n_in))
+            self.gw_t.append(self.grad[:, w_off:w_off + n_out * n_in].view(k, n_in, n_out))
             self.gb.append(self.grad[:, b_off:b_off + n_out])
-            w_np = flat_np[:, w_off:w_off + n_out * n_in].reshape(k, n_out, n_in)
+            w_np = flat_np[:, w_off:w_off + n_out * n_in].reshape(k, n_in, n_out)
             assert np.shares_memory(w_np, flat_np)
-            self.w_t_np.append(w_np.transpose(0, 2, 1))                   # (K, in, out)
-            self.b_np.append(flat_np[:, b_off:b_off + n_out][:, None, :])  # (K, 1, out)
+            self.w_t_np.append(w_np)                                        # (K, in, out), live
+            self.b_np.append(flat_np[:, b_off:b_off + n_out][:, None, :])  # (K, 1, out), live
+        # acting reads W in the single agent's (out, in) layout through a transposed view, as
+        # ``FlatParams.forward_np`` does (numpy's matmul rounds differently for the other layout): copies,
+        # refreshed after every optimizer step
+        self._act_w = [np.empty((k, n_out, n_in), dtype=np.float32) for _, _, n_out, n_in in self.layout]
+        self._act_stale = True
         self.last = len(self.layout) - 1
+
+    def changed(self) -> None:
+        """The parameters were updated (an optimizer step): acting's weight copies are stale."""
+        self._act_stale = True
+
+    def _acting_weights(self) -> list[np.ndarray]:
+        if self._act_stale:
+            for w_act, w_t in zip(self._act_w, self.w_t_np):
+                np.copyto(w_act, w_t.transpose(0, 2, 1))
+            self._act_stale = False
+        return [w.transpose(0, 2, 1) for w in self._act_w]
 
     @property
     def k(self) -> int:
@@ -104,7 +136,7 @@ class StackedParams:
         tanh where the network has one)."""
         one_row = x.shape[1] == 1
         h = x if one_row else x[:, :, None, :]   # M = 1: (K, 1, in) @ (K, in, out), else one row at a time
-        for i, (w_t, b) in enumerate(zip(self.w_t_np, self.b_np)):
+        for i, (w_t, b) in enumerate(zip(self._acting_weights(), self.b_np)):
             h = h @ w_t + b if one_row else h @ w_t[:, None] + b[:, None]
             if i < self.last:
                 np.maximum(h, 0.0, out=h)
@@ -137,7 +169,7 @@ class StackedParams:
         for i in range(self.last, -1, -1):
             h = keep[i]
             if params:
-                self.gw[i].copy_(mm(d.transpose(1, 2), h))
+                self.gw_t[i].copy_(mm(h.transpose(1, 2), d))     # (dL/dW)^T = h^T d, in the stacked layout
                 self.gb[i].copy_(d.sum(1))
             if i > 0:
                 # ReLU'(z) = 1[relu(z) > 0]: one kernel (the single-agent d * sign(h) up to the sign of zeros)
@@ -147,7 +179,7 @@ class StackedParams:
         return None
 
     def write_back(self, row: int, single: FlatParams) -> None:
-        single.flat.copy_(self.flat[row])
+        single.flat.copy_(self._from_stack(self.flat[row]))
 
 
 class StackedAdam:
@@ -159,8 +191,8 @@ class StackedAdam:
         if any((s.lr, s.betas, s.eps, int(s.t)) != (first.lr, first.betas, first.eps, int(first.t)) for s in singles):
             raise ValueError("lockstep agents must share the optimizer settings (lr, betas, eps) and step")
         self.params, self.lr, self.betas, self.eps, self.t = params, first.lr, first.betas, first.eps, int(first.t)
-        self.m = torch.stack([s.m for s in singles]).contiguous()
-        self.v = torch.stack([s.v for s in singles]).contiguous()
+        self.m = torch.stack([params._to_stack(s.m) for s in singles]).contiguous()   # the parameters' layout
+        self.v = torch.stack([params._to_stack(s.v) for s in singles]).contiguous()
         self._step = torch.full((), float(self.t), dtype=torch.float32)  # the kernel increments it
 
     def keep(self, rows: torch.Tensor) -> None:
@@ -173,13 +205,14 @@ class StackedAdam:
         b1, b2 = self.betas
         self.t += 1
         self._step.add_(1)
+        self.params.changed()
         torch._fused_adam_([self.params.flat], [self.params.grad], [self.m], [self.v], [], [self._step],
                            lr=self.lr, beta1=b1, beta2=b2, weight_decay=0.0, eps=self.eps, amsgrad=False,
                            maximize=False)
 
     def write_back(self, row: int, single: FlatAdam) -> None:
-        single.m.copy_(self.m[row])
-        single.v.copy_(self.v[row])
+        single.m.copy_(self.params._from_stack(self.m[row]))
+        single.v.copy_(self.params._from_stack(self.v[row]))
         single._step.fill_(self.t)        # FlatAdam's step counter (its ``t``)
 
 

@@ -54,6 +54,12 @@ class MetricsLog:
                 if isinstance(m.get(key), (int, float)):
                     self._tb.add_scalar(f"train/{key}", m[key], m["episode"])
 
+    def __enter__(self) -> "MetricsLog":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         if self._file is not None:
             self._file.close()

@@ -151,19 +151,28 @@ class FlatParams:
         return None
 
 
+# The fused Adam kernel itself, when this torch has it: ``torch.optim.adam.adam(fused=True)`` (public) calls
+# exactly this kernel, after about 20 us of Python per call (grouping tensors by device, scalar checks),
+# which adds 15 to 25% to a DQN or DDPG update on our small networks (docs/benchmarks.md;
+# benchmarks/flat_update.py measures it). Without the private name the public function runs: the same
+# numbers (tests/test_methods.py checks both).
+_FUSED_ADAM_KERNEL = getattr(torch, "_fused_adam_", None)
+
+
 class FlatAdam:
     """Adam (Kingma and Ba 2014) on one flat parameter buffer, the same arithmetic as ``torch.optim.Adam``:
 
         m <- b1 m + (1 - b1) g;   v <- b2 v + (1 - b2) g^2
         theta <- theta - lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)
 
-    One call of ``torch.optim.adam.adam`` (public, ``fused=True``: one kernel) per step."""
+    One fused kernel per step (see ``_FUSED_ADAM_KERNEL``)."""
 
     def __init__(self, params: FlatParams, lr: float, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
         self.params, self.lr, self.betas, self.eps = params, float(lr), betas, float(eps)
         self.m = torch.zeros_like(params.flat)
         self.v = torch.zeros_like(params.flat)
-        self._step = torch.zeros((), dtype=torch.float32)  # the step counter t (the kernel increments it)
+        self._step = torch.zeros((), dtype=torch.float32)  # the step counter t
+        self._lists = ([params.flat], [params.grad], [self.m], [self.v], [], [self._step])
 
     @property
     def t(self) -> int:
@@ -171,9 +180,14 @@ class FlatAdam:
 
     def step(self) -> None:
         """One Adam step on the flat gradient (call under ``torch.no_grad()``)."""
-        adam_step([self.params.flat], [self.params.grad], [self.m], [self.v], [], [self._step], fused=True,
-                  amsgrad=False, beta1=self.betas[0], beta2=self.betas[1], lr=self.lr, weight_decay=0.0, eps=self.eps,
-                  maximize=False)
+        b1, b2 = self.betas
+        if _FUSED_ADAM_KERNEL is None:
+            adam_step(*self._lists, fused=True, amsgrad=False, beta1=b1, beta2=b2, lr=self.lr, weight_decay=0.0,
+                      eps=self.eps, maximize=False)   # increments t, then the kernel
+            return
+        self._step.add_(1.0)                            # the kernel reads the incremented t for its bias correction
+        _FUSED_ADAM_KERNEL(*self._lists, lr=self.lr, beta1=b1, beta2=b2, weight_decay=0.0, eps=self.eps,
+                           amsgrad=False, maximize=False)
 
     def state(self, prefix: str) -> tuple[dict[str, torch.Tensor], dict]:
         return {f"{prefix}.m": self.m.clone(), f"{prefix}.v": self.v.clone()}, {"t": self.t, "lr": self.lr}

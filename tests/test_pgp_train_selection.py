@@ -1,0 +1,78 @@
+"""IGP has PGP's structure (VAE on a detached backbone) and each method keeps the weights of its own
+held-out selection score (PGP / SF-PGP: preference accuracy; IGP: value loss)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+torch.set_num_threads(1)
+TINY_NET = dict(d_model=16, n_layers=1, n_heads=1, d_ff=32, head_hidden=16, vae_hidden=16, latent_dim=4)
+TINY = dict(steps=12, eval_every=4, batch_pairs=32, value_batch=32, policy_batch=32, vae_histories=8,
+            vae_actions=8, heldout_pairs=64, net=TINY_NET)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    from selflearn.experiments.pgp_pipeline import collect
+
+    return collect(tmp_path_factory.mktemp("sel") / "data.npz", episodes=3, sims=10, seed=500, workers=1, progress=False)
+
+
+def _objective(ds, method):
+    from selflearn.experiments.pgp_pipeline import uniform_action_sampler
+    from selflearn.pgp.networks import GuideModel
+    from selflearn.pgp.train import TrainConfig, make_objective, net_config_for, split_rows
+
+    cfg = TrainConfig(method=method, **TINY)
+    torch.manual_seed(0)
+    model = GuideModel(net_config_for(ds, cfg.net))
+    rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+    obj = make_objective(model, ds, cfg, split_rows(ds, cfg), uniform_action_sampler("lightdark"), rng, gen)
+    return model, obj
+
+
+def test_igp_policy_loss_does_not_reach_the_backbone(data):
+    """The backbone's gradient of IGP's whole loss equals that of its value loss alone."""
+    import torch.nn.functional as F
+
+    from selflearn.pgp.train import _encode_nodes
+
+    model, obj = _objective(data, "igp")
+    model.eval()  # no dropout: the two passes see the same network
+    batch = obj.heldout_batch
+    model.zero_grad(set_to_none=True)
+    loss, parts = obj.step(batch)
+    loss.backward()
+    total = {n: p.grad.clone() for n, p in model.net.named_parameters() if p.grad is not None}
+    assert parts["loss_pi"] != 0.0 and any(p.grad is not None for p in model.vae.parameters())
+    vh, vt, ph, pt = batch
+    model.zero_grad(set_to_none=True)
+    z_t, _, _ = _encode_nodes(model, data, np.concatenate([vh, ph]), np.concatenate([vt, pt]))
+    target = torch.from_numpy(data.success[vh].astype(np.float32))
+    F.mse_loss(torch.sigmoid(model.net.value(z_t[:len(vh)])), target).backward()
+    value_only = {n: p.grad.clone() for n, p in model.net.named_parameters() if p.grad is not None}
+    assert total.keys() == value_only.keys() and total
+    for n in total:
+        assert torch.allclose(total[n], value_only[n], atol=1e-6), n
+
+
+def test_selection_scores(data):
+    _, igp = _objective(data, "igp")
+    _, pgp = _objective(data, "pgp")
+    _, sf = _objective(data, "sf-pgp")
+    acc = {"acc": 0.7, "acc_sf": 0.8, "acc_steps": 0.6}
+    assert igp.selection({"loss_v": 0.21, "loss_pi": 50.0}, acc) == pytest.approx(0.21)
+    assert pgp.selection({"loss_v": 0.5}, acc) == pytest.approx(-0.7)
+    assert sf.selection({"loss_v": 0.5}, acc) == pytest.approx(-0.8)
+    assert sf.selection({}, {"acc": 0.7, "acc_sf": float("nan")}) == pytest.approx(-0.7)
+
+
+def test_training_records_the_selection_score_and_keeps_the_best(data, tmp_path):
+    from selflearn.experiments.pgp_pipeline import train
+
+    res = train(data, "igp", tmp_path / "igp", TINY, progress=False)
+    best = min(res.curve, key=lambda c: c["selection"])
+    assert res.best_step == best["step"]
+    assert all("selection" in c for c in res.curve)
