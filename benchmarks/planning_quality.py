@@ -32,7 +32,7 @@ REFERENCE = {10: 0.02, 100: 0.41, 1000: 0.82}  # the reference's unguided POMCPO
 def reference_filter_episode(seed: int, sims: int, n_particles: int = 100) -> dict:
     """One episode planned by our POMCPOW (hint on) but filtered the way the reference code filters."""
     from selflearn.envs.lightdark import noise_var
-    from selflearn.plan import get_domain
+    from selflearn.experiments.planning import get_domain  # the layer that discovers the domains
     from selflearn.plan.belief import ParticleBelief
     from selflearn.plan.episode import episode_rngs
     from selflearn.plan.model import ExecutedHistory

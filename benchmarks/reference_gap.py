@@ -93,7 +93,7 @@ def _reference_filter(model, particles, s_true, a, o, rng):
 
 def episode(variant: str, seed: int, sims: int, n_particles: int = 100) -> dict:
     """One paired episode of ``variant`` (hint on) -> success, steps, return."""
-    from selflearn.plan import get_domain
+    from selflearn.experiments.planning import get_domain  # the layer that discovers the domains
     from selflearn.plan import pomcpow as pomcpow_module
     from selflearn.plan.belief import BootstrapFilter, ParticleBelief
     from selflearn.plan.episode import episode_rngs

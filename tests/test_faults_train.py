@@ -143,6 +143,10 @@ def test_save_writes_per_episode_metrics_as_csv(tmp_path):
     assert [int(r["episode"]) for r in rows] == [m["episode"] for m in metrics] == [0, 1, 2]
     assert [float(r["return"]) for r in rows] == pytest.approx([m["return"] for m in metrics])
     assert {"episode", "return", "length", "env_steps", "success", "td_abs_mean", "seconds"} <= set(rows[0])
+    mask = os.umask(0)
+    os.umask(mask)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in ck.iterdir()}
+    assert set(modes.values()) == {0o666 & ~mask}, f"written like any file, not 0600 temporaries: {modes}"
 
 
 class _NanAfterThreeSteps:

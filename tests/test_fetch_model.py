@@ -190,3 +190,30 @@ def test_step_batch_matches_step_and_guide_proposes_legal_kinds():
         assert a[0] == F.PICK
         hit = F.point_on_top(F.world_parts(F.objects(s)[None]), a[1:2][None], a[2:3][None])[0]
         assert not hit.any() or set(np.flatnonzero(hit)) <= visible  # never the hidden target
+
+
+def test_filter_skips_the_proposal_only_when_it_could_not_trigger_recovery():
+    """Z <= 1 (``max_loglik`` = 0): a belief that explains o at least ``deprivation_ratio`` well needs
+    no proposal (the update is then identical to one that draws it and does not recover); a belief
+    that cannot explain o (the occluder was moved where no particle put it) still recovers."""
+    m, s = FetchKnownDomain().sample_problem(np.random.default_rng(5), world="analytic")
+    o = m.initial_observation(s, np.random.default_rng(2))
+    pf = BootstrapFilter(m, 30)
+    b = pf.initial(o, np.random.default_rng(4))
+    calls = []
+    real = m.observation_proposal
+    m.observation_proposal = lambda o_, n, rng: calls.append(n) or real(o_, n, rng)
+    # the same scene seen again (a fresh depth noise draw): the belief explains it
+    o_same = m.initial_observation(s, np.random.default_rng(7))
+    nb = pf._correct(b, b.particles, m.obs_loglik(o_same, b.particles, None, b.particles), o_same,
+                     np.random.default_rng(1))
+    assert calls == [] and nb.recoveries == b.recoveries
+    # the occluders moved 6 cm to the side: no particle explains the image, the proposal is drawn
+    s2 = s.copy()
+    F.objects(s2)[1:, F.Y] += 0.06
+    o_moved = m.initial_observation(s2, np.random.default_rng(7))
+    nb2 = pf._correct(b, b.particles, m.obs_loglik(o_moved, b.particles, None, b.particles), o_moved,
+                      np.random.default_rng(1))
+    assert calls == [30] and nb2.recoveries == b.recoveries + 1
+    err = np.abs(F.objects(nb2.particles)[:, 1:, F.Y].mean(0) - F.objects(s2)[1:, F.Y]).max()
+    assert err < 0.03

@@ -158,3 +158,16 @@ def test_a_rerun_of_a_group_gives_the_same_cells():
         solved = [n["successes"] > 0 for n in r["per_n"]]
         assert r["largest_n"] == sum(solved) and all(solved[:-1])          # stops after the first failed n
         assert r["attempts"] == 2 * len(r["per_n"])
+
+
+def test_the_curriculum_protocol_trains_its_attempts_in_lockstep_on_request():
+    from selflearn.experiments.protocols import bitflip_curriculum
+
+    template = RunConfig(**small("dqn", "expr", episodes=3), seed=0)
+    make = lambda n, attempt: template.replace(n_bits=n, seed=100 * n + attempt)  # noqa: E731
+    heard = []
+    out = bitflip_curriculum(make, attempts=3, max_n=3, lockstep=True, on_attempt=heard.append)
+    assert [(h["n"], h["attempt"]) for h in heard] == [(n["n"], a) for n in out["per_n"] for a in range(3)]
+    assert out["attempts"] == 3 * len(out["per_n"]) and out["largest_n"] == sum(n["successes"] > 0 for n in out["per_n"])
+    alone = bitflip_curriculum(make, attempts=3, max_n=3)
+    assert len(alone["per_n"][0]["episodes_to_solve"]) == len(out["per_n"][0]["episodes_to_solve"]) == 3

@@ -23,6 +23,23 @@ from typing import Iterable, Iterator
 from selflearn.errors import UserError
 
 
+def _file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would give (0666 less the umask); mkstemp's own is 0600."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_FILE_MODE = _file_mode()  # read once, at import: os.umask is process-wide
+
+
+def _temp_beside(directory: Path, name: str) -> Path:
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=directory)
+    os.close(fd)
+    os.chmod(tmp_name, _FILE_MODE)
+    return Path(tmp_name)
+
+
 def _nearest_existing(path: Path) -> Path:
     p = path
     while not p.exists():
@@ -74,11 +91,10 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """A temporary path beside ``path``; renamed over it on success, removed on failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp = _temp_beside(path.parent, path.name)
     try:
         yield tmp
+        os.chmod(tmp, _FILE_MODE)  # a writer that recreated the file (safetensors does) may have made it 0600
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
@@ -104,11 +120,10 @@ def atomic_files(directory: str | Path, names: Iterable[str]) -> Iterator[dict[s
     tmp: dict[str, Path] = {}
     try:
         for name in names:
-            fd, tmp_name = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=directory)
-            os.close(fd)
-            tmp[name] = Path(tmp_name)
+            tmp[name] = _temp_beside(directory, name)
         yield tmp
         for name in names:
+            os.chmod(tmp[name], _FILE_MODE)
             os.replace(tmp[name], directory / name)
     except OSError as exc:
         for path in tmp.values():

@@ -15,7 +15,9 @@ from selflearn.errors import UserError
 
 @app.command()
 def evaluate(
-    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~4 min on 2 idle cores) or paper (the full grid)"),
+    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~4 min on 2 idle cores), paper (the full grid), "
+                             "or paper-faithful / paper-extra (exactly the paper's combinations / the rest, trained "
+                             "in lockstep groups)"),
     seeds: int = typer.Option(1, "--seeds", help="seeds per setting"),
     workers: int = typer.Option(2, "--workers", help="local worker processes (one torch thread each)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run the cells as Ray tasks on this cluster "
@@ -28,10 +30,30 @@ def evaluate(
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
     to finish the rest."""
+    from selflearn.experiments import partA_lockstep
     from selflearn.experiments.partA import PRESETS, evaluate as run
 
+    from selflearn.experiments.store import check_store
+    from selflearn.fileio import check_output_dir
+
+    if grid in partA_lockstep.PRESETS:  # the faithful paper presets: cells trained in lockstep groups
+        if limit is not None:
+            raise UserError(f"--limit is for the quick and paper grids; {grid} runs whole lockstep groups "
+                            f"(stop it any time and rerun the same command to continue)")
+        check_store(store)
+        if report is not None:
+            check_output_dir(report, "--report folder")
+        lock = partA_lockstep.run_grid(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store)
+        print(f"{grid} grid: {lock.total} cells, {lock.skipped} already finished, {lock.ran} run, {lock.failed} failed; "
+              f"store {store}")
+        if report is not None:
+            _write(store, report, "selflearn " + " ".join(shlex.quote(a) for a in sys.argv[1:]), grid=grid, seeds=seeds)
+        return
     if grid not in PRESETS:
-        raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
+        raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join([*PRESETS, *partA_lockstep.PRESETS])}")
+    check_store(store)  # every output path refused before any work: the store, then the report folder
+    if report is not None:
+        check_output_dir(report, "--report folder")
     summary = run(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store, limit=limit)
     print(f"{grid} grid: {summary.total} cells, {summary.skipped} already finished, {summary.ran} run, "
           f"{summary.failed} failed; store {store}")
@@ -51,26 +73,43 @@ def report_command(
     seeds: int = typer.Option(1, "--seeds", help="with --grid: the seeds the grid ran with"),
     note: Optional[str] = typer.Option(None, "--note", help="a paragraph to put under the title (e.g. the evaluate "
                                        "command and the machine that produced the store)"),
+    package_data: bool = typer.Option(False, "--package-data", help="with --grid paper-faithful: also write the "
+                                      "measured lookup table into the package (selflearn/data/lookup_table.json, "
+                                      "what selflearn auto reads)"),
 ) -> None:
     """Write the Part A report: the lookup table (paper Table 1) computed from the store beside the paper's,
     every setting's figures, CSVs of all results, and PNG figures in the spirit of the paper's Figures 3-9."""
     command = f"selflearn report --store {shlex.quote(str(store))} --out {shlex.quote(str(out))}"
     if grid is not None:
         command += f" --grid {grid}" + (f" --seeds {seeds}" if seeds != 1 else "")
-    _write(store, out, command, figures=not no_figures, grid=grid, seeds=seeds, note=note)
+    if package_data:
+        command += " --package-data"
+    _write(store, out, command, figures=not no_figures, grid=grid, seeds=seeds, note=note, package_data=package_data)
 
 
 def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str | None = None, seeds: int = 1,
-           note: str | None = None) -> None:
+           note: str | None = None, package_data: bool = False) -> None:
+    from selflearn.experiments import partA_lockstep
     from selflearn.experiments.partA import PRESETS, grid_keys
     from selflearn.experiments.report import write_report
+    from selflearn.experiments.store import inspect_store
+    from selflearn.fileio import check_output_dir
 
-    if not store.is_file():
-        raise UserError(f"results store {str(store)!r} does not exist; run 'selflearn evaluate --store {store}' first")
+    if not inspect_store(store):  # read-only check: a file that is not a store is refused unchanged
+        raise UserError(f"results store {str(store)!r} does not exist or is empty; "
+                        f"run 'selflearn evaluate --store {store}' first")
+    check_output_dir(out, "--out folder")
+    if grid in partA_lockstep.PRESETS:  # the lookup table with its certainty, the claims, every setting
+        path = partA_lockstep.write_paper_report(store, out, grid, seeds, command, package_data=package_data,
+                                                 figures=figures, note=note)
+        print(f"report written to {path}")
+        return
+    if package_data:
+        raise UserError("--package-data needs --grid paper-faithful (the lookup table that ships is that grid's)")
     keys = None
     if grid is not None:
         if grid not in PRESETS:
-            raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
+            raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join([*PRESETS, *partA_lockstep.PRESETS])}")
         keys = grid_keys(grid, seeds)
     path = write_report(store, out, command=command, figures=figures, keys=keys,
                         title=None if grid is None else f"Part A, {grid} grid", note=note)

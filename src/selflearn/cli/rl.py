@@ -112,6 +112,15 @@ def _check_env_options(given: dict[str, Any], env_name: str) -> None:
             raise UserError(f"--{key.replace('_', '-')} applies to {' and '.join(envs)} only, not to env {env_name!r}")
 
 
+def _check_base_option(given: dict[str, Any], memory: str) -> None:
+    """``--base`` names the base of a relabelling transform (her, hergd); with a base memory it would do nothing."""
+    from selflearn.rl.memory.registry import MEMORIES, transform_names
+
+    if given.get("memory_base") is not None and memory in MEMORIES and MEMORIES.get(memory).info.get("role") != "transform":
+        raise UserError(f"--base applies only to a memory that relabels over a base ({', '.join(transform_names())}), "
+                        f"not to --memory {memory}; drop --base, or use e.g. --memory her --base {given['memory_base']}")
+
+
 @app.command()
 def train(
     env: Optional[str] = typer.Option(None, help="an env alias (bitflip, pendulum; see selflearn list) or a Gymnasium id "
@@ -144,7 +153,9 @@ def train(
     save: Optional[Path] = typer.Option(None, help="write a checkpoint (safetensors + JSON) to this folder"),
     resume: Optional[Path] = typer.Option(None, help="continue the run saved in this folder"),
     config: Optional[Path] = typer.Option(None, help="TOML file of run keys; flags override it"),
-    checkpoint_every: int = typer.Option(0, help="also checkpoint every N episodes (with --save)"),
+    checkpoint_every: Optional[int] = typer.Option(None, help="with --save: checkpoint every N episodes (default: "
+                                                   "every 10 episodes or 2 minutes, whichever comes first; 0: only at "
+                                                   "the end); Ctrl-C or SIGTERM always saves the last finished episode"),
     json_out: bool = typer.Option(False, "--json", help="print the result as one JSON object on the last line"),
     quiet: bool = typer.Option(False, help="no progress bar"),
 ) -> None:
@@ -155,7 +166,23 @@ def train(
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import train as run_training
 
+    from selflearn.fileio import check_output_dir
+    from selflearn.limits import check_seed
+
     torch.set_num_threads(1)
+    if resume is not None and config is not None:
+        raise UserError("--config does not apply with --resume: a resumed run keeps the config saved with it "
+                        "(only --episodes or --steps may change); drop --config, or start a new run with --save")
+    if checkpoint_every is not None and checkpoint_every < 0:
+        raise UserError(f"--checkpoint-every must be >= 0 (0: only at the end), got {checkpoint_every}")
+    if checkpoint_every is not None and save is None and resume is None:
+        raise UserError("--checkpoint-every applies only with --save DIR (or --resume DIR): there is nowhere to save")
+    if seed is not None:
+        check_seed(seed)
+    if save is not None:
+        check_output_dir(save, "--save folder")
+    elif resume is not None:
+        check_output_dir(resume, "--resume folder")
     if resume is not None:
         base = read_config(resume).to_flat()
     elif config is not None:
@@ -168,12 +195,13 @@ def train(
                  eval_episodes=eval_episodes, seed=seed)
     given = {**_parse_sets(set_), **{k: v for k, v in flags.items() if v is not None}}
     _check_env_options(given, given.get("env", base.get("env", "bitflip")))
+    _check_base_option(given, str(given.get("memory", base.get("memory", "expr"))))
     if "method" in given and "explore" not in given and base.get("method") != given["method"]:
         base.pop("explore", None)  # let the new method get its default exploration
     run_config = RunConfig.from_dict({**base, **given, **_split_budget(episodes, steps)})
     save_dir = save if save is not None else resume
     result = run_training(run_config, save_dir=save_dir, resume_dir=resume, checkpoint_every=checkpoint_every,
-                          progress=not quiet)
+                          progress=not quiet, handle_signals=True, require_updates=True, log_metrics=True)
     if json_out:
         sys.stdout.write(json.dumps(result, default=float) + "\n")
         return
@@ -206,8 +234,13 @@ def demo(
     Both halves are resumable: rerunning the same command skips the finished grid cells and episodes."""
     from selflearn.experiments.partA import run_quick_grid_and_report
 
+    from selflearn.fileio import atomic_write_text, check_output_dir
+
     if not (part_a or part_b):
         raise UserError("nothing to run: drop --no-part-a or --no-part-b")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    check_output_dir(out, "--out folder")
     out.mkdir(parents=True, exist_ok=True)
     console = Console(stderr=True)
     index = ["# selflearn demo", "", f"Made by `selflearn demo --out {out} --workers {workers}`.", ""]
@@ -225,5 +258,5 @@ def demo(
         report_b = out / "pgp" / "report.md"
         index.append(f"- Part B, PGP on light-dark (small run): [{report_b.relative_to(out)}]({report_b.relative_to(out)})")
         console.print(f"Part B report: {report_b}")
-    (out / "README.md").write_text("\n".join(index) + "\n")
+    atomic_write_text(out / "README.md", "\n".join(index) + "\n")
     print((out / "README.md").read_text())

@@ -457,12 +457,22 @@ def render(S: np.ndarray, size: int = IMAGE) -> tuple[np.ndarray, np.ndarray]:
         izz = 1.0 / zz                                                     # rows (never 0: even grid)
         t1, t2 = (zb - EYE[2]) * izz, (z1 - EYE[2]) * izz                  # (B, 2n, size) per row
         vn, vf = np.minimum(t1, t2), np.maximum(t1, t2)
-    near = np.maximum(hn[:, :, None, :], vn[:, :, :, None])               # (B, parts, rows, cols)
+    # only the rows whose z interval some part's horizontal hit range [min hn, max hf] can meet (the
+    # others miss every object; exact, and it skips most rows: objects fill a band of the image)
+    hit = (hn <= hf) & (hf > 0)
+    tlo = np.where(hit, hn, np.inf).min(-1, keepdims=True)                # (B, parts, 1)
+    thi = np.where(hit, hf, -np.inf).max(-1, keepdims=True)
+    rows = np.flatnonzero(((vn <= np.minimum(vf, thi)) & (vf >= tlo) & valid).any((0, 1)))
+    vn, vf = vn[:, :, rows], vf[:, :, rows]
+    near = np.maximum(hn[:, :, None, :], vn[:, :, :, None])               # (B, parts, rows kept, cols)
     far = np.minimum(hf[:, :, None, :], vf[:, :, :, None])
     ok = (near <= far) & (far > 0) & valid[..., None]
     t = np.where(ok, np.maximum(near, 0.0), np.inf)
-    j = t.argmin(1)
-    tmin = np.take_along_axis(t, j[:, None], 1)[:, 0] * norm              # (B, rows, cols) along the ray
+    jr = t.argmin(1)
+    j = np.zeros((B, size, size), dtype=int)
+    tmin = np.full((B, size, size), np.inf)
+    j[:, rows] = jr
+    tmin[:, rows] = np.take_along_axis(t, jr[:, None], 1)[:, 0] * norm[rows]   # (B, rows, cols) along the ray
     bg = static_depth(size).reshape(size, size)
     obj = tmin < bg
     depth = np.where(obj, tmin, bg).reshape(B, -1)
@@ -514,9 +524,11 @@ def distances(clouds: list[np.ndarray | None], SP: np.ndarray, depth: np.ndarray
     B, n = O.shape[:2]
     P = world_parts(O)
     zb = base_z(O[..., X], O[..., Y])
-    pr = EYE + depth[..., None] * ray_directions(size)                       # (B, R, 3)
+    dirs = ray_directions(size)
+    R = dirs.shape[0]
     H = np.zeros(B)
     q = np.linspace(0.0, 1.0, RENDER_POINTS)
+    offset = (np.arange(B) * (R + 1))[:, None]
     for k in range(n):
         mask = seg == k + 1
         cnt = mask.sum(1)
@@ -527,9 +539,13 @@ def distances(clouds: list[np.ndarray | None], SP: np.ndarray, depth: np.ndarray
             continue
         Pk = {key: v[:, k] for key, v in P.items()}
         h1 = np.abs(solid_sdf(Pk, zb[:, k], O[:, k, P3], a)).max(1)
-        order = np.argsort(~mask, axis=1, kind="stable")
-        idx = np.take_along_axis(order, np.floor(q[None, :] * np.maximum(cnt - 1, 0)[:, None]).astype(int), 1)
-        r = np.take_along_axis(pr, idx[..., None], 1)                          # (B, RENDER_POINTS, 3)
+        # the rendered pixels of k at evenly spaced ranks: the pixel where the running count of k's
+        # pixels first reaches rank + 1 (rows made one increasing sequence by an offset per row)
+        rank = np.floor(q[None, :] * np.maximum(cnt - 1, 0)[:, None]).astype(int)
+        run = (np.cumsum(mask, axis=1) + offset).ravel()
+        idx = np.searchsorted(run, rank + 1 + offset) - np.arange(B)[:, None] * R
+        idx = np.minimum(idx, R - 1)
+        r = EYE + np.take_along_axis(depth, idx, 1)[..., None] * dirs[idx]      # (B, RENDER_POINTS, 3)
         a2 = (a * a).sum(-1)
         d2 = ((r * r).sum(-1)[..., None] + a2 - 2.0 * (r @ a.T)).min(2)        # |r - a|^2, min over a
         h2 = np.sqrt(np.maximum(d2, 0.0).max(1))
@@ -712,6 +728,7 @@ class FetchModel:
     """
 
     discount = 1.0
+    max_loglik = 0.0     # Z(o | s') <= 1 (a probability): lets the particle filter skip needless proposals
     action_dim = 4
     action_low = np.array([0.0, GOAL_C[0] - GOAL_HALF, -SHELF_Y, -DYAW_HALF])
     action_high = np.array([1.0, SHELF_X1, SHELF_Y, DYAW_HALF])
@@ -730,6 +747,8 @@ class FetchModel:
         self.image = int(image)
         self.state_dim = state_dim(self.n_objects)
         self.obs_dim = 2 * self.image ** 2 + 1
+        #: the observation starts with an image (depth, segmentation planes): learned guides encode it with a CNN
+        self.observation_image = (2, self.image, self.image)
         self.goal = np.array([GOAL_C[0], GOAL_C[1], GOAL_HALF, GOAL_HALF])
         self._cache: tuple[Any, np.ndarray, np.ndarray] | None = None   # (states, depth, seg) last rendered
         self._clouds: tuple[Any, list] | None = None                     # (observation, its object clouds)

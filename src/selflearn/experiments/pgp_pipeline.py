@@ -76,6 +76,7 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
             bar.advance(1, info=f"success {successes}/{len(batches)}")
     meta = dict(domain=domain, planner="pomcpow", params=p.to_dict(), n_particles=n_particles, first_seed=seed,
                 episodes=episodes, keep_failures=keep_failures, horizon=int(model.horizon),
+                obs_image=list(getattr(model, "observation_image", ()) or ()),
                 action_low=np.asarray(model.action_low, float).tolist(),
                 action_high=np.asarray(model.action_high, float).tolist(),
                 collect_seconds=time.perf_counter() - start, executed_success_rate=successes / episodes)

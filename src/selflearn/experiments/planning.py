@@ -137,6 +137,8 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
     """One job per (budget, episode): keyed by domain, planner, params (sims included), model hash, seed."""
     DOMAINS.get(domain)
     entry = check_planner(planner, model_dir, validate=True)
+    if model_dir is not None and entry.info.get("check_domain") is not None:
+        entry.info["check_domain"](planner, str(model_dir), domain)   # a model of another domain: one UserError
     check_counts(episodes=episodes, particles=n_particles)
     check_seed(seed, "--seed", count=episodes)
     model = None

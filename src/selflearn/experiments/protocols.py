@@ -48,7 +48,7 @@ def curriculum_config(template: Any, n: int, attempt: int, episodes: int = EPISO
 
 def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: int = ATTEMPTS, max_n: int = 30,
                        start_n: int = 1, time_limit_s: float | None = None,
-                       on_attempt: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+                       on_attempt: Callable[[dict[str, Any]], None] | None = None, lockstep: bool = False) -> dict[str, Any]:
     """Run the paper's bit-flip curriculum (see the module docstring).
 
     ``make_config(n, attempt)`` gives each attempt's ``RunConfig`` (its ``episodes`` and
@@ -56,7 +56,9 @@ def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: i
     ``curriculum_config`` (50 episodes of 200 flips, a fresh seed per attempt). The greedy test after
     each episode is one episode on the eval env (the fixed table target, within n flips, ending on
     success). ``time_limit_s`` stops the curriculum after the n during which the limit passed (that n
-    still counts); ``on_attempt`` hears about every finished attempt.
+    still counts); ``on_attempt`` hears about every finished attempt. ``lockstep=True`` trains the attempts
+    of each n together as one lockstep group (``selflearn.rl.lockstep``: the same agents, one batched update;
+    an attempt that solves leaves the group), with each attempt's ``seconds`` its share of the group's time.
 
     Returns ``largest_n`` (0 if n = 1 failed), ``success_rate``, ``attempts``, ``successes``,
     ``train_seconds``, ``wall_seconds``, ``capped`` (max_n solved: the curriculum did not end by a
@@ -76,23 +78,30 @@ def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: i
     wall_start = time.perf_counter()
     for n in range(start_n, max_n + 1):
         solved: list[int | None] = []
+        configs = []
         for attempt in range(attempts):
             config = make_config(n, attempt)
             if config.env != "bitflip" or config.n_bits != n or config.target != "table":
                 raise UserError("the bit-flip curriculum needs env='bitflip', target='table' and n_bits = n")
-            config = config.replace(eval_every=1, eval_episodes=1, eval_max_steps=n)
-            hit: list[int] = []
+            configs.append(config.replace(eval_every=1, eval_episodes=1, eval_max_steps=n))
+        hits: dict[int, int] = {}
 
-            def stop_when_solved(event: dict[str, Any]) -> bool:
-                # the greedy test after this episode: the table target within n flips
-                if event["eval"] is not None and event["eval"]["success_rate"] == 1.0:
-                    hit.append(event["episode"] + 1)
-                    return True
-                return False
+        def stop_when_solved(event: dict[str, Any], attempt: int | None = None) -> bool:
+            # the greedy test after this episode: the table target within n flips
+            if event["eval"] is not None and event["eval"]["success_rate"] == 1.0:
+                hits[event["index"] if attempt is None else attempt] = event["episode"] + 1
+                return True
+            return False
 
-            out = train(config, callback=stop_when_solved)
+        if lockstep:
+            from selflearn.rl.lockstep import train_group
+
+            outs = train_group(configs, callback=stop_when_solved)
+        else:
+            outs = [train(c, callback=lambda e, a=a: stop_when_solved(e, a)) for a, c in enumerate(configs)]
+        for attempt, out in enumerate(outs):
             seconds += float(out["seconds"])
-            solved.append(hit[0] if hit else None)
+            solved.append(hits.get(attempt))
             if on_attempt is not None:
                 on_attempt(dict(n=n, attempt=attempt, solved_after=solved[-1], seconds=float(out["seconds"]),
                                 env_steps=int(out["env_steps"])))

@@ -36,6 +36,7 @@ import numpy as np
 
 from selflearn.envs.registry import ENVS
 from selflearn.experiments.store import ResultsStore
+from selflearn.fileio import atomic_path, atomic_write_text
 from selflearn.figures import new_figure, save_figure
 from selflearn.rl.memory import MEMORIES
 from selflearn.rl.methods import method_actions
@@ -271,7 +272,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, command: str | Non
     (e.g. one preset's grid); None reports every cell of the store."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with ResultsStore(store_path) as store:
+    with ResultsStore(store_path, readonly=True) as store:
         rows = [r for r in store.rows(KIND) if keys is None or r["key"] in keys]
         failed = [r for r in store.rows(KIND, status="failed") if keys is None or r["key"] in keys]
     _write_results_csv(out / "results.csv", rows + failed)
@@ -306,7 +307,7 @@ def write_report(store_path: str | Path, out_dir: str | Path, command: str | Non
         parts += ["## Failed cells", "", _table(["cell", "error"], (
             (_describe(r["config"]), (r["error"] or "").splitlines()[0][:160].replace("|", "/")) for r in failed)), ""]
     path = out / "report.md"
-    path.write_text("\n".join(parts))
+    atomic_write_text(path, "\n".join(parts))
     return path
 
 
@@ -381,7 +382,7 @@ def _write_results_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     columns: list[str] = []
     for d in flat:
         columns.extend(c for c in d if c not in columns)
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:  # renamed into place when complete
         w = csv.DictWriter(f, fieldnames=columns)
         w.writeheader()
         w.writerows(flat)
@@ -390,14 +391,14 @@ def _write_results_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
 def _write_settings_csv(path: Path, sets: Sequence[dict[str, Any]]) -> None:
     columns = ["env", "reward", "action_space", "state_space", "method", "memory", "exploration", "batch_size",
                "budget", "seeds", "largest_n", "success_rate", "final_return", "final_return_std", "train_seconds"]
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:  # renamed into place when complete
         w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
         w.writeheader()
         w.writerows(sets)
 
 
 def _write_lookup_csv(path: Path, table: dict[tuple[str, str, str], dict[str, Any]]) -> None:
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:  # renamed into place when complete
         w = csv.writer(f)
         w.writerow(["action_space", "state_space", "reward", "ours_method", "ours_memory", "paper_method",
                     "paper_memory", "agreement", "paper_rank", "candidates", "decided_by"])

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from selflearn.errors import UserError
 from selflearn.pgp.checkpoint import CONFIG, WEIGHTS, Checkpoint, load_checkpoint, resolve_model_dir
 from selflearn.pgp.networks import FastEncoder
 from selflearn.plan.guide import random_rollout
@@ -75,6 +76,10 @@ class LearnedGuide:
         """Encode the executed prefix (the root) once per step: one new token when the episode only grew by
         the last executed step since the previous call, the whole history otherwise."""
         acts, obs = tree.root.history()
+        want = self.ck.model.cfg.obs_dim
+        if obs.shape[-1] != want:
+            raise UserError(f"the {self.method!r} model reads observations of {want} floats; this domain's have "
+                            f"{obs.shape[-1]} (a model trained on another domain); train one on this domain")
         last = self._executed
         if (last is not None and len(acts) == len(last[1]) + 1 and np.array_equal(last[0], tree.goal)
                 and np.array_equal(last[1], acts[:-1]) and np.array_equal(last[2], obs[:-1])):
@@ -167,13 +172,21 @@ def validate_model(name: str, model_dir: str) -> None:
     load_guide_checkpoint(model_dir, name)
 
 
+def check_model_domain(name: str, model_dir: str, domain: str) -> None:
+    """A model trained on one domain's histories, asked to plan on another, is one UserError."""
+    trained_on = load_guide_checkpoint(model_dir, name).dataset.get("domain")
+    if isinstance(trained_on, str) and trained_on != domain:
+        raise UserError(f"the {name!r} model in {str(model_dir)!r} was trained on domain {trained_on!r}, not "
+                        f"{domain!r}; train one on {domain!r} with 'selflearn pgp collect|train --domain {domain}'")
+
+
 def model_files(name: str, model_dir: str) -> list[Path]:
     """The files that are the model of ``name`` (its weights and config; not the training curves)."""
     directory = Path(resolve_model_dir(model_dir, name))
     return [directory / CONFIG, directory / WEIGHTS]
 
 
-_LEARNED = dict(needs_model=True, validate=validate_model, model_files=model_files)
+_LEARNED = dict(needs_model=True, validate=validate_model, model_files=model_files, check_domain=check_model_domain)
 
 
 @PLANNERS.register("igp", description="IGP: imitation VAE policy and a value regressed on episode outcomes", **_LEARNED)

@@ -14,6 +14,13 @@ positions it needs), and inside the search a child node's encoding is its parent
 one new token (``encode_step``), which equals encoding the child's whole history (``encode``) up to
 float rounding. Dropout is active only in training mode.
 
+Image observations (the fetching domains): when ``NetConfig.obs_image = (channels, height, width)`` is
+set, the first channels * height * width floats of each observation are an image (depth and segmentation
+planes, row-major) and the rest plain features (the grasp flag); each observation token then goes through
+``ImageEncoder``, a small CNN (as the reference: conv layers -> one vector of ``cnn_dim``), before the
+token's linear projection. The transformer and the heads are the same. ``obs_image`` is chosen
+automatically from the domain (``observation_image`` of its model, see ``pgp.train.net_config_for``).
+
 Reference (ref) light-dark settings: width 128, 3 layers, 1 head, feed-forward 512, dropout 0.1,
 history padded to 31 tokens (o_0 + 30 steps) plus the goal token. The CPU defaults in ``NetConfig`` are smaller (see ``pgp.train``).
 """
@@ -47,9 +54,22 @@ class NetConfig:
     latent_dim: int = 16  # VAE latent (pgp.vae)
     vae_hidden: int = 128
     vae_sigma: float = 0.1  # decoder standard deviation (pgp.vae: 1.0 collapses to the mean action)
+    obs_image: tuple = ()  # (channels, height, width) of an image at the start of each observation; () = none
+    cnn_dim: int = 64  # ImageEncoder output per observation token
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "obs_image", tuple(int(v) for v in self.obs_image))
+        if self.obs_image:
+            if len(self.obs_image) != 3 or min(self.obs_image) < 1:
+                raise ValueError(f"obs_image must be (channels, height, width), got {self.obs_image}")
+            c, h, w = self.obs_image
+            if c * h * w > self.obs_dim:
+                raise ValueError(f"obs_image {self.obs_image} needs {c * h * w} floats; observations have {self.obs_dim}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["obs_image"] = list(self.obs_image)
+        return d
 
     @classmethod
     def reference(cls, obs_dim: int = 2, act_dim: int = 2, goal_dim: int = 2, max_len: int = 32) -> "NetConfig":
@@ -95,6 +115,36 @@ class CausalBlock(nn.Module):
         return x, k_all, v_all
 
 
+class ImageEncoder(nn.Module):
+    """Per observation token: the image planes through a small CNN to ``cnn_dim`` features, the plain
+    features after the image appended unchanged (the reference's observation encoder, sized for CPU).
+
+    32 x 32 input: conv 5x5/2 (16) -> 16 x 16, conv 3x3/2 (32) -> 8 x 8, conv 3x3/2 (32) -> 4 x 4,
+    flatten (512) -> linear (cnn_dim). Works on any (..., obs_dim) batch shape.
+    """
+
+    def __init__(self, cfg: "NetConfig"):
+        super().__init__()
+        c, h, w = cfg.obs_image
+        self.shape = (c, h, w)
+        self.size = c * h * w
+        self.extra = cfg.obs_dim - self.size
+        self.conv = nn.Sequential(nn.Conv2d(c, 16, 5, stride=2, padding=2), nn.ReLU(),
+                                  nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
+                                  nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(), nn.Flatten())
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, c, h, w)).shape[1]
+        self.out = nn.Linear(flat, cfg.cnn_dim)
+        self.out_dim = cfg.cnn_dim + self.extra
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        lead = obs.shape[:-1]
+        flat = obs.reshape(-1, obs.shape[-1])
+        img = flat[:, : self.size].reshape(-1, *self.shape)
+        feat = torch.relu(self.out(self.conv(img)))
+        return torch.cat([feat, flat[:, self.size:]], dim=-1).reshape(*lead, self.out_dim)
+
+
 def mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out))
 
@@ -107,7 +157,9 @@ class HistoryNet(nn.Module):
         self.cfg = cfg
         d = cfg.d_model
         self.goal_in = nn.Linear(cfg.goal_dim, d)
-        self.step_in = nn.Linear(cfg.act_dim + cfg.obs_dim, d)
+        self.obs_enc = ImageEncoder(cfg) if cfg.obs_image else None
+        obs_feat = self.obs_enc.out_dim if self.obs_enc is not None else cfg.obs_dim
+        self.step_in = nn.Linear(cfg.act_dim + obs_feat, d)
         self.pos = nn.Parameter(torch.randn(cfg.max_len, d) * 0.02)
         self.blocks = nn.ModuleList(CausalBlock(d, cfg.n_heads, cfg.d_ff, cfg.dropout) for _ in range(cfg.n_layers))
         self.ln_f = nn.LayerNorm(d)
@@ -116,9 +168,13 @@ class HistoryNet(nn.Module):
         self.q_head = mlp(d + cfg.act_dim, cfg.head_hidden, 1)
 
     # ---- encoding -------------------------------------------------------------------------------
+    def obs_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """What an observation contributes to its token: the CNN's features for image observations, else itself."""
+        return obs if self.obs_enc is None else self.obs_enc(obs)
+
     def tokens(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
         """goal (B, g), act (B, T+1, a), obs (B, T+1, o) (position 0 = (0, o_0)) -> tokens (B, T+2, d)."""
-        x = torch.cat([self.goal_in(goal)[:, None], self.step_in(torch.cat([act, obs], dim=-1))], dim=1)
+        x = torch.cat([self.goal_in(goal)[:, None], self.step_in(torch.cat([act, self.obs_features(obs)], dim=-1))], dim=1)
         return x + self.pos[: x.shape[1]]
 
     def encode(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
@@ -147,7 +203,7 @@ class HistoryNet(nn.Module):
         t = cache[0][0].shape[1]
         if t >= self.cfg.max_len:
             raise ValueError(f"history exceeds max_len {self.cfg.max_len} tokens")
-        x = (self.step_in(torch.cat([act, obs], dim=-1)) + self.pos[t])[:, None]
+        x = (self.step_in(torch.cat([act, self.obs_features(obs)], dim=-1)) + self.pos[t])[:, None]
         new_cache = []
         for block, (k, v) in zip(self.blocks, cache):
             x, k, v = block.step(x, k, v)
@@ -230,6 +286,7 @@ class FastEncoder:
         self.q = [(sd[f"net.q_head.{j}.weight"].T.copy(), sd[f"net.q_head.{j}.bias"]) for j in (0, 2, 4)]
         self.dec = [(sd[f"vae.dec.{j}.weight"].T.copy(), sd[f"vae.dec.{j}.bias"]) for j in (0, 2, 4)]
         self.empty = [np.zeros((0, 2 * self.d), np.float32) for _ in self.layers]
+        self.obs_enc = model.net.obs_enc  # the CNN of image observations stays in torch (one image per new node)
 
     def _norm(self, x):
         """LayerNorm without its affine (folded into the next layer): (x - mean) / sqrt(var + 1e-5)."""
@@ -267,7 +324,11 @@ class FastEncoder:
         t = state[1][0].shape[0]
         if t >= self.cfg.max_len:
             raise ValueError(f"history exceeds max_len {self.cfg.max_len} tokens")
-        ao = np.concatenate([np.asarray(a, np.float32).ravel(), np.asarray(o, np.float32).ravel()])
+        o = np.asarray(o, np.float32).ravel()
+        if self.obs_enc is not None:
+            with torch.no_grad():
+                o = self.obs_enc(torch.from_numpy(o)[None])[0].numpy()
+        ao = np.concatenate([np.asarray(a, np.float32).ravel(), o])
         return self._token(ao @ self.step_w + self.step_b + self.pos[t], state[1])
 
     def encode(self, goal: np.ndarray, acts: np.ndarray, obs: np.ndarray):
@@ -296,4 +357,4 @@ class FastEncoder:
         return self._mlp(np.concatenate([np.broadcast_to(z, (len(U), self.d)), U], axis=1), self.dec)
 
 
-__all__ = ["NetConfig", "HistoryNet", "GuideModel", "FastEncoder", "CausalBlock", "bradley_terry_loss"]
+__all__ = ["NetConfig", "ImageEncoder", "HistoryNet", "GuideModel", "FastEncoder", "CausalBlock", "bradley_terry_loss"]

@@ -134,11 +134,32 @@ class TrainConfig:
         return replace(base, **overrides)
 
 
+def observation_image_of(meta: dict[str, Any], obs_dim: int) -> tuple:
+    """(channels, height, width) of the image in the dataset's observations, () when they are vectors:
+    the ``obs_image`` the collection recorded, else what the dataset's domain declares (its model's
+    ``observation_image``), when that fits ``obs_dim``."""
+    if "obs_image" in meta:
+        return tuple(meta["obs_image"] or ())
+    name = meta.get("domain")
+    if not isinstance(name, str):
+        return ()
+    from selflearn.plan.registry import DOMAINS
+
+    DOMAINS.discover("selflearn.envs")
+    try:
+        model, _ = DOMAINS.get(name).obj().sample_problem(np.random.default_rng(0))
+    except (UserError, ImportError):  # a domain not known here: treat its observations as vectors
+        return ()
+    image = tuple(getattr(model, "observation_image", ()) or ())
+    return image if image and int(np.prod(image)) <= obs_dim else ()
+
+
 def net_config_for(ds: HistoryBatch, overrides: dict[str, Any]) -> NetConfig:
     horizon = int(ds.meta.get("horizon", ds.max_length))
     max_len = max(horizon, ds.max_length) + 2  # goal + o_0 + steps
-    return NetConfig(**{**dict(obs_dim=ds.obs_dim, act_dim=ds.action_dim, goal_dim=ds.goal_dim, max_len=max_len),
-                        **overrides})
+    image = observation_image_of(ds.meta, ds.obs_dim)  # image observations get the CNN token encoder
+    return NetConfig(**{**dict(obs_dim=ds.obs_dim, act_dim=ds.action_dim, goal_dim=ds.goal_dim, max_len=max_len,
+                               obs_image=image), **overrides})
 
 
 # ---- batches ----------------------------------------------------------------------------------------

@@ -16,7 +16,11 @@ crashes) is handled in two documented steps, so the filter never collapses to no
    proposal particles, p(o | q) = mean_j Z(o | q_j). If p(o | b) < ``deprivation_ratio`` * p(o | q), the
    belief cannot explain o: the proposal particles join the weighted particle set (weight Z / n each) and
    n particles are resampled from the union, so particles near the truth come back. ``b.recoveries``
-   counts these events. A model without a proposal keeps step 1 only (and, if even that fails because
+   counts these events. When the model declares ``max_loglik`` (an upper bound of log Z over all
+   states, 0 for a likelihood that is a probability), the proposal is drawn only when it could change the
+   outcome: p(o | q) <= exp(max_loglik), so p(o | b) >= deprivation_ratio * exp(max_loglik) already
+   passes the test and the proposal (the costly part of an update on image domains) is skipped; the
+   result is the same as drawing it. A model without a proposal keeps step 1 only (and, if even that fails because
    every likelihood is exactly zero, keeps the predicted particles with uniform weights and counts it).
 """
 
@@ -122,7 +126,9 @@ class BootstrapFilter:
         with np.errstate(divide="ignore"):
             logw = np.log(prior.weights) + loglik                                 # w'_i ∝ w_i Z_i
         log_pred = _logsumexp(logw)                                               # log p(o | b)
-        if self.recover:
+        bound = getattr(self.model, "max_loglik", None)
+        surely_explained = bound is not None and np.isfinite(log_pred) and log_pred >= bound + self.log_ratio
+        if self.recover and not surely_explained:
             Q = self.model.observation_proposal(o, self.n, rng)
             logq = self.model.obs_loglik(o, Q, None, Q)
             log_pred_q = _logsumexp(logq) - np.log(self.n)                        # log p(o | proposal)

@@ -28,6 +28,7 @@ from selflearn.envs.bitflip import BitFlipEnv
 from selflearn.envs.registry import ENVS
 from selflearn.errors import UserError
 from selflearn.rl.config import RunConfig, is_alias
+from selflearn.rl.footprint import check_run_fits
 from selflearn.rl.explore import EXPLORATIONS, Exploration
 from selflearn.rl.memory import assemble_memory
 from selflearn.rl.methods import METHODS, method_actions
@@ -166,6 +167,10 @@ def build(config: RunConfig) -> Parts:
     total_steps = config.steps if config.steps is not None else int(config.episodes or 1) * limit
     memory = config.memory
     base = memory.base
+    hidden = getattr(config.method.params, "hidden", None) or (64, 64)
+    check_run_fits(env, config.capacity, hidden, config.batch_size,  # refuse what cannot fit before allocating it
+                   actor_critic=method_actions(config.method.name) == "continuous",
+                   prioritized=any(m in ("prank", "pprop") for m in (memory.name, base.name if base else "")))
     replay = assemble_memory(env, memory.name, memory.params, base.name if base else None,
                              base.params if base else None, config.capacity, config.seed, total_steps)
     torch.manual_seed(config.seed)  # network initialisation

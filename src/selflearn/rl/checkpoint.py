@@ -9,14 +9,17 @@ A checkpoint folder holds::
     weights.safetensors  the method's networks and optimizer moments
     memory.safetensors   the replay memory's storage and sampler arrays
 
-Each file is written under a temporary name and renamed into place; the two safetensors files carry the
-id of the state.json they belong to, so a folder mixed from two saves is refused as corrupt.
+All four files are written under temporary names first and renamed into place only when every one
+of them is written (``selflearn.fileio.atomic_files``), so a failure, a full disk included, leaves the
+last good checkpoint and no temporary file. The two safetensors files carry the id of the state.json
+they belong to, so a folder mixed from two saves is refused as corrupt; state.json records the hash of
+the config, so a checkpoint whose config.json was edited (to another method, say) is refused too.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
-import os
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,10 +34,17 @@ from safetensors.torch import load_file as load_torch
 from safetensors.torch import save_file as save_torch
 
 from selflearn.errors import UserError
+from selflearn.fileio import atomic_files
 from selflearn.rl.config import RunConfig
 
 FORMAT = 1
 FILES = ("config.json", "state.json", "weights.safetensors", "memory.safetensors")
+
+
+def config_key(config: dict[str, Any]) -> str:
+    """The hash of a config recorded with the weights: SHA-256 of its canonical JSON (as the results store's keys)."""
+    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()[:32]
 
 
 @dataclass
@@ -45,23 +55,25 @@ class Checkpoint:
     memory: dict[str, np.ndarray]
 
 
-def _replace(tmp: Path, final: Path) -> None:
-    os.replace(tmp, final)
-
-
 def save_checkpoint(directory: str | Path, config: RunConfig, state: dict[str, Any], weights: dict[str, torch.Tensor],
                     memory: dict[str, np.ndarray]) -> Path:
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
     cid = uuid.uuid4().hex
     meta = {"checkpoint_id": cid, "format": str(FORMAT)}
-    tmp = {name: directory / f".{name}.{cid}.tmp" for name in FILES}
-    tmp["config.json"].write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
-    tmp["state.json"].write_text(json.dumps({"format": FORMAT, "checkpoint_id": cid, **state}))
-    save_torch({k: v.contiguous() for k, v in weights.items()}, str(tmp["weights.safetensors"]), metadata=meta)
-    save_numpy({k: np.ascontiguousarray(v) for k, v in memory.items()}, str(tmp["memory.safetensors"]), metadata=meta)
-    for name in ("weights.safetensors", "memory.safetensors", "config.json", "state.json"):  # state.json last
-        _replace(tmp[name], directory / name)
+    order = ("weights.safetensors", "memory.safetensors", "config.json", "state.json")  # state.json last
+    try:
+        with atomic_files(directory, order) as tmp:  # all written, then renamed; on a failure none is left
+            tmp["config.json"].write_text(json.dumps(config.to_dict(), indent=2, sort_keys=True))
+            tmp["state.json"].write_text(json.dumps({"format": FORMAT, "checkpoint_id": cid,
+                                                     "config_key": config_key(config.to_dict()), **state}))
+            save_torch({k: v.contiguous() for k, v in weights.items()}, str(tmp["weights.safetensors"]), metadata=meta)
+            save_numpy({k: np.ascontiguousarray(v) for k, v in memory.items()}, str(tmp["memory.safetensors"]),
+                       metadata=meta)
+    except SafetensorError as exc:  # safetensors reports a full disk as its own error
+        if "28" in str(exc) or "StorageFull" in str(exc) or "No space" in str(exc):
+            raise UserError(f"no space left on the device while writing {str(directory)!r}; "
+                            f"its last good version is kept") from None
+        raise
     return directory
 
 
@@ -94,6 +106,10 @@ def load_checkpoint(directory: str | Path) -> Checkpoint:
         raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json is not valid JSON") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json has no format {FORMAT} header")
+    recorded = state.get("config_key")
+    if recorded is not None and recorded != config_key(config.to_dict()):
+        raise UserError(f"checkpoint {str(directory)!r}: config.json was changed after the save (it does not match the "
+                        f"config recorded with the weights); restore it, or start a new run with --save")
     try:
         from safetensors import safe_open
 

@@ -101,7 +101,7 @@ class RunConfig(BaseModel):
     eval_every: int = Field(0, ge=0, description="greedy evaluation every N episodes (0: only at the end)")
     eval_episodes: int = Field(10, ge=1)
     eval_max_steps: int | None = Field(None, ge=1, description="None: n flips (bit-flip), else the episode limit")
-    seed: int = 0
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="every generator of the run is seeded from it")
 
     def __init__(self, **data: Any):
         try:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -36,8 +37,12 @@ from selflearn.progress import progress as progress_bar
 from selflearn.rl.build import Parts, build, episode_limit
 from selflearn.rl.checkpoint import load_checkpoint, save_checkpoint
 from selflearn.rl.config import RunConfig
+from selflearn.rl.interrupt import TrainingInterrupted, stop_signals
+from selflearn.rl.metrics_log import MetricsLog
 
 BUDGET_KEYS = ("episodes", "steps")
+CHECKPOINT_EVERY = 10  # with a save folder and no checkpoint_every: a checkpoint every 10 episodes ...
+CHECKPOINT_SECONDS = 120.0  # ... or after 2 minutes of training since the last one, whichever comes first
 EVAL_SEED_STRIDE = 1_000_003  # evaluation seed = seed * stride + tag: distinct per (seed, evaluation), a prime
 
 
@@ -158,8 +163,23 @@ class Trainer:
 
     # -- the loop ------------------------------------------------------------------------------------
     def run(self, callback: Callable[[dict[str, Any]], Any] | None = None, save_dir: str | Path | None = None,
-            checkpoint_every: int = 0, progress: bool = False) -> dict[str, Any]:
+            checkpoint_every: int | None = 0, progress: bool = False, handle_signals: bool = False,
+            require_updates: bool = False, log_metrics: bool = False) -> dict[str, Any]:
+        """The loop. With ``save_dir``: a checkpoint every ``checkpoint_every`` episodes (0: only at the end;
+        None: every ``CHECKPOINT_EVERY`` episodes or ``CHECKPOINT_SECONDS`` seconds, the CLI's default) and
+        at the end; ``log_metrics``: ``metrics.csv`` beside it. ``handle_signals``: Ctrl-C / SIGTERM finish
+        the episode, save it (with ``save_dir``) and raise ``TrainingInterrupted`` with a one-line message.
+        ``require_updates``: refuse a run in which no update can ever happen (a batch larger than the
+        memory can ever hold)."""
         c = self.config
+        if require_updates:
+            self._check_can_update()
+        log = MetricsLog(save_dir) if save_dir is not None and log_metrics else None
+        if log is not None:
+            log.start(self.metrics)
+        every_s = CHECKPOINT_SECONDS if checkpoint_every is None else None
+        every = CHECKPOINT_EVERY if checkpoint_every is None else checkpoint_every
+        last_save = time.monotonic()
         max_episodes = c.episodes if c.episodes is not None else math.inf
         max_steps = c.steps if c.steps is not None else math.inf
         stopped_early = False
@@ -167,7 +187,8 @@ class Trainer:
         by_steps = c.steps is not None
         label = f"{c.method}+{c.memory}+{c.explore} on {c.env}"
         with progress_bar(label, total=int(c.steps if by_steps else c.episodes or 0),
-                          completed=self.env_steps if by_steps else self.episode, enabled=progress) as bar:
+                          completed=self.env_steps if by_steps else self.episode, enabled=progress) as bar, \
+                stop_signals(handle_signals) as stop, (log if log is not None else nullcontext()):
             while self.episode < max_episodes and self.env_steps < max_steps and not stopped_early:
                 m = self._episode(max_steps)
                 self.seconds = seconds_before + time.perf_counter() - start
@@ -178,13 +199,40 @@ class Trainer:
                 bar.update(self.env_steps if by_steps else self.episode, info=_progress_info(m, ev))
                 if callback is not None and callback({**m, "eval": ev, "agent": self.agent, "trainer": self}) is True:
                     stopped_early = True
-                if save_dir is not None and checkpoint_every and self.episode % checkpoint_every == 0:
+                if log is not None:
+                    log.append(m)
+                due = (every and self.episode % every == 0) or (every_s and time.monotonic() - last_save >= every_s)
+                if save_dir is not None and due:
                     self.save(save_dir)
+                    last_save = time.monotonic()
+                if stop.requested is not None:
+                    self._stop(stop, save_dir)
         self.seconds = seconds_before + time.perf_counter() - start
         if save_dir is not None:
             self.save(save_dir)
         final = self.evaluate(tag=-1)
         return self.result(final, stopped_early)
+
+    def _stop(self, stop: Any, save_dir: str | Path | None) -> None:
+        """A signal arrived: keep the last finished episode and stop with a one-line message."""
+        if save_dir is None:
+            raise TrainingInterrupted(f"interrupted by {stop.describe()} after episode {self.episode}; nothing was "
+                                      f"saved (train with --save DIR to keep a run)", stop.exit_code())
+        self.save(save_dir)
+        raise TrainingInterrupted(f"interrupted by {stop.describe()}: checkpoint of episode {self.episode} saved in "
+                                  f"{str(save_dir)!r}; continue with 'selflearn train --resume {save_dir}'",
+                                  stop.exit_code())
+
+    def _check_can_update(self) -> None:
+        c = self.config
+        room = min(c.capacity, self.parts.total_steps)
+        if c.batch_size > room:
+            raise UserError(f"--batch-size {c.batch_size} is larger than the {room} transitions this run can ever hold "
+                            f"(capacity {c.capacity}, at most {self.parts.total_steps} env steps): no update would "
+                            f"happen; choose --batch-size <= {room} or a longer run")
+        if c.learning_starts >= self.parts.total_steps:
+            raise UserError(f"--learning-starts {c.learning_starts} is not below the run's at most "
+                            f"{self.parts.total_steps} env steps: no update would happen; lower it or train longer")
 
     def _episode(self, max_steps: float) -> dict[str, Any]:
         """One training episode (the loop of the module docstring); returns its metrics."""
@@ -202,6 +250,11 @@ class Trainer:
             x = policy_input(obs)
             action = exploration.select(act, x, t)
             next_obs, reward, terminated, truncated, info = env.step(action)
+            if not (math.isfinite(reward) and _finite(next_obs)):
+                what = "reward" if not math.isfinite(reward) else "observation"
+                raise NonFiniteError(f"the env {c.env.name!r} returned a non-finite {what} at step {ep_len} of episode "
+                                     f"{self.episode}; the env, not the learning, needs fixing; the last saved "
+                                     f"checkpoint is kept")
             add(obs, action, reward, next_obs, terminated, info)
             obs = next_obs
             t += 1
@@ -263,7 +316,8 @@ class Trainer:
 
 def train(config: RunConfig, callback: Callable[[dict[str, Any]], Any] | None = None,
           save_dir: str | Path | None = None, resume_dir: str | Path | None = None,
-          checkpoint_every: int = 0, progress: bool = False) -> dict[str, Any]:
+          checkpoint_every: int | None = 0, progress: bool = False, handle_signals: bool = False,
+          require_updates: bool = False, log_metrics: bool = False) -> dict[str, Any]:
     """Run one training run described by ``config``; see the module docstring.
 
     ``callback(event)`` is called after every episode with the episode's metrics plus ``eval`` (the
@@ -274,12 +328,24 @@ def train(config: RunConfig, callback: Callable[[dict[str, Any]], Any] | None = 
     trainer = Trainer(config)
     if resume_dir is not None:
         trainer.load(resume_dir)
-    return trainer.run(callback=callback, save_dir=save_dir, checkpoint_every=checkpoint_every, progress=progress)
+    return trainer.run(callback=callback, save_dir=save_dir, checkpoint_every=checkpoint_every, progress=progress,
+                       handle_signals=handle_signals, require_updates=require_updates, log_metrics=log_metrics)
 
 
 def train_job(config: dict[str, Any]) -> dict[str, Any]:
     """Executor job (importable by name): a config dict in, a result dict out."""
     return train(RunConfig.from_dict(config))
+
+
+def _finite(obs: Any) -> bool:
+    """Whether an observation (array, number or dict of them) holds only finite values."""
+    if isinstance(obs, dict):
+        return all(_finite(v) for v in obs.values())
+    if isinstance(obs, np.ndarray) and obs.dtype.kind in "fc":
+        return bool(np.isfinite(obs).all())
+    if isinstance(obs, float):
+        return math.isfinite(obs)
+    return True
 
 
 def _progress_info(m: dict[str, Any], ev: dict[str, Any] | None) -> str:
