@@ -224,20 +224,22 @@ def _print_summary(result: dict[str, Any]) -> None:
 
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("results/demo"), help="results folder: partA/ and pgp/ reports, index README.md"),
+    out: Path = typer.Option(Path("results/demo"), help="results folder: partA/, pgp/ and fetch/ reports, index README.md"),
     workers: int = typer.Option(2, help="worker processes"),
     part_a: bool = typer.Option(True, "--part-a/--no-part-a", help="run Part A's quick grid and its report"),
     part_b: bool = typer.Option(True, "--part-b/--no-part-b", help="run a small PGP pipeline and its report"),
+    fetch: bool = typer.Option(True, "--fetch/--no-fetch", help="run a few POMCPOW episodes on fetch-known (MuJoCo)"),
 ) -> None:
-    """The main job: Part A's quick grid with its lookup table, then a small PGP run (collect, train, evaluate).
+    """The main job: Part A's quick grid with its lookup table, a small PGP run (collect, train, evaluate),
+    then a short object-fetching run (a few POMCPOW episodes on fetch-known at a small budget).
 
     Both halves are resumable: rerunning the same command skips the finished grid cells and episodes."""
     from selflearn.experiments.partA import run_quick_grid_and_report
 
     from selflearn.fileio import atomic_write_text, check_output_dir
 
-    if not (part_a or part_b):
-        raise UserError("nothing to run: drop --no-part-a or --no-part-b")
+    if not (part_a or part_b or fetch):
+        raise UserError("nothing to run: drop --no-part-a, --no-part-b or --no-fetch")
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
     check_output_dir(out, "--out folder")
@@ -258,5 +260,13 @@ def demo(
         report_b = out / "pgp" / "report.md"
         index.append(f"- Part B, PGP on light-dark (small run): [{report_b.relative_to(out)}]({report_b.relative_to(out)})")
         console.print(f"Part B report: {report_b}")
+    if fetch:
+        from selflearn.experiments.fetch_demo import EPISODES, SIMS, run_fetch_demo
+
+        console.print(f"[bold]Fetching[/bold]: {EPISODES} POMCPOW episodes on fetch-known at {SIMS} simulations per step")
+        report_f = run_fetch_demo(out / "fetch", workers=workers, command=f"selflearn demo --out {out} --workers {workers}")
+        index.append(f"- Part B, object fetching (fetch-known, short POMCPOW run): "
+                     f"[{report_f.relative_to(out)}]({report_f.relative_to(out)})")
+        console.print(f"Fetching report: {report_f}")
     atomic_write_text(out / "README.md", "\n".join(index) + "\n")
     print((out / "README.md").read_text())

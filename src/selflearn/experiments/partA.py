@@ -240,10 +240,15 @@ def _bitflip_cell(c: dict[str, Any]) -> dict[str, Any]:
 def evaluate(grid: str = "quick", seeds: int = 1, workers: int = 1, ray_address: str | None = None,
              store_path: str | Path = DEFAULT_STORE, show_progress: bool | None = None, limit: int | None = None):
     """Run a preset's grid into the store (skipping finished cells); returns the ``GridSummary``."""
+    from selflearn.experiments import partA_lockstep
     from selflearn.experiments.executor import make_executor
     from selflearn.experiments.grid import run_grid
     from selflearn.experiments.store import ResultsStore
 
+    if grid in partA_lockstep.PRESETS:  # the faithful paper presets train their cells in lockstep groups
+        if limit is not None:
+            raise UserError(f"--limit is for the quick and paper grids; {grid} runs whole lockstep groups")
+        return partA_lockstep.run_grid(grid, seeds, workers, ray_address, store_path)
     if grid not in PRESETS:
         raise unknown("grid", grid, PRESETS)
     configs = grid_configs(grid, seeds)

@@ -27,10 +27,14 @@ the (reward, exploration, seed) cells train as one group (bit-flip groups are sp
 by the cell's own config (which says ``engine = "lockstep"``), so the store resumes group by group:
 ``run_grid`` below skips a group whose cells are all stored and reruns a group that was cut off.
 
-Command (resumable; the same command continues an interrupted store)::
+Commands (resumable; the same command continues an interrupted store; ``--ray-address`` runs the groups as
+Ray tasks)::
 
-    python -m selflearn.experiments.partA_lockstep --grid paper-faithful --seeds 3 --workers 2 \\
-        --store docs/results/partA-paper/partA-paper.sqlite
+    selflearn evaluate --grid paper-faithful --seeds 3 --workers 2 --store docs/results/partA-paper/partA-paper.sqlite
+    selflearn report --grid paper-faithful --seeds 3 --store docs/results/partA-paper/partA-paper.sqlite \\
+        --out docs/results/partA-paper --package-data
+
+(``python -m selflearn.experiments.partA_lockstep`` takes the same options, ``--report DIR`` for the second.)
 """
 
 from __future__ import annotations
