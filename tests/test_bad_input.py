@@ -233,7 +233,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("demo-out-proc", ["demo", "--out", "/proc/demo"], r"/proc/demo"),
     ("demo-out-is-a-file", ["demo", "--out", "afile"], r"afile"),
     ("demo-workers-0", ["demo", "--out", "demo", "--workers", "0"], r"workers"),
-    ("demo-nothing-to-run", ["demo", "--out", "demo", "--no-part-a", "--no-part-b"], r"nothing to run"),
+    ("demo-nothing-to-run", ["demo", "--out", "demo", "--no-part-a", "--no-part-b", "--no-fetch"], r"nothing to run"),
     # -- pgp collect
     ("collect-episodes-0", ["pgp", "collect", "--sims", "2", "--out", "d.npz", "--episodes", "0"], r"episodes"),
     ("collect-sims-0", ["pgp", "collect", "--episodes", "1", "--out", "d.npz", "--sims", "0"], r"sims"),

@@ -28,6 +28,10 @@ Optional, used when present:
   over time). Without it, :func:`selflearn.plan.guide.random_rollout` loops over ``step``.
 * ``observation_proposal(o, n, rng) -> (n, state_dim)``: states that could have produced ``o``; the
   particle filter draws from it to recover from particle deprivation (see ``belief.py``).
+* ``max_loglik``: an upper bound of ``obs_loglik`` over all states (0 when the likelihood is a
+  probability); the filter then skips the proposal when it could not trigger a recovery.
+* ``observation_image = (channels, height, width)``: the observation starts with an image of that
+  shape; learned guides then encode each observation token with a CNN (``pgp.networks.ImageEncoder``).
 
 A new domain is one small file: subclass nothing, implement the methods, and register a
 ``Domain`` (an object with ``name`` and ``sample_problem(rng, **options) -> (model, true_start_state)``)

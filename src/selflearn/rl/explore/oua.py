@@ -13,6 +13,8 @@ from selflearn.rl.explore.ou import OrnsteinUhlenbeck, OUParams
 from selflearn.rl.explore.registry import EXPLORATIONS
 
 
+# Same shape as eg.py's EpsilonParams, but a noise factor is not a probability (no upper bound of 1) and sits
+# on top of OU's parameters, so the two schedules keep their own fields.
 class OUAParams(OUParams):
     """OU's parameters plus the factor f(t): 1 -> 0 over 10000 env steps (runs set it to their budget)."""
 

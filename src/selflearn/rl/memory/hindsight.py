@@ -126,6 +126,22 @@ class _Hindsight:
         source = np.minimum(source, end - 1) if self.strategy != "random" else source  # guard float rounding
         return indices, weights, relabel, st.slot(source)
 
+    def _store(self, **fields: Any) -> None:
+        """Store one transition and tell the base sampler about its slot."""
+        self.sampler.on_add(self.storage.add(**fields))
+
+    def _inputs(self, indices: np.ndarray, next_state: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Network inputs of the samples and of their next states: ``[state, goal, ...]``, the goal the same in
+        both (what follows the goal, HERGD's flag, is the caller's to fill)."""
+        sd, gd = self.state_dim, goal.shape[1]
+        obs = np.empty((indices.shape[0], self.input_dim), dtype=np.float32)
+        next_obs = np.empty_like(obs)
+        obs[:, :sd] = self.storage.data["obs"][indices]
+        next_obs[:, :sd] = next_state
+        obs[:, sd:sd + gd] = goal
+        next_obs[:, sd:sd + gd] = goal
+        return obs, next_obs
+
     def _state_extra(self) -> dict[str, np.ndarray]:
         return {}
 
@@ -184,17 +200,15 @@ class HindsightMemory(_Hindsight):
                                flatten_obs(self.goal_space, obs["desired_goal"])])
 
     def add(self, obs: Any, action: Any, reward: float, next_obs: Any, terminated: bool, info: dict | None = None) -> None:
-        index = self.storage.add(
-            obs=flatten_obs(self.state_space, obs["observation"]),
-            next_obs=flatten_obs(self.state_space, next_obs["observation"]),
-            action=action, reward=reward, done=float(terminated),
-            desired_goal=flatten_obs(self.goal_space, obs["desired_goal"]),
-            next_achieved_goal=flatten_obs(self.goal_space, next_obs["achieved_goal"]))
-        self.sampler.on_add(index)
+        self._store(obs=flatten_obs(self.state_space, obs["observation"]),
+                    next_obs=flatten_obs(self.state_space, next_obs["observation"]),
+                    action=action, reward=reward, done=float(terminated),
+                    desired_goal=flatten_obs(self.goal_space, obs["desired_goal"]),
+                    next_achieved_goal=flatten_obs(self.goal_space, next_obs["achieved_goal"]))
 
     def sample(self, batch_size: int) -> HindsightBatch:
         indices, weights, relabel, source = self._draw(batch_size)
-        data, sd = self.storage.data, self.state_dim
+        data = self.storage.data
         goal = data["desired_goal"][indices]
         reward = data["reward"][indices]
         done = data["done"][indices]
@@ -208,12 +222,7 @@ class HindsightMemory(_Hindsight):
             if self.terminate_on_success:
                 reached = np.asarray(self.compute_reward(achieved, achieved, None), dtype=np.float32).reshape(-1)
                 done[sub] = (reward[sub] >= reached).astype(np.float32)
-        obs = np.empty((batch_size, self.input_dim), dtype=np.float32)  # network input [state, goal]
-        next_obs = np.empty_like(obs)
-        obs[:, :sd] = data["obs"][indices]
-        next_obs[:, :sd] = data["next_obs"][indices]
-        obs[:, sd:] = goal
-        next_obs[:, sd:] = goal
+        obs, next_obs = self._inputs(indices, data["next_obs"][indices], goal)  # network input [state, goal]
         return HindsightBatch(obs=obs, action=data["action"][indices], reward=reward, next_obs=next_obs, done=done,
                               weights=weights, indices=indices, relabelled=relabel, goal=goal)
 
@@ -256,13 +265,12 @@ class GoalDiscoveryMemory(_Hindsight):
             self.goal = next_flat.copy()  # the first rewarding state becomes the main goal, for good
             self.known = True
             self.discovered_at = self.storage.total_added
-        index = self.storage.add(obs=flatten_obs(self.observation_space, obs), next_obs=next_flat,
-                                 action=action, reward=reward, done=float(terminated))
-        self.sampler.on_add(index)
+        self._store(obs=flatten_obs(self.observation_space, obs), next_obs=next_flat, action=action, reward=reward,
+                    done=float(terminated))
 
     def sample(self, batch_size: int) -> HindsightBatch:
         indices, weights, relabel, source = self._draw(batch_size)
-        data, sd = self.storage.data, self.state_dim
+        data = self.storage.data
         next_state = data["next_obs"][indices]
         reward = data["reward"][indices]
         goal = np.empty((batch_size, self.goal_dim), dtype=np.float32)
@@ -273,12 +281,7 @@ class GoalDiscoveryMemory(_Hindsight):
             # virtual goals are rewarded with zero: r' = max(r, 0) where s' reaches g, else the env's r
             reached = np.all(np.abs(next_state[sub] - goal[sub]) <= self.goal_tolerance, axis=1)
             reward[sub] = np.where(reached, np.maximum(reward[sub], 0.0), reward[sub])
-        obs = np.empty((batch_size, self.input_dim), dtype=np.float32)  # [state, goal or zeros, known flag]
-        next_obs = np.empty_like(obs)
-        obs[:, :sd] = data["obs"][indices]
-        next_obs[:, :sd] = next_state
-        obs[:, sd:2 * sd] = goal
-        next_obs[:, sd:2 * sd] = goal
+        obs, next_obs = self._inputs(indices, next_state, goal)  # [state, goal or zeros, known flag]
         obs[:, -1] = np.where(relabel, 1.0, float(self.known))
         next_obs[:, -1] = obs[:, -1]
         return HindsightBatch(obs=obs, action=data["action"][indices], reward=reward, next_obs=next_obs,

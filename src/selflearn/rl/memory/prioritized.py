@@ -50,26 +50,15 @@ DEFAULT_EPS = 1e-6
 
 # -- compiled kernels --------------------------------------------------------------------------------
 @njit(cache=True)
-def _sum_set(tree, offset, indices, values):  # pragma: no cover  (compiled)
+def _tree_set(tree, offset, indices, values, is_min):  # pragma: no cover  (compiled)
+    """Write leaves, then recompute every node above them from its children: sum, or min if ``is_min``."""
     for j in range(indices.shape[0]):
         pos = indices[j] + offset
         tree[pos] = values[j]
         pos >>= 1
         while pos >= 1:
-            tree[pos] = tree[2 * pos] + tree[2 * pos + 1]
-            pos >>= 1
-
-
-# _min_set repeats _sum_set with min in place of +: a numba kernel with the reduction passed in as a function
-# would be slower in the hot path of every priority update, so the two stay written out.
-@njit(cache=True)
-def _min_set(tree, offset, indices, values):  # pragma: no cover  (compiled)
-    for j in range(indices.shape[0]):
-        pos = indices[j] + offset
-        tree[pos] = values[j]
-        pos >>= 1
-        while pos >= 1:
-            tree[pos] = min(tree[2 * pos], tree[2 * pos + 1])
+            left, right = tree[2 * pos], tree[2 * pos + 1]
+            tree[pos] = min(left, right) if is_min else left + right
             pos >>= 1
 
 
@@ -191,6 +180,15 @@ def _as_indices(indices, capacity: int) -> np.ndarray:
     return idx
 
 
+def _leaf_values(indices, values, capacity: int) -> tuple[np.ndarray, np.ndarray]:
+    """Checked int64 leaf indices and float64 values of the same shape (a scalar value is broadcast)."""
+    idx = _as_indices(indices, capacity)
+    vals = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    if vals.shape != idx.shape:
+        vals = np.broadcast_to(vals, idx.shape).copy()
+    return idx, vals
+
+
 class SumTree:
     """Binary sum-tree over ``capacity`` non-negative leaves (float64).
 
@@ -208,13 +206,10 @@ class SumTree:
         self.tree = np.full(2 * self.offset, self.neutral, dtype=np.float64)
 
     def update(self, indices, values) -> None:
-        idx = _as_indices(indices, self.capacity)
-        vals = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-        if vals.shape != idx.shape:
-            vals = np.broadcast_to(vals, idx.shape).copy()
+        idx, vals = _leaf_values(indices, values, self.capacity)
         if not np.all(np.isfinite(vals)) or (vals.size and vals.min() < 0):
             raise ValueError("sum-tree values must be finite and >= 0")
-        _sum_set(self.tree, self.offset, idx, vals)
+        _tree_set(self.tree, self.offset, idx, vals, False)
 
     @property
     def total(self) -> float:
@@ -245,11 +240,8 @@ class MinTree(SumTree):
     neutral = np.inf
 
     def update(self, indices, values) -> None:
-        idx = _as_indices(indices, self.capacity)
-        vals = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
-        if vals.shape != idx.shape:
-            vals = np.broadcast_to(vals, idx.shape).copy()
-        _min_set(self.tree, self.offset, idx, vals)
+        idx, vals = _leaf_values(indices, values, self.capacity)
+        _tree_set(self.tree, self.offset, idx, vals, True)
 
     @property
     def min(self) -> float:
@@ -333,8 +325,8 @@ class ProportionalSampler(_PrioritizedBase):
             raise IndexError(f"index {index} outside [0, {self.capacity})")
         self._one_index[0] = index
         self._one_value[0] = self.max_priority ** self.alpha  # new transitions: the current maximum priority
-        _sum_set(self.sum_tree.tree, self.sum_tree.offset, self._one_index, self._one_value)
-        _min_set(self.min_tree.tree, self.min_tree.offset, self._one_index, self._one_value)
+        _tree_set(self.sum_tree.tree, self.sum_tree.offset, self._one_index, self._one_value, False)
+        _tree_set(self.min_tree.tree, self.min_tree.offset, self._one_index, self._one_value, True)
         self.steps += 1
 
     def probabilities(self, indices) -> np.ndarray:

@@ -11,10 +11,8 @@ Actions live in the normalised box [-1, 1]^d; the trainer's action adapter maps 
 The importance weights multiply the critic's per-sample TD loss, the quantity whose error they
 correct (Schaul et al. 2016); the actor's loss is the plain mean.
 
-Speed: with ``backward="manual"`` (the default) the gradients of these losses are written out
-(``FlatParams.backward``: the chain rule through the MLP, no autograd graph); ``backward="autograd"``
-computes them with torch's autograd on the same flat buffers. Adam runs on one flat buffer either way;
-``tests/test_methods.py`` checks that both paths give the same parameters.
+The gradients of L_Q and L_mu are written out with ``backward="manual"`` (the default) or left to torch's
+autograd with ``backward="autograd"``; either way each network is one flat buffer (see ``networks``).
 """
 
 from __future__ import annotations
@@ -33,6 +31,8 @@ from selflearn.rl.methods.registry import METHODS, MethodParams
 @METHODS.register("ddpg", params=MethodParams, actions="continuous", default_explore="ou",
                   description="DDPG: deterministic actor and critic, both with soft-updated target networks")
 class DDPG:
+    """Actor-critic for the normalised box [-1, 1]^d (a constructor shaped like DQN's: two different method classes)."""
+
     name = "ddpg"
 
     def __init__(self, input_dim: int, action_dim: int, hidden: Sequence[int] = (64, 64), lr: float = 1e-3,

@@ -8,10 +8,8 @@ Q-networks do not include a second neural net"), so its bootstrap target comes f
 Defaults (paper): Adam, lr = 0.001, gamma = 0.98, ReLU hidden layers. ``update`` returns |TD error| per
 sample, which a prioritized memory turns into priorities.
 
-Speed: with ``backward="manual"`` (the default) the gradient of L is written out (``FlatParams.backward``:
-the chain rule through the MLP, no autograd graph); ``backward="autograd"`` computes the same loss with
-torch's autograd on the same flat buffers. Adam runs on one flat buffer either way;
-``tests/test_methods.py`` checks that both paths give the same parameters.
+``backward="manual"`` (the default) writes the gradient of L out, ``"autograd"`` is the reference path
+(both on one flat parameter buffer: see ``networks``).
 """
 
 from __future__ import annotations
