@@ -88,8 +88,17 @@ class _Hindsight:
 
     name = "hindsight"
 
-    def __init__(self, capacity: int, fields: dict, sampler: Sampler | None, strategy: str, k: int,
-                 seed: int | None):
+    def __init__(self, capacity: int, action_space: spaces.Space, goal_fields: dict, sampler: Sampler | None,
+                 strategy: str, k: int, seed: int | None):
+        """Stores the transition (flat state ``state_dim``, set by the subclass) plus the subclass's goal fields."""
+        fields = {
+            "obs": ((self.state_dim,), np.float32),
+            "next_obs": ((self.state_dim,), np.float32),
+            "action": action_field(action_space),
+            "reward": ((), np.float32),
+            "done": ((), np.float32),
+            **goal_fields,
+        }
         self.strategy = strategy
         self.k = int(k)
         self.relabel_fraction = self.k / (self.k + 1.0)  # k = 4: 80% of a batch gets a virtual goal
@@ -181,12 +190,7 @@ class HindsightMemory(_Hindsight):
         self.state_dim = flat_dim(self.state_space)
         self.goal_dim = flat_dim(self.goal_space)
         self.input_dim = self.state_dim + self.goal_dim
-        super().__init__(capacity, {
-            "obs": ((self.state_dim,), np.float32),
-            "next_obs": ((self.state_dim,), np.float32),
-            "action": action_field(action_space),
-            "reward": ((), np.float32),
-            "done": ((), np.float32),
+        super().__init__(capacity, action_space, {
             "desired_goal": ((self.goal_dim,), np.float32),
             "next_achieved_goal": ((self.goal_dim,), np.float32),
         }, sampler, strategy, k, seed)
@@ -246,13 +250,7 @@ class GoalDiscoveryMemory(_Hindsight):
         self.goal = np.zeros(self.goal_dim, dtype=np.float32)  # "unknown" until discovered
         self.known = False
         self.discovered_at = -1  # absolute step of the discovering transition
-        super().__init__(capacity, {
-            "obs": ((self.state_dim,), np.float32),
-            "next_obs": ((self.state_dim,), np.float32),
-            "action": action_field(action_space),
-            "reward": ((), np.float32),
-            "done": ((), np.float32),
-        }, sampler, strategy, k, seed)
+        super().__init__(capacity, action_space, {}, sampler, strategy, k, seed)  # a goal is a state: none stored
         self._flag = np.zeros(1, dtype=np.float32)
 
     def policy_input(self, obs: Any) -> np.ndarray:

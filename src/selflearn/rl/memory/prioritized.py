@@ -94,6 +94,20 @@ def _sum_prefix(tree, offset, i):  # pragma: no cover  (compiled)
 
 
 @njit(cache=True)
+def _pprop_set(sum_tree, min_tree, offset, indices, scaled):  # pragma: no cover  (compiled)
+    """PPROP's two trees in one walk: leaves ``scaled`` (p_i^alpha), then every node above them recomputed."""
+    for j in range(indices.shape[0]):
+        pos = indices[j] + offset
+        sum_tree[pos] = scaled[j]
+        min_tree[pos] = scaled[j]
+        pos >>= 1
+        while pos >= 1:
+            sum_tree[pos] = sum_tree[2 * pos] + sum_tree[2 * pos + 1]
+            min_tree[pos] = min(min_tree[2 * pos], min_tree[2 * pos + 1])
+            pos >>= 1
+
+
+@njit(cache=True)
 def _pprop_update(sum_tree, min_tree, offset, capacity, indices, td_errors, eps, alpha):  # pragma: no cover
     """p_i = |delta_i| + eps; both trees get p_i^alpha. Returns max p_i, -1 on a bad index, -2 if not finite."""
     for j in range(indices.shape[0]):
@@ -101,20 +115,9 @@ def _pprop_update(sum_tree, min_tree, offset, capacity, indices, td_errors, eps,
             return -1.0
         if not np.isfinite(td_errors[j]):
             return -2.0
-    largest = 0.0
-    for j in range(indices.shape[0]):
-        priority = abs(td_errors[j]) + eps
-        largest = max(largest, priority)
-        scaled = priority ** alpha
-        pos = indices[j] + offset
-        sum_tree[pos] = scaled
-        min_tree[pos] = scaled
-        pos >>= 1
-        while pos >= 1:
-            sum_tree[pos] = sum_tree[2 * pos] + sum_tree[2 * pos + 1]
-            min_tree[pos] = min(min_tree[2 * pos], min_tree[2 * pos + 1])
-            pos >>= 1
-    return largest
+    priority = np.abs(td_errors) + eps
+    _pprop_set(sum_tree, min_tree, offset, indices, priority ** alpha)
+    return priority.max() if priority.shape[0] else 0.0
 
 
 @njit(cache=True)
@@ -284,6 +287,17 @@ class _PrioritizedBase:
         self.eps = float(eps)
         self.max_priority = 1.0  # raw |delta| + eps scale; the first transitions all enter at 1
         self.steps = 0  # env steps (on_add calls) so far: the clock of the beta schedule
+        self._one_index = np.zeros(1, dtype=np.int64)
+        self._one_value = np.zeros(1, dtype=np.float64)
+
+    def _new_transition(self, index: int, priority: float) -> tuple[np.ndarray, np.ndarray]:
+        """``on_add``'s slot and priority as the length-1 arrays the kernels take; one step on the beta clock."""
+        if not 0 <= index < self.capacity:
+            raise IndexError(f"index {index} outside [0, {self.capacity})")
+        self._one_index[0] = index
+        self._one_value[0] = priority
+        self.steps += 1
+        return self._one_index, self._one_value
 
     @property
     def beta(self) -> float:
@@ -317,17 +331,11 @@ class ProportionalSampler(_PrioritizedBase):
         super().__init__(capacity, alpha, beta0, total_steps, eps)
         self.sum_tree = SumTree(capacity)
         self.min_tree = MinTree(capacity)
-        self._one_index = np.zeros(1, dtype=np.int64)
-        self._one_value = np.zeros(1, dtype=np.float64)
 
     def on_add(self, index: int) -> None:
-        if not 0 <= index < self.capacity:
-            raise IndexError(f"index {index} outside [0, {self.capacity})")
-        self._one_index[0] = index
-        self._one_value[0] = self.max_priority ** self.alpha  # new transitions: the current maximum priority
-        _tree_set(self.sum_tree.tree, self.sum_tree.offset, self._one_index, self._one_value, False)
-        _tree_set(self.min_tree.tree, self.min_tree.offset, self._one_index, self._one_value, True)
-        self.steps += 1
+        # new transitions: the current maximum priority
+        idx, value = self._new_transition(index, self.max_priority ** self.alpha)
+        _pprop_set(self.sum_tree.tree, self.min_tree.tree, self.sum_tree.offset, idx, value)
 
     def probabilities(self, indices) -> np.ndarray:
         """P(i) = p_i^alpha / sum_k p_k^alpha for stored transitions ``indices``."""
@@ -383,16 +391,10 @@ class RankSampler(_PrioritizedBase):
         self.samples_since_sort = 0
         # C[r - 1] = sum_{j=1}^{r} j^-alpha: the unnormalised cumulative mass of ranks 1..r
         self.cumulative = np.cumsum(np.arange(1, self.capacity + 1, dtype=np.float64) ** (-self.alpha))
-        self._one_index = np.zeros(1, dtype=np.int64)
-        self._one_value = np.zeros(1, dtype=np.float64)
 
     def on_add(self, index: int) -> None:
-        if not 0 <= index < self.capacity:
-            raise IndexError(f"index {index} outside [0, {self.capacity})")
-        self._one_index[0] = index
-        self._one_value[0] = self.max_priority  # new transitions: the current maximum priority (rank 1)
-        self.size = _heap_set(self.key, self.item, self.pos, self.size, self._one_index, self._one_value)
-        self.steps += 1
+        idx, value = self._new_transition(index, self.max_priority)  # the current maximum priority: rank 1
+        self.size = _heap_set(self.key, self.item, self.pos, self.size, idx, value)
 
     def sort(self) -> None:
         """Sort the heap array by priority, descending: heap positions become exact ranks."""
