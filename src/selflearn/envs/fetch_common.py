@@ -1147,4 +1147,39 @@ def plot_episode(episode: Any, path, title: str | None = None, size: int = IMAGE
     return save_figure(fig, path)
 
 
+
+
+#: POMCPOW settings of the reference on object fetching (SPEC B.10): one simulation per particle
+POMCPOW_DEFAULTS = {"c": 100.0, "k_a": 2.5, "alpha_a": 0.15, "k_o": 2.5, "alpha_o": 0.15, "sims": 100}
+
+
+class FetchDomain:
+    """What both fetching domains share: a domain differs only in ``name`` and ``shapes(n_objects)``,
+    the sampler of object families and sizes (``shapes_fn(rng, m) -> (m, n, 5)``)."""
+
+    name = "fetch"
+    pomcpow_defaults = POMCPOW_DEFAULTS
+
+    @staticmethod
+    def shapes(n_objects: int):  # pragma: no cover - every domain overrides it
+        raise NotImplementedError
+
+    def sample_problem(self, rng: np.random.Generator, n_occluders: int = 2, horizon: int = HORIZON,
+                       image: int = IMAGE, world: str = "mujoco", **options) -> tuple["FetchModel", np.ndarray]:
+        if options:
+            raise UserError(f"unknown {self.name} option(s) {sorted(options)}; valid: n_occluders, horizon, image, world")
+        n = 1 + int(n_occluders)
+        shapes = self.shapes(n)
+        model = FetchModel(n, shapes, self.name, horizon, image, world)
+        return model, sample_scenes(rng, shapes, n, 1)[0]
+
+    def random_guide(self, params=None) -> "FetchGuide":
+        """Unguided POMCPOW's guide on this domain (PICK on visible top faces, PLACE as the reference)."""
+        return FetchGuide()
+
+    def plot_episode(self, episode, path, title: str | None = None):
+        """The scene from the camera and from above at every step of an episode."""
+        return plot_episode(episode, path, title)
+
+
 __all__ = [name for name in dir() if not name.startswith("_")]

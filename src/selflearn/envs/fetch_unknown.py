@@ -15,14 +15,9 @@ Ranges (metres; hz = half height; L-shape: arm lengths Lx, Ly and thickness w)
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
-from selflearn.envs.fetch_common import (BOX, CYLINDER, HORIZON, IMAGE, LSHAPE, FetchGuide, FetchModel, plot_episode,
-                                         sample_scenes)
-from selflearn.envs.fetch_known import POMCPOW_DEFAULTS
-from selflearn.errors import UserError
+from selflearn.envs.fetch_common import BOX, CYLINDER, LSHAPE, POMCPOW_DEFAULTS, FetchDomain
 from selflearn.plan.registry import DOMAINS
 
 TARGET_RANGES = {"box": ((0.02, 0.04), (0.02, 0.04), (0.04, 0.07)), "cyl": (0.02, 0.035), "L": ((0.05, 0.08), (0.02, 0.03)),
@@ -62,26 +57,8 @@ def unknown_shapes(n_objects: int):
 
 @DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
                   pomcpow_defaults=POMCPOW_DEFAULTS)
-class FetchUnknownDomain:
+class FetchUnknownDomain(FetchDomain):
     """Samples fetch-unknown problems: per problem each object's family and size from the ranges above."""
 
     name = "fetch-unknown"
-    pomcpow_defaults = POMCPOW_DEFAULTS
-
-    def sample_problem(self, rng: np.random.Generator, n_occluders: int = 2, horizon: int = HORIZON,
-                       image: int = IMAGE, world: str = "mujoco", **options: Any) -> tuple[FetchModel, np.ndarray]:
-        if options:
-            raise UserError(f"unknown fetch-unknown option(s) {sorted(options)}; valid: n_occluders, horizon, image, world")
-        n = 1 + int(n_occluders)
-        shapes = unknown_shapes(n)
-        model = FetchModel(n, shapes, self.name, horizon, image, world)
-        true = sample_scenes(rng, shapes, n, 1)[0]
-        return model, true
-
-    def random_guide(self, params: Any = None) -> FetchGuide:
-        """Unguided POMCPOW's guide on this domain (PICK on visible top faces, PLACE as the reference)."""
-        return FetchGuide()
-
-    def plot_episode(self, episode: Any, path: Any, title: str | None = None) -> Any:
-        """The scene from the camera and from above at every step of an episode."""
-        return plot_episode(episode, path, title)
+    shapes = staticmethod(unknown_shapes)
