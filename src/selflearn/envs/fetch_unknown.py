@@ -55,6 +55,8 @@ def unknown_shapes(n_objects: int):
     return shapes
 
 
+# Declared like FetchKnownDomain on purpose (same shape, different name and shape sampler): the
+# shared behaviour is FetchDomain in fetch_common.
 @DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
                   pomcpow_defaults=POMCPOW_DEFAULTS)
 class FetchUnknownDomain(FetchDomain):

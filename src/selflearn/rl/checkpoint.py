@@ -79,6 +79,8 @@ def save_checkpoint(directory: str | Path, config: RunConfig, state: dict[str, A
 
 def read_config(directory: str | Path) -> RunConfig:
     """The RunConfig stored in a checkpoint folder (UserError when missing or malformed)."""
+    # Alike in shape to RunConfig.from_toml (check the file, parse it, one line per failure), but a
+    # checkpoint has its own messages and JSON, so the two stay separate.
     path = Path(directory) / "config.json"
     if not Path(directory).is_dir():
         raise UserError(f"checkpoint folder {str(directory)!r} does not exist; pass a folder written by --save")
