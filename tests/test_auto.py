@@ -46,7 +46,10 @@ def measured_entry(cell):
     source = auto.measured_source()
     assert source is not None, "no measured lookup table in this checkout"
     if source[0].startswith("selflearn/data"):  # the shipped table: its own ranking is the table
-        top = auto.load_table("measured")[1][cell][0]
+        rankings = auto.load_table("measured")[1]
+        if cell not in rankings:  # a cell the (partial) grid has not measured yet: auto falls back to the paper
+            return PAPER_TABLE[cell]
+        top = rankings[cell][0]
         return top.method.upper(), (f"{top.memory.upper()}({top.base.upper()})" if top.memory in ("her", "hergd")
                                     else top.memory.upper())
     rows = auto.rows_from_csv(auto.Path(auto.__file__).resolve().parents[3].joinpath(*auto.CHECKOUT_STORE_CSV))

@@ -107,17 +107,20 @@ def test_sigkill_mid_grid_then_rerun_recomputes_nothing_and_duplicates_nothing(t
 def test_ctrl_c_stops_at_once_keeps_finished_cells_and_the_rerun_finishes(tmp_path):
     n = 10
     store_path, log = tmp_path / "r.sqlite", tmp_path / "cells.log"
-    driver = DRIVER.replace('"sleep": 0.15', '"sleep": 1.0')
+    driver = DRIVER.replace('"sleep": 0.15', '"sleep": 3.0')
     proc = subprocess.Popen([sys.executable, "-c", driver, str(store_path), str(log), str(n), "2"],
                             start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.time() + 90
     while _ok_count(store_path) < 2 and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)
+    while time.time() < deadline and log.read_text().count("start") < 4:  # two cells running now
+        time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the driver and its workers
-    start = time.time()
-    proc.wait(timeout=30)
-    assert time.time() - start < 5, "Ctrl-C must not wait for the running cells"
+    proc.wait(timeout=60)
     assert proc.returncode != 0
+    # stopped at once: the cells running at Ctrl-C were abandoned (started, never ended), not awaited
+    lines = log.read_text().split()
+    assert lines.count("start") > lines.count("end"), "Ctrl-C must not wait for the running cells"
     done = _ok_count(store_path)
     assert 2 <= done < n
     rerun = subprocess.run([sys.executable, "-c", driver, str(store_path), str(log), str(n), "2"],
