@@ -9,7 +9,7 @@ second and per CPU second of the process (the second is the fairer figure on a m
 share). ``manual / autograd`` is how much of the speed the written-out backward gives.
 
 ``--before SRC`` adds a fourth peer: ours as it was in another source tree (e.g. ``git worktree add
-/tmp/before HEAD~1``, then ``--before /tmp/before/src``), to check that a change kept the speed.
+OLD_TREE HEAD~1``, then ``--before OLD_TREE/src``), to check that a change kept the speed.
 
     python benchmarks/throughput.py [--steps 6000] [--repeats 3] [--no-sb3] [--before SRC]
 """
