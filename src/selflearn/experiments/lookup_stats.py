@@ -70,6 +70,9 @@ from typing import Any
 
 import numpy as np
 
+from selflearn.experiments.report import (CELLS, PAPER_TABLE, REWARDS, action_space, final_return,
+                                        memory_label, state_space)
+
 SCHEMA = "selflearn.lookup_table/1"
 KIND = "partA"
 PACKAGE_DATA = Path(__file__).resolve().parent.parent / "data" / "lookup_table.json"
@@ -77,37 +80,6 @@ PAPER_EXPLORE = {"dqn": "eg", "ddqn": "eg", "ddpg": "egc"}
 LOOKUP_BATCH = 64
 CRITERIA = {"bitflip": ("largest_n", "success_rate", "episodes_to_solve"), "pendulum": ("final_return", "curve_mean")}
 LOWER_IS_BETTER = {"episodes_to_solve"}
-ACTION_SPACE = {"dqn": "discrete", "ddqn": "discrete", "ddpg": "continuous"}
-STATE_SPACE = {"bitflip": "discrete", "pendulum": "continuous"}
-REWARDS = ("non-shaped", "shaped")
-CELLS = [(a, s) for a in ("continuous", "discrete") for s in ("continuous", "discrete")]  # the paper's row order
-FINAL_TESTS = 3
-# Paper Table 1 (Evaluation of RL Methods for a Self-learning System, ICAART 2020): for comparison only.
-PAPER_TABLE: dict[tuple[str, str, str], tuple[str, str]] = {
-    ("continuous", "continuous", "non-shaped"): ("DDPG", "EXPR"),
-    ("continuous", "continuous", "shaped"): ("DDPG", "EXPR"),
-    ("discrete", "continuous", "non-shaped"): ("DDQN", "EXPR"),
-    ("discrete", "continuous", "shaped"): ("DDQN", "EXPR"),
-    ("continuous", "discrete", "non-shaped"): ("DDPG", "HERGD(PPROP)"),
-    ("continuous", "discrete", "shaped"): ("DDPG", "EXPR"),
-    ("discrete", "discrete", "non-shaped"): ("DDQN", "HERGD(PPROP)"),
-    ("discrete", "discrete", "shaped"): ("DDQN", "PPROP"),
-}
-
-
-def memory_label(memory: str, base: str | None = None) -> str:
-    """``expr`` -> ``EXPR``; hindsight memories show their base as the paper does: ``HERGD(PPROP)``."""
-    if memory in ("her", "hergd"):
-        return f"{memory.upper()}({(base or 'expr').upper()})"
-    return memory.upper()
-
-
-def final_return(result: dict[str, Any], k: int = FINAL_TESTS) -> float:
-    """The mean of the last ``k`` greedy test means of a pendulum cell."""
-    means = result["eval_mean"]
-    return float(np.mean(means[-k:])) if means else float("nan")
-
-
 RULE = ("Candidates: every (method, memory) at batch 64 with the paper's exploration (EG for DQN/DDQN, EGC for "
         "DDPG), one setting each. Per seed, scores compared in order: bit-flip largest n, success rate, fewer "
         "episodes to solve (mean over successful attempts); pendulum final greedy return (mean of the last 3 "
@@ -210,7 +182,7 @@ def _ranked(rows: Iterable[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]
     for r in training_rows(rows):
         c = r["config"]
         if is_lookup(c):
-            by[(ACTION_SPACE[c["method"]], STATE_SPACE[c["protocol"]], c["reward"])][(c["method"], c["memory"], c.get("base"))].append(r)
+            by[(action_space(c["method"]), state_space(c["protocol"]), c["reward"])][(c["method"], c["memory"], c.get("base"))].append(r)
     return {cell: sorted((_combo_stats(m) for m in combos.values()), key=lambda s: s["key"], reverse=True)
             for cell, combos in by.items()}
 
