@@ -34,6 +34,10 @@ class GridSummary:
     failed: int
     elsewhere: int = 0  # jobs another driver on the same store finished while this one ran
 
+    def __str__(self) -> str:
+        text = f"{self.total} jobs: {self.skipped} already finished, {self.ran} ran, {self.failed} failed"
+        return text + (f", {self.elsewhere} finished by another process" if self.elsewhere else "")
+
 
 def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], fn: Job,
              executor: LocalExecutor | RayExecutor, description: str = "jobs", show_progress: bool | None = None,
