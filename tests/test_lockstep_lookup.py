@@ -105,3 +105,17 @@ def test_paper_preset_is_what_the_paper_ran():
     extra = P.grid_configs("paper-extra", seeds=1)
     assert not {P.config_key_of(c) for c in extra} & {P.config_key_of(c) for c in cells}
     assert {c["protocol"] for c in cells} == {"bitflip", "pendulum", "ou-study"}
+
+
+def test_time_claims_are_not_judged_on_lockstep_cells_but_are_on_single_runs():
+    rows = []
+    for s in range(3):
+        rows.append(bit_row("ddqn", "pprop", "shaped", s, 8, seconds=30.0))
+        rows.append(bit_row("ddqn", "expr", "shaped", s, 8, seconds=10.0))
+    by_claim = {c["claim"]: c for c in L.claims(rows)}
+    timing = by_claim["PPROP costs more training time than EXPR"]
+    assert timing["verdict"] == "not measured" and timing["text"] == L.LOCKSTEP_TIME_NOTE
+    for r in rows:  # the same cells trained one agent at a time: the time claim is judged
+        r["config"]["engine"] = "single"
+    timing = {c["claim"]: c for c in L.claims(rows)}["PPROP costs more training time than EXPR"]
+    assert timing["verdict"] != "not measured" and timing["estimate"] is not None and timing["estimate"] > 0

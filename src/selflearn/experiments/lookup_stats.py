@@ -294,12 +294,22 @@ def _mean_of(field: str) -> Callable[[list[dict[str, Any]]], float]:
     return f
 
 
+#: why a time claim is not judged on cells trained in lockstep: a group's wall time is shared among the
+#: agents active at each moment, so a cell's time depends on its group's size, not only on its method
+LOCKSTEP_TIME_NOTE = ("not measured here: these cells were trained in lockstep groups, whose wall time is shared "
+                      "among the group's agents, so per-cell time depends on group size; per-step costs of single "
+                      "agents are in benchmarks/throughput.py and benchmarks/memory.py")
+
+
 def _claim(text: str, measure_text: str, rows, sel_a: Select, sel_b: Select, budget, field: str,
            higher_is_better: bool = True, kind: str = "difference", scale: float = 1.0, unit: str = "") -> dict[str, Any]:
     from selflearn.experiments.stats import SUPPORTED, WITHIN_NOISE, CONTRADICTED, paired_bootstrap, verdict
 
     A, B, nb = _pair(_matrix(rows, sel_a, budget, _mean_of(field)), _matrix(rows, sel_b, budget, _mean_of(field)))
     base = dict(claim=text, measure=measure_text, budgets=nb, seeds=int(A.shape[0]) if A.size else 0)
+    if kind == "time" and any(r["config"].get("engine") == "lockstep" for r in rows if sel_a(r["config"]) or sel_b(r["config"])):
+        return {**base, "estimate": None, "low": None, "high": None, "p_value": None, "verdict": "not measured",
+                "text": LOCKSTEP_TIME_NOTE}
     if not A.size:
         return {**base, "estimate": None, "low": None, "high": None, "p_value": None, "verdict": "not measured",
                 "text": "not measured (no paired cells in the store)"}
@@ -335,11 +345,11 @@ def claims(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         _claim("PPROP costs more training time than EXPR", "ms per env step, PPROP - EXPR (budgets: env x method x "
                "exploration x reward x batch)", rows, lambda c: c["memory"] == "pprop", lambda c: c["memory"] == "expr",
                lambda c: (c["protocol"], c["method"], c["exploration"], c["reward"], c["batch_size"]), "ms_per_step",
-               unit="ms"),
+               unit="ms", kind="time"),
         _claim("DDPG costs more training time than DDQN", "ms per env step, DDPG - DDQN (budgets: env x memory x reward "
                "x batch; DDPG with the paper's EGC)", rows,
                lambda c: c["method"] == "ddpg" and c["exploration"] == "egc", lambda c: c["method"] == "ddqn",
-               lambda c: (c["protocol"], mem(c), c["reward"], c["batch_size"]), "ms_per_step", unit="ms"),
+               lambda c: (c["protocol"], mem(c), c["reward"], c["batch_size"]), "ms_per_step", unit="ms", kind="time"),
         _claim("DDPG is best on the pendulum (shaped reward)", "final greedy return, DDPG (EGC) - DDQN (budgets: memory)",
                rows, lambda c: pend(c) and c["reward"] == "shaped" and c["method"] == "ddpg" and c["exploration"] == "egc",
                lambda c: pend(c) and c["reward"] == "shaped" and c["method"] == "ddqn", lambda c: (mem(c),), "final_return"),
