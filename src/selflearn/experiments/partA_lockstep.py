@@ -99,6 +99,8 @@ def _extra_combos() -> list[Combo]:
     return out
 
 
+# The protocol budgets below repeat those of partA.GridPreset on purpose: a lockstep preset is an explicit
+# list of the paper's combinations rather than a cross product of name lists, so it is its own type.
 @dataclass(frozen=True)
 class Preset:
     name: str
