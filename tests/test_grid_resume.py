@@ -118,7 +118,7 @@ def test_ctrl_c_stops_at_once_keeps_finished_cells_and_the_rerun_finishes(tmp_pa
     while (cells("end") < 2 or cells("start") < 4) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.05)  # two cells finished and two running now
     assert proc.poll() is None, "the grid ended before the test could interrupt it"
-    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the driver and its workers
+    os.kill(proc.pid, signal.SIGINT)  # Ctrl-C at the driver (its workers ignore SIGINT; the driver stops them)
     proc.wait(timeout=60)
     assert proc.returncode != 0
     # stopped at once: the cells running at Ctrl-C were abandoned (started, never ended), not awaited
