@@ -8,6 +8,14 @@ alternating, ``--repeats`` times; the median steps/s of each and the ratios are 
 second and per CPU second of the process (the second is the fairer figure on a machine that other jobs
 share). ``manual / autograd`` is how much of the speed the written-out backward gives.
 
+SB3 runs our algorithm's settings (see ``sb3``: lr, gamma, soft tau 1e-3 after every update with
+``target_update_interval=1``, epsilon schedule, OU theta/sigma/dt, network, batch, buffer, learning
+starts, train frequency, gradient steps). Differences that remain: SB3's DQN clips the gradient norm at
+10 (``max_grad_norm``; ours does not clip); SB3's DDPG squashes the actor with tanh and rescales to the
+env's bounds, as ours does, but adds the OU noise to the rescaled action's [-1, 1] form before clipping,
+as ours; SB3 evaluates nothing during ``learn`` (ours runs ``eval_episodes=1`` greedy episode at the
+end, included in its time); the random streams differ.
+
 ``--before SRC`` adds a fourth peer: ours as it was in another source tree (e.g. ``git worktree add
 OLD_TREE HEAD~1``, then ``--before OLD_TREE/src``), to check that a change kept the speed.
 
@@ -50,12 +58,18 @@ def sb3(case: str, steps: int) -> float:
 
     env_id, method, _ = CASES[case]
     env = gym.make(env_id)
+    # SB3 set to our algorithm's settings (the paper's, section 5.2): lr 1e-3, gamma 0.98, a soft target
+    # update with tau 1e-3 after every update, [64, 64], batch 64, 100k buffer, learning starts 1000, one
+    # gradient step per env step; DQN's epsilon 1.0 -> 0.05 linearly over 5000 steps (ours: EG's default);
+    # DDPG's OU noise theta 0.15, sigma 0.3, dt 1 on the [-1, 1] action (ours: OU's defaults).
     common = dict(learning_starts=LEARNING_STARTS, train_freq=1, gradient_steps=1, batch_size=64, buffer_size=100_000,
+                  learning_rate=1e-3, gamma=0.98, tau=1e-3,
                   policy_kwargs=dict(net_arch=[64, 64]), seed=0, verbose=0, device="cpu")
     if method == "dqn":
-        model = DQN("MlpPolicy", env, **common)
+        model = DQN("MlpPolicy", env, target_update_interval=1, exploration_initial_eps=1.0, exploration_final_eps=0.05,
+                    exploration_fraction=min(1.0, 5000 / steps), **common)
     else:
-        noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.3 * np.ones(1))
+        noise = OrnsteinUhlenbeckActionNoise(np.zeros(1), 0.3 * np.ones(1), theta=0.15, dt=1.0)
         model = DDPG("MlpPolicy", env, action_noise=noise, **common)
     start, cpu = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)

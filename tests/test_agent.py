@@ -9,20 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import run_cli
 
 from selflearn import Agent
-from selflearn.cli import main
 from selflearn.errors import UserError
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-
-
-def cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-        raise SystemExit(0)
-    out = capsys.readouterr()
-    return exc.value.code or 0, out.out, out.err
 
 
 def readme_example() -> str:
@@ -95,10 +87,9 @@ def test_evaluate_refuses_other_spaces():
         agent.evaluate("Pendulum-v1", episodes=1)  # torque [-2, 2] instead of the paper's [-1, 1]
 
 
-def test_play_prints_statistics_and_renders_a_gif(tmp_path, capsys):
+def test_play_prints_statistics_and_renders_a_gif(tmp_path):
     Agent.train(env="pendulum", method="ddpg", steps=200, eval_episodes=1, max_episode_steps=30).save(tmp_path / "a")
-    code, out, _ = cli(["play", "--load", str(tmp_path / "a"), "--episodes", "2", "--render", str(tmp_path / "frames")],
-                       capsys)
+    code, out, _ = run_cli(["play", "--load", str(tmp_path / "a"), "--episodes", "2", "--render", str(tmp_path / "frames")])
     assert code == 0 and "2 greedy episodes" in out and "return" in out
     from PIL import Image
 
@@ -106,6 +97,6 @@ def test_play_prints_statistics_and_renders_a_gif(tmp_path, capsys):
         assert gif.n_frames >= 30
 
 
-def test_play_bad_load_is_one_line_exit_2(tmp_path, capsys):
-    code, _, err = cli(["play", "--load", str(tmp_path), "--episodes", "2"], capsys)
+def test_play_bad_load_is_one_line_exit_2(tmp_path):
+    code, _, err = run_cli(["play", "--load", str(tmp_path), "--episodes", "2"])
     assert code == 2 and len(err.strip().splitlines()) == 1 and "not a saved agent" in err

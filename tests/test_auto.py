@@ -12,7 +12,7 @@ import pytest
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 
-from selflearn.cli import main
+from clirun import run_cli
 from selflearn.envs.bitflip import BitFlipEnv
 from selflearn.envs.pendulum import PaperPendulumEnv
 from selflearn.errors import UserError
@@ -20,14 +20,6 @@ from selflearn.experiments import auto
 from selflearn.experiments.characterise import characterise
 from selflearn.experiments.report import CELLS, PAPER_TABLE, REWARDS, lookup_table
 from selflearn.rl.build import adapt_actions
-
-
-def cli(argv, capsys):
-    with pytest.raises(SystemExit) as exc:
-        main(argv)
-        raise SystemExit(0)
-    out = capsys.readouterr()
-    return exc.value.code or 0, out.out, out.err
 
 
 def cell_env(action: str, state: str, reward: str):
@@ -159,8 +151,8 @@ def test_race_end_to_end_resumes_after_interruption(tmp_path, monkeypatch):
     assert agent.config.method == resumed["winner"]["run"]["method"]
 
 
-def test_auto_json_without_budget(capsys):
-    code, out, _ = cli(["auto", "--env", "pendulum", "--reward", "non-shaped", "--json"], capsys)
+def test_auto_json_without_budget():
+    code, out, _ = run_cli(["auto", "--env", "pendulum", "--reward", "non-shaped", "--json"])
     assert code == 0
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["characterisation"]["cell"] == ["continuous", "continuous", "non-shaped"]
@@ -191,8 +183,8 @@ if "test_auto/MultiBinaryAction-v0" not in gym.registry:
     (["auto", "--env", "CartPole-v1", "--table", "guess"], "unknown table"),
     (["auto", "--env", "CartPole-v1", "--reward", "shaped"], "applies to bitflip and pendulum only"),
 ])
-def test_bad_input_is_one_line_exit_2(argv, words, capsys):
-    code, _, err = cli(argv, capsys)
+def test_bad_input_is_one_line_exit_2(argv, words):
+    code, _, err = run_cli(argv)
     assert code == 2, err
     lines = err.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], err

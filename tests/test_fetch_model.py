@@ -121,6 +121,32 @@ def test_likelihood_has_a_floor_and_checks_the_grasp_flag():
     assert m.obs_loglik(o, None, None, near[None])[0] < ll[0]  # 1 cm off is less likely than the truth
 
 
+def test_repeated_particles_and_batches_give_what_each_state_gives_alone():
+    """The shortcuts of the filter's hot path are exact: a batch with repeated states renders and weighs
+    each row as that state alone, and ``covers_nearer`` is the render-based test it replaces."""
+    rng = np.random.default_rng(3)
+    m, s = FetchUnknownDomain().sample_problem(rng, world="analytic")
+    o = m.initial_observation(s, rng)
+    Q = m.observation_proposal(o, 12, rng)
+    S = np.concatenate([Q[[0, 1, 0, 2, 1, 0, 3, 3, 2, 0]], m.initial_belief(2, rng)])   # repeats, as after resampling
+    depth, seg = F.render(S)
+    ll = F.log_likelihood(o, S)
+    for i in range(len(S)):
+        d1, g1 = F.render(S[i:i + 1])
+        assert np.array_equal(depth[i], d1[0]) and np.array_equal(seg[i], g1[0])
+        assert ll[i] == pytest.approx(F.log_likelihood(o, S[i:i + 1])[0], abs=1e-9)
+    limit = F.split_observation(o)[0] - 0.01
+    alone = np.zeros((len(Q), F.state_dim(1)))
+    alone[:, :F.NOBJ] = F.objects(Q)[:, 0]
+    F.glob(alone)[:, 0] = -1
+    F.objects(alone)[::2, 0, F.X] -= 0.2                       # half of them in front of the occluders
+    d, g = F.render(alone)
+    expected = ((g == 1) & (d < limit[None])).any(1)
+    assert expected.any() and not expected.all()
+    assert np.array_equal(F.covers_nearer(alone, limit), expected)
+    assert F.distinct_rows(S)[0].size == 6 and F.distinct_rows(np.eye(9)) is None
+
+
 def test_observation_of_the_wrong_shape_is_one_error():
     m, s = FetchKnownDomain().sample_problem(np.random.default_rng(0), world="analytic")
     with pytest.raises(UserError, match="2049 floats"):

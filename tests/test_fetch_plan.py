@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from selflearn.envs import fetch_common as F
 from selflearn.envs.fetch_known import POMCPOW_DEFAULTS, FetchKnownDomain
@@ -38,6 +39,33 @@ def test_episode_executes_in_mujoco_and_the_filter_follows():
         assert np.all(np.isfinite(b.weights)) and abs(b.weights.sum() - 1) < 1e-9
 
 
+def test_world_option_chooses_where_executed_actions_run(tmp_path, capsys):
+    """--world analytic: every executed step is the analytic model's transition; the default (mujoco,
+    also when named) keeps the store keys of earlier runs and executes in MuJoCo; light-dark refuses mujoco."""
+    from selflearn.cli import main
+    from selflearn.errors import UserError
+    from selflearn.experiments import planning as P
+
+    (analytic,) = P.plan_configs("fetch-known", "pomcpow", [3], 1, 4, P.parse_params(P.domain_defaults("fetch-known")),
+                                 n_particles=20, world="analytic")
+    assert analytic["problem_options"] == {"world": "analytic"}
+    (default,) = P.plan_configs("fetch-known", "pomcpow", [3], 1, 4, n_particles=20)
+    (named,) = P.plan_configs("fetch-known", "pomcpow", [3], 1, 4, n_particles=20, world="mujoco")
+    assert "problem_options" not in default and named == default
+    ep = P._episode_from_config(analytic)
+    for t, a in enumerate(ep.actions):
+        sp, _ = F.transition(ep.states[t][None], a[None])
+        assert np.array_equal(sp[0], ep.states[t + 1])
+    mj = P._episode_from_config(dict(analytic, params=analytic["params"], problem_options={}))
+    assert any(not np.array_equal(F.transition(mj.states[t][None], a[None])[0][0], mj.states[t + 1])
+               for t, a in enumerate(mj.actions))                       # MuJoCo's physics, read back
+    main(["plan", "--domain", "fetch-known", "--sims", "3", "--episodes", "1", "--particles", "20", "--world",
+          "analytic", "--store", str(tmp_path / "s.sqlite"), "--json"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["episodes"] == 1
+    with pytest.raises(UserError, match="applies to .*fetch-known.*fetch-unknown"):
+        P.plan_configs("lightdark", "pomcpow", [3], 1, world="mujoco")
+
+
 def test_report_reads_how_episodes_ended():
     from selflearn.experiments.fetch_report import ending, format_outcomes, outcome_rows
 
@@ -53,6 +81,39 @@ def test_report_reads_how_episodes_ended():
     assert out["success"] == 0.2 and out["steps"] == 4 and out["rash_share"] == 0.5
     assert "| pomcpow | 10 | 5 |" in format_outcomes([out])
     assert outcome_rows(rows, "fetch-unknown") == []
+
+
+def test_rash_share_per_planner_counts_rash_fetches_among_failures(tmp_path):
+    """A tiny synthetic set: per planner and budget, rash fetches / failures with both counts; the four
+    planners in the order pomcpow, igp, sf-pgp, pgp; the section reads only the episodes of its configs."""
+    from selflearn.experiments.fetch_report import format_outcomes, outcome_rows, outcomes_section
+    from selflearn.experiments.planning import KIND
+    from selflearn.experiments.store import ResultsStore
+
+    def row(planner, seed, status, failure, sims=10):
+        last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(status), float(failure)]
+        return {"config": {"domain": "fetch-known", "planner": planner, "params": {"sims": sims}, "seed": seed},
+                "result": {"path": [last], "steps": 3, "plan_seconds_per_step": 0.5}}
+
+    ok, rash, inf, fell = (F.SUCCESS, F.FAIL_NONE), (F.FAILURE, F.FAIL_RASH), (F.FAILURE, F.FAIL_INFEASIBLE), (F.FAILURE, F.FAIL_FELL)
+    ends = {"pgp": [ok, ok, ok, ok], "igp": [rash, rash, inf, fell, ok],           # igp: 2 rash of 4 failures
+            "sf-pgp": [rash, ok, (F.RUNNING, F.FAIL_NONE)], "pomcpow": [inf, inf, ok]}
+    rows = [row(p, i, *e) for p, es in ends.items() for i, e in enumerate(es)] + [row("igp", 0, *rash, sims=100)]
+    out = {(r["planner"], r["sims"]): r for r in outcome_rows(rows, "fetch-known")}
+    assert [k for k in out] == [("pomcpow", 10), ("igp", 10), ("igp", 100), ("sf-pgp", 10), ("pgp", 10)]
+    igp = out[("igp", 10)]
+    assert (igp["failures"], igp["rash"], igp["rash_share"]) == (4, 2, 0.5)
+    assert out[("sf-pgp", 10)]["rash_share"] == 0.5                # the 8 actions used up count as a failure
+    assert out[("pomcpow", 10)]["rash_share"] == 0.0 and out[("igp", 100)]["rash_share"] == 1.0
+    assert np.isnan(out[("pgp", 10)]["rash_share"])
+    table = format_outcomes(list(out.values()))
+    assert "| 2 / 4 = 50 % |" in table and "| 0 / 2 = 0 % |" in table and "- (no failures)" in table
+    with ResultsStore(tmp_path / "s.sqlite") as st:
+        for r in rows:
+            st.put(KIND, r["config"], r["result"])
+        section = outcomes_section(st, [r["config"] for r in rows if r["config"]["planner"] == "igp"], "fetch-known")
+        assert "| igp | 10 | 5 |" in "\n".join(section) and "pgp" not in "\n".join(section)
+        assert outcomes_section(st, [r["config"] for r in rows], "lightdark") == []
 
 
 def test_learned_guides_propose_only_places_and_picks_stay_uniform():

@@ -92,7 +92,7 @@ def test_claims_are_paired_over_seeds():
 
 def test_paper_preset_is_what_the_paper_ran():
     cells = P.grid_configs("paper-faithful", seeds=1)
-    train = [c for c in cells if c["protocol"] != "ou-study"]
+    train = [c for c in cells if c["protocol"] in ("bitflip", "pendulum")]
     bit = [c for c in train if c["protocol"] == "bitflip"]
     assert {c["exploration"] for c in bit if c["method"] == "ddpg"} == {"egc"}          # no DDPG+OU/OUA on bit-flip
     assert not [c for c in train if c["protocol"] == "pendulum" and c["memory"] in ("her", "hergd")
@@ -104,7 +104,13 @@ def test_paper_preset_is_what_the_paper_ran():
     assert set(map(frozenset, per_combo.values())) == {frozenset(P.BATCH_SIZES)}         # same settings for all
     extra = P.grid_configs("paper-extra", seeds=1)
     assert not {P.config_key_of(c) for c in extra} & {P.config_key_of(c) for c in cells}
-    assert {c["protocol"] for c in cells} == {"bitflip", "pendulum", "ou-study"}
+    assert {c["protocol"] for c in cells} == {"bitflip", "pendulum", "ou-study", "timing"}
+    timing = [c for c in cells if c["protocol"] == "timing"]
+    assert {(c["env"], c["method"], c["memory"]) for c in timing} == {
+        (e, m, mem) for e in ("bitflip", "pendulum") for m in ("dqn", "ddqn", "ddpg") for mem in ("expr", "pprop")}
+    assert all(c["engine"] == "single" and c["exploration"] == P.PAPER_EXPLORE[c["method"]] for c in timing)
+    assert {c["seed"] for c in timing} == set(range(P.TIMING_SEEDS)), "8 seeds whatever --seeds is"
+    assert len({P.group_of(c) for c in timing}) == P.TIMING_SEEDS, "one seed's timing cells run in one job"
 
 
 def test_time_claims_are_not_judged_on_lockstep_cells_but_are_on_single_runs():
@@ -119,3 +125,37 @@ def test_time_claims_are_not_judged_on_lockstep_cells_but_are_on_single_runs():
         r["config"]["engine"] = "single"
     timing = {c["claim"]: c for c in L.claims(rows)}["PPROP costs more training time than EXPR"]
     assert timing["verdict"] != "not measured" and timing["estimate"] is not None and timing["estimate"] > 0
+
+
+def timing_row(env, method, memory, seed, ms):
+    c = dict(protocol="timing", env=env, method=method, memory=memory, base=None, exploration=P.PAPER_EXPLORE[method],
+             reward="shaped", batch_size=64, seed=seed, steps=4000, engine="single")
+    return dict(config=c, result=dict(train_seconds=4.0 * ms, env_steps=4000, ms_per_step=ms))
+
+
+def test_time_claims_come_from_the_single_agent_timing_study():
+    rows = [bit_row("ddqn", "pprop", "shaped", s, 8, seconds=30.0) for s in range(3)]  # lockstep cells: ignored
+    for s in range(6):
+        for env in ("bitflip", "pendulum"):
+            for method in ("dqn", "ddqn", "ddpg"):
+                base = {"dqn": 0.5, "ddqn": 0.55, "ddpg": 0.9}[method] + 0.01 * s
+                rows.append(timing_row(env, method, "expr", s, base))
+                rows.append(timing_row(env, method, "pprop", s, base + 0.3 + 0.02 * s))
+    by = {c["claim"]: c for c in L.claims(rows)}
+    pprop = by["PPROP costs more training time than EXPR"]
+    assert pprop["verdict"] == "supported" and pprop["seeds"] == 6 and pprop["budgets"] == 6
+    assert np.isclose(pprop["estimate"], 0.3 + 0.02 * 2.5)
+    ddpg = by["DDPG costs more training time than DDQN"]
+    assert ddpg["verdict"] == "supported" and np.isclose(ddpg["estimate"], 0.9 - 0.55) and ddpg["budgets"] == 4
+    assert "single agents trained alone" in pprop["measure"]
+    # with the timing cells at the same cost, the claim is within noise, not supported
+    flat = [timing_row(e, m, mem, s, 0.5 + (0.01 if (s + (mem == "pprop")) % 2 else -0.01))
+            for s in range(6) for e in ("bitflip", "pendulum") for m in ("dqn", "ddqn", "ddpg") for mem in ("expr", "pprop")]
+    assert {c["claim"]: c for c in L.claims(flat)}["PPROP costs more training time than EXPR"]["verdict"] == "within noise"
+
+
+def test_timing_cell_trains_one_agent_alone():
+    c = timing_row("bitflip", "ddqn", "pprop", 0, 0.0)["config"]
+    c.update(steps=300, n_bits=4)
+    r = P.timing_cell(c)
+    assert r["env_steps"] == 300 and r["train_seconds"] > 0 and np.isclose(r["ms_per_step"], 1000 * r["train_seconds"] / 300)

@@ -51,6 +51,7 @@ def test_cli_json_plot_and_resume(tmp_path):
     (["--param", "c=abc"], "c='abc'"),
     (["--param", "foo=1"], "unknown POMCPOW parameter 'foo'"),
     (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--world", "mujoco"], "--world mujoco: domain 'lightdark' executes its episodes in analytic only"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, capsys):
     from selflearn.cli import main

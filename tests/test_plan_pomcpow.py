@@ -325,3 +325,79 @@ def test_tree_invariants_hold_for_any_parameters(k_a, alpha_a, k_o, alpha_o, c, 
             if h.steps_left > 2 and ha.children and not any(r == 100.0 for child in ha.children for r in child.rewards):
                 assert ha.n == len(ha.children) + sum(child.total_n for child in ha.children)
             assert -30.0 <= ha.q <= 100.0                           # returns of light-dark (discount 1)
+
+
+class GenericLightDark(LightDark):
+    """Light-dark without its fast rollout: every rollout step is a ``model.step`` call (the generic path)."""
+
+    rollout = None
+
+
+#: Fixed-seed plans pinned to the values the planner gave before its core was made faster (computed with
+#: the code of commit 1c3ce65, by running ``_pinned_plan`` below and printing its result): the speed-ups
+#: must keep the same random draws in the same order, so the chosen action, the root's visit counts and
+#: Q values, the tree's size and the generator's next draw after the search are all unchanged.
+PINNED = {
+    ("LightDark", 300, False, 3): dict(
+        action=[-1.3967922022872021, -0.27602905411653744], visits=[70, 10, 10, 136, 10, 10, 10, 10, 34],
+        q=[-25.242857143, -30.0, -30.0, -24.419117647, -30.0, -30.0, -30.0, -30.0, -26.470588235],
+        size=(301, 99), after=0.8406141795063925),
+    ("LightDark", 200, True, 4): dict(
+        action=[-1.8617887993662614, -0.20578605741557388], visits=[16, 16, 16, 45, 16, 71, 16, 4],
+        q=[-30.0, -30.0, -30.0, -27.666666667, -30.0, -26.929577465, -30.0, -30.0],
+        size=(201, 68), after=0.9574501890968139, rec=((200, 30, 2), -5677.0)),
+    ("GenericLightDark", 300, False, 3): dict(
+        action=[-1.3049493099514864, -1.4785245754781793], visits=[16, 16, 16, 16, 208, 7, 7, 7, 7],
+        q=[-30.0, -30.0, -30.0, -30.0, -22.336538462, -30.0, -30.0, -30.0, -30.0],
+        size=(301, 100), after=0.6578435741619733),
+    ("GenericLightDark", 200, True, 4): dict(
+        action=[-0.6430003405950144, -1.235897920233788], visits=[36, 40, 11, 11, 35, 11, 52, 4],
+        q=[-27.111111111, -26.9, -30.0, -30.0, -27.057142857, -30.0, -25.269230769, -30.0],
+        size=(201, 65), after=0.4632572800710507, rec=((200, 30, 2), -5423.0)),
+}
+
+
+def _pinned_plan(cls, sims, record, seed):
+    m = cls((-1.5, 0.0))
+    rng = np.random.default_rng(seed)
+    belief = ParticleBelief.uniform(m.initial_belief(100, rng))
+    executed = ExecutedHistory(goal=m.goal, action_dim=2, obs_dim=2, observations=[np.array([1.0, 4.0])])
+    res = POMCPOW(POMCPOWParams(sims=sims)).plan(m, belief, executed, rng, record=record, keep_tree=True)
+    root = res.tree.root
+    out = dict(action=res.action.tolist(), visits=[ha.n for ha in root.children],
+               q=[round(ha.q, 9) for ha in root.children], size=res.tree.size(), after=float(rng.random()))
+    if record:
+        out["rec"] = (res.simulations.actions.shape, float(np.nansum(res.simulations.rewards)))
+    return out
+
+
+@pytest.mark.parametrize("key", list(PINNED), ids=lambda k: "-".join(map(str, k)))
+def test_fixed_seed_plans_are_unchanged(key):
+    cls = {"LightDark": LightDark, "GenericLightDark": GenericLightDark}[key[0]]
+    assert _pinned_plan(cls, *key[1:]) == PINNED[key]
+
+
+class FloatValueGuide:
+    """Uniform actions; a new node's value is a float, -(steps left) + a draw, so the guide's draws interleave
+    with the planner's (the learned-guide path: ``value`` returns a number, not a Rollout)."""
+
+    def propose_action(self, node, rng):
+        return node.tree.model.sample_action(rng)
+
+    def value(self, node, state, rng):
+        return -float(node.steps_left) + rng.random()
+
+
+def test_fixed_seed_guided_plan_is_unchanged():
+    """Pinned like ``PINNED`` (values from the code of commit 1c3ce65, same procedure), with a float-valued guide."""
+    m = LightDark((-1.5, 0.0))
+    rng = np.random.default_rng(6)
+    belief = ParticleBelief.uniform(m.initial_belief(100, rng))
+    executed = ExecutedHistory(goal=m.goal, action_dim=2, obs_dim=2, observations=[np.array([1.0, 4.0])])
+    res = POMCPOW(POMCPOWParams(sims=250), FloatValueGuide()).plan(m, belief, executed, rng, keep_tree=True)
+    root = res.tree.root
+    assert res.action.tolist() == [0.6063024680704692, -0.4398342336959906]
+    assert [ha.n for ha in root.children] == [31, 31, 31, 31, 31, 32, 32, 31]
+    assert [round(ha.q, 9) for ha in root.children] == [-29.538245673, -29.554410487, -29.544469073, -29.539146332,
+                                                        -29.525740224, -29.468368639, -29.507097088, -29.508169929]
+    assert res.tree.size() == (251, 81) and float(rng.random()) == 0.48250289984023986

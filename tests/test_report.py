@@ -94,7 +94,9 @@ def test_lookup_table_follows_from_the_rows(store_path):
     assert dd_ns["candidates"] == 3
     dd_s = table[("discrete", "discrete", "shaped")]
     assert dd_s["ours"] == ("DQN", "EXPR"), "tie on n and success rate goes to the shorter training time"
-    assert dd_s["agreement"] == "disagree" and dd_s["paper_rank"] == 2 and dd_s["decided_by"] == "training time"
+    assert dd_s["agreement"] == "within noise", "one seed each: the paper's pick cannot be told from ours"
+    assert dd_s["paper_rank"] == 2 and dd_s["decided_by"] == "training time"
+    assert dd_s["within_noise"] and dd_s["lead"][1].n == 1
     assert dd_ns["decided_by"] == "largest n"
     ranked = report.combinations(report.settings(rows_of(store_path)))[("discrete", "discrete", "shaped")]
     prank = next(s for s in ranked if s["memory"] == "PRANK")
@@ -104,7 +106,7 @@ def test_lookup_table_follows_from_the_rows(store_path):
     cc_s = table[("continuous", "continuous", "shaped")]
     assert cc_s["ours"] == ("DDPG", "EXPR") and cc_s["agreement"] == "agree", "final tests, not the peak, count"
     dc_s = table[("discrete", "continuous", "shaped")]
-    assert dc_s["ours"] == ("DQN", "PPROP") and dc_s["agreement"] == "disagree" and dc_s["paper_rank"] == 2
+    assert dc_s["ours"] == ("DQN", "PPROP") and dc_s["agreement"] == "within noise" and dc_s["paper_rank"] == 2
     assert table[("discrete", "continuous", "non-shaped")]["agreement"] == "agree"
     assert table[("discrete", "continuous", "non-shaped")]["decided_by"] == "only one"
     assert cc_s["decided_by"] == "final return"
@@ -121,14 +123,36 @@ def test_changing_a_row_changes_the_table(tmp_path):
     assert report.lookup_table(rows)[("discrete", "discrete", "non-shaped")]["ours"] == ("DQN", "PPROP")
 
 
+def _seeds(method, memory, ns, reward="shaped"):
+    return [dict(zip(("config", "result"), bit(method, memory, reward, n, 1.0, 5.0, seed=i))) for i, n in enumerate(ns)]
+
+
+def test_a_lead_on_every_one_of_six_seeds_is_a_disagreement_not_noise():
+    rows = _seeds("dqn", "expr", [9, 10, 9, 10, 9, 10]) + _seeds("ddqn", "pprop", [6, 7, 6, 7, 6, 7])
+    cell = report.lookup_table(rows)[("discrete", "discrete", "shaped")]
+    assert cell["ours"] == ("DQN", "EXPR") and cell["agreement"] == "disagree"
+    criterion, interval, verdict = cell["lead"]
+    assert criterion == "largest n" and interval.n == 6 and interval.estimate == pytest.approx(3.0)
+    assert verdict.label == "supported" and not cell["within_noise"]
+
+
+def test_a_lead_that_flips_sign_across_seeds_is_within_noise():
+    rows = _seeds("dqn", "expr", [9, 5, 10, 6, 9, 7]) + _seeds("ddqn", "pprop", [6, 8, 7, 8, 6, 9])
+    cell = report.lookup_table(rows)[("discrete", "discrete", "shaped")]
+    assert cell["ours"] == ("DQN", "EXPR"), "mean n 7.67 against 7.33"
+    assert cell["agreement"] == "within noise" and cell["within_noise"]
+    assert cell["lead"][2].label == "within noise" and cell["lead"][1].contains_zero()
+
+
 def test_write_report_files(store_path, tmp_path):
     out = tmp_path / "report"
     md = report.write_report(store_path, out, command="selflearn report --out report")
     text = md.read_text()
     assert "Made by: `selflearn report --out report`" in text
     assert "**DDQN, HERGD(PPROP)** / DDQN, HERGD(PPROP): agree" in text
-    assert "**DQN, EXPR** / DDQN, PPROP: disagree" in text
-    assert "3 of 6 measured cells agree" in text
+    assert "**DQN, EXPR** / DDQN, PPROP: within noise" in text
+    assert "3 of 6 measured cells agree with the paper (method and memory both); in 2 more" in text
+    assert "within noise: training time" in text and "[95% CI n/a, n/a" in text
     assert "largest n solved" in report.RULE or "largest n" in report.RULE
     assert "exploded" in text and "Failed cells" in text
     assert "OU theta>sigma" in text
@@ -136,7 +160,7 @@ def test_write_report_files(store_path, tmp_path):
         lookup = list(csv.DictReader(f))
     assert len(lookup) == 8
     row = next(r for r in lookup if (r["action_space"], r["state_space"], r["reward"]) == ("discrete", "discrete", "shaped"))
-    assert (row["ours_method"], row["ours_memory"], row["agreement"]) == ("DQN", "EXPR", "disagree")
+    assert (row["ours_method"], row["ours_memory"], row["agreement"]) == ("DQN", "EXPR", "within noise")
     with (out / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == len(ROWS) + 1 + 4
     pngs = {p.name for p in out.glob("*.png")}

@@ -10,7 +10,7 @@ spaces", ICAPS 2018, Algorithm 1 (POMCPOW) with Algorithm 2 (action progressive 
         if |C(ha)| <= k_o N(ha)^alpha_o:  M(hao) <- M(hao) + 1          (o is new: a new child)
         else:                             o <- pick from C(ha) with probability M(hao) / sum_o M(hao)
         append s' to B(hao), append Z(o | s, a, s') to W(hao)
-        if o is new:  total <- r + gamma ROLLOUT(s', hao, d - 1)
+        if o is new:  total <- r + gamma ROLLOUT(s', hao, d - 1)          (r alone if s' is terminal)
         else:         s' <- pick from B(hao) with probability W(hao)_i / sum W(hao);  r <- R(s, a, s')
                       total <- r + gamma SIMULATE(s', hao, d - 1)
         N(h) += 1;  N(ha) += 1;  Q(ha) += (total - Q(ha)) / N(ha)
@@ -22,9 +22,10 @@ spaces", ICAPS 2018, Algorithm 1 (POMCPOW) with Algorithm 2 (action progressive 
 
 Written the plain way on purpose: one Python object per node, lists of children and of belief
 particles, the UCB score and log N(h) recomputed for every child at every visit, weighted picks by a
-linear scan over running sums, the rollout a loop over ``model.step``. It is the like-for-like anchor
-of ``benchmarks/planning_speed.py``: the same model calls as selflearn's POMCPOW on its generic path,
-so the difference in speed is the planner's own engineering. The reward of a resampled s' is the one
+linear scan over running sums, the rollout a loop over ``model.step`` that stops when a step ends the
+episode (its ``terminal`` flag, as the library's rollout does). It is the like-for-like anchor of
+``benchmarks/planning_speed.py``: the same model calls as selflearn's POMCPOW on its generic path, so
+the difference in speed is the planner's own engineering. The reward of a resampled s' is the one
 stored with it (light-dark's reward depends on s' only, so this is R(s, a, s')).
 """
 
@@ -102,11 +103,11 @@ class PurePOMCPOW:
     def rollout(self, s, d):
         total, discount = 0.0, 1.0
         for _ in range(d):
-            if self.model.is_terminal(s):
-                break
-            s, _o, r, _done = self.model.step(s, self.model.sample_action(self.rng), self.rng)
+            s, _o, r, done = self.model.step(s, self.model.sample_action(self.rng), self.rng)
             total += discount * r
             discount *= self.gamma
+            if done:
+                break
         return total
 
     def simulate(self, s, h, d):
@@ -115,7 +116,7 @@ class PurePOMCPOW:
             return 0.0
         ha = self.action_prog_widen(h)
         a = ha.action
-        sp, o, r, _done = model.step(s, a, self.rng)
+        sp, o, r, done = model.step(s, a, self.rng)
         if len(ha.children) <= self.k_o * ha.n ** self.alpha_o:
             hao = ObservationNode(o)
             ha.children.append(hao)
@@ -128,7 +129,7 @@ class PurePOMCPOW:
         hao.rewards.append(r)
         hao.weights.append(model.obs_lik(hao.o, s, a, sp))
         if new:
-            total = r + self.gamma * self.rollout(sp, d - 1)
+            total = r if done else r + self.gamma * self.rollout(sp, d - 1)
         else:
             i = weighted_pick(list(range(len(hao.states))), hao.weights, self.rng)
             sp, r = hao.states[i], hao.rewards[i]

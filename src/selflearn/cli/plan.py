@@ -2,11 +2,14 @@
 
     selflearn plan --domain lightdark --planner pomcpow --sims 100 --episodes 100 [--seed S] [--workers W]
                    [--json] [--plot DIR] [--model DIR] [--param c=10 --param k_o=2] [--hint] [--store PATH]
+                   [--world analytic|mujoco]
 
 ``--domain`` and ``--planner`` take a registered name (``selflearn.plan.registry``) or a user's
 ``module:Class`` domain / ``module:factory`` planner (the module must be importable: installed, or on
 ``PYTHONPATH``). ``--sims`` takes one budget, a comma list (``1,10,100``) or ``sweep``
 (1,10,20,40,60,80,100,1000).
+``--world`` chooses where the executed actions run: on the fetching domains in the MuJoCo scene
+(``mujoco``, the default) or in the analytic model (``analytic``); light-dark has only ``analytic``.
 Episodes are stored in the results store (one row per episode), so a rerun skips finished episodes.
 With ``--json`` the last stdout line is one JSON object (success_rate, mean_steps, mean_return,
 sims_per_second, episodes, ...; for several budgets those of the largest, and ``points`` for all).
@@ -63,12 +66,15 @@ def plan(
     hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint (towards the light)"),
     particles: int = typer.Option(100, "--particles", help="particles of the belief"),
     store: Path = typer.Option(None, "--store", help="SQLite results store (default results/partB.sqlite)"),
+    world: str = typer.Option(None, "--world", help="where executed actions run: mujoco (fetch domains' default) "
+                                                    "or analytic (the model itself; light-dark's only world)"),
 ) -> None:
     """Evaluate a planner: success rate, steps, return, planning time (paired seeds, results stored)."""
     from rich.console import Console
 
     from selflearn.experiments import planning as P
     from selflearn.experiments.executor import make_executor
+    from selflearn.experiments.fetch_report import outcomes_section
     from selflearn.experiments.store import ResultsStore
 
     from selflearn.fileio import check_output_dir
@@ -78,17 +84,20 @@ def plan(
         check_output_dir(plot, "--plot")
     params = P.parse_params(P.domain_defaults(domain) + list(param) + (["first_step_hint=1"] if hint else []))
     configs = P.plan_configs(domain, planner, budgets, episodes, seed, params,
-                             None if model is None else str(model), particles)
+                             None if model is None else str(model), particles, world)
     executor = make_executor(workers, ray_address)
     with ResultsStore(store or P.DEFAULT_STORE) as st:
         summary = P.evaluate(st, configs, executor)
         rows = P.summarise(st, configs)
+        endings = outcomes_section(st, configs, domain)          # fetching domains: how episodes ended
     failed = summary.failed
     console = Console(stderr=as_json, soft_wrap=True)
     console.print(f"results store {st.path}: {summary.skipped} of {summary.total} episode(s) reused from earlier runs, "
                   f"{summary.ran} run now" + (f", {summary.elsewhere} by another process" if summary.elsewhere else ""),
                   markup=False, highlight=False)
     console.print(P.format_table(rows))
+    if endings:
+        console.print("\n".join(endings), markup=False, highlight=False)
     if failed:
         console.print(f"[red]{failed} episode(s) failed; see the store's error column[/red]")
     if plot is not None:

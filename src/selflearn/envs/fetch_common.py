@@ -49,6 +49,10 @@ eps = ``LIK_FLOOR`` (a uniform outlier component: weights never all vanish). H i
 objects, of the symmetric Hausdorff distance between the object's points seen in o and the object in s'
 (``distances``: observed points to the solid's exact surface one way, up to ``RENDER_POINTS`` rendered
 points to the observed cloud the other way; ``H_MISS`` = 5 cm when an object is seen in one image only).
+
+The transition and the belief proposal are vectorised numpy; the three innermost loops (the ray
+caster's per-pixel hits ``_cast``, the signed distances ``_sdf_kernel``, the rank selection of rendered
+pixels ``_ranked_pixels``) are small numba kernels (``cache=True``), as in prioritized replay.
 """
 
 from __future__ import annotations
@@ -58,6 +62,8 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
 
 from selflearn.errors import UserError
 from selflearn.plan.model import Rollout
@@ -410,6 +416,114 @@ def _camera_grid(size: int = IMAGE) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return yy, zz, norm
 
 
+def distinct_rows(A: np.ndarray, min_rows: int = 8) -> tuple[np.ndarray, np.ndarray] | None:
+    """(first, inverse) such that ``A[first][inverse] == A``, when A (B, .) has repeated rows (a
+    resampled belief does: the analytic transition is deterministic), else None. Work done on the
+    distinct rows and spread back with ``inverse`` is exact."""
+    if len(A) < min_rows:
+        return None
+    A = np.ascontiguousarray(A)
+    v = A.view(np.dtype((np.void, A.dtype.itemsize * int(np.prod(A.shape[1:]))))).ravel()
+    _, first, inverse = np.unique(v, return_index=True, return_inverse=True)
+    if len(first) == len(A):
+        return None
+    return first, inverse.ravel()
+
+
+def _prisms(S: np.ndarray) -> tuple[tuple[np.ndarray, ...], int]:
+    """The vertical prisms of states (B, D) as contiguous (B, parts) arrays for ``_cast``: centre x, y,
+    yaw cos, sin, half extents hx, hy (radius for a cylinder), is-cylinder, shown (valid, on a support,
+    not held), bottom and top z; and the parts per object (2 when some object is an L-shape, else 1)."""
+    O, G = objects(S), glob(S)
+    B, n = O.shape[:2]
+    P = world_parts(O)
+    held = G[:, 0].astype(int)
+    shown = (O[..., FALLEN] < 0.5) & (np.arange(n)[None, :] != held[:, None])
+    npart = 2 if P["valid"][..., 1].any() else 1                          # no L-shape: one part per object
+    flat = lambda v: np.ascontiguousarray(v[..., :npart].reshape(B, npart * n))  # noqa: E731
+    zb = np.repeat(base_z(O[..., X], O[..., Y]), npart, axis=1)
+    z1 = zb + 2 * np.repeat(O[..., P3], npart, axis=1)
+    valid = P["valid"][..., :npart] & shown[..., None]
+    return (flat(P["cx"]), flat(P["cy"]), flat(P["c"]), flat(P["s"]), flat(P["hx"]), flat(P["hy"]), flat(P["cyl"]),
+            flat(valid), np.ascontiguousarray(zb), np.ascontiguousarray(z1)), npart
+
+
+@njit(cache=True)
+def _cast(cx, cy, c, s, hx, hy, cyl, valid, zb, z1, yy, izz, norm, eye, limit, tmin, part):  # pragma: no cover
+    """The ray caster's loop over states b, parts p, columns j and rows i (compiled).
+
+    The ray through pixel (i, j) is eye + tau (1, yy_j, zz_i). In the part's frame its horizontal path
+    depends on the column only: the footprint's entry and exit [hn, hf] per column (slab method for a
+    box, the quadratic for a cylinder); the z range gives [vn, vf] per row; the pixel's hit interval is
+    [max(hn, vn), min(hf, vf)], a hit when non-empty and in front of the eye, at distance
+    max(near, 0) * |(1, yy_j, zz_i)| along the ray. A hit nearer than ``tmin`` so far (the static scene's
+    depth to begin with) becomes the pixel's nearest (the first part wins ties), ``part`` its index.
+    With ``limit`` (rows, cols) non-empty the kernel only tells, per state, whether some hit is nearer
+    than the limit (tmin[b, 0, 0] = 0 then)."""
+    check = limit.shape[0] > 0
+    vn, vf = np.empty(izz.shape[0]), np.empty(izz.shape[0])
+    for b in range(cx.shape[0]):
+        found = False
+        for p in range(cx.shape[1]):
+            if found or not valid[b, p]:
+                continue
+            for i in range(izz.shape[0]):                                     # the z range per row
+                t1, t2 = (zb[b, p] - eye[2]) * izz[i], (z1[b, p] - eye[2]) * izz[i]
+                vn[i], vf[i] = min(t1, t2), max(t1, t2)
+            ox, oy = eye[0] - cx[b, p], eye[1] - cy[b, p]
+            cp, sp, ax, ay = c[b, p], s[b, p], hx[b, p], hy[b, p]
+            lox, loy = ox * cp + oy * sp, oy * cp - ox * sp                  # the eye in the part's frame
+            for j in range(yy.shape[0]):
+                ldx, ldy = cp + yy[j] * sp, yy[j] * cp - sp                   # the column's direction
+                if cyl[b, p]:
+                    qa = ldx * ldx + ldy * ldy
+                    qb = lox * ldx + loy * ldy
+                    disc = qb * qb - qa * (lox * lox + loy * loy - ax * ax)
+                    sq = math.sqrt(max(disc, 0.0))
+                    h0 = (-qb - sq) / qa if disc >= 0 else np.inf
+                    h1 = (-qb + sq) / qa
+                else:
+                    ix = 1.0 / (1e-12 if abs(ldx) < 1e-12 else ldx)
+                    iy = 1.0 / (1e-12 if abs(ldy) < 1e-12 else ldy)
+                    tx1, tx2 = (-ax - lox) * ix, (ax - lox) * ix
+                    ty1, ty2 = (-ay - loy) * iy, (ay - loy) * iy
+                    h0 = max(min(tx1, tx2), min(ty1, ty2))
+                    h1 = min(max(tx1, tx2), max(ty1, ty2))
+                if not (h0 <= h1 and h1 > 0):                                 # the column misses the footprint
+                    continue
+                for i in range(izz.shape[0]):
+                    near, far = max(h0, vn[i]), min(h1, vf[i])
+                    if near <= far and far > 0:
+                        t = max(near, 0.0) * norm[i, j]
+                        if check:
+                            if t < limit[i, j]:
+                                found = True
+                                tmin[b, 0, 0] = 0.0
+                                break
+                        elif t < tmin[b, i, j]:
+                            tmin[b, i, j] = t
+                            part[b, i, j] = p
+                if found:
+                    break
+
+
+def _cast_states(S: np.ndarray, size: int, limit: np.ndarray | None):
+    """``_cast`` on states (B, D): (depth (B, size, size), the part seen there or -parts per object for
+    the static scene, parts per object), or with ``limit`` (size, size) a (B,) flag: some object nearer
+    than the limit somewhere."""
+    yy, zz, norm = _camera_grid(size)
+    prisms, npart = _prisms(S)
+    B = len(S)
+    if limit is None:
+        depth = np.repeat(static_depth(size)[None], B, axis=0).reshape(B, size, size)
+        part = np.full((B, size, size), -npart, dtype=np.intp)
+        _cast(*prisms, yy, 1.0 / zz, norm, EYE, np.empty((0, 0)), depth, part)
+        return depth, part, npart
+    flag = np.ones((B, 1, 1))
+    _cast(*prisms, yy, 1.0 / zz, norm, EYE, np.ascontiguousarray(limit, dtype=float), flag, np.zeros((B, 1, 1), dtype=np.intp))
+    return flag[:, 0, 0] == 0.0
+
+
 def render(S: np.ndarray, size: int = IMAGE) -> tuple[np.ndarray, np.ndarray]:
     """Depth (B, size*size) and segmentation (B, size*size) of states (B, D) from the fixed camera.
 
@@ -417,67 +531,27 @@ def render(S: np.ndarray, size: int = IMAGE) -> tuple[np.ndarray, np.ndarray]:
     support's height up to 2 hz. The ray through pixel (row i, column j) is eye + tau (1, yy_j, zz_i):
     its horizontal path depends on the column only, so each part's footprint is intersected once per
     column (slab method for boxes, a quadratic for cylinders) and its z range once per row; a pixel's
-    hit interval is the intersection of the two. All states, parts and pixels at once.
+    hit interval is the intersection of the two (``_cast``, a compiled loop that skips the columns a
+    part misses). States that repeat (a resampled belief) are rendered once.
     """
     S = np.atleast_2d(np.asarray(S, dtype=float))
-    O, G = objects(S), glob(S)
-    B, n = O.shape[:2]
-    yy, zz, norm = _camera_grid(size)
-    P = world_parts(O)
-    held = G[:, 0].astype(int)
-    shown = (O[..., FALLEN] < 0.5) & (np.arange(n)[None, :] != held[:, None])
-    npart = 2 if P["valid"][..., 1].any() else 1                          # no L-shape: one part per object
-    P = {key: v[..., :npart] for key, v in P.items()}
-    shape = (B, npart * n, 1)
-    cx, cy = P["cx"].reshape(shape), P["cy"].reshape(shape)
-    c, s = P["c"].reshape(shape), P["s"].reshape(shape)
-    hx, hy = P["hx"].reshape(shape), P["hy"].reshape(shape)
-    cyl = P["cyl"].reshape(shape)
-    valid = (P["valid"] & shown[..., None]).reshape(shape)
-    zb = np.repeat(base_z(O[..., X], O[..., Y]), npart, axis=1).reshape(shape)
-    z1 = zb + 2 * np.repeat(O[..., P3], npart, axis=1).reshape(shape)
-    ox, oy = EYE[0] - cx, EYE[1] - cy
-    lox, loy = ox * c + oy * s, oy * c - ox * s                           # eye in the part frame
-    ldx, ldy = c + yy * s, yy * c - s                                      # column directions (B, 2n, size)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ix = 1.0 / np.where(np.abs(ldx) < 1e-12, 1e-12, ldx)
-        iy = 1.0 / np.where(np.abs(ldy) < 1e-12, 1e-12, ldy)
-        tx1, tx2 = (-hx - lox) * ix, (hx - lox) * ix
-        ty1, ty2 = (-hy - loy) * iy, (hy - loy) * iy
-        bn = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
-        bf = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
-        a = ldx * ldx + ldy * ldy
-        b = lox * ldx + loy * ldy
-        disc = b * b - a * (lox * lox + loy * loy - hx * hx)
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        cn, cf = (-b - sq) / a, (-b + sq) / a
-        cn = np.where(disc >= 0, cn, np.inf)
-        hn = np.where(cyl, cn, bn)                                         # horizontal entry/exit per column
-        hf = np.where(cyl, cf, bf)
-        izz = 1.0 / zz                                                     # rows (never 0: even grid)
-        t1, t2 = (zb - EYE[2]) * izz, (z1 - EYE[2]) * izz                  # (B, 2n, size) per row
-        vn, vf = np.minimum(t1, t2), np.maximum(t1, t2)
-    # only the rows whose z interval some part's horizontal hit range [min hn, max hf] can meet (the
-    # others miss every object; exact, and it skips most rows: objects fill a band of the image)
-    hit = (hn <= hf) & (hf > 0)
-    tlo = np.where(hit, hn, np.inf).min(-1, keepdims=True)                # (B, parts, 1)
-    thi = np.where(hit, hf, -np.inf).max(-1, keepdims=True)
-    rows = np.flatnonzero(((vn <= np.minimum(vf, thi)) & (vf >= tlo) & valid).any((0, 1)))
-    vn, vf = vn[:, :, rows], vf[:, :, rows]
-    near = np.maximum(hn[:, :, None, :], vn[:, :, :, None])               # (B, parts, rows kept, cols)
-    far = np.minimum(hf[:, :, None, :], vf[:, :, :, None])
-    ok = (near <= far) & (far > 0) & valid[..., None]
-    t = np.where(ok, np.maximum(near, 0.0), np.inf)
-    jr = t.argmin(1)
-    j = np.zeros((B, size, size), dtype=int)
-    tmin = np.full((B, size, size), np.inf)
-    j[:, rows] = jr
-    tmin[:, rows] = np.take_along_axis(t, jr[:, None], 1)[:, 0] * norm[rows]   # (B, rows, cols) along the ray
-    bg = static_depth(size).reshape(size, size)
-    obj = tmin < bg
-    depth = np.where(obj, tmin, bg).reshape(B, -1)
-    seg = np.where(obj, j // npart + 1, 0).reshape(B, -1)
-    return depth, seg.astype(float)
+    rep = distinct_rows(S)
+    if rep is not None:                                   # render each distinct state once
+        depth, seg = render(S[rep[0]], size)
+        return depth[rep[1]], seg[rep[1]]
+    B = len(S)
+    depth, part, npart = _cast_states(S, size, None)
+    seg = (part // npart + 1).astype(float)               # 0 for the static scene
+    return depth.reshape(B, -1), seg.reshape(B, -1)
+
+
+def covers_nearer(S: np.ndarray, limit: np.ndarray, size: int = IMAGE) -> np.ndarray:
+    """(B,) whether some object of each state (B, D) would show at some pixel nearer than ``limit``
+    (size*size,) there: ``render`` shows an object at a pixel when it is nearer than the static scene,
+    so this is ``((seg > 0) & (depth < limit)).any(1)`` without building the images."""
+    S = np.atleast_2d(np.asarray(S, dtype=float))
+    lim = np.minimum(np.asarray(limit, dtype=float).reshape(size, size), static_depth(size).reshape(size, size))
+    return _cast_states(S, size, lim)
 
 
 def split_observation(o: np.ndarray, size: int = IMAGE) -> tuple[np.ndarray, np.ndarray, float]:
@@ -509,6 +583,31 @@ def object_clouds(o: np.ndarray, n: int, size: int = IMAGE) -> list[np.ndarray |
     return [_thin(pts[seg == k + 1], CLOUD_POINTS) if (seg == k + 1).any() else None for k in range(n)]
 
 
+@njit(cache=True)
+def _ranked_pixels(seg, q, cnt, idx):  # pragma: no cover  (compiled)
+    """Per state b and object k: cnt[b, k] = the number of k's pixels (label k + 1) in seg (B, R), and
+    idx[b, k, m] = the pixel of k at rank floor(q_m (cnt - 1)) in raster order (R - 1 if k is not seen)."""
+    R = seg.shape[1]
+    for b in range(seg.shape[0]):
+        cnt[b, :] = 0
+        for r in range(R):
+            k = int(seg[b, r]) - 1
+            if k >= 0:
+                cnt[b, k] += 1
+        for k in range(cnt.shape[1]):
+            idx[b, k, :] = R - 1
+        seen = np.zeros(cnt.shape[1], dtype=np.int64)
+        nxt = np.zeros(cnt.shape[1], dtype=np.int64)
+        for r in range(R):
+            k = int(seg[b, r]) - 1
+            if k < 0:
+                continue
+            seen[k] += 1
+            while nxt[k] < q.shape[0] and int(math.floor(q[nxt[k]] * (cnt[b, k] - 1))) + 1 == seen[k]:
+                idx[b, k, nxt[k]] = r
+                nxt[k] += 1
+
+
 def distances(clouds: list[np.ndarray | None], SP: np.ndarray, depth: np.ndarray, seg: np.ndarray,
               size: int = IMAGE) -> np.ndarray:
     """H (B,) between an observation's object clouds and states SP (B, D) rendered as (depth, seg).
@@ -520,35 +619,39 @@ def distances(clouds: list[np.ndarray | None], SP: np.ndarray, depth: np.ndarray
     cloud. An object seen in only one of the two images counts ``H_MISS``. H = the max over objects.
     """
     SP = np.atleast_2d(SP)
+    rep = distinct_rows(SP)
+    if rep is not None:                                   # each distinct state once
+        return distances(clouds, SP[rep[0]], depth[rep[0]], seg[rep[0]], size)[rep[1]]
     O = objects(SP)
     B, n = O.shape[:2]
     P = world_parts(O)
     zb = base_z(O[..., X], O[..., Y])
     dirs = ray_directions(size)
-    R = dirs.shape[0]
     H = np.zeros(B)
-    q = np.linspace(0.0, 1.0, RENDER_POINTS)
-    offset = (np.arange(B) * (R + 1))[:, None]
+    # the rendered pixels of every object at evenly spaced ranks (raster order), and their counts
+    counts, ranked = np.zeros((B, n), dtype=np.int64), np.zeros((B, n, RENDER_POINTS), dtype=np.intp)
+    _ranked_pixels(np.ascontiguousarray(seg, dtype=float), np.linspace(0.0, 1.0, RENDER_POINTS), counts, ranked)
     for k in range(n):
-        mask = seg == k + 1
-        cnt = mask.sum(1)
-        seen = cnt > 0
+        seen = counts[:, k] > 0
         a = clouds[k]
         if a is None:
             H = np.where(seen, np.maximum(H, H_MISS), H)
             continue
-        Pk = {key: v[:, k] for key, v in P.items()}
-        h1 = np.abs(solid_sdf(Pk, zb[:, k], O[:, k, P3], a)).max(1)
-        # the rendered pixels of k at evenly spaced ranks: the pixel where the running count of k's
-        # pixels first reaches rank + 1 (rows made one increasing sequence by an offset per row)
-        rank = np.floor(q[None, :] * np.maximum(cnt - 1, 0)[:, None]).astype(int)
-        run = (np.cumsum(mask, axis=1) + offset).ravel()
-        idx = np.searchsorted(run, rank + 1 + offset) - np.arange(B)[:, None] * R
-        idx = np.minimum(idx, R - 1)
+        # h(o -> s') depends on object k alone: once per distinct pose and shape of k
+        rep = distinct_rows(O[:, k])
+        u = slice(None) if rep is None else rep[0]
+        Pk = {key: v[u, k] for key, v in P.items()}
+        h1 = np.abs(solid_sdf(Pk, zb[u, k], O[u, k, P3], a)).max(1)
+        h1 = h1 if rep is None else h1[rep[1]]
+        idx = ranked[:, k]
         r = EYE + np.take_along_axis(depth, idx, 1)[..., None] * dirs[idx]      # (B, RENDER_POINTS, 3)
-        a2 = (a * a).sum(-1)
-        d2 = ((r * r).sum(-1)[..., None] + a2 - 2.0 * (r @ a.T)).min(2)        # |r - a|^2, min over a
-        h2 = np.sqrt(np.maximum(d2, 0.0).max(1))
+        # nearest observed point of each rendered one: a k-d tree of the cloud (exact; no BLAS product,
+        # whose threads stall on a shared machine)
+        r = r.reshape(B, -1)
+        rep = distinct_rows(r)                            # states that show k the same way
+        ru = r if rep is None else r[rep[0]]
+        h2 = cKDTree(a).query(ru.reshape(-1, 3), workers=1)[0].reshape(len(ru), -1).max(1)
+        h2 = h2 if rep is None else h2[rep[1]]
         H = np.maximum(H, np.where(seen, np.maximum(h1, h2), H_MISS))
     return H
 
@@ -661,7 +764,6 @@ def policy_action(s: np.ndarray, rng: np.random.Generator, visible: np.ndarray |
     if G[0] >= 0:
         return sample_place(rng)
     O = objects(s)
-    n = len(O)
     present = np.flatnonzero(O[:, FALLEN] < 0.5)
     if visible is not None:
         vis = np.intersect1d(present, visible)
@@ -689,30 +791,45 @@ def outcome(s: np.ndarray) -> dict[str, Any]:
 
 
 # ---- signed distances (belief proposals) -------------------------------------------------------------
+@njit(cache=True)
+def _sdf_kernel(cx, cy, c, s, hx, hy, cyl, valid, z0, hz, pts, out):  # pragma: no cover  (compiled)
+    """out[i, j] = signed distance of point j to solid i, the union of its valid parts (vertical
+    prisms from z0 to z0 + 2 hz). Box part: q = (|lx| - hx, |ly| - hy, |z - zc| - hz) in the part's
+    frame, d = |max(q, 0)| + min(max_k q_k, 0); a cylinder part is the same with the radial excess
+    sqrt(lx^2 + ly^2) - r as its only horizontal term."""
+    for i in range(cx.shape[0]):
+        zc = z0[i] + hz[i]
+        for j in range(pts.shape[0]):
+            qz = abs(pts[j, 2] - zc) - hz[i]
+            best = np.inf
+            for k in range(cx.shape[1]):
+                if not valid[i, k]:
+                    continue
+                dx, dy = pts[j, 0] - cx[i, k], pts[j, 1] - cy[i, k]
+                lx, ly = dx * c[i, k] + dy * s[i, k], -dx * s[i, k] + dy * c[i, k]
+                if cyl[i, k]:
+                    qx, qy = math.sqrt(lx * lx + ly * ly) - hx[i, k], -np.inf
+                else:
+                    qx, qy = abs(lx) - hx[i, k], abs(ly) - hy[i, k]
+                ex, ey, ez = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+                d = math.sqrt(ex * ex + ey * ey + ez * ez) + min(max(max(qx, qy), qz), 0.0)
+                best = min(best, d)
+            out[i, j] = best
+
+
 def solid_sdf(P: dict[str, np.ndarray], z0: np.ndarray, hz: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Signed distance (C, Np) from points (Np, 3) to candidate solids: parts (C, 2), base z0 (C,), hz (C,)."""
-    if not P["valid"][..., 1].any():                                             # no L-shape: one part
-        P = {key: v[..., :1] for key, v in P.items()}
-    px, py, pz = pts[:, 0], pts[:, 1], pts[:, 2]
-    dx, dy = px - P["cx"][..., None], py - P["cy"][..., None]                    # (C, parts, Np)
-    c, s = P["c"][..., None], P["s"][..., None]
-    lx, ly = dx * c + dy * s, -dx * s + dy * c
-    qz = np.abs(pz - (z0 + hz)[:, None, None]) - hz[:, None, None]
-    hx, hy = P["hx"][..., None], P["hy"][..., None]
-    qx, qy = np.abs(lx) - hx, np.abs(ly) - hy
-    box = np.sqrt(np.maximum(qx, 0) ** 2 + np.maximum(qy, 0) ** 2 + np.maximum(qz, 0) ** 2) \
-        + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0)
-    if P["cyl"].any():
-        qr = np.sqrt(lx * lx + ly * ly) - hx
-        cyl = np.sqrt(np.maximum(qr, 0) ** 2 + np.maximum(qz, 0) ** 2) + np.minimum(np.maximum(qr, qz), 0)
-        d = np.where(P["cyl"][..., None], cyl, box)
-    else:
-        d = box
-    d = np.where(P["valid"][..., None], d, np.inf)
-    return d.min(1)
+    """Signed distance (C, Np) from points (Np, 3) to candidate solids: parts (C, 2), base z0 (C,), hz (C,).
+
+    The solid is the union of its parts; one compiled pass over solids, points and parts."""
+    arr = lambda key: np.ascontiguousarray(P[key])  # noqa: E731
+    out = np.empty((len(z0), len(pts)))
+    _sdf_kernel(arr("cx"), arr("cy"), arr("c"), arr("s"), arr("hx"), arr("hy"), arr("cyl"), arr("valid"),
+                np.ascontiguousarray(z0, dtype=float), np.ascontiguousarray(hz, dtype=float),
+                np.ascontiguousarray(pts, dtype=float), out)
+    return out
 
 
-WORLDS = ("mujoco", "analytic")
+WORLDS = ("mujoco", "analytic")   # where executed episodes run; the first is the default
 FIT_SIGMA = 0.006          # fit residual scale of the pose proposal (metres)
 FIT_CANDIDATES = 16        # candidates per fit and round
 FIT_CHAINS = 24            # independent fits per object (particles share them)
@@ -721,7 +838,7 @@ FIT_CHAINS = 24            # independent fits per object (particles share them)
 class FetchModel:
     """One fetching problem (a POMDP model, ``selflearn.plan.model``); see the module docstring.
 
-    ``shapes_fn(rng, m) -> (m, n, 5)`` is the prior over every object's family and dimensions (fixed
+    ``shapes_fn(rng, m, only=None) -> (m, n, 5)`` is the prior over every object's family and dimensions (fixed
     for known classes); the belief never sees the true state: ``initial_belief`` samples the prior with
     the reference's rejection rule, and ``observation_proposal`` fits visible objects to the image and
     samples hidden ones where the image allows.
@@ -766,9 +883,18 @@ class FetchModel:
     def _observe(self, SP: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
         depth, seg = render(SP, self.image)
         self._cache = (SP, depth, seg)
-        noisy = depth if rng is None else np.minimum(depth + DEPTH_NOISE * rng.standard_normal(depth.shape), MAX_DEPTH)
-        flag = (glob(SP)[:, 0] >= 0).astype(float)[:, None]
-        return np.concatenate([noisy, seg, flag], axis=1)
+        B, R = depth.shape
+        out = np.empty((B, 2 * R + 1))
+        if rng is None:
+            out[:, :R] = depth
+        else:                                              # depth + N(0, DEPTH_NOISE), at most MAX_DEPTH
+            noise = rng.standard_normal((B, R))
+            noise *= DEPTH_NOISE
+            noise += depth
+            np.minimum(noise, MAX_DEPTH, out=out[:, :R])
+        out[:, R:2 * R] = seg
+        out[:, 2 * R] = glob(SP)[:, 0] >= 0
+        return out
 
     def check_state(self, s: np.ndarray) -> np.ndarray:
         s = np.asarray(s, dtype=float)
@@ -925,8 +1051,9 @@ class FetchModel:
         and whose silhouette stays within the image columns ``cols`` that allow it (see ``_select``).
         ``FIT_CHAINS`` independent fits, each refined three times by jittering; particles share them."""
         n, M = min(len(O), FIT_CHAINS), FIT_CANDIDATES
+        shapes = self.shapes_fn(rng, 4 * n * M, k).reshape(4, n * M, -1)     # from the prior, all rounds at once
         C = np.zeros((n * M, NOBJ))
-        C[:, FAM:P4 + 1] = self.shapes_fn(rng, n * M)[:, k]
+        C[:, FAM:P4 + 1] = shapes[0]
         j = rng.integers(len(p), size=n * M)
         view = d[j, :2] / np.linalg.norm(d[j, :2], axis=1, keepdims=True)
         reach = np.maximum(C[:, P1], C[:, P2])
@@ -935,13 +1062,12 @@ class FetchModel:
         C[:, Y] = p[j, 1] + view[:, 1] * back
         C[:, YAW] = rng.uniform(-math.pi, math.pi, n * M)
         best = self._select(C, p, d, cols, n, M, rng)
-        for scale in (1.0, 0.4, 0.15):                     # refine: jitter around each chain's choice
+        for fresh, scale in zip(shapes[1:], (1.0, 0.4, 0.15)):   # refine: jitter around each chain's choice
             C = np.repeat(best, M, axis=0)
             jit = np.arange(n * M) % M != 0                # keep the unjittered one
             C[jit, X] += 0.02 * scale * rng.standard_normal(jit.sum())
             C[jit, Y] += 0.02 * scale * rng.standard_normal(jit.sum())
             C[jit, YAW] += 0.3 * scale * rng.standard_normal(jit.sum())
-            fresh = self.shapes_fn(rng, n * M)[:, k]
             mix = jit & (rng.random(n * M) < 0.3 * scale)  # some fresh shapes (for unknown classes)
             C[mix, FAM:P4 + 1] = fresh[mix]
             best = self._select(C, p, d, cols, n, M, rng)
@@ -958,8 +1084,9 @@ class FetchModel:
         P = world_parts(C[:, None, :])
         P = {key: v[:, 0] for key, v in P.items()}
         z0 = base_z(C[:, X], C[:, Y])
-        on = solid_sdf(P, z0, C[:, P3], p)                                # points on the surface
-        front = solid_sdf(P, z0, C[:, P3], p - 0.015 * d)                 # the ray before the hit is free
+        both = solid_sdf(P, z0, C[:, P3], np.concatenate([p, p - 0.015 * d]))
+        on, front = both[:, :len(p)], both[:, len(p):]                    # points on the surface; the ray
+                                                                           # just before each hit is free
         r2 = np.mean(on ** 2 + np.minimum(front, 0.0) ** 2, axis=1)
         # silhouette columns: slopes (y - eye_y) / (x - eye_x) of the footprint's extreme points
         yy, _, _ = _camera_grid(self.image)
@@ -994,14 +1121,13 @@ class FetchModel:
                 return
             m = len(todo)
             cand = np.zeros((candidates, NOBJ))
-            cand[:, FAM:P4 + 1] = self.shapes_fn(rng, candidates)[:, k]
+            cand[:, FAM:P4 + 1] = self.shapes_fn(rng, candidates, k)
             cand[:, X], cand[:, Y] = uniform_in(rng, region, candidates)
             cand[:, YAW] = rng.uniform(-YAW_HALF, YAW_HALF, candidates)
             alone = np.zeros((candidates, state_dim(1)))                              # the object by itself
             alone[:, :NOBJ] = cand
             glob(alone)[:, 0] = -1
-            dk, sk = render(alone, self.image)
-            hidden = ~((sk == 1) & (dk < depth[None, :] - 0.01)).any(1)
+            hidden = ~covers_nearer(alone, depth - 0.01, self.image)
             last = attempt == rounds - 1
             if not hidden.any() and not last:
                 continue
@@ -1009,16 +1135,18 @@ class FetchModel:
             clear = np.ones((m, len(pool)), dtype=bool)
             rc = bounding_radius(pool)
             for i in others:
-                Oi = O[todo, i]
-                shown = (Oi[:, FALLEN] < 0.5) & (glob(S)[todo, 0] != i)
+                shown = (O[todo, i, FALLEN] < 0.5) & (glob(S)[todo, 0] != i)
+                rep = distinct_rows(O[todo, i])               # particles share the fitted poses: test each once
+                Oi = O[todo, i] if rep is None else O[todo[rep[0]], i]
                 dist = np.hypot(Oi[:, None, X] - pool[None, :, X], Oi[:, None, Y] - pool[None, :, Y])
-                near = (dist < bounding_radius(Oi)[:, None] + rc[None, :]) & shown[:, None]
+                near = dist < bounding_radius(Oi)[:, None] + rc[None, :]
+                meets = np.zeros(near.shape, dtype=bool)
                 if near.any():                                                      # exact test on close pairs only
                     a, b = np.nonzero(near)
                     Pa = {key: v[:, 0] for key, v in world_parts(Oi[a][:, None, :]).items()}
                     Pb = {key: v[:, 0] for key, v in world_parts(pool[b][:, None, :]).items()}
-                    meet = objects_meet(Pa, Pb)
-                    clear[a[meet], b[meet]] = False
+                    meets[a, b] = objects_meet(Pa, Pb)
+                clear &= ~((meets if rep is None else meets[rep[1]]) & shown[:, None])
             if last:
                 clear[:, 0] |= ~clear.any(1)
             got = clear.any(1)
@@ -1155,7 +1283,8 @@ POMCPOW_DEFAULTS = {"c": 100.0, "k_a": 2.5, "alpha_a": 0.15, "k_o": 2.5, "alpha_
 
 class FetchDomain:
     """What both fetching domains share: a domain differs only in ``name`` and ``shapes(n_objects)``,
-    the sampler of object families and sizes (``shapes_fn(rng, m) -> (m, n, 5)``)."""
+    the sampler of object families and sizes (``shapes_fn(rng, m, only=None) -> (m, n, 5)``, or (m, 5) of
+    object ``only``)."""
 
     name = "fetch"
     pomcpow_defaults = POMCPOW_DEFAULTS

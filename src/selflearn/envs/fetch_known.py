@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from selflearn.envs.fetch_common import BOX, POMCPOW_DEFAULTS, FetchDomain
+from selflearn.envs.fetch_common import BOX, POMCPOW_DEFAULTS, WORLDS, FetchDomain
 from selflearn.plan.registry import DOMAINS
 
 TARGET_HALF = (0.03, 0.03, 0.06)
@@ -19,20 +19,23 @@ OCCLUDER_HALF = (0.04, 0.08, 0.10)
 
 
 def known_shapes(n_objects: int):
-    """``shapes_fn(rng, m) -> (m, n, 5)``: family and half extents of every object (fixed, known)."""
+    """``shapes_fn(rng, m, only=None) -> (m, n, 5)``: family and half extents of every object (fixed,
+    known); (m, 5) of object ``only`` alone when it is given."""
     row = np.zeros((n_objects, 5))
     row[:, 0] = BOX
     row[0, 1:4] = TARGET_HALF
     row[1:, 1:4] = OCCLUDER_HALF
 
-    def shapes(rng: np.random.Generator, m: int) -> np.ndarray:
+    def shapes(rng: np.random.Generator, m: int, only: int | None = None) -> np.ndarray:
+        if only is not None:
+            return np.broadcast_to(row[only], (m, 5)).copy()
         return np.broadcast_to(row, (m, n_objects, 5)).copy()
 
     return shapes
 
 
 @DOMAINS.register("fetch-known", description="fetch a hidden target from a shelf; object classes of known size",
-                  pomcpow_defaults=POMCPOW_DEFAULTS)
+                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS)
 class FetchKnownDomain(FetchDomain):
     """Samples fetch-known problems: 1 target + ``n_occluders`` (2) boxes of known size, target hidden."""
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from selflearn.envs.fetch_common import BOX, CYLINDER, LSHAPE, POMCPOW_DEFAULTS, FetchDomain
+from selflearn.envs.fetch_common import BOX, CYLINDER, LSHAPE, POMCPOW_DEFAULTS, WORLDS, FetchDomain
 from selflearn.plan.registry import DOMAINS
 
 TARGET_RANGES = {"box": ((0.02, 0.04), (0.02, 0.04), (0.04, 0.07)), "cyl": (0.02, 0.035), "L": ((0.05, 0.08), (0.02, 0.03)),
@@ -43,9 +43,12 @@ def _draw(rng: np.random.Generator, m: int, ranges: dict) -> np.ndarray:
 
 
 def unknown_shapes(n_objects: int):
-    """``shapes_fn(rng, m) -> (m, n, 5)``: object 0 from the target ranges, the others from the non-target ones."""
+    """``shapes_fn(rng, m, only=None) -> (m, n, 5)``: object 0 from the target ranges, the others from the
+    non-target ones; (m, 5) of object ``only`` alone when it is given."""
 
-    def shapes(rng: np.random.Generator, m: int) -> np.ndarray:
+    def shapes(rng: np.random.Generator, m: int, only: int | None = None) -> np.ndarray:
+        if only is not None:
+            return _draw(rng, m, TARGET_RANGES if only == 0 else OCCLUDER_RANGES)
         out = np.zeros((m, n_objects, 5))
         out[:, 0] = _draw(rng, m, TARGET_RANGES)
         for k in range(1, n_objects):
@@ -58,7 +61,7 @@ def unknown_shapes(n_objects: int):
 # Declared like FetchKnownDomain on purpose (same shape, different name and shape sampler): the
 # shared behaviour is FetchDomain in fetch_common.
 @DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
-                  pomcpow_defaults=POMCPOW_DEFAULTS)
+                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS)
 class FetchUnknownDomain(FetchDomain):
     """Samples fetch-unknown problems: per problem each object's family and size from the ranges above."""
 

@@ -8,6 +8,12 @@ rate and steps of successful episodes with standard errors, planning seconds per
 failures ended: infeasible action, a fall, a *rash fetch* (an object fell while the target was dragged
 out: the failure the slides name as IGP's), a non-target in the goal, or the 8 actions used up. The end
 of each episode is read from its last true state (the ``path`` of the stored metrics).
+
+The *rash share* of a (planner, budget) row is the number of rash fetches over the number of failures,
+every episode that did not end in success (the 8 actions used up included), printed with both counts
+("2 / 4 = 50 %"; "-" when nothing failed). The four planners come first in the order
+pomcpow, igp, sf-pgp, pgp; ``outcomes_section`` gives the same table for the episodes of a list of
+configs (``selflearn pgp run`` puts it into its report on the fetching domains).
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import numpy as np
 from selflearn.envs import fetch_common as F
 
 ENDINGS = ("success", "infeasible", "fell", "rash fetch", "non-target in goal", "out of actions")
+PLANNER_ORDER = ("pomcpow", "igp", "sf-pgp", "pgp")
+FETCH_DOMAINS = ("fetch-known", "fetch-unknown")
 
 
 def ending(result: dict[str, Any]) -> str:
@@ -39,14 +47,21 @@ def _se(p: float, n: int) -> float:
     return math.sqrt(p * (1 - p) / n) if n else float("nan")
 
 
+def _planner_rank(planner: str) -> tuple[int, str]:
+    return (PLANNER_ORDER.index(planner) if planner in PLANNER_ORDER else len(PLANNER_ORDER), planner)
+
+
 def outcome_rows(rows: list[dict[str, Any]], domain: str) -> list[dict[str, Any]]:
+    """Stored episode rows ({"config", "result"}) of ``domain`` -> one row per (planner, budget): episodes,
+    success and steps with standard errors, planning seconds, the count of each ending, ``failures``,
+    ``rash`` and ``rash_share`` = rash / failures (NaN when nothing failed)."""
     groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
     for r in rows:
         c = r["config"]
         if c.get("domain") == domain:
             groups[(c["planner"], int(c["params"]["sims"]))].append(r["result"])
     out = []
-    for (planner, sims), res in sorted(groups.items()):
+    for (planner, sims), res in sorted(groups.items(), key=lambda g: (_planner_rank(g[0][0]), g[0][1])):
         n = len(res)
         ends = [ending(r) for r in res]
         succ = np.array([e == "success" for e in ends], dtype=float)
@@ -59,21 +74,46 @@ def outcome_rows(rows: list[dict[str, Any]], domain: str) -> list[dict[str, Any]
                     "steps": float(steps.mean()) if len(steps) else float("nan"),
                     "steps_se": float(steps.std(ddof=1) / math.sqrt(len(steps))) if len(steps) > 1 else float("nan"),
                     "plan_seconds": float(secs.mean()), "plan_seconds_se": float(secs.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0,
-                    "endings": counts, "rash_share": counts["rash fetch"] / fails if fails else float("nan")})
+                    "endings": counts, "failures": fails, "rash": counts["rash fetch"],
+                    "rash_share": counts["rash fetch"] / fails if fails else float("nan")})
     return out
+
+
+def rash_text(row: dict[str, Any]) -> str:
+    """The rash share of failures with its counts: "2 / 4 = 50 %", or "- (no failures)"."""
+    if not row["failures"]:
+        return "- (no failures)"
+    return f"{row['rash']} / {row['failures']} = {100 * row['rash_share']:.0f} %"
 
 
 def format_outcomes(rows: list[dict[str, Any]]) -> str:
     head = ("| planner | sims | episodes | success % (±se) | steps of successes (±se) | s / step (±se) | "
-            + " | ".join(ENDINGS[1:]) + " | rash share of failures |")
+            + " | ".join(ENDINGS[1:]) + " | rash fetches / failures |")
     lines = [head, "|" + "---|" * (7 + len(ENDINGS) - 1)]
     for r in rows:
         e = r["endings"]
         lines.append(f"| {r['planner']} | {r['sims']} | {r['episodes']} | {100 * r['success']:.0f} ± {100 * r['success_se']:.0f} "
                      f"| {r['steps']:.2f} ± {r['steps_se']:.2f} | {r['plan_seconds']:.3f} ± {r['plan_seconds_se']:.3f} | "
                      + " | ".join(str(e[k]) for k in ENDINGS[1:])
-                     + f" | {100 * r['rash_share']:.0f} % |")
+                     + f" | {rash_text(r)} |")
     return "\n".join(lines)
+
+
+def outcomes_section(store: Any, configs: list[dict[str, Any]], domain: str) -> list[str]:
+    """Markdown lines: how the stored episodes of ``configs`` on a fetching ``domain`` ended, per planner
+    and budget, with the rash share of failures (empty for other domains)."""
+    from selflearn.experiments.planning import KIND
+    from selflearn.experiments.store import config_key
+
+    if domain not in FETCH_DOMAINS:
+        return []
+    keys = {config_key(c) for c in configs}
+    rows = outcome_rows([r for r in store.rows(KIND) if r["key"] in keys], domain)
+    if not rows:
+        return []
+    return ["## How the episodes ended", "",
+            "Per planner and budget; *rash fetch*: an object fell while the target was pulled out. "
+            "Failures are the episodes that did not succeed.", "", format_outcomes(rows), ""]
 
 
 def paired_claims(rows: list[dict[str, Any]], domain: str, sims: int) -> list[str]:

@@ -301,11 +301,21 @@ LOCKSTEP_TIME_NOTE = ("not measured here: these cells were trained in lockstep g
                       "agents are in benchmarks/throughput.py and benchmarks/memory.py")
 
 
+def timing_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The training-time study's cells (``partA_lockstep.timing_configs``: single agents, fixed budget)."""
+    return [r for r in rows if r["config"].get("protocol") == "timing" and r.get("result")]
+
+
+def _timing_mean(rs: list[dict[str, Any]]) -> float:
+    return float(np.mean([float(r["result"]["ms_per_step"]) for r in rs]))
+
+
 def _claim(text: str, measure_text: str, rows, sel_a: Select, sel_b: Select, budget, field: str,
            higher_is_better: bool = True, kind: str = "difference", scale: float = 1.0, unit: str = "") -> dict[str, Any]:
     from selflearn.experiments.stats import SUPPORTED, WITHIN_NOISE, CONTRADICTED, paired_bootstrap, verdict
 
-    A, B, nb = _pair(_matrix(rows, sel_a, budget, _mean_of(field)), _matrix(rows, sel_b, budget, _mean_of(field)))
+    measure = _timing_mean if kind == "timing" else _mean_of(field)
+    A, B, nb = _pair(_matrix(rows, sel_a, budget, measure), _matrix(rows, sel_b, budget, measure))
     base = dict(claim=text, measure=measure_text, budgets=nb, seeds=int(A.shape[0]) if A.size else 0)
     if kind == "time" and any(r["config"].get("engine") == "lockstep" for r in rows if sel_a(r["config"]) or sel_b(r["config"])):
         return {**base, "estimate": None, "low": None, "high": None, "p_value": None, "verdict": "not measured",
@@ -325,6 +335,8 @@ def _claim(text: str, measure_text: str, rows, sel_a: Select, sel_b: Select, bud
 
 
 def claims(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = list(rows)
+    timed = timing_rows(rows)
     rows = training_rows(rows)
     bit = lambda c: c["protocol"] == "bitflip"  # noqa: E731
     pend = lambda c: c["protocol"] == "pendulum"  # noqa: E731
@@ -342,14 +354,7 @@ def claims(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                rows, lambda c: bit(c) and c["reward"] == "shaped" and c["memory"] in ("expr", "pprop"),
                lambda c: bit(c) and c["reward"] == "shaped" and c["memory"] in ("her", "hergd"),
                lambda c: (c["method"], c["batch_size"]), "largest_n", unit="bits"),
-        _claim("PPROP costs more training time than EXPR", "ms per env step, PPROP - EXPR (budgets: env x method x "
-               "exploration x reward x batch)", rows, lambda c: c["memory"] == "pprop", lambda c: c["memory"] == "expr",
-               lambda c: (c["protocol"], c["method"], c["exploration"], c["reward"], c["batch_size"]), "ms_per_step",
-               unit="ms", kind="time"),
-        _claim("DDPG costs more training time than DDQN", "ms per env step, DDPG - DDQN (budgets: env x memory x reward "
-               "x batch; DDPG with the paper's EGC)", rows,
-               lambda c: c["method"] == "ddpg" and c["exploration"] == "egc", lambda c: c["method"] == "ddqn",
-               lambda c: (c["protocol"], mem(c), c["reward"], c["batch_size"]), "ms_per_step", unit="ms", kind="time"),
+        *(_time_claims(timed) if timed else _time_claims(rows, "time")),
         _claim("DDPG is best on the pendulum (shaped reward)", "final greedy return, DDPG (EGC) - DDQN (budgets: memory)",
                rows, lambda c: pend(c) and c["reward"] == "shaped" and c["method"] == "ddpg" and c["exploration"] == "egc",
                lambda c: pend(c) and c["reward"] == "shaped" and c["method"] == "ddqn", lambda c: (mem(c),), "final_return"),
@@ -366,6 +371,24 @@ def claims(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                lambda c: (mem(c), c["reward"]), "final_return", kind="no improvement"),
     ]
     return out
+
+
+def _time_claims(rows: Sequence[dict[str, Any]], kind: str = "timing") -> list[dict[str, Any]]:
+    """The paper's two time claims: on the training-time study's single-agent cells (``kind`` "timing"),
+    else on training cells (``kind`` "time": refused with ``LOCKSTEP_TIME_NOTE`` for lockstep cells)."""
+    env = (lambda c: c["env"]) if kind == "timing" else (lambda c: c["protocol"])  # noqa: E731
+    rest = (lambda c: ()) if kind == "timing" else (lambda c: (c["exploration"], c["reward"], c["batch_size"]))  # noqa: E731
+    study = "single agents trained alone, 4000 env steps" if kind == "timing" else "training cells"
+    mem = lambda c: memory_label(c["memory"], c.get("base"))  # noqa: E731
+    return [
+        _claim("PPROP costs more training time than EXPR", f"ms per env step, PPROP - EXPR ({study}; budgets: env x method)",
+               rows, lambda c: c["memory"] == "pprop", lambda c: c["memory"] == "expr",
+               lambda c: (env(c), c["method"], *rest(c)), "ms_per_step", higher_is_better=True, unit="ms", kind=kind),
+        _claim("DDPG costs more training time than DDQN", f"ms per env step, DDPG - DDQN ({study}; budgets: env x memory; "
+               "DDPG with the paper's EGC)", rows,
+               lambda c: c["method"] == "ddpg" and c["exploration"] == "egc", lambda c: c["method"] == "ddqn",
+               lambda c: (env(c), mem(c), *rest(c)), "ms_per_step", unit="ms", kind=kind),
+    ]
 
 
 # ------------------------------------------------------------------------------------------------------

@@ -9,7 +9,13 @@ Presets (``PRESETS``; each cell is one (protocol, method, memory, exploration, r
   - pendulum (section 5.3.3): DQN and DDQN with EG, DDPG with EGC, OU and OUA, x EXPR, PPROP (both
     rewards) and HERGD(PPROP) (non-shaped only: the paper discarded HER/HERGD with shaped rewards; HER
     itself needs a goal-conditioned observation, which the paper pendulum does not have), batch 64;
-  - the four OU / OUA noise traces (section 5.3.2).
+  - the four OU / OUA noise traces (section 5.3.2);
+  - the training-time study (``timing_configs``): the paper's time claims (PPROP costs more than EXPR,
+    DDPG more than DDQN) cannot be judged on lockstep cells, whose wall time is shared by a group, so
+    every method x {EXPR, PPROP} on both envs trains *alone* with the single-agent trainer for a fixed
+    budget (bit-flip n = 8 shaped and the paper pendulum shaped, ``TIMING_STEPS`` env steps, batch 64,
+    the paper's exploration), one seed's cells one after another in one job, and stores its ms per
+    env step; ``TIMING_SEEDS`` = 8 seeds whatever ``--seeds`` is, so that a paired verdict is possible.
   The curriculum (5 attempts x 50 episodes x 200 flips, n up to 30) and the pendulum protocol (250 x 300
   steps, 20 test episodes after every 10th) are the paper's.
 * ``paper-extra``: what the paper introduces but does not report (PRANK; HER/HERGD over every base;
@@ -115,12 +121,42 @@ class Preset:
     test_every: int = 10
     test_episodes: int = 20
     ou_steps: int = 3000
+    timing: bool = False
 
 
 PRESETS = {
-    "paper-faithful": Preset("paper-faithful", tuple(_paper_combos())),
+    "paper-faithful": Preset("paper-faithful", tuple(_paper_combos()), timing=True),
     "paper-extra": Preset("paper-extra", tuple(_extra_combos()), ou_study=False),
 }
+
+TIMING_STEPS = 4000
+TIMING_BITS = 8
+TIMING_SEEDS = 8  # whatever --seeds says: with 3 seeds no paired verdict is possible (sign-flip p >= 0.25)
+
+
+def timing_configs(seeds: int = TIMING_SEEDS) -> list[dict[str, Any]]:
+    """The training-time study (module docstring): per seed, method x memory x env, single agents."""
+    return [dict(protocol="timing", env=env, method=method, memory=memory, base=None,
+                 exploration=PAPER_EXPLORE[method], reward="shaped", batch_size=LOOKUP_BATCH, seed=seed,
+                 steps=TIMING_STEPS, n_bits=TIMING_BITS if env == "bitflip" else None, engine="single")
+            for seed in range(seeds) for env in ("bitflip", "pendulum")
+            for method in ("dqn", "ddqn", "ddpg") for memory in ("expr", "pprop")]
+
+
+def timing_cell(c: dict[str, Any]) -> dict[str, Any]:
+    """Train one agent alone for ``steps`` env steps (the single-agent trainer, no greedy tests until the
+    end); its wall time per env step is the cell's cost (``train_seconds`` covers the training loop only)."""
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.trainer import train
+
+    fields = dict(env=c["env"], method=c["method"], memory=c["memory"], explore=c["exploration"],
+                  reward=c["reward"], batch_size=c["batch_size"], seed=c["seed"], steps=c["steps"],
+                  epsilon_decay_steps=c["steps"], eval_episodes=1)
+    if c["env"] == "bitflip":
+        fields["n_bits"] = c["n_bits"]
+    r = train(RunConfig(**fields))
+    return dict(train_seconds=float(r["seconds"]), env_steps=int(r["env_steps"]),
+                ms_per_step=1000.0 * float(r["seconds"]) / max(1, int(r["env_steps"])))
 
 
 def cell_config(p: Preset, combo: Combo, reward: str, batch: int, seed: int) -> dict[str, Any]:
@@ -152,6 +188,8 @@ def grid_configs(preset: str | Preset, seeds: int = 1) -> list[dict[str, Any]]:
         from selflearn.experiments.ou_study import ou_configs
 
         cells.extend(ou_configs(steps=p.ou_steps))
+    if p.timing:
+        cells.extend(timing_configs())
     return cells
 
 
@@ -159,6 +197,8 @@ def group_of(c: dict[str, Any]) -> tuple:
     """Cells with the same group train in one lockstep group (module docstring)."""
     if c.get("protocol") == "ou-study":
         return ("ou-study", c.get("name"))
+    if c.get("protocol") == "timing":  # one seed's cells in one job: the methods compared see the same load
+        return ("timing", c["seed"])
     budget = (c["attempts"], c["episodes"], c["flips"], c["max_n"]) if c["protocol"] == "bitflip" else \
         (c["episodes"], c["steps"], c["test_every"], c["test_episodes"])
     # bit-flip groups are split by reward (shaped curricula run much longer), so non-shaped cells store early
@@ -177,6 +217,8 @@ def groups(cells: Sequence[dict[str, Any]]) -> list[list[dict[str, Any]]]:
         c = members[0]
         if c.get("protocol") == "ou-study":
             return (3, 0)
+        if c.get("protocol") == "timing":  # minutes in all: right after the lookup groups
+            return (0.5, 0)
         lookup = any(lookup_selection(m) for m in members)
         return (0 if lookup else 1 + abs(math.log2(int(c["batch_size"]) / LOOKUP_BATCH)), 0)
     ordered = sorted(by.values(), key=rank)
@@ -293,11 +335,13 @@ def group_job(job: dict[str, Any]) -> dict[str, Any]:
         from selflearn.experiments.ou_study import ou_cell
 
         return {"results": [ou_cell(c) for c in cells]}
+    if protocol == "timing":
+        return {"results": [timing_cell(c) for c in cells]}
     if protocol == "bitflip":
         return {"results": curriculum_lockstep(cells)}
     if protocol == "pendulum":
         return {"results": pendulum_lockstep(cells)}
-    raise unknown("protocol", protocol, ("bitflip", "pendulum", "ou-study"))
+    raise unknown("protocol", protocol, ("bitflip", "pendulum", "ou-study", "timing"))
 
 
 @dataclass

@@ -116,6 +116,24 @@ def domain_defaults(domain: str) -> list[str]:
     return [f"{k}={v}" for k, v in defaults.items()]
 
 
+def world_options(domain: str, world: str | None) -> dict[str, Any]:
+    """The problem options that make ``domain``'s executed episodes run in ``world``: {} for its default
+    (the first of the registry info ``worlds``; a domain without that info runs only in its
+    ``analytic`` model), ``{"world": world}`` otherwise. Another world is one UserError naming the
+    domains that offer it."""
+    worlds = tuple(DOMAINS.get(domain).info.get("worlds") or ("analytic",))
+    if world is None or world == worlds[0]:
+        return {}
+    if world not in worlds:
+        offer = [n for n in DOMAINS.names() if world in (DOMAINS.get(n).info.get("worlds") or ("analytic",))]
+        if not offer:
+            raise UserError(f"--world {world}: unknown world; domain {domain!r} executes its episodes in "
+                            f"{' or '.join(worlds)}")
+        raise UserError(f"--world {world}: domain {domain!r} executes its episodes in {' or '.join(worlds)} only; "
+                        f"--world {world} applies to {', '.join(offer)}")
+    return {"world": world}
+
+
 def check_counts(**counts: int) -> None:
     """Each named count (``episodes=3``) must be an integer >= 1: one UserError naming the flag."""
     for name, n in counts.items():
@@ -133,9 +151,11 @@ def check_fraction(name: str, value: float) -> float:
 # ---- jobs -------------------------------------------------------------------------------------------
 def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, seed: int = 0,
                  params: POMCPOWParams | None = None, model_dir: str | Path | None = None,
-                 n_particles: int = DEFAULT_PARTICLES) -> list[dict[str, Any]]:
-    """One job per (budget, episode): keyed by domain, planner, params (sims included), model hash, seed."""
+                 n_particles: int = DEFAULT_PARTICLES, world: str | None = None) -> list[dict[str, Any]]:
+    """One job per (budget, episode): keyed by domain, planner, params (sims included), model hash, seed,
+    and the executed world when it is not the domain's default (``world_options``)."""
     DOMAINS.get(domain)
+    problem = world_options(domain, world)
     entry = check_planner(planner, model_dir, validate=True)
     if model_dir is not None and entry.info.get("check_domain") is not None:
         entry.info["check_domain"](planner, str(model_dir), domain)   # a model of another domain: one UserError
@@ -154,7 +174,8 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
         p = POMCPOWParams.from_dict({**base, "sims": n}).to_dict()
         for i in range(episodes):
             out.append({"domain": domain, "planner": planner, "params": p, "model": model,
-                        "n_particles": int(n_particles), "seed": int(seed) + i})
+                        "n_particles": int(n_particles), "seed": int(seed) + i}
+                       | ({"problem_options": problem} if problem else {}))
     return out
 
 
@@ -162,7 +183,8 @@ def _episode_from_config(config: dict[str, Any], record: bool = False, keep_beli
     domain = get_domain(config["domain"])
     params = POMCPOWParams.from_dict(config["params"])
     return run_episode(domain, int(config["seed"]), params, make_guide(config, domain, params),
-                       int(config.get("n_particles", DEFAULT_PARTICLES)), record=record, keep_beliefs=keep_beliefs)
+                       int(config.get("n_particles", DEFAULT_PARTICLES)), record=record, keep_beliefs=keep_beliefs,
+                       problem_options=config.get("problem_options"))
 
 
 def plan_episode_job(config: dict[str, Any]) -> dict[str, Any]:

@@ -20,6 +20,12 @@ The rule that picks the best combination (documented in the report itself, ``RUL
    (21 torques on the pendulum), DDPG on continuous ones (n sections of [-1, 1] on bit-flip);
    bit-flip has a discrete state space, the pendulum a continuous one. The cell's best combination
    is the highest-scoring combination among the rows of that cell.
+5. How sure (``experiments.stats``, the function behind every verdict in every report): the winner's
+   lead over the runner-up, and over the paper's pick, is a paired difference over the seeds both
+   best settings share, on the criterion that separated them, with a bootstrap interval and the
+   sign-flip p. It is "within noise" unless ``stats.verdict`` calls it supported (never with one
+   seed: one seed has no spread); a cell whose winner differs from the paper's pick only within noise
+   is marked "within noise", not "disagree".
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.envs.registry import ENVS
+from selflearn.experiments import stats
 from selflearn.experiments.store import ResultsStore
 from selflearn.fileio import atomic_path, atomic_write_text
 from selflearn.figures import new_figure, save_figure
@@ -70,8 +77,11 @@ RULE = """\
 4. A table cell is (action space, state space, reward): DQN/DDQN = discrete actions (21 torques on the pendulum),
    DDPG = continuous actions (n sections of [-1, 1] on bit-flip); bit-flip = discrete states, pendulum =
    continuous states. The cell's entry is its highest-scoring combination.
-5. Agreement with the paper: "agree" when method and memory match, "method only" / "memory only" when one
-   matches, "disagree" when neither does.""".format(k=FINAL_TESTS)
+5. Agreement with the paper: "agree" when method and memory match; "within noise" when they do not but the
+   paper's pick is within noise of ours (the paired difference over shared seeds on the deciding criterion,
+   experiments.stats: its 95% bootstrap interval contains 0 or its sign-flip p is not below 0.05; always so with
+   one seed); otherwise "method only" / "memory only" when one matches, "disagree" when neither does.
+6. Certainty: the winner's lead over the runner-up is the same paired difference, printed with its interval.""".format(k=FINAL_TESTS)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -153,6 +163,9 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             s["success_rate"] = float(np.mean([r["success_rate"] for r in results]))
             s["capped"] = any(r.get("capped") for r in results)  # reached the curriculum's max_n: n is a lower bound
             s["score"] = (s["largest_n"], s["success_rate"], -s["train_seconds"])
+            s["per_seed"] = {int(m["config"].get("seed", 0)): (float(m["result"]["largest_n"]),
+                                                                float(m["result"]["success_rate"]),
+                                                                -float(m["result"]["train_seconds"])) for m in members}
         else:
             finals = [final_return(r) for r in results]
             s["final_return"] = float(np.mean(finals))
@@ -165,6 +178,10 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             s["curve_std"] = np.mean([r["eval_std"] for r in same], axis=0).tolist()
             s["curve_area"] = float(np.mean(s["curve_mean"]))  # mean over every test: area under the curve
             s["score"] = (s["final_return"], s["curve_area"], -s["train_seconds"])
+            s["per_seed"] = {int(m["config"].get("seed", 0)): (
+                final_return(m["result"]),
+                float(np.mean(m["result"]["eval_mean"])) if m["result"]["eval_mean"] else float("nan"),
+                -float(m["result"]["train_seconds"])) for m in members}
         out.append(s)
     return out
 
@@ -195,9 +212,30 @@ def decided_by(candidates: Sequence[dict[str, Any]]) -> str:
     return "tie"
 
 
+def lead(first: dict[str, Any], second: dict[str, Any]) -> tuple[str, stats.Interval, stats.Verdict] | None:
+    """How far ``first``'s setting is ahead of ``second``'s: the paired difference over the seeds both
+    have, on the first score criterion where their means differ (the one that ranked them), with its
+    bootstrap interval and ``stats.verdict`` ("supported" = a real lead, else "within noise").
+    None when the two share no seed."""
+    shared = sorted(set(first["per_seed"]) & set(second["per_seed"]))
+    if not shared:
+        return None
+    index = next((i for i, (a, b) in enumerate(zip(first["score"], second["score"])) if a != b), 0)
+    a = np.array([first["per_seed"][s][index] for s in shared], dtype=float)
+    b = np.array([second["per_seed"][s][index] for s in shared], dtype=float)
+    interval = stats.paired_bootstrap(a, b)
+    return CRITERIA[first["env"]][index], interval, stats.verdict(interval, digits=2)
+
+
+def _within_noise(result: tuple[str, stats.Interval, stats.Verdict] | None) -> bool:
+    return result is None or result[2].label != stats.SUPPORTED
+
+
 def lookup_table(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], dict[str, Any]]:
     """The paper's Table 1 computed from rows: for each (action, state, reward) our best combination,
-    the paper's, their agreement, and the paper's combination's rank among ours (None if not measured)."""
+    the paper's, their agreement (RULE 5: "within noise" when the paper's pick cannot be told from
+    ours), the paper's combination's rank among ours (None if not measured) and the winner's lead over
+    the runner-up (``lead``: criterion, interval, verdict; None with one candidate)."""
     ranked = combinations(settings(rows))
     table = {}
     for action, state in CELLS:
@@ -207,9 +245,14 @@ def lookup_table(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], d
             ours = (candidates[0]["method"], candidates[0]["memory"]) if candidates else None
             paper = PAPER_TABLE[cell]
             rank = next((i + 1 for i, s in enumerate(candidates) if (s["method"], s["memory"]) == paper), None)
+            label = agreement(ours, paper)
+            if label != "agree" and rank is not None and _within_noise(lead(candidates[0], candidates[rank - 1])):
+                label = "within noise"
+            runner_up = lead(candidates[0], candidates[1]) if len(candidates) > 1 else None
             table[cell] = dict(ours=ours, best=candidates[0] if candidates else None, paper=paper,
-                               agreement=agreement(ours, paper), paper_rank=rank, candidates=len(candidates),
-                               decided_by=decided_by(candidates))
+                               agreement=label, paper_rank=rank, candidates=len(candidates),
+                               decided_by=decided_by(candidates), lead=runner_up,
+                               within_noise=len(candidates) > 1 and _within_noise(runner_up))
     return table
 
 
@@ -249,19 +292,28 @@ def lookup_markdown(table: dict[tuple[str, str, str], dict[str, Any]]) -> str:
                           for a, s in CELLS))
     both = _table(["", "non-shaped: ours / paper", "shaped: ours / paper"],
                   ([f"{names[a]} A, {names[s]} S"] + [side((a, s, r)) for r in REWARDS] for a, s in CELLS))
-    scores = _table(["action", "state", "reward", "ours", "its setting", "its score", "seeds", "decided by"],
+    def certainty(cell):
+        e = table[cell]
+        if e["lead"] is None:
+            return "only one candidate" if e["candidates"] == 1 else ""
+        criterion, _, v = e["lead"]
+        return f"{v.label}: {criterion} {v.text}"
+
+    scores = _table(["action", "state", "reward", "ours", "its setting", "its score", "seeds", "decided by",
+                     "lead over the runner-up (paired over seeds)"],
                     ([a, s, r, ours((a, s, r)),
                       "" if table[(a, s, r)]["best"] is None else
                       f"{table[(a, s, r)]['best']['exploration']}, batch {table[(a, s, r)]['best']['batch_size']}",
                       "" if table[(a, s, r)]["best"] is None else _score_text(table[(a, s, r)]["best"]),
                       "" if table[(a, s, r)]["best"] is None else table[(a, s, r)]["best"]["seeds"],
-                      table[(a, s, r)]["decided_by"]]
+                      table[(a, s, r)]["decided_by"], certainty((a, s, r))]
                      for a, s in CELLS for r in REWARDS))
     agree = sum(e["agreement"] == "agree" for e in table.values())
+    noise = sum(e["agreement"] == "within noise" for e in table.values())
     measured = sum(e["ours"] is not None for e in table.values())
     return (f"### Ours (measured)\n\n{ours_table}\n\n### The paper's Table 1\n\n{paper_table}\n\n"
             f"### Side by side\n\n{both}\n\n{agree} of {measured} measured cells agree with the paper "
-            f"(method and memory both).\n\n### The winning settings\n\n{scores}\n")
+            f"(method and memory both); in {noise} more the paper's pick is within noise of ours.\n\n### The winning settings\n\n{scores}\n")
 
 
 def write_report(store_path: str | Path, out_dir: str | Path, command: str | None = None,
@@ -401,10 +453,16 @@ def _write_lookup_csv(path: Path, table: dict[tuple[str, str, str], dict[str, An
     with atomic_path(path) as tmp, tmp.open("w", newline="") as f:  # renamed into place when complete
         w = csv.writer(f)
         w.writerow(["action_space", "state_space", "reward", "ours_method", "ours_memory", "paper_method",
-                    "paper_memory", "agreement", "paper_rank", "candidates", "decided_by"])
+                    "paper_memory", "agreement", "paper_rank", "candidates", "decided_by", "lead_criterion",
+                    "lead_estimate", "lead_low", "lead_high", "lead_p", "lead_seeds", "lead_verdict"])
         for (a, s, r), e in table.items():
+            lead_cols = ["", "", "", "", "", "", ""]
+            if e["lead"] is not None:
+                criterion, iv, v = e["lead"]
+                lead_cols = [criterion, iv.estimate, iv.low, iv.high, iv.p_value, iv.n, v.label]
             w.writerow([a, s, r, *(e["ours"] or ("", "")), *e["paper"], e["agreement"],
-                        "" if e["paper_rank"] is None else e["paper_rank"], e["candidates"], e["decided_by"]])
+                        "" if e["paper_rank"] is None else e["paper_rank"], e["candidates"], e["decided_by"],
+                        *lead_cols])
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -52,10 +52,37 @@ class Guide(Protocol):
 
 
 def random_rollout(model, s: np.ndarray, depth: int, rng: np.random.Generator, record: bool = False) -> Rollout:
-    """Uniform random actions from s until terminal or ``depth`` steps; the model's own fast version if any."""
+    """Uniform random actions from s until terminal or ``depth`` steps; the model's own fast version if any.
+
+    value = sum_k gamma^k r_k. The loop binds the model's methods once; with gamma = 1 it adds r_k
+    directly (1.0 * r is r, so the sum is bit for bit the discounted form's).
+    """
     fast = getattr(model, "rollout", None)
     if fast is not None:
         return fast(s, depth, rng, record)
+    if record:
+        return _recorded_rollout(model, s, depth, rng)
+    sample_action, step, gamma = model.sample_action, model.step, model.discount
+    value = 0.0
+    if gamma == 1.0:
+        for k in range(depth):
+            s, _, r, done = step(s, sample_action(rng), rng)
+            value += r
+            if done:
+                return Rollout(value, k + 1, bool(model.is_success(s)))
+        return Rollout(value, max(depth, 0), False)
+    discount = 1.0
+    for k in range(depth):
+        s, _, r, done = step(s, sample_action(rng), rng)
+        value += discount * r
+        discount *= gamma
+        if done:
+            return Rollout(value, k + 1, bool(model.is_success(s)))
+    return Rollout(value, max(depth, 0), False)
+
+
+def _recorded_rollout(model, s: np.ndarray, depth: int, rng: np.random.Generator) -> Rollout:
+    """:func:`random_rollout` keeping its trace (actions, observations, rewards)."""
     value, discount, steps, reached = 0.0, 1.0, 0, False
     acts, obs, rews = [], [], []
     for _ in range(depth):
@@ -64,13 +91,10 @@ def random_rollout(model, s: np.ndarray, depth: int, rng: np.random.Generator, r
         value += discount * r
         discount *= model.discount
         steps += 1
-        if record:
-            acts.append(a), obs.append(o), rews.append(r)
+        acts.append(a), obs.append(o), rews.append(r)
         if done:
             reached = bool(model.is_success(s))
             break
-    if not record:
-        return Rollout(value, steps, reached)
     return Rollout(value, steps, reached,
                    np.asarray(acts, dtype=float).reshape(steps, model.action_dim),
                    np.asarray(obs, dtype=float).reshape(steps, model.obs_dim), np.asarray(rews, dtype=float))

@@ -304,47 +304,81 @@ class POMCPOW:
 
     # ---- one simulation ---------------------------------------------------------------------------
     def simulate(self, h: ObsNode, s: np.ndarray, d: int) -> float:
-        model, p, rng = self._model, self.params, self._rng
-        if d <= 0 or model.is_terminal(s):
-            if self._records is not None:
-                self._success = bool(model.is_success(s))
-            return 0.0
-        # action progressive widening: new action while |C(h)| <= k_a N(h)^alpha_a
-        if len(h.children) <= p.k_a * h.total_n ** p.alpha_a:
-            h.children.append(ActionNode(h, np.asarray(self.guide.propose_action(h, rng), dtype=float)))
-        ha = select_ucb(h, p.c, rng)                       # argmax Q + c sqrt(log N(h) / N(ha))
-        a = ha.a
-        sp, o, r, terminal = model.step(s, a, rng)         # s', o, r ~ G(s, a)
-        if len(ha.children) <= p.k_o * ha.n ** p.alpha_o:  # observation widening: new node hao
-            hao = ObsNode(h.tree, ha, o, h.depth + 1, d - 1)
-            hao.push(sp, r, model.obs_lik(o, s, a, sp))    # B(hao) = {s'} with weight Z(o | s, a, s')
-            ha.children.append(hao)
-            ha.generated.append(hao)
-            if self._records is not None:
-                self._trace.append((a, o, r))
-            if terminal or d - 1 <= 0:
-                if self._records is not None:
-                    self._success = bool(terminal and model.is_success(sp))
-                R = r
+        """One simulation from s at h, d steps deep; its return R (POMCPOW.jl's ``simulate``).
+
+        The recursion of the module docstring, run as a loop: the descent goes down through existing
+        observation children, remembering (h, ha, r) of each level, and stops at a new node (valued by
+        the guide), a terminal state or the depth limit; the returns are then backed up bottom to top,
+        R = r + gamma R, with the same updates in the same order as the recursive form, and the random
+        draws in the same order. Everything the loop reads per level is bound to a local once.
+        """
+        model, p, rng, gamma, guide = self._model, self.params, self._rng, self._gamma, self.guide
+        records = self._records is not None
+        is_terminal, step, obs_lik = model.is_terminal, model.step, model.obs_lik
+        k_a, alpha_a, k_o, alpha_o, c = p.k_a, p.alpha_a, p.k_o, p.alpha_o, p.c
+        path: list[tuple[ObsNode, ActionNode, float]] = []   # the levels that descended: (h, ha, r)
+        while True:
+            if d <= 0 or is_terminal(s):
+                if records:
+                    self._success = bool(model.is_success(s))
+                R = 0.0
+                break
+            children = h.children
+            # action progressive widening: new action while |C(h)| <= k_a N(h)^alpha_a
+            if len(children) <= k_a * h.total_n ** alpha_a:
+                # the new action is the only unvisited one (every simulation backs up each action it
+                # selects), so UCB, which tries unvisited actions first, picks it without a tie draw
+                ha = ActionNode(h, np.asarray(guide.propose_action(h, rng), dtype=float))
+                children.append(ha)
             else:
-                est = self.guide.value(hao, sp, rng)        # rollout or learned V of the new node
-                if isinstance(est, Rollout):
-                    if self._records is not None:
-                        self._rollout = est
-                        self._success = est.reached
-                    est = est.value
-                R = r + self._gamma * float(est)            # R = r + gamma * estimate
-        else:
-            gen = ha.generated                              # existing child, by generation frequency
+                ha = _ucb_choice(children, h.total_n, c, rng)  # argmax Q + c sqrt(log N(h) / N(ha))
+            a = ha.a
+            sp, o, r, terminal = step(s, a, rng)         # s', o, r ~ G(s, a)
+            obs_children = ha.children
+            if len(obs_children) <= k_o * ha.n ** alpha_o:  # observation widening: new node hao
+                hao = ObsNode(h.tree, ha, o, h.depth + 1, d - 1)
+                hao.states.append(sp)                    # B(hao) = {s'} with weight Z(o | s, a, s')
+                hao.rewards.append(r)
+                hao.cum.append(0.0 + obs_lik(o, s, a, sp))
+                obs_children.append(hao)
+                ha.generated.append(hao)
+                if records:
+                    self._trace.append((a, o, r))
+                if terminal or d - 1 <= 0:
+                    if records:
+                        self._success = bool(terminal and model.is_success(sp))
+                    R = r
+                else:
+                    est = guide.value(hao, sp, rng)       # rollout or learned V of the new node
+                    if isinstance(est, Rollout):
+                        if records:
+                            self._rollout = est
+                            self._success = est.reached
+                        est = est.value
+                    R = r + gamma * float(est)            # R = r + gamma * estimate
+                _backup(h, ha, R)
+                break
+            gen = ha.generated                            # existing child, by generation frequency
             hao = gen[int(rng.integers(len(gen)))]
-            hao.push(sp, r, model.obs_lik(hao.o, s, a, sp))  # B(hao) += s' with weight Z(o | s, a, s')
-            sp, r = hao.sample(rng)                         # s', r ~ B(hao)
-            if self._records is not None:
+            cum = hao.cum                                 # B(hao) += s' with weight Z(o | s, a, s')
+            hao.states.append(sp)
+            hao.rewards.append(r)
+            cum.append(cum[-1] + obs_lik(hao.o, s, a, sp))
+            total = cum[-1]                               # s', r ~ B(hao) by weight
+            if total > 0.0:
+                i = bisect_right(cum, rng.random() * total)
+                if i >= len(cum):
+                    i = len(cum) - 1
+            else:
+                i = int(rng.integers(len(cum)))
+            sp, r = hao.states[i], hao.rewards[i]
+            if records:
                 self._trace.append((a, hao.o, r))
-            R = r + self._gamma * self.simulate(hao, sp, d - 1)
-        ha.n += 1
-        h.total_n += 1
-        ha.q += (R - ha.q) / ha.n                           # running mean of the returns
+            path.append((h, ha, r))
+            h, s, d = hao, sp, d - 1
+        for h, ha, r in reversed(path):                   # back up: R = r + gamma * R(below)
+            R = r + gamma * R
+            _backup(h, ha, R)
         return R
 
     def _store_record(self) -> None:
@@ -361,14 +395,28 @@ class POMCPOW:
         self._records.append((acts, obs, rews, k, bool(self._success)))  # a continuation of plan.history.pack
 
 
+def _backup(h: ObsNode, ha: ActionNode, R: float) -> None:
+    """N(h) += 1;  N(ha) += 1;  Q(ha) += (R - Q(ha)) / N(ha)  (the running mean of the returns)."""
+    n = ha.n + 1
+    ha.n = n
+    h.total_n += 1
+    ha.q += (R - ha.q) / n
+
+
 def select_ucb(h: ObsNode, c: float, rng: np.random.Generator) -> ActionNode:
     """UCB1 over h's actions: Q + c sqrt(log N(h) / N(ha)); unvisited actions first; ties at random."""
-    ltn = math.log(h.total_n) if h.total_n > 0 else 0.0
+    return _ucb_choice(h.children, h.total_n, c, rng)
+
+
+def _ucb_choice(children: list[ActionNode], total_n: int, c: float, rng: np.random.Generator) -> ActionNode:
+    """:func:`select_ucb` on a node's children list and visit count N(h)."""
+    ltn = math.log(total_n) if total_n > 0 else 0.0
     best_val, best = -math.inf, None
     tied: list[ActionNode] | None = None
-    for ha in h.children:
+    sqrt, inf = math.sqrt, math.inf
+    for ha in children:
         n = ha.n
-        val = math.inf if n == 0 else ha.q + c * math.sqrt(ltn / n)
+        val = inf if n == 0 else ha.q + c * sqrt(ltn / n)
         if val > best_val:
             best_val, best, tied = val, ha, None
         elif val == best_val:
