@@ -6,10 +6,14 @@ and (b) together in one lockstep group (``selflearn.rl.lockstep.train_group``), 
 Same configs, same budgets, same process, one torch thread; the sequential time for K is the sum of the
 first K single runs' times, measured interleaved with the lockstep runs so both see the same load.
 Aggregate agent env-steps per second = (sum of the agents' env steps) / wall seconds, greedy tests
-included. Printed: one row per (combination, K) and the ratio lockstep / sequential.
+included. Printed: one row per (combination, K) and the ratio lockstep / sequential; with ``--repeats R``
+the whole interleaved sequence runs R times and each row gives the median over the repeats (and the
+range of the ratio), which on a shared, loaded machine is steadier than one run. The last column is the
+same ratio in CPU seconds of this process (``time.thread_time``), which waiting for a core under load
+does not inflate.
 
     python benchmarks/lockstep.py                 # default budgets (~5 min on 2 idle cores)
-    python benchmarks/lockstep.py --episodes 2    # shorter
+    python benchmarks/lockstep.py --episodes 2 --repeats 3
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import statistics
 import time
 
 import torch
@@ -44,40 +49,62 @@ def configs(combo: dict, k: int, episodes: int, n_bits: int) -> list[RunConfig]:
     return [RunConfig(**combo, **common, seed=s) for s in range(k)]
 
 
+def measure(cfgs: list[RunConfig], ks: list[int]) -> dict[int, tuple[float, float, float, float]]:
+    """One interleaved pass: single runs of configs[0 .. max K) and a lockstep group of the first K
+    configs after the first K single runs. Per K: (sequential steps/s, lockstep steps/s, sequential CPU s,
+    lockstep CPU s)."""
+    single_s: list[float] = []
+    single_cpu: list[float] = []
+    single_steps: list[int] = []
+    out = {}
+    for k in ks:
+        while len(single_s) < k:                                   # the sequential runs of the first k configs
+            t0, c0 = time.perf_counter(), time.thread_time()
+            r = train(cfgs[len(single_s)])
+            single_s.append(time.perf_counter() - t0)
+            single_cpu.append(time.thread_time() - c0)
+            single_steps.append(int(r["env_steps"]))
+        t0, c0 = time.perf_counter(), time.thread_time()
+        group = train_group(cfgs[:k])
+        lock_s, lock_cpu = time.perf_counter() - t0, time.thread_time() - c0
+        steps = sum(int(r["env_steps"]) for r in group)
+        assert steps == sum(single_steps[:k])                      # the same work on both sides
+        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=int, default=3, help="training episodes per agent (200 flips / 300 steps)")
     ap.add_argument("--n-bits", type=int, default=10)
     ap.add_argument("--ks", default="1,4,8,16")
+    ap.add_argument("--repeats", type=int, default=1, help="interleaved passes per combination (median reported)")
     ap.add_argument("--combos", default=",".join(COMBOS), help="comma-separated names from: " + ", ".join(COMBOS))
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
     ks = [int(k) for k in a.ks.split(",")]
     print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
-          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}")
-    print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio |")
-    print("|---|---|---|---|---|")
+          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}, "
+          f"repeats={a.repeats}")
+    print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |")
+    print("|---|---|---|---|---|---|")
     rows = []
     for name in a.combos.split(","):
-        combo = COMBOS[name.strip()]
-        all_cfgs = configs(combo, max(ks), a.episodes, a.n_bits)
-        train(all_cfgs[0].replace(episodes=1))                      # warm-up (numba, torch)
-        single_s: list[float] = []
-        single_steps: list[int] = []
+        name = name.strip()
+        cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
+        train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
+        passes = [measure(cfgs, ks) for _ in range(a.repeats)]
         for k in ks:
-            while len(single_s) < k:                               # the sequential runs of the first k configs
-                t0 = time.perf_counter()
-                out = train(all_cfgs[len(single_s)])
-                single_s.append(time.perf_counter() - t0)
-                single_steps.append(int(out["env_steps"]))
-            t0 = time.perf_counter()
-            group = train_group(all_cfgs[:k])
-            lock_s = time.perf_counter() - t0
-            seq = sum(single_steps[:k]) / sum(single_s[:k])
-            lock = sum(int(r["env_steps"]) for r in group) / lock_s
-            rows.append(dict(combination=name, k=k, sequential=seq, lockstep=lock, ratio=lock / seq))
-            print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {lock / seq:.2f}x |", flush=True)
+            seq = statistics.median(p[k][0] for p in passes)
+            lock = statistics.median(p[k][1] for p in passes)
+            ratios = [p[k][1] / p[k][0] for p in passes]
+            cpu = statistics.median(p[k][2] / p[k][3] for p in passes)
+            ratio = statistics.median(ratios)
+            rows.append(dict(combination=name, k=k, sequential=seq, lockstep=lock, ratio=ratio, ratios=ratios,
+                             cpu_ratio=cpu))
+            spread = f" ({min(ratios):.2f}-{max(ratios):.2f})" if len(ratios) > 1 else ""
+            print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |", flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -171,3 +171,28 @@ def test_the_curriculum_protocol_trains_its_attempts_in_lockstep_on_request():
     assert out["attempts"] == 3 * len(out["per_n"]) and out["largest_n"] == sum(n["successes"] > 0 for n in out["per_n"])
     alone = bitflip_curriculum(make, attempts=3, max_n=3)
     assert len(alone["per_n"][0]["episodes_to_solve"]) == len(out["per_n"][0]["episodes_to_solve"]) == 3
+
+
+@pytest.mark.parametrize("method,memory,base", [("dqn", "expr", None), ("ddqn", "pprop", None), ("ddqn", "her", "expr"),
+                                                ("ddpg", "hergd", "pprop")])
+def test_every_agent_of_a_group_of_eight_draws_what_it_draws_alone(method, memory, base):
+    """Each agent's generators (env, exploration, memory, HER relabelling) are used with the same calls in
+    the same order as alone: with exploration always on (eps = 1, actions from the exploration's generator
+    only), every episode of every agent of a group of 8 (mixed rewards and budgets) is exactly its
+    episode alone, and the TD errors of its updates (its own batches, drawn by its memory's generator)
+    agree to float tolerance; the greedy tests (network rounding) are not compared."""
+    torch.set_num_threads(1)
+    extra = dict(memory_base=base) if base else {}
+    configs = [RunConfig(**small(method, memory, episodes=2 + s % 3, epsilon_start=1.0, epsilon_end=1.0, **extra),
+                         seed=s, reward="shaped" if s % 2 else "non-shaped") for s in range(8)]
+    grouped = train_group(configs)
+    for config, g in zip(configs, grouped):
+        alone = train(config)
+        assert (g["episodes"], g["env_steps"], g["updates"]) == (alone["episodes"], alone["env_steps"], alone["updates"])
+        for mg, ma in zip(g["metrics"], alone["metrics"]):
+            assert (mg["return"], mg["length"], mg["success"], mg["env_steps"]) == \
+                   (ma["return"], ma["length"], ma["success"], ma["env_steps"])
+            if ma["td_abs_mean"] is None:
+                assert mg["td_abs_mean"] is None
+            else:
+                assert mg["td_abs_mean"] == pytest.approx(ma["td_abs_mean"], rel=1e-3)

@@ -5,8 +5,10 @@ seed, the curriculum attempt, the reward (shaped or not), the exploration functi
 the prioritized-replay exponents and the training budget. Every env step of the group is
 
     x      = memory.policy_input(obs)             (K, input_dim)   one array op for all agents
-    greedy = method.act(x)                        one stacked matmul per layer over the K weight sets
-    a_k    = exploration_k.select(greedy_k, t)    each agent's own exploration and generator
+    a      = explore.select(t, greedy)            each agent's own exploration draws (its generator,
+                                                  the calls it makes alone); greedy = method.act(x),
+                                                  one stacked matmul per layer over the K weight sets,
+                                                  only when some agent does not explore this step
     obs'   = env.step(a)                          one vectorised step (bit-flip, paper pendulum) or
                                                   the K Gymnasium envs one after the other
     memory.add(...)                               one write into the stacked ring buffers
@@ -17,12 +19,15 @@ the prioritized-replay exponents and the training budget. Every env step of the 
         memory.update_priorities(batch, td)       one compiled call over the K sum-trees
 
 An agent whose episode ends gets its metrics, its greedy tests (all due agents tested together, each
-on its own eval env and seed) and its callback, exactly as in ``trainer.Trainer.run``; an agent that
-finishes (its budget spent, or its callback returned True, e.g. a solved curriculum attempt) leaves
-the group, which shrinks. Each agent's random generators (env, memory, exploration) are those it has
-alone, drawn in the same order, so an agent's run does not depend on the group it is in: with K = 1
-(and, on the BLAS builds we checked, for any K) its result equals ``trainer.train`` of its config
-number for number, except the wall-clock fields.
+on its own eval env and seed, one vectorised env step and one greedy pass per step) and its callback,
+exactly as in ``trainer.Trainer.run``; an agent that finishes (its budget spent, or its callback returned
+True, e.g. a solved curriculum attempt) leaves the group, which shrinks. Each agent's random generators
+(env, memory, exploration) are those it has alone, drawn with the same calls in the same order, so an
+agent's draws do not depend on the group it is in: with K = 1 its result equals ``trainer.train`` of its
+config number for number, except the wall-clock fields; with K > 1 the batched kernels may round its
+updates differently in the last bits (``tests/test_lockstep.py``: one update agrees to float tolerance,
+and with exploration always on every episode is the one it has alone), and a rerun of the same group
+gives the same numbers.
 
 Time: the group's wall time is shared equally among the agents active at each moment (``seconds``
 of each agent and of its metrics), so that training times of combinations stay comparable.
@@ -45,6 +50,7 @@ from selflearn.errors import NonFiniteError, UserError
 from selflearn.rl.build import build, episode_limit
 from selflearn.rl.config import RunConfig
 from selflearn.rl.lockstep_envs import LoopEnv, make_vec_env
+from selflearn.rl.lockstep_explore import StackedExploration
 from selflearn.rl.lockstep_memory import StackedMemory
 from selflearn.rl.lockstep_nets import stack_methods
 from selflearn.rl import trainer as _trainer
@@ -94,7 +100,7 @@ def _small_memory(config: RunConfig) -> RunConfig:
     budget = _budget_steps(config)
     if budget is None or budget >= config.capacity:
         return config
-    return config.replace(capacity=budget)
+    return config.model_copy(update={"capacity": budget})  # a valid config with a smaller (>= 1) capacity
 
 
 class _Agent:
@@ -142,6 +148,8 @@ class LockstepGroup:
         else:
             capacity = first.capacity
         self.memory = StackedMemory([p.memory for p in parts], capacity)
+        self.explore = StackedExploration([p.exploration for p in parts],
+                                          None if self.method.discrete else self.method.action_dim)
         self.env = make_vec_env([p.env for p in parts])
         self.eval_env = make_vec_env([p.eval_env for p in parts])
         self.discrete = self.method.discrete
@@ -155,19 +163,59 @@ class LockstepGroup:
         x = self.memory.policy_input(state, desired)
         return x, self.method.act(x[:, None, :])[:, 0]
 
-    def _select(self, x: np.ndarray, greedy: np.ndarray) -> np.ndarray:
-        t = self.t
-        if self.discrete:
-            return np.array([a.exploration.select(lambda _x, g=int(g): g, x[i], t)
-                             for i, (a, g) in enumerate(zip(self.agents, greedy))], dtype=np.int64)
-        return np.stack([a.exploration.select(lambda _x, g=g: g, x[i], t)
-                         for i, (a, g) in enumerate(zip(self.agents, greedy))]).astype(np.float32, copy=False)
-
     # -- greedy tests --------------------------------------------------------------------------------
     def _evaluate(self, positions: list[int], tags: list[int]) -> dict[int, dict[str, Any]]:
-        """``trainer.evaluate_greedy`` for the agents at ``positions``, all at once on their eval envs."""
+        """``trainer.evaluate_greedy`` for the agents at ``positions``, all at once on their eval envs: one
+        greedy forward pass and one env step per step for the whole group, the per-agent sums as arrays
+        (float64, as the trainer's Python floats); only an episode's end is handled agent by agent."""
         env, episodes = self.eval_env, self.eval_episodes
-        loop = isinstance(env, LoopEnv)  # only its active slots are stepped
+        if isinstance(env, LoopEnv):
+            return self._evaluate_loop(positions, tags)
+        k = len(self.agents)
+        total, length = np.zeros(k), np.zeros(k, dtype=np.int64)
+        success = np.zeros(k, dtype=bool)       # the vector envs report a success flag at every step
+        finished = np.zeros(k, dtype=np.int64)
+        active = np.zeros(k, dtype=bool)
+        runs: dict[int, tuple[list, list, list]] = {p: ([], [], []) for p in positions}  # returns, lengths, successes
+        for p, tag in zip(positions, tags):
+            env.reset(p, seed=(self.agents[p].config.seed * EVAL_SEED_STRIDE + tag) % (2**31))
+            success[p] = bool(env.reset_success(p))
+            active[p] = True
+        while active.any():
+            _, greedy = self._greedy(env)
+            reward, terminated, truncated, flag = env.step(greedy)
+            total += reward
+            length += 1
+            success |= flag
+            for p in np.flatnonzero(active & (terminated | truncated)).tolist():
+                returns, lengths, successes = runs[p]
+                returns.append(float(total[p]))
+                lengths.append(int(length[p]))
+                successes.append(bool(success[p]))
+                finished[p] += 1
+                if finished[p] < episodes:
+                    env.reset(p, seed=None)
+                    total[p], length[p], success[p] = 0.0, 0, bool(env.reset_success(p))
+                else:
+                    active[p] = False
+        return {p: self._summary(episodes, *runs[p]) for p in positions}
+
+    @staticmethod
+    def _summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:
+        has_success = all(s is not None for s in successes)
+        return {
+            "episodes": episodes,
+            "mean_return": float(np.mean(returns)),
+            "std_return": float(np.std(returns)),
+            "mean_length": float(np.mean(lengths)),
+            "success_rate": float(np.mean([bool(s) for s in successes])) if has_success else None,
+            "returns": [float(r) for r in returns],
+        }
+
+    def _evaluate_loop(self, positions: list[int], tags: list[int]) -> dict[int, dict[str, Any]]:
+        """``_evaluate`` on Gymnasium envs stepped one by one (only the active slots; the success flag may be
+        absent)."""
+        env, episodes = self.eval_env, self.eval_episodes
         acc = {p: dict(returns=[], lengths=[], successes=[], total=0.0, n=0, success=None, done=0) for p in positions}
         for p, tag in zip(positions, tags):
             seed = (self.agents[p].config.seed * EVAL_SEED_STRIDE + tag) % (2**31)
@@ -176,7 +224,7 @@ class LockstepGroup:
         active = list(positions)
         while active:
             _, greedy = self._greedy(env)
-            reward, terminated, truncated, success = env.step(greedy, active if loop else None)
+            reward, terminated, truncated, success = env.step(greedy, active)
             still = []
             for p in active:
                 a = acc[p]
@@ -198,19 +246,8 @@ class LockstepGroup:
                 else:
                     still.append(p)
             active = still
-        out = {}
-        for p in positions:
-            a = acc[p]
-            has_success = all(s is not None for s in a["successes"])
-            out[p] = {
-                "episodes": episodes,
-                "mean_return": float(np.mean(a["returns"])),
-                "std_return": float(np.std(a["returns"])),
-                "mean_length": float(np.mean(a["lengths"])),
-                "success_rate": float(np.mean([bool(s) for s in a["successes"]])) if has_success else None,
-                "returns": [float(r) for r in a["returns"]],
-            }
-        return out
+        return {p: self._summary(episodes, acc[p]["returns"], acc[p]["lengths"], acc[p]["successes"])
+                for p in positions}
 
     # -- the loop ------------------------------------------------------------------------------------
     def run(self, callback: Callable[[dict[str, Any]], Any] | None = None) -> list[dict[str, Any]]:
@@ -228,12 +265,11 @@ class LockstepGroup:
                 obs, self._reset_since_obs = env.obs(), False
             state, achieved, desired = obs
             x = memory.policy_input(state, desired)
-            greedy = method.act(x[:, None, :])[:, 0]
-            action = self._select(x, greedy)
+            action = self.explore.select(self.t, lambda: method.act(x[:, None, :])[:, 0])
             reward, terminated, truncated, success = env.step(action)
             obs = env.obs()                                 # s' now, and the next step's s unless a slot resets
             next_state, next_achieved, _ = obs
-            memory.add(state, action, reward, next_state, terminated.astype(np.float32), desired, next_achieved)
+            memory.add(state, action, reward, next_state, terminated, desired, next_achieved)  # done stored as 0./1.
             self.t += 1
             t = self.t
             self.ep_return += reward                        # float64 sums, as the trainer's python floats
@@ -252,8 +288,11 @@ class LockstepGroup:
                     # a group of one sums its row as the single trainer does; more agents: one call for all rows
                     self.td_sum += float(td[0].sum()) if k == 1 else td.sum(axis=1)
                     self.td_count += td.shape[1]
-            ended = np.flatnonzero(terminated | truncated | (t >= self.max_steps)).tolist()
-            if ended:
+            done = terminated | truncated
+            if t >= self.first_budget_end:                  # an agent's step budget (``steps``) runs out
+                done |= t >= self.max_steps
+            if done.any():
+                ended = np.flatnonzero(done).tolist()
                 now = time.perf_counter()
                 share = (now - clock) / k
                 clock = now
@@ -273,6 +312,7 @@ class LockstepGroup:
         self.any_success = np.zeros(k, dtype=bool)
         self.any_flag = np.zeros(k, dtype=bool)
         self.max_steps = np.array([a.max_steps for a in self.agents], dtype=np.float64)
+        self.first_budget_end = self.max_steps.min()
         self._reset_since_obs = True
 
     def _episode_success(self, p: int) -> bool | None:
@@ -289,6 +329,7 @@ class LockstepGroup:
     def _keep_arrays(self, keep: list[int]) -> None:
         for name in ("ep_return", "ep_len", "td_sum", "td_count", "any_success", "any_flag", "max_steps"):
             setattr(self, name, getattr(self, name)[keep])
+        self.first_budget_end = self.max_steps.min() if keep else math.inf
 
     def _end_episodes(self, ended: list[int], callback) -> None:
         memory = self.memory
@@ -353,6 +394,7 @@ class LockstepGroup:
         self._reset_since_obs = True
         if keep:
             self.method.keep(keep)
+            self.explore.keep(keep)
             self.memory.keep(keep)
             self.env.keep(keep)
             self.eval_env.keep(keep)

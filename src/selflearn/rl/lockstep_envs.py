@@ -95,11 +95,17 @@ class VecBitFlip(_Slots):
         self.goal = np.tile(table_target(self.n), (k, 1))
         self.steps = np.zeros(k, dtype=np.int64)
         self.has_success = True
+        self._settings_changed()
+
+    def _settings_changed(self) -> None:
+        self.rows = np.arange(len(self.state))
+        self.reward_kind = "shaped" if self.shaped.all() else "non-shaped" if not self.shaped.any() else "mixed"
 
     def keep(self, positions: list[int]) -> None:
         for name in ("random_target", "shaped", "max_steps", "end_on_success", "state", "goal", "steps"):
             setattr(self, name, getattr(self, name)[positions])
         self.rngs = [self.rngs[i] for i in positions]
+        self._settings_changed()
 
     def reset(self, slot: int, seed: int | None = None) -> None:
         rng = self._rng(slot, seed)
@@ -132,13 +138,17 @@ class VecBitFlip(_Slots):
 
     def step(self, action: np.ndarray, active=None):
         a = self.to_env_action(action)
-        rows = np.arange(len(self.state))
-        self.state[rows, a] ^= 1
+        self.state[self.rows, a] ^= 1
         self.steps += 1
         equal = self.state == self.goal
         success = equal.all(axis=1)
         # shaped: bits equal to the target / (n - 1); non-shaped: +1 at the target, else -1
-        reward = np.where(self.shaped, equal.sum(axis=1) / self.divisor, np.where(success, 1.0, -1.0))
+        if self.reward_kind == "shaped":
+            reward = equal.sum(axis=1) / self.divisor
+        elif self.reward_kind == "non-shaped":
+            reward = np.where(success, 1.0, -1.0)
+        else:
+            reward = np.where(self.shaped, equal.sum(axis=1) / self.divisor, np.where(success, 1.0, -1.0))
         terminated = success & self.end_on_success
         truncated = (self.steps >= self.max_steps) & ~terminated
         return reward, terminated, truncated, success
@@ -192,8 +202,9 @@ class VecPendulum(_Slots):
         th, thdot = self.state[:, 0], self.state[:, 1]
         g, m, l, dt = self.g, self.m, self.l, self.dt
         u = np.clip(u, -self.max_torque, self.max_torque)
-        upright = np.abs(angle_normalize(th)) <= UPRIGHT     # the state the action is applied in
-        costs = angle_normalize(th) ** 2 + 0.1 * thdot**2 + 0.001 * (u**2)
+        angle = angle_normalize(th)
+        upright = np.abs(angle) <= UPRIGHT                   # the state the action is applied in
+        costs = angle**2 + 0.1 * thdot**2 + 0.001 * (u**2)
         newthdot = thdot + (3 * g / (2 * l) * np.sin(th) + 3.0 / (m * l**2) * u) * dt
         newthdot = np.clip(newthdot, -self.max_speed, self.max_speed)
         newth = th + newthdot * dt

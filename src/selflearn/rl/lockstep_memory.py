@@ -14,16 +14,21 @@ the random generator (each agent draws its own batch with the same calls as alon
   K batches' priorities p_i = |delta_i| + eps (leaves p_i^alpha, parents recomputed from children).
 * PRANK: the single-agent rank samplers, one per agent (their heaps are called agent by agent).
 * HER, HERGD: the same relabelling as ``hindsight.py`` over the stacked storage, vectorised over
-  agents ("future" strategy and the others; HER rewards from each agent's ``compute_reward``; HERGD
-  goal discovery per agent).
+  agents ("future" strategy and the others; HERGD goal discovery per agent). HER's rewards of the
+  relabelled samples: on bit-flip one array expression for all agents (``BitFlipEnv.compute_reward``
+  written over (K, B) goals, each agent's own reward mode), for any other goal env each agent's own
+  ``compute_reward`` on its samples.
+
+What stays a Python loop over the agents is each agent's own generator: every agent draws its batch
+(and HER's relabel mask and virtual-goal times) with exactly the calls its memory makes alone, written
+into preallocated rows; everything else (gathering the batches, relabelling, priorities) is one array
+or compiled call for the group.
 
 Memories are built with ``capacity = min(capacity, the group's step budget)``: a ring buffer that never
 wraps and its sum-tree behave bitwise alike for any capacity at least the number of steps taken.
 """
 
 from __future__ import annotations
-
-from typing import Any
 
 import numpy as np
 from numba import njit
@@ -105,6 +110,17 @@ def _k_update(sum_trees, min_trees, rows, offset, capacity, indices, td_errors, 
     return 0
 
 
+_ONES: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _ones(shape: tuple[int, int]) -> np.ndarray:
+    """Importance weights of uniform sampling, one shared array per shape (nothing writes to it)."""
+    w = _ONES.get(shape)
+    if w is None:
+        w = _ONES[shape] = np.ones(shape, dtype=np.float32)
+    return w
+
+
 # -- samplers over K agents ---------------------------------------------------------------------------
 class _UniformK:
     """EXPR for K agents: ``rng.integers(0, size, B)`` per agent, weights one."""
@@ -116,8 +132,10 @@ class _UniformK:
         pass
 
     def sample(self, size: int, batch_size: int, rngs: list[np.random.Generator], rows: np.ndarray):
-        indices = np.stack([rng.integers(0, size, size=batch_size) for rng in rngs])
-        return indices, np.ones(indices.shape, dtype=np.float32)
+        indices = np.empty((len(rngs), batch_size), dtype=np.int64)
+        for i, rng in enumerate(rngs):            # agent i's own draw, as ``UniformSampler.sample``
+            indices[i] = rng.integers(0, size, size=batch_size)
+        return indices, _ones((len(rngs), batch_size))
 
     def update_priorities(self, indices: np.ndarray, td: np.ndarray, rows: np.ndarray) -> None:
         pass
@@ -155,7 +173,9 @@ class _ProportionalK:
         self.steps += 1
 
     def sample(self, size: int, batch_size: int, rngs: list[np.random.Generator], rows: np.ndarray):
-        uniforms = np.stack([rng.random(batch_size) for rng in rngs])
+        uniforms = np.empty((len(rngs), batch_size))
+        for i, rng in enumerate(rngs):
+            rng.random(out=uniforms[i])              # the same draws as rng.random(batch_size)
         betas = np.array([self.beta(int(r)) for r in rows], dtype=np.float64)
         indices = np.empty(uniforms.shape, dtype=np.int64)
         weights = np.empty(uniforms.shape, dtype=np.float32)
@@ -207,6 +227,19 @@ def _sampler_k(samplers: list, capacity: int):
     raise ValueError(f"no lockstep form of sampler {kind.__name__}")
 
 
+def _bitflip_rewards(memories: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(shaped, divisor, terminate on success) per agent when every HER memory rewards with
+    ``BitFlipEnv.compute_reward`` on MultiBinary goals, else None."""
+    from selflearn.envs.bitflip import BitFlipEnv
+
+    envs = [getattr(m.compute_reward, "__self__", None) for m in memories]
+    if not all(type(e) is BitFlipEnv and getattr(m.compute_reward, "__func__", None) is BitFlipEnv.compute_reward
+               and m.goal_space.shape == (e.n_bits,) for e, m in zip(envs, memories)):
+        return None
+    return (np.array([e.reward_mode == "shaped" for e in envs]), np.array([e.shaping_divisor for e in envs]),
+            np.array([m.terminate_on_success for m in memories]))
+
+
 # -- the stacked memory --------------------------------------------------------------------------------
 class StackedMemory:
     """The K memories of a group (all of one kind: expr / prank / pprop, or her / hergd over one base).
@@ -237,12 +270,14 @@ class StackedMemory:
         self.current_episode_start = np.zeros(k, dtype=np.int64)
         self.total_added = 0
         self.rows = np.arange(k, dtype=np.int64)
+        self._active = slice(None)      # ``rows`` as a basic index while every row is active (no copy on writes)
         self.singles = list(memories)
         if self.kind is HindsightMemory:
             self.state_dim, self.goal_dim = first.state_dim, first.goal_dim
             self.relabel_fraction, self.strategy = first.relabel_fraction, first.strategy
             if any((m.strategy, m.k) != (first.strategy, first.k) for m in memories):
                 raise ValueError("lockstep HER memories must share the strategy and k")
+            self._bitflip = _bitflip_rewards(memories)
         elif self.kind is GoalDiscoveryMemory:
             self.state_dim, self.goal_dim = first.state_dim, first.goal_dim
             self.relabel_fraction, self.strategy = first.relabel_fraction, first.strategy
@@ -260,6 +295,7 @@ class StackedMemory:
     def keep(self, positions: list[int]) -> None:
         """Keep the agents at these positions of the active list (the others finished)."""
         self.rows = self.rows[positions]
+        self._active = self.rows
         self.rngs = [self.rngs[i] for i in positions]
 
     # -- network input -----------------------------------------------------------------------------
@@ -276,7 +312,7 @@ class StackedMemory:
     def add(self, state, action, reward, next_state, terminated, desired=None, next_achieved=None) -> None:
         """One transition per active agent (flat float32 states; reward float64 as the env gave it)."""
         index = self.total_added % self.capacity
-        r, d = self.rows, self.data
+        r, d = self._active, self.data
         if self.kind is ReplayMemory:
             d["obs"][r, index] = state
             d["next_obs"][r, index] = next_state
@@ -284,7 +320,7 @@ class StackedMemory:
             if self.kind is GoalDiscoveryMemory:
                 new = ~self.known[r] & (np.asarray(reward, dtype=np.float64) > self.threshold)
                 if new.any():  # the first rewarding state becomes the main goal, for good
-                    hit = r[new]
+                    hit = self.rows[new]
                     self.goal[hit] = next_state[new]
                     self.known[hit] = True
                     self.discovered_at[hit] = self.total_added
@@ -300,7 +336,7 @@ class StackedMemory:
         self.episode_start[r, index] = self.current_episode_start[r]
         self.episode_end[r, index] = -1
         self.total_added += 1
-        self.sampler.on_add(index, r)
+        self.sampler.on_add(index, self.rows)
 
     def end_episode(self, positions: np.ndarray) -> None:
         """Close the running episode of the agents at ``positions``: its slots learn where it ends."""
@@ -338,21 +374,28 @@ class StackedMemory:
         fi = self._flat_index(indices)
         return {name: self._take(name, fi, indices.shape) for name in self.data if names is None or name in names}
 
+    def _uniforms(self, batch_size: int) -> np.ndarray:
+        """``rng.random(batch_size)`` of every active agent's generator, as rows."""
+        out = np.empty((len(self.rngs), batch_size))
+        for i, rng in enumerate(self.rngs):
+            rng.random(out=out[i])
+        return out
+
     def _draw(self, batch_size: int):
         """``_Hindsight._draw`` for every agent: slots, weights, relabel mask, the slot t' of each virtual goal."""
         indices, weights = self.sampler.sample(len(self), batch_size, self.rngs, self.rows)
-        relabel = np.stack([rng.random(batch_size) < self.relabel_fraction for rng in self.rngs])
+        relabel = self._uniforms(batch_size) < self.relabel_fraction
         r = self.rows[:, None]
         t = self.absolute[indices]
         end = self.episode_end[r, indices]
         end = np.where(end < 0, self.total_added, end)  # a running episode ends at the newest transition
         if self.strategy == "future":  # t' uniform in [t, e)
-            source = t + (np.stack([rng.random(batch_size) for rng in self.rngs]) * (end - t)).astype(np.int64)
+            source = t + (self._uniforms(batch_size) * (end - t)).astype(np.int64)
         elif self.strategy == "final":
             source = end - 1
         elif self.strategy == "episode":
             start = np.maximum(self.episode_start[r, indices], self.total_added - self.capacity)
-            source = start + (np.stack([rng.random(batch_size) for rng in self.rngs]) * (end - start)).astype(np.int64)
+            source = start + (self._uniforms(batch_size) * (end - start)).astype(np.int64)
         else:  # random
             lo = max(0, self.total_added - self.capacity)
             source = np.stack([rng.integers(lo, self.total_added, size=batch_size) for rng in self.rngs])
@@ -370,6 +413,38 @@ class StackedMemory:
         virtual = d["next_achieved_goal"][r, source]
         goal = np.where(relabel[:, :, None], virtual, goal)     # the virtual goal: achieved after step t'
         achieved = d["next_achieved_goal"][r, indices]
+        if self._bitflip is not None:
+            reward, done = self._bitflip_relabel(relabel, achieved, goal, reward, done)
+        else:
+            self._relabel_one_by_one(relabel, achieved, goal, reward, done)
+        k = indices.shape[0]
+        obs = np.empty((k, batch_size, self.input_dim), dtype=np.float32)  # network input [state, goal]
+        next_obs = np.empty_like(obs)
+        obs[:, :, :sd] = d["obs"][r, indices]
+        next_obs[:, :, :sd] = d["next_obs"][r, indices]
+        obs[:, :, sd:] = goal
+        next_obs[:, :, sd:] = goal
+        return dict(obs=obs, action=d["action"][r, indices], reward=reward, next_obs=next_obs, done=done,
+                    weights=weights, indices=indices)
+
+    def _bitflip_relabel(self, relabel, achieved, goal, reward, done):
+        """HER's r = compute_reward(achieved goal of s', virtual goal) for every agent at once, when every
+        agent's ``compute_reward`` is ``BitFlipEnv.compute_reward`` (paper 5.1.1: shaped, the bits equal to
+        the goal / (n - 1); non-shaped, +1 at the goal, else -1), with its float32 result; a relabelled
+        sample of an env that ends on success terminates when its reward is the goal's reward."""
+        shaped, divisor, terminate = (a[self.rows] for a in self._bitflip)
+        equal = achieved == goal                                  # goals are 0/1 vectors
+        new = np.where(shaped[:, None], equal.sum(axis=2) / divisor[:, None],
+                       np.where(equal.all(axis=2), 1.0, -1.0)).astype(np.float32)
+        reward = np.where(relabel, new, reward)
+        if terminate.any():
+            n = achieved.shape[2]
+            at_goal = np.where(shaped, n / divisor, 1.0).astype(np.float32)   # compute_reward(g, g)
+            done = np.where(relabel & terminate[:, None], (reward >= at_goal[:, None]).astype(np.float32), done)
+        return reward, done
+
+    def _relabel_one_by_one(self, relabel, achieved, goal, reward, done) -> None:
+        """Any other goal env: each agent's own ``compute_reward`` on its relabelled samples (in place)."""
         for i, row in enumerate(self.rows):
             sub = np.flatnonzero(relabel[i])
             if not sub.size:
@@ -382,15 +457,6 @@ class StackedMemory:
             if single.terminate_on_success:
                 reached = np.asarray(single.compute_reward(ach, ach, None), dtype=np.float32).reshape(-1)
                 done[i, sub] = (reward[i, sub] >= reached).astype(np.float32)
-        k = indices.shape[0]
-        obs = np.empty((k, batch_size, self.input_dim), dtype=np.float32)  # network input [state, goal]
-        next_obs = np.empty_like(obs)
-        obs[:, :, :sd] = d["obs"][r, indices]
-        next_obs[:, :, :sd] = d["next_obs"][r, indices]
-        obs[:, :, sd:] = goal
-        next_obs[:, :, sd:] = goal
-        return dict(obs=obs, action=d["action"][r, indices], reward=reward, next_obs=next_obs, done=done,
-                    weights=weights, indices=indices)
 
     def _sample_hergd(self, batch_size: int) -> dict[str, np.ndarray]:
         indices, weights, relabel, source = self._draw(batch_size)

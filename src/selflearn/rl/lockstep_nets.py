@@ -10,15 +10,15 @@ section 5.2); here the K flat parameter buffers are the rows of one ``(K, P)`` t
   ``torch.mm`` (``dL/dW_l = d_l^T h_l``, ``dL/db_l = sum_i d_l``, ``d_{l-1} = (d_l W_l) * 1[h_l > 0]``),
 * Adam is one fused kernel over the whole ``(K, P)`` stack (all agents of a group take their updates on the
   same env steps, so they share the step counter), and the soft target update one ``lerp_``,
-* greedy acting is one stacked numpy matmul over the K agents' live weights (row by row, the same
-  vector-matrix products as ``FlatParams.forward_np``).
+* greedy acting is one stacked numpy matmul per layer over the K agents' weights (row by row, the same
+  vector-matrix products as ``FlatParams.forward_np``, on copies in its layout refreshed after an update).
 
 The updates are the single-agent methods' updates line by line (``methods/dqn.py``, ``ddqn.py``,
-``ddpg.py``; their equations are repeated beside the code), batched over a leading agent axis. On the
-torch 2.x CPU builds we use, the batched kernels compute every agent's slice with the same arithmetic
-as the single-agent kernels, so an agent's update in a group is bitwise the one it would make alone;
-``tests/test_lockstep.py`` checks agreement to float tolerance (other BLAS builds may sum in another
-order) and bitwise equality of K = 1 with the single-agent trainer.
+``ddpg.py``; their equations are repeated beside the code), batched over a leading agent axis. A group
+of one runs the single agent's own 2-D kernels, so it is bitwise the single-agent run. With K > 1 the
+batched kernels may round an agent's update differently in the last bits (on our MKL build a small DQN's
+update often comes out bitwise equal, DDPG's not), so ``tests/test_lockstep.py`` checks agreement to float
+tolerance, and bitwise equality of K = 1 with the single-agent trainer.
 """
 
 from __future__ import annotations
@@ -47,12 +47,6 @@ def _layout(module: nn.Module, params: FlatParams) -> tuple[list[tuple[int, int,
 
 
 _relu_backward = torch.ops.aten.threshold_backward  # grad * 1[x > threshold]
-
-
-def _mm1(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``torch.bmm`` of one agent as ``torch.mm`` (the single-agent kernel: with K = 1 a group is bitwise
-    the single-agent run; ``torch.mm``/``addmm`` use a matrix-vector kernel where a side is one wide)."""
-    return torch.mm(a[0], b[0]).unsqueeze(0)
 
 
 class StackedParams:
@@ -104,10 +98,15 @@ class StackedParams:
             self.b_np.append(flat_np[:, b_off:b_off + n_out][:, None, :])  # (K, 1, out), live
         # acting reads W in the single agent's (out, in) layout through a transposed view, as
         # ``FlatParams.forward_np`` does (numpy's matmul rounds differently for the other layout): copies,
-        # refreshed after every optimizer step
-        self._act_w = [np.empty((k, n_out, n_in), dtype=np.float32) for _, _, n_out, n_in in self.layout]
+        # refreshed (one torch copy per layer) the first time acting needs them after an optimizer step
+        self._act_t = [torch.empty((k, n_out, n_in)) for _, _, n_out, n_in in self.layout]
+        self._act_w = [w.numpy().transpose(0, 2, 1) for w in self._act_t]        # (K, in, out) views
         self._act_stale = True
         self.last = len(self.layout) - 1
+        self.single = k == 1
+        if self.single:      # the one agent's 2-D views, for the single agent's kernels
+            self.w_t1, self.w1, self.b1 = [w[0] for w in self.w_t], [w[0] for w in self.w], [b[0] for b in self.b]
+            self.gw_t1, self.gb1 = [g[0] for g in self.gw_t], [g[0] for g in self.gb]
 
     def changed(self) -> None:
         """The parameters were updated (an optimizer step): acting's weight copies are stale."""
@@ -115,10 +114,10 @@ class StackedParams:
 
     def _acting_weights(self) -> list[np.ndarray]:
         if self._act_stale:
-            for w_act, w_t in zip(self._act_w, self.w_t_np):
-                np.copyto(w_act, w_t.transpose(0, 2, 1))
+            for w_act, w in zip(self._act_t, self.w):
+                w_act.copy_(w)
             self._act_stale = False
-        return [w.transpose(0, 2, 1) for w in self._act_w]
+        return self._act_w
 
     @property
     def k(self) -> int:
@@ -146,11 +145,27 @@ class StackedParams:
     def forward(self, x: torch.Tensor, keep: list[torch.Tensor] | None = None) -> torch.Tensor:
         """``x (K, B, in)`` -> ``(K, B, out)``: h_{l+1} = relu(h_l W_l^T + b_l) for every agent at once
         (the last layer without ReLU, tanh where the network ends with one); ``keep=[]`` collects every
-        layer's input (and the tanh output) for ``backward``."""
+        layer's input (and the tanh output) for ``backward``. A group of one runs the single agent's
+        kernels on its 2-D tensors (``FlatParams.forward``), so that it is bitwise the single-agent run."""
+        if self.single:
+            return self._forward_one(x[0], keep).unsqueeze(0)
         for i, (w_t, b) in enumerate(zip(self.w_t, self.b3)):
             if keep is not None:
                 keep.append(x)
-            x = torch.addmm(b[0, 0], x[0], w_t[0]).unsqueeze(0) if self.k == 1 else torch.baddbmm(b, x, w_t)
+            x = torch.baddbmm(b, x, w_t)
+            if i < self.last:
+                x = x.relu_()
+        if self.tanh_out:
+            x = torch.tanh(x)
+            if keep is not None:
+                keep.append(x)
+        return x
+
+    def _forward_one(self, x: torch.Tensor, keep: list[torch.Tensor] | None) -> torch.Tensor:
+        for i, (w_t, b) in enumerate(zip(self.w_t1, self.b1)):
+            if keep is not None:
+                keep.append(x)
+            x = torch.addmm(b, x, w_t)
             if i < self.last:
                 x = x.relu_()
         if self.tanh_out:
@@ -164,18 +179,34 @@ class StackedParams:
         """``FlatParams.backward`` batched over agents:
             (final Tanh:  d <- d * (1 - y^2))
             dL/dW_l = d_l^T h_l,   dL/db_l = sum_i d_l,   d_{l-1} = (d_l W_l) * 1[h_l > 0]"""
+        if self.single:
+            g = self._backward_one(keep, d_out[0], params, input_grad)
+            return None if g is None else g.unsqueeze(0)
         d = d_out * (1.0 - keep[-1].square()) if self.tanh_out else d_out
-        mm = _mm1 if self.k == 1 else torch.bmm
         for i in range(self.last, -1, -1):
             h = keep[i]
             if params:
-                self.gw_t[i].copy_(mm(h.transpose(1, 2), d))     # (dL/dW)^T = h^T d, in the stacked layout
-                self.gb[i].copy_(d.sum(1))
+                self.gw_t[i].copy_(torch.bmm(h.transpose(1, 2), d))   # (dL/dW)^T = h^T d, in the stacked layout
+                torch.sum(d, 1, out=self.gb[i])                         # dL/db = sum_i d_i
             if i > 0:
                 # ReLU'(z) = 1[relu(z) > 0]: one kernel (the single-agent d * sign(h) up to the sign of zeros)
-                d = _relu_backward(mm(d, self.w[i]), h, 0.0)
+                d = _relu_backward(torch.bmm(d, self.w[i]), h, 0.0)
             elif input_grad:
-                return mm(d, self.w[i])
+                return torch.bmm(d, self.w[i])
+        return None
+
+    def _backward_one(self, keep, d, params, input_grad):
+        """``backward`` of a group of one on 2-D tensors, with ``torch.mm`` (the single agent's kernel)."""
+        d = d * (1.0 - keep[-1].square()) if self.tanh_out else d
+        for i in range(self.last, -1, -1):
+            h = keep[i]
+            if params:
+                self.gw_t1[i].copy_(torch.mm(h.t(), d))
+                torch.sum(d, 0, out=self.gb1[i])
+            if i > 0:
+                d = _relu_backward(torch.mm(d, self.w1[i]), h, 0.0)
+            elif input_grad:
+                return torch.mm(d, self.w1[i])
         return None
 
     def write_back(self, row: int, single: FlatParams) -> None:
