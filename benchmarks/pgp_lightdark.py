@@ -6,7 +6,8 @@ per point, the data-size study, the report) and prints, from the results store:
 
 * the sweep table (success %, mean steps of successes, planning seconds per step, simulations/s);
 * per budget, the success of each learned planner against unguided POMCPOW and the cost of one of its
-  simulations as a ratio to one unguided simulation;
+  simulations as a ratio to one unguided simulation (from the sweep's wall time, and like for like:
+  CPU time with the planners taking turns on the same seeds in one process);
 * the issue's targets and the slides' three claims, each with the measured numbers and a verdict;
 * the pipeline's wall-clock time per phase.
 
@@ -84,6 +85,12 @@ def main() -> None:
             parts.append(f"{g}: {100 * (r['success_rate'] - u['success_rate']):+5.0f} pts, "
                          f"cost {u['sims_per_second'] / r['sims_per_second']:.2f}x")
         print(f"sims {s:4d}: " + "; ".join(parts))
+    cost = result.get("guided_cost") or {}
+    if cost.get("rows"):
+        print(f"\n== cost of a guided simulation, like for like (CPU time, planners interleaved on {cost['episodes']} "
+              "seeds per budget in one process) ==")
+        for r in sorted(cost["rows"], key=lambda r: (r["sims"], r["planner"])):
+            print(f"sims {r['sims']:4d} {r['planner']:8s} {r['cpu_us_per_sim']:8.0f} us/sim  {r['ratio']:.2f}x")
     print("\n== targets and the slides' claims ==")
     for c in result["claims"]:
         print(f"- {c['claim']}\n    measured: {c['measured']}\n    verdict:  {c['verdict']}")

@@ -264,8 +264,10 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-quick-episodes-0", RUN + ["--episodes", "0"], r"episodes"),
     ("run-workers-0", ["pgp", "run", "--quick", "--out", "pgp", "--workers", "0"], r"workers"),
     ("run-eval-episodes-0", ["pgp", "run", "--out", "pgp", "--workers", "1", "--eval-episodes", "0"], r"eval-episodes"),
-    ("run-data-size-above-episodes", ["pgp", "run", "--out", "pgp", "--workers", "1", "--episodes", "10",
-                                      "--data-sizes", "5,50"], r"data-sizes"),
+    ("run-unknown-domain", ["pgp", "run", "--quick", "--out", "pgp", "--workers", "1", "--domain", "fetch-nope"],
+     r"unknown domain 'fetch-nope'.*fetch-known"),
+    ("run-data-sizes-zero", ["pgp", "run", "--out", "pgp", "--workers", "1", "--episodes", "10",
+                             "--data-sizes", "0,50"], r"data-sizes"),  # a size above --episodes extends the data
     ("run-keep-failures-2", ["pgp", "run", "--out", "pgp", "--workers", "1", "--keep-failures", "2"], r"keep-failures"),
     ("run-steps-0", RUN + ["--steps", "0"], r"steps"),
     ("run-sims-abc", ["pgp", "run", "--out", "pgp", "--workers", "1", "--sims", "abc"], r"sims"),

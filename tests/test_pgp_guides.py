@@ -136,6 +136,12 @@ def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
     # rerun: everything is reused / skipped, same numbers
     again = run_pipeline(cfg, log=lambda *_: None, command="test")
     assert json.dumps(again["rows"]) == json.dumps(result["rows"])  # NaN-safe comparison
+    # the rerun reports the phase times of the run that did the work, not the seconds of reuse
+    assert again["timings"]["train"] == pytest.approx(result["timings"]["train"])
+    assert again["timings"]["collect"] == pytest.approx(result["timings"]["collect"])
+    stop = {k: (v["steps_cap"], v["steps_run"]) for k, v in again["train"].items()}
+    assert stop and all(cap == TINY_TRAIN["steps"] and 0 < run <= cap for cap, run in stop.values())
+    assert "| step cap | steps run | early stopping fired |" in (tmp_path / "run" / "report.md").read_text()
 
 
 def test_root_encoding_is_carried_from_step_to_step(models):

@@ -76,3 +76,20 @@ def test_training_records_the_selection_score_and_keeps_the_best(data, tmp_path)
     best = min(res.curve, key=lambda c: c["selection"])
     assert res.best_step == best["step"]
     assert all("selection" in c for c in res.curve)
+
+
+def test_the_checkpoint_records_the_cap_and_whether_early_stopping_fired(data, tmp_path):
+    """Patience 1 with a cap far beyond it: training stops at the first evaluation without gain, before
+    the cap, and says so; patience larger than the number of evaluations: it runs to the cap."""
+    import json
+
+    from selflearn.experiments.pgp_pipeline import train
+
+    early = train(data, "igp", tmp_path / "early", {**TINY, "steps": 400, "patience": 1}, progress=False)
+    assert early.stopped_early and early.steps_run < 400
+    assert early.steps_run == early.curve[-1]["step"] and early.best_step < early.steps_run
+    extra = json.loads((tmp_path / "early" / "config.json").read_text())["extra"]
+    assert extra["steps_cap"] == 400 and extra["steps_run"] == early.steps_run and extra["stopped_early"] is True
+
+    capped = train(data, "igp", tmp_path / "capped", {**TINY, "patience": 100}, progress=False)
+    assert not capped.stopped_early and capped.steps_run == TINY["steps"]

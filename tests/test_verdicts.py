@@ -50,3 +50,16 @@ def test_a_tie_is_within_noise_and_a_large_gap_is_supported():
     assert "success over budgets: supported" in igp["verdict"]
     highest = claims["slides: PGP has the highest success rate"]
     assert highest["verdict"].startswith("within noise")  # tied with SF-PGP
+
+
+def test_every_data_size_of_the_study_gets_its_paired_comparison():
+    """The smallest size carries the slides' claim; each larger one its own paired row, with the interval."""
+    small_c, small_s = _configs_and_store({("pgp", 40): 0.8, ("igp", 40): 0.15}, seed=1)
+    large_c, large_s = _configs_and_store({("pgp", 40): 0.6, ("igp", 40): 0.6}, seed=2)
+    claims = V.paired_claims({}, {10: V.outcomes(small_s, small_c), 1000: V.outcomes(large_s, large_c)})
+    by = {c["claim"]: c for c in claims}
+    slide = by["slides: preference learning is more robust than regression with little data (10 planning episodes, "
+               "40 simulations)"]
+    assert slide["verdict"].startswith("supported")
+    large = by["data-size study: PGP against IGP with 1000 planning episodes (40 simulations)"]
+    assert "95% CI" in large["verdict"] and not large["verdict"].startswith("supported")

@@ -106,8 +106,9 @@ def run_cmd(
     out: Path = typer.Option(Path("results/pgp"), "--out", help="output folder (data, models, results, report)"),
     workers: int = typer.Option(2, "--workers", help="worker processes"),
     ray_address: str = typer.Option(None, "--ray-address", help="run the episodes on a Ray cluster"),
-    episodes: int = typer.Option(100, "--episodes", help="planning episodes of data (largest data size)"),
-    data_sizes: str = typer.Option("10,100", "--data-sizes", help="data-size study sizes (each <= --episodes)"),
+    episodes: int = typer.Option(100, "--episodes", help="planning episodes of data of the main models"),
+    data_sizes: str = typer.Option("10,100", "--data-sizes",
+                                   help="data-size study sizes (one above --episodes collects the episodes it needs)"),
     eval_sims: str = typer.Option("1,10,20,40,60,80,100", "--sims", help="simulation budgets of the sweep"),
     eval_episodes: int = typer.Option(100, "--eval-episodes", help="paired-seed episodes per point"),
     study_sims: str = typer.Option("40", "--study-sims", help="budgets of the data-size study"),
@@ -118,6 +119,7 @@ def run_cmd(
     hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint"),
     quick: bool = typer.Option(False, "--quick", help="a few-minute run: 10 episodes of data, short training, 20 episodes x 3 budgets"),
     fresh: bool = typer.Option(False, "--fresh", help="recollect and retrain even if files exist"),
+    domain: str = typer.Option("lightdark", "--domain", help="the POMDP: lightdark, fetch-known or fetch-unknown"),
 ) -> None:
     """The whole pipeline: collect, train PGP/SF-PGP/IGP, evaluate the four planners, data-size study, report."""
     import sys
@@ -126,7 +128,7 @@ def run_cmd(
     from selflearn.experiments.planning import check_counts
 
     common = dict(out=str(out), workers=workers, ray_address=ray_address, params=_params(param, hint), fresh=fresh,
-                  reference=reference)
+                  reference=reference, domain=domain)
     sizes, budgets = _ints(data_sizes, "--data-sizes"), _ints(eval_sims, "--sims")
     study = _ints(study_sims, "--study-sims") if study_sims.strip() else ()
     check_counts(episodes=episodes, eval_episodes=eval_episodes)  # checked even where --quick replaces them

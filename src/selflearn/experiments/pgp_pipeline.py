@@ -13,7 +13,9 @@ Each step skips what is already on disk (pass ``fresh=True`` to redo); a model r
 folder is a new model to the store (results are keyed by the hash of its files). Defaults are sized to
 finish within an hour on two CPU cores (``docs/results/pgp`` has the measured time): 100 planning
 episodes of data at 100 simulations per step, data-size study on the first 10 and all 100 episodes
-(1000 needs ``episodes=1000``, preferably with ``keep_failures`` < 1 to bound the file), evaluation at
+(a study size above ``episodes``, e.g. ``data_sizes=(10, 100, 1000)``, collects the episodes it needs
+as well, extending a shorter histories file by the next seeds; the main models still train on the
+first ``episodes``), evaluation at
 {1, 10, 20, 40, 60, 80, 100} simulations with 100 paired-seed episodes per point (seeds 0..99; the
 collection uses seeds from 100000 so that no evaluation episode is in the training data).
 """
@@ -128,7 +130,8 @@ def train_job(config: dict[str, Any]) -> dict[str, Any]:
                 config.get("seed", 0), progress=False, dataset_path=config["data"])
     _add_extra(Path(config["out"]), seconds=res.seconds)
     return dict(dir=config["out"], method=config["method"], episodes=config["episodes"], best_step=res.best_step,
-                heldout=res.heldout, seconds=res.seconds)
+                heldout=res.heldout, seconds=res.seconds, steps_cap=res.checkpoint.train["steps"],
+                steps_run=res.steps_run, stopped_early=res.stopped_early)
 
 
 def _train_parallel(configs: list[dict[str, Any]], workers: int, ray_address: str | None,
@@ -174,7 +177,7 @@ def run_evaluation(store: ResultsStore, configs: list[dict], workers: int = 1, r
 class PipelineConfig:
     out: str = "results/pgp"
     domain: str = "lightdark"
-    episodes: int = 100  # planning episodes of data (the largest data size)
+    episodes: int = 100  # planning episodes of data of the main models (data sizes may go beyond it)
     collect_sims: int = 100
     keep_failures: float = 1.0
     data_sizes: tuple[int, ...] = (10, 100)
@@ -206,15 +209,21 @@ class PipelineConfig:
         base.update(over)
         return cls(**base)
 
+    @property
+    def data_episodes(self) -> int:
+        """Planning episodes the histories file must hold: the main models' and the largest study size."""
+        return max(self.episodes, *self.data_sizes) if self.data_sizes else self.episodes
+
     def check(self) -> None:
         """Every setting that can be wrong, refused before any work starts."""
+        get_domain(self.domain)  # an unknown domain: one UserError naming the registered ones
         planning.check_counts(episodes=self.episodes, sims=self.collect_sims, eval_episodes=self.eval_episodes,
                               workers=self.workers, **{k: v for k, v in self.train.items() if k == "steps"})
         planning.check_fraction("keep-failures", self.keep_failures)
         check_seed(self.eval_seed, "--seed", count=self.eval_episodes)
         for n in self.data_sizes:
-            if not 1 <= n <= self.episodes:
-                raise UserError(f"--data-sizes {n} must be between 1 and --episodes {self.episodes}")
+            if n < 1:
+                raise UserError(f"--data-sizes {n} must be >= 1 (planning episodes of data)")
         for p in (*self.planners, *self.study_methods):
             entry = planning.PLANNERS.get(p)  # unknown: one UserError with the choices
             if entry.info.get("needs_model") and p not in LEARNED:
@@ -224,16 +233,30 @@ class PipelineConfig:
 
 
 def collect_step(cfg: PipelineConfig, data_path: Path, log: Log) -> HistoryBatch:
-    """1. The data: reuse the file when it holds enough episodes, else collect it."""
+    """1. The data: reuse the file when it holds enough episodes, extend it by the next seeds when it
+    holds fewer (the same collection settings; the collection time of both parts is kept), else collect it."""
+    need = cfg.data_episodes
     if data_path.exists() and not cfg.fresh:
         ds = HistoryBatch.load(data_path)
-        if ds.n_episodes < cfg.episodes:
-            raise UserError(f"{data_path} holds {ds.n_episodes} episodes, fewer than --episodes {cfg.episodes}; "
-                            "rerun with --fresh")
-        log(f"data: reusing {data_path} ({ds.summary()})")
-        return ds
-    log(f"data: collecting {cfg.episodes} unguided POMCPOW episodes at {cfg.collect_sims} simulations per step")
-    ds = collect(data_path, cfg.episodes, cfg.collect_sims, COLLECT_SEED, cfg.workers, cfg.domain, cfg.params,
+        if ds.n_episodes >= need:
+            log(f"data: reusing {data_path} ({ds.summary()})")
+            return ds
+        have = ds.n_episodes
+        first = int(ds.meta.get("first_seed", COLLECT_SEED))
+        log(f"data: {data_path} holds {have} episodes; collecting {need - have} more (seeds from {first + have})")
+        more = collect(data_path.with_name(f"more-{have}-{need}.npz"), need - have, cfg.collect_sims, first + have,
+                       cfg.workers, cfg.domain, cfg.params, keep_failures=cfg.keep_failures, ray_address=cfg.ray_address,
+                       progress=cfg.progress)
+        full = HistoryBatch.concat([ds, more])
+        full.meta.update(episodes=need, collect_seconds=float(ds.meta.get("collect_seconds", 0.0))
+                         + float(more.meta["collect_seconds"]),
+                         executed_success_rate=float(full.success[full.executed].mean()))
+        full.save(data_path)
+        data_path.with_name(f"more-{have}-{need}.npz").unlink()
+        log(f"data: {full.summary()}")
+        return full
+    log(f"data: collecting {need} unguided POMCPOW episodes at {cfg.collect_sims} simulations per step")
+    ds = collect(data_path, need, cfg.collect_sims, COLLECT_SEED, cfg.workers, cfg.domain, cfg.params,
                  keep_failures=cfg.keep_failures, ray_address=cfg.ray_address, progress=cfg.progress)
     log(f"data: {ds.summary()}")
     return ds
@@ -259,20 +282,26 @@ def train_step(cfg: PipelineConfig, models: Path, data_path: Path, log: Log) -> 
     for info in _train_parallel(todo, cfg.workers, cfg.ray_address, cfg.progress):
         key = f"{info['method']}@{info['episodes']}"
         train_info[key] = info
-        log(f"train: {key} in {info['seconds']:.0f} s, best step {info['best_step']}, held-out accuracy "
+        stop = "early stopping fired" if info["stopped_early"] else "reached the cap"
+        log(f"train: {key} in {info['seconds']:.0f} s, best step {info['best_step']} of {info['steps_run']} run "
+            f"(cap {info['steps_cap']}, {stop}), held-out accuracy "
             + ", ".join(f"{k} {v:.3f}" for k, v in info["heldout"].items() if k.startswith("acc")))
     return train_info
 
 
-def evaluate_step(cfg: PipelineConfig, models: Path, store: ResultsStore,
-                  log: Log) -> tuple[list[dict], dict[int, list[dict]]]:
+def evaluate_step(cfg: PipelineConfig, models: Path, store: ResultsStore, log: Log,
+                  ran: list[int] | None = None) -> tuple[list[dict], dict[int, list[dict]]]:
     """3. The sweep (every planner at every budget) and the data-size study (the study's methods on the
-    models of each data size). Returns their configs."""
+    models of each data size). Returns their configs; appends to ``ran`` how many episodes each run
+    computed (0 when the store had them all)."""
+    ran = [] if ran is None else ran
     sweep: list[dict] = []
     for planner in cfg.planners:
         sweep += eval_configs(planner, cfg.eval_sims, cfg.eval_episodes, cfg.eval_seed,
                               models if planner in LEARNED else None, cfg.domain, cfg.params)
-    log(f"evaluate: {run_evaluation(store, sweep, cfg.workers, cfg.ray_address, 'evaluate', cfg.progress)}")
+    summary = run_evaluation(store, sweep, cfg.workers, cfg.ray_address, 'evaluate', cfg.progress)
+    ran.append(summary.ran)
+    log(f"evaluate: {summary}")
     study: dict[int, list[dict]] = {}
     if cfg.study_sims:
         for n in cfg.data_sizes:
@@ -281,12 +310,72 @@ def evaluate_step(cfg: PipelineConfig, models: Path, store: ResultsStore,
                         for c in eval_configs(m, cfg.study_sims, cfg.eval_episodes, cfg.eval_seed, root, cfg.domain,
                                               cfg.params)]
         all_study = [c for cs in study.values() for c in cs]
-        log(f"data-size study: {run_evaluation(store, all_study, cfg.workers, cfg.ray_address, 'data-size study', cfg.progress)}")
+        summary = run_evaluation(store, all_study, cfg.workers, cfg.ray_address, 'data-size study', cfg.progress)
+        ran.append(summary.ran)
+        log(f"data-size study: {summary}")
     return sweep, study
 
 
+TIMINGS_FILE = "timings.json"
+#: the guided-simulation cost measurement (``measure_guided_cost``), kept under ``out`` like the store
+COST_FILE = "guided_cost.json"
+#: episodes per planner and budget of the cost measurement (seeds eval_seed.., interleaved)
+COST_EPISODES = 10
+
+
+def measure_guided_cost(cfg: PipelineConfig, models: Path, log: Log, episodes: int = COST_EPISODES) -> dict[str, Any]:
+    """The cost of a guided simulation against an unguided one, measured like for like: in this one
+    process (no worker beside it), on the same seeds, the planners taking turns episode by episode (so
+    a change in the machine's load falls on all of them alike), as CPU seconds (``time.process_time``,
+    which a busy machine inflates far less than wall time) per simulation of the whole episode (the
+    search plus the belief update and the environment step every planner shares). The sweep's figure is
+    wall time per simulation, measured by parallel workers at different moments; it is kept beside this."""
+    budgets = [s for s in cfg.eval_sims if s >= pgp_report.MIN_COMPARED_SIMS]
+    planners = ["pomcpow"] + [p for p in cfg.planners if p in LEARNED]
+    start = time.perf_counter()
+    if not budgets or len(planners) < 2:  # no budget the comparisons read, or no guide to compare
+        return dict(episodes=episodes, seeds=[cfg.eval_seed, cfg.eval_seed + episodes - 1], budgets=budgets, rows=[],
+                    seconds=0.0)
+    configs = {(p, s): eval_configs(p, [s], episodes, cfg.eval_seed, models if p in LEARNED else None, cfg.domain,
+                                    cfg.params) for p in planners for s in budgets}
+    for p in planners:  # warm-up: load each checkpoint once, outside the measurement
+        planning.plan_episode_job(configs[(p, budgets[0])][0])
+    totals = {k: [0.0, 0, 0.0] for k in configs}  # cpu seconds, simulations, wall planning seconds
+    for s in budgets:
+        for i in range(episodes):
+            for p in planners:
+                t = time.process_time()
+                m = planning.plan_episode_job(configs[(p, s)][i])
+                totals[(p, s)][0] += time.process_time() - t
+                totals[(p, s)][1] += int(m["sims_total"])
+                totals[(p, s)][2] += m["plan_seconds_per_step"] * m["steps"]
+    rows = []
+    for (p, s), (cpu, sims, wall) in totals.items():
+        base_cpu, base_sims, _ = totals[("pomcpow", s)]
+        per = cpu / max(sims, 1)
+        rows.append(dict(planner=p, sims=s, episodes=episodes, cpu_seconds=cpu, sims_total=sims, plan_wall_seconds=wall,
+                         cpu_us_per_sim=1e6 * per, ratio=per / (base_cpu / max(base_sims, 1))))
+    result = dict(episodes=episodes, seeds=[cfg.eval_seed, cfg.eval_seed + episodes - 1], budgets=budgets, rows=rows,
+                  seconds=time.perf_counter() - start)
+    worst = max((r for r in rows if r["planner"] != "pomcpow"), key=lambda r: r["ratio"], default=None)
+    if worst is not None:
+        log(f"guided cost: worst {worst['ratio']:.2f}x ({worst['planner']} at {worst['sims']} simulations), "
+            f"measured in {result['seconds']:.0f} s")
+    return result
+
+
+def _phase_time(stored: dict[str, float], phase: str, elapsed: float, did_work: bool) -> float:
+    """A phase's wall time across resumed runs: what earlier runs spent on it plus this run's time when
+    this run did some of its work (a phase that only reused what was on disk keeps the stored time)."""
+    return stored.get(phase, 0.0) + elapsed if did_work else stored.get(phase, elapsed)
+
+
 def run_pipeline(cfg: PipelineConfig, log: Log = print, command: str | None = None) -> dict[str, Any]:
-    """Collect, train all three, evaluate, study data sizes, report. Returns the summary dict."""
+    """Collect, train all three, evaluate, study data sizes, report. Returns the summary dict.
+
+    Phase times are kept in ``timings.json`` under ``out``, so that a resumed run (or one that only
+    regenerates the report) reports the time each phase took when it ran, not the seconds of reuse; the
+    collection time is the one the histories file recorded."""
     import torch
 
     torch.set_num_threads(1)
@@ -294,18 +383,31 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, command: str | None = No
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     data_path, models = out / "data" / "histories.npz", out / "models"
+    stored = json.loads((out / TIMINGS_FILE).read_text()) if (out / TIMINGS_FILE).exists() and not cfg.fresh else {}
     timings: dict[str, float] = {}
-    t_all = t0 = time.perf_counter()
+    t0 = time.perf_counter()
     ds = collect_step(cfg, data_path, log)
-    timings["collect"], t0 = time.perf_counter() - t0, time.perf_counter()
+    # the file records the wall time of its collection (both parts of an extended one), reused or not
+    timings["collect"], t0 = float(ds.meta.get("collect_seconds", time.perf_counter() - t0)), time.perf_counter()
+    n_models = sum(1 for _ in models.glob("**/model.safetensors")) if models.exists() else 0
     train_info = train_step(cfg, models, data_path, log)
-    timings["train"], t0 = time.perf_counter() - t0, time.perf_counter()
+    trained = sum(1 for _ in models.glob("**/model.safetensors")) > n_models or (cfg.fresh and bool(train_info))
+    timings["train"], t0 = _phase_time(stored, "train", time.perf_counter() - t0, trained), time.perf_counter()
+    atomic_write_text(out / TIMINGS_FILE, json.dumps({**stored, **timings}, indent=1))
     with ResultsStore(out / "results.sqlite") as store:
-        sweep, study = evaluate_step(cfg, models, store, log)
-        timings["evaluate"] = time.perf_counter() - t0
-        timings["pipeline"] = time.perf_counter() - t_all
+        ran = []
+        sweep, study = evaluate_step(cfg, models, store, log, ran)
+        timings["evaluate"] = _phase_time(stored, "evaluate", time.perf_counter() - t0, any(ran))
+        timings["pipeline"] = timings["collect"] + timings["train"] + timings["evaluate"]
+        atomic_write_text(out / TIMINGS_FILE, json.dumps({**stored, **timings}, indent=1))
+        cost_path = out / COST_FILE
+        if cost_path.exists() and not cfg.fresh and not any(ran):
+            cost = json.loads(cost_path.read_text())
+        else:  # measured after the evaluation, alone on the machine's share this run has
+            cost = measure_guided_cost(cfg, models, log)
+            atomic_write_text(cost_path, json.dumps(cost, indent=1))
         t0 = time.perf_counter()
         result = pgp_report.write_report(out, cfg, store, sweep, study, train_info, ds, timings, log=log,
-                                         command=command)
+                                         command=command, cost=cost)
     timings["report"] = time.perf_counter() - t0
     return result

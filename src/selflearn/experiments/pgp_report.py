@@ -22,8 +22,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from selflearn.experiments import planning
 from selflearn.experiments import verdicts as paired
 from selflearn.figures import new_figure, save_figure
@@ -47,8 +45,10 @@ def _row(rows: Rows, planner: str, sims: int) -> dict | None:
 
 
 # ---- the checks, one function each --------------------------------------------------------------------
-def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
-    """Target: a guided simulation costs at most MAX_GUIDED_COST unguided ones."""
+def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict, cost: dict | None = None) -> list[Claim]:
+    """Target: a guided simulation costs at most MAX_GUIDED_COST unguided ones. The verdict reads the
+    like-for-like measurement (``pgp_pipeline.measure_guided_cost``: CPU time, planners interleaved on
+    the same seeds in one process) when there is one; the sweep's wall-time ratio is printed beside it."""
     ratios = []
     for s in budgets:
         u = _row(rows, "pomcpow", s)
@@ -56,14 +56,23 @@ def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict) -> lis
             r = _row(rows, g, s)
             if u and r and r["sims_per_second"] > 0:
                 ratios.append((u["sims_per_second"] / r["sims_per_second"], g, s))
-    if not ratios:
+    measured = [(r["ratio"], r["planner"], r["sims"]) for r in (cost or {}).get("rows", []) if r["planner"] in LEARNED]
+    if not ratios and not measured:
         return []
-    worst = max(ratios)
-    top = max(budgets)
-    at_top = ", ".join(f"{g} {x:.2f}x" for x, g, s in ratios if s == top)
-    return [dict(claim=f"target: a guided simulation costs at most {MAX_GUIDED_COST:g}x an unguided one",
-                 measured=f"worst ratio {worst[0]:.2f}x ({worst[1]} at {worst[2]} simulations); at {top}: {at_top}",
-                 verdict="met" if worst[0] <= MAX_GUIDED_COST else "not met")]
+    top = max(budgets) if budgets else max(s for _, _, s in measured)
+    claim = f"target: a guided simulation costs at most {MAX_GUIDED_COST:g}x an unguided one"
+
+    def describe(rs: list) -> str:
+        worst = max(rs)
+        at_top = ", ".join(f"{g} {x:.2f}x" for x, g, s in sorted(rs, key=lambda r: r[1]) if s == top)
+        return f"worst {worst[0]:.2f}x ({worst[1]} at {worst[2]} simulations); at {top}: {at_top}"
+
+    sweep = f"sweep (wall time per simulation, parallel workers, machine under load): {describe(ratios)}" if ratios else ""
+    if not measured:
+        return [dict(claim=claim, measured=sweep, verdict="met" if max(ratios)[0] <= MAX_GUIDED_COST else "not met")]
+    text = (f"CPU time per simulation, planners interleaved on {cost['episodes']} seeds per budget in one process: "
+            f"{describe(measured)}" + (f"; {sweep}" if sweep else ""))
+    return [dict(claim=claim, measured=text, verdict="met" if max(measured)[0] <= MAX_GUIDED_COST else "not met")]
 
 
 def pipeline_time(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
@@ -79,18 +88,20 @@ def pipeline_time(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
 
 
 #: the checks read from summary rows (costs and times, not comparisons of success between planners)
-SWEEP_CHECKS: tuple[Callable[[Rows, list[int], dict], list[Claim]], ...] = (guided_simulation_cost, pipeline_time)
+#: (the guided-simulation cost is checked apart, in ``claims``: it also reads the like-for-like measurement)
+SWEEP_CHECKS: tuple[Callable[[Rows, list[int], dict], list[Claim]], ...] = (pipeline_time,)
 
 
 def claims(rows: Rows, timings: dict[str, float], sweep_episodes: paired.Table,
-           study_episodes: dict[int, paired.Table] | None = None) -> list[Claim]:
+           study_episodes: dict[int, paired.Table] | None = None, cost: dict | None = None) -> list[Claim]:
     """The targets and the slides' claims. Comparisons between planners come from the paired episodes
     (:func:`selflearn.experiments.verdicts.paired_claims`: paired bootstrap over seeds, McNemar, steps on
     the seeds where both succeeded, "within noise" whenever the interval contains 0); the cost and time
     targets from the summary rows."""
     budgets = [s for s in sorted({r["sims"] for r in rows}) if s >= MIN_COMPARED_SIMS]
     out = paired.paired_claims(sweep_episodes, study_episodes)
-    return out + [c for check in SWEEP_CHECKS for c in check(rows, budgets, timings)]
+    return (out + guided_simulation_cost(rows, budgets, timings, cost)
+            + [c for check in SWEEP_CHECKS for c in check(rows, budgets, timings)])
 
 
 # ---- figures ----------------------------------------------------------------------------------------
@@ -150,7 +161,9 @@ def _setup_lines(cfg: Any, ds: Any, timings: dict[str, float], command: str) -> 
         "## Setup", "",
         f"- Data: {ds.n_episodes} unguided POMCPOW planning episodes ({params.get('sims')} simulations per "
         f"step, seeds from {ds.meta.get('first_seed')}, first-step hint {params.get('first_step_hint')}); "
-        f"summary: {json.dumps(ds.summary())}; executed success rate {100 * executed_success:.0f} %.",
+        f"summary: {json.dumps(ds.summary())}; executed success rate {100 * executed_success:.0f} %"
+        + (f"; the main models (the sweep) train on the first {cfg.episodes} episodes, the data-size study's on the "
+           "first N." if ds.n_episodes > cfg.episodes else "."),
         f"- Evaluation: {cfg.eval_episodes} paired-seed episodes per point (seeds {cfg.eval_seed}.."
         f"{cfg.eval_seed + cfg.eval_episodes - 1}), POMCPOW parameters {pomcpow}, 100 particles.",
         f"- Training: {'reference' if cfg.reference else 'CPU'} settings"
@@ -160,25 +173,55 @@ def _setup_lines(cfg: Any, ds: Any, timings: dict[str, float], command: str) -> 
         f"evaluate {timings.get('evaluate', 0) / 60:.1f} min, total {timings.get('pipeline', 0) / 60:.1f} min.", ""]
 
 
+def _stopping(info: dict[str, Any]) -> tuple[str, str, str]:
+    """(cap, steps run, whether early stopping fired) of one trained model, "n/a" where not recorded."""
+    cap, run, fired = info.get("steps_cap"), info.get("steps_run"), info.get("stopped_early")
+    return (str(cap) if cap is not None else "n/a", str(run) if run is not None else "n/a",
+            "n/a" if fired is None else ("yes" if fired else "no (reached the cap)"))
+
+
 def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
-    lines = ["## Training", "", "| model | data episodes | seconds | best step | held-out acc (all) | success vs failure "
-             "| fewer steps |", "|---|---|---|---|---|---|---|"]
+    lines = ["## Training", "", "| model | data episodes | seconds | step cap | steps run | early stopping fired | best step "
+             "| held-out acc (all) | success vs failure | fewer steps |", "|---|---|---|---|---|---|---|---|---|---|"]
     for _, info in sorted(train_info.items()):
         h = info.get("heldout", {}) or {}
         acc = [f"{h[k]:.3f}" if isinstance(h.get(k), (int, float)) and math.isfinite(h[k]) else "n/a"
                for k in ("acc", "acc_sf", "acc_steps")]
         secs = info.get("seconds")
         secs = f"{secs:.0f}" if isinstance(secs, (int, float)) else "n/a"
-        lines.append(f"| {info['method']} | {info['episodes']} | {secs} | {info.get('best_step', 'n/a')} | "
-                     + " | ".join(acc) + " |")
+        lines.append(f"| {info['method']} | {info['episodes']} | {secs} | " + " | ".join(_stopping(info))
+                     + f" | {info.get('best_step', 'n/a')} | " + " | ".join(acc) + " |")
     lines += ["", "Held-out accuracy: share of held-out PGP preference pairs (whole planning episodes held out) that V "
-              "orders correctly; IGP's regressed value is scored on the same pairs.", ""]
+              "orders correctly; IGP's regressed value is scored on the same pairs. Early stopping: every 100 steps "
+              "the selection score is measured on held-out episodes (PGP: accuracy on all strict pairs; SF-PGP: on "
+              "its success-vs-failure pairs; IGP: held-out value loss); training stops after 5 evaluations without "
+              "improvement and keeps the best step's weights.", ""]
+    notes = out / "NOTES.md"  # what changed since the previous run and why, written by whoever reran it
+    if notes.exists():
+        lines = ["## What changed since the previous run", "", notes.read_text().strip(), ""] + lines
     return lines + [f"![training {m}](training_{m}.png)" for m in LEARNED if (out / f"training_{m}.png").exists()]
 
 
-def _results_lines(rows: Rows, verdicts: list[Claim], study_rows: dict[int, Rows], traj: list[str]) -> list[str]:
+def _cost_lines(cost: dict | None) -> list[str]:
+    """The like-for-like guided-simulation cost table (``pgp_pipeline.measure_guided_cost``)."""
+    if not cost or not cost.get("rows"):
+        return []
+    lines = ["## Cost of a guided simulation", "",
+             f"Each planner on seeds {cost['seeds'][0]}..{cost['seeds'][1]} at every budget, taking turns episode by "
+             f"episode in one process with one torch thread (measured in {cost['seconds']:.0f} s); CPU time of the "
+             "whole episode (search, belief update, environment step) per simulation, and its ratio to unguided "
+             "POMCPOW's at the same budget.", "", "| planner | sims | simulations | CPU us / simulation | ratio to pomcpow |",
+             "|---|---|---|---|---|"]
+    for r in sorted(cost["rows"], key=lambda r: (r["planner"], r["sims"])):
+        lines.append(f"| {r['planner']} | {r['sims']} | {r['sims_total']} | {r['cpu_us_per_sim']:.0f} | {r['ratio']:.2f}x |")
+    return lines + [""]
+
+
+def _results_lines(rows: Rows, verdicts: list[Claim], study_rows: dict[int, Rows], traj: list[str],
+                   cost: dict | None = None) -> list[str]:
     lines = ["", "## Success rate and steps against simulations per step", "", planning.format_table(rows), "",
-             "![sweep](sweep.png)", "", "## Checks", "", "| claim | measured | verdict |", "|---|---|---|"]
+             "![sweep](sweep.png)", ""] + _cost_lines(cost) + ["## Checks", "", "| claim | measured | verdict |",
+                                                                "|---|---|---|"]
     lines += [f"| {v['claim']} | {v['measured']} | {v['verdict']} |" for v in verdicts]
     if study_rows:
         lines += ["", "## Data-size study (preference against regression)", ""]
@@ -192,7 +235,7 @@ def _results_lines(rows: Rows, verdicts: list[Claim], study_rows: dict[int, Rows
 
 def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict[int, list[dict]],
                  train_info: dict[str, Any], ds: Any, timings: dict[str, float], log=print,
-                 command: str | None = None) -> dict[str, Any]:
+                 command: str | None = None, cost: dict | None = None) -> dict[str, Any]:
     """report.md, its figures and summary.json under ``out``, all read from the store and the checkpoints."""
     out = Path(out)
     rows = planning.summarise(store, sweep)
@@ -208,12 +251,16 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict
             shutil.copyfile(src, out / f"training_{m}.png")
     traj = _trajectory_figures(out, cfg, sweep)
     verdicts = claims(rows, timings, paired.outcomes(store, sweep),
-                      {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None)
+                      {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost)
     cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
     lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
-    lines += _results_lines(rows, verdicts, study_rows, traj)
+    lines += _results_lines(rows, verdicts, study_rows, traj, cost)
+    from selflearn.experiments.fetch_report import outcomes_section  # fetching domains: endings, rash share
+
+    lines += outcomes_section(store, sweep, cfg.domain)
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     result = dict(rows=rows, study={str(k): v for k, v in study_rows.items()}, claims=verdicts, timings=timings,
+                  guided_cost=cost,
                   train={k: dict(v) for k, v in train_info.items()}, figures=figures + traj)
     atomic_write_text(out / "summary.json", json.dumps(result, indent=1, default=str))
     log(f"report: {out / 'report.md'}")

@@ -132,4 +132,12 @@ def paired_claims(sweep: Table, study: dict[int, Table] | None = None) -> list[d
                               f"({small} planning episodes, {s} simulations)")
             if c:
                 out.append(c)
+        for n in sorted(study):  # the larger data sizes: the same paired comparison, no claim of the slides
+            if n == small:
+                continue
+            for s in sorted({s for _, s in study[n]}):
+                c = success_claim(study[n], ("pgp", s), ("igp", s),
+                                  f"data-size study: PGP against IGP with {n} planning episodes ({s} simulations)")
+                if c:
+                    out.append(c)
     return out

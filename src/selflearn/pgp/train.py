@@ -41,10 +41,13 @@ CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()
 width 64 / 1 layer / feed-forward 256 instead of 128 / 3 / 512 (inside the search every new node costs
 one token through every layer, and on a CPU core a layer costs about 45 us per node, so one layer
 keeps a guided simulation within a few times an unguided one); 128 pairs per step instead of batch
-4096; lr 1e-3 instead of 1e-4 (fewer steps); at most 2000 steps, patience 5 evaluations (the first
-round capped training at 1000 steps, where PGP's best step was the cap, so early stopping never
-fired); 32 histories x 32 actions for the VAE instead of 64 x 64. Both presets use a VAE decoder standard deviation of 0.1 (``NetConfig.vae_sigma``; see
-``pgp.vae`` for why not 1) and clip the gradients of the history network and of the VAE apart.
+4096; lr 1e-3 instead of 1e-4 (fewer steps); at most 10000 steps, patience 5 evaluations every 100
+steps (with caps of 1000 and then 2000 PGP's best step was at or next to the cap, so early stopping never
+fired; at 10000 every light-dark model stops early, PGP after 2800-2900 steps: the cap is a safety
+bound, and the checkpoint records the cap, the steps run and whether early stopping ended the run);
+32 histories x 32 actions for the VAE instead of 64 x 64. Both presets use a VAE decoder standard
+deviation of 0.1 (``NetConfig.vae_sigma``; see ``pgp.vae`` for why not 1) and clip the gradients of the
+history network and of the VAE apart.
 """
 
 from __future__ import annotations
@@ -94,7 +97,7 @@ IDENTITY_CALIBRATION = {"a": 1.0, "b": 0.0}
 @dataclass(frozen=True)
 class TrainConfig:
     method: str = "pgp"
-    steps: int = 2000  # the cap; early stopping usually ends training before it
+    steps: int = 10000  # the cap; early stopping (patience evaluations without gain) ends training before it
     batch_pairs: int = 128  # preference pairs per step (PGP, SF-PGP)
     value_batch: int = 128  # executed-episode nodes per step (IGP value)
     policy_batch: int = 128  # success nodes per step (IGP imitation)
@@ -305,6 +308,8 @@ class TrainResult:
     seconds: float
     best_step: int
     heldout: dict[str, float]
+    steps_run: int = 0  # gradient steps actually taken (<= the cap ``TrainConfig.steps``)
+    stopped_early: bool = False  # True when early stopping ended training before the cap
 
 
 @dataclass
@@ -378,16 +383,19 @@ class _Best:
     def __init__(self, model: GuideModel, patience: int):
         self.loss, self.step, self.bad = math.inf, 0, 0
         self.patience = patience
+        self.last_step, self.stopped_early = 0, False  # the last step run; True when patience ran out
         self.state = {k: v.clone() for k, v in model.state_dict().items()}
 
     def update(self, model: GuideModel, loss: float, step: int) -> bool:
         """Record an evaluation; True when training should stop (patience exhausted)."""
+        self.last_step = step
         if loss < self.loss - MIN_IMPROVEMENT:
             self.loss, self.step, self.bad = loss, step, 0
             self.state = {k: v.clone() for k, v in model.state_dict().items()}
             return False
         self.bad += 1
-        return self.bad >= self.patience
+        self.stopped_early = self.bad >= self.patience
+        return self.stopped_early
 
 
 def _gradient_step(model: GuideModel, opt: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -447,7 +455,9 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
     def save(best: _Best, curve: list, final: dict | None = None) -> Checkpoint:
         model.load_state_dict(best.state)
         model.eval()
-        return _save(model, cfg, ds, split.train, out_dir, action_low, action_high, dataset_path, curve, best.step, final)
+        stop = dict(steps_cap=cfg.steps, steps_run=best.last_step, stopped_early=best.stopped_early)
+        return _save(model, cfg, ds, split.train, out_dir, action_low, action_high, dataset_path, curve, best.step, final,
+                     stop)
 
     best, curve = fit(model, ds, cfg, objective, eval_pairs, progress, on_non_finite=lambda b, c: save(b, c))
     model.load_state_dict(best.state)
@@ -455,10 +465,12 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
     final = pair_accuracy(model, ds, eval_pairs)
     final["heldout_is_train"] = float(split.heldout_is_train)
     ck = save(best, curve, final)
-    return TrainResult(checkpoint=ck, curve=curve, seconds=time.perf_counter() - start, best_step=best.step, heldout=final)
+    return TrainResult(checkpoint=ck, curve=curve, seconds=time.perf_counter() - start, best_step=best.step, heldout=final,
+                       steps_run=best.last_step, stopped_early=best.stopped_early)
 
 
-def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best_step, final=None):
+def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best_step, final=None,
+          stop=None):
     calibration = calibrate(model, ds, train_ids, cfg.method, seed=cfg.seed)
     dataset_info = dict(ds.meta, summary=ds.summary())
     if dataset_path is not None:
@@ -466,7 +478,7 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
     ck = Checkpoint(method=cfg.method, model=model, train=cfg.to_dict(), dataset=dataset_info, calibration=calibration,
                     action_low=list(action_low if action_low is not None else []),
                     action_high=list(action_high if action_high is not None else []),
-                    extra=dict(best_step=best_step, heldout=final or {}))
+                    extra=dict(best_step=best_step, heldout=final or {}, **(stop or {})))
     if out_dir is not None:
         out_dir = Path(out_dir)
         save_checkpoint(ck, out_dir)

@@ -1,0 +1,32 @@
+"""The PGP pipeline's data step: a data-size study beyond the main models' episodes extends the file."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selflearn.errors import UserError
+from selflearn.experiments.pgp_pipeline import COLLECT_SEED, PipelineConfig, collect, collect_step
+
+
+def test_a_study_size_above_the_episodes_extends_the_histories_by_the_next_seeds(tmp_path):
+    data = tmp_path / "data" / "histories.npz"
+    data.parent.mkdir()
+    first = collect(data, 2, sims=6, workers=1, progress=False)
+    cfg = PipelineConfig(out=str(tmp_path), episodes=2, collect_sims=6, data_sizes=(1, 3), workers=1, progress=False)
+    cfg.check()
+    assert cfg.data_episodes == 3
+    ds = collect_step(cfg, data, log=lambda *_: None)
+    assert ds.n_episodes == 3 and list(ds.episode_ids()) == [COLLECT_SEED, COLLECT_SEED + 1, COLLECT_SEED + 2]
+    assert ds.meta["episodes"] == 3 and ds.meta["collect_seconds"] > first.meta["collect_seconds"]
+    # the first two episodes are the file's, unchanged; the main models read exactly them
+    head = ds.subset_episodes(2)
+    assert len(head) == len(first) and np.array_equal(head.success, first.success)
+    assert sorted(p.name for p in data.parent.iterdir()) == ["histories.npz"]  # the extra part is folded in
+    again = collect_step(cfg, data, log=lambda *_: None)  # enough now: reused
+    assert again.n_episodes == 3
+
+
+def test_a_data_size_below_one_is_refused(tmp_path):
+    with pytest.raises(UserError, match="--data-sizes 0 must be >= 1"):
+        PipelineConfig(out=str(tmp_path), data_sizes=(0, 10)).check()

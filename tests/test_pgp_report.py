@@ -1,0 +1,37 @@
+"""The PGP report's cost check reads the like-for-like measurement, and a resumed pipeline keeps the
+phase times of the run that did the work."""
+
+from __future__ import annotations
+
+import pytest
+
+from selflearn.experiments import pgp_report
+from selflearn.experiments.pgp_pipeline import _phase_time
+
+
+def _row(planner, sims, sps):
+    return dict(planner=planner, sims=sims, sims_per_second=sps)
+
+
+def _cost(ratios):
+    return dict(episodes=10, seeds=[0, 9], seconds=12.0,
+                rows=[dict(planner=p, sims=s, ratio=r, sims_total=100, cpu_us_per_sim=10.0) for (p, s), r in ratios.items()])
+
+
+def test_the_cost_verdict_reads_the_interleaved_measurement_not_the_loaded_sweep():
+    # the sweep under load says 5x (not met); the interleaved CPU measurement says 2.5x (met)
+    rows = [_row("pomcpow", 10, 5000.0), _row("igp", 10, 1000.0), _row("pgp", 10, 2500.0)]
+    cost = _cost({("pomcpow", 10): 1.0, ("igp", 10): 2.5, ("pgp", 10): 1.8})
+    (claim,) = pgp_report.guided_simulation_cost(rows, [10], {}, cost)
+    assert claim["verdict"] == "met"
+    assert "worst 2.50x (igp at 10 simulations)" in claim["measured"] and "5.00x" in claim["measured"]
+    (claim,) = pgp_report.guided_simulation_cost(rows, [10], {}, _cost({("pomcpow", 10): 1.0, ("igp", 10): 4.2}))
+    assert claim["verdict"] == "not met"
+    (claim,) = pgp_report.guided_simulation_cost(rows, [10], {})  # no measurement: the sweep decides
+    assert claim["verdict"] == "not met" and claim["measured"].startswith("sweep")
+
+
+def test_phase_time_keeps_the_stored_time_of_a_phase_that_only_reused():
+    assert _phase_time({"train": 600.0}, "train", 0.5, did_work=False) == 600.0
+    assert _phase_time({"train": 600.0}, "train", 100.0, did_work=True) == pytest.approx(700.0)  # resumed: summed
+    assert _phase_time({}, "train", 3.0, did_work=False) == 3.0
