@@ -159,3 +159,17 @@ def test_timing_cell_trains_one_agent_alone():
     c.update(steps=300, n_bits=4)
     r = P.timing_cell(c)
     assert r["env_steps"] == 300 and r["train_seconds"] > 0 and np.isclose(r["ms_per_step"], 1000 * r["train_seconds"] / 300)
+
+
+def test_within_noise_is_the_shared_verdict_rule_not_the_interval_alone():
+    def doc_for(seeds):
+        rows = []
+        for s in range(seeds):
+            rows.append(bit_row("ddqn", "pprop", "shaped", s, 12 + s % 2))
+            rows.append(bit_row("ddqn", "expr", "shaped", s, 8))
+        return cell(L.document(rows, "t.sqlite", "paper-faithful", seeds), "discrete", "discrete", "shaped")
+    three = doc_for(3)
+    assert three["difference"]["low"] > 0, "the bootstrap interval alone excludes 0 ..."
+    assert three["within_noise"], "... but with 3 seeds the sign-flip p is 0.25: within noise"
+    six = doc_for(6)
+    assert six["difference"]["low"] > 0 and six["difference"]["p_value"] < 0.05 and not six["within_noise"]

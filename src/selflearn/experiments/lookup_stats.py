@@ -16,9 +16,9 @@ Computed from the results store (rows of kind ``partA``, e.g. the ``paper-faithf
   best combination is the winner; the runner-up is the second best;
 * ``difference``: winner - runner-up, paired over seeds, on the first criterion where their means differ,
   with a percentile bootstrap interval over seeds and the sign-flip p (``experiments.stats``);
-  ``within_noise`` when that interval contains 0. The sign-flip p is shown beside it: with 3 seeds its
-  smallest possible value is 0.25, so no 3-seed difference reaches the evidence ``stats.verdict`` asks
-  for a verdict (the claims below use ``stats.verdict`` itself);
+  ``within_noise`` unless ``stats.verdict`` (the rule of every report) separates them: the interval
+  excludes 0 *and* the sign-flip p is below 0.05. With 3 seeds the smallest possible p is 0.25, so every
+  3-seed difference is within noise, however the bootstrap interval looks;
 * ``agreement`` with the paper: "agree" (same method and memory), else "within noise" (the paper's pick
   is within noise of our winner), else "method only" / "disagree"; "paper's pick not measured" while a
   partly run grid has no cells of the paper's combination, "not measured" when the cell has none at all.
@@ -85,8 +85,8 @@ RULE = ("Candidates: every (method, memory) at batch 64 with the paper's explora
         "episodes to solve (mean over successful attempts); pendulum final greedy return (mean of the last 3 "
         "tests), mean over all tests. Winner: best mean score over seeds; the difference to the runner-up is "
         "paired over seeds on the first criterion where the means differ, with a 95% percentile bootstrap "
-        "interval over seeds and the paired sign-flip p; within noise when the interval contains 0 (with 3 seeds the "
-        "sign-flip p is at least 0.25, so no difference here is a verdict by experiments.stats.verdict).")
+        "interval over seeds and the paired sign-flip p; within noise unless experiments.stats.verdict separates them "
+        "(the interval excludes 0 and the sign-flip p is below 0.05: never with 3 seeds, whose smallest p is 0.25).")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -170,10 +170,11 @@ def _interval_dict(iv, criterion: str) -> dict[str, Any] | None:
 
 
 def _noise(iv) -> bool:
-    """Within noise: the paired interval contains 0 (or is not measurable)."""
-    if iv is None or not (math.isfinite(iv.low) and math.isfinite(iv.high)):
-        return True
-    return iv.contains_zero()
+    """Within noise unless ``stats.verdict`` separates the two (the one rule of every report: the paired
+    interval excludes 0 and the sign-flip p is below 0.05; never with 3 seeds, whose smallest p is 0.25)."""
+    from selflearn.experiments.stats import WITHIN_NOISE, verdict
+
+    return iv is None or verdict(iv).label == WITHIN_NOISE
 
 
 def _ranked(rows: Iterable[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
