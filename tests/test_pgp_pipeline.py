@@ -30,3 +30,16 @@ def test_a_study_size_above_the_episodes_extends_the_histories_by_the_next_seeds
 def test_a_data_size_below_one_is_refused(tmp_path):
     with pytest.raises(UserError, match="--data-sizes 0 must be >= 1"):
         PipelineConfig(out=str(tmp_path), data_sizes=(0, 10)).check()
+
+
+def test_the_pipeline_plans_with_the_domains_own_pomcpow_settings(tmp_path):
+    from selflearn.envs.fetch_common import POMCPOW_DEFAULTS
+    from selflearn.experiments.pgp_pipeline import eval_configs
+    from selflearn.experiments.planning import with_domain_defaults
+
+    assert with_domain_defaults("lightdark", {}) == {}, "light-dark keeps the library defaults (and its store keys)"
+    assert with_domain_defaults("fetch-known", {"c": 5.0})["c"] == 5.0, "the user's settings win"
+    params = eval_configs("pomcpow", [10], 1, 0, None, domain="fetch-known")[0]["params"]
+    assert params["sims"] == 10 and all(params[k] == v for k, v in POMCPOW_DEFAULTS.items() if k != "sims")
+    ds = collect(tmp_path / "h.npz", 1, sims=3, workers=1, domain="fetch-known", keep_failures=0.1, progress=False)
+    assert ds.meta["params"]["c"] == POMCPOW_DEFAULTS["c"] and ds.meta["params"]["k_a"] == POMCPOW_DEFAULTS["k_a"]

@@ -63,7 +63,7 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
     check_seed(seed, "--seed", count=episodes)
     planning.check_fraction("keep-failures", keep_failures)
     check_output_file(out_path, "dataset file")
-    p = POMCPOWParams.from_dict({**(params or {}), "sims": sims})
+    p = POMCPOWParams.from_dict({**planning.with_domain_defaults(domain, params), "sims": sims})
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
     configs = [dict(domain=domain, seed=seed + i, planner="pomcpow", params=p.to_dict(), model=None,
                     n_particles=n_particles, keep_failures=keep_failures) for i in range(episodes)]
@@ -162,7 +162,8 @@ def eval_configs(planner: str, sims: Sequence[int], episodes: int, seed: int, mo
                  n_particles: int = planning.DEFAULT_PARTICLES) -> list[dict]:
     """The evaluation episodes of one planner (a learned one from ``model_dir``, a model folder or a
     folder of them), keyed by the hash of its model."""
-    return planning.plan_configs(domain, planner, sims, episodes, seed, planning.parse_params(params or {}),
+    return planning.plan_configs(domain, planner, sims, episodes, seed,
+                                 planning.parse_params(planning.with_domain_defaults(domain, params)),
                                  None if model_dir is None else str(model_dir), n_particles)
 
 

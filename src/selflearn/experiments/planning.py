@@ -109,6 +109,12 @@ def parse_params(pairs: Sequence[str] | dict[str, Any] | None, sims: int | None 
     return POMCPOWParams.from_dict(d)
 
 
+def with_domain_defaults(domain: str, params: dict[str, Any] | None) -> dict[str, Any]:
+    """``params`` over the domain's own POMCPOW settings (``domain_defaults``): what the pipeline's
+    collection and evaluation run, as ``selflearn plan`` does (the user's keys win)."""
+    return {**(DOMAINS.get(domain).info.get("pomcpow_defaults") or {}), **(params or {})}
+
+
 def domain_defaults(domain: str) -> list[str]:
     """The domain's own POMCPOW settings (registry info ``pomcpow_defaults``) as NAME=VALUE pairs, to be
     given before the user's ``--param`` pairs (which override them); [] for a domain without any."""
