@@ -49,6 +49,7 @@ import torch
 from selflearn.errors import NonFiniteError, UserError
 from selflearn.rl.build import build, episode_limit
 from selflearn.rl.config import RunConfig
+from selflearn.rl.trainer import greedy_summary
 from selflearn.rl.lockstep_envs import LoopEnv, make_vec_env
 from selflearn.rl.lockstep_explore import StackedExploration
 from selflearn.rl.lockstep_memory import StackedMemory
@@ -202,15 +203,7 @@ class LockstepGroup:
 
     @staticmethod
     def _summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:
-        has_success = all(s is not None for s in successes)
-        return {
-            "episodes": episodes,
-            "mean_return": float(np.mean(returns)),
-            "std_return": float(np.std(returns)),
-            "mean_length": float(np.mean(lengths)),
-            "success_rate": float(np.mean([bool(s) for s in successes])) if has_success else None,
-            "returns": [float(r) for r in returns],
-        }
+        return greedy_summary(episodes, returns, lengths, successes)
 
     def _evaluate_loop(self, positions: list[int], tags: list[int]) -> dict[int, dict[str, Any]]:
         """``_evaluate`` on Gymnasium envs stepped one by one (only the active slots; the success flag may be

@@ -147,25 +147,16 @@ class StackedParams:
         (the last layer without ReLU, tanh where the network ends with one); ``keep=[]`` collects every
         layer's input (and the tanh output) for ``backward``. A group of one runs the single agent's
         kernels on its 2-D tensors (``FlatParams.forward``), so that it is bitwise the single-agent run."""
-        if self.single:
-            return self._forward_one(x[0], keep).unsqueeze(0)
-        for i, (w_t, b) in enumerate(zip(self.w_t, self.b3)):
-            if keep is not None:
-                keep.append(x)
-            x = torch.baddbmm(b, x, w_t)
-            if i < self.last:
-                x = x.relu_()
-        if self.tanh_out:
-            x = torch.tanh(x)
-            if keep is not None:
-                keep.append(x)
-        return x
+        if self.single:  # 2-D tensors and addmm, as FlatParams.forward
+            return self._layers(x[0], self.w_t1, self.b1, torch.addmm, keep).unsqueeze(0)
+        return self._layers(x, self.w_t, self.b3, torch.baddbmm, keep)
 
-    def _forward_one(self, x: torch.Tensor, keep: list[torch.Tensor] | None) -> torch.Tensor:
-        for i, (w_t, b) in enumerate(zip(self.w_t1, self.b1)):
+    def _layers(self, x: torch.Tensor, weights, biases, affine, keep: list[torch.Tensor] | None) -> torch.Tensor:
+        """The layers of ``forward``; ``affine(b, x, w_t)`` is addmm (one agent) or baddbmm (K agents)."""
+        for i, (w_t, b) in enumerate(zip(weights, biases)):
             if keep is not None:
                 keep.append(x)
-            x = torch.addmm(b, x, w_t)
+            x = affine(b, x, w_t)
             if i < self.last:
                 x = x.relu_()
         if self.tanh_out:

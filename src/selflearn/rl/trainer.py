@@ -79,6 +79,11 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
         returns.append(total)
         lengths.append(n)
         successes.append(success)
+    return greedy_summary(episodes, returns, lengths, successes)
+
+
+def greedy_summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:
+    """A greedy evaluation's figures from its episodes (``evaluate_greedy``; lockstep groups share it)."""
     has_success = all(s is not None for s in successes)
     return {
         "episodes": episodes,
