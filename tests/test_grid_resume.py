@@ -38,7 +38,10 @@ def test_duplicate_configs_run_once(tmp_path):
 
 
 DRIVER = textwrap.dedent("""
-    import sys
+    import signal, sys
+    # Ctrl-C as a terminal delivers it: a launcher in the background (a non-interactive shell's `cmd &`, as
+    # CI may run the suite) leaves SIGINT ignored, and every child would inherit that
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from selflearn.experiments import testing_jobs
     from selflearn.experiments.executor import LocalExecutor
     from selflearn.experiments.grid import run_grid
