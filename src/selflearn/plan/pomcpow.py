@@ -364,14 +364,7 @@ class POMCPOW:
             hao.states.append(sp)
             hao.rewards.append(r)
             cum.append(cum[-1] + obs_lik(hao.o, s, a, sp))
-            total = cum[-1]                               # s', r ~ B(hao) by weight
-            if total > 0.0:
-                i = bisect_right(cum, rng.random() * total)
-                if i >= len(cum):
-                    i = len(cum) - 1
-            else:
-                i = int(rng.integers(len(cum)))
-            sp, r = hao.states[i], hao.rewards[i]
+            sp, r = hao.sample(rng)                       # s', r ~ B(hao) by weight
             if records:
                 self._trace.append((a, hao.o, r))
             path.append((h, ha, r))
