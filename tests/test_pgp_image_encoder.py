@@ -85,3 +85,34 @@ def test_a_model_trained_on_another_domain_is_one_user_error(tmp_path):
     from selflearn.experiments.planning import plan_configs
     with pytest.raises(UserError, match="trained on domain 'fetch-known'"):
         plan_configs("lightdark", "pgp", [10], 1, model_dir=str(tmp_path))
+
+
+def test_each_distinct_image_goes_through_the_cnn_once_with_the_same_encodings_and_gradients():
+    from selflearn.plan.history import HistoryBatch
+
+    rng = np.random.default_rng(3)
+    m, L = 6, 5
+    _, _, o = image_history(rng, T=L)
+    obs = np.repeat(o.numpy(), m, axis=0)                  # every history starts from the same prefix ...
+    obs[3:, 3:] = obs[3:, 3:] + 0.25                       # ... and half of them sees other images later
+    obs[:, 4:] *= np.arange(m)[:, None, None] % 2          # and some positions are the zero padding
+    ds = HistoryBatch(actions=rng.normal(size=(m, L, CFG.act_dim)), observations=obs, rewards=np.zeros((m, L)),
+                      lengths=np.full(m, L), prefix=np.zeros(m), tree_steps=np.zeros(m), success=np.zeros(m, bool),
+                      executed=np.zeros(m, bool), goal=rng.normal(size=(m, CFG.goal_dim)), episode=np.zeros(m))
+    rows = np.array([0, 1, 3, 4, 5, 0])
+    g, a, full_obs = ds.gather(rows, L)
+    g2, a2, distinct, index = ds.gather_distinct(rows, L)
+    np.testing.assert_array_equal(distinct[index], full_obs)
+    np.testing.assert_array_equal(a2, a), np.testing.assert_array_equal(g2, g)
+    assert len(distinct) == len(np.unique(full_obs.reshape(-1, full_obs.shape[-1]), axis=0)) < full_obs[:, :, 0].size
+    torch.manual_seed(0)
+    net = HistoryNet(CFG).eval()
+    z = net.encode(*(torch.from_numpy(x) for x in (g, a, full_obs)))
+    z2 = net.encode(*(torch.from_numpy(x) for x in (g2, a2, distinct, index)))
+    np.testing.assert_allclose(z2.detach(), z.detach(), atol=1e-6)
+    grads = []
+    for out in (z, z2):
+        net.zero_grad()
+        (out ** 2).sum().backward()
+        grads.append(net.obs_enc.conv[0].weight.grad.clone())
+    np.testing.assert_allclose(grads[1], grads[0], rtol=1e-4, atol=1e-5)

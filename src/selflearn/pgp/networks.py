@@ -172,16 +172,24 @@ class HistoryNet(nn.Module):
         """What an observation contributes to its token: the CNN's features for image observations, else itself."""
         return obs if self.obs_enc is None else self.obs_enc(obs)
 
-    def tokens(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        """goal (B, g), act (B, T+1, a), obs (B, T+1, o) (position 0 = (0, o_0)) -> tokens (B, T+2, d)."""
-        x = torch.cat([self.goal_in(goal)[:, None], self.step_in(torch.cat([act, self.obs_features(obs)], dim=-1))], dim=1)
+    def tokens(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor,
+               obs_index: torch.Tensor | None = None) -> torch.Tensor:
+        """goal (B, g), act (B, T+1, a), obs (B, T+1, o) (position 0 = (0, o_0)) -> tokens (B, T+2, d).
+        With ``obs_index`` (B, T+1), ``obs`` holds distinct observations (U, o) and position p reads
+        ``obs[obs_index[p]]``: each distinct image goes through the CNN once (the same tokens)."""
+        feat = self.obs_features(obs)
+        if obs_index is not None:
+            feat = feat[obs_index]
+        x = torch.cat([self.goal_in(goal)[:, None], self.step_in(torch.cat([act, feat], dim=-1))], dim=1)
         return x + self.pos[: x.shape[1]]
 
-    def encode(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
-        """Encodings (B, T+2, d) of every prefix: index t + 1 is z_t of h_t (index 0 is the goal alone)."""
+    def encode(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor,
+               obs_index: torch.Tensor | None = None) -> torch.Tensor:
+        """Encodings (B, T+2, d) of every prefix: index t + 1 is z_t of h_t (index 0 is the goal alone).
+        ``obs_index``: see :meth:`tokens`."""
         if act.shape[1] + 1 > self.cfg.max_len:
             raise ValueError(f"history of {act.shape[1] - 1} steps exceeds max_len {self.cfg.max_len} - 2")
-        x = self.drop(self.tokens(goal, act, obs))
+        x = self.drop(self.tokens(goal, act, obs, obs_index))
         for block in self.blocks:
             x, _, _ = block(x)
         return self.ln_f(x)

@@ -169,8 +169,12 @@ def net_config_for(ds: HistoryBatch, overrides: dict[str, Any]) -> NetConfig:
 def _encode_nodes(model: GuideModel, ds: HistoryBatch, hist: np.ndarray, t: np.ndarray):
     """z_t (node), z_{t-1} (its parent, where a_t was chosen) and a_t for nodes (hist, t), t >= 1."""
     T = int(t.max())
-    g, a, o = ds.gather(hist, T)
-    z = model.net.encode(torch.from_numpy(g), torch.from_numpy(a), torch.from_numpy(o))  # (B, T+2, d)
+    if model.net.obs_enc is not None:  # images: each distinct one through the CNN once (most repeat in a batch)
+        g, a, o, index = ds.gather_distinct(hist, T)
+        z = model.net.encode(torch.from_numpy(g), torch.from_numpy(a), torch.from_numpy(o), torch.from_numpy(index))
+    else:
+        g, a, o = ds.gather(hist, T)
+        z = model.net.encode(torch.from_numpy(g), torch.from_numpy(a), torch.from_numpy(o))  # (B, T+2, d)
     idx = torch.arange(len(hist))
     tt = torch.from_numpy(t)
     return z[idx, tt + 1], z[idx, tt], torch.from_numpy(a)[idx, tt]

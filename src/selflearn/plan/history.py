@@ -157,6 +157,32 @@ class HistoryBatch:
         act[:, 1:] = self.actions[rows, :steps]
         return self.goal[rows], act, self.observations[rows, : steps + 1]
 
+    def gather_distinct(self, rows: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Like :meth:`gather`, with each distinct observation once: goals (B, g), actions (B, steps + 1, a),
+        the distinct observations (U, o) and their index per position (B, steps + 1), so that
+        ``distinct[index]`` is ``gather``'s observations. Histories of one search tree share their
+        executed prefix and many nodes, and the padding is one zero observation, so a batch of image
+        histories holds about a third as many distinct images as positions (an image encoder then runs
+        once per distinct image)."""
+        rows = np.asarray(rows, dtype=np.int64)
+        ids = self.observation_ids()[rows, : steps + 1]
+        distinct, first, index = np.unique(ids, return_index=True, return_inverse=True)
+        flat = self.observations.reshape(-1, self.obs_dim)
+        origin = (rows[:, None] * self.observations.shape[1] + np.arange(steps + 1)).ravel()[first]
+        act = np.zeros((len(rows), steps + 1, self.action_dim), np.float32)
+        act[:, 1:] = self.actions[rows, :steps]
+        return self.goal[rows], act, flat[origin], index.reshape(len(rows), steps + 1)
+
+    def observation_ids(self) -> np.ndarray:
+        """(m, L + 1) ids of the observations: equal ids for equal observations (byte for byte), computed
+        once per batch and cached."""
+        if getattr(self, "_obs_ids", None) is None:
+            flat = np.ascontiguousarray(self.observations).reshape(-1, self.obs_dim)
+            seen: dict[bytes, int] = {}
+            ids = np.fromiter((seen.setdefault(row.tobytes(), len(seen)) for row in flat), np.int64, len(flat))
+            self._obs_ids = ids.reshape(self.observations.shape[:2])
+        return self._obs_ids
+
     # ---- subsets ---------------------------------------------------------------------------------
     def select(self, rows: np.ndarray) -> "HistoryBatch":
         """The histories ``rows`` (indices or a boolean mask), same meta, padding cut to the longest."""
