@@ -93,3 +93,40 @@ def test_the_checkpoint_records_the_cap_and_whether_early_stopping_fired(data, t
 
     capped = train(data, "igp", tmp_path / "capped", {**TINY, "patience": 100}, progress=False)
     assert not capped.stopped_early and capped.steps_run == TINY["steps"]
+
+
+def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data):
+    """A domain whose policy proposes only some actions (fetch: PLACE) restricts the VAE's decision points:
+    IGP imitates only such actions, PGP's Q-weighted VAE sits out a batch without such decision points."""
+    from selflearn.experiments.pgp_pipeline import uniform_action_sampler
+    from selflearn.pgp.networks import GuideModel
+    from selflearn.pgp.train import TrainConfig, make_objective, net_config_for, split_rows
+
+    def objective(method, keep):
+        cfg = TrainConfig(method=method, **TINY)
+        model = GuideModel(net_config_for(data, cfg.net))
+        rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
+        return make_objective(model, data, cfg, split_rows(data, cfg), uniform_action_sampler("lightdark"), rng, gen,
+                              policy_filter=keep)
+
+    rightward = lambda a: np.asarray(a)[..., 0] > 0  # noqa: E731  (a stand-in for "is a PLACE")
+    igp = objective("igp", rightward)
+    _, _, ph, pt = igp.heldout_batch
+    taken = data.actions[ph, pt - 1]
+    assert len(ph) and np.all(taken[:, 0] > 0)
+    assert np.any(data.actions[data.success][:, :, 0] < 0)  # the filter did drop some success actions
+    _, parts = objective("pgp", lambda a: np.zeros(len(a), bool)).step()
+    assert parts["loss_pi"] == 0.0
+    _, parts = objective("pgp", None).step()
+    assert parts["loss_pi"] != 0.0
+
+
+def test_the_fetching_policy_proposes_places_only():
+    from selflearn.envs.fetch_common import PLACE
+    from selflearn.experiments.pgp_pipeline import policy_filter, uniform_action_sampler
+
+    keep = policy_filter("fetch-known")
+    acts = uniform_action_sampler("fetch-known")(200, np.random.default_rng(0))
+    assert acts.shape == (200, 4) and np.all(acts[:, 0] == PLACE) and np.all(keep(acts))
+    assert not keep(np.array([[0.0, 0.6, 0.0, 0.0]]))[0]  # a PICK
+    assert policy_filter("lightdark") is None

@@ -63,3 +63,28 @@ def test_every_data_size_of_the_study_gets_its_paired_comparison():
     assert slide["verdict"].startswith("supported")
     large = by["data-size study: PGP against IGP with 1000 planning episodes (40 simulations)"]
     assert "95% CI" in large["verdict"] and not large["verdict"].startswith("supported")
+
+
+def test_the_fetching_targets_compare_pgp_with_igp_and_pomcpow_at_the_top_budget():
+    """At the largest budget: PGP's success against IGP's and POMCPOW's, and PGP's steps against IGP's on the
+    seeds where both succeeded. A large success gap is supported, a tie is within noise."""
+    rates = {("pgp", 10): 0.5, ("pgp", 100): 0.8, ("igp", 100): 0.2, ("pomcpow", 100): 0.78}
+    configs, store = _configs_and_store(rates)
+    by = {c["claim"]: c for c in V.top_budget_claims(V.outcomes(store, configs))}
+    assert by["target: at 100 simulations PGP succeeds at least as often as IGP"]["verdict"].startswith("supported")
+    assert by["target: at 100 simulations PGP succeeds at least as often as POMCPOW"]["verdict"].startswith("within noise")
+    steps = by["target: at 100 simulations PGP needs no more steps than IGP"]
+    assert "where both succeeded" in steps["measured"] and "CI" in steps["verdict"]
+    assert steps["verdict"].startswith("within noise")  # the steps are drawn alike for every planner
+
+
+def test_the_pipeline_time_target_is_the_domains():
+    from selflearn.experiments import pgp_report
+
+    import selflearn.envs  # noqa: F401  (registers the domains)
+
+    assert pgp_report.domain_targets("lightdark") == dict(minutes=60.0, at_top=False)
+    assert pgp_report.domain_targets("fetch-known") == dict(minutes=90.0, at_top=True)
+    slow = pgp_report.pipeline_time(dict(pipeline=75 * 60.0), pgp_report.domain_targets("fetch-unknown")["minutes"])
+    assert "90 minutes" in slow[0]["claim"] and slow[0]["verdict"] == "met"
+    assert pgp_report.pipeline_time(dict(pipeline=75 * 60.0), 60)[0]["verdict"] == "not met"

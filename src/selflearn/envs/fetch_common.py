@@ -958,6 +958,16 @@ class FetchModel:
             return np.array([PICK, x, y, 0.0])
         return sample_place(rng)
 
+    def policy_proposes(self, actions: np.ndarray) -> np.ndarray:
+        """Which actions (..., 4) are of the kind the learned policy proposes: PLACE only (reference; PICK
+        stays the random guide's). The VAE learns at the decision points whose action was a PLACE."""
+        return np.asarray(actions)[..., 0] > 0.5
+
+    def sample_policy_actions(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n uniform actions of the kind the policy proposes (the reference's PLACE distribution), the
+        candidates the Q-weighted VAE is trained on."""
+        return np.stack([sample_place(rng) for _ in range(n)]) if n else np.zeros((0, 4))
+
     def node_action(self, node: Any, rng: np.random.Generator, proposal: np.ndarray | None = None) -> np.ndarray:
         """The action a learned guide adds at search node h (reference): with an empty hand a PICK from
         the domain's random guide (uniform on a visible top face; the learned policy does not propose
@@ -1279,6 +1289,8 @@ def plot_episode(episode: Any, path, title: str | None = None, size: int = IMAGE
 
 #: POMCPOW settings of the reference on object fetching (SPEC B.10): one simulation per particle
 POMCPOW_DEFAULTS = {"c": 100.0, "k_a": 2.5, "alpha_a": 0.15, "k_o": 2.5, "alpha_o": 0.15, "sims": 100}
+#: the time target of the whole PGP pipeline on a fetch domain (collect, train, evaluate) on 2 CPU cores
+PIPELINE_MINUTES = 90
 
 
 class FetchDomain:

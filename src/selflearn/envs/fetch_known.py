@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from selflearn.envs.fetch_common import BOX, POMCPOW_DEFAULTS, WORLDS, FetchDomain
+from selflearn.envs.fetch_common import BOX, PIPELINE_MINUTES, POMCPOW_DEFAULTS, WORLDS, FetchDomain
 from selflearn.plan.registry import DOMAINS
 
 TARGET_HALF = (0.03, 0.03, 0.06)
@@ -35,7 +35,8 @@ def known_shapes(n_objects: int):
 
 
 @DOMAINS.register("fetch-known", description="fetch a hidden target from a shelf; object classes of known size",
-                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS)
+                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
+                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True)
 class FetchKnownDomain(FetchDomain):
     """Samples fetch-known problems: 1 target + ``n_occluders`` (2) boxes of known size, target hidden."""
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from selflearn.envs.fetch_common import BOX, CYLINDER, LSHAPE, POMCPOW_DEFAULTS, WORLDS, FetchDomain
+from selflearn.envs.fetch_common import BOX, CYLINDER, LSHAPE, PIPELINE_MINUTES, POMCPOW_DEFAULTS, WORLDS, FetchDomain
 from selflearn.plan.registry import DOMAINS
 
 TARGET_RANGES = {"box": ((0.02, 0.04), (0.02, 0.04), (0.04, 0.07)), "cyl": (0.02, 0.035), "L": ((0.05, 0.08), (0.02, 0.03)),
@@ -61,7 +61,8 @@ def unknown_shapes(n_objects: int):
 # Declared like FetchKnownDomain on purpose (same shape, different name and shape sampler): the
 # shared behaviour is FetchDomain in fetch_common.
 @DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
-                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS)
+                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
+                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True)
 class FetchUnknownDomain(FetchDomain):
     """Samples fetch-unknown problems: per problem each object's family and size from the ranges above."""
 

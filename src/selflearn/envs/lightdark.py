@@ -177,7 +177,8 @@ class LightDark:
         return Rollout(value, steps, reached, actions, obs, rewards)
 
 
-@DOMAINS.register("lightdark", description="PGP's 2-D light-dark room (quartic noise, light at x = 4)")
+@DOMAINS.register("lightdark", description="PGP's 2-D light-dark room (quartic noise, light at x = 4)",
+                  pipeline_minutes=60)
 class LightDarkDomain:
     """Samples light-dark problems: goal centre U([-2, -1] x [-0.5, 0.5]), start U([0, 2] x [3, 5])."""
 

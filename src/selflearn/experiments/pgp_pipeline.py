@@ -88,9 +88,11 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
 
 
 def uniform_action_sampler(domain: str = "lightdark"):
-    """``sampler(n, rng) -> (n, act_dim)``: the domain's uniform action distribution (for the Q-weighted VAE)."""
+    """``sampler(n, rng) -> (n, act_dim)``: the domain's uniform distribution over the actions its learned
+    policy proposes (for the Q-weighted VAE): ``sample_policy_actions`` where the model defines it (the
+    fetching domains: PLACE only), else every action (``sample_actions`` / ``sample_action``)."""
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
-    batched = getattr(model, "sample_actions", None)
+    batched = getattr(model, "sample_policy_actions", None) or getattr(model, "sample_actions", None)
 
     def sampler(n: int, rng: np.random.Generator) -> np.ndarray:
         if batched is not None:
@@ -98,6 +100,14 @@ def uniform_action_sampler(domain: str = "lightdark"):
         return np.asarray([model.sample_action(rng) for _ in range(n)], np.float32).reshape(n, model.action_dim)
 
     return sampler
+
+
+def policy_filter(domain: str = "lightdark"):
+    """``proposes(actions (..., act_dim)) -> bool mask``: the actions of the kind the domain's learned policy
+    proposes (the fetching domains: PLACE), so that the VAE learns only at those decision points; None
+    where the policy proposes every action (light-dark)."""
+    model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
+    return getattr(model, "policy_proposes", None)
 
 
 def train_config(method: str, train_overrides: dict[str, Any] | None = None, reference: bool = False, seed: int = 0):
@@ -116,7 +126,8 @@ def train(ds: HistoryBatch, method: str, out_dir: str | Path, train_overrides: d
     from selflearn.pgp.train import train_model
 
     cfg = train_config(method, train_overrides, reference, seed)
-    return train_model(ds, cfg, uniform_action_sampler(ds.meta.get("domain", "lightdark")), out_dir=out_dir,
+    domain = ds.meta.get("domain", "lightdark")
+    return train_model(ds, cfg, uniform_action_sampler(domain), policy_filter=policy_filter(domain), out_dir=out_dir,
                        progress=progress, action_low=ds.meta.get("action_low"),
                        action_high=ds.meta.get("action_high"), dataset_path=dataset_path)
 

@@ -31,7 +31,8 @@ from selflearn.fileio import atomic_write_text
 LEARNED = ("pgp", "sf-pgp", "igp")
 #: a guided simulation may cost at most this many unguided ones (the target of the PGP experiment)
 MAX_GUIDED_COST = 4.0
-#: the pipeline's time target on two CPU cores, in minutes
+#: the pipeline's time target on two CPU cores, in minutes, where the domain does not declare its own
+#: (``pipeline_minutes`` in its registration: light-dark 60, the fetching domains 90)
 PIPELINE_MINUTES = 60
 #: the smallest budget the comparisons between planners read (1 simulation per step is noise)
 MIN_COMPARED_SIMS = 10
@@ -75,33 +76,39 @@ def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict, cost: 
     return [dict(claim=claim, measured=text, verdict="met" if max(measured)[0] <= MAX_GUIDED_COST else "not met")]
 
 
-def pipeline_time(rows: Rows, budgets: list[int], timings: dict) -> list[Claim]:
-    """Target: collect, train and evaluate within PIPELINE_MINUTES on two cores."""
+def pipeline_time(timings: dict, minutes: float = PIPELINE_MINUTES) -> list[Claim]:
+    """Target: collect, train and evaluate within ``minutes`` (the domain's) on two cores."""
     if "pipeline" not in timings:
         return []
     mins = timings["pipeline"] / 60
-    return [dict(claim=f"target: the pipeline (collect, train, evaluate) finishes within {PIPELINE_MINUTES} minutes "
+    return [dict(claim=f"target: the pipeline (collect, train, evaluate) finishes within {minutes:g} minutes "
                        "on 2 cores",
                  measured=f"{mins:.1f} min (collect {timings.get('collect', 0) / 60:.1f}, train "
                           f"{timings.get('train', 0) / 60:.1f}, evaluate {timings.get('evaluate', 0) / 60:.1f})",
-                 verdict="met" if mins <= PIPELINE_MINUTES else "not met")]
+                 verdict="met" if mins <= minutes else "not met")]
 
 
-#: the checks read from summary rows (costs and times, not comparisons of success between planners)
-#: (the guided-simulation cost is checked apart, in ``claims``: it also reads the like-for-like measurement)
-SWEEP_CHECKS: tuple[Callable[[Rows, list[int], dict], list[Claim]], ...] = (pipeline_time,)
+def domain_targets(domain: str) -> dict[str, Any]:
+    """What the domain's registration declares about the experiment: its pipeline minutes and whether its
+    targets compare the planners at the top budget (the fetching domains)."""
+    from selflearn.plan import DOMAINS
+
+    info = DOMAINS.get(domain).info if domain in DOMAINS.names() else {}
+    return dict(minutes=float(info.get("pipeline_minutes", PIPELINE_MINUTES)), at_top=bool(info.get("compare_at_top")))
 
 
 def claims(rows: Rows, timings: dict[str, float], sweep_episodes: paired.Table,
-           study_episodes: dict[int, paired.Table] | None = None, cost: dict | None = None) -> list[Claim]:
+           study_episodes: dict[int, paired.Table] | None = None, cost: dict | None = None,
+           domain: str = "lightdark") -> list[Claim]:
     """The targets and the slides' claims. Comparisons between planners come from the paired episodes
     (:func:`selflearn.experiments.verdicts.paired_claims`: paired bootstrap over seeds, McNemar, steps on
     the seeds where both succeeded, "within noise" whenever the interval contains 0); the cost and time
-    targets from the summary rows."""
+    targets from the summary rows and the timings."""
     budgets = [s for s in sorted({r["sims"] for r in rows}) if s >= MIN_COMPARED_SIMS]
-    out = paired.paired_claims(sweep_episodes, study_episodes)
-    return (out + guided_simulation_cost(rows, budgets, timings, cost)
-            + [c for check in SWEEP_CHECKS for c in check(rows, budgets, timings)])
+    target = domain_targets(domain)
+    out = paired.top_budget_claims(sweep_episodes) if target["at_top"] else []
+    out += paired.paired_claims(sweep_episodes, study_episodes)
+    return out + guided_simulation_cost(rows, budgets, timings, cost) + pipeline_time(timings, target["minutes"])
 
 
 # ---- figures ----------------------------------------------------------------------------------------
@@ -255,7 +262,8 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict
             shutil.copyfile(src, out / f"training_{m}.png")
     traj = _trajectory_figures(out, cfg, sweep)
     verdicts = claims(rows, timings, paired.outcomes(store, sweep),
-                      {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost)
+                      {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost,
+                      cfg.domain)
     cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
     lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
     lines += _results_lines(rows, verdicts, study_rows, traj, cost)

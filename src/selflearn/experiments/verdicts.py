@@ -80,6 +80,37 @@ def over_budgets(table: Table, a: str, b: str, budgets: Sequence[int], field: st
     return stats.paired_bootstrap(_matrix(table, a, budgets, seeds, field), _matrix(table, b, budgets, seeds, field))
 
 
+def steps_claim(table: Table, a: tuple[str, int], b: tuple[str, int], claim: str) -> dict[str, str] | None:
+    """'a needs fewer steps than b', on the seeds where both succeeded: interval and verdict."""
+    seeds = _common_seeds(table, [a, b])
+    if not seeds:
+        return None
+    sa, sb = (_matrix(table, p, [s], seeds, "success") for p, s in (a, b))
+    both = int(((sa > 0) & (sb > 0)).sum())
+    iv = stats.steps_difference(_matrix(table, a[0], [a[1]], seeds, "steps"), sa,
+                                _matrix(table, b[0], [b[1]], seeds, "steps"), sb)
+    return dict(claim=claim, measured=f"{a[0]}@{a[1]} - {b[0]}@{b[1]}, steps on the {both} of {len(seeds)} paired seeds "
+                                      "where both succeeded", verdict=str(stats.verdict(iv, False, unit="steps")))
+
+
+def top_budget_claims(sweep: Table) -> list[dict[str, str]]:
+    """The fetching targets, at the largest budget: PGP's success >= IGP's and >= unguided POMCPOW's, and
+    PGP's steps <= IGP's (on the seeds where both succeeded)."""
+    budgets = sorted({s for p, s in sweep if p == "pgp"})
+    if not budgets:
+        return []
+    top, out = budgets[-1], []
+    for other in ("igp", "pomcpow"):
+        c = success_claim(sweep, ("pgp", top), (other, top),
+                          f"target: at {top} simulations PGP succeeds at least as often as {other.upper()}")
+        if c:
+            out.append(c)
+    c = steps_claim(sweep, ("pgp", top), ("igp", top), f"target: at {top} simulations PGP needs no more steps than IGP")
+    if c:
+        out.append(c)
+    return out
+
+
 def paired_claims(sweep: Table, study: dict[int, Table] | None = None) -> list[dict[str, str]]:
     """The targets and the slides' claims that compare planners, each with its paired interval."""
     out: list[dict[str, str]] = []

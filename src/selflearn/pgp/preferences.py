@@ -61,7 +61,9 @@ class NodePool:
     a node index u ~ U[0, total) is mapped to its history by a search in the cumulative node counts, so
     memory is O(histories), not O(nodes)."""
 
-    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray):
+    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, action_filter=None):
+        """``action_filter(actions) -> bool mask``: keep only the nodes whose action into them passes it
+        (listed then, O(nodes) memory)."""
         ids = np.asarray(hist_ids, dtype=np.int64)
         count = np.maximum(ds.lengths[ids] - ds.first_node[ids] + 1, 0)
         keep = count > 0
@@ -69,11 +71,20 @@ class NodePool:
         self.first = ds.first_node[self.ids]
         self.cum = np.cumsum(self.count)
         self.total = int(self.cum[-1]) if len(self.cum) else 0
+        self.listed = None
+        if action_filter is not None:
+            rows, t = ds.nodes(self.ids)
+            m = np.asarray(action_filter(ds.actions[rows, t - 1]), dtype=bool)
+            self.listed = (rows[m], t[m])
+            self.total = int(m.sum())
 
     def __len__(self) -> int:
         return self.total
 
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        if self.listed is not None:
+            k = rng.integers(self.total, size=n)
+            return self.listed[0][k], self.listed[1][k]
         u = rng.integers(self.total, size=n)
         k = np.searchsorted(self.cum, u, side="right")
         return self.ids[k], self.first[k] + (u - (self.cum[k] - self.count[k]))

@@ -181,14 +181,14 @@ def _encode_nodes(model: GuideModel, ds: HistoryBatch, hist: np.ndarray, t: np.n
 
 
 def pair_scores(model: GuideModel, ds: HistoryBatch, pairs: Pairs):
-    """(V_i, V_j, Q_i, Q_j, z_parent, success) for a batch of pairs, one backbone pass."""
+    """(V_i, V_j, Q_i, Q_j, z_parent, success, a_t) for a batch of pairs, one backbone pass."""
     hist = np.concatenate([pairs.hist_i, pairs.hist_j])
     t = np.concatenate([pairs.t_i, pairs.t_j])
     z_t, z_prev, a_t = _encode_nodes(model, ds, hist, t)
     v = model.net.value(z_t)
     q = model.net.q_value(z_prev, a_t)
     n = len(pairs)
-    return v[:n], v[n:], q[:n], q[n:], z_prev, ds.success[hist]
+    return v[:n], v[n:], q[:n], q[n:], z_prev, ds.success[hist], a_t
 
 
 def _pgp_vae_loss(model: GuideModel, cond: torch.Tensor, cfg: TrainConfig, action_sampler: ActionSampler,
@@ -202,24 +202,32 @@ def _pgp_vae_loss(model: GuideModel, cond: torch.Tensor, cfg: TrainConfig, actio
     return weighted_elbo_loss(model.vae, cond_e, actions, eps, w, cfg.beta)
 
 
-def _pgp_step(model, ds, sampler: PairSampler, cfg: TrainConfig, action_sampler, rng, gen, pairs: Pairs | None = None):
+def _pgp_step(model, ds, sampler: PairSampler, cfg: TrainConfig, action_sampler, rng, gen, pairs: Pairs | None = None,
+              policy_filter=None):
     pairs = pairs if pairs is not None else sampler.sample(cfg.batch_pairs)
     y = torch.from_numpy(pairs.y)
-    v_i, v_j, q_i, q_j, z_prev, success = pair_scores(model, ds, pairs)
+    v_i, v_j, q_i, q_j, z_prev, success, a_t = pair_scores(model, ds, pairs)
     loss_v = bradley_terry_loss(v_i, v_j, y)  # P(h_i > h_j) = softmax(V(h_i), V(h_j))
     loss_q = bradley_terry_loss(q_i, q_j, y)  # the same preference on Q(h_{t-1}, a_t)
-    sel = np.flatnonzero(success)[: cfg.vae_histories]  # decision points on success histories
-    loss_pi = _pgp_vae_loss(model, z_prev[torch.from_numpy(sel)], cfg, action_sampler, rng, gen)
+    sel = np.flatnonzero(success)  # decision points on success histories ...
+    if policy_filter is not None:  # ... where the action taken is of the kind the policy proposes (fetch: PLACE)
+        sel = sel[np.asarray(policy_filter(a_t[torch.from_numpy(sel)].numpy()), dtype=bool)]
+    sel = sel[: cfg.vae_histories]
+    if len(sel):
+        loss_pi = _pgp_vae_loss(model, z_prev[torch.from_numpy(sel)], cfg, action_sampler, rng, gen)
+    else:  # no such decision point in this batch: the VAE sits this step out
+        loss_pi = z_prev.sum() * 0.0
     return loss_v + loss_q + loss_pi, dict(loss_v=loss_v.item(), loss_q=loss_q.item(), loss_pi=loss_pi.item())
 
 
 class _IGPSampler:
     """Nodes of executed episodes (value targets = episode outcome) and of success histories (imitation)."""
 
-    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, rng: np.random.Generator):
+    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, rng: np.random.Generator, policy_filter=None):
         ids = np.asarray(hist_ids, dtype=np.int64)
         self.value_pool = NodePool(ds, ids[ds.executed[ids]])
-        self.policy_pool = NodePool(ds, ids[ds.success[ids]])
+        # imitation at the decision points of the kind the policy proposes (fetch: PLACE; light-dark: all)
+        self.policy_pool = NodePool(ds, ids[ds.success[ids]], policy_filter)
         self.ds, self.rng = ds, rng
         if len(self.value_pool) == 0:
             raise UserError("the dataset has no executed episode to regress IGP's value on")
@@ -348,8 +356,11 @@ class _Objective:
 
 
 def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split: _Split,
-                   action_sampler: ActionSampler, rng: np.random.Generator, gen: torch.Generator) -> _Objective:
-    """PGP / SF-PGP: Bradley-Terry on their pair rule plus the Q-weighted VAE; IGP: regression + ELBO."""
+                   action_sampler: ActionSampler, rng: np.random.Generator, gen: torch.Generator,
+                   policy_filter=None) -> _Objective:
+    """PGP / SF-PGP: Bradley-Terry on their pair rule plus the Q-weighted VAE; IGP: regression + ELBO.
+    ``policy_filter(actions) -> mask``: the VAE learns only at decision points whose action passes it (the
+    kind the domain's policy proposes; None: every decision point)."""
     held_rng = np.random.default_rng(cfg.seed + HELDOUT_BATCH_SEED)
     if cfg.method in ("pgp", "sf-pgp"):
         sampler = PairSampler(ds, split.train, cfg.method, cfg.success_pair_prob, rng)
@@ -357,12 +368,12 @@ def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split:
             min(cfg.heldout_pairs, HELDOUT_BATCHES * cfg.batch_pairs))
 
         def step(batch=None, g=gen, r=rng):
-            return _pgp_step(model, ds, sampler, cfg, action_sampler, r, g, batch)
+            return _pgp_step(model, ds, sampler, cfg, action_sampler, r, g, batch, policy_filter)
 
         key = "acc" if cfg.method == "pgp" else "acc_sf"  # SF-PGP is judged on the pairs it learns (rule 1)
         return _Objective(step, held, selection=lambda parts, acc: -(acc[key] if math.isfinite(acc[key]) else acc["acc"]))
-    sampler = _IGPSampler(ds, split.train, rng)
-    held = _IGPSampler(ds, split.heldout, held_rng).sample(HELDOUT_BATCHES * cfg.value_batch,
+    sampler = _IGPSampler(ds, split.train, rng, policy_filter)
+    held = _IGPSampler(ds, split.heldout, held_rng, policy_filter).sample(HELDOUT_BATCHES * cfg.value_batch,
                                                           HELDOUT_BATCHES * cfg.policy_batch)
 
     def igp_step(batch=None, g=gen, r=rng):
@@ -442,8 +453,11 @@ def fit(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, objective: _Objec
 
 
 def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSampler, out_dir: str | Path | None = None,
-                progress: bool = False, action_low=None, action_high=None, dataset_path: str | None = None) -> TrainResult:
-    """Train one guide (``cfg.method``) on ``ds``; save it to ``out_dir`` (with curves) if given."""
+                progress: bool = False, action_low=None, action_high=None, dataset_path: str | None = None,
+                policy_filter=None) -> TrainResult:
+    """Train one guide (``cfg.method``) on ``ds``; save it to ``out_dir`` (with curves) if given.
+    ``action_sampler``: uniform actions of the kind the policy proposes; ``policy_filter``: which actions
+    are of that kind (see ``make_objective``)."""
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
@@ -453,7 +467,7 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
     # the common yard stick of every method: held-out PGP pairs (all rules)
     eval_pairs = PairSampler(ds, split.heldout, "pgp", 0.5, np.random.default_rng(cfg.seed + EVAL_PAIRS_SEED)).sample(
         cfg.heldout_pairs)
-    objective = make_objective(model, ds, cfg, split, action_sampler, rng, gen)
+    objective = make_objective(model, ds, cfg, split, action_sampler, rng, gen, policy_filter)
     start = time.perf_counter()
 
     def save(best: _Best, curve: list, final: dict | None = None) -> Checkpoint:
