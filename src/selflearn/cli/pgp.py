@@ -70,7 +70,7 @@ def train_cmd(
     data: Path = typer.Option(..., "--data", help="dataset file from 'selflearn pgp collect'"),
     method: str = typer.Option("all", "--method", help="pgp, sf-pgp, igp or all"),
     out: Path = typer.Option(Path("results/pgp/models"), "--out", help="model folder (with --method all: one subfolder each)"),
-    steps: int = typer.Option(None, "--steps", help="gradient steps (default 1000; early stopping may end sooner)"),
+    steps: int = typer.Option(None, "--steps", help="gradient steps at most (default 10000; early stopping usually ends sooner)"),
     lr: float = typer.Option(None, "--lr", help="learning rate (default 1e-3; reference 1e-4)"),
     episodes: int = typer.Option(None, "--episodes", help="train on the first N planning episodes of the data only"),
     reference: bool = typer.Option(False, "--reference", help="the reference code's sizes (width 128, 3 layers, batch 4096, 64x64 VAE)"),

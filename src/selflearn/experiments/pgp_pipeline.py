@@ -142,7 +142,7 @@ def train_job(config: dict[str, Any]) -> dict[str, Any]:
     _add_extra(Path(config["out"]), seconds=res.seconds)
     return dict(dir=config["out"], method=config["method"], episodes=config["episodes"], best_step=res.best_step,
                 heldout=res.heldout, seconds=res.seconds, steps_cap=res.checkpoint.train["steps"],
-                steps_run=res.steps_run, stopped_early=res.stopped_early)
+                steps_run=res.steps_run, stopped_early=res.stopped_early, **res.policy)
 
 
 def _train_parallel(configs: list[dict[str, Any]], workers: int, ray_address: str | None,
@@ -297,7 +297,9 @@ def train_step(cfg: PipelineConfig, models: Path, data_path: Path, log: Log) -> 
         stop = "early stopping fired" if info["stopped_early"] else "reached the cap"
         log(f"train: {key} in {info['seconds']:.0f} s, best step {info['best_step']} of {info['steps_run']} run "
             f"(cap {info['steps_cap']}, {stop}), held-out accuracy "
-            + ", ".join(f"{k} {v:.3f}" for k, v in info["heldout"].items() if k.startswith("acc")))
+            + ", ".join(f"{k} {v:.3f}" for k, v in info["heldout"].items() if k.startswith("acc"))
+            + (f"; policy phase best step {info['policy_best_step']} of {info['policy_steps_run']}"
+               if "policy_best_step" in info else ""))
     return train_info
 
 

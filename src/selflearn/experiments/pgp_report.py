@@ -193,7 +193,8 @@ def _stopping(info: dict[str, Any]) -> tuple[str, str, str]:
 
 def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
     lines = ["## Training", "", "| model | data episodes | seconds | step cap | steps run | early stopping fired | best step "
-             "| held-out acc (all) | success vs failure | fewer steps |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| held-out acc (all) | success vs failure | fewer steps | policy phase: best step / run |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for _, info in sorted(train_info.items()):
         h = info.get("heldout", {}) or {}
         acc = [f"{h[k]:.3f}" if isinstance(h.get(k), (int, float)) and math.isfinite(h[k]) else "n/a"
@@ -201,12 +202,15 @@ def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
         secs = info.get("seconds")
         secs = f"{secs:.0f}" if isinstance(secs, (int, float)) else "n/a"
         lines.append(f"| {info['method']} | {info['episodes']} | {secs} | " + " | ".join(_stopping(info))
-                     + f" | {info.get('best_step', 'n/a')} | " + " | ".join(acc) + " |")
+                     + f" | {info.get('best_step', 'n/a')} | " + " | ".join(acc)
+                     + f" | {info.get('policy_best_step', 'n/a')} / {info.get('policy_steps_run', 'n/a')} |")
     lines += ["", "Held-out accuracy: share of held-out PGP preference pairs (whole planning episodes held out) that V "
               "orders correctly; IGP's regressed value is scored on the same pairs. Early stopping: every 100 steps "
               "the selection score is measured on held-out episodes (PGP: accuracy on all strict pairs; SF-PGP: on "
               "its success-vs-failure pairs; IGP: held-out value loss); training stops after 5 evaluations without "
-              "improvement and keeps the best step's weights.", ""]
+              "improvement and keeps the best step's weights. Policy phase: then the VAE alone trains on the frozen "
+              "selected backbone and heads, its held-out loss measured every 100 steps, until 5 evaluations "
+              "without improvement; its best weights are kept (`selflearn.pgp.train.fit_policy`).", ""]
     notes = out / "NOTES.md"  # what changed since the previous run and why, written by whoever reran it
     if notes.exists():
         lines = ["## What changed since the previous run", "", notes.read_text().strip(), ""] + lines

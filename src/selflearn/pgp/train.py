@@ -112,6 +112,9 @@ class TrainConfig:
     heldout_pairs: int = 1024
     eval_every: int = 100
     patience: int = 5
+    #: after the backbone and heads are selected, train the VAE alone on the frozen selected backbone until
+    #: its own held-out loss stops improving (at most ``steps`` more; 0 = off)
+    policy_phase: bool = True
     seed: int = 0
     net: dict[str, Any] = field(default_factory=dict)  # NetConfig overrides
 
@@ -322,6 +325,7 @@ class TrainResult:
     heldout: dict[str, float]
     steps_run: int = 0  # gradient steps actually taken (<= the cap ``TrainConfig.steps``)
     stopped_early: bool = False  # True when early stopping ended training before the cap
+    policy: dict[str, Any] = field(default_factory=dict)  # the policy phase: best step, steps run, early stop
 
 
 @dataclass
@@ -452,6 +456,54 @@ def fit(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, objective: _Objec
     return best, curve
 
 
+def fit_policy(model: GuideModel, cfg: TrainConfig, objective: _Objective, show_progress: bool) -> dict[str, Any]:
+    """The policy phase: the VAE alone, on the frozen selected backbone and heads.
+
+    Early stopping selects the backbone and the V/Q heads by the method's score (preference accuracy,
+    IGP's value loss), which can peak long before the VAE has learned its proposals (on the fetching
+    domains the best step is the first or second evaluation). The VAE reads a detached encoding, so it
+    can be trained further on the selected backbone without changing V or Q: the same loss (PGP's
+    Q-weighted ELBO with the frozen Q, IGP's ELBO), gradients to the VAE only, ``eval_every`` steps
+    between evaluations of its held-out loss (the objective's fixed held-out batch, ``loss_pi``), the best
+    VAE weights kept, ``patience`` evaluations without gain end it (or ``steps``)."""
+    for p in model.net.parameters():
+        p.requires_grad_(False)
+    opt = torch.optim.AdamW(model.vae.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    _, parts = heldout_loss(model, objective, cfg)
+    best_loss, best_step, bad, step, curve = parts["loss_pi"], 0, 0, 0, [dict(step=0, heldout_loss_pi=parts["loss_pi"])]
+    best_state = {k: v.clone() for k, v in model.vae.state_dict().items()}
+    model.net.eval()  # the encoding the search will use (no dropout); the VAE trains
+    model.vae.train()
+    with progress_bar(f"policy {cfg.method}", total=cfg.steps, enabled=show_progress) as bar:
+        for step in range(1, cfg.steps + 1):
+            loss, _ = objective.step()  # V and Q terms carry no gradient here: only the VAE's term moves
+            if not torch.isfinite(loss):
+                raise NonFiniteError(f"{cfg.method} policy loss became {float(loss)} at step {step}; lower --lr")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.vae.parameters(), GRAD_CLIP_NORM)
+            opt.step()
+            bar.advance(1)
+            if step % cfg.eval_every and step != cfg.steps:
+                continue
+            _, parts = heldout_loss(model, objective, cfg)
+            model.net.eval()
+            curve.append(dict(step=step, heldout_loss_pi=parts["loss_pi"]))
+            if parts["loss_pi"] < best_loss - MIN_IMPROVEMENT:
+                best_loss, best_step, bad = parts["loss_pi"], step, 0
+                best_state = {k: v.clone() for k, v in model.vae.state_dict().items()}
+            else:
+                bad += 1
+                if bad >= cfg.patience:
+                    break
+    model.vae.load_state_dict(best_state)
+    for p in model.net.parameters():
+        p.requires_grad_(True)
+    model.eval()
+    return dict(policy_best_step=best_step, policy_steps_run=step, policy_stopped_early=bad >= cfg.patience,
+                policy_heldout_loss=best_loss, policy_curve=curve)
+
+
 def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSampler, out_dir: str | Path | None = None,
                 progress: bool = False, action_low=None, action_high=None, dataset_path: str | None = None,
                 policy_filter=None) -> TrainResult:
@@ -469,22 +521,26 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
         cfg.heldout_pairs)
     objective = make_objective(model, ds, cfg, split, action_sampler, rng, gen, policy_filter)
     start = time.perf_counter()
+    policy: dict[str, Any] = {}
 
     def save(best: _Best, curve: list, final: dict | None = None) -> Checkpoint:
         model.load_state_dict(best.state)
         model.eval()
-        stop = dict(steps_cap=cfg.steps, steps_run=best.last_step, stopped_early=best.stopped_early)
+        stop = dict(steps_cap=cfg.steps, steps_run=best.last_step, stopped_early=best.stopped_early, **policy)
         return _save(model, cfg, ds, split.train, out_dir, action_low, action_high, dataset_path, curve, best.step, final,
                      stop)
 
     best, curve = fit(model, ds, cfg, objective, eval_pairs, progress, on_non_finite=lambda b, c: save(b, c))
     model.load_state_dict(best.state)
     model.eval()
+    policy.update(fit_policy(model, cfg, objective, progress) if cfg.policy_phase else {})
+    best.state = {k: v.clone() for k, v in model.state_dict().items()}  # the selected backbone with its VAE
     final = pair_accuracy(model, ds, eval_pairs)
     final["heldout_is_train"] = float(split.heldout_is_train)
     ck = save(best, curve, final)
     return TrainResult(checkpoint=ck, curve=curve, seconds=time.perf_counter() - start, best_step=best.step, heldout=final,
-                       steps_run=best.last_step, stopped_early=best.stopped_early)
+                       steps_run=best.last_step, stopped_early=best.stopped_early,
+                       policy={k: v for k, v in policy.items() if k != "policy_curve"})
 
 
 def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best_step, final=None,
