@@ -37,6 +37,16 @@ held-out value loss (the MSE it minimises).
 The method's own held-out loss and the held-out accuracy (all strict pairs, rule-1 pairs, rule-3 pairs)
 are recorded for every method, IGP included, as the common yard stick of the training curves.
 
+Policy phase (``fit_policy``, every method): the selection score can peak long before the VAE has
+learned its proposals (on the fetching domains PGP's best step was the first evaluation, and PGP then
+proposed placements of which nearly all were infeasible). Since the VAE reads a detached encoding, it
+is then trained alone on the frozen selected backbone and heads (same loss; V and Q do not change) until
+its own held-out loss stops improving, and its best weights are kept.
+
+Domains whose policy proposes only some actions (``policy_proposes`` / ``sample_policy_actions`` of the
+model; the fetching domains: PLACE, as the reference, while PICK stays the random guide's) restrict the
+VAE to the decision points whose action is of that kind, with uniform candidates of that kind.
+
 CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()``, SPEC B.5/B.6):
 width 64 / 1 layer / feed-forward 256 instead of 128 / 3 / 512 (inside the search every new node costs
 one token through every layer, and on a CPU core a layer costs about 45 us per node, so one layer
