@@ -130,3 +130,21 @@ def test_the_fetching_policy_proposes_places_only():
     assert acts.shape == (200, 4) and np.all(acts[:, 0] == PLACE) and np.all(keep(acts))
     assert not keep(np.array([[0.0, 0.6, 0.0, 0.0]]))[0]  # a PICK
     assert policy_filter("lightdark") is None
+
+
+def test_the_policy_phase_moves_only_the_vae_and_keeps_its_best_held_out_loss(data):
+    from selflearn.pgp.train import TrainConfig, fit_policy, heldout_loss
+
+    model, obj = _objective(data, "pgp")
+    cfg = TrainConfig(method="pgp", **TINY)
+    net_before = {k: v.clone() for k, v in model.net.state_dict().items()}
+    vae_before = {k: v.clone() for k, v in model.vae.state_dict().items()}
+    start = heldout_loss(model, obj, cfg)[1]["loss_pi"]
+    info = fit_policy(model, cfg, obj, show_progress=False)
+    assert all(torch.equal(v, model.net.state_dict()[k]) for k, v in net_before.items())
+    assert all(p.requires_grad for p in model.net.parameters())  # unfrozen again for whoever trains next
+    assert 0 < info["policy_steps_run"] <= cfg.steps and info["policy_best_step"] % cfg.eval_every == 0
+    assert info["policy_heldout_loss"] <= start
+    assert abs(heldout_loss(model, obj, cfg)[1]["loss_pi"] - info["policy_heldout_loss"]) < 1e-5  # best weights kept
+    if info["policy_best_step"] > 0:
+        assert any(not torch.equal(v, model.vae.state_dict()[k]) for k, v in vae_before.items())

@@ -409,13 +409,13 @@ def heldout_loss(model: GuideModel, objective: _Objective, cfg: TrainConfig) -> 
 class _Best:
     """The best weights so far by held-out selection score (lower is better), and the patience count."""
 
-    def __init__(self, model: GuideModel, patience: int):
+    def __init__(self, model: torch.nn.Module, patience: int):
         self.loss, self.step, self.bad = math.inf, 0, 0
         self.patience = patience
         self.last_step, self.stopped_early = 0, False  # the last step run; True when patience ran out
         self.state = {k: v.clone() for k, v in model.state_dict().items()}
 
-    def update(self, model: GuideModel, loss: float, step: int) -> bool:
+    def update(self, model: torch.nn.Module, loss: float, step: int) -> bool:
         """Record an evaluation; True when training should stop (patience exhausted)."""
         self.last_step = step
         if loss < self.loss - MIN_IMPROVEMENT:
@@ -480,8 +480,8 @@ def fit_policy(model: GuideModel, cfg: TrainConfig, objective: _Objective, show_
         p.requires_grad_(False)
     opt = torch.optim.AdamW(model.vae.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     _, parts = heldout_loss(model, objective, cfg)
-    best_loss, best_step, bad, step, curve = parts["loss_pi"], 0, 0, 0, [dict(step=0, heldout_loss_pi=parts["loss_pi"])]
-    best_state = {k: v.clone() for k, v in model.vae.state_dict().items()}
+    best, step, curve = _Best(model.vae, cfg.patience), 0, [dict(step=0, heldout_loss_pi=parts["loss_pi"])]
+    best.update(model.vae, parts["loss_pi"], 0)
     model.net.eval()  # the encoding the search will use (no dropout); the VAE trains
     model.vae.train()
     with progress_bar(f"policy {cfg.method}", total=cfg.steps, enabled=show_progress) as bar:
@@ -499,19 +499,14 @@ def fit_policy(model: GuideModel, cfg: TrainConfig, objective: _Objective, show_
             _, parts = heldout_loss(model, objective, cfg)
             model.net.eval()
             curve.append(dict(step=step, heldout_loss_pi=parts["loss_pi"]))
-            if parts["loss_pi"] < best_loss - MIN_IMPROVEMENT:
-                best_loss, best_step, bad = parts["loss_pi"], step, 0
-                best_state = {k: v.clone() for k, v in model.vae.state_dict().items()}
-            else:
-                bad += 1
-                if bad >= cfg.patience:
-                    break
-    model.vae.load_state_dict(best_state)
+            if best.update(model.vae, parts["loss_pi"], step):
+                break
+    model.vae.load_state_dict(best.state)
     for p in model.net.parameters():
         p.requires_grad_(True)
     model.eval()
-    return dict(policy_best_step=best_step, policy_steps_run=step, policy_stopped_early=bad >= cfg.patience,
-                policy_heldout_loss=best_loss, policy_curve=curve)
+    return dict(policy_best_step=best.step, policy_steps_run=step, policy_stopped_early=best.stopped_early,
+                policy_heldout_loss=best.loss, policy_curve=curve)
 
 
 def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSampler, out_dir: str | Path | None = None,

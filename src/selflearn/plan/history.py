@@ -153,9 +153,13 @@ class HistoryBatch:
         the arrays hold the zero padding, which a causal encoding read at or before the length never sees.
         """
         rows = np.asarray(rows, dtype=np.int64)
+        return self.goal[rows], self._action_tokens(rows, steps), self.observations[rows, : steps + 1]
+
+    def _action_tokens(self, rows: np.ndarray, steps: int) -> np.ndarray:
+        """Actions at positions 0..steps (B, steps + 1, a): position 0 is the zero action of o_0's token."""
         act = np.zeros((len(rows), steps + 1, self.action_dim), np.float32)
         act[:, 1:] = self.actions[rows, :steps]
-        return self.goal[rows], act, self.observations[rows, : steps + 1]
+        return act
 
     def gather_distinct(self, rows: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Like :meth:`gather`, with each distinct observation once: goals (B, g), actions (B, steps + 1, a),
@@ -169,9 +173,7 @@ class HistoryBatch:
         distinct, first, index = np.unique(ids, return_index=True, return_inverse=True)
         flat = self.observations.reshape(-1, self.obs_dim)
         origin = (rows[:, None] * self.observations.shape[1] + np.arange(steps + 1)).ravel()[first]
-        act = np.zeros((len(rows), steps + 1, self.action_dim), np.float32)
-        act[:, 1:] = self.actions[rows, :steps]
-        return self.goal[rows], act, flat[origin], index.reshape(len(rows), steps + 1)
+        return self.goal[rows], self._action_tokens(rows, steps), flat[origin], index.reshape(len(rows), steps + 1)
 
     def observation_ids(self) -> np.ndarray:
         """(m, L + 1) ids of the observations: equal ids for equal observations (byte for byte), computed
