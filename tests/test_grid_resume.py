@@ -147,3 +147,30 @@ def test_progress_off_a_terminal_is_plain_lines(tmp_path, capsys):
         assert capsys.readouterr().err == "", "nothing to run: nothing printed"
         run_grid(store, "g", configs, testing_jobs.square, LocalExecutor(1), show_progress=False)
         assert capsys.readouterr().err == ""
+
+
+def test_sigterm_stops_selflearn_evaluate_like_ctrl_c_even_when_sigint_is_ignored(tmp_path):
+    """A grid started in the background (``nohup selflearn evaluate ... &``) ignores SIGINT, so ``kill PID``
+    (SIGTERM) is how it is stopped: one line, status 143, the finished cells kept and none marked failed."""
+    store_path = tmp_path / "q.sqlite"
+
+    def background():  # what a non-interactive shell's `cmd &` does to its child
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    proc = subprocess.Popen([sys.executable, "-c", "from selflearn.cli import main; main()", "evaluate", "--grid",
+                             "quick", "--limit", "12", "--workers", "2", "--store", str(store_path)],
+                            preexec_fn=background, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while _ok_count(store_path) < 1 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    assert proc.poll() is None, "the grid ended before the test could stop it: " + proc.communicate()[1][-500:]
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith("selflearn: interrupted; finished work is kept"), err
+    db = sqlite3.connect(store_path)
+    statuses = [s for (s,) in db.execute("SELECT status FROM runs")]
+    db.close()
+    assert 1 <= len(statuses) < 12 and set(statuses) == {"ok"}, statuses

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 
 import typer
 
@@ -49,6 +51,19 @@ INTERRUPTED = ("selflearn: interrupted; finished work is kept (checkpoints, stor
                "rerun the same command to resume")
 
 
+_terminated: list[int] = []  # SIGTERM received by a command that has no handler of its own
+
+
+def _terminate(signum: int, _frame: object) -> None:
+    """SIGTERM (``kill PID``, a batch scheduler's stop) ends a command as Ctrl-C does: at once, keeping
+    what had finished (the grid's stored cells, the pipeline's stages), with one line and status 143. A
+    command that handles SIGTERM itself (``train --save`` saves its last finished episode) installs its own
+    handler for its run. A second SIGTERM while the first is being handled ends the process at once."""
+    _terminated.append(signum)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    raise KeyboardInterrupt
+
+
 def _interrupted(exit_code: int = 130) -> None:
     """Ctrl-C or SIGTERM: one line saying what was kept. A training run that saved its last finished episode
     raised ``TrainingInterrupted`` with its own line and status (typer reports any KeyboardInterrupt as a
@@ -60,10 +75,24 @@ def _interrupted(exit_code: int = 130) -> None:
         print(f"selflearn: {stopped}", file=sys.stderr)
         sys.exit(stopped.exit_code)
     print(INTERRUPTED, file=sys.stderr)
-    sys.exit(exit_code)
+    sys.exit(143 if _terminated else exit_code)
 
 
 def main(argv: list[str] | None = None) -> None:
+    _terminated.clear()
+    # only the main thread may set handlers; a SIGTERM someone chose to ignore stays ignored
+    handle = (threading.current_thread() is threading.main_thread()
+              and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL)
+    if handle:
+        signal.signal(signal.SIGTERM, _terminate)
+    try:
+        _run(argv)
+    finally:
+        if handle:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _run(argv: list[str] | None) -> None:
     try:
         result = app(args=argv, prog_name="selflearn", standalone_mode=False)
     except _USAGE_ERRORS as exc:  # unknown option, bad value type, missing argument
