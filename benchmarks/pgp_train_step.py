@@ -20,14 +20,17 @@ from pathlib import Path
 
 import numpy as np
 
+import bench_args
+from bench_args import positive_int, planning_domain
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", default="results/bench-train-step/histories.npz")
-    ap.add_argument("--domain", default="fetch-known")
-    ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--domain", type=planning_domain, default="fetch-known")
+    ap.add_argument("--episodes", type=positive_int, default=20)
+    ap.add_argument("--steps", type=positive_int, default=10)
+    ap.add_argument("--repeats", type=positive_int, default=3)
     args = ap.parse_args()
 
     import torch
@@ -49,8 +52,7 @@ def main() -> None:
     if model.net.obs_enc is None:
         raise SystemExit(f"{args.domain} has no image observations: nothing to compare")
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
-    sampler = P.uniform_action_sampler(args.domain)
-    keep = P.policy_filter(args.domain)
+    sampler, keep = P.policy_actions(args.domain)
     split = T.split_rows(ds, cfg)
     rng = np.random.default_rng(0)
     pairs = [T.PairSampler(ds, split.train, "pgp", 0.5, rng).sample(cfg.batch_pairs) for _ in range(args.steps)]
@@ -94,4 +96,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    bench_args.run(main)

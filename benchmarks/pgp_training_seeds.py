@@ -28,17 +28,20 @@ from pathlib import Path
 
 import numpy as np
 
+import bench_args
+from bench_args import positive_int, planning_domain, seed_list
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", required=True)
-    ap.add_argument("--domain", default="lightdark")
-    ap.add_argument("--train-seeds", default="0,1,2")
-    ap.add_argument("--episodes", type=int, default=100, help="planning episodes of data")
-    ap.add_argument("--eval-episodes", type=int, default=300, help="paired episode seeds (0..N-1)")
-    ap.add_argument("--pgp-sims", type=int, default=10)
-    ap.add_argument("--pomcpow-sims", type=int, default=100)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--domain", type=planning_domain, default="lightdark")
+    ap.add_argument("--train-seeds", type=seed_list, default="0,1,2")
+    ap.add_argument("--episodes", type=positive_int, default=100, help="planning episodes of data")
+    ap.add_argument("--eval-episodes", type=positive_int, default=300, help="paired episode seeds (0..N-1)")
+    ap.add_argument("--pgp-sims", type=positive_int, default=10)
+    ap.add_argument("--pomcpow-sims", type=positive_int, default=100)
+    ap.add_argument("--workers", type=positive_int, default=2)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
@@ -52,7 +55,7 @@ def main() -> None:
     from selflearn.plan.history import HistoryBatch
 
     out = Path(args.out)
-    seeds = [int(s) for s in args.train_seeds.split(",") if s.strip()]
+    seeds = args.train_seeds
     data = out / "data" / "histories.npz"
     t0 = time.perf_counter()
     if not data.exists() or HistoryBatch.load(data).n_episodes < args.episodes:
@@ -116,4 +119,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    bench_args.run(main)

@@ -145,6 +145,10 @@ def test_report_states_the_claims_as_paired_verdicts():
                 "result": {"path": [last], "steps": 4 if ok else 2, "plan_seconds_per_step": 0.1}}
 
     rows = [row("pgp", i, True) for i in range(20)] + [row("igp", i, i < 2) for i in range(20)]
-    claims = paired_claims(rows, "fetch-known", 100)
-    assert claims[0].startswith("pgp succeeds more often than igp at 100 sims: supported")
-    assert len(claims) == 2 and "fewer steps" in claims[1]
+    claims = paired_claims(rows, "fetch-known", 100)  # no POMCPOW episodes: no claim against it
+    assert len(claims) == 2, claims
+    assert claims[0].startswith("target: at 100 simulations PGP succeeds at least as often as IGP "
+                                "(pgp@100 100 %, igp@100 10 % (20 paired seeds)): supported"), claims[0]
+    assert claims[1].startswith("target: at 100 simulations PGP needs no more steps than IGP"), claims[1]
+    assert "on the 2 of 20 paired seeds where both succeeded" in claims[1] and "within noise" in claims[1], claims[1]
+    assert paired_claims(rows, "fetch-known", 10) == [] == paired_claims(rows, "fetch-unknown", 100)

@@ -21,7 +21,7 @@ def data(tmp_path_factory):
 
 
 def _objective(ds, method):
-    from selflearn.experiments.pgp_pipeline import uniform_action_sampler
+    from selflearn.experiments.pgp_pipeline import policy_actions
     from selflearn.pgp.networks import GuideModel
     from selflearn.pgp.train import TrainConfig, make_objective, net_config_for, split_rows
 
@@ -29,7 +29,7 @@ def _objective(ds, method):
     torch.manual_seed(0)
     model = GuideModel(net_config_for(ds, cfg.net))
     rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
-    obj = make_objective(model, ds, cfg, split_rows(ds, cfg), uniform_action_sampler("lightdark"), rng, gen)
+    obj = make_objective(model, ds, cfg, split_rows(ds, cfg), policy_actions("lightdark")[0], rng, gen)
     return model, obj
 
 
@@ -98,7 +98,7 @@ def test_the_checkpoint_records_the_cap_and_whether_early_stopping_fired(data, t
 def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data):
     """A domain whose policy proposes only some actions (fetch: PLACE) restricts the VAE's decision points:
     IGP imitates only such actions, PGP's Q-weighted VAE sits out a batch without such decision points."""
-    from selflearn.experiments.pgp_pipeline import uniform_action_sampler
+    from selflearn.experiments.pgp_pipeline import policy_actions
     from selflearn.pgp.networks import GuideModel
     from selflearn.pgp.train import TrainConfig, make_objective, net_config_for, split_rows
 
@@ -106,7 +106,7 @@ def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data)
         cfg = TrainConfig(method=method, **TINY)
         model = GuideModel(net_config_for(data, cfg.net))
         rng, gen = np.random.default_rng(0), torch.Generator().manual_seed(0)
-        return make_objective(model, data, cfg, split_rows(data, cfg), uniform_action_sampler("lightdark"), rng, gen,
+        return make_objective(model, data, cfg, split_rows(data, cfg), policy_actions("lightdark")[0], rng, gen,
                               policy_filter=keep)
 
     rightward = lambda a: np.asarray(a)[..., 0] > 0  # noqa: E731  (a stand-in for "is a PLACE")
@@ -123,13 +123,14 @@ def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data)
 
 def test_the_fetching_policy_proposes_places_only():
     from selflearn.envs.fetch_common import PLACE
-    from selflearn.experiments.pgp_pipeline import policy_filter, uniform_action_sampler
+    from selflearn.experiments.pgp_pipeline import policy_actions
 
-    keep = policy_filter("fetch-known")
-    acts = uniform_action_sampler("fetch-known")(200, np.random.default_rng(0))
+    sampler, keep = policy_actions("fetch-known")
+    acts = sampler(200, np.random.default_rng(0))
     assert acts.shape == (200, 4) and np.all(acts[:, 0] == PLACE) and np.all(keep(acts))
     assert not keep(np.array([[0.0, 0.6, 0.0, 0.0]]))[0]  # a PICK
-    assert policy_filter("lightdark") is None
+    sampler, keep = policy_actions("lightdark")
+    assert keep is None and sampler(5, np.random.default_rng(0)).shape == (5, 2)
 
 
 def test_the_policy_phase_moves_only_the_vae_and_keeps_its_best_held_out_loss(data):

@@ -88,3 +88,17 @@ def test_the_pipeline_time_target_is_the_domains():
     slow = pgp_report.pipeline_time(dict(pipeline=75 * 60.0), pgp_report.domain_targets("fetch-unknown")["minutes"])
     assert "90 minutes" in slow[0]["claim"] and slow[0]["verdict"] == "met"
     assert pgp_report.pipeline_time(dict(pipeline=75 * 60.0), 60)[0]["verdict"] == "not met"
+
+
+def test_a_quick_pipeline_is_judged_against_the_quick_target_not_the_domains():
+    from selflearn.experiments import pgp_report
+    from selflearn.experiments.pgp_pipeline import QUICK_MINUTES, PipelineConfig
+
+    import selflearn.envs  # noqa: F401  (registers the domains)
+
+    quick, full = PipelineConfig.quick(domain="fetch-known"), PipelineConfig(domain="fetch-known")
+    assert quick.minutes_target == QUICK_MINUTES == 10 and full.minutes_target is None
+    timings = dict(pipeline=12 * 60.0)  # 12 minutes: within fetching's 90, over the quick run's 10
+    for cfg, words, verdict in ((quick, "10 minutes", "not met"), (full, "90 minutes", "met")):
+        time_claim = pgp_report.claims([], timings, {}, domain=cfg.domain, minutes=cfg.minutes_target)[-1]
+        assert words in time_claim["claim"] and time_claim["verdict"] == verdict, time_claim

@@ -116,31 +116,27 @@ def outcomes_section(store: Any, configs: list[dict[str, Any]], domain: str) -> 
             "Failures are the episodes that did not succeed.", "", format_outcomes(rows), ""]
 
 
-def paired_claims(rows: list[dict[str, Any]], domain: str, sims: int) -> list[str]:
-    """The target claims at one budget, each as a paired verdict (``selflearn.experiments.stats``) over
-    the seeds every planner ran: PGP's success >= IGP's and >= unguided POMCPOW's, PGP's steps <= IGP's."""
-    from selflearn.experiments.stats import compare_success, steps_difference, verdict
-
-    by: dict[str, dict[int, dict[str, Any]]] = defaultdict(dict)
+def sweep_table(rows: list[dict[str, Any]], domain: str) -> dict[tuple[str, int], dict[int, dict[str, Any]]]:
+    """{(planner, sims): {seed: {"success", "steps"}}} of one domain's stored episodes: the table that
+    :mod:`selflearn.experiments.verdicts` judges (success read from each episode's last true state)."""
+    table: dict[tuple[str, int], dict[int, dict[str, Any]]] = defaultdict(dict)
     for r in rows:
         c = r["config"]
-        if c.get("domain") == domain and int(c["params"]["sims"]) == sims:
-            by[c["planner"]][int(c["seed"])] = r["result"]
-    out = []
-    for a, b in (("pgp", "igp"), ("pgp", "pomcpow"), ("pgp", "sf-pgp"), ("igp", "pomcpow")):
-        if a not in by or b not in by:
-            continue
-        seeds = sorted(set(by[a]) & set(by[b]))
-        sa = np.array([ending(by[a][i]) == "success" for i in seeds], dtype=float)
-        sb = np.array([ending(by[b][i]) == "success" for i in seeds], dtype=float)
-        _, _, v = compare_success(sa, sb)
-        out.append(f"{a} succeeds more often than {b} at {sims} sims: {v}")
-        if (a, b) == ("pgp", "igp"):
-            ta = np.array([by[a][i]["steps"] for i in seeds], dtype=float)
-            tb = np.array([by[b][i]["steps"] for i in seeds], dtype=float)
-            iv = steps_difference(ta, sa.astype(bool), tb, sb.astype(bool))
-            out.append(f"{a} needs fewer steps than {b} at {sims} sims (seeds both succeeded): {verdict(iv, False, unit='steps')}")
-    return out
+        if c.get("domain") == domain:
+            res = r["result"]
+            table[(c["planner"], int(c["params"]["sims"]))][int(c["seed"])] = dict(
+                success=float(ending(res) == "success"), steps=float(res["steps"]))
+    return dict(table)
+
+
+def paired_claims(rows: list[dict[str, Any]], domain: str, sims: int) -> list[str]:
+    """The fetching targets at one budget (PGP's success >= IGP's and >= unguided POMCPOW's, PGP's steps
+    <= IGP's), judged by the pipeline report's own function,
+    :func:`selflearn.experiments.verdicts.top_budget_claims`, on the seeds both planners ran."""
+    from selflearn.experiments.verdicts import top_budget_claims
+
+    at = {k: v for k, v in sweep_table(rows, domain).items() if k[1] == sims}
+    return [f"{c['claim']} ({c['measured']}): {c['verdict']}" for c in top_budget_claims(at)]
 
 
 def main() -> None:

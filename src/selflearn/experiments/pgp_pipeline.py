@@ -87,10 +87,14 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
     return histories
 
 
-def uniform_action_sampler(domain: str = "lightdark"):
-    """``sampler(n, rng) -> (n, act_dim)``: the domain's uniform distribution over the actions its learned
-    policy proposes (for the Q-weighted VAE): ``sample_policy_actions`` where the model defines it (the
-    fetching domains: PLACE only), else every action (``sample_actions`` / ``sample_action``)."""
+def policy_actions(domain: str = "lightdark"):
+    """What the domain's learned policy proposes, from one look at its model: ``(sampler, proposes)``.
+
+    * ``sampler(n, rng) -> (n, act_dim)``: the uniform distribution over those actions (for the
+      Q-weighted VAE): ``sample_policy_actions`` where the model defines it (the fetching domains: PLACE
+      only), else every action (``sample_actions`` / ``sample_action``);
+    * ``proposes(actions (..., act_dim)) -> bool mask``: the actions of that kind, so that the VAE learns
+      only at those decision points; None where the policy proposes every action (light-dark)."""
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
     batched = getattr(model, "sample_policy_actions", None) or getattr(model, "sample_actions", None)
 
@@ -99,15 +103,7 @@ def uniform_action_sampler(domain: str = "lightdark"):
             return np.asarray(batched(n, rng), np.float32)
         return np.asarray([model.sample_action(rng) for _ in range(n)], np.float32).reshape(n, model.action_dim)
 
-    return sampler
-
-
-def policy_filter(domain: str = "lightdark"):
-    """``proposes(actions (..., act_dim)) -> bool mask``: the actions of the kind the domain's learned policy
-    proposes (the fetching domains: PLACE), so that the VAE learns only at those decision points; None
-    where the policy proposes every action (light-dark)."""
-    model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
-    return getattr(model, "policy_proposes", None)
+    return sampler, getattr(model, "policy_proposes", None)
 
 
 def train_config(method: str, train_overrides: dict[str, Any] | None = None, reference: bool = False, seed: int = 0):
@@ -127,7 +123,8 @@ def train(ds: HistoryBatch, method: str, out_dir: str | Path, train_overrides: d
 
     cfg = train_config(method, train_overrides, reference, seed)
     domain = ds.meta.get("domain", "lightdark")
-    return train_model(ds, cfg, uniform_action_sampler(domain), policy_filter=policy_filter(domain), out_dir=out_dir,
+    sampler, proposes = policy_actions(domain)
+    return train_model(ds, cfg, sampler, policy_filter=proposes, out_dir=out_dir,
                        progress=progress, action_low=ds.meta.get("action_low"),
                        action_high=ds.meta.get("action_high"), dataset_path=dataset_path)
 
@@ -185,6 +182,10 @@ def run_evaluation(store: ResultsStore, configs: list[dict], workers: int = 1, r
 
 
 # ---- the whole pipeline -----------------------------------------------------------------------------
+#: the ``--quick`` pipeline's time target on two cores, in minutes, on every domain
+QUICK_MINUTES = 10.0
+
+
 @dataclass
 class PipelineConfig:
     out: str = "results/pgp"
@@ -209,6 +210,8 @@ class PipelineConfig:
     ray_address: str | None = None
     fresh: bool = False
     progress: bool = True
+    #: the pipeline's time target on two cores, in minutes; None: the domain's (light-dark 60, fetching 90)
+    minutes_target: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -217,7 +220,7 @@ class PipelineConfig:
     def quick(cls, out: str = "results/pgp-quick", **over: Any) -> "PipelineConfig":
         """A few-minute run for the README: 10 episodes of data, short training, 20 episodes at 3 budgets."""
         base = dict(out=out, episodes=10, data_sizes=(10,), eval_sims=(10, 40, 100), eval_episodes=20, study_sims=(),
-                    train=dict(steps=300, eval_every=50))
+                    train=dict(steps=300, eval_every=50), minutes_target=QUICK_MINUTES)
         base.update(over)
         return cls(**base)
 

@@ -99,16 +99,17 @@ def domain_targets(domain: str) -> dict[str, Any]:
 
 def claims(rows: Rows, timings: dict[str, float], sweep_episodes: paired.Table,
            study_episodes: dict[int, paired.Table] | None = None, cost: dict | None = None,
-           domain: str = "lightdark") -> list[Claim]:
+           domain: str = "lightdark", minutes: float | None = None) -> list[Claim]:
     """The targets and the slides' claims. Comparisons between planners come from the paired episodes
     (:func:`selflearn.experiments.verdicts.paired_claims`: paired bootstrap over seeds, McNemar, steps on
     the seeds where both succeeded, "within noise" whenever the interval contains 0); the cost and time
-    targets from the summary rows and the timings."""
+    targets from the summary rows and the timings (``minutes``: the run's own time target, as ``--quick``
+    sets it; None: the domain's)."""
     budgets = [s for s in sorted({r["sims"] for r in rows}) if s >= MIN_COMPARED_SIMS]
     target = domain_targets(domain)
     out = paired.top_budget_claims(sweep_episodes) if target["at_top"] else []
     out += paired.paired_claims(sweep_episodes, study_episodes)
-    return out + guided_simulation_cost(rows, budgets, timings, cost) + pipeline_time(timings, target["minutes"])
+    return out + guided_simulation_cost(rows, budgets, timings, cost) + pipeline_time(timings, target["minutes"] if minutes is None else minutes)
 
 
 # ---- figures ----------------------------------------------------------------------------------------
@@ -267,7 +268,7 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict
     traj = _trajectory_figures(out, cfg, sweep)
     verdicts = claims(rows, timings, paired.outcomes(store, sweep),
                       {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost,
-                      cfg.domain)
+                      cfg.domain, getattr(cfg, "minutes_target", None))
     cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
     lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
     lines += _results_lines(rows, verdicts, study_rows, traj, cost)

@@ -1,0 +1,56 @@
+"""Argument types shared by the benchmark scripts: a malformed value is one argparse line (usage and
+``error: argument --x: ...``, exit 2), never a Python traceback from deep inside a run."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def seed_list(text: str) -> list[int]:
+    """'0,1,2' -> [0, 1, 2]: non-negative whole numbers, at least one, none repeated."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    try:
+        seeds = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers, e.g. 0,1,2") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: give one or more distinct seeds >= 0, e.g. 0,1,2")
+    return seeds
+
+
+def planning_domain(text: str) -> str:
+    """A registered planning domain (light-dark, the fetching domains, any plugin)."""
+    from selflearn.errors import UserError
+    from selflearn.plan import DOMAINS
+
+    DOMAINS.discover("selflearn.envs")
+    try:
+        DOMAINS.get(text)
+    except UserError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def run(main) -> None:
+    """Run a benchmark's ``main``: a library UserError (a missing or corrupt data file, a setting the
+    library refuses) is one line on stderr and exit 2, as the CLI gives it."""
+    import sys
+    from pathlib import Path
+
+    from selflearn.errors import UserError
+
+    try:
+        main()
+    except UserError as exc:
+        print(f"{Path(sys.argv[0]).name}: error: {exc}", file=sys.stderr)
+        sys.exit(2)

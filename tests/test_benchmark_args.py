@@ -1,0 +1,39 @@
+"""The benchmark scripts refuse malformed arguments and unreadable data with one line and exit 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def _run(script: str, *args: str) -> tuple[int, str]:
+    proc = subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True, text=True,
+                          cwd=BENCH, timeout=120)
+    return proc.returncode, proc.stderr
+
+
+@pytest.mark.parametrize("script, args, words", [
+    ("pgp_training_seeds.py", ["--out", "x", "--train-seeds", "a,b"], "not a comma-separated list"),
+    ("pgp_training_seeds.py", ["--out", "x", "--train-seeds", "1,1"], "distinct seeds"),
+    ("pgp_training_seeds.py", ["--out", "x", "--domain", "nope"], "unknown domain 'nope'; choose one of:"),
+    ("pgp_training_seeds.py", ["--out", "x", "--eval-episodes", "0"], "0 must be >= 1"),
+    ("pgp_train_step.py", ["--steps", "ten"], "'ten' is not a whole number"),
+    ("pgp_train_step.py", ["--domain", "lightdrak"], "unknown domain 'lightdrak'"),
+])
+def test_a_malformed_argument_is_one_argparse_line(script, args, words):
+    code, err = _run(script, *args)
+    assert code == 2 and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1].startswith(f"{script}: error: argument ") and words in err, err
+
+
+def test_a_corrupt_data_file_is_one_line(tmp_path):
+    bad = tmp_path / "histories.npz"
+    bad.write_bytes(b"not a history file")
+    code, err = _run("pgp_train_step.py", "--data", str(bad))
+    assert code == 2 and "Traceback" not in err, err
+    assert err.strip().splitlines() == [err.strip()] and "is not a selflearn history file" in err, err
