@@ -6,8 +6,12 @@ Every planner plans the first step of the same light-dark problems (same goal, s
 belief) at depth 30 (the horizon), discount 1, UCB constant c = 10, with the same number of
 simulations, in this one process on one core, interleaved problem by problem. Printed: the cost of one
 rollout step of each domain called directly; the median simulations per second over the repeats and
-the ratios (medians of the per-problem CPU-time ratios), one line per planner; and an untimed
-count of model steps per simulation; with ``--profile``, a cProfile of the headline's plans (the share
+the ratios (medians of the per-problem CPU-time ratios), one line per planner; an untimed
+count of model steps per simulation; the **planner core** of the three planners on the same domain code
+(ours, pomdp_py, the pure-Python peer): CPU time per simulation minus the time spent in the domain's own
+methods, measured by recording every domain call of an untimed plan of each problem and making the
+same calls again in a timed loop (pomdp_py's share counts, against it being the planner's, the hash and
+equality of its State/Observation/Action objects that its tree's dictionaries call); with ``--profile``, a cProfile of the headline's plans (the share
 of their time inside the model's methods, and the functions with the most own time).
 
 Why the domain is written twice, the same way. A sample-based planner's generic path spends most of
@@ -269,6 +273,7 @@ LABELS = {"generic": "**selflearn POMCPOW, generic path**, `PlainLightDark` "
           "generic_numpy": "selflearn POMCPOW, generic path, `NumpyLightDark` (numpy scalars and draws: dearer domain)",
           "pure_numpy": "pure-Python POMCPOW, `NumpyLightDark`",
           "vectorised": "selflearn POMCPOW, vectorised light-dark rollout (continuous actions; not like for like)"}
+CORE_PLANNERS = ("generic", "pomdp_py", "pure")  # the three on the same domain code
 RATIOS = (("**headline: generic / pomdp_py** (same domain code)", "generic", "pomdp_py"),
           ("generic / pure-Python POMCPOW (same model: the planner's own engineering)", "generic", "pure"),
           ("pure-Python POMCPOW / pomdp_py (same domain code)", "pure", "pomdp_py"),
@@ -349,6 +354,81 @@ def steps_per_simulation(which: str, model: LightDark, particles: np.ndarray, o0
     return counts.get("step", 0) / n
 
 
+#: the domain's own methods each planner calls (ours: the model protocol; pomdp_py: the LD* models and,
+#: conservatively, the hash and equality of the domain's State/Observation/Action objects, which its
+#: tree's dictionaries call): time spent in them is the domain's, the rest of a plan is the planner core
+OUR_DOMAIN_METHODS = ("step", "sample_action", "obs_lik", "is_success", "is_terminal")
+POMDP_PY_DOMAIN_METHODS = ((LDPolicy, ("rollout", "sample", "get_all_actions")), (LDTransition, ("sample",)),
+                           (LDObservationModel, ("sample", "probability")), (LDReward, ("sample",)),
+                           (LDState, ("__hash__", "__eq__")), (LDObservation, ("__hash__", "__eq__")),
+                           (LDAction, ("__hash__", "__eq__")))
+
+
+def _null(*_a, **_kw):
+    return None
+
+
+def _replay_cpu_s(calls) -> float:
+    """CPU seconds of making the recorded domain calls again, in a loop, minus the loop's own cost (the
+    same loop calling a function that does nothing)."""
+    c = time.process_time()
+    for f, obj, a, kw in calls:
+        f(obj, *a, **kw)
+    spent = time.process_time() - c
+    c = time.process_time()
+    for _f, obj, a, kw in calls:
+        _null(obj, *a, **kw)
+    return max(spent - (time.process_time() - c), 0.0)
+
+
+def domain_share(which: str, model: LightDark, particles: np.ndarray, o0: np.ndarray, sims: int,
+                 seed) -> tuple[float, float]:
+    """(domain calls, domain CPU us) per simulation of one plan: the plan runs once untimed with every
+    call of the domain's methods recorded (function, object, arguments; recording draws nothing, so ours
+    is the timed plan exactly, pomdp_py's one like it), then the recorded calls are made again in a loop
+    and timed. The planner core of a plan is its CPU time minus this."""
+    calls: list = []
+
+    def recording(cls, name):
+        orig = cls.__dict__[name]
+
+        def method(self, *a, **kw):
+            calls.append((orig, self, a, kw))
+            return orig(self, *a, **kw)
+        return orig, method
+
+    patched = []
+    if which == "pomdp_py":
+        for cls, names in POMDP_PY_DOMAIN_METHODS:
+            for name in names:
+                orig, method = recording(cls, name)
+                patched.append((cls, name, orig))
+                setattr(cls, name, method)
+        try:
+            n = _plan(which, model.goal, particles, o0, sims, None)
+        finally:
+            for cls, name, orig in patched:
+                setattr(cls, name, orig)
+    else:
+        rng = np.random.default_rng(seed)
+        m = _model(which, model, rng)
+        cls = type(m)
+        names = [nm for nm in OUR_DOMAIN_METHODS if any(nm in k.__dict__ for k in cls.__mro__)]
+        wrapped = {}
+        for nm in names:
+            owner = next(k for k in cls.__mro__ if nm in k.__dict__)
+            orig = owner.__dict__[nm]
+
+            def method(self, *a, _orig=orig, **kw):
+                calls.append((_orig, self, a, kw))
+                return _orig(self, *a, **kw)
+            wrapped[nm] = method
+        m.__class__ = type("Recording" + cls.__name__, (cls,), wrapped)
+        n = _plan(which, m, particles, o0, sims, rng)
+        m.__class__ = cls                      # the replay calls the original methods on the same object
+    return len(calls) / n, _replay_cpu_s(calls) / n * 1e6
+
+
 def profile_generic(problems, sims: int, seed: int, top: int = 12) -> None:
     """cProfile of the headline's generic-path plans: the functions with the most own time, and the
     share of the time inside ``PlainLightDark``'s methods (cumulative, so the profiler's own cost per
@@ -421,6 +501,7 @@ def main() -> None:
     print("domain cost of one rollout step, called directly (CPU us): "
           + ", ".join(f"{k} {v:.2f}" for k, v in cost.items()) + "\n")
     steps: dict[tuple[int, str], float] = {}
+    core: dict[int, dict[str, tuple[float, float, float]]] = {}
     profiles = []
     print("| sims per step | planner | sims / wall s (median) | sims / CPU s (median) | generic / this (CPU) |\n"
           "|---|---|---|---|---|")
@@ -438,6 +519,10 @@ def main() -> None:
                 w, c = plan_once(which, model, particles, o0, sims, np.random.default_rng([args.seed, sims, rep, 1]))
                 speed[which].append(w)
                 cpu[which].append(c)
+        shares = {w: [domain_share(w, *problems[i], sims, [args.seed, sims, i, 1])
+                      for i in range(args.repeats)] for w in CORE_PLANNERS}
+        core[sims] = {w: (1e6 / statistics.median(cpu[w]), statistics.mean(c for c, _ in shares[w]),
+                          statistics.median(d for _, d in shares[w])) for w in CORE_PLANNERS}
         for w in PLANNERS:
             steps[(sims, w)] = statistics.mean(steps_per_simulation(w, *problems[i], sims, [args.seed, sims, i, 1])
                                                for i in range(min(5, args.repeats)))
@@ -456,6 +541,19 @@ def main() -> None:
     print("\nmodel steps per simulation (tree + rollout; untimed count over the first 5 problems): "
           + "; ".join(f"{sims} sims: " + ", ".join(f"{w} {steps[(sims, w)]:.1f}" for w in PLANNERS)
                       for sims in sorted({s for s, _ in steps})))
+    print("\nplanner core per simulation = CPU us per simulation (median of the timed plans) minus the domain's "
+          "share (its calls recorded in an untimed plan of every problem, made again and timed; medians; "
+          "pomdp_py's include the hash and equality of its State/Observation/Action objects):\n")
+    print("| sims | planner | CPU us / sim | domain calls / sim | domain CPU us / sim | planner core us / sim | "
+          "pomdp_py core / this core |\n|---|---|---|---|---|---|---|")
+    for sims in sorted(core):
+        rows = core[sims]
+        for w in CORE_PLANNERS:
+            per_sim, calls, dom = rows[w]
+            own = per_sim - dom
+            ref = rows["pomdp_py"][0] - rows["pomdp_py"][2]
+            print(f"| {sims} | {w} | {per_sim:.1f} | {calls:.1f} | {dom:.1f} | {own:.1f} | "
+                  f"{'' if w == 'pomdp_py' else f'**{ref / own:.2f}**'} |")
     for problems, sims in profiles:
         profile_generic(problems, sims, args.seed)
 

@@ -24,11 +24,20 @@ def _run(script: str, *args: str) -> tuple[int, str]:
     ("pgp_training_seeds.py", ["--out", "x", "--eval-episodes", "0"], "0 must be >= 1"),
     ("pgp_train_step.py", ["--steps", "ten"], "'ten' is not a whole number"),
     ("pgp_train_step.py", ["--domain", "lightdrak"], "unknown domain 'lightdrak'"),
+    ("grid_rerun.py", ["--store", "s.sqlite", "--groups", "0"], "0 must be >= 1"),
 ])
 def test_a_malformed_argument_is_one_argparse_line(script, args, words):
     code, err = _run(script, *args)
     assert code == 2 and "Traceback" not in err, err
     assert err.strip().splitlines()[-1].startswith(f"{script}: error: argument ") and words in err, err
+
+
+def test_a_store_that_is_not_one_is_one_line(tmp_path):
+    bad = tmp_path / "grid.sqlite"
+    bad.write_text("not a database")
+    code, err = _run("grid_rerun.py", "--store", str(bad))
+    assert code == 2 and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and str(bad) in err, err
 
 
 def test_a_corrupt_data_file_is_one_line(tmp_path):
@@ -37,3 +46,16 @@ def test_a_corrupt_data_file_is_one_line(tmp_path):
     code, err = _run("pgp_train_step.py", "--data", str(bad))
     assert code == 2 and "Traceback" not in err, err
     assert err.strip().splitlines() == [err.strip()] and "is not a selflearn history file" in err, err
+
+
+def test_the_grid_rerun_compares_every_number_but_the_times(monkeypatch):
+    monkeypatch.syspath_prepend(str(BENCH))
+    from grid_rerun import first_difference, strip_times
+
+    stored = {"success_rate": 0.8, "train_seconds": 12.0, "group_wall_seconds": 40.0, "stopped_by_time": False,
+              "per_n": [{"n": 1, "episodes_to_solve": [1, 2]}], "steps_per_second": 900.0}
+    rerun = dict(stored, train_seconds=7.5, group_wall_seconds=21.0, steps_per_second=1500.0)
+    assert first_difference(strip_times(stored), strip_times(rerun)) is None
+    rerun["per_n"] = [{"n": 1, "episodes_to_solve": [1, 3]}]
+    assert first_difference(strip_times(stored), strip_times(rerun)) == "per_n.[0].episodes_to_solve.[1]: 2 against 3"
+    assert "stopped_by_time" in first_difference(strip_times(stored), strip_times(dict(stored, stopped_by_time=True)))

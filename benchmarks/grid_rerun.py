@@ -1,0 +1,142 @@
+"""Rerun a sample of a stored lockstep grid's groups: are the cells reproducible, and what does the grid
+cost on this machine now?
+
+    python benchmarks/grid_rerun.py --store docs/results/partA-paper/partA-paper.sqlite [--groups 6]
+        [--grid paper-faithful] [--seeds 3] [--workers 2] [--sample-seed 0]
+
+Picks ``--groups`` fully stored groups at random, one per (protocol, method) stratum first (timing
+groups excluded: their result is a time), reruns them with the grid's own job
+(``partA_lockstep.group_job``) on ``--workers`` local processes, as ``selflearn evaluate`` does, into
+memory (the store is only read), and prints per group:
+
+* whether every cell's result equals the stored one, every number but the times (``*seconds*``,
+  ``steps_per_second``, ``ms_per_step``): the issue's "the same seed and group give the same cell
+  result on a rerun";
+* the group's wall seconds now and as the store recorded them (the grid ran over several sessions at
+  mixed load), and their ratio.
+
+Then an estimate, labelled as one, of the whole grid's wall time on ``--workers`` processes at the load
+of this rerun: the sum of every stored group's recorded seconds times the sample's ratio (sum now / sum
+recorded), divided by the workers (groups are spread over the workers; the longest group bounds it from
+below). Exit status 1 if any cell differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import random
+import sys
+import time
+
+import bench_args
+from bench_args import positive_int
+
+TIME_WORDS = ("second", "ms_per_step")
+
+
+def strip_times(value):
+    """The result without its time fields, recursively (what a rerun must reproduce exactly)."""
+    if isinstance(value, dict):
+        return {k: strip_times(v) for k, v in value.items() if not any(w in k for w in TIME_WORDS)}
+    if isinstance(value, list):
+        return [strip_times(v) for v in value]
+    return value
+
+
+def first_difference(a, b, path: str = "") -> str | None:
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b)):
+            if k not in a or k not in b:
+                return f"{path}{k}: present on one side only"
+            d = first_difference(a[k], b[k], f"{path}{k}.")
+            if d:
+                return d
+        return None
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            return f"{path}: {len(a)} against {len(b)} items"
+        for i, (x, y) in enumerate(zip(a, b)):
+            d = first_difference(x, y, f"{path}[{i}].")
+            if d:
+                return d
+        return None
+    return None if a == b else f"{path.rstrip('.')}: {a!r} against {b!r}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--store", required=True)
+    ap.add_argument("--grid", default="paper-faithful")
+    ap.add_argument("--seeds", type=positive_int, default=3)
+    ap.add_argument("--groups", type=positive_int, default=6)
+    ap.add_argument("--workers", type=positive_int, default=2)
+    ap.add_argument("--sample-seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+
+    from selflearn.experiments import partA_lockstep as L
+    from selflearn.experiments.executor import LocalExecutor
+    from selflearn.experiments.store import ResultsStore, check_store, config_key
+
+    check_store(args.store, must_exist=True)
+    with ResultsStore(args.store, readonly=True) as store:
+        stored = {r["key"]: r["result"] for r in store.rows(L.KIND)}
+    groups = [g for g in L.groups(L.grid_configs(args.grid, args.seeds))
+              if all(config_key(c) in stored for c in g) and g[0]["protocol"] != "timing"]
+    if not groups:
+        raise SystemExit(f"{args.store}: no fully stored {args.grid} group to rerun")
+    recorded = {config_key(g[0]): max(float(stored[config_key(c)].get("group_wall_seconds")
+                                            or stored[config_key(c)].get("train_seconds") or 0.0) for c in g)
+                for g in groups}
+    rnd = random.Random(args.sample_seed)
+    strata: dict[tuple, list] = {}
+    for g in groups:
+        strata.setdefault((g[0]["protocol"], g[0]["method"]), []).append(g)
+    sample = [rnd.choice(v) for _, v in sorted(strata.items())]
+    rnd.shuffle(sample)
+    rest = [g for g in groups if all(g is not s for s in sample)]
+    sample = (sample + rnd.sample(rest, max(0, min(len(rest), args.groups - len(sample)))))[:args.groups]
+
+    start = time.perf_counter()
+    rows, differing = [], 0
+    for outcome in LocalExecutor(args.workers).map_unordered(L.group_job, [{"cells": g} for g in sample]):
+        members = outcome.config["cells"]
+        if outcome.error is not None:
+            raise SystemExit(f"group {L.group_of(members[0])[:5]} failed: {outcome.error.splitlines()[0]}")
+        diffs = [first_difference(strip_times(stored[config_key(c)]), strip_times(r))
+                 for c, r in zip(members, outcome.result["results"])]
+        same = sum(d is None for d in diffs)
+        differing += len(members) - same
+        then = recorded[config_key(members[0])]
+        rows.append(dict(group=str(L.group_of(members[0])[:5]), cells=len(members), identical=same,
+                         first_difference=next((d for d in diffs if d), None),
+                         seconds_now=outcome.seconds, seconds_recorded=then))
+        print(f"{rows[-1]['group']}: {same}/{len(members)} cells identical; {outcome.seconds:.0f} s now, "
+              f"{then:.0f} s recorded", flush=True)
+    wall = time.perf_counter() - start
+    now, then = sum(r["seconds_now"] for r in rows), sum(r["seconds_recorded"] for r in rows)
+    total_recorded = sum(recorded.values())
+    ratio = now / then
+    estimate_h = total_recorded * ratio / args.workers / 3600
+    summary = dict(groups_rerun=len(rows), cells_rerun=sum(r["cells"] for r in rows),
+                   cells_identical=sum(r["identical"] for r in rows), rerun_wall_s=wall, ratio_now_to_recorded=ratio,
+                   ratio_range=[min(r["seconds_now"] / r["seconds_recorded"] for r in rows),
+                                max(r["seconds_now"] / r["seconds_recorded"] for r in rows)],
+                   stored_groups=len(groups), stored_group_seconds=total_recorded,
+                   estimated_grid_hours=estimate_h, rows=rows)
+    print(f"\n{summary['cells_identical']} of {summary['cells_rerun']} cells identical to the store "
+          f"(every number but the times), {len(rows)} groups, rerun wall {wall / 60:.1f} min on {args.workers} workers")
+    print(f"group seconds now / recorded: {ratio:.2f} (per group {summary['ratio_range'][0]:.2f}-"
+          f"{summary['ratio_range'][1]:.2f})")
+    print(f"estimate (not a measurement): the {len(groups)} stored groups (timing groups aside) recorded "
+          f"{total_recorded / 3600:.2f} group-hours; at this rerun's load that is about {estimate_h:.2f} h of wall "
+          f"time on {args.workers} workers")
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    if differing:
+        sys.exit(1)
+
+
+if __name__ == "__main__":
+    bench_args.run(main)
