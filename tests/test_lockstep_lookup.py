@@ -173,3 +173,11 @@ def test_within_noise_is_the_shared_verdict_rule_not_the_interval_alone():
     assert three["within_noise"], "... but with 3 seeds the sign-flip p is 0.25: within noise"
     six = doc_for(6)
     assert six["difference"]["low"] > 0 and six["difference"]["p_value"] < 0.05 and not six["within_noise"]
+
+
+def test_the_time_target_is_judged_on_the_groups_wall_time_over_two_workers():
+    from selflearn.experiments.partA_lockstep import time_target_line
+
+    assert time_target_line(7.9 * 3600, 3).endswith("at least 3.95 hours at the loads they ran under: met.")
+    line = time_target_line(9.0 * 3600, 3)
+    assert "add to 9.00 group-hours" in line and line.endswith("at least 4.50 hours at the loads they ran under: not met.")

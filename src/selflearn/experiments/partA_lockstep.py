@@ -344,6 +344,11 @@ def group_job(job: dict[str, Any]) -> dict[str, Any]:
     raise unknown("protocol", protocol, ("bitflip", "pendulum", "ou-study", "timing"))
 
 
+#: the issue's time target for the whole paper-faithful preset with 3 seeds, on two local workers
+TARGET_HOURS = 4.0
+LOCAL_WORKERS = 2
+
+
 @dataclass
 class Summary:
     total: int
@@ -390,6 +395,16 @@ def run_grid(grid: str = "paper-faithful", seeds: int = 3, workers: int = 2, ray
         if close:
             close()
     return Summary(total=len(cells), skipped=skipped, ran=ran, failed=failed, groups=len(todo))
+
+
+def time_target_line(group_seconds: float, seeds: int) -> str:
+    """The time target's verdict for a finished grid whose groups' wall times add to ``group_seconds``:
+    ``LOCAL_WORKERS`` workers cannot finish it in less than that sum over the workers."""
+    least = group_seconds / LOCAL_WORKERS / 3600
+    return (f"Time target (the whole preset with {seeds} seeds in at most {TARGET_HOURS:g} hours of wall time on "
+            f"{LOCAL_WORKERS} cores): the groups' wall times add to {group_seconds / 3600:.2f} group-hours, so "
+            f"{LOCAL_WORKERS} workers needed at least {least:.2f} hours at the loads they ran under: "
+            f"{'met' if least <= TARGET_HOURS else 'not met'}.")
 
 
 def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = "paper-faithful", seeds: int = 3,
@@ -449,6 +464,8 @@ def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = 
         ncells = sum(n for _, n, _ in walls)
         lines += ["", f"Finished groups: {ncells} cells in {total:.0f} s of group wall time "
                   f"({total / max(ncells, 1):.1f} s per cell; groups ran two at a time).", ""]
+        if len(finished_groups) == len(all_groups):
+            lines += [time_target_line(total, seeds), ""]
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
