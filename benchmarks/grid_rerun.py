@@ -16,9 +16,10 @@ memory (the store is only read), and prints per group:
   mixed load), and their ratio.
 
 Then an estimate, labelled as one, of the whole grid's wall time on ``--workers`` processes at the load
-of this rerun: the sum of every stored group's recorded seconds times the sample's ratio (sum now / sum
-recorded), divided by the workers (groups are spread over the workers; the longest group bounds it from
-below). Exit status 1 if any cell differs.
+of this rerun: the sum of every stored group's recorded seconds (``partA_lockstep.group_seconds``; the
+timing groups included) times the sample's ratio (sum now / sum recorded), divided by the workers (the
+least time the workers can take; the longest group bounds it from below too). Exit status 1 if any cell
+differs.
 """
 
 from __future__ import annotations
@@ -81,18 +82,17 @@ def main() -> None:
 
     check_store(args.store, must_exist=True)
     with ResultsStore(args.store, readonly=True) as store:
-        stored = {r["key"]: r["result"] for r in store.rows(L.KIND)}
-    groups = [g for g in L.groups(L.grid_configs(args.grid, args.seeds))
-              if all(config_key(c) in stored for c in g) and g[0]["protocol"] != "timing"]
+        stored_rows = {r["key"]: r for r in store.rows(L.KIND)}
+    stored = {k: r["result"] for k, r in stored_rows.items()}
+    every = [g for g in L.groups(L.grid_configs(args.grid, args.seeds)) if all(config_key(c) in stored for c in g)]
+    groups = [g for g in every if g[0]["protocol"] != "timing"]
     if not groups:
         raise SystemExit(f"{args.store}: no fully stored {args.grid} group to rerun")
-    recorded = {config_key(g[0]): max(float(stored[config_key(c)].get("group_wall_seconds")
-                                            or stored[config_key(c)].get("train_seconds") or 0.0) for c in g)
-                for g in groups}
+    recorded = {config_key(g[0]): L.group_seconds([stored_rows[config_key(c)] for c in g]) for g in groups}
     rnd = random.Random(args.sample_seed)
     strata: dict[tuple, list] = {}
     for g in groups:
-        strata.setdefault((g[0]["protocol"], g[0]["method"]), []).append(g)
+        strata.setdefault((g[0]["protocol"], g[0].get("method", "")), []).append(g)  # the OU study has none
     sample = [rnd.choice(v) for _, v in sorted(strata.items())]
     rnd.shuffle(sample)
     rest = [g for g in groups if all(g is not s for s in sample)]
@@ -116,20 +116,20 @@ def main() -> None:
               f"{then:.0f} s recorded", flush=True)
     wall = time.perf_counter() - start
     now, then = sum(r["seconds_now"] for r in rows), sum(r["seconds_recorded"] for r in rows)
-    total_recorded = sum(recorded.values())
+    total_recorded = sum(L.group_seconds([stored_rows[config_key(c)] for c in g]) for g in every)
     ratio = now / then
     estimate_h = total_recorded * ratio / args.workers / 3600
     summary = dict(groups_rerun=len(rows), cells_rerun=sum(r["cells"] for r in rows),
                    cells_identical=sum(r["identical"] for r in rows), rerun_wall_s=wall, ratio_now_to_recorded=ratio,
                    ratio_range=[min(r["seconds_now"] / r["seconds_recorded"] for r in rows),
                                 max(r["seconds_now"] / r["seconds_recorded"] for r in rows)],
-                   stored_groups=len(groups), stored_group_seconds=total_recorded,
+                   stored_groups=len(every), stored_group_seconds=total_recorded,
                    estimated_grid_hours=estimate_h, rows=rows)
     print(f"\n{summary['cells_identical']} of {summary['cells_rerun']} cells identical to the store "
           f"(every number but the times), {len(rows)} groups, rerun wall {wall / 60:.1f} min on {args.workers} workers")
     print(f"group seconds now / recorded: {ratio:.2f} (per group {summary['ratio_range'][0]:.2f}-"
           f"{summary['ratio_range'][1]:.2f})")
-    print(f"estimate (not a measurement): the {len(groups)} stored groups (timing groups aside) recorded "
+    print(f"estimate (not a measurement): the {len(every)} stored groups recorded "
           f"{total_recorded / 3600:.2f} group-hours; at this rerun's load that is about {estimate_h:.2f} h of wall "
           f"time on {args.workers} workers")
     if args.json:

@@ -397,6 +397,24 @@ def run_grid(grid: str = "paper-faithful", seeds: int = 3, workers: int = 2, ray
     return Summary(total=len(cells), skipped=skipped, ran=ran, failed=failed, groups=len(todo))
 
 
+def group_seconds(members: Sequence[dict[str, Any]]) -> float:
+    """Wall seconds of one group's job from its stored rows: the lockstep group's own clock
+    (``group_wall_seconds``, the same in every member), else the members' stored seconds added up (the
+    timing study's cells run one after another in one job; an OU-study group is one cell)."""
+    walls = [r["result"].get("group_wall_seconds") for r in members]
+    if walls and walls[0] is not None:
+        return float(walls[0])
+    return float(sum(r.get("seconds") or 0.0 for r in members))
+
+
+def group_label(c: dict[str, Any]) -> str:
+    """A group's name in the report: protocol, method, memory, base, batch (and the bit-flip reward)."""
+    key = group_of(c)
+    if c.get("protocol") in ("bitflip", "pendulum"):
+        return ", ".join(str(x) for x in key[:5]) + ("" if key[6] is None else f", {key[6]}")
+    return ", ".join(str(x) for x in key)
+
+
 def time_target_line(group_seconds: float, seeds: int) -> str:
     """The time target's verdict for a finished grid whose groups' wall times add to ``group_seconds``:
     ``LOCAL_WORKERS`` workers cannot finish it in less than that sum over the workers."""
@@ -436,12 +454,8 @@ def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = 
     done = {r["key"] for r in rows}
     all_groups = groups(cells)
     finished_groups = [g for g in all_groups if all(config_key(c) in done for c in g)]
-    walls = []
-    for g in finished_groups:
-        r = next(x for x in rows if x["key"] == config_key(g[0]))["result"]
-        wall = r.get("group_wall_seconds")
-        if wall is not None:
-            walls.append((group_of(g[0]), len(g), float(wall)))
+    by_key = {r["key"]: r for r in rows}
+    walls = [(group_label(g[0]), len(g), group_seconds([by_key[config_key(c)] for c in g])) for g in finished_groups]
     lines = [f"# Part A, {grid} grid ({seeds} seeds): the lookup table and how sure it is", "",
              f"Generated from `{Path(store_path).name}`: {len(rows)} of {len(cells)} cells finished "
              f"({len(finished_groups)} of {len(all_groups)} lockstep groups), {len(failed)} failed.", ""]
@@ -457,9 +471,8 @@ def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = 
     if walls:
         lines += ["## Measured wall time per cell", "",
                   "| group (protocol, method, memory, base, batch) | cells | group wall s | wall s per cell |", "|---|---|---|---|"]
-        for key, n, wall in walls:
-            lines.append(f"| {', '.join(str(x) for x in key[:5])}{'' if key[6] is None else ', ' + str(key[6])} | {n} | "
-                         f"{wall:.0f} | {wall / n:.1f} |")
+        for label, n, wall in walls:
+            lines.append(f"| {label} | {n} | {wall:.0f} | {wall / n:.1f} |")
         total = sum(w for _, _, w in walls)
         ncells = sum(n for _, n, _ in walls)
         lines += ["", f"Finished groups: {ncells} cells in {total:.0f} s of group wall time "
