@@ -149,3 +149,16 @@ def test_the_policy_phase_moves_only_the_vae_and_keeps_its_best_held_out_loss(da
     assert abs(heldout_loss(model, obj, cfg)[1]["loss_pi"] - info["policy_heldout_loss"]) < 1e-5  # best weights kept
     if info["policy_best_step"] > 0:
         assert any(not torch.equal(v, model.vae.state_dict()[k]) for k, v in vae_before.items())
+
+
+def test_the_policy_phase_is_the_domains_choice_unless_the_run_sets_it():
+    """On for the fetching domains (their selected step comes before the VAE has learned), off on
+    light-dark (measured worse there: docs/benchmarks.md); an explicit setting wins."""
+    from selflearn.experiments.pgp_pipeline import train_config
+
+    assert train_config("pgp", domain="fetch-known").policy_phase is True
+    assert train_config("igp", domain="fetch-unknown").policy_phase is True
+    assert train_config("pgp", domain="lightdark").policy_phase is False
+    assert train_config("sf-pgp").policy_phase is False
+    assert train_config("pgp", {"policy_phase": False}, domain="fetch-known").policy_phase is False
+    assert train_config("igp", {"policy_phase": True}, reference=True).policy_phase is True

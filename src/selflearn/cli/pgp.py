@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -120,6 +121,9 @@ def run_cmd(
     quick: bool = typer.Option(False, "--quick", help="a few-minute run: 10 episodes of data, short training, 20 episodes x 3 budgets"),
     fresh: bool = typer.Option(False, "--fresh", help="recollect and retrain even if files exist"),
     domain: str = typer.Option("lightdark", "--domain", help="the POMDP: lightdark, fetch-known or fetch-unknown"),
+    policy_phase: Optional[bool] = typer.Option(None, "--policy-phase/--no-policy-phase",
+                                                help="train each VAE alone after model selection (default: the "
+                                                     "domain's choice: on for fetching, off for light-dark)"),
 ) -> None:
     """The whole pipeline: collect, train PGP/SF-PGP/IGP, evaluate the four planners, data-size study, report."""
     import sys
@@ -139,6 +143,8 @@ def run_cmd(
                              study_sims=study, keep_failures=keep_failures, **common)
     if steps is not None:
         cfg.train = {**cfg.train, "steps": steps}
+    if policy_phase is not None:
+        cfg.train = {**cfg.train, "policy_phase": policy_phase}
     result = run_pipeline(cfg, log=typer.echo, command=" ".join(["selflearn"] + sys.argv[1:]))
     for c in result["claims"]:
         typer.echo(f"- {c['claim']}: {c['measured']} -> {c['verdict']}")

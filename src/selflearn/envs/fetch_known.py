@@ -36,7 +36,7 @@ def known_shapes(n_objects: int):
 
 @DOMAINS.register("fetch-known", description="fetch a hidden target from a shelf; object classes of known size",
                   pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
-                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True)
+                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True, policy_phase=True)
 class FetchKnownDomain(FetchDomain):
     """Samples fetch-known problems: 1 target + ``n_occluders`` (2) boxes of known size, target hidden."""
 

@@ -62,7 +62,7 @@ def unknown_shapes(n_objects: int):
 # shared behaviour is FetchDomain in fetch_common.
 @DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
                   pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
-                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True)
+                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True, policy_phase=True)
 class FetchUnknownDomain(FetchDomain):
     """Samples fetch-unknown problems: per problem each object's family and size from the ranges above."""
 

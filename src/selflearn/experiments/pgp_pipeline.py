@@ -38,7 +38,7 @@ from selflearn.experiments.executor import make_executor
 from selflearn.experiments.store import ResultsStore
 from selflearn.fileio import atomic_write_text, check_output_dir, check_output_file
 from selflearn.limits import check_seed
-from selflearn.plan import get_domain
+from selflearn.plan import DOMAINS, get_domain
 from selflearn.plan.history import HistoryBatch
 from selflearn.plan.pomcpow import POMCPOWParams
 from selflearn.progress import progress as progress_bar
@@ -106,12 +106,15 @@ def policy_actions(domain: str = "lightdark"):
     return sampler, getattr(model, "policy_proposes", None)
 
 
-def train_config(method: str, train_overrides: dict[str, Any] | None = None, reference: bool = False, seed: int = 0):
-    """The validated ``TrainConfig`` of one method (``reference``: the reference code's sizes)."""
+def train_config(method: str, train_overrides: dict[str, Any] | None = None, reference: bool = False, seed: int = 0,
+                 domain: str = "lightdark"):
+    """The validated ``TrainConfig`` of one method (``reference``: the reference code's sizes); the policy
+    phase is the domain's choice (``policy_phase`` in its registration) unless the overrides set it."""
     from selflearn.pgp.train import TrainConfig
 
     over = dict(train_overrides or {})
     over.setdefault("seed", seed)
+    over.setdefault("policy_phase", bool(DOMAINS.get(domain).info.get("policy_phase", False)))
     check_seed(over["seed"], "--seed")
     return TrainConfig.reference(method, **over) if reference else TrainConfig(method=method, **over)
 
@@ -121,8 +124,8 @@ def train(ds: HistoryBatch, method: str, out_dir: str | Path, train_overrides: d
     """Train one method on ``ds`` into ``out_dir`` (``reference``: the reference code's sizes)."""
     from selflearn.pgp.train import train_model
 
-    cfg = train_config(method, train_overrides, reference, seed)
     domain = ds.meta.get("domain", "lightdark")
+    cfg = train_config(method, train_overrides, reference, seed, domain)
     sampler, proposes = policy_actions(domain)
     return train_model(ds, cfg, sampler, policy_filter=proposes, out_dir=out_dir,
                        progress=progress, action_low=ds.meta.get("action_low"),

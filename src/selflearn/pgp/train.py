@@ -123,8 +123,10 @@ class TrainConfig:
     eval_every: int = 100
     patience: int = 5
     #: after the backbone and heads are selected, train the VAE alone on the frozen selected backbone until
-    #: its own held-out loss stops improving (at most ``steps`` more; 0 = off)
-    policy_phase: bool = True
+    #: its own held-out loss stops improving (at most ``steps`` more). Off by default; the pipeline takes
+    #: the domain's choice (``policy_phase`` in its registration: on for the fetching domains, whose
+    #: selected step comes before the VAE has learned; off on light-dark, where it measured worse)
+    policy_phase: bool = False
     seed: int = 0
     net: dict[str, Any] = field(default_factory=dict)  # NetConfig overrides
 
