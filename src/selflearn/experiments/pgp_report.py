@@ -204,7 +204,8 @@ def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
         secs = f"{secs:.0f}" if isinstance(secs, (int, float)) else "n/a"
         lines.append(f"| {info['method']} | {info['episodes']} | {secs} | " + " | ".join(_stopping(info))
                      + f" | {info.get('best_step', 'n/a')} | " + " | ".join(acc)
-                     + f" | {info.get('policy_best_step', 'n/a')} / {info.get('policy_steps_run', 'n/a')} |")
+                     + (f" | {info['policy_best_step']} / {info['policy_steps_run']} |" if "policy_best_step" in info
+                        else " | off |"))
     lines += ["", "Held-out accuracy: share of held-out PGP preference pairs (whole planning episodes held out) that V "
               "orders correctly; IGP's regressed value is scored on the same pairs. Early stopping: every 100 steps "
               "the selection score is measured on held-out episodes (PGP: accuracy on all strict pairs; SF-PGP: on "
