@@ -415,12 +415,12 @@ def group_label(c: dict[str, Any]) -> str:
     return ", ".join(str(x) for x in key)
 
 
-def time_target_line(group_seconds: float, seeds: int) -> str:
-    """The time target's verdict for a finished grid whose groups' wall times add to ``group_seconds``:
+def time_target_line(total_seconds: float, seeds: int) -> str:
+    """The time target's verdict for a finished grid whose groups' wall times add to ``total_seconds``:
     ``LOCAL_WORKERS`` workers cannot finish it in less than that sum over the workers."""
-    least = group_seconds / LOCAL_WORKERS / 3600
+    least = total_seconds / LOCAL_WORKERS / 3600
     return (f"Time target (the whole preset with {seeds} seeds in at most {TARGET_HOURS:g} hours of wall time on "
-            f"{LOCAL_WORKERS} cores): the groups' wall times add to {group_seconds / 3600:.2f} group-hours, so "
+            f"{LOCAL_WORKERS} cores): the groups' wall times add to {total_seconds / 3600:.2f} group-hours, so "
             f"{LOCAL_WORKERS} workers needed at least {least:.2f} hours at the loads they ran under: "
             f"{'met' if least <= TARGET_HOURS else 'not met'}.")
 
