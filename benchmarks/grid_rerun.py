@@ -15,6 +15,10 @@ memory (the store is only read), and prints per group:
 * the group's wall seconds now and as the store recorded them (the grid ran over several sessions at
   mixed load), and their ratio.
 
+With ``--compare RERUN_STORE`` nothing runs: the cells of a second store of the same preset (a whole
+rerun from an empty store, resumable across sessions) are compared with ``--store``, and the rerun's
+finished groups' seconds are added up (once every group is in, that is the measured time target).
+
 Then an estimate, labelled as one, of the whole grid's wall time on ``--workers`` processes at the load
 of this rerun: the sum of every stored group's recorded seconds (``partA_lockstep.group_seconds``; the
 timing groups included) times the sample's ratio (sum now / sum recorded), divided by the workers (the
@@ -65,6 +69,40 @@ def first_difference(a, b, path: str = "") -> str | None:
     return None if a == b else f"{path.rstrip('.')}: {a!r} against {b!r}"
 
 
+def compare_stores(args) -> None:
+    """``--compare``: every cell of the rerun store against the main store (every number but the times),
+    and the rerun's own time so far: its finished groups' seconds over the workers (what the time target
+    reads once every group is in)."""
+    from selflearn.experiments import partA_lockstep as L
+    from selflearn.experiments.store import ResultsStore, check_store, config_key
+
+    rows = {}
+    for path in (args.store, args.compare):
+        check_store(path, must_exist=True)
+        with ResultsStore(path, readonly=True) as store:
+            rows[path] = {r["key"]: r for r in store.rows(L.KIND)}
+    main, rerun = rows[args.store], rows[args.compare]
+    groups = L.groups(L.grid_configs(args.grid, args.seeds))
+    done = [g for g in groups if all(config_key(c) in rerun for c in g)]
+    keys = [config_key(c) for g in done for c in g]
+    diffs = {k: first_difference(strip_times(main[k]["result"]), strip_times(rerun[k]["result"]))
+             for k in keys if k in main}
+    same = sum(d is None for d in diffs.values())
+    seconds = sum(L.group_seconds([rerun[config_key(c)] for c in g]) for g in done)
+    recorded = sum(L.group_seconds([main[config_key(c)] for c in g]) for g in done if all(config_key(c) in main for c in g))
+    print(f"{len(done)} of {len(groups)} groups finished in {args.compare} ({len(keys)} cells)")
+    print(f"{same} of {len(diffs)} of those cells identical to {args.store} (every number but the times)")
+    for k, d in diffs.items():
+        if d is not None:
+            print(f"  differs: {main[k]['config']}: {d}")
+    print(f"their group seconds: {seconds:.0f} in the rerun, {recorded:.0f} as {args.store} recorded them "
+          f"(ratio {seconds / max(recorded, 1e-9):.2f}); so far {seconds / args.workers / 3600:.2f} h on {args.workers} workers")
+    if len(done) == len(groups):
+        print(L.time_target_line(seconds, args.seeds))
+    if same != len(diffs):
+        sys.exit(1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--store", required=True)
@@ -74,7 +112,13 @@ def main() -> None:
     ap.add_argument("--workers", type=positive_int, default=2)
     ap.add_argument("--sample-seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--compare", default=None, metavar="RERUN_STORE",
+                    help="run nothing: compare the cells of a second store of the same preset (filled by "
+                         "`selflearn evaluate ... --store RERUN_STORE`, resumable) with --store, and add up "
+                         "its finished groups' seconds")
     args = ap.parse_args()
+    if args.compare:
+        return compare_stores(args)
 
     from selflearn.experiments import partA_lockstep as L
     from selflearn.experiments.executor import LocalExecutor

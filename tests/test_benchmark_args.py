@@ -59,3 +59,25 @@ def test_the_grid_rerun_compares_every_number_but_the_times(monkeypatch):
     rerun["per_n"] = [{"n": 1, "episodes_to_solve": [1, 3]}]
     assert first_difference(strip_times(stored), strip_times(rerun)) == "per_n.[0].episodes_to_solve.[1]: 2 against 3"
     assert "stopped_by_time" in first_difference(strip_times(stored), strip_times(dict(stored, stopped_by_time=True)))
+
+
+def test_grid_rerun_compares_a_second_store_cell_by_cell(tmp_path):
+    from selflearn.experiments import partA_lockstep as L
+    from selflearn.experiments.store import ResultsStore
+
+    group = L.groups(L.grid_configs("paper-faithful", 3))[0]
+    main, rerun = tmp_path / "main.sqlite", tmp_path / "rerun.sqlite"
+    for path, wall, rate in ((main, 300.0, 0.5), (rerun, 100.0, 0.5)):
+        with ResultsStore(path) as store:
+            for i, c in enumerate(group):
+                store.put(L.KIND, c, {"success_rate": rate + i, "group_wall_seconds": wall}, None, wall)
+    proc = subprocess.run([sys.executable, str(BENCH / "grid_rerun.py"), "--store", str(main), "--compare", str(rerun)],
+                          capture_output=True, text=True, cwd=BENCH, timeout=120)
+    out = proc.stdout
+    assert proc.returncode == 0, proc.stderr
+    assert "1 of 117 groups finished" in out and f"{len(group)} of {len(group)} of those cells identical" in out, out
+    assert "100 in the rerun, 300 as" in out and "(ratio 0.33)" in out, out
+    with ResultsStore(rerun) as store:  # one cell of the rerun differs in a number that is not a time
+        store.put(L.KIND, group[0], {"success_rate": 0.25, "group_wall_seconds": 100.0}, None, 100.0)
+    code, err = _run("grid_rerun.py", "--store", str(main), "--compare", str(rerun))
+    assert code == 1, err
