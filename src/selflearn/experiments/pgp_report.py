@@ -269,7 +269,7 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict
     traj = _trajectory_figures(out, cfg, sweep)
     verdicts = claims(rows, timings, paired.outcomes(store, sweep),
                       {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost,
-                      cfg.domain, getattr(cfg, "minutes_target", None))
+                      cfg.domain, cfg.minutes_target)
     cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
     lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
     lines += _results_lines(rows, verdicts, study_rows, traj, cost)
