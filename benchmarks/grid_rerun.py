@@ -2,7 +2,7 @@
 cost on this machine now?
 
     python benchmarks/grid_rerun.py --store docs/results/partA-paper/partA-paper.sqlite [--groups 6]
-        [--grid paper-faithful] [--seeds 3] [--workers 2] [--sample-seed 0]
+        [--grid paper-faithful] [--seeds 3] [--workers 2] [--sample-seed 0] [--match LABEL] [--repeat N]
 
 Picks ``--groups`` fully stored groups at random, one per (protocol, method) stratum first (timing
 groups excluded: their result is a time), reruns them with the grid's own job
@@ -14,6 +14,11 @@ memory (the store is only read), and prints per group:
   result on a rerun";
 * the group's wall seconds now and as the store recorded them (the grid ran over several sessions at
   mixed load), and their ratio.
+
+``--match LABEL`` reruns instead every stored group whose report label (``partA_lockstep.group_label``,
+e.g. ``"bitflip, dqn, pprop, None, 64, shaped"``) contains LABEL; ``--repeat N`` runs each chosen group N
+times (are reruns in the same setup equal to each other?); ``--workers 1`` runs the groups in this process
+instead of in worker processes.
 
 With ``--compare RERUN_STORE`` nothing runs: the cells of a second store of the same preset (a whole
 rerun from an empty store, resumable across sessions) are compared with ``--store``, and the rerun's
@@ -103,6 +108,18 @@ def compare_stores(args) -> None:
         sys.exit(1)
 
 
+def stratified_sample(groups: list, size: int, seed: int) -> list:
+    """``size`` groups drawn with ``seed``: one per (protocol, method) stratum first, then at random."""
+    rnd = random.Random(seed)
+    strata: dict[tuple, list] = {}
+    for g in groups:
+        strata.setdefault((g[0]["protocol"], g[0].get("method", "")), []).append(g)  # the OU study has none
+    sample = [rnd.choice(v) for _, v in sorted(strata.items())]
+    rnd.shuffle(sample)
+    rest = [g for g in groups if all(g is not s for s in sample)]
+    return (sample + rnd.sample(rest, max(0, min(len(rest), size - len(sample)))))[:size]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--store", required=True)
@@ -112,6 +129,9 @@ def main() -> None:
     ap.add_argument("--workers", type=positive_int, default=2)
     ap.add_argument("--sample-seed", type=int, default=0)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--match", default=None, metavar="LABEL",
+                    help="rerun the stored groups whose report label contains LABEL (instead of a sample)")
+    ap.add_argument("--repeat", type=positive_int, default=1, help="run every chosen group this many times")
     ap.add_argument("--compare", default=None, metavar="RERUN_STORE",
                     help="run nothing: compare the cells of a second store of the same preset (filled by "
                          "`selflearn evaluate ... --store RERUN_STORE`, resumable) with --store, and add up "
@@ -133,23 +153,25 @@ def main() -> None:
     if not groups:
         raise SystemExit(f"{args.store}: no fully stored {args.grid} group to rerun")
     recorded = {config_key(g[0]): L.group_seconds([stored_rows[config_key(c)] for c in g]) for g in groups}
-    rnd = random.Random(args.sample_seed)
-    strata: dict[tuple, list] = {}
-    for g in groups:
-        strata.setdefault((g[0]["protocol"], g[0].get("method", "")), []).append(g)  # the OU study has none
-    sample = [rnd.choice(v) for _, v in sorted(strata.items())]
-    rnd.shuffle(sample)
-    rest = [g for g in groups if all(g is not s for s in sample)]
-    sample = (sample + rnd.sample(rest, max(0, min(len(rest), args.groups - len(sample)))))[:args.groups]
+    if args.match is not None:
+        sample = [g for g in groups if args.match in L.group_label(g[0])]
+        if not sample:
+            raise SystemExit(f"no fully stored {args.grid} group's label contains {args.match!r}; labels look like "
+                             f"{L.group_label(groups[0][0])!r}")
+    else:
+        sample = stratified_sample(groups, args.groups, args.sample_seed)
 
     start = time.perf_counter()
     rows, differing = [], 0
-    for outcome in LocalExecutor(args.workers).map_unordered(L.group_job, [{"cells": g} for g in sample]):
+    runs: dict[str, list] = {}   # per group: every run's results without their times (for --repeat)
+    jobs = [{"cells": g} for g in sample for _ in range(args.repeat)]
+    for outcome in LocalExecutor(args.workers).map_unordered(L.group_job, jobs):
         members = outcome.config["cells"]
         if outcome.error is not None:
             raise SystemExit(f"group {L.group_of(members[0])[:5]} failed: {outcome.error.splitlines()[0]}")
         diffs = [first_difference(strip_times(stored[config_key(c)]), strip_times(r))
                  for c, r in zip(members, outcome.result["results"])]
+        runs.setdefault(config_key(members[0]), []).append(strip_times(outcome.result["results"]))
         same = sum(d is None for d in diffs)
         differing += len(members) - same
         then = recorded[config_key(members[0])]
@@ -176,9 +198,14 @@ def main() -> None:
     print(f"estimate (not a measurement): the {len(every)} stored groups recorded "
           f"{total_recorded / 3600:.2f} group-hours; at this rerun's load that is about {estimate_h:.2f} h of wall "
           f"time on {args.workers} workers")
+    if args.repeat > 1:
+        unequal = [k for k, rs in runs.items() if any(first_difference(rs[0], r) for r in rs[1:])]
+        summary["groups_whose_repeats_differ"] = len(unequal)
+        print(f"repeats: {len(runs) - len(unequal)} of {len(runs)} groups gave the same cells in all {args.repeat} runs "
+              f"({'this process' if args.workers == 1 else f'{args.workers} worker processes'})")
     if args.json:
         print(json.dumps(summary, indent=1))
-    if differing:
+    if differing or summary.get("groups_whose_repeats_differ"):
         sys.exit(1)
 
 

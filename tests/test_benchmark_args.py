@@ -81,3 +81,25 @@ def test_grid_rerun_compares_a_second_store_cell_by_cell(tmp_path):
         store.put(L.KIND, group[0], {"success_rate": 0.25, "group_wall_seconds": 100.0}, None, 100.0)
     code, err = _run("grid_rerun.py", "--store", str(main), "--compare", str(rerun))
     assert code == 1, err
+
+
+def test_grid_rerun_reruns_a_named_group_repeatedly_in_this_process(tmp_path):
+    from selflearn.experiments import partA_lockstep as L
+    from selflearn.experiments.store import ResultsStore
+
+    group = next(g for g in L.groups(L.grid_configs("paper-faithful", 3))
+                 if L.group_label(g[0]) == "ou-study, OU theta=sigma")
+    store_path = tmp_path / "main.sqlite"
+    results = L.group_job({"cells": group})["results"]
+    with ResultsStore(store_path) as store:
+        for c, r in zip(group, results):
+            store.put(L.KIND, c, r, None, 0.01)
+    proc = subprocess.run([sys.executable, str(BENCH / "grid_rerun.py"), "--store", str(store_path), "--match",
+                           "OU theta=sigma", "--repeat", "2", "--workers", "1"],
+                          capture_output=True, text=True, cwd=BENCH, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "1/1 cells identical" in proc.stdout and "1 of 1 groups gave the same cells in all 2 runs (this process)" \
+        in proc.stdout, proc.stdout
+    code, err = _run("grid_rerun.py", "--store", str(store_path), "--match", "no such group")
+    assert code == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "'no such group'" in err and "labels look like" in err, err

@@ -160,6 +160,23 @@ def test_a_rerun_of_a_group_gives_the_same_cells():
         assert r["attempts"] == 2 * len(r["per_n"])
 
 
+def test_a_group_gives_the_same_cells_in_a_worker_process_as_in_this_one():
+    """``selflearn evaluate --workers 1`` runs a group in the driver, ``--workers 2`` in a spawned worker
+    (one torch thread, its own imports): the cells must not depend on which (PPROP, agents leaving)."""
+    from selflearn.experiments import partA_lockstep as P
+    from selflearn.experiments.executor import LocalExecutor
+
+    p = P.Preset("tiny", (), attempts=2, episodes=3, flips=30, max_n=3)
+    combo = P.Combo("bitflip", "ddqn", "pprop", None, "eg", ("shaped",), (8,))
+    cells = [P.cell_config(p, combo, "shaped", 8, s) | {"run": {"learning_starts": 20, "hidden": [16]}} for s in range(2)]
+    drop = ("train_seconds", "wall_seconds", "group_wall_seconds")
+    here = P.group_job({"cells": cells})["results"]
+    (outcome,) = list(LocalExecutor(2).map_unordered(P.group_job, [{"cells": cells}]))
+    assert outcome.error is None, outcome.error
+    assert [{k: v for k, v in r.items() if k not in drop} for r in here] == \
+           [{k: v for k, v in r.items() if k not in drop} for r in outcome.result["results"]]
+
+
 def test_the_curriculum_protocol_trains_its_attempts_in_lockstep_on_request():
     from selflearn.experiments.protocols import bitflip_curriculum
 

@@ -17,7 +17,8 @@ The updates are the single-agent methods' updates line by line (``methods/dqn.py
 ``ddpg.py``; their equations are repeated beside the code), batched over a leading agent axis. A group
 of one runs the single agent's own 2-D kernels, so it is bitwise the single-agent run. With K > 1 the
 batched kernels may round an agent's update differently in the last bits (on our MKL build a small DQN's
-update often comes out bitwise equal, DDPG's not), so ``tests/test_lockstep.py`` checks agreement to float
+update often comes out bitwise equal, DDPG's not; one cause is found: the fused Adam kernel's scalar tail,
+see ``StackedParams._to_stack``), so ``tests/test_lockstep.py`` checks agreement to float
 tolerance, and bitwise equality of K = 1 with the single-agent trainer.
 """
 
@@ -64,9 +65,15 @@ class StackedParams:
         self._views()
 
     # Each weight block is stored transposed, W^T (in, out) row-major, inside an agent's row: the batched
-    # matmuls then read it without a strided transpose (about twice as fast for [64, 64] layers). Adam and
-    # the soft update are elementwise, so the layout changes none of their numbers; on our BLAS the matmuls
-    # give the same bits for either layout (checked when this layout was introduced).
+    # matmuls then read it without a strided transpose (about twice as fast for [64, 64] layers). On our
+    # BLAS the matmuls give the same bits for either layout. Adam is elementwise, but torch's fused CPU
+    # kernel runs the last (numel mod vector width) elements of its buffer on a scalar path that rounds
+    # v = b2 v + (1 - b2) g^2 differently from the vectorised body (about 1 element in 4 differs in its
+    # last bit): so which parameters end the stacked (K, P) buffer (this layout, the group size, an agent's
+    # row) can change an agent's last bits against its run alone, where its own last P mod width elements
+    # take the scalar path. This is the "round differently in the last bits" of the module docstring; it
+    # is deterministic (a rerun of a group gives the same bits). Handing the fused kernel the K rows as a
+    # tensor list would give every agent the tail of its run alone, at the price of changing stored cells.
     def _to_stack(self, single: torch.Tensor) -> torch.Tensor:
         out = single.clone()
         for w_off, _, n_out, n_in in self.layout:
