@@ -25,6 +25,7 @@ def _run(script: str, *args: str) -> tuple[int, str]:
     ("pgp_train_step.py", ["--steps", "ten"], "'ten' is not a whole number"),
     ("pgp_train_step.py", ["--domain", "lightdrak"], "unknown domain 'lightdrak'"),
     ("grid_rerun.py", ["--store", "s.sqlite", "--groups", "0"], "0 must be >= 1"),
+    ("lockstep_update.py", ["--k", "0"], "0 must be >= 1"),
 ])
 def test_a_malformed_argument_is_one_argparse_line(script, args, words):
     code, err = _run(script, *args)
@@ -103,3 +104,36 @@ def test_grid_rerun_reruns_a_named_group_repeatedly_in_this_process(tmp_path):
     code, err = _run("grid_rerun.py", "--store", str(store_path), "--match", "no such group")
     assert code == 1 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "'no such group'" in err and "labels look like" in err, err
+
+
+def test_the_update_probe_times_the_same_arithmetic_as_the_lockstep_update(monkeypatch):
+    """benchmarks/lockstep_update.py times the DDQN update written as one pure function (for torch.compile):
+    its gradient and |TD| must be the lockstep trainer's, or the comparison would time something else."""
+    import numpy as np
+    import torch
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    from lockstep_update import BATCH, HIDDEN, functional_update
+
+    from selflearn.rl.build import build
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.lockstep_nets import stack_methods
+
+    k = 3
+    group = stack_methods([build(RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=4,
+                                           seed=s, batch_size=BATCH, hidden=HIDDEN)).method for s in range(k)])
+    rng = np.random.default_rng(1)
+    dim = group.q.layout[0][3]
+    obs, next_obs = (rng.integers(0, 2, (k, BATCH, dim)).astype(np.float32) for _ in range(2))
+    action = rng.integers(0, group.n_actions, (k, BATCH)).astype(np.int64)
+    reward, weights = rng.random((k, BATCH), dtype=np.float32), rng.random((k, BATCH), dtype=np.float32)
+    done = (rng.random((k, BATCH)) < 0.2).astype(np.float32)
+    fn = functional_update(group.q.layout, k, group.gamma, BATCH)
+    with torch.no_grad():
+        grad, td = fn(group.q.flat.clone(), group.q_target.flat.clone(), torch.from_numpy(obs),
+                      torch.from_numpy(action).unsqueeze(2), torch.from_numpy(reward), torch.from_numpy(next_obs),
+                      torch.from_numpy(done), torch.from_numpy(weights))
+    td_code = group.update(obs, action, reward, next_obs, done, weights)    # fills group.q.grad, then steps
+    assert float(grad.abs().max()) > 0
+    torch.testing.assert_close(grad, group.q.grad, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(td.numpy(), td_code, rtol=1e-5, atol=1e-6)

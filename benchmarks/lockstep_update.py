@@ -1,0 +1,203 @@
+"""Where a lockstep group's update time goes, and whether a compiled update would buy the 4x target.
+
+    python benchmarks/lockstep_update.py [--k 8] [--rounds 4] [--no-compile] [--json FILE]
+
+DDQN on bit-flip (n = 10, the shapes of ``benchmarks/lockstep.py``: hidden [64, 64], batch 64), on random
+batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes over 50 batches per figure:
+
+* one agent's update (``DDQN.update``, the single-agent trainer's) and the group's (``StackedQ.update``,
+  the lockstep trainer's, K agents), so the update's own lockstep ratio K x single / group;
+* the group's matmuls alone: each of the update's 14 matmul shapes timed as ``baddbmm``/``bmm`` over K and
+  as ``addmm``/``mm`` for one agent, and one large (1024 x 1024) matmul for the core's fp32 rate;
+* the same update written as one pure function of the stacked buffers, run eagerly and under
+  ``torch.compile`` (inductor; it needs a C++ compiler, and is skipped with a line saying why when there is
+  none), in rounds interleaved with the code's update; the compiled function's |TD| is checked against
+  the code's on the same parameters (float tolerance: a compiled kernel may round differently).
+
+Nothing here changes the trainer: it measures whether compiling the update (which would change the last
+bits of K > 1 updates, so the published grid would have to run again) is worth it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+import bench_args
+from selflearn.rl.build import build
+from selflearn.rl.config import RunConfig
+from selflearn.rl.lockstep_nets import stack_methods
+from selflearn.rl.memory.base import Batch
+
+N_BITS, BATCH, HIDDEN = 10, 64, (64, 64)
+
+
+def best_us(fn, batches, passes: int = 6) -> float:
+    best = float("inf")
+    for _ in range(passes):
+        t = time.thread_time()
+        for b in batches:
+            fn(*b)
+        best = min(best, (time.thread_time() - t) / len(batches))
+    return best * 1e6
+
+
+def call_us(fn, calls: int = 2000) -> float:
+    for _ in range(50):
+        fn()
+    t = time.thread_time()
+    for _ in range(calls):
+        fn()
+    return (time.thread_time() - t) / calls * 1e6
+
+
+def functional_update(layout, k: int, gamma: float, batch: int):
+    """The DDQN update of ``StackedQ.update`` as one pure function (flat buffers in, flat gradient and |TD|
+    out), for ``torch.compile``: y = r + gamma (1-d) Q'(s', argmax_a Q(s', a)); dL/dQ = 2 w delta / B."""
+    last = len(layout) - 1
+
+    def forward(flat, x, keep):
+        for i, (w_off, b_off, n_out, n_in) in enumerate(layout):
+            keep.append(x)
+            x = torch.baddbmm(flat[:, b_off:b_off + n_out].unsqueeze(1), x,
+                              flat[:, w_off:w_off + n_out * n_in].view(k, n_in, n_out))
+            if i < last:
+                x = torch.relu(x)
+        return x
+
+    def update(flat, target_flat, obs, action, reward, next_obs, done, weights):
+        a_star = forward(flat, next_obs, []).argmax(dim=2, keepdim=True)
+        y = reward + gamma * (1.0 - done) * forward(target_flat, next_obs, []).gather(2, a_star).squeeze(2)
+        keep: list[torch.Tensor] = []
+        q_all = forward(flat, obs, keep)
+        td = q_all.gather(2, action).squeeze(2) - y
+        d = torch.zeros_like(q_all).scatter(2, action, (weights * td * (2.0 / batch)).unsqueeze(2))
+        pieces = []
+        for i in range(last, -1, -1):
+            w_off, b_off, n_out, n_in = layout[i]
+            h = keep[i]
+            pieces += [(w_off, torch.bmm(h.transpose(1, 2), d).reshape(k, -1)), (b_off, d.sum(1))]
+            if i > 0:
+                w = flat[:, w_off:w_off + n_out * n_in].view(k, n_in, n_out).transpose(1, 2)
+                d = torch.bmm(d, w) * (h > 0)
+        return torch.cat([p for _, p in sorted(pieces, key=lambda p: p[0])], 1), td.abs()
+
+    return update
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--k", type=bench_args.positive_int, default=8, help="agents in the group (default 8)")
+    ap.add_argument("--rounds", type=bench_args.positive_int, default=4, help="interleaved rounds (default 4)")
+    ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
+    ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    k = a.k
+    configs = [RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=N_BITS, seed=s,
+                         batch_size=BATCH, hidden=HIDDEN, reward="shaped") for s in range(k)]
+    methods = [build(c).method for c in configs]
+    group = stack_methods(methods)
+    single = build(configs[0]).method
+    rng = np.random.default_rng(0)
+    obs_dim = group.q.layout[0][3]
+
+    def batch():
+        return (rng.integers(0, 2, (k, BATCH, obs_dim)).astype(np.float32),
+                rng.integers(0, group.n_actions, (k, BATCH)).astype(np.int64),
+                rng.random((k, BATCH), dtype=np.float32), rng.integers(0, 2, (k, BATCH, obs_dim)).astype(np.float32),
+                (rng.random((k, BATCH)) < 0.1).astype(np.float32), np.ones((k, BATCH), np.float32))
+
+    batches = [batch() for _ in range(50)]
+    singles = [(Batch(*[x[0] for x in b], indices=np.arange(BATCH)),) for b in batches]
+    out: dict = {"k": k, "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+    # the matmuls of one update: 3 forwards (online s', target s', online s) + dL/dW per layer + dL/dx below the top
+    layers = [(n_in, n_out) for _, _, n_out, n_in in group.q.layout]
+    shapes = [(BATCH, n_in, n_out) for n_in, n_out in layers] * 3
+    shapes += [(n_in, BATCH, n_out) for n_in, n_out in layers] + [(BATCH, n_out, n_in) for n_in, n_out in layers[1:]]
+    flops = sum(2 * m * kk * n for m, kk, n in shapes)
+    mm_k = sum(call_us(lambda x=torch.randn(k, m, kk), w=torch.randn(k, kk, n): torch.bmm(x, w), 500)
+               for m, kk, n in shapes)
+    mm_1 = sum(call_us(lambda x=torch.randn(m, kk), w=torch.randn(kk, n): torch.mm(x, w), 500) for m, kk, n in shapes)
+    big = torch.randn(1024, 1024)
+    big_rate = 2 * 1024 ** 3 / (call_us(lambda: torch.mm(big, big), 10) * 1e-6) / 1e9
+    out.update(matmul_flops_per_agent_update=flops, group_matmuls_us=mm_k, single_matmuls_us=mm_1,
+               large_matmul_gflops=big_rate)
+    print(f"K = {k}, DDQN on bit-flip n = {N_BITS}, hidden {list(HIDDEN)}, batch {BATCH}, one thread, CPU us")
+    print(f"the update's {len(shapes)} matmuls: one agent {mm_1:.0f} us ({flops / mm_1 / 1e3:.0f} GFLOP/s), the group "
+          f"{mm_k:.0f} us ({k * flops / mm_k / 1e3:.0f} GFLOP/s; {k * mm_1 / mm_k:.2f}x over {k} alone); "
+          f"a 1024 x 1024 matmul runs at {big_rate:.0f} GFLOP/s")
+
+    compiled = None
+    if not a.no_compile:
+        fn = functional_update(group.q.layout, k, group.gamma, BATCH)
+        try:
+            compiled = torch.compile(fn, dynamic=False)
+        except Exception as exc:  # noqa: BLE001
+            print(f"torch.compile unavailable: {type(exc).__name__}: {exc}".splitlines()[0])
+    q, target, opt = group.q, group.q_target, group.optimizer
+
+    def run(f):
+        def step(obs, action, reward, next_obs, done, weights):
+            g, td = f(q.flat, target.flat, torch.from_numpy(obs), torch.from_numpy(action).unsqueeze(2),
+                      torch.from_numpy(reward), torch.from_numpy(next_obs), torch.from_numpy(done),
+                      torch.from_numpy(weights))
+            q.grad.copy_(g)
+            opt.step()
+            target.flat.lerp_(q.flat, group.tau)
+            return td.numpy()
+        return step
+
+    eager_fn = functional_update(group.q.layout, k, group.gamma, BATCH)
+    if compiled is not None:
+        t0 = time.time()
+        try:
+            with torch.no_grad():
+                td_c = compiled(q.flat, target.flat, *[torch.from_numpy(x) for x in batches[0][:1]],
+                                torch.from_numpy(batches[0][1]).unsqueeze(2),
+                                *[torch.from_numpy(x) for x in batches[0][2:]])[1]
+                td_e = eager_fn(q.flat, target.flat, *[torch.from_numpy(x) for x in batches[0][:1]],
+                                torch.from_numpy(batches[0][1]).unsqueeze(2),
+                                *[torch.from_numpy(x) for x in batches[0][2:]])[1]
+            out["compile_seconds"] = time.time() - t0
+            out["compiled_max_abs_td_difference"] = float((td_c - td_e).abs().max())
+            print(f"compiled in {out['compile_seconds']:.1f} s; |TD| agrees with the eager function to "
+                  f"{out['compiled_max_abs_td_difference']:.1e}")
+        except Exception as exc:  # noqa: BLE001
+            print(f"torch.compile failed: {type(exc).__name__}: {exc}".splitlines()[0])
+            compiled = None
+
+    rows = []
+    with torch.no_grad():
+        for r in range(a.rounds):
+            row = {"single_update_us": best_us(single.update, singles),
+                   "group_update_us": best_us(group.update, batches),
+                   "functional_eager_us": best_us(run(eager_fn), batches)}
+            if compiled is not None:
+                row["functional_compiled_us"] = best_us(run(compiled), batches)
+            rows.append(row)
+            print(f"round {r}: one agent {row['single_update_us']:.0f} us, the group {row['group_update_us']:.0f} us "
+                  f"({k * row['single_update_us'] / row['group_update_us']:.2f}x over {k} alone); the update as one "
+                  f"function: eager {row['functional_eager_us']:.0f} us"
+                  + (f", compiled {row['functional_compiled_us']:.0f} us "
+                     f"({row['functional_compiled_us'] / row['group_update_us']:.2f} of the code's update time)"
+                     if compiled is not None else ""))
+    out["rounds"] = rows
+    med = {key: float(np.median([r[key] for r in rows])) for key in rows[0]}
+    out["medians"] = med
+    print(f"medians: the group's update {k * med['single_update_us'] / med['group_update_us']:.2f}x over {k} "
+          f"alone" + (f"; the compiled update takes {med['functional_compiled_us'] / med['group_update_us']:.2f} "
+                      f"of the code's update time"
+                      if compiled is not None else ""))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
