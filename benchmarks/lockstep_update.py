@@ -89,6 +89,12 @@ def functional_update(layout, k: int, gamma: float, batch: int):
     return update
 
 
+def as_tensors(arrays):
+    """A batch's arrays (obs, action, reward, next_obs, done, weights) as the update function's tensors."""
+    obs, action, *rest = (torch.from_numpy(x) for x in arrays)
+    return (obs, action.unsqueeze(2), *rest)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--k", type=bench_args.positive_int, default=8, help="agents in the group (default 8)")
@@ -143,10 +149,8 @@ def main() -> None:
     q, target, opt = group.q, group.q_target, group.optimizer
 
     def run(f):
-        def step(obs, action, reward, next_obs, done, weights):
-            g, td = f(q.flat, target.flat, torch.from_numpy(obs), torch.from_numpy(action).unsqueeze(2),
-                      torch.from_numpy(reward), torch.from_numpy(next_obs), torch.from_numpy(done),
-                      torch.from_numpy(weights))
+        def step(*arrays):
+            g, td = f(q.flat, target.flat, *as_tensors(arrays))
             q.grad.copy_(g)
             opt.step()
             target.flat.lerp_(q.flat, group.tau)
@@ -158,12 +162,8 @@ def main() -> None:
         t0 = time.time()
         try:
             with torch.no_grad():
-                td_c = compiled(q.flat, target.flat, *[torch.from_numpy(x) for x in batches[0][:1]],
-                                torch.from_numpy(batches[0][1]).unsqueeze(2),
-                                *[torch.from_numpy(x) for x in batches[0][2:]])[1]
-                td_e = eager_fn(q.flat, target.flat, *[torch.from_numpy(x) for x in batches[0][:1]],
-                                torch.from_numpy(batches[0][1]).unsqueeze(2),
-                                *[torch.from_numpy(x) for x in batches[0][2:]])[1]
+                td_c = compiled(q.flat, target.flat, *as_tensors(batches[0]))[1]
+                td_e = eager_fn(q.flat, target.flat, *as_tensors(batches[0]))[1]
             out["compile_seconds"] = time.time() - t0
             out["compiled_max_abs_td_difference"] = float((td_c - td_e).abs().max())
             print(f"compiled in {out['compile_seconds']:.1f} s; |TD| agrees with the eager function to "

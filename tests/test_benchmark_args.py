@@ -113,7 +113,7 @@ def test_the_update_probe_times_the_same_arithmetic_as_the_lockstep_update(monke
     import torch
 
     monkeypatch.syspath_prepend(str(BENCH))
-    from lockstep_update import BATCH, HIDDEN, functional_update
+    from lockstep_update import BATCH, HIDDEN, as_tensors, functional_update
 
     from selflearn.rl.build import build
     from selflearn.rl.config import RunConfig
@@ -130,9 +130,8 @@ def test_the_update_probe_times_the_same_arithmetic_as_the_lockstep_update(monke
     done = (rng.random((k, BATCH)) < 0.2).astype(np.float32)
     fn = functional_update(group.q.layout, k, group.gamma, BATCH)
     with torch.no_grad():
-        grad, td = fn(group.q.flat.clone(), group.q_target.flat.clone(), torch.from_numpy(obs),
-                      torch.from_numpy(action).unsqueeze(2), torch.from_numpy(reward), torch.from_numpy(next_obs),
-                      torch.from_numpy(done), torch.from_numpy(weights))
+        grad, td = fn(group.q.flat.clone(), group.q_target.flat.clone(),
+                      *as_tensors((obs, action, reward, next_obs, done, weights)))
     td_code = group.update(obs, action, reward, next_obs, done, weights)    # fills group.q.grad, then steps
     assert float(grad.abs().max()) > 0
     torch.testing.assert_close(grad, group.q.grad, rtol=1e-5, atol=1e-6)
