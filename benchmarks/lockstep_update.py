@@ -1,6 +1,6 @@
 """Where a lockstep group's update time goes, and whether a compiled update would buy the 4x target.
 
-    python benchmarks/lockstep_update.py [--k 8] [--rounds 4] [--no-compile] [--json FILE]
+    python benchmarks/lockstep_update.py [--k 8] [--rounds 4] [--no-compile] [--cpp-wrapper] [--json FILE]
 
 DDQN on bit-flip (n = 10, the shapes of ``benchmarks/lockstep.py``: hidden [64, 64], batch 64), on random
 batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes over 50 batches per figure:
@@ -13,6 +13,8 @@ batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes ove
   ``torch.compile`` (inductor; it needs a C++ compiler, and is skipped with a line saying why when there is
   none), in rounds interleaved with the code's update; the compiled function's |TD| is checked against
   the code's on the same parameters (float tolerance: a compiled kernel may round differently).
+  ``--cpp-wrapper`` compiles with inductor's C++ wrapper, which calls the compiled kernels from C++ with no
+  Python between them (if the update were bound by per-call overhead, this is where it would show).
 
 Nothing here changes the trainer: it measures whether compiling the update (which would change the last
 bits of K > 1 updates, so the published grid would have to run again) is worth it.
@@ -100,6 +102,8 @@ def main() -> None:
     ap.add_argument("--k", type=bench_args.positive_int, default=8, help="agents in the group (default 8)")
     ap.add_argument("--rounds", type=bench_args.positive_int, default=4, help="interleaved rounds (default 4)")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
+    ap.add_argument("--cpp-wrapper", action="store_true",
+                    help="compile with inductor's C++ wrapper (no Python between the compiled kernels)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -141,6 +145,10 @@ def main() -> None:
 
     compiled = None
     if not a.no_compile:
+        if a.cpp_wrapper:
+            import torch._inductor.config as inductor_config
+            inductor_config.cpp_wrapper = True
+        out["cpp_wrapper"] = a.cpp_wrapper
         fn = functional_update(group.q.layout, k, group.gamma, BATCH)
         try:
             compiled = torch.compile(fn, dynamic=False)
@@ -166,7 +174,7 @@ def main() -> None:
                 td_e = eager_fn(q.flat, target.flat, *as_tensors(batches[0]))[1]
             out["compile_seconds"] = time.time() - t0
             out["compiled_max_abs_td_difference"] = float((td_c - td_e).abs().max())
-            print(f"compiled in {out['compile_seconds']:.1f} s; |TD| agrees with the eager function to "
+            print(f"compiled{' with the C++ wrapper' if a.cpp_wrapper else ''} in {out['compile_seconds']:.1f} s; |TD| agrees with the eager function to "
                   f"{out['compiled_max_abs_td_difference']:.1e}")
         except Exception as exc:  # noqa: BLE001
             print(f"torch.compile failed: {type(exc).__name__}: {exc}".splitlines()[0])
