@@ -14,6 +14,12 @@ does not inflate.
 
     python benchmarks/lockstep.py                 # default budgets (~5 min on 2 idle cores)
     python benchmarks/lockstep.py --episodes 2 --repeats 3
+    python benchmarks/lockstep.py --ks 8 --repeats 3 --matmul-share
+
+``--matmul-share`` runs every group once more under ``MatmulClock`` and adds a column: the CPU seconds the
+group spent inside its matmuls (``torch.bmm``/``baddbmm``, ``mm``/``addmm`` for a group of one) as a
+fraction of the 4x target's budget (the K sequential runs' CPU seconds / 4). At 1.0 the matmuls alone
+would use the whole budget; the rest of the group's run must fit in what is left.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import statistics
 import time
 
 import torch
+from torch.overrides import TorchFunctionMode
 
 from selflearn.rl.config import RunConfig
 from selflearn.rl.lockstep import train_group
@@ -49,10 +56,31 @@ def configs(combo: dict, k: int, episodes: int, n_bits: int) -> list[RunConfig]:
     return [RunConfig(**combo, **common, seed=s) for s in range(k)]
 
 
-def measure(cfgs: list[RunConfig], ks: list[int]) -> dict[int, tuple[float, float, float, float]]:
+class MatmulClock(TorchFunctionMode):
+    """While active: the CPU seconds (``time.thread_time``) and the number of calls spent inside the stacked
+    networks' matmuls. Every other torch call passes through untimed (the mode's own cost inflates the
+    run's total, so the total comes from a run without it)."""
+
+    MATMULS = (torch.bmm, torch.baddbmm, torch.mm, torch.addmm)
+
+    def __init__(self):
+        super().__init__()
+        self.seconds, self.calls = 0.0, 0
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        if func not in self.MATMULS:
+            return func(*args, **(kwargs or {}))
+        t0 = time.thread_time()
+        out = func(*args, **(kwargs or {}))
+        self.seconds += time.thread_time() - t0
+        self.calls += 1
+        return out
+
+
+def measure(cfgs: list[RunConfig], ks: list[int], matmul_share: bool = False) -> dict[int, tuple]:
     """One interleaved pass: single runs of configs[0 .. max K) and a lockstep group of the first K
     configs after the first K single runs. Per K: (sequential steps/s, lockstep steps/s, sequential CPU s,
-    lockstep CPU s)."""
+    lockstep CPU s, and with ``matmul_share`` the group's matmul CPU s in a second, clocked run, else None)."""
     single_s: list[float] = []
     single_cpu: list[float] = []
     single_steps: list[int] = []
@@ -69,7 +97,12 @@ def measure(cfgs: list[RunConfig], ks: list[int]) -> dict[int, tuple[float, floa
         lock_s, lock_cpu = time.perf_counter() - t0, time.thread_time() - c0
         steps = sum(int(r["env_steps"]) for r in group)
         assert steps == sum(single_steps[:k])                      # the same work on both sides
-        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu)
+        matmul_cpu = None
+        if matmul_share:
+            with MatmulClock() as clock:
+                train_group(cfgs[:k])
+            matmul_cpu = clock.seconds
+        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, matmul_cpu)
     return out
 
 
@@ -80,6 +113,8 @@ def main() -> None:
     ap.add_argument("--ks", default="1,4,8,16")
     ap.add_argument("--repeats", type=int, default=1, help="interleaved passes per combination (median reported)")
     ap.add_argument("--combos", default=",".join(COMBOS), help="comma-separated names from: " + ", ".join(COMBOS))
+    ap.add_argument("--matmul-share", action="store_true",
+                    help="add the group's matmul CPU time as a fraction of the 4x budget (module docstring)")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -87,14 +122,16 @@ def main() -> None:
     print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}, "
           f"repeats={a.repeats}")
-    print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |")
-    print("|---|---|---|---|---|---|")
+    share_head = " group's matmuls / 4x budget |" if a.matmul_share else ""
+    print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"
+          + share_head)
+    print("|---|---|---|---|---|---|" + ("---|" if a.matmul_share else ""))
     rows = []
     for name in a.combos.split(","):
         name = name.strip()
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
         train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
-        passes = [measure(cfgs, ks) for _ in range(a.repeats)]
+        passes = [measure(cfgs, ks, a.matmul_share) for _ in range(a.repeats)]
         for k in ks:
             seq = statistics.median(p[k][0] for p in passes)
             lock = statistics.median(p[k][1] for p in passes)
@@ -104,7 +141,13 @@ def main() -> None:
             rows.append(dict(combination=name, k=k, sequential=seq, lockstep=lock, ratio=ratio, ratios=ratios,
                              cpu_ratio=cpu))
             spread = f" ({min(ratios):.2f}-{max(ratios):.2f})" if len(ratios) > 1 else ""
-            print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |", flush=True)
+            share = ""
+            if a.matmul_share:   # matmul CPU s / (sequential CPU s / 4), per pass
+                shares = [p[k][4] / (p[k][2] / 4) for p in passes]
+                rows[-1]["matmul_share_of_4x_budget"] = shares
+                share = f" {statistics.median(shares):.2f}" + (f" ({min(shares):.2f}-{max(shares):.2f})"
+                                                              if len(shares) > 1 else "") + " |"
+            print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |{share}", flush=True)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)
