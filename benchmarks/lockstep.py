@@ -14,12 +14,14 @@ does not inflate.
 
     python benchmarks/lockstep.py                 # default budgets (~5 min on 2 idle cores)
     python benchmarks/lockstep.py --episodes 2 --repeats 3
-    python benchmarks/lockstep.py --ks 8 --repeats 3 --matmul-share
+    python benchmarks/lockstep.py --ks 8 --repeats 3 --budget
 
-``--matmul-share`` runs every group once more under ``MatmulClock`` and adds a column: the CPU seconds the
-group spent inside its matmuls (``torch.bmm``/``baddbmm``, ``mm``/``addmm`` for a group of one) as a
-fraction of the 4x target's budget (the K sequential runs' CPU seconds / 4). At 1.0 the matmuls alone
-would use the whole budget; the rest of the group's run must fit in what is left.
+``--budget`` adds two columns, each a fraction of the 4x target's budget (the K sequential runs' CPU
+seconds / 4): the CPU seconds the group spent in its batched updates (``UpdateClock`` around the stacked
+method's ``update``, in the timed run), and of those, in its matmuls (``torch.bmm``/``baddbmm``,
+``mm``/``addmm`` for a group of one; ``MatmulClock``, in one more run of the group, as the mode's own
+cost inflates the run). At 1.0 the updates alone would use the whole budget, with nothing left for the
+env steps, exploration, sampling, acting and tests.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from torch.overrides import TorchFunctionMode
 
 from selflearn.rl.config import RunConfig
 from selflearn.rl.lockstep import train_group
+from selflearn.rl.lockstep_nets import StackedDDPG, StackedQ
 from selflearn.rl.trainer import train
 
 COMBOS = {
@@ -77,10 +80,34 @@ class MatmulClock(TorchFunctionMode):
         return out
 
 
-def measure(cfgs: list[RunConfig], ks: list[int], matmul_share: bool = False) -> dict[int, tuple]:
+class UpdateClock:
+    """While active: the CPU seconds (``time.thread_time``) and the number of calls spent in the stacked
+    methods' ``update`` (one batched update of every agent of a group). Two clock reads per update, so the
+    run it clocks is the timed run itself."""
+
+    def __enter__(self):
+        self.seconds, self.calls = 0.0, 0
+        self._saved = {cls: cls.update for cls in (StackedQ, StackedDDPG)}
+        for cls, update in self._saved.items():
+            def timed(method, *args, _update=update, **kwargs):
+                t0 = time.thread_time()
+                try:
+                    return _update(method, *args, **kwargs)
+                finally:
+                    self.seconds += time.thread_time() - t0
+                    self.calls += 1
+            cls.update = timed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for cls, update in self._saved.items():
+            cls.update = update
+
+
+def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False) -> dict[int, tuple]:
     """One interleaved pass: single runs of configs[0 .. max K) and a lockstep group of the first K
     configs after the first K single runs. Per K: (sequential steps/s, lockstep steps/s, sequential CPU s,
-    lockstep CPU s, and with ``matmul_share`` the group's matmul CPU s in a second, clocked run, else None)."""
+    lockstep CPU s, and with ``budget`` the group's update CPU s and, in one more run, its matmul CPU s)."""
     single_s: list[float] = []
     single_cpu: list[float] = []
     single_steps: list[int] = []
@@ -92,17 +119,19 @@ def measure(cfgs: list[RunConfig], ks: list[int], matmul_share: bool = False) ->
             single_s.append(time.perf_counter() - t0)
             single_cpu.append(time.thread_time() - c0)
             single_steps.append(int(r["env_steps"]))
-        t0, c0 = time.perf_counter(), time.thread_time()
-        group = train_group(cfgs[:k])
-        lock_s, lock_cpu = time.perf_counter() - t0, time.thread_time() - c0
+        with UpdateClock() as updates:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            group = train_group(cfgs[:k])
+            lock_s, lock_cpu = time.perf_counter() - t0, time.thread_time() - c0
         steps = sum(int(r["env_steps"]) for r in group)
         assert steps == sum(single_steps[:k])                      # the same work on both sides
-        matmul_cpu = None
-        if matmul_share:
+        update_cpu = matmul_cpu = None
+        if budget:
+            update_cpu = updates.seconds
             with MatmulClock() as clock:
                 train_group(cfgs[:k])
             matmul_cpu = clock.seconds
-        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, matmul_cpu)
+        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, update_cpu, matmul_cpu)
     return out
 
 
@@ -113,8 +142,8 @@ def main() -> None:
     ap.add_argument("--ks", default="1,4,8,16")
     ap.add_argument("--repeats", type=int, default=1, help="interleaved passes per combination (median reported)")
     ap.add_argument("--combos", default=",".join(COMBOS), help="comma-separated names from: " + ", ".join(COMBOS))
-    ap.add_argument("--matmul-share", action="store_true",
-                    help="add the group's matmul CPU time as a fraction of the 4x budget (module docstring)")
+    ap.add_argument("--budget", action="store_true",
+                    help="add the group's update and matmul CPU time as fractions of the 4x budget (module docstring)")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -122,16 +151,16 @@ def main() -> None:
     print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}, "
           f"repeats={a.repeats}")
-    share_head = " group's matmuls / 4x budget |" if a.matmul_share else ""
+    share_head = " group's updates / 4x budget | their matmuls / 4x budget |" if a.budget else ""
     print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"
           + share_head)
-    print("|---|---|---|---|---|---|" + ("---|" if a.matmul_share else ""))
+    print("|---|---|---|---|---|---|" + ("---|---|" if a.budget else ""))
     rows = []
     for name in a.combos.split(","):
         name = name.strip()
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
         train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
-        passes = [measure(cfgs, ks, a.matmul_share) for _ in range(a.repeats)]
+        passes = [measure(cfgs, ks, a.budget) for _ in range(a.repeats)]
         for k in ks:
             seq = statistics.median(p[k][0] for p in passes)
             lock = statistics.median(p[k][1] for p in passes)
@@ -142,11 +171,12 @@ def main() -> None:
                              cpu_ratio=cpu))
             spread = f" ({min(ratios):.2f}-{max(ratios):.2f})" if len(ratios) > 1 else ""
             share = ""
-            if a.matmul_share:   # matmul CPU s / (sequential CPU s / 4), per pass
-                shares = [p[k][4] / (p[k][2] / 4) for p in passes]
-                rows[-1]["matmul_share_of_4x_budget"] = shares
-                share = f" {statistics.median(shares):.2f}" + (f" ({min(shares):.2f}-{max(shares):.2f})"
-                                                              if len(shares) > 1 else "") + " |"
+            if a.budget:   # CPU s / (sequential CPU s / 4), per pass
+                for column, key in ((4, "updates_share_of_4x_budget"), (5, "matmuls_share_of_4x_budget")):
+                    shares = [p[k][column] / (p[k][2] / 4) for p in passes]
+                    rows[-1][key] = shares
+                    share += f" {statistics.median(shares):.2f}" + (f" ({min(shares):.2f}-{max(shares):.2f})"
+                                                                   if len(shares) > 1 else "") + " |"
             print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |{share}", flush=True)
     if a.json:
         with open(a.json, "w") as f:

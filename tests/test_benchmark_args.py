@@ -138,29 +138,39 @@ def test_the_update_probe_times_the_same_arithmetic_as_the_lockstep_update(monke
     np.testing.assert_allclose(td.numpy(), td_code, rtol=1e-5, atol=1e-6)
 
 
-def test_the_matmul_clock_times_every_matmul_of_a_lockstep_group_and_nothing_else(monkeypatch):
-    """benchmarks/lockstep.py --matmul-share: MatmulClock must see each of a DDQN group's 14 matmuls per
-    update (3 forwards of 3 layers as baddbmm, dL/dW of 3 layers and dL/dx of 2 as bmm), and its seconds
-    must be a part of the run, not the whole."""
+def test_the_budget_clocks_time_every_update_and_matmul_of_a_lockstep_group_and_nothing_else(monkeypatch):
+    """benchmarks/lockstep.py --budget: UpdateClock must see every batched update of a group and put the
+    stacked method's own ``update`` back afterwards; MatmulClock must see each of a DDQN group's 14 matmuls
+    per update (3 forwards of 3 layers as baddbmm, dL/dW of 3 layers and dL/dx of 2 as bmm). Each clock's
+    seconds must be a part of the run, not the whole, and the matmuls a part of the updates."""
     import time
 
     import torch
 
     monkeypatch.syspath_prepend(str(BENCH))
-    from lockstep import MatmulClock
+    from lockstep import MatmulClock, UpdateClock
 
     from selflearn.rl.config import RunConfig
     from selflearn.rl.lockstep import train_group
+    from selflearn.rl.lockstep_nets import StackedQ
 
     cfgs = [RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=4, seed=s, episodes=3,
                       batch_size=16, hidden=(16, 16), learning_starts=8, max_episode_steps=20, eval_every=1,
                       eval_episodes=1) for s in range(2)]
+    own_update = StackedQ.update
+    t0 = time.thread_time()
+    with UpdateClock() as update_clock:
+        train_group(cfgs)
+    update_total = time.thread_time() - t0
+    assert StackedQ.update is own_update
     t0 = time.thread_time()
     with MatmulClock() as clock:
         results = train_group(cfgs)
     total = time.thread_time() - t0
     updates = results[0]["updates"]
     assert updates > 0 and all(r["updates"] == updates for r in results)
+    assert update_clock.calls == updates
+    assert 0.0 < update_clock.seconds < update_total
     assert clock.calls == 14 * updates
     assert 0.0 < clock.seconds < total
     torch.bmm(torch.ones(1, 2, 2), torch.ones(1, 2, 2))      # outside the mode: not counted
