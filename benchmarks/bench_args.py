@@ -16,6 +16,18 @@ def positive_int(text: str) -> int:
     return value
 
 
+def positive_int_list(text: str) -> list[int]:
+    """'1,4,8' -> [1, 4, 8]: whole numbers >= 1, at least one."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers, e.g. 1,4,8") from None
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give one or more whole numbers >= 1, e.g. 1,4,8")
+    return values
+
+
 def seed_list(text: str) -> list[int]:
     """'0,1,2' -> [0, 1, 2]: non-negative whole numbers, at least one, none repeated."""
     parts = [p.strip() for p in text.split(",") if p.strip()]

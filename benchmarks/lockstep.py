@@ -35,6 +35,8 @@ import time
 import torch
 from torch.overrides import TorchFunctionMode
 
+import bench_args
+
 from selflearn.rl.config import RunConfig
 from selflearn.rl.lockstep import train_group
 from selflearn.rl.lockstep_nets import StackedDDPG, StackedQ
@@ -135,19 +137,33 @@ def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False) -> dict[
     return out
 
 
+def combo_list(text: str) -> list[str]:
+    """'DQN+EXPR bit-flip,DDQN+HER bit-flip' -> names of COMBOS, at least one."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    unknown = [n for n in names if n not in COMBOS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown combination {unknown[0]!r}; choose from: " + ", ".join(COMBOS)
+                                         if unknown else "give at least one combination: " + ", ".join(COMBOS))
+    return names
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--episodes", type=int, default=3, help="training episodes per agent (200 flips / 300 steps)")
-    ap.add_argument("--n-bits", type=int, default=10)
-    ap.add_argument("--ks", default="1,4,8,16")
-    ap.add_argument("--repeats", type=int, default=1, help="interleaved passes per combination (median reported)")
-    ap.add_argument("--combos", default=",".join(COMBOS), help="comma-separated names from: " + ", ".join(COMBOS))
+    ap.add_argument("--episodes", type=bench_args.positive_int, default=3,
+                    help="training episodes per agent (200 flips / 300 steps)")
+    ap.add_argument("--n-bits", type=bench_args.positive_int, default=10)
+    ap.add_argument("--ks", type=bench_args.positive_int_list, default=[1, 4, 8, 16],
+                    help="group sizes, comma-separated (default 1,4,8,16)")
+    ap.add_argument("--repeats", type=bench_args.positive_int, default=1,
+                    help="interleaved passes per combination (median reported)")
+    ap.add_argument("--combos", type=combo_list, default=list(COMBOS),
+                    help="comma-separated names from: " + ", ".join(COMBOS))
     ap.add_argument("--budget", action="store_true",
                     help="add the group's update and matmul CPU time as fractions of the 4x budget (module docstring)")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
-    ks = [int(k) for k in a.ks.split(",")]
+    ks = sorted(set(a.ks))
     print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}, "
           f"repeats={a.repeats}")
@@ -156,8 +172,7 @@ def main() -> None:
           + share_head)
     print("|---|---|---|---|---|---|" + ("---|---|" if a.budget else ""))
     rows = []
-    for name in a.combos.split(","):
-        name = name.strip()
+    for name in a.combos:
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
         train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
         passes = [measure(cfgs, ks, a.budget) for _ in range(a.repeats)]
@@ -184,4 +199,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    bench_args.run(main)

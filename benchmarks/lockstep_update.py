@@ -174,7 +174,8 @@ def main() -> None:
                 td_e = eager_fn(q.flat, target.flat, *as_tensors(batches[0]))[1]
             out["compile_seconds"] = time.time() - t0
             out["compiled_max_abs_td_difference"] = float((td_c - td_e).abs().max())
-            print(f"compiled{' with the C++ wrapper' if a.cpp_wrapper else ''} in {out['compile_seconds']:.1f} s; |TD| agrees with the eager function to "
+            how = " with the C++ wrapper" if a.cpp_wrapper else ""
+            print(f"compiled{how} in {out['compile_seconds']:.1f} s; |TD| agrees with the eager function to "
                   f"{out['compiled_max_abs_td_difference']:.1e}")
         except Exception as exc:  # noqa: BLE001
             print(f"torch.compile failed: {type(exc).__name__}: {exc}".splitlines()[0])

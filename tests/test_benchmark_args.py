@@ -26,6 +26,10 @@ def _run(script: str, *args: str) -> tuple[int, str]:
     ("pgp_train_step.py", ["--domain", "lightdrak"], "unknown domain 'lightdrak'"),
     ("grid_rerun.py", ["--store", "s.sqlite", "--groups", "0"], "0 must be >= 1"),
     ("lockstep_update.py", ["--k", "0"], "0 must be >= 1"),
+    ("lockstep.py", ["--ks", "4,x"], "not a comma-separated list of whole numbers"),
+    ("lockstep.py", ["--ks", "0,8"], "whole numbers >= 1"),
+    ("lockstep.py", ["--combos", "DQN+EXPR bit-flip,nope"], "unknown combination 'nope'; choose from:"),
+    ("lockstep.py", ["--repeats", "0"], "0 must be >= 1"),
 ])
 def test_a_malformed_argument_is_one_argparse_line(script, args, words):
     code, err = _run(script, *args)
@@ -173,5 +177,6 @@ def test_the_budget_clocks_time_every_update_and_matmul_of_a_lockstep_group_and_
     assert 0.0 < update_clock.seconds < update_total
     assert clock.calls == 14 * updates
     assert 0.0 < clock.seconds < total
+    assert clock.seconds < update_clock.seconds                # the matmuls are inside the updates
     torch.bmm(torch.ones(1, 2, 2), torch.ones(1, 2, 2))      # outside the mode: not counted
     assert clock.calls == 14 * updates
