@@ -16,13 +16,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def _int_list(text: str, example: str) -> list[int]:
+    """'1,4,8' -> [1, 4, 8], or the argparse error for a part that is not a whole number."""
+    try:
+        return [int(p) for p in (p.strip() for p in text.split(",")) if p]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers, e.g. {example}") from None
+
+
 def positive_int_list(text: str) -> list[int]:
     """'1,4,8' -> [1, 4, 8]: whole numbers >= 1, at least one."""
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    try:
-        values = [int(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers, e.g. 1,4,8") from None
+    values = _int_list(text, "1,4,8")
     if not values or min(values) < 1:
         raise argparse.ArgumentTypeError(f"{text!r}: give one or more whole numbers >= 1, e.g. 1,4,8")
     return values
@@ -30,11 +34,7 @@ def positive_int_list(text: str) -> list[int]:
 
 def seed_list(text: str) -> list[int]:
     """'0,1,2' -> [0, 1, 2]: non-negative whole numbers, at least one, none repeated."""
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    try:
-        seeds = [int(p) for p in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of whole numbers, e.g. 0,1,2") from None
+    seeds = _int_list(text, "0,1,2")
     if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"{text!r}: give one or more distinct seeds >= 0, e.g. 0,1,2")
     return seeds
