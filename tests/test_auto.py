@@ -18,7 +18,7 @@ from selflearn.envs.pendulum import PaperPendulumEnv
 from selflearn.errors import UserError
 from selflearn.experiments import auto
 from selflearn.experiments.characterise import characterise
-from selflearn.experiments.report import CELLS, PAPER_TABLE, REWARDS, lookup_table
+from selflearn.experiments.report import CELLS, PAPER_TABLE, REWARDS
 from selflearn.rl.build import adapt_actions
 
 
@@ -34,18 +34,27 @@ def cell_env(action: str, state: str, reward: str):
 
 
 def measured_entry(cell):
-    """The measured table's entry for ``cell``, by the report's own rule on the same rows."""
+    """The measured table's entry for ``cell``: the top of the shipped table's ranking (the paper's where
+    the table has no ranking for it, as ``auto`` falls back)."""
     source = auto.measured_source()
-    assert source is not None, "no measured lookup table in this checkout"
-    if source[0].startswith("selflearn/data"):  # the shipped table: its own ranking is the table
-        rankings = auto.load_table("measured")[1]
-        if cell not in rankings:  # a cell the (partial) grid has not measured yet: auto falls back to the paper
-            return PAPER_TABLE[cell]
-        top = rankings[cell][0]
-        return top.method.upper(), (f"{top.memory.upper()}({top.base.upper()})" if top.memory in ("her", "hergd")
-                                    else top.memory.upper())
-    rows = auto.rows_from_csv(auto.Path(auto.__file__).resolve().parents[3].joinpath(*auto.CHECKOUT_STORE_CSV))
-    return lookup_table(rows)[cell]["ours"]
+    assert source is not None and source[0] == "selflearn/data/lookup_table.json", "the package ships its table"
+    rankings = auto.load_table("measured")[1]
+    if cell not in rankings:
+        return PAPER_TABLE[cell]
+    top = rankings[cell][0]
+    return top.method.upper(), (f"{top.memory.upper()}({top.base.upper()})" if top.memory in ("her", "hergd")
+                                else top.memory.upper())
+
+
+def test_without_its_package_data_the_measured_table_falls_back_to_the_papers(monkeypatch, tmp_path):
+    monkeypatch.setattr(auto, "_package_data", lambda: None)
+    assert auto.measured_source() is None
+    table, rankings, source = auto.load_table("measured")
+    assert table == "paper" and "no measured table" in source and rankings == auto.paper_rankings()
+    other = tmp_path / "lookup_table.json"
+    other.write_text('{"format": 0, "rows": []}')           # a file of another format is passed over too
+    monkeypatch.setattr(auto, "_package_data", lambda: other)
+    assert auto.measured_source() is None and auto.load_table("measured")[0] == "paper"
 
 
 @pytest.mark.parametrize("cell", [(a, s, r) for a, s in CELLS for r in REWARDS], ids="/".join)

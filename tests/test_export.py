@@ -6,13 +6,14 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 
 from selflearn import Agent
 from selflearn.cli import main
 from selflearn.errors import UserError
 
-from selflearn.rl.export import export_onnx, onnx_inputs, random_observations, session
+from selflearn.rl.export import _policy_network, export_onnx, onnx_inputs, random_observations, session
 
 
 class MultiDiscreteObsEnv(gym.Env):
@@ -43,19 +44,36 @@ CASES = {
 }
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_onnxruntime_gives_the_same_actions(tmp_path, name):
-    agent = Agent.train(eval_episodes=1, **CASES[name])
-    path = export_onnx(agent, tmp_path / "policy.onnx")
+def _onnx_matches_predict(agent, path) -> np.ndarray:
+    """Export ``agent``, run the graph on 1000 random observations and check it gives ``agent.predict``'s
+    actions; returns those actions."""
+    export_onnx(agent, path)
     observations = random_observations(agent, 1000, seed=1)
     got = session(path).run(None, onnx_inputs(agent, observations))[0]
     want = np.stack([agent.predict(o) for o in observations])
     assert got.shape == want.shape and got.dtype == want.dtype
     if want.dtype.kind in "iu":
         assert np.array_equal(got, want)
-        assert len(np.unique(want)) >= 1
     else:
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    return want
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_onnxruntime_gives_the_same_actions(tmp_path, name):
+    agent = Agent.train(eval_episodes=1, **CASES[name])
+    _onnx_matches_predict(agent, tmp_path / "trained.onnx")
+    # A short training run can leave a policy that picks one action on every random observation (the
+    # CartPole and bit-flip DDPG cases do), where equal actions say little about the graph. So the same
+    # agent's policy network is also given random weights (in place: predict reads the same buffer),
+    # which must give varied actions, and the graph must still agree with predict.
+    network, _ = _policy_network(agent._trainer.method)
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        for p in network.parameters():
+            p.copy_(torch.randn(p.shape, generator=generator) * 0.5)
+    want = _onnx_matches_predict(agent, tmp_path / "random.onnx")
+    assert len(np.unique(want, axis=0)) >= 2
 
 
 def test_hergd_goal_is_part_of_the_graph(tmp_path):

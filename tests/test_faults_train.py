@@ -76,8 +76,6 @@ def test_a_signal_saves_the_last_finished_episode_and_resume_equals_an_uninterru
     assert "--resume" in lines[0]
     assert len(_csv_rows(ck / "metrics.csv")) == done, "the CSV holds exactly the checkpoint's episodes"
     assert not [p for p in ck.iterdir() if p.name.endswith(".tmp")]
-    if sig != signal.SIGINT:
-        return
     code, out, err = run_cli(["train", "--quiet", "--json", "--resume", str(ck), "--episodes", str(EPISODES)])
     assert code == 0, err
     resumed = _json(out)

@@ -1,5 +1,6 @@
 """Light-dark room (SPEC B.1): dynamics, quartic noise, reward, success test, sampler, rollout, Gym view."""
 
+import json
 import math
 
 import gymnasium as gym
@@ -143,6 +144,10 @@ def test_a_part_a_agent_trains_on_the_gymnasium_view(capsys):
     from selflearn.cli import main
 
     main(["train", "--env", "selflearn/LightDark-v0", "--method", "ddpg", "--memory", "expr", "--explore", "ou",
-          "--episodes", "2", "--learning-starts", "10", "--seed", "1"])
-    out = capsys.readouterr().out
-    assert "env steps" in out and "greedy success rate" in out
+          "--episodes", "3", "--learning-starts", "10", "--batch-size", "16", "--seed", "1", "--json"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["episodes"] == 3 == len(out["metrics"])
+    assert out["env_steps"] == sum(m["length"] for m in out["metrics"]) > 16
+    assert out["updates"] > 0                          # the agent learned, not only acted
+    assert all(np.isfinite(m["td_abs_mean"]) for m in out["metrics"][1:])
+    assert np.isfinite(out["mean_return"]) and 0.0 <= out["success_rate"] <= 1.0

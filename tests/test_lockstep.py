@@ -177,16 +177,29 @@ def test_a_group_gives_the_same_cells_in_a_worker_process_as_in_this_one():
            [{k: v for k, v in r.items() if k not in drop} for r in outcome.result["results"]]
 
 
-def test_the_curriculum_protocol_trains_its_attempts_in_lockstep_on_request():
+def test_the_curriculum_protocol_trains_its_attempts_in_lockstep_on_request(monkeypatch):
+    import selflearn.rl.lockstep as lockstep
     from selflearn.experiments.protocols import bitflip_curriculum
 
+    groups = []
+    real_train_group = lockstep.train_group
+
+    def spy(configs, **kwargs):
+        groups.append([(c.n_bits, c.seed) for c in configs])
+        return real_train_group(configs, **kwargs)
+
+    monkeypatch.setattr(lockstep, "train_group", spy)
     template = RunConfig(**small("dqn", "expr", episodes=3), seed=0)
     make = lambda n, attempt: template.replace(n_bits=n, seed=100 * n + attempt)  # noqa: E731
     heard = []
     out = bitflip_curriculum(make, attempts=3, max_n=3, lockstep=True, on_attempt=heard.append)
+    # one group per curriculum step n, holding that n's three attempts
+    assert groups == [[(n["n"], 100 * n["n"] + a) for a in range(3)] for n in out["per_n"]]
     assert [(h["n"], h["attempt"]) for h in heard] == [(n["n"], a) for n in out["per_n"] for a in range(3)]
     assert out["attempts"] == 3 * len(out["per_n"]) and out["largest_n"] == sum(n["successes"] > 0 for n in out["per_n"])
+    groups.clear()
     alone = bitflip_curriculum(make, attempts=3, max_n=3)
+    assert groups == []                                   # without lockstep every attempt trains alone
     assert len(alone["per_n"][0]["episodes_to_solve"]) == len(out["per_n"][0]["episodes_to_solve"]) == 3
 
 

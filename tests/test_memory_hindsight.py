@@ -316,8 +316,13 @@ def test_her_works_on_any_goal_env_through_the_registry():
     run_episodes(env, memory, 5, np.random.default_rng(0))
     b = memory.sample(32)
     np.testing.assert_allclose(b.reward, env.unwrapped.compute_reward(b.next_obs[:, :4], b.goal))
-    memory.update_priorities(b.indices, np.abs(b.reward) + 1.0)
-    assert memory.sampler.max_priority >= 1.0
+    # priorities reach the base memory's sum tree: p_i = |delta_i| + eps, leaves p_i^alpha, max p raised
+    td = 2.0 + (b.indices % 3)          # > 1 (the initial max) and a function of the slot, so repeats agree
+    memory.update_priorities(b.indices, td)
+    sampler = memory.sampler
+    assert sampler.max_priority == pytest.approx(td.max() + sampler.eps)
+    np.testing.assert_allclose(sampler.sum_tree.tree[sampler.sum_tree.offset + b.indices],
+                               (td + sampler.eps) ** sampler.alpha)
 
 
 # -- the command line ----------------------------------------------------------------------------------

@@ -101,17 +101,22 @@ def test_plan_cli_runs_a_learned_planner(models, tmp_path, capsys):
     assert out["episodes"] == 2 and 0.0 <= out["success_rate"] <= 1.0 and out["sims_per_second"] > 0
 
 
-def test_value_is_monotone_in_the_preference_score(models):
-    """The calibration keeps the learned ranking: a higher V gives a higher node value."""
+def test_value_is_monotone_in_the_preference_score(models, monkeypatch):
+    """The calibration keeps the learned ranking: a higher V gives a higher node value, through the guide's
+    own ``value`` (the learned V is stubbed to return the node's score, the calibration is the checkpoint's)."""
+    from types import SimpleNamespace
+
     from selflearn.pgp.guides import make_guide
 
     guide = make_guide("pgp", models / "models")
     assert guide.a > 0
-    vals = []
-    for v in (-3.0, 0.0, 3.0):
-        p = 1 / (1 + np.exp(-(guide.a * v + guide.b)))
-        vals.append(guide.value_scale * p)
-    assert vals[0] < vals[1] < vals[2] <= 100.0
+    monkeypatch.setattr(guide.fast, "value", lambda encoding: encoding)     # V(h) = the node's score
+    rng = np.random.default_rng(0)
+    scores = (-3.0, 0.0, 3.0)
+    vals = [guide.value(SimpleNamespace(cache={"enc": (v, None)}), np.zeros(2), rng) for v in scores]
+    assert guide.calls["value"] == 3 and guide.calls["rollout"] == 0
+    assert vals[0] < vals[1] < vals[2] <= guide.value_scale
+    np.testing.assert_allclose(vals, [guide.value_scale / (1 + np.exp(-(guide.a * v + guide.b))) for v in scores])
 
 
 @pytest.mark.slow
@@ -124,6 +129,13 @@ def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out and data.exists()
     main(["pgp", "train", "--data", str(data), "--method", "igp", "--steps", "4", "--out", str(tmp_path / "m")])
     assert (tmp_path / "m" / "model.safetensors").exists() and (tmp_path / "m" / "training_curve.png").exists()
+    # light-dark trains without the policy phase unless asked; --policy-phase adds it
+    from selflearn.pgp.checkpoint import load_checkpoint
+    assert "policy_best_step" not in load_checkpoint(tmp_path / "m").extra
+    main(["pgp", "train", "--data", str(data), "--method", "igp", "--steps", "4", "--policy-phase", "--out",
+          str(tmp_path / "m2")])
+    extra = load_checkpoint(tmp_path / "m2").extra
+    assert extra["policy_steps_run"] > 0 and 0 <= extra["policy_best_step"] <= extra["policy_steps_run"]
     cfg = PipelineConfig(out=str(tmp_path / "run"), episodes=3, collect_sims=8, data_sizes=(2, 3), eval_sims=(3,),
                          eval_episodes=2, study_sims=(3,), trajectory_sims=3, train=TINY_TRAIN, workers=1, progress=False)
     result = run_pipeline(cfg, log=lambda *_: None, command="test")

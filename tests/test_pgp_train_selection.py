@@ -69,13 +69,38 @@ def test_selection_scores(data):
     assert sf.selection({}, {"acc": 0.7, "acc_sf": float("nan")}) == pytest.approx(-0.7)
 
 
-def test_training_records_the_selection_score_and_keeps_the_best(data, tmp_path):
+def test_training_records_the_selection_score_and_keeps_the_best(data, tmp_path, monkeypatch):
+    """The curve records every evaluation's selection score, and the saved checkpoint holds the weights of
+    the evaluation with the lowest one (snapshots taken as each evaluation is recorded)."""
     from selflearn.experiments.pgp_pipeline import train
+    from selflearn.pgp import train as train_module
+    from selflearn.pgp.checkpoint import load_checkpoint
+    from selflearn.pgp.networks import GuideModel
 
-    res = train(data, "igp", tmp_path / "igp", TINY, progress=False)
-    best = min(res.curve, key=lambda c: c["selection"])
-    assert res.best_step == best["step"]
-    assert all("selection" in c for c in res.curve)
+    snapshots = {}
+    record = train_module._Best.update
+
+    def spy(self, model, loss, step):
+        if isinstance(model, GuideModel):                  # the backbone's evaluations (not a policy phase)
+            snapshots[step] = {k: v.clone() for k, v in model.state_dict().items()}
+        return record(self, model, loss, step)
+
+    monkeypatch.setattr(train_module._Best, "update", spy)
+    # a high learning rate: the score stops improving by MIN_IMPROVEMENT well before the last evaluation,
+    # so keeping the best is not keeping the last
+    res = train(data, "igp", tmp_path / "igp", {**TINY, "steps": 24, "eval_every": 2, "lr": 0.03, "patience": 20},
+                progress=False)
+    assert all("selection" in c for c in res.curve) and sorted(snapshots) == [c["step"] for c in res.curve]
+    lowest, best_step = float("inf"), None
+    for c in res.curve:                                     # the rule: an improvement by more than MIN_IMPROVEMENT
+        if c["selection"] < lowest - train_module.MIN_IMPROVEMENT:
+            lowest, best_step = c["selection"], c["step"]
+    assert res.best_step == best_step != res.curve[-1]["step"]
+    saved = load_checkpoint(tmp_path / "igp").model.state_dict()
+    assert saved.keys() == snapshots[best_step].keys()
+    for name, value in snapshots[best_step].items():
+        assert torch.equal(saved[name], value), name
+    assert any(not torch.equal(saved[n], v) for n, v in snapshots[res.curve[-1]["step"]].items())
 
 
 def test_the_checkpoint_records_the_cap_and_whether_early_stopping_fired(data, tmp_path):

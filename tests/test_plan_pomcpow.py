@@ -291,6 +291,24 @@ def test_the_planner_imports_no_torch():
     assert out.stdout.strip() == "False"
 
 
+def test_the_plan_command_imports_no_torch_for_unguided_planning(tmp_path):
+    """``selflearn plan`` with an unguided planner, in process (``--workers 1``) through the executor and
+    the store, never loads torch (docs/architecture.md)."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from selflearn.cli import main\n"
+            "try:\n"
+            f"    main(['plan', '--sims', '5', '--episodes', '2', '--workers', '1', '--store', {str(tmp_path / 's.sqlite')!r}])\n"
+            "except SystemExit as exc:\n"
+            "    assert not exc.code, exc.code\n"
+            "print('torch' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "False"
+
+
 def test_episode_can_hand_back_its_search_trees():
     ep = run_episode(LightDarkDomain(), 5, POMCPOWParams(sims=30), keep_trees=True)
     trees = ep.extra["trees"]

@@ -153,7 +153,7 @@ def test_write_report_files(store_path, tmp_path):
     assert "**DQN, EXPR** / DDQN, PPROP: within noise" in text
     assert "3 of 6 measured cells agree with the paper (method and memory both); in 2 more" in text
     assert "within noise: training time" in text and "[95% CI n/a, n/a" in text
-    assert "largest n solved" in report.RULE or "largest n" in report.RULE
+    assert report.RULE in text                             # the selection rule is stated in the report
     assert "exploded" in text and "Failed cells" in text
     assert "OU theta>sigma" in text
     with (out / "lookup.csv").open() as f:

@@ -76,6 +76,9 @@ def train_cmd(
     episodes: int = typer.Option(None, "--episodes", help="train on the first N planning episodes of the data only"),
     reference: bool = typer.Option(False, "--reference", help="the reference code's sizes (width 128, 3 layers, batch 4096, 64x64 VAE)"),
     seed: int = typer.Option(0, "--seed"),
+    policy_phase: Optional[bool] = typer.Option(None, "--policy-phase/--no-policy-phase",
+                                                help="train each VAE alone after model selection (default: the "
+                                                     "data's domain's choice: on for fetching, off for light-dark)"),
 ) -> None:
     """Train PGP, SF-PGP and/or IGP on a dataset; writes safetensors checkpoints and training-curve PNGs."""
     from selflearn.experiments.pgp_pipeline import LEARNED, train, train_config
@@ -86,7 +89,7 @@ def train_cmd(
     methods = LEARNED if method == "all" else (method,)
     if any(m not in LEARNED for m in methods):
         raise UserError(f"unknown method {method!r}; choose one of: all, {', '.join(LEARNED)}")
-    over = {k: v for k, v in dict(steps=steps, lr=lr).items() if v is not None}
+    over = {k: v for k, v in dict(steps=steps, lr=lr, policy_phase=policy_phase).items() if v is not None}
     for m in methods:  # every flag is checked before the data is read
         train_config(m, over, reference, seed)
     if episodes is not None:

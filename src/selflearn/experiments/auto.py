@@ -32,7 +32,6 @@ the same command skips every finished job and continues from the checkpoints.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 import shutil
@@ -55,7 +54,6 @@ RACE_EVAL_EPISODES = 10
 FINAL_TEST_EPISODES = 20
 FINAL_TESTS = 20              # greedy tests during the winner's training; the best tested policy is kept
 DATA_FILE = "lookup_table.json"  # package data: selflearn/data/lookup_table.json
-CHECKOUT_STORE_CSV = ("docs", "results", "partA-paper", "results.csv")  # the committed grid's store, flattened
 OUR_ENVS = ("bitflip", "pendulum")   # selflearn's own envs, which take --reward (and bit-flip --n-bits)
 SEARCH_SPACE = {"gamma": (0.9, 0.999), "tau": (1e-3, 2e-2), "lr": (1e-4, 3e-3), "width": (64, 128, 256)}
 
@@ -95,55 +93,6 @@ def parse_memory_label(label: str) -> tuple[str, str]:
     return label, label
 
 
-def rows_from_csv(path: str | Path) -> list[dict[str, Any]]:
-    """Store rows (``{key, status, config, result}``) back from a ``results.csv`` written by ``write_report``."""
-    def value(text: str) -> Any:
-        if text in ("True", "False"):
-            return text == "True"
-        for cast in (int, float):
-            try:
-                return cast(text)
-            except ValueError:
-                pass
-        try:
-            return json.loads(text)
-        except (json.JSONDecodeError, ValueError):
-            return text
-
-    rows = []
-    with Path(path).open(newline="") as f:
-        for r in csv.DictReader(f):
-            if r.get("status") != "ok":
-                continue
-            config = {k[7:]: value(v) for k, v in r.items() if k.startswith("config.") and v != ""}
-            result = {k[7:]: value(v) for k, v in r.items() if k.startswith("result.") and v != ""}
-            rows.append({"key": r["key"], "status": "ok", "config": config, "result": result})
-    return rows
-
-
-def rankings_from_rows(rows: list[dict[str, Any]]) -> dict[tuple[str, str, str], list[Candidate]]:
-    """Per cell, every combination's best setting, best first: ``experiments.report``'s rule, unchanged."""
-    from selflearn.experiments.report import _score_text, combinations, settings
-
-    out: dict[tuple[str, str, str], list[Candidate]] = {}
-    for cell, ranked in combinations(settings(rows)).items():
-        out[cell] = []
-        for s in ranked:
-            memory, base = parse_memory_label(s["memory"])
-            out[cell].append(Candidate(s["method"].lower(), memory, base, s["exploration"].lower(), int(s["batch_size"]),
-                                       score=f"{s['env']} {_score_text(s)}", seeds=int(s["seeds"])))
-    return out
-
-
-def write_table_data(rows: list[dict[str, Any]], path: str | Path, source: str) -> Path:
-    """Write the rankings of every cell as JSON (the format ``load_table`` reads as package data)."""
-    from selflearn.fileio import atomic_write_text
-
-    data = {"format": 1, "source": source,
-            "cells": {"/".join(cell): [c.to_dict() for c in ranked] for cell, ranked in rankings_from_rows(rows).items()}}
-    return atomic_write_text(path, json.dumps(data, indent=1) + "\n")
-
-
 def _package_data() -> Path | None:
     from importlib import resources
 
@@ -155,21 +104,19 @@ def _package_data() -> Path | None:
 
 
 def measured_source() -> tuple[str, Callable[[], dict[tuple[str, str, str], list[Candidate]]]] | None:
-    """Where the measured table comes from, the one place to switch it: the package data file when it is
-    shipped, else the committed grid's store (``docs/results/partA-paper/results.csv``) of a checkout."""
+    """Where the measured table comes from, the one place to switch it: the package data file
+    (``selflearn report --grid paper-faithful --package-data`` writes it from the committed grid's store);
+    None when it is missing or in another format (``load_table`` then falls back to the paper's table)."""
     data = _package_data()
-    if data is not None:
-        try:  # the format ``write_table_data`` writes; a file in another format is passed over
-            raw = json.loads(data.read_text())
-            table = {tuple(cell.split("/")): [Candidate(**{k: v for k, v in c.items() if k != "label"}) for c in ranked]
-                     for cell, ranked in raw["cells"].items()}
-            return f"selflearn/data/{DATA_FILE}", lambda: table
-        except (ValueError, KeyError, TypeError, AttributeError):
-            pass
-    checkout = Path(__file__).resolve().parents[3].joinpath(*CHECKOUT_STORE_CSV)
-    if checkout.is_file():
-        return "/".join(CHECKOUT_STORE_CSV), lambda: rankings_from_rows(rows_from_csv(checkout))
-    return None
+    if data is None:
+        return None
+    try:  # the format ``lookup_stats.write_lookup_json`` writes
+        raw = json.loads(data.read_text())
+        table = {tuple(cell.split("/")): [Candidate(**{k: v for k, v in c.items() if k != "label"}) for c in ranked]
+                 for cell, ranked in raw["cells"].items()}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return f"selflearn/data/{DATA_FILE}", lambda: table
 
 
 def paper_rankings() -> dict[tuple[str, str, str], list[Candidate]]:
@@ -703,4 +650,4 @@ def write_auto_report(out: Path, summary: dict[str, Any], arms: list[Arm], store
 
 
 __all__ = ["Candidate", "Decision", "RacePlan", "TABLES", "adapted_gamma", "decide", "decide_env", "load_table",
-           "plan_race", "race_job", "rankings_from_rows", "rows_from_csv", "run_auto", "write_table_data"]
+           "plan_race", "race_job", "run_auto"]

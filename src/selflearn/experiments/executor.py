@@ -48,14 +48,17 @@ class JobOutcome:
 
 
 def _single_thread_worker() -> None:
+    """One thread per worker: torch, if a job has already imported it, gets one thread now; a torch (or any
+    OpenMP library) imported later reads ``OMP_NUM_THREADS`` (and the trainers set one thread themselves).
+    Torch is not imported here, so that jobs that never need it (unguided planning) never load it."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:
-        import torch
-
+    torch = sys.modules.get("torch")
+    if torch is not None:
         torch.set_num_threads(1)
-        torch.set_num_interop_threads(1)
-    except (ImportError, RuntimeError):
-        pass
+        try:
+            torch.set_num_interop_threads(1)
+        except RuntimeError:  # the inter-op pool was already started (parallel work has run): it stays
+            pass
 
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
