@@ -273,6 +273,45 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-sims-abc", ["pgp", "run", "--out", "pgp", "--workers", "1", "--sims", "abc"], r"sims"),
     ("run-out-proc", ["pgp", "run", "--quick", "--workers", "1", "--out", "/proc/pgp"], r"/proc/pgp"),
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
+    ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
+    ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    # -- play
+    ("play-missing-agent", ["play", "--load", "nowhere"], r"nowhere"),
+    ("play-corrupt-config", ["play", "--load", "ck_badjson"], r"ck_badjson"),
+    ("play-episodes-0", ["play", "--load", "ck", "--episodes", "0"], r"episodes"),
+    ("play-seed-negative", ["play", "--load", "ck", "--seed", "-1"], r"--seed.*not negative"),
+    ("play-unknown-env", ["play", "--load", "ck", "--env", "NoSuchEnv-v0"], r"unknown environment 'NoSuchEnv-v0'"),
+    ("play-env-of-other-spaces", ["play", "--load", "ck", "--env", "CartPole-v1"],
+     r"differ from the agent's.*trained on \('bitflip'\)"),
+    ("play-render-proc", ["play", "--load", "ck", "--render", "/proc/frames"], r"/proc/frames"),
+    ("play-render-is-a-file", ["play", "--load", "ck", "--render", "afile"], r"afile"),
+    # -- export
+    ("export-missing-agent", ["export", "--load", "nowhere", "--out", "p.onnx"], r"nowhere"),
+    ("export-corrupt-config", ["export", "--load", "ck_badjson", "--out", "p.onnx"], r"ck_badjson"),
+    ("export-out-proc", ["export", "--load", "ck", "--out", "/proc/p.onnx"], r"/proc/p.onnx"),
+    ("export-check-negative", ["export", "--load", "ck", "--out", "p.onnx", "--check", "-1"], r"--check must be >= 0"),
+    ("export-check-abc", ["export", "--load", "ck", "--out", "p.onnx", "--check", "abc"], r"check"),
+    # -- auto (the decision alone writes nothing; with --budget every setting is checked before the probe)
+    ("auto-unknown-env", ["auto", "--env", "NoSuchEnv-v0"], r"unknown environment 'NoSuchEnv-v0'"),
+    ("auto-unknown-table", ["auto", "--env", "CartPole-v1", "--table", "nope"], r"unknown table 'nope'.*measured"),
+    ("auto-reward-on-a-gym-env", ["auto", "--env", "CartPole-v1", "--reward", "shaped"], r"--reward applies to bitflip"),
+    ("auto-n-bits-0", ["auto", "--env", "bitflip", "--n-bits", "0"], r"n_bits"),
+    ("auto-seed-negative", ["auto", "--env", "CartPole-v1", "--seed", "-1"], r"--seed.*not negative"),
+    ("auto-budget-negative", ["auto", "--env", "CartPole-v1", "--budget", "-5", "--out", "au"], r"--budget must be"),
+    ("auto-budget-too-small", ["auto", "--env", "CartPole-v1", "--budget", "5000", "--out", "au"], r"give --budget \d+"),
+    ("auto-seeds-1", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--seeds", "1", "--out", "au"], r"seeds"),
+    ("auto-race-0", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--race", "0", "--out", "au"], r"--race"),
+    ("auto-workers-0", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--workers", "0", "--out", "au"],
+     r"--workers"),
+    ("auto-last-seed-too-large", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--seed", "4294967295",
+                                  "--out", "au"], r"paired seeds"),
+    ("auto-out-proc", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "/proc/au"], r"/proc/au"),
+    ("auto-out-is-a-file", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "afile"], r"afile"),
+    # -- fetch check
+    ("fetch-unknown-domain", ["fetch", "check", "--domain", "nope"], r"unknown fetch domain 'nope'.*fetch-known"),
+    ("fetch-pairs-0", ["fetch", "check", "--pairs", "0"], r"--pairs"),
+    ("fetch-seed-negative", ["fetch", "check", "--pairs", "2", "--seed", "-1"], r"--seed.*not negative"),
+    ("fetch-unknown-option", ["fetch", "check", "--episodes", "3"], r"see 'selflearn fetch check --help'"),
 ]
 
 
@@ -282,8 +321,9 @@ def test_there_are_at_least_80_distinct_cases():
     argvs = [tuple(argv) for _, argv, _ in CASES]
     assert len(argvs) == len(set(argvs)), "each case is a different input"
     assert len(CASES) >= 80
-    commands = {argv[0] if argv[0] != "pgp" else " ".join(argv[:2]) for argv in argvs}
-    assert commands >= {"train", "plan", "evaluate", "report", "demo", "pgp collect", "pgp train", "pgp run"}
+    commands = {argv[0] if argv[0] not in ("pgp", "fetch") else " ".join(argv[:2]) for argv in argvs}
+    assert commands >= {"list", "train", "plan", "evaluate", "report", "demo", "play", "export", "auto", "pgp collect",
+                        "pgp train", "pgp run", "fetch check"}
 
 
 @pytest.mark.parametrize("name, argv, mentions", CASES, ids=[c[0] for c in CASES])

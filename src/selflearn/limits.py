@@ -31,7 +31,8 @@ def check_seed(seed: object, what: str = "--seed", count: int = 1) -> int:
     last = seed + max(int(count), 1) - 1
     if seed < 0 or last > MAX_SEED:
         span = f" (and with {count} paired seeds, {seed}..{last})" if count > 1 and seed >= 0 else ""
-        raise UserError(f"{what} must be in 0..{MAX_SEED}, got {seed}{span}; choose a smaller seed")
+        fix = "seeds are not negative" if seed < 0 else "choose a smaller seed"
+        raise UserError(f"{what} must be in 0..{MAX_SEED}, got {seed}{span}; {fix}")
     return seed
 
 

@@ -99,7 +99,8 @@ def _run(argv: list[str] | None) -> None:
         if type(exc).__name__ == "NoArgsIsHelpError" and exc.ctx is not None:  # bare `selflearn`: show the help
             print(exc.ctx.get_help())
             sys.exit(0)
-        hint = f" (see 'selflearn {exc.ctx.info_name} --help')" if exc.ctx and exc.ctx.info_name != "selflearn" else ""
+        # the whole command path (``selflearn pgp train``), so that the hint names a help that exists
+        hint = f" (see '{exc.ctx.command_path} --help')" if exc.ctx and exc.ctx.parent is not None else ""
         fail(exc.format_message().replace("\n", " ") + hint)
     except _EXITS as exc:
         sys.exit(exc.exit_code)

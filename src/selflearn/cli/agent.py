@@ -74,14 +74,16 @@ def play(
     env: Optional[str] = typer.Option(None, help="env to play on (default: the one the agent was trained on)"),
     episodes: int = typer.Option(10, help="greedy episodes"),
     seed: int = typer.Option(0, help="seed of the first episode's reset"),
-    render: Optional[Path] = typer.Option(None, help="write the first episode's frames here (GIF, or text for bit-flip)"),
+    render: Optional[Path] = typer.Option(None, help="folder for the first episode's frames (episode.gif and frame_000.png, or frames.txt for bit-flip)"),
     json_out: bool = typer.Option(False, "--json", help="print the statistics as one JSON object"),
 ) -> None:
     """Run a saved agent greedily and print its return / success statistics."""
     from selflearn.agent import Agent
+    from selflearn.limits import check_seed
 
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
+    check_seed(seed)
     agent = Agent.load(load)
     written: list[Path] = []
     if render is not None:
@@ -116,13 +118,16 @@ def play(
 def export(
     load: Path = typer.Option(..., help="folder of a saved agent"),
     out: Path = typer.Option(Path("policy.onnx"), help="ONNX file to write"),
-    check: int = typer.Option(1000, help="random observations on which onnxruntime must give agent.predict's actions"),
+    check: int = typer.Option(1000, help="random observations on which onnxruntime must give agent.predict's actions "
+                                         "(0: no check)"),
     json_out: bool = typer.Option(False, "--json", help="print size, latency and check as one JSON object"),
 ) -> None:
     """Export a saved agent's greedy policy (goal input, network, action conversion) as an ONNX graph."""
     from selflearn.agent import Agent
     from selflearn.rl.export import export_onnx, measure_latency, onnx_inputs, random_observations, session
 
+    if check < 0:
+        raise UserError(f"--check must be >= 0 random observations (0 skips the check), got {check}")
     agent = Agent.load(load)
     path = export_onnx(agent, out)
     observations = random_observations(agent, max(check, 1), seed=0)

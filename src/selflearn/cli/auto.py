@@ -64,12 +64,15 @@ def auto(
     if budget is None:
         summary = run_auto(env_keys, out, table=table, seed=seed, log=log)
     else:
-        from selflearn.experiments.auto import decide_env
+        from selflearn.experiments.auto import check_race_request, decide_env, plan_race
 
+        check_race_request(budget, race, seeds, workers, out, seed)   # every setting, before the env is probed
+        decision = decide_env(env_keys, table, seed=seed)
+        plan_race(budget, min(race, len(decision.ranking)), seeds, decision.characterisation.episode_limit)
         if not json_out:
-            _print_decision({"env": env_keys, **_decision_only(decide_env(env_keys, table, seed=seed))})
+            _print_decision({"env": env_keys, **_decision_only(decision)})
         summary = run_auto(env_keys, out, budget=budget, race=race, seeds=seeds, table=table, workers=workers,
-                           ray_address=ray_address, save=save, seed=seed, log=log)
+                           ray_address=ray_address, save=save, seed=seed, log=log, decision=decision)
     if json_out:
         sys.stdout.write(json.dumps(summary, default=float) + "\n")
         return

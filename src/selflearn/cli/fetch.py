@@ -39,6 +39,9 @@ def check(
         raise UserError(f"unknown fetch domain {domain!r}; choose one of: {', '.join(FETCH_DOMAINS)}")
     if pairs < 1:
         raise UserError(f"--pairs must be >= 1, got {pairs}")
+    from selflearn.limits import check_seed
+
+    check_seed(seed)
     DOMAINS.discover("selflearn.envs")
     dom = get_domain(domain)
     with progress(f"{domain}: analytic vs MuJoCo", pairs) as bar:

@@ -244,6 +244,9 @@ def decide(ch: Characterisation, table: str = "measured", env_name: str = "") ->
 
 def decide_env(env_keys: dict[str, Any], table: str = "measured", seed: int = 0) -> Decision:
     """Characterise the env named by ``env_keys`` (see ``base_config``) and decide."""
+    from selflearn.limits import check_seed
+
+    check_seed(seed)
     env, limit = make_probe_env(env_keys)
     try:
         ch = characterise(env, seed=seed, episode_limit=limit)
@@ -453,25 +456,44 @@ def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePla
     return arms, study
 
 
+def check_race_request(budget: int, race: int, seeds: int, workers: int, out: str | Path, seed: int = 0) -> Path:
+    """The race's settings that do not depend on the env, checked before the env is probed (UserError
+    with the fix); returns the checked output folder. ``plan_race`` checks the budget against the env."""
+    from selflearn.fileio import check_output_dir
+    from selflearn.limits import check_seed
+
+    check_seed(seed, "--seed", count=seeds)   # the arms' runs take seeds seed .. seed + seeds - 1
+
+    if budget < 1:
+        raise UserError(f"--budget must be a positive number of env steps, got {budget}")
+    if race < 1:
+        raise UserError(f"--race must be >= 1, got {race}")
+    if seeds < MIN_SEEDS:
+        raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    return check_output_dir(out, "auto output folder")
+
+
 def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = None, race: int = 3,
              seeds: int = MIN_SEEDS, table: str = "measured", workers: int = 1, ray_address: str | None = None,
-             save: str | Path | None = None, seed: int = 0, log: Callable[[str], Any] = print) -> dict[str, Any]:
-    """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary."""
-    decision = decide_env(env_keys, table, seed=seed)
+             save: str | Path | None = None, seed: int = 0, log: Callable[[str], Any] = print,
+             decision: Decision | None = None) -> dict[str, Any]:
+    """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary.
+    ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already."""
+    if budget is not None:
+        out = check_race_request(budget, race, seeds, workers, out, seed)
+    decision = decision or decide_env(env_keys, table, seed=seed)
     ch = decision.characterisation
     summary: dict[str, Any] = {"env": env_keys, "characterisation": ch.to_dict(), "decision": decision.to_dict()}
     if budget is None:
         return summary
-    if budget < 1:
-        raise UserError(f"--budget must be a positive number of env steps, got {budget}")
     from selflearn.experiments.executor import make_executor
     from selflearn.experiments.grid import run_grid
     from selflearn.experiments.store import ResultsStore, config_key
-    from selflearn.fileio import check_output_dir
 
     k = min(race, len(decision.ranking))
     plan = plan_race(budget, k, seeds, ch.episode_limit)
-    out = check_output_dir(out, "auto output folder")
     out.mkdir(parents=True, exist_ok=True)
     store_path = out / "auto.sqlite"
     gamma0 = adapted_gamma(ch.episode_limit)
@@ -649,5 +671,5 @@ def write_auto_report(out: Path, summary: dict[str, Any], arms: list[Arm], store
     return path
 
 
-__all__ = ["Candidate", "Decision", "RacePlan", "TABLES", "adapted_gamma", "decide", "decide_env", "load_table",
-           "plan_race", "race_job", "run_auto"]
+__all__ = ["Candidate", "Decision", "RacePlan", "TABLES", "adapted_gamma", "check_race_request", "decide", "decide_env",
+           "load_table", "plan_race", "race_job", "run_auto"]
