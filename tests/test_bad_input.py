@@ -77,6 +77,7 @@ def inputs(tmp_path_factory) -> Path:
     (root / "unknown.toml").write_text('method = "ddqn"\nno_such_key = 3\n')
     (root / "nan.toml").write_text('method = "ddqn"\nlr = nan\n')
     (root / "ok.toml").write_text('method = "dqn"\nepisodes = 2\n')
+    (root / "base5.toml").write_text('memory = {name = "her", base = 5}\n')
     # a checkpoint of a tiny run, and copies of it broken in different ways
     code, _, err = run_cli(["train", "--env", "bitflip", "--n-bits", "4", "--method", "ddqn", "--episodes", "2",
                             "--capacity", "1000", "--quiet", "--save", str(root / "ck")])
@@ -275,6 +276,18 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    # -- module:Name objects that are not components of their kind
+    ("train-memory-module", TB + ["--memory", "os:path"], r"'os:path' is not a memory: it is a module"),
+    ("train-memory-class-without-sampler-methods", TB + ["--memory", "collections:OrderedDict"],
+     r"OrderedDict has no on_add"),
+    ("train-method-function", TB + ["--method", "os:getcwd"], r"'os:getcwd' is not a method"),
+    ("train-explore-function", TB + ["--explore", "os:getcwd"], r"'os:getcwd' is not an exploration"),
+    ("train-config-memory-base-number", TB + ["--config", "base5.toml"], r"memory base must be a name"),
+    ("plan-domain-module", PLAN + ["--domain", "os:path"], r"'os:path' is not a domain"),
+    ("plan-domain-class-without-sample-problem", PLAN + ["--domain", "selflearn.errors:UserError"],
+     r"UserError has no sample_problem"),
+    ("plan-planner-wrong-signature", PLAN + ["--planner", "os:getcwd"],
+     r"cannot be called as getcwd\(domain, params, model_dir\)"),
     # -- play
     ("play-missing-agent", ["play", "--load", "nowhere"], r"nowhere"),
     ("play-corrupt-config", ["play", "--load", "ck_badjson"], r"ck_badjson"),

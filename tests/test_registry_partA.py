@@ -219,3 +219,34 @@ def test_an_old_flat_checkpoint_config_resumes(tmp_path):
     resumed = train(config, resume_dir=tmp_path)
     full = train(config)
     assert [m["td_abs_mean"] for m in resumed["metrics"]] == [m["td_abs_mean"] for m in full["metrics"]]
+
+
+class HalfTransform:
+    """A relabelling memory (by its registry_info) that lacks ``end_episode``."""
+
+    registry_info = {"role": "transform", "needs": "flat"}
+
+    def policy_input(self, obs): ...
+    def add(self, *transition): ...
+    def sample(self, batch_size): ...
+    def update_priorities(self, indices, td): ...
+    def state_dict(self): ...
+    def load_state_dict(self, state): ...
+
+
+def test_a_module_name_object_must_meet_its_kinds_contract():
+    """A ``module:Name`` object is checked against what its registry's components are, before it is built:
+    the transform role asks for the transform's methods, a plain class for the sampler's."""
+    from selflearn.rl.explore.registry import EXPLORATIONS
+    from selflearn.rl.memory.registry import MEMORIES
+    from selflearn.rl.methods.registry import METHODS
+
+    with pytest.raises(UserError, match=r"HalfTransform has no end_episode; a memory is a sampler class"):
+        MEMORIES.get(f"{HERE}:HalfTransform")
+    with pytest.raises(UserError, match=r"Exploration has no on_add, sample, update_priorities"):
+        MEMORIES.get("selflearn.rl.explore:Exploration")
+    with pytest.raises(UserError, match=r"'numpy:zeros' is not a method: it is a .*, not a class"):
+        METHODS.get("numpy:zeros")
+    with pytest.raises(UserError, match=r"is not an exploration"):
+        EXPLORATIONS.get("json:dumps")
+    assert MEMORIES.get("selflearn.rl.memory.base:UniformSampler").name == "expr"   # registered objects pass

@@ -29,6 +29,7 @@ of selflearn's own but errors.
 from __future__ import annotations
 
 import importlib
+import inspect
 import pkgutil
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -101,14 +102,51 @@ class Entry(Generic[T]):
             raise UserError(describe_validation_error(exc, self.params, f"{self.kind} {self.name}")) from None
 
 
-class Registry(Generic[T]):
-    """Name -> :class:`Entry` for one kind of component (see the module docstring)."""
+#: what a ``module:Name`` object must be to stand for a component: a problem in words, or None
+Contract = Callable[[Any, Mapping[str, Any]], "str | None"]
 
-    def __init__(self, kind: str, discover: tuple[str, ...] = ()):
+
+def class_with(*methods: str, by_role: Mapping[str, tuple[str, ...]] | None = None) -> Contract:
+    """A contract: a class with these methods (``by_role``: other methods for an entry whose info ``role``
+    is a key, e.g. the memory registry's transforms)."""
+
+    def check(obj: Any, info: Mapping[str, Any]) -> str | None:
+        if not isinstance(obj, type):
+            return f"it is a {type(obj).__name__}, not a class"
+        wanted = (by_role or {}).get(info.get("role"), methods)
+        missing = [m for m in wanted if not callable(getattr(obj, m, None))]
+        return f"{obj.__name__} has no {', '.join(missing)}" if missing else None
+
+    return check
+
+
+def callable_with(*args: str) -> Contract:
+    """A contract: a function (or class) that can be called with these positional arguments."""
+
+    def check(obj: Any, info: Mapping[str, Any]) -> str | None:
+        if not callable(obj):
+            return f"it is a {type(obj).__name__}, not callable"
+        try:
+            inspect.signature(obj).bind(*args)
+        except TypeError:
+            return f"it cannot be called as {getattr(obj, '__name__', 'it')}({', '.join(args)})"
+        except ValueError:  # no signature to read (some builtins): trust it
+            pass
+        return None
+
+    return check
+
+
+class Registry(Generic[T]):
+    """Name -> :class:`Entry` for one kind of component (see the module docstring). ``contract`` checks an
+    object named ``module:Name`` before it is used (``what`` says in words what a component is)."""
+
+    def __init__(self, kind: str, discover: tuple[str, ...] = (), contract: Contract | None = None, what: str = ""):
         self.kind = kind
         self._entries: dict[str, Entry[T]] = {}
         self._discover = list(discover)
         self._discovered: set[str] = set()
+        self.contract, self.what = contract, what
 
     # -- registering -------------------------------------------------------------------------------
     def register(self, name: str, *, params: type[ComponentParams] = NoParams, description: str = "",
@@ -210,6 +248,10 @@ class Registry(Generic[T]):
         if not (isinstance(params, type) and issubclass(params, ComponentParams)):
             params = NoParams
         info = dict(getattr(obj, "registry_info", {}) or {})
+        problem = self.contract(obj, info) if self.contract is not None else None
+        if problem:
+            a = "an" if self.kind[0] in "aeiou" else "a"
+            raise UserError(f"{ref!r} is not {a} {self.kind}: {problem}" + (f"; {a} {self.kind} is {self.what}" if self.what else ""))
         return Entry(self.kind, ref, obj, params, _first_line(obj), info)
 
 
@@ -222,4 +264,5 @@ def _first_line(obj: Any) -> str:
     return doc.splitlines()[0] if doc else ""
 
 
-__all__ = ["ComponentParams", "Entry", "NoParams", "Registry", "describe_validation_error"]
+__all__ = ["ComponentParams", "Contract", "Entry", "NoParams", "Registry", "callable_with", "class_with",
+           "describe_validation_error"]

@@ -26,9 +26,11 @@ scans nothing, so planning with ``pomcpow`` never imports torch.
 
 from __future__ import annotations
 
-from selflearn.registry import Registry
+from selflearn.registry import Registry, callable_with, class_with
 
-DOMAINS: Registry = Registry("domain")
-PLANNERS: Registry = Registry("planner")
+DOMAINS: Registry = Registry("domain", contract=class_with("sample_problem"),
+                             what="a class whose instances have sample_problem(rng) -> (model, start state)")
+PLANNERS: Registry = Registry("planner", contract=callable_with("domain", "params", "model_dir"),
+                              what="a factory(domain, params, model_dir) -> guide")
 
 __all__ = ["DOMAINS", "PLANNERS"]

@@ -212,7 +212,8 @@ def _split(value: Any, kind: str) -> tuple[str | None, dict[str, Any], Any]:
         if not isinstance(params, dict):
             raise UserError(f"{kind} params must be a table of keys, got {type(params).__name__}")
         return value["name"], dict(params), value.get("base")
-    raise UserError(f"{kind} must be a name such as {REGISTRIES[kind].names()[0]!r} or a table with name and params, "
+    registry = REGISTRIES["memory" if kind == "memory base" else kind]
+    raise UserError(f"{kind} must be a name such as {registry.names()[0]!r} or a table with name and params, "
                     f"got {value!r}")
 
 

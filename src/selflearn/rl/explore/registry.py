@@ -10,9 +10,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from selflearn.registry import Registry
+from selflearn.registry import Registry, class_with
 
-EXPLORATIONS: Registry[Any] = Registry("exploration", discover=("selflearn.rl.explore",))
+EXPLORATIONS: Registry[Any] = Registry(
+    "exploration", discover=("selflearn.rl.explore",),
+    contract=class_with("select", "reset", "level", "state", "load_state"),
+    what="a class built as obj(action_size, rng, **params) with select, reset, level, state and load_state")
 
 
 def valid_for(action_kind: str) -> list[str]:
