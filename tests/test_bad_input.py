@@ -276,6 +276,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    ("train-save-over-a-checkpoint", TB + ["--save", "ck"], r"'ck' already holds a checkpoint at episode 2.*--resume ck"),
     # -- module:Name objects that are not components of their kind
     ("train-memory-module", TB + ["--memory", "os:path"], r"'os:path' is not a memory: it is a module"),
     ("train-memory-class-without-sampler-methods", TB + ["--memory", "collections:OrderedDict"],

@@ -181,6 +181,8 @@ def train(
         check_seed(seed)
     if save is not None:
         check_output_dir(save, "--save folder")
+        if resume is None or Path(resume).resolve() != Path(save).resolve():
+            _refuse_to_overwrite_a_checkpoint(save)
     elif resume is not None:
         check_output_dir(resume, "--resume folder")
     if resume is not None:
@@ -206,6 +208,21 @@ def train(
         sys.stdout.write(json.dumps(result, default=float) + "\n")
         return
     _print_summary(result)
+
+
+def _refuse_to_overwrite_a_checkpoint(save: Path) -> None:
+    """A new run never writes over a saved one: rerunning an interrupted ``train --save DIR`` would otherwise
+    start again from episode 0 and replace the checkpoint it could have resumed."""
+    from selflearn.rl.checkpoint import FILES
+
+    if not save.is_dir() or not any((save / name).exists() for name in FILES):
+        return
+    try:
+        episode = f" at episode {int(json.loads((save / 'state.json').read_text())['episode'])}"
+    except (OSError, ValueError, KeyError, TypeError):
+        episode = ""
+    raise UserError(f"--save folder {str(save)!r} already holds a checkpoint{episode}; continue it with --resume "
+                    f"{save}, or give another --save folder (or delete this one to start again)")
 
 
 def _print_summary(result: dict[str, Any]) -> None:
