@@ -60,6 +60,10 @@ def inputs(tmp_path_factory) -> Path:
     (root / "trunc.sqlite").write_bytes(whole[: len(whole) // 2])
     (root / "big.sqlite").unlink()
     _write_store(root / "store.sqlite", 0)
+    from selflearn.experiments.store import ResultsStore
+    with ResultsStore(root / "nofields.sqlite") as store:   # a finished bit-flip cell whose result lost its fields
+        store.put("partA", {"protocol": "bitflip", "reward": "shaped", "method": "dqn", "memory": "expr",
+                            "exploration": "eg", "batch_size": 64, "seed": 0}, {"curve": []})
     (root / "afile").write_text("not a folder\n")
     (root / "adir").mkdir()
     (root / "emptydir").mkdir()
@@ -276,6 +280,8 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    ("report-cell-without-its-fields", ["report", "--store", "nofields.sqlite", "--out", "rep", "--no-figures"],
+     r"damaged: cell \w+ has no result train_seconds, largest_n, success_rate"),
     ("train-save-over-a-checkpoint", TB + ["--save", "ck"], r"'ck' already holds a checkpoint at episode 2.*--resume ck"),
     # -- module:Name objects that are not components of their kind
     ("train-memory-module", TB + ["--memory", "os:path"], r"'os:path' is not a memory: it is a module"),
@@ -376,3 +382,17 @@ def test_opening_a_valid_store_for_reading_changes_no_byte(work):
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
     assert (work / "rep" / "report.md").is_file()
     assert os.listdir(work / "rep") and not [p for p in (work / "rep").iterdir() if p.name.endswith(".tmp")]
+
+
+def test_reading_a_store_that_holds_cells_creates_nothing_beside_it(tmp_path):
+    """A report reads a store with finished cells and no driver attached as an immutable file: no -shm or
+    -wal file is left beside it (a read-only WAL reader would leave both)."""
+    import shutil
+
+    store = tmp_path / "p.sqlite"
+    shutil.copy(Path(__file__).parents[1] / "docs" / "results" / "partA-paper" / "partA-paper.sqlite", store)
+    before = hashlib.sha256(store.read_bytes()).hexdigest()
+    code, _, err = run_cli(["report", "--store", str(store), "--out", str(tmp_path / "rep"), "--no-figures"])
+    assert code == 0, err
+    assert hashlib.sha256(store.read_bytes()).hexdigest() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.sqlite", "rep"]

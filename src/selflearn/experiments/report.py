@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.envs.registry import ENVS
+from selflearn.errors import UserError
 from selflearn.experiments import stats
 from selflearn.experiments.store import ResultsStore
 from selflearn.fileio import atomic_path, atomic_write_text
@@ -135,6 +136,26 @@ def budget(c: dict[str, Any]) -> str:
     if c.get("protocol") == "pendulum":
         return f"{c.get('episodes')}x{c.get('steps')}, test {c.get('test_episodes')} every {c.get('test_every')}"
     return ""
+
+
+#: what a finished cell of each protocol must hold for the report (a row without them is a damaged store)
+REQUIRED = {"bitflip": (("config", ("reward", "method", "memory", "exploration", "batch_size")),
+                        ("result", ("train_seconds", "largest_n", "success_rate"))),
+            "pendulum": (("config", ("reward", "method", "memory", "exploration", "batch_size")),
+                         ("result", ("train_seconds", "eval_episodes", "eval_mean", "eval_std")))}
+
+
+def check_rows(rows: Iterable[dict[str, Any]], store_path: str | Path) -> None:
+    """Refuse (UserError) a finished training cell that lacks a field the report reads."""
+    for row in rows:
+        fields = REQUIRED.get((row.get("config") or {}).get("protocol"), ())
+        for part, keys in fields:
+            values = row.get(part)
+            missing = [k for k in keys if not isinstance(values, dict) or k not in values]
+            if missing:
+                raise UserError(f"results store {str(store_path)!r} is damaged: cell {row.get('key')} has no {part} "
+                                f"{', '.join(missing)}; restore the store from a copy, or delete the cell and rerun "
+                                f"the grid to compute it again")
 
 
 def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -322,11 +343,12 @@ def write_report(store_path: str | Path, out_dir: str | Path, command: str | Non
     """Write ``report.md``, ``results.csv`` (the cells reported), ``settings.csv``, ``lookup.csv`` and the PNG
     figures to ``out_dir``; return the path of ``report.md``. ``keys`` limits the report to those cells
     (e.g. one preset's grid); None reports every cell of the store."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     with ResultsStore(store_path, readonly=True) as store:
         rows = [r for r in store.rows(KIND) if keys is None or r["key"] in keys]
         failed = [r for r in store.rows(KIND, status="failed") if keys is None or r["key"] in keys]
+    check_rows(rows, store_path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     _write_results_csv(out / "results.csv", rows + failed)
     sets = settings(rows)
     table = lookup_table(rows)

@@ -282,7 +282,11 @@ class ResultsStore:
             if not version:
                 raise UserError(f"results store {str(self.path)!r} " + ("does not exist" if version is None else "is empty")
                                 + "; give the store a run wrote")
-            self.db = _connect(self.path, "mode=ro")
+            # as ``inspect_store``: with no -wal beside it no driver has the store open, so it is read as an
+            # immutable file and nothing is created beside it (a mode=ro reader of a WAL database leaves -shm
+            # and -wal files behind); else read-only through the WAL, which sees a running driver's changes
+            in_use = Path(f"{self.path}-wal").exists()
+            self.db = _connect(self.path, "mode=ro" if in_use else "immutable=1")
             self.version = version
             return
         if version is None:
