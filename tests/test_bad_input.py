@@ -327,6 +327,11 @@ CASES: list[tuple[str, list[str], str]] = [
                                   "--out", "au"], r"paired seeds"),
     ("auto-out-proc", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "/proc/au"], r"/proc/au"),
     ("auto-out-is-a-file", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "afile"], r"afile"),
+    ("auto-save-is-a-file", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "au", "--save", "afile"],
+     r"--save folder 'afile' is a file"),
+    ("auto-race-flags-without-budget", ["auto", "--env", "CartPole-v1", "--race", "-1", "--workers", "0"],
+     r"--race, --workers apply only to a race: add --budget"),
+    ("auto-save-without-budget", ["auto", "--env", "CartPole-v1", "--save", "afile"], r"--save applies only to a race"),
     # -- fetch check
     ("fetch-unknown-domain", ["fetch", "check", "--domain", "nope"], r"unknown fetch domain 'nope'.*fetch-known"),
     ("fetch-pairs-0", ["fetch", "check", "--pairs", "0"], r"--pairs"),

@@ -14,6 +14,7 @@ from typing import Any, Optional
 import typer
 
 from selflearn.cli.app import app
+from selflearn.errors import UserError
 
 
 def _print_decision(summary: dict[str, Any]) -> None:
@@ -41,12 +42,12 @@ def auto(
     reward: Optional[str] = typer.Option(None, help="shaped or non-shaped (bitflip, pendulum)"),
     n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),
     table: str = typer.Option("measured", help="lookup table: measured (from the grid's store) or paper (Table 1)"),
-    race: int = typer.Option(3, help="race the cell's top K combinations (with --budget)"),
+    race: Optional[int] = typer.Option(None, help="race the cell's top K combinations (with --budget; default 3)"),
     budget: Optional[int] = typer.Option(None, help="total env steps for the race and the winner's training"),
-    seeds: int = typer.Option(2, help="seeds per arm of the race (>= 2)"),
+    seeds: Optional[int] = typer.Option(None, help="seeds per arm of the race (with --budget; >= 2, default 2)"),
     out: Optional[Path] = typer.Option(None, help="folder for the store, checkpoints and report (results/auto/ENV)"),
     save: Optional[Path] = typer.Option(None, help="copy the trained winner (an agent folder) here"),
-    workers: int = typer.Option(1, help="worker processes"),
+    workers: Optional[int] = typer.Option(None, help="worker processes of the race (with --budget; default 1)"),
     ray_address: Optional[str] = typer.Option(None, help="run the race's jobs on this Ray cluster"),
     seed: int = typer.Option(0, help="seed of the probe, the Optuna sampler and the first run"),
     json_out: bool = typer.Option(False, "--json", help="print the decision and the final result as one JSON object"),
@@ -58,15 +59,26 @@ def auto(
 
     torch.set_num_threads(1)
     env_keys = base_config(env, reward, n_bits)
+    out_given = out
     if out is None:
         out = Path("results") / "auto" / env.replace("/", "_").replace(":", "_")
     log = (lambda msg: print(msg, file=sys.stderr)) if json_out else print
     if budget is None:
+        race_flags = [flag for flag, value in (("--race", race), ("--seeds", seeds), ("--workers", workers),
+                                               ("--out", out_given), ("--save", save), ("--ray-address", ray_address))
+                      if value is not None]
+        if race_flags:
+            one = len(race_flags) == 1
+            raise UserError(f"{', '.join(race_flags)} {'applies' if one else 'apply'} only to a race: add --budget STEPS, "
+                            f"or drop {'it' if one else 'them'}")
         summary = run_auto(env_keys, out, table=table, seed=seed, log=log)
     else:
-        from selflearn.experiments.auto import check_race_request, decide_env, plan_race
+        from selflearn.experiments.auto import MIN_SEEDS, check_race_request, decide_env, plan_race
 
-        check_race_request(budget, race, seeds, workers, out, seed)   # every setting, before the env is probed
+        race = 3 if race is None else race
+        seeds = MIN_SEEDS if seeds is None else seeds
+        workers = 1 if workers is None else workers
+        check_race_request(budget, race, seeds, workers, out, seed, save)   # every setting, before the env is probed
         decision = decide_env(env_keys, table, seed=seed)
         plan_race(budget, min(race, len(decision.ranking)), seeds, decision.characterisation.episode_limit)
         if not json_out:

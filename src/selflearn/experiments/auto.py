@@ -456,7 +456,8 @@ def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePla
     return arms, study
 
 
-def check_race_request(budget: int, race: int, seeds: int, workers: int, out: str | Path, seed: int = 0) -> Path:
+def check_race_request(budget: int, race: int, seeds: int, workers: int, out: str | Path, seed: int = 0,
+                       save: str | Path | None = None) -> Path:
     """The race's settings that do not depend on the env, checked before the env is probed (UserError
     with the fix); returns the checked output folder. ``plan_race`` checks the budget against the env."""
     from selflearn.fileio import check_output_dir
@@ -472,6 +473,8 @@ def check_race_request(budget: int, race: int, seeds: int, workers: int, out: st
         raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    if save is not None:
+        check_output_dir(save, "--save folder")   # the winner is copied there at the end: fail now, not then
     return check_output_dir(out, "auto output folder")
 
 
@@ -482,7 +485,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
     """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary.
     ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already."""
     if budget is not None:
-        out = check_race_request(budget, race, seeds, workers, out, seed)
+        out = check_race_request(budget, race, seeds, workers, out, seed, save)
     decision = decision or decide_env(env_keys, table, seed=seed)
     ch = decision.characterisation
     summary: dict[str, Any] = {"env": env_keys, "characterisation": ch.to_dict(), "decision": decision.to_dict()}
