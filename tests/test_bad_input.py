@@ -280,6 +280,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    ("report-seeds-without-grid", REPORT + ["--seeds", "3"], r"--seeds applies only with --grid"),
     ("report-cell-without-its-fields", ["report", "--store", "nofields.sqlite", "--out", "rep", "--no-figures"],
      r"damaged: cell \w+ has no result train_seconds, largest_n, success_rate"),
     ("train-save-over-a-checkpoint", TB + ["--save", "ck"], r"'ck' already holds a checkpoint at episode 2.*--resume ck"),

@@ -70,7 +70,7 @@ def report_command(
     no_figures: bool = typer.Option(False, "--no-figures", help="skip the PNG figures"),
     grid: Optional[str] = typer.Option(None, "--grid", help="report only the cells of this grid (quick or paper); "
                                        "default: every cell in the store"),
-    seeds: int = typer.Option(1, "--seeds", help="with --grid: the seeds the grid ran with"),
+    seeds: Optional[int] = typer.Option(None, "--seeds", help="with --grid: the seeds the grid ran with (default 1)"),
     note: Optional[str] = typer.Option(None, "--note", help="a paragraph to put under the title (e.g. the evaluate "
                                        "command and the machine that produced the store)"),
     package_data: bool = typer.Option(False, "--package-data", help="with --grid paper-faithful: also write the "
@@ -79,6 +79,10 @@ def report_command(
 ) -> None:
     """Write the Part A report: the lookup table (paper Table 1) computed from the store beside the paper's,
     every setting's figures, CSVs of all results, and PNG figures in the spirit of the paper's Figures 3-9."""
+    if seeds is not None and grid is None:
+        raise UserError("--seeds applies only with --grid (the seeds that grid ran with); a report without --grid "
+                        "reads every cell of the store, whatever its seed")
+    seeds = 1 if seeds is None else seeds
     command = f"selflearn report --store {shlex.quote(str(store))} --out {shlex.quote(str(out))}"
     if grid is not None:
         command += f" --grid {grid}" + (f" --seeds {seeds}" if seeds != 1 else "")
