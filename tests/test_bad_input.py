@@ -280,6 +280,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    ("plan-time-budget-inf", PLAN + ["--param", "time_budget=inf"], r"time_budget must be a finite number"),
     ("report-seeds-without-grid", REPORT + ["--seeds", "3"], r"--seeds applies only with --grid"),
     ("report-cell-without-its-fields", ["report", "--store", "nofields.sqlite", "--out", "rep", "--no-figures"],
      r"damaged: cell \w+ has no result train_seconds, largest_n, success_rate"),

@@ -75,8 +75,9 @@ class POMCPOWParams:
             raise UserError("POMCPOW needs sims or time_budget; give e.g. sims=100")
         if self.sims is not None and (not isinstance(self.sims, (int, np.integer)) or self.sims < 1):
             raise UserError(f"sims must be a positive integer, got {self.sims!r}")
-        if self.time_budget is not None and not self.time_budget > 0:
-            raise UserError(f"time_budget must be > 0 seconds, got {self.time_budget!r}")
+        if self.time_budget is not None and not (self.time_budget > 0 and math.isfinite(self.time_budget)):
+            raise UserError(f"time_budget must be a finite number of seconds > 0 (leave it out for no time limit), "
+                            f"got {self.time_budget!r}")
         if self.max_depth is not None and self.max_depth < 1:
             raise UserError(f"max_depth must be >= 1, got {self.max_depth!r}")
         for name in ("c", "k_a", "alpha_a", "k_o", "alpha_o"):
