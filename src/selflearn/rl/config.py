@@ -201,6 +201,10 @@ TRAINER_KEYS = tuple(k for k in RunConfig.model_fields if k not in KINDS)
 # flat keys and nested dicts -> {name, params} specs
 def _split(value: Any, kind: str) -> tuple[str | None, dict[str, Any], Any]:
     """A component value (a name, a nested dict, a spec or None) -> (name, explicit params, nested base)."""
+    if isinstance(value, str) and not value.strip():   # an empty name is a mistake, not a request for the default
+        registry = REGISTRIES["memory" if kind == "memory base" else kind]
+        raise UserError(f"{kind} name is empty; choose one of: {', '.join(registry.names())} (or leave it out for the "
+                        f"default)")
     if value is None or isinstance(value, str):
         return value, {}, None
     if isinstance(value, ComponentSpec):
@@ -283,7 +287,7 @@ def _normalise(data: dict[str, Any]) -> dict[str, Any]:
         names[kind], explicit[kind], base = _split(data.pop(kind, None), kind)
         nested_base = base if kind == "memory" else nested_base
     base_name, explicit["memory_base"], _ = _split(nested_base, "memory base")
-    flat_base = data.pop("memory_base", None)
+    flat_base, _, _ = _split(data.pop("memory_base", None), "memory base")
     names["memory_base"] = flat_base if flat_base is not None else base_name
     for kind, default in DEFAULTS.items():
         names[kind] = names[kind] or default
