@@ -59,8 +59,10 @@ class Agent:
 
         directory = Path(directory)
         if not directory.is_dir():
-            raise UserError(f"agent folder {str(directory)!r} does not exist; pass a folder written by "
-                            f"Agent.save or selflearn train/auto --save")
+            from selflearn.fileio import not_there
+
+            raise UserError(f"agent folder {str(directory)!r} {not_there(directory, 'folder')}; pass a folder written "
+                            f"by Agent.save or selflearn train/auto --save")
         if not (directory / "config.json").is_file():
             raise UserError(f"{str(directory)!r} is not a saved agent (no config.json); pass a folder written by "
                             f"Agent.save or selflearn train/auto --save")

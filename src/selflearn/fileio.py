@@ -77,6 +77,15 @@ def check_output_file(path: str | Path, what: str = "output file", *, overwrite:
     return path
 
 
+def not_there(path: str | Path, want: str = "file") -> str:
+    """Why ``path`` is not the ``want`` ("file" or "folder") an input must be, in words for a message:
+    "does not exist", "is a folder, not a file" or "is a file, not a folder"."""
+    path = Path(path)
+    if not path.exists():
+        return "does not exist"
+    return "is a folder, not a file" if path.is_dir() else "is a file, not a folder"
+
+
 def check_output_dir(path: str | Path, what: str = "output folder") -> Path:
     """Refuse a folder path that cannot be created or written; returns it as a Path. Nothing is created."""
     path = Path(path)

@@ -265,7 +265,9 @@ class HistoryBatch:
         path = Path(path)
         fix = "collect one with 'selflearn pgp collect'"
         if not path.is_file():
-            raise UserError(f"history file {str(path)!r} does not exist; {fix}")
+            from selflearn.fileio import not_there
+
+            raise UserError(f"history file {str(path)!r} {not_there(path)}; {fix}")
         try:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))

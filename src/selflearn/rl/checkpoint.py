@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import sys
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -108,6 +109,7 @@ def load_checkpoint(directory: str | Path) -> Checkpoint:
         raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json is not valid JSON") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json has no format {FORMAT} header")
+    _check_counters(directory, state)
     recorded = state.get("config_key")
     if recorded is not None and recorded != config_key(config.to_dict()):
         raise UserError(f"checkpoint {str(directory)!r}: config.json was changed after the save (it does not match the "
@@ -126,3 +128,43 @@ def load_checkpoint(directory: str | Path) -> Checkpoint:
             raise
         raise UserError(f"corrupt checkpoint {str(directory)!r}: {str(exc).splitlines()[0]}") from None
     return Checkpoint(config, state, weights, memory)
+
+
+def _check_counters(directory: Path, state: dict[str, Any]) -> None:
+    """Refuse a state.json whose counters are not whole numbers >= 0 or contradict each other or its metrics
+    (every episode takes at least one env step; one metrics row per episode, the last at the env step count)."""
+    def bad(what: str) -> UserError:
+        return UserError(f"corrupt checkpoint {str(directory)!r}: state.json {what}; restore the folder from a good "
+                         f"copy, or start a new run with --save")
+
+    def shown(value: Any) -> str:
+        text = json.dumps(value)
+        return text if len(text) <= 40 else text[:40] + "..."
+
+    for key in ("episode", "env_steps", "updates", "seconds"):
+        if key not in state:
+            raise bad(f"lacks its {key} counter")
+    for key in ("episode", "env_steps", "updates"):
+        value = state[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise bad(f"has {key} {shown(value)}, not a whole number >= 0")
+    seconds = state["seconds"]
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds <= sys.float_info.max:
+        raise bad(f"has seconds {shown(seconds)}, not a finite number >= 0")
+    metrics, episode, env_steps = state.get("metrics"), state["episode"], state["env_steps"]
+    if not isinstance(metrics, list) or not isinstance(state.get("eval_curve"), list):
+        raise bad("lacks its lists of episode metrics and greedy evaluations")
+    if env_steps < episode:
+        raise bad(f"counters contradict each other: {env_steps} env steps for {episode} episodes (each takes one "
+                  f"step at least)")
+    if len(metrics) != episode:
+        raise bad(f"counters contradict each other: episode {episode} but {len(metrics)} rows of episode metrics")
+    if episode == 0 and env_steps:
+        raise bad(f"counters contradict each other: {env_steps} env steps before the first episode ended")
+    last = metrics[-1] if metrics else None
+    if last is not None and not isinstance(last, dict):
+        raise bad(f"has a last metrics row {shown(last)}, not an object")
+    if last is not None and (last.get("episode"), last.get("env_steps")) != (episode - 1, env_steps):
+        raise bad(f"counters contradict each other: {episode} episodes done at {env_steps} env steps, but the last "
+                  f"metrics row is episode {shown(last.get('episode'))} at {shown(last.get('env_steps'))} env steps "
+                  f"(episodes count from 0)")

@@ -184,7 +184,10 @@ class RunConfig(BaseModel):
         """Read a flat TOML file of RunConfig keys (a single ``[run]`` table is accepted too)."""
         path = Path(path)
         if not path.is_file():
-            raise UserError(f"config file {str(path)!r} does not exist; pass a TOML file of run keys such as method = \"ddqn\"")
+            from selflearn.fileio import not_there
+
+            raise UserError(f"config file {str(path)!r} {not_there(path)}; pass a TOML file of run keys such as "
+                            f"method = \"ddqn\"")
         try:
             data = tomllib.loads(path.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -130,6 +130,7 @@ class Trainer:
         self.seconds = 0.0
         self.metrics: list[dict[str, Any]] = []
         self.eval_curve: list[dict[str, Any]] = []
+        self.checkpoint: tuple[str, int] | None = None  # (folder, episode) of the last checkpoint saved or loaded
 
     # -- checkpoints ---------------------------------------------------------------------------------
     def save(self, directory: str | Path) -> None:
@@ -141,6 +142,7 @@ class Trainer:
             "memory_rng": self.memory.rng.bit_generator.state if hasattr(self.memory, "rng") else None,
         }
         save_checkpoint(directory, self.config, state, weights, self.memory.state_dict())
+        self.checkpoint = (str(directory), self.episode)
 
     def load(self, directory: str | Path) -> None:
         ckpt = load_checkpoint(directory)
@@ -158,6 +160,7 @@ class Trainer:
         except (KeyError, RuntimeError, ValueError, TypeError) as exc:
             raise UserError(f"corrupt checkpoint {str(directory)!r}: it does not match its config "
                             f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
+        self.checkpoint = (str(directory), self.episode)
 
     # -- evaluation ----------------------------------------------------------------------------------
     def evaluate(self, episodes: int | None = None, tag: int | None = None) -> dict[str, Any]:
@@ -230,6 +233,14 @@ class Trainer:
 
     def _check_can_update(self) -> None:
         c = self.config
+        if self.checkpoint is not None and c.episodes is not None and self.episode >= c.episodes:
+            raise UserError(f"--episodes {c.episodes} must be more than the {self.episode} episodes already done in "
+                            f"the checkpoint {self.checkpoint[0]!r}: nothing is left to train; pass --episodes "
+                            f"{self.episode + 1} or more")
+        if self.checkpoint is not None and c.steps is not None and self.env_steps >= c.steps:
+            raise UserError(f"--steps {c.steps} must be more than the {self.env_steps} env steps already done in "
+                            f"the checkpoint {self.checkpoint[0]!r}: nothing is left to train; pass --steps "
+                            f"{self.env_steps + 1} or more")
         room = min(c.capacity, self.parts.total_steps)
         if c.batch_size > room:
             raise UserError(f"--batch-size {c.batch_size} is larger than the {room} transitions this run can ever hold "
@@ -254,12 +265,15 @@ class Trainer:
         while True:
             x = policy_input(obs)
             action = exploration.select(act, x, t)
+            if not _finite(action):
+                raise NonFiniteError(f"the learning diverged: {c.method.name}'s policy chose a non-finite action at "
+                                     f"step {ep_len} of episode {self.episode} on {c.env.name!r}; {self._lower_lr()}; "
+                                     f"{self._kept()}")
             next_obs, reward, terminated, truncated, info = env.step(action)
             if not (math.isfinite(reward) and _finite(next_obs)):
                 what = "reward" if not math.isfinite(reward) else "observation"
                 raise NonFiniteError(f"the env {c.env.name!r} returned a non-finite {what} at step {ep_len} of episode "
-                                     f"{self.episode}; the env, not the learning, needs fixing; the last saved "
-                                     f"checkpoint is kept")
+                                     f"{self.episode}; the env, not the learning, needs fixing; {self._kept()}")
             add(obs, action, reward, next_obs, terminated, info)
             obs = next_obs
             t += 1
@@ -273,20 +287,36 @@ class Trainer:
                 for _ in range(gradient_steps):
                     batch = sample(batch_size)
                     td = update(batch)
+                    td_total = float(td.sum())
+                    if not math.isfinite(td_total):  # before a prioritized memory gets it
+                        raise NonFiniteError(f"the learning diverged: non-finite TD error at step {ep_len - 1} of "
+                                             f"episode {self.episode} ({c.method} on {c.env}); {self._lower_lr()}; "
+                                             f"{self._kept()}")
                     update_priorities(batch.indices, td)
-                    td_sum += float(td.sum())
+                    td_sum += td_total
                     td_count += td.shape[0]
             if terminated or truncated or t >= max_steps:
                 break
         memory.end_episode()
         self.updates += td_count // batch_size
         if not math.isfinite(td_sum) or not math.isfinite(ep_return):
-            raise NonFiniteError(f"non-finite TD error or return in episode {self.episode} ({c.method} on {c.env}); "
-                                 f"try a smaller lr; the last saved checkpoint is kept")
+            raise NonFiniteError(f"the learning diverged: non-finite TD error or return in episode {self.episode} "
+                                 f"({c.method} on {c.env}); {self._lower_lr()}; {self._kept()}")
         self.env_steps = t
         return {"episode": self.episode, "return": float(ep_return), "length": ep_len, "env_steps": t,
                 "success": success, "explore": exploration.level(t),
                 "td_abs_mean": td_sum / td_count if td_count else None, "seconds": None}
+
+    def _lower_lr(self) -> str:
+        lr = self.config.to_flat().get("lr")
+        return "start again with a smaller --lr" + (f" (this run's is {lr:g})" if isinstance(lr, float) else "")
+
+    def _kept(self) -> str:
+        """What a run that stops here keeps: its last checkpoint, if it has one."""
+        if self.checkpoint is None:
+            return "no checkpoint was saved yet"
+        folder, episode = self.checkpoint
+        return f"the last checkpoint, saved in {folder!r} after {episode} episode{'s' * (episode != 1)}, is kept"
 
     def _periodic_evaluation(self) -> dict[str, Any] | None:
         """The greedy evaluation every ``eval_every`` episodes (None when none is due), added to the curve."""
@@ -348,7 +378,7 @@ def _finite(obs: Any) -> bool:
         return all(_finite(v) for v in obs.values())
     if isinstance(obs, np.ndarray) and obs.dtype.kind in "fc":
         return bool(np.isfinite(obs).all())
-    if isinstance(obs, float):
+    if isinstance(obs, (float, np.floating)):
         return math.isfinite(obs)
     return True
 
