@@ -95,3 +95,42 @@ def test_guide_factory_refuses_a_corrupt_checkpoint_and_cli_reports_a_corrupt_da
     err = capsys.readouterr().err.strip().splitlines()
     assert exc.value.code == 2
     assert len(err) == 1 and "not a selflearn history file" in err[0]
+
+
+@pytest.mark.parametrize("edit, match", [
+    ({"action_low": "x"}, "action_low"),
+    ({"action_low": [float("nan"), -2.0]}, "action_low"),
+    ({"action_high": [2.0, float("inf")]}, "action_high"),
+    ({"action_high": [2.0, 2.0, 2.0]}, "list of 2 finite numbers"),  # the action dimension is 2
+    ({"action_low": [3.0, -2.0]}, "above action_high"),
+    ({"calibration": None}, "calibration"),
+    ({"calibration": {"a": float("nan"), "b": 0.0}}, "calibration"),
+    ({"calibration": {"a": 1.0, "b": float("-inf")}}, "calibration"),
+    ({"calibration": {"a": 1.0}}, "calibration"),
+    ({"extra": []}, "extra"),
+])
+def test_non_finite_or_malformed_calibration_and_action_box_are_refused_at_load(tmp_path, edit, match):
+    _, d = make(tmp_path)
+    cfg_path = d / "config.json"
+    cfg_path.write_text(json.dumps({**json.loads(cfg_path.read_text()), **edit}))  # NaN/inf written as JSON NaN
+    with pytest.raises(UserError, match=match):
+        load_checkpoint(d)
+
+
+def test_weights_of_another_save_are_refused_and_old_checkpoints_without_the_hash_still_load(tmp_path):
+    _, d = make(tmp_path, "pgp")
+    torch.manual_seed(1)  # another model of the same shapes: its weights fit, but belong to another save
+    other = save_checkpoint(Checkpoint(method="igp", model=GuideModel(CFG)), tmp_path / "igp")
+    good = (d / "model.safetensors").read_bytes()
+    (d / "model.safetensors").write_bytes((other / "model.safetensors").read_bytes())
+    with pytest.raises(UserError, match="belongs to another save"):
+        load_checkpoint(d)
+    (d / "model.safetensors").write_bytes(good)
+    assert load_checkpoint(d).method == "pgp"
+    # a checkpoint written before the hash was recorded (no weights_sha256) loads as before
+    cfg = json.loads((d / "config.json").read_text())
+    assert "weights_sha256" in cfg
+    del cfg["weights_sha256"]
+    (d / "config.json").write_text(json.dumps(cfg))
+    (d / "model.safetensors").write_bytes((other / "model.safetensors").read_bytes())
+    assert load_checkpoint(d).method == "pgp"

@@ -13,12 +13,16 @@ from selflearn.cli.app import app
 from selflearn.errors import UserError
 
 
+#: seeds per setting at most: the paper grid has 600 settings, so 1000 seeds are 600,000 cells (weeks of CPU)
+MAX_GRID_SEEDS = 1000
+
+
 @app.command()
 def evaluate(
     grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~4 min on 2 idle cores), paper (the full grid), "
                              "or paper-faithful / paper-extra (exactly the paper's combinations / the rest, trained "
                              "in lockstep groups)"),
-    seeds: int = typer.Option(1, "--seeds", help="seeds per setting"),
+    seeds: int = typer.Option(1, "--seeds", help=f"seeds per setting (1..{MAX_GRID_SEEDS})"),
     workers: int = typer.Option(2, "--workers", help="local worker processes (one torch thread each)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run the cells as Ray tasks on this cluster "
                                               "('local' starts a local Ray instance; RAY_ADDRESS works too)"),
@@ -36,6 +40,9 @@ def evaluate(
     from selflearn.experiments.store import check_store
     from selflearn.fileio import check_output_dir
 
+    if not 1 <= seeds <= MAX_GRID_SEEDS:   # the grid's cells are built in memory before any runs
+        raise UserError(f"--seeds must be in 1..{MAX_GRID_SEEDS} (the paper ran 1; its faithful grid here runs 3), "
+                        f"got {seeds}")
     if grid in partA_lockstep.PRESETS:  # the faithful paper presets: cells trained in lockstep groups
         if limit is not None:
             raise UserError(f"--limit is for the quick and paper grids; {grid} runs whole lockstep groups "

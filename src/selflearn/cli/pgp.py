@@ -132,18 +132,16 @@ def run_cmd(
     import sys
 
     from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
-    from selflearn.experiments.planning import check_counts
 
     common = dict(out=str(out), workers=workers, ray_address=ray_address, params=_params(param, hint), fresh=fresh,
                   reference=reference, domain=domain)
     sizes, budgets = _ints(data_sizes, "--data-sizes"), _ints(eval_sims, "--sims")
     study = _ints(study_sims, "--study-sims") if study_sims.strip() else ()
-    check_counts(episodes=episodes, eval_episodes=eval_episodes)  # checked even where --quick replaces them
+    cfg = PipelineConfig(episodes=episodes, data_sizes=sizes, eval_sims=budgets, eval_episodes=eval_episodes,
+                         study_sims=study, keep_failures=keep_failures, **common)
+    cfg.check()  # every flag, those --quick replaces (--episodes, --eval-episodes, --keep-failures, ...) too
     if quick:
         cfg = PipelineConfig.quick(**common)
-    else:
-        cfg = PipelineConfig(episodes=episodes, data_sizes=sizes, eval_sims=budgets, eval_episodes=eval_episodes,
-                             study_sims=study, keep_failures=keep_failures, **common)
     if steps is not None:
         cfg.train = {**cfg.train, "steps": steps}
     if policy_phase is not None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -203,6 +204,25 @@ def _terminate_workers(pool: ProcessPoolExecutor) -> None:
         process.join(timeout=5)
 
 
+RAY_CONNECT_TIMEOUT_S = 5.0
+RAY_FIX = ("start one with 'ray start --head' and pass the address it prints, or use --ray-address local for a Ray "
+           "on this machine")
+
+
+def _check_reachable(address: str) -> None:
+    """Fail fast, in one line, when a ``host:port`` (or ``ray://host:port``) Ray address does not answer:
+    ``ray.init`` would otherwise retry for minutes. ``auto`` is left to Ray's own discovery."""
+    if address == "auto":
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        raise UserError(f"Ray address {address!r} must look like host:port (or ray://host:port, auto, local)")
+    try:
+        socket.create_connection((host, int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise UserError(f"cannot reach the Ray cluster at {address!r} ({exc.strerror or exc}); {RAY_FIX}") from None
+
+
 class RayExecutor:
     def __init__(self, address: str, max_in_flight: int | None = None):
         try:
@@ -217,7 +237,12 @@ class RayExecutor:
                 ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
                 self._started_local = True
             else:
-                ray.init(address=address, log_to_driver=False)
+                _check_reachable(address)
+                try:
+                    ray.init(address=address, log_to_driver=False)
+                except (ConnectionError, RuntimeError, ValueError) as exc:
+                    raise UserError(f"cannot join the Ray cluster at {address!r} ({str(exc).splitlines()[0][:160]}); "
+                                    f"{RAY_FIX}") from None
         self.max_in_flight = max_in_flight or max(2 * int(ray.cluster_resources().get("CPU", 1)), 1)
 
     def __repr__(self) -> str:

@@ -247,6 +247,8 @@ class PipelineConfig:
             if entry.info.get("needs_model") and p not in LEARNED:
                 raise UserError(f"planner {p!r} needs a model this pipeline cannot train; choose from: "
                                 f"{', '.join(PLANNERS)}")
+        for m in LEARNED:  # the training settings, here rather than in a worker after the collection
+            train_config(m, self.train, self.reference, self.seed, self.domain)
         check_output_dir(self.out, "--out")
 
 

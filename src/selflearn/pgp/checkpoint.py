@@ -3,12 +3,16 @@
 ``config.json`` holds the format tag, the method (``pgp``, ``sf-pgp`` or ``igp``), the network shapes,
 the training settings, the dataset's metadata and summary, the value calibration and the action box.
 Loading checks all of it: a missing, corrupt or mismatched file (wrong format, unknown method, weights
-that do not fit the shapes) is one ``UserError`` naming the file and what would fix it.
+that do not fit the shapes, a calibration or action box that is not finite numbers) is one ``UserError``
+naming the file and what would fix it. ``config.json`` records the SHA-256 of the weights file saved with
+it, so a folder mixed from two saves (another model's ``model.safetensors`` copied in) is refused too.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,10 +51,39 @@ def save_checkpoint(ck: Checkpoint, directory: str | Path) -> Path:
                   action_high=list(map(float, ck.action_high)), extra=ck.extra)
     tmp_w, tmp_c = directory / (WEIGHTS + ".tmp"), directory / (CONFIG + ".tmp")
     save_file(state, str(tmp_w), metadata={"format": FORMAT, "method": ck.method})
+    config["weights_sha256"] = _sha256(tmp_w)  # ties the two files together: see load_checkpoint
     tmp_c.write_text(json.dumps(config, indent=2, default=str))
     os.replace(tmp_w, directory / WEIGHTS)
     os.replace(tmp_c, directory / CONFIG)
     return directory
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _is_finite(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check_settings(config: dict[str, Any], act_dim: int, cfg_path: Path, fix: str) -> None:
+    """The calibration, the action box and the tables of ``config``: one UserError naming what is wrong."""
+    where = repr(str(cfg_path))
+    for key in ("train", "dataset", "extra"):
+        if not isinstance(config.get(key, {}), dict):
+            raise UserError(f"{where} has {key} {json.dumps(config[key], default=str)}; expected a table of keys; {fix}")
+    cal = config.get("calibration", {"a": 1.0, "b": 0.0})
+    if not (isinstance(cal, dict) and _is_finite(cal.get("a")) and _is_finite(cal.get("b"))):
+        raise UserError(f"{where} has calibration {json.dumps(cal, default=str)}; expected a table with finite numbers a and b, "
+                        f"such as {{\"a\": 1.0, \"b\": 0.0}}; {fix}")
+    for key in ("action_low", "action_high"):
+        vals = config.get(key, [])  # []: the data recorded no action box
+        if not (isinstance(vals, list) and len(vals) in (0, act_dim) and all(_is_finite(v) for v in vals)):
+            raise UserError(f"{where} has {key} {json.dumps(vals, default=str)}; expected a list of {act_dim} finite numbers "
+                            f"(the action dimension) or []; {fix}")
+    low, high = config.get("action_low", []), config.get("action_high", [])
+    if low and high and any(lo > hi for lo, hi in zip(low, high)):
+        raise UserError(f"{where} has action_low {low} above action_high {high}; expected low <= high; {fix}")
 
 
 def resolve_model_dir(directory: str | Path, method: str | None = None) -> Path:
@@ -91,6 +124,7 @@ def load_checkpoint(directory: str | Path, method: str | None = None) -> Checkpo
         model = GuideModel(net_cfg)
     except (KeyError, TypeError, ValueError, AssertionError) as exc:
         raise UserError(f"{str(cfg_path)!r} has malformed network settings ({exc}); {fix}") from exc
+    _check_settings(config, net_cfg.act_dim, cfg_path, fix)
     try:
         state = load_file(str(w_path))
     except (SafetensorError, OSError, ValueError, RuntimeError) as exc:
@@ -102,6 +136,13 @@ def load_checkpoint(directory: str | Path, method: str | None = None) -> Checkpo
         raise UserError(f"{str(w_path)!r} does not match the shapes in {CONFIG} ({first}); {fix}") from exc
     if any(not bool(torch.isfinite(v).all()) for v in state.values() if v.is_floating_point()):
         raise UserError(f"{str(w_path)!r} holds non-finite weights; {fix}")
+    # checkpoints saved before the hash was recorded have no weights_sha256: accepted as they are, so
+    # that existing model folders keep loading
+    recorded = config.get("weights_sha256")
+    if recorded is not None and recorded != _sha256(w_path):
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: {WEIGHTS} belongs to another save or was changed "
+                        f"(its SHA-256 is not the weights_sha256 recorded in {CONFIG}); copy a model folder whole, "
+                        f"or {fix}")
     model.eval()
     return Checkpoint(method=stored, model=model, train=config.get("train", {}), dataset=config.get("dataset", {}),
                       calibration=config.get("calibration", {"a": 1.0, "b": 0.0}),

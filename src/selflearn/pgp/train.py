@@ -77,6 +77,7 @@ import torch.nn.functional as F
 from selflearn.errors import NonFiniteError, UserError
 from selflearn.figures import new_figure, save_figure
 from selflearn.fileio import atomic_write_text
+from selflearn.limits import check_number
 from selflearn.pgp.checkpoint import METHODS, Checkpoint, save_checkpoint
 from selflearn.pgp.networks import GuideModel, NetConfig, bradley_terry_loss
 from selflearn.pgp.preferences import NodePool, Pairs, PairSampler
@@ -102,6 +103,13 @@ ENCODE_CHUNK = 512
 #: calibration: at most this many executed-episode nodes, L2 penalty on log a, L-BFGS iterations
 CALIBRATION_MAX_NODES, CALIBRATION_L2, CALIBRATION_ITERS = 20_000, 1e-4, 200
 IDENTITY_CALIBRATION = {"a": 1.0, "b": 0.0}
+#: the TrainConfig fields that are flags of 'selflearn pgp train' and 'pgp run', named so in messages
+FLAGS = {"steps": "--steps", "lr": "--lr"}
+
+
+def _setting(name: str) -> str:
+    """How a message names a TrainConfig field: its flag where it has one, else the training setting."""
+    return FLAGS.get(name, f"training setting {name}")
 
 
 @dataclass(frozen=True)
@@ -135,9 +143,16 @@ class TrainConfig:
             raise UserError(f"unknown method {self.method!r}; choose one of: {', '.join(METHODS)}")
         for name in ("steps", "batch_pairs", "value_batch", "policy_batch", "vae_histories", "vae_actions", "eval_every"):
             if getattr(self, name) < 1:
-                raise UserError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if not (self.tau > 0 and self.lr > 0 and self.beta >= 0):
-            raise UserError(f"need tau > 0, lr > 0, beta >= 0; got tau={self.tau}, lr={self.lr}, beta={self.beta}")
+                raise UserError(f"{_setting(name)} must be >= 1, got {getattr(self, name)}")
+        # every float finite and in its range, NaN and infinities refused by name (--lr inf used to be
+        # accepted and train until the loss became NaN)
+        for name, low, high, low_open, high_open in (("lr", 0, None, True, False), ("tau", 0, None, True, False),
+                                                     ("beta", 0, None, False, False),
+                                                     ("weight_decay", 0, None, False, False),
+                                                     ("success_pair_prob", 0, 1, False, False),
+                                                     ("heldout_fraction", 0, 1, False, True)):
+            check_number(getattr(self, name), _setting(name), low=low, high=high, low_open=low_open,
+                         high_open=high_open)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
