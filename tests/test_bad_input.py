@@ -82,6 +82,8 @@ def inputs(tmp_path_factory) -> Path:
     (root / "nan.toml").write_text('method = "ddqn"\nlr = nan\n')
     (root / "ok.toml").write_text('method = "dqn"\nepisodes = 2\n')
     (root / "base5.toml").write_text('memory = {name = "her", base = 5}\n')
+    (root / "lr_true.toml").write_text("lr = true\n")
+    (root / "end_on_success_1.toml").write_text("end_on_success = 1\n")
     # a checkpoint of a tiny run, and copies of it broken in different ways
     code, _, err = run_cli(["train", "--env", "bitflip", "--n-bits", "4", "--method", "ddqn", "--episodes", "2",
                             "--capacity", "1000", "--quiet", "--save", str(root / "ck")])
@@ -280,6 +282,9 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    ("train-config-bool-for-a-number", TB + ["--config", "lr_true.toml"], r"lr: must be a number, not the boolean true"),
+    ("train-config-number-for-a-bool", TB + ["--config", "end_on_success_1.toml"],
+     r"end_on_success: must be true or false, not the number 1"),
     ("train-config-is-a-folder", T + ["--config", "adir"], r"config file 'adir' is a folder, not a file"),
     ("play-agent-is-a-file", ["play", "--load", "afile"], r"agent folder 'afile' is a file, not a folder"),
     ("ptrain-data-is-a-folder", ["pgp", "train", "--data", "adir", "--out", "models"], r"'adir' is a folder, not a file"),

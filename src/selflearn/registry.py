@@ -33,13 +33,26 @@ import inspect
 import pkgutil
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar, get_args
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, ValidationInfo, field_validator
 
 from selflearn.errors import UserError, unknown
 
 T = TypeVar("T")
+
+
+def booleans_stay_booleans(model: type[BaseModel], value: Any, info: ValidationInfo) -> Any:
+    """A ``field_validator("*", mode="before")`` body: ``lr = true`` or ``end_on_success = 1`` in a TOML file is
+    a mistake that pydantic's lax mode would turn into 1.0 or True; refuse it (strings such as "true" from a
+    command line still convert)."""
+    annotation = model.model_fields[info.field_name].annotation
+    is_bool = annotation is bool or bool in get_args(annotation)
+    if isinstance(value, bool) and not is_bool:
+        raise ValueError(f"must be a number, not the boolean {str(value).lower()}")
+    if is_bool and isinstance(value, (int, float)) and not isinstance(value, bool):
+        raise ValueError(f"must be true or false, not the number {value}")
+    return value
 
 
 class ComponentParams(BaseModel):
@@ -51,6 +64,11 @@ class ComponentParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
     flat_names: ClassVar[dict[str, str]] = {}
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _booleans_stay_booleans(cls, value: Any, info: ValidationInfo) -> Any:
+        return booleans_stay_booleans(cls, value, info)
 
     @classmethod
     def flat_keys(cls) -> dict[str, str]:
@@ -264,5 +282,5 @@ def _first_line(obj: Any) -> str:
     return doc.splitlines()[0] if doc else ""
 
 
-__all__ = ["ComponentParams", "Contract", "Entry", "NoParams", "Registry", "callable_with", "class_with",
+__all__ = ["ComponentParams", "Contract", "Entry", "NoParams", "Registry", "booleans_stay_booleans", "callable_with", "class_with",
            "describe_validation_error"]

@@ -27,11 +27,12 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, SerializeAsAny, ValidationError, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from selflearn.envs.registry import ENVS
 from selflearn.errors import UserError
-from selflearn.registry import ComponentParams, Entry, NoParams, Registry
+from selflearn.registry import ComponentParams, Entry, NoParams, Registry, booleans_stay_booleans
 from selflearn.rl.explore.registry import EXPLORATIONS
 from selflearn.rl.memory.registry import MEMORIES
 from selflearn.rl.methods.registry import METHODS
@@ -108,6 +109,11 @@ class RunConfig(BaseModel):
             super().__init__(**data)
         except ValidationError as exc:
             raise UserError(describe_validation_error(exc)) from None
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _booleans_stay_booleans(cls, value: Any, info: ValidationInfo) -> Any:
+        return booleans_stay_booleans(cls, value, info)
 
     @model_validator(mode="before")
     @classmethod
