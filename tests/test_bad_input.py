@@ -83,6 +83,7 @@ def inputs(tmp_path_factory) -> Path:
     (root / "ok.toml").write_text('method = "dqn"\nepisodes = 2\n')
     (root / "base5.toml").write_text('memory = {name = "her", base = 5}\n')
     (root / "lr_true.toml").write_text("lr = true\n")
+    (root / "ou_with_eg.toml").write_text("ou_sigma = 0.1\n")
     (root / "end_on_success_1.toml").write_text("end_on_success = 1\n")
     # a checkpoint of a tiny run, and copies of it broken in different ways
     code, _, err = run_cli(["train", "--env", "bitflip", "--n-bits", "4", "--method", "ddqn", "--episodes", "2",
@@ -282,6 +283,13 @@ CASES: list[tuple[str, list[str], str]] = [
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
     ("ptrain-unknown-option-names-the-whole-command", ["pgp", "train", "--bogus"], r"see 'selflearn pgp train --help'"),
     ("list-unknown-option", ["list", "--bogus"], r"see 'selflearn list --help'"),
+    ("train-set-key-of-an-unused-exploration", TB + ["--set", "ou_sigma=-5"],
+     r"--set ou_sigma is a parameter of explore ou and explore oua, which this run does not use"),
+    ("train-set-key-of-an-unused-memory", TB + ["--set", "alpha=5"], r"alpha is a parameter of memory prank"),
+    ("train-set-key-of-another-env", T + ["--env", "pendulum", "--method", "ddpg", "--set", "n_bits=5"],
+     r"applies to bitflip only, not to env 'pendulum'"),
+    ("train-config-key-of-an-unused-exploration", TB + ["--config", "ou_with_eg.toml"],
+     r"'ou_with_eg.toml': key ou_sigma is a parameter of explore ou"),
     ("train-config-bool-for-a-number", TB + ["--config", "lr_true.toml"], r"lr: must be a number, not the boolean true"),
     ("train-config-number-for-a-bool", TB + ["--config", "end_on_success_1.toml"],
      r"end_on_success: must be true or false, not the number 1"),

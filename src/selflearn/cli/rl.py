@@ -100,6 +100,17 @@ def _parse_sets(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
+def _top_level_keys(path: Path) -> list[str]:
+    """The flat keys a TOML run config writes at its top (or in its one ``[run]`` table); read after
+    ``RunConfig.from_toml`` has accepted the file."""
+    import tomllib
+
+    data = tomllib.loads(Path(path).read_text())
+    if set(data) == {"run"} and isinstance(data["run"], dict):
+        data = data["run"]
+    return list(data)
+
+
 def _check_env_options(given: dict[str, Any], env_name: str) -> None:
     """A flag of one env alias (``--n-bits``) given for another env is refused, naming the envs it fits."""
     from selflearn.envs.registry import ENVS
@@ -163,7 +174,7 @@ def train(
     import torch
 
     from selflearn.rl.checkpoint import read_config
-    from selflearn.rl.config import RunConfig
+    from selflearn.rl.config import RunConfig, check_keys_in_use
     from selflearn.rl.trainer import train as run_training
 
     from selflearn.fileio import check_output_dir
@@ -201,6 +212,9 @@ def train(
     if "method" in given and "explore" not in given and base.get("method") != given["method"]:
         base.pop("explore", None)  # let the new method get its default exploration
     run_config = RunConfig.from_dict({**base, **given, **_split_budget(episodes, steps)})
+    check_keys_in_use(run_config, _parse_sets(set_), "--set")
+    if config is not None:
+        check_keys_in_use(run_config, _top_level_keys(config), f"config file {str(config)!r}: key")
     save_dir = save if save is not None else resume
     result = run_training(run_config, save_dir=save_dir, resume_dir=resume, checkpoint_every=checkpoint_every,
                           progress=not quiet, handle_signals=True, require_updates=True, log_metrics=True)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
+from collections.abc import Iterable
 from typing import Any
 
 from pydantic import (BaseModel, ConfigDict, Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator,
@@ -243,6 +244,28 @@ def _entries(names: dict[str, str | None]) -> dict[str, Entry | None]:
     if not names["env"]:
         raise UserError("env must be bitflip, pendulum or a Gymnasium id such as CartPole-v1")
     return entries
+
+
+def check_keys_in_use(config: RunConfig, keys: Iterable[str], where: str) -> None:
+    """Refuse a flat key the user wrote (``where``: ``--set`` or the config file) that only a component this
+    run does not use takes (``ou_sigma`` with ``--explore eg``): programmatic configs may carry such keys for
+    the components a grid varies, but a key a user wrote and that changes nothing is a mistake."""
+    in_use: dict[str, str] = {}      # flat key -> the kind of the component in use that takes it
+    for kind in KINDS:
+        spec = getattr(config, kind)
+        if kind != "env" or is_alias(spec.name):
+            in_use.update({k: kind for k in REGISTRIES[kind].get(spec.name).params.flat_keys()})
+    if config.memory.base is not None:
+        in_use.update({k: "memory" for k in MEMORIES.get(config.memory.base.name).params.flat_keys()})
+    for key in keys:
+        if key in in_use or key in TRAINER_KEYS or key in KINDS or key == "memory_base":
+            continue
+        owners = [f"{kind} {e.name}" for kind, registry in REGISTRIES.items() for e in registry.entries()
+                  if key in e.params.flat_keys()]
+        if owners:
+            used = ", ".join(f"{kind} {getattr(config, kind).name}" for kind in ("env", "method", "memory", "explore"))
+            raise UserError(f"{where} {key} is a parameter of {' and '.join(owners)}, which this run does not use "
+                            f"({used}); drop it, or choose that component")
 
 
 def _all_flat_keys() -> set[str]:
