@@ -303,6 +303,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("evaluate-seeds-huge", EVAL + ["--seeds", "100000000"], r"--seeds must be in 1\.\.1000"),
     ("evaluate-ray-unreachable", EVAL + ["--ray-address", "127.0.0.1:1"], r"cannot reach the Ray cluster at '127.0.0.1:1'"),
     ("evaluate-ray-address-malformed", EVAL + ["--ray-address", "nonsense"], r"must look like host:port"),
+    ("collect-out-exists", COLLECT[:-1] + ["afile"], r"--out dataset 'afile' already exists"),
     ("report-seeds-without-grid", REPORT + ["--seeds", "3"], r"--seeds applies only with --grid"),
     ("report-cell-without-its-fields", ["report", "--store", "nofields.sqlite", "--out", "rep", "--no-figures"],
      r"damaged: cell \w+ has no result train_seconds, largest_n, success_rate"),

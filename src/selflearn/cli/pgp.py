@@ -48,7 +48,8 @@ def _ints(text: str, name: str) -> tuple[int, ...]:
 @pgp_app.command("collect")
 def collect_cmd(
     episodes: int = typer.Option(100, "--episodes", help="planning episodes (the reference used 10, 100 and 1000)"),
-    out: Path = typer.Option(Path("results/pgp/data/histories.npz"), "--out", help="dataset file (.npz)"),
+    out: Path = typer.Option(Path("results/pgp/data/histories.npz"), "--out",
+                             help="dataset file (.npz) to create; an existing file is never replaced"),
     sims: int = typer.Option(100, "--sims", help="simulations per step of the unguided POMCPOW"),
     seed: int = typer.Option(100_000, "--seed", help="first episode seed (evaluation uses 0..; keep them apart)"),
     workers: int = typer.Option(1, "--workers", help="worker processes"),
@@ -60,6 +61,9 @@ def collect_cmd(
 ) -> None:
     """Run unguided POMCPOW episodes and save every simulated history and executed episode."""
     from selflearn.experiments.pgp_pipeline import collect
+    from selflearn.fileio import check_output_file
+
+    check_output_file(out, "--out dataset", overwrite=False)   # hours of search are not written over a file
 
     ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), keep_failures=keep_failures,
                  ray_address=ray_address, progress=True)
