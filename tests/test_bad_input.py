@@ -19,9 +19,14 @@ import sqlite3
 import zipfile
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 from clirun import run_cli
+
+# a registered env whose module is not installed (as Reacher-v5 is without imageio)
+if "test_bad_input/NeedsMissing-v0" not in gym.registry:
+    gym.register("test_bad_input/NeedsMissing-v0", entry_point="selflearn_no_such_package.envs:Env")
 
 
 def snapshot(root: Path) -> dict[str, str]:
@@ -278,6 +283,8 @@ CASES: list[tuple[str, list[str], str]] = [
                              "--data-sizes", "0,50"], r"data-sizes"),  # a size above --episodes extends the data
     ("run-keep-failures-2", ["pgp", "run", "--out", "pgp", "--workers", "1", "--keep-failures", "2"], r"keep-failures"),
     ("run-steps-0", RUN + ["--steps", "0"], r"steps"),
+    ("run-eval-episodes-beyond-the-seeds", ["pgp", "run", "--out", "pgp", "--workers", "1", "--eval-episodes",
+                                            "5000000000"], r"--eval-episodes 5000000000 needs that many paired seeds"),
     ("run-sims-abc", ["pgp", "run", "--out", "pgp", "--workers", "1", "--sims", "abc"], r"sims"),
     ("run-out-proc", ["pgp", "run", "--quick", "--workers", "1", "--out", "/proc/pgp"], r"/proc/pgp"),
     ("run-out-is-a-file", ["pgp", "run", "--quick", "--workers", "1", "--out", "afile"], r"afile"),
@@ -296,6 +303,8 @@ CASES: list[tuple[str, list[str], str]] = [
     ("train-config-is-a-folder", T + ["--config", "adir"], r"config file 'adir' is a folder, not a file"),
     ("play-agent-is-a-file", ["play", "--load", "afile"], r"agent folder 'afile' is a file, not a folder"),
     ("ptrain-data-is-a-folder", ["pgp", "train", "--data", "adir", "--out", "models"], r"'adir' is a folder, not a file"),
+    ("train-env-whose-dependency-is-missing", T + ["--env", "test_bad_input/NeedsMissing-v0"],
+     r"'test_bad_input/NeedsMissing-v0' needs a package that is not installed.*pip install selflearn_no_such_package"),
     ("train-empty-method", TB + ["--method", ""], r"method name is empty; choose one of: dqn"),
     ("train-empty-env", T + ["--env", ""], r"env name is empty"),
     ("train-empty-base", TB + ["--memory", "her", "--base", ""], r"memory base name is empty"),

@@ -37,7 +37,7 @@ from selflearn.experiments.pgp_report import LEARNED
 from selflearn.experiments.executor import make_executor
 from selflearn.experiments.store import ResultsStore
 from selflearn.fileio import atomic_write_text, check_output_dir, check_output_file
-from selflearn.limits import check_seed
+from selflearn.limits import MAX_SEED, check_seed
 from selflearn.plan import DOMAINS, get_domain
 from selflearn.plan.history import HistoryBatch
 from selflearn.plan.pomcpow import POMCPOWParams
@@ -238,7 +238,10 @@ class PipelineConfig:
         planning.check_counts(episodes=self.episodes, sims=self.collect_sims, eval_episodes=self.eval_episodes,
                               workers=self.workers, **{k: v for k, v in self.train.items() if k == "steps"})
         planning.check_fraction("keep-failures", self.keep_failures)
-        check_seed(self.eval_seed, "--seed", count=self.eval_episodes)
+        if self.eval_episodes > MAX_SEED - self.eval_seed + 1:   # pgp run has no --seed: name the count
+            raise UserError(f"--eval-episodes {self.eval_episodes} needs that many paired seeds from {self.eval_seed}, "
+                            f"more than the seed range 0..{MAX_SEED} holds; give fewer episodes")
+        check_seed(self.eval_seed, "the evaluation's first seed", count=self.eval_episodes)
         for n in self.data_sizes:
             if n < 1:
                 raise UserError(f"--data-sizes {n} must be >= 1 (planning episodes of data)")

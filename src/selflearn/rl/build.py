@@ -98,6 +98,14 @@ def adapt_actions(env: gym.Env, method: str) -> gym.Env:
 def _gym_make(env_id: str, **kwargs: Any) -> gym.Env:
     try:
         return gym.make(env_id, **kwargs)
+    except (gym.error.DependencyNotInstalled, ModuleNotFoundError) as exc:
+        if env_id in gym.registry:   # a registered env whose own dependency is missing, not an unknown id
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            fix = f"pip install {exc.name}" if isinstance(exc, ModuleNotFoundError) and exc.name else "install it"
+            raise UserError(f"environment {env_id!r} needs a package that is not installed ({first}); {fix}, or "
+                            f"choose another env") from None
+        raise UserError(f"unknown environment {env_id!r} ({exc}); use {', '.join(ENVS.names())} or a Gymnasium id "
+                        f"such as CartPole-v1 or Pendulum-v1 (module:Id-v0 imports the module first)") from None
     except (gym.error.Error, ImportError, TypeError, AttributeError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise UserError(f"unknown environment {env_id!r} ({first}); use {', '.join(ENVS.names())} or a Gymnasium id "
