@@ -132,6 +132,10 @@ REPORT = ["report", "--store", "store.sqlite", "--out", "rep", "--no-figures"]
 COLLECT = ["pgp", "collect", "--episodes", "1", "--sims", "2", "--out", "d.npz"]
 PTRAIN = ["pgp", "train", "--data", "t.npz", "--out", "models", "--steps", "2"]
 RUN = ["pgp", "run", "--quick", "--workers", "1", "--out", "pgp"]
+PLAY = ["play", "--load", "ck"]
+EXPORT = ["export", "--load", "ck", "--out", "p.onnx"]
+AUTO = ["auto", "--env", "CartPole-v1"]
+RACE = AUTO + ["--budget", "20000", "--out", "au"]
 
 CASES: list[tuple[str, list[str], str]] = [
     # -- train: names and combinations
@@ -332,40 +336,37 @@ CASES: list[tuple[str, list[str], str]] = [
     # -- play
     ("play-missing-agent", ["play", "--load", "nowhere"], r"nowhere"),
     ("play-corrupt-config", ["play", "--load", "ck_badjson"], r"ck_badjson"),
-    ("play-episodes-0", ["play", "--load", "ck", "--episodes", "0"], r"episodes"),
-    ("play-seed-negative", ["play", "--load", "ck", "--seed", "-1"], r"--seed.*not negative"),
-    ("play-unknown-env", ["play", "--load", "ck", "--env", "NoSuchEnv-v0"], r"unknown environment 'NoSuchEnv-v0'"),
-    ("play-env-of-other-spaces", ["play", "--load", "ck", "--env", "CartPole-v1"],
+    ("play-episodes-0", PLAY + ["--episodes", "0"], r"episodes"),
+    ("play-seed-negative", PLAY + ["--seed", "-1"], r"--seed.*not negative"),
+    ("play-unknown-env", PLAY + ["--env", "NoSuchEnv-v0"], r"unknown environment 'NoSuchEnv-v0'"),
+    ("play-env-of-other-spaces", PLAY + ["--env", "CartPole-v1"],
      r"differ from the agent's.*trained on \('bitflip'\)"),
-    ("play-render-proc", ["play", "--load", "ck", "--render", "/proc/frames"], r"/proc/frames"),
-    ("play-render-is-a-file", ["play", "--load", "ck", "--render", "afile"], r"afile"),
+    ("play-render-proc", PLAY + ["--render", "/proc/frames"], r"/proc/frames"),
+    ("play-render-is-a-file", PLAY + ["--render", "afile"], r"afile"),
     # -- export
     ("export-missing-agent", ["export", "--load", "nowhere", "--out", "p.onnx"], r"nowhere"),
     ("export-corrupt-config", ["export", "--load", "ck_badjson", "--out", "p.onnx"], r"ck_badjson"),
     ("export-out-proc", ["export", "--load", "ck", "--out", "/proc/p.onnx"], r"/proc/p.onnx"),
-    ("export-check-negative", ["export", "--load", "ck", "--out", "p.onnx", "--check", "-1"], r"--check must be >= 0"),
-    ("export-check-abc", ["export", "--load", "ck", "--out", "p.onnx", "--check", "abc"], r"check"),
+    ("export-check-negative", EXPORT + ["--check", "-1"], r"--check must be >= 0"),
+    ("export-check-abc", EXPORT + ["--check", "abc"], r"check"),
     # -- auto (the decision alone writes nothing; with --budget every setting is checked before the probe)
     ("auto-unknown-env", ["auto", "--env", "NoSuchEnv-v0"], r"unknown environment 'NoSuchEnv-v0'"),
-    ("auto-unknown-table", ["auto", "--env", "CartPole-v1", "--table", "nope"], r"unknown table 'nope'.*measured"),
-    ("auto-reward-on-a-gym-env", ["auto", "--env", "CartPole-v1", "--reward", "shaped"], r"--reward applies to bitflip"),
+    ("auto-unknown-table", AUTO + ["--table", "nope"], r"unknown table 'nope'.*measured"),
+    ("auto-reward-on-a-gym-env", AUTO + ["--reward", "shaped"], r"--reward applies to bitflip"),
     ("auto-n-bits-0", ["auto", "--env", "bitflip", "--n-bits", "0"], r"n_bits"),
-    ("auto-seed-negative", ["auto", "--env", "CartPole-v1", "--seed", "-1"], r"--seed.*not negative"),
-    ("auto-budget-negative", ["auto", "--env", "CartPole-v1", "--budget", "-5", "--out", "au"], r"--budget must be"),
-    ("auto-budget-too-small", ["auto", "--env", "CartPole-v1", "--budget", "5000", "--out", "au"], r"give --budget \d+"),
-    ("auto-seeds-1", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--seeds", "1", "--out", "au"], r"seeds"),
-    ("auto-race-0", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--race", "0", "--out", "au"], r"--race"),
-    ("auto-workers-0", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--workers", "0", "--out", "au"],
-     r"--workers"),
-    ("auto-last-seed-too-large", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--seed", "4294967295",
-                                  "--out", "au"], r"paired seeds"),
-    ("auto-out-proc", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "/proc/au"], r"/proc/au"),
-    ("auto-out-is-a-file", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "afile"], r"afile"),
-    ("auto-save-is-a-file", ["auto", "--env", "CartPole-v1", "--budget", "20000", "--out", "au", "--save", "afile"],
-     r"--save folder 'afile' is a file"),
-    ("auto-race-flags-without-budget", ["auto", "--env", "CartPole-v1", "--race", "-1", "--workers", "0"],
+    ("auto-seed-negative", AUTO + ["--seed", "-1"], r"--seed.*not negative"),
+    ("auto-budget-negative", AUTO + ["--budget", "-5", "--out", "au"], r"--budget must be"),
+    ("auto-budget-too-small", AUTO + ["--budget", "5000", "--out", "au"], r"give --budget \d+"),
+    ("auto-seeds-1", RACE + ["--seeds", "1"], r"seeds"),
+    ("auto-race-0", RACE + ["--race", "0"], r"--race"),
+    ("auto-workers-0", RACE + ["--workers", "0"], r"--workers"),
+    ("auto-last-seed-too-large", RACE + ["--seed", "4294967295"], r"paired seeds"),
+    ("auto-out-proc", AUTO + ["--budget", "20000", "--out", "/proc/au"], r"/proc/au"),
+    ("auto-out-is-a-file", AUTO + ["--budget", "20000", "--out", "afile"], r"afile"),
+    ("auto-save-is-a-file", RACE + ["--save", "afile"], r"--save folder 'afile' is a file"),
+    ("auto-race-flags-without-budget", AUTO + ["--race", "-1", "--workers", "0"],
      r"--race, --workers apply only to a race: add --budget"),
-    ("auto-save-without-budget", ["auto", "--env", "CartPole-v1", "--save", "afile"], r"--save applies only to a race"),
+    ("auto-save-without-budget", AUTO + ["--save", "afile"], r"--save applies only to a race"),
     # -- fetch check
     ("fetch-unknown-domain", ["fetch", "check", "--domain", "nope"], r"unknown fetch domain 'nope'.*fetch-known"),
     ("fetch-pairs-0", ["fetch", "check", "--pairs", "0"], r"--pairs"),
