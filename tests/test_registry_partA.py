@@ -250,3 +250,13 @@ def test_a_module_name_object_must_meet_its_kinds_contract():
     with pytest.raises(UserError, match=r"is not an exploration"):
         EXPLORATIONS.get("json:dumps")
     assert MEMORIES.get("selflearn.rl.memory.base:UniformSampler").name == "expr"   # registered objects pass
+
+
+def test_a_base_memory_under_a_base_memory_is_refused_not_dropped():
+    with pytest.raises(UserError, match=r"memory_base applies only to a memory that relabels over a base .*'expr'"):
+        RunConfig(memory="expr", memory_base="pprop")
+    with pytest.raises(UserError, match=r"memory_base applies only"):
+        RunConfig(memory={"name": "pprop", "base": {"name": "prank"}})
+    # the default and the memory's own name stay inert: older checkpoints and the grids write them for every memory
+    assert RunConfig(memory="pprop", memory_base="expr").memory.base is None
+    assert RunConfig(memory="pprop", memory_base="pprop").memory.base is None

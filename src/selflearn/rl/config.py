@@ -234,6 +234,14 @@ def _split(value: Any, kind: str) -> tuple[str | None, dict[str, Any], Any]:
 def _entries(names: dict[str, str | None]) -> dict[str, Entry | None]:
     """kind -> registry entry of the chosen components (None: an env that is a plain Gymnasium id, or no base)."""
     memory, base = memory_entries(names["memory"], names["memory_base"])
+    # a base under a base memory would do nothing: refused, except the default "expr" and the memory's own
+    # name, which older checkpoints and the grids write for every memory (inert, as before)
+    if base is None and names["memory_base"] not in (None, "expr", names["memory"]):
+        from selflearn.rl.memory.registry import transform_names
+
+        raise UserError(f"memory_base applies only to a memory that relabels over a base "
+                        f"({', '.join(transform_names())}), not to memory {names['memory']!r}; drop memory_base, or "
+                        f"use e.g. memory 'her' with memory_base {names['memory_base']!r}")
     entries: dict[str, Entry | None] = {
         "env": ENVS.get(names["env"]) if is_alias(names["env"]) else None,
         "method": METHODS.get(names["method"]),
