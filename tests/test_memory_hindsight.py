@@ -374,3 +374,26 @@ def test_trainer_resumes_prioritized_and_hindsight_memories_exactly(memory, base
     resumed = train(rc, resume_dir=tmp_path)
     assert [m["td_abs_mean"] for m in full["metrics"]] == [m["td_abs_mean"] for m in resumed["metrics"]]
     assert full["updates"] > 0
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    (dict(capacity=10, nope=1), "memory pprop takes no nope; its keys: alpha, beta0"),
+    (dict(capacity=10, alpah=0.6), "takes no alpah"),
+    (dict(capacity="10"), "capacity must be a whole number >= 1, got '10'"),
+    (dict(capacity=2.5), "capacity must be a whole number"),
+    (dict(capacity=10, seed=-1), "seed must be in 0.."),
+    (dict(capacity=10, total_steps="x"), "total_steps must be a whole number"),
+    (dict(capacity=10**15), "does not fit in this machine's memory"),
+])
+def test_build_memory_refuses_what_it_would_ignore_or_fail_on(kwargs, words):
+    """A keyword no component of the memory takes, and a capacity, seed or step count that is not a whole
+    number in range, are one UserError; so is a memory too large for the machine."""
+    capacity = kwargs.pop("capacity")
+    with pytest.raises(UserError) as info:
+        build_memory("pprop", BitFlipEnv(3), capacity, **kwargs)
+    assert words in str(info.value)
+
+
+def test_build_memory_needs_an_env():
+    with pytest.raises(UserError, match="needs the env"):
+        build_memory("expr", None, 10)

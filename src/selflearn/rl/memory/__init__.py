@@ -21,6 +21,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from selflearn.registry import ComponentParams
 from selflearn.rl.memory.base import Batch, ReplayMemory, Storage, UniformSampler
@@ -52,11 +53,39 @@ def build_memory(name: str, env: gym.Env, capacity: int, base: str = "expr", see
     ``her_strategy``, ``her_k``); bad names, values or combinations -> one-line UserError."""
     from selflearn.rl.rules import check_memory_env, memory_entries
 
+    from selflearn.errors import UserError
+
     entry, base_entry = memory_entries(name, base)
+    if not hasattr(env, "observation_space") or not hasattr(env, "action_space"):
+        raise UserError(f"build_memory needs the env (a gymnasium.Env, for its spaces), got {type(env).__name__}")
     check_memory_env(name, env)
+    taken = {*entry.params.flat_keys(), *(base_entry.params.flat_keys() if base_entry is not None else ())}
+    unknown = sorted(set(flat) - taken)
+    if unknown:   # a typo (alpah=0.6) would otherwise change nothing, silently
+        what = name if base_entry is None else f"{name} over {base}"
+        raise UserError(f"memory {what} takes no {', '.join(unknown)}; its keys: {', '.join(sorted(taken)) or 'none'}")
+    capacity = _whole_number(capacity, "capacity", 1)
+    if total_steps is not None:
+        total_steps = _whole_number(total_steps, "total_steps", 1)
+    if seed is not None:
+        from selflearn.limits import check_seed
+
+        check_seed(seed, "seed")
     memory_params = _from_flat(entry, flat)
     base_params = _from_flat(base_entry, flat) if base_entry is not None else None
-    return assemble_memory(env, name, memory_params, base, base_params, capacity, seed, total_steps)
+    try:
+        return assemble_memory(env, name, memory_params, base, base_params, capacity, seed, total_steps)
+    except MemoryError:
+        raise UserError(f"a replay memory of {capacity} transitions does not fit in this machine's memory; "
+                        f"lower capacity") from None
+
+
+def _whole_number(value: Any, what: str, least: int) -> int:
+    from selflearn.errors import UserError
+
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise UserError(f"{what} must be a whole number >= {least}, got {value!r}")
+    return int(value)
 
 
 def _from_flat(entry: Any, flat: Mapping[str, Any]) -> ComponentParams:
