@@ -250,6 +250,10 @@ class Registry(Generic[T]):
         module_name, _, attr = ref.rpartition(":")
         if not module_name or not attr:
             raise UserError(f"{self.kind} reference {ref!r} must look like module:Name")
+        if module_name.startswith("."):  # importlib raises TypeError for a relative name without a package
+            raise UserError(f"cannot import module {module_name!r} for {self.kind} {ref!r}: a relative module name "
+                            f"has no package to be relative to; give the full module path "
+                            f"(e.g. mypackage.{module_name.lstrip('.')}:{attr})")
         try:
             module = importlib.import_module(module_name)
         except ImportError as exc:

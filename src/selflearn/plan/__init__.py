@@ -9,20 +9,40 @@
 * :mod:`selflearn.plan.registry`: the DOMAINS and PLANNERS registries
 
 Nothing here imports torch. Domains are looked up with :func:`get_domain` (a registered name or a
-``module:Class`` reference); the layer that uses domains (``selflearn.experiments``) tells
-:data:`DOMAINS` to discover the modules of ``selflearn.envs``.
+``module:Class`` reference); the package root (``selflearn/__init__.py``, which may name every layer)
+tells :data:`DOMAINS` to discover the modules of ``selflearn.envs`` and :data:`PLANNERS` those of
+``selflearn.pgp``, so the shipped ones are found from the public API.
 """
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
+from selflearn.errors import UserError
 from selflearn.plan.registry import DOMAINS, PLANNERS
+from selflearn.plan import guide as _guide  # noqa: F401  (registers this layer's own planner, pomcpow)
 
 
 def get_domain(name: str) -> Any:
-    """A Domain instance by registered name or ``module:Class``; an unknown one is one clear UserError."""
-    return DOMAINS.get(name).obj()
+    """A Domain instance by registered name or ``module:Class``; an unknown one is one clear UserError.
+
+    The class is instantiated without arguments; one whose constructor needs some is a UserError too."""
+    entry = DOMAINS.get(name)
+    cls = entry.obj
+    try:
+        inspect.signature(cls).bind()
+    except TypeError:
+        try:
+            takes = f" (it takes {inspect.signature(cls)})"
+        except (TypeError, ValueError):
+            takes = ""
+        raise UserError(f"domain {name!r}: the class {getattr(cls, '__name__', cls)!r} must be constructible with "
+                        f"no arguments{takes}; give its arguments defaults, or name a class that needs none "
+                        f"(its sample_problem(rng) samples the problem)") from None
+    except ValueError:  # no signature to read (a builtin): just try it
+        pass
+    return cls()
 
 
 __all__ = ["DOMAINS", "PLANNERS", "get_domain"]

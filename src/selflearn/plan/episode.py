@@ -16,11 +16,14 @@ sequence) and the same seed, config and guide give the same episode.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from selflearn.errors import UserError
+from selflearn.limits import check_seed
 from selflearn.plan.belief import BootstrapFilter, ParticleBelief
 from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory
@@ -70,6 +73,48 @@ def episode_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, n
     return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(3))  # type: ignore[return-value]
 
 
+def _checked_arguments(domain, seed, params, guide, n_particles, problem_options, filter_options):
+    """run_episode's arguments, checked once before the episode (bad input: one UserError each).
+
+    A domain may be given by name (``get_domain``), parameters as a dict (``POMCPOWParams.from_dict``)."""
+    if isinstance(domain, str):
+        from selflearn.plan import get_domain
+        domain = get_domain(domain)
+    if isinstance(domain, type):
+        raise UserError(f"run_episode needs a domain instance, got the class {domain.__name__}; "
+                        f"pass {domain.__name__}() (or a domain name, e.g. 'lightdark')")
+    if not callable(getattr(domain, "sample_problem", None)):
+        raise UserError(f"run_episode's domain must have sample_problem(rng) -> (model, start state) "
+                        f"(a Domain instance, or a registered name such as 'lightdark'), got {domain!r}")
+    if isinstance(seed, np.integer):
+        seed = int(seed)
+    seed = check_seed(seed, "run_episode's seed")
+    if params is None:
+        params = POMCPOWParams()
+    elif isinstance(params, Mapping):
+        params = POMCPOWParams.from_dict(params)
+    elif not isinstance(params, POMCPOWParams):
+        raise UserError(f"run_episode's params must be a POMCPOWParams (or a dict such as {{'sims': 100}}), "
+                        f"got {type(params).__name__} {params!r}")
+    if guide is not None:
+        missing = [m for m in ("propose_action", "value") if not callable(getattr(guide, m, None))]
+        begin = getattr(guide, "begin_step", None)
+        if begin is not None and not callable(begin):
+            missing.append("begin_step (optional, but then callable)")
+        if missing:
+            hint = (f"; a planner name is not a guide: build one with PLANNERS.get({guide!r}).obj(domain, params, "
+                    f"model_dir)" if isinstance(guide, str) else "")
+            raise UserError(f"run_episode's guide must be an object with propose_action(node, rng) and "
+                            f"value(node, state, rng) (or None for unguided POMCPOW); {guide!r} has no "
+                            f"{', '.join(missing)}{hint}")
+    if isinstance(n_particles, (bool, np.bool_)) or not isinstance(n_particles, (int, np.integer)) or n_particles < 1:
+        raise UserError(f"run_episode's n_particles must be a whole number >= 1 (default 100), got {n_particles!r}")
+    for what, options in (("problem_options", problem_options), ("filter_options", filter_options)):
+        if options is not None and not isinstance(options, Mapping):
+            raise UserError(f"run_episode's {what} must be a dict of keyword arguments or None, got {options!r}")
+    return domain, seed, params, int(n_particles)
+
+
 def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=None, n_particles: int = 100,
                 record: bool = False, keep_beliefs: bool = False, problem_options: dict[str, Any] | None = None,
                 filter_options: dict[str, Any] | None = None, keep_trees: bool = False) -> EpisodeResult:
@@ -77,8 +122,10 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
 
     ``record``: every simulated history in ``result.simulated``; ``keep_beliefs``: b_0 .. b_T in
     ``result.beliefs``; ``keep_trees``: each step's search tree in ``result.extra["trees"]``.
+    ``domain`` may be a registered name and ``params`` a dict; bad arguments are one UserError each.
     """
-    params = params or POMCPOWParams()
+    domain, seed, params, n_particles = _checked_arguments(domain, seed, params, guide, n_particles,
+                                                           problem_options, filter_options)
     rng_problem, rng_env, rng_plan = episode_rngs(seed)
     model, s = domain.sample_problem(rng_problem, **(problem_options or {}))
     planner = POMCPOW(params, guide)

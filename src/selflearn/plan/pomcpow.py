@@ -29,9 +29,11 @@ step's reward, and whether it reached the goal) comes back in ``PlanResult.simul
 from __future__ import annotations
 
 import math
+import numbers
 import sys
 import time
 from bisect import bisect_right
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
@@ -73,21 +75,32 @@ class POMCPOWParams:
     def __post_init__(self) -> None:
         if self.sims is None and self.time_budget is None:
             raise UserError("POMCPOW needs sims or time_budget; give e.g. sims=100")
-        if self.sims is not None and (not isinstance(self.sims, (int, np.integer)) or self.sims < 1):
-            raise UserError(f"sims must be a positive integer, got {self.sims!r}")
-        if self.time_budget is not None and not (self.time_budget > 0 and math.isfinite(self.time_budget)):
-            raise UserError(f"time_budget must be a finite number of seconds > 0 (leave it out for no time limit), "
-                            f"got {self.time_budget!r}")
-        if self.max_depth is not None and self.max_depth < 1:
-            raise UserError(f"max_depth must be >= 1, got {self.max_depth!r}")
+        if self.sims is not None:
+            _check_whole("sims", self.sims, "a positive whole number of simulations per step, e.g. sims=100 "
+                                            "(None with a time_budget: until the time is up)")
+        if self.max_depth is not None:
+            _check_whole("max_depth", self.max_depth, "a whole number of steps >= 1, or None for the steps left "
+                                                      "in the episode")
+        if self.time_budget is not None:
+            what = "a finite number of seconds > 0 (leave it out for no time limit)"
+            if not _is_real(self.time_budget) or not (math.isfinite(self.time_budget) and self.time_budget > 0):
+                raise UserError(f"POMCPOW parameter time_budget must be {what}, got {_shown(self.time_budget)}")
         for name in ("c", "k_a", "alpha_a", "k_o", "alpha_o"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise UserError(f"POMCPOW parameter {name} must be a finite number >= 0, got {v!r}")
+            if not _is_real(v) or not math.isfinite(v) or v < 0:
+                raise UserError(f"POMCPOW parameter {name} must be a finite number >= 0, got {_shown(v)}")
+        if not isinstance(self.first_step_hint, (bool, np.bool_)):
+            raise UserError(f"POMCPOW parameter first_step_hint must be True or False, "
+                            f"got {_shown(self.first_step_hint)}")
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "POMCPOWParams":
+    def from_dict(cls, d: Mapping[str, Any]) -> "POMCPOWParams":
         """Build from strings or values (``{'c': '10', 'max_depth': 'none'}``); unknown keys are one error."""
+        if isinstance(d, cls):
+            return d
+        if not isinstance(d, Mapping):
+            raise UserError(f"POMCPOW parameters must be a mapping of name -> value (e.g. {{'sims': 100}}), "
+                            f"got {type(d).__name__} {d!r}")
         known = {f.name: f for f in fields(cls)}
         out: dict[str, Any] = {}
         for k, v in d.items():
@@ -98,6 +111,30 @@ class POMCPOWParams:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def _is_real(v: Any) -> bool:
+    """A real number that is not a boolean (True is an int to Python, never a parameter value here)."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _shown(v: Any) -> str:
+    """A value in an error, with a hint when it is a string or a boolean given where a number belongs."""
+    if isinstance(v, str):
+        return f"the string {v!r} (POMCPOWParams.from_dict parses strings)"
+    if isinstance(v, (bool, np.bool_)):
+        return f"the boolean {bool(v)}"
+    return repr(v)
+
+
+def _check_whole(name: str, v: Any, what: str) -> None:
+    if not isinstance(v, (int, np.integer)) or isinstance(v, (bool, np.bool_)) or v < 1:
+        raise UserError(f"POMCPOW parameter {name} must be {what}, got {_shown(v)}")
+
+
+#: what a string value of each parameter may look like (for from_dict's errors)
+_EXPECTED = {"max_depth": "a whole number or none", "sims": "a whole number or none",
+             "time_budget": "a number of seconds or none", "first_step_hint": "true or false"}
 
 
 def _parse_param(name: str, v: Any) -> Any:
@@ -117,7 +154,8 @@ def _parse_param(name: str, v: Any) -> Any:
             return int(s)
         return float(s)
     except ValueError:
-        raise UserError(f"POMCPOW parameter {name}={v!r} is not a valid value") from None
+        raise UserError(f"POMCPOW parameter {name}={v!r} is not a valid value; "
+                        f"give {_EXPECTED.get(name, 'a number')}") from None
 
 
 class ActionNode:

@@ -18,7 +18,7 @@
   ``sf-pgp`` and ``pgp`` in :mod:`selflearn.pgp.guides`. A user's planner is named ``module:factory``;
   the factory may carry the same ``info`` as an attribute ``registry_info = {"needs_model": True, ...}``.
 
-This layer names no package above it: the layer that uses the registries (``experiments``) asks them
+This layer names no package above it: the package root (``selflearn/__init__.py``) asks the registries
 to scan ``selflearn.envs`` and ``selflearn.pgp`` (``DOMAINS.discover("selflearn.envs")``), so a new
 domain or guide file there is found without editing any list. A lookup of a name already registered
 scans nothing, so planning with ``pomcpow`` never imports torch.
@@ -26,11 +26,43 @@ scans nothing, so planning with ``pomcpow`` never imports torch.
 
 from __future__ import annotations
 
-from selflearn.registry import Registry, callable_with, class_with
+from typing import Any
 
-DOMAINS: Registry = Registry("domain", contract=class_with("sample_problem"),
-                             what="a class whose instances have sample_problem(rng) -> (model, start state)")
-PLANNERS: Registry = Registry("planner", contract=callable_with("domain", "params", "model_dir"),
-                              what="a factory(domain, params, model_dir) -> guide")
+from selflearn.errors import UserError
+from selflearn.registry import Entry, Registry, callable_with, class_with
 
-__all__ = ["DOMAINS", "PLANNERS"]
+
+class PlanRegistry(Registry):
+    """A :class:`~selflearn.registry.Registry` whose lookup errors never end in an empty list of choices:
+    when nothing is registered (no package was scanned and no module registered itself), the error says
+    how to make the name known instead (``hint``)."""
+
+    def __init__(self, kind: str, *, hint: str, **kwargs: Any):
+        super().__init__(kind, **kwargs)
+        self.hint = hint
+
+    def get(self, name: str) -> Entry:
+        if not isinstance(name, str) or not name:
+            names = self.names()
+            raise UserError(f"a {self.kind} name must be a non-empty string (a registered name or module:Name), "
+                            f"got {name!r}" + (f"; choose one of: {', '.join(sorted(names))}" if names else ""))
+        if ":" not in name and name not in self._entries:   # a registered name still scans nothing
+            self._scan()
+            if not self._entries:
+                raise UserError(f"unknown {self.kind} {name!r}: no {self.kind} is registered in this process; "
+                                f"{self.hint}")
+        return super().get(name)
+
+
+DOMAINS: PlanRegistry = PlanRegistry(
+    "domain", contract=class_with("sample_problem"),
+    what="a class whose instances have sample_problem(rng) -> (model, start state)",
+    hint="import the module that registers it (@DOMAINS.register), let DOMAINS scan its package "
+         "(DOMAINS.discover(package)), or name a class as module:Class (e.g. mydomains:LineDomain)")
+PLANNERS: PlanRegistry = PlanRegistry(
+    "planner", contract=callable_with("domain", "params", "model_dir"),
+    what="a factory(domain, params, model_dir) -> guide",
+    hint="import the module that registers it (@PLANNERS.register), let PLANNERS scan its package "
+         "(PLANNERS.discover(package)), or name a factory as module:factory (e.g. mydomains:greedy_factory)")
+
+__all__ = ["DOMAINS", "PLANNERS", "PlanRegistry"]
