@@ -14,11 +14,17 @@ method's greedy action (argmax Q for DQN/DDQN, the actor's mu(x) in [-1, 1]^d fo
 paper's action conversion back to the env's action space (21 torques for DQN/DDQN on a 1-D Box, n
 sections of [-1, 1] for DDPG on Discrete(n), [-1, 1]^d rescaled to a Box's bounds).
 
+Bad input is one ``UserError`` saying what is wrong and what would be right: ``predict`` takes exactly one
+observation of the agent's observation space (checked with a few array comparisons per call, see
+``_observation_checker``), ``evaluate`` an env and whole numbers, ``save`` never writes over another run.
+
 Importing this module is light (numpy only): torch and the trainer load on first use.
 """
 
 from __future__ import annotations
 
+import json
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +42,8 @@ class Agent:
         env = trainer.env
         self._convert = env.action if hasattr(env, "_convert") else None  # build.ActionAdapter: the paper's conversion
         self._base_env_spaces = (_unwrap_adapter(env).observation_space, _unwrap_adapter(env).action_space)
+        self._check_observation = _observation_checker(self._base_env_spaces[0])
+        self._own_checkpoints: dict[str, str] = {}  # resolved folder -> checkpoint id this agent saved there or loaded
 
     # -- construction --------------------------------------------------------------------------------
     @classmethod
@@ -43,13 +51,20 @@ class Agent:
               **kwargs: Any) -> "Agent":
         """Train a new agent. ``config`` is a ``RunConfig``, a dict of its keys or a TOML path; keyword
         arguments are ``RunConfig`` keys and override it (``Agent.train(env="pendulum", method="ddpg",
-        episodes=50)``). ``save`` also writes the checkpoint there."""
+        episodes=50)``). ``save`` also writes the checkpoint there; a new run never writes over a saved one,
+        so a ``save`` folder that already holds a checkpoint is refused (UserError), like ``selflearn train
+        --save``: load it, continue it with ``selflearn train --resume``, or give another folder."""
         from selflearn.rl.trainer import Trainer
 
         run_config = make_config(config, **kwargs)
+        if save is not None:
+            _check_save_folder(Path(save), "save folder", own={})
         trainer = Trainer(run_config)
         result = trainer.run(save_dir=save, progress=progress)
-        return cls(trainer, result)
+        agent = cls(trainer, result)
+        if save is not None:
+            agent._remember_checkpoint(Path(save))
+        return agent
 
     @classmethod
     def load(cls, directory: str | Path) -> "Agent":
@@ -68,12 +83,27 @@ class Agent:
                             f"Agent.save or selflearn train/auto --save")
         trainer = Trainer(read_config(directory))
         trainer.load(directory)
-        return cls(trainer)
+        agent = cls(trainer)
+        agent._remember_checkpoint(directory)
+        return agent
 
     def save(self, directory: str | Path) -> Path:
-        """Write the agent (safetensors + JSON, the same checkpoint ``selflearn train --resume`` continues)."""
+        """Write the agent (safetensors + JSON, the same checkpoint ``selflearn train --resume`` continues)
+        into the folder ``directory`` (created if missing). A saved run is never overwritten by another:
+        a folder that already holds a checkpoint is refused (UserError) unless it still holds the very
+        checkpoint this agent was loaded from or saved there itself, which is then rewritten in place (the
+        same run, so nothing is lost). A path that is a file is refused too."""
+        directory = Path(directory)
+        _check_save_folder(directory, "agent folder", own=self._own_checkpoints)
         self._trainer.save(directory)
-        return Path(directory)
+        self._remember_checkpoint(directory)
+        return directory
+
+    def _remember_checkpoint(self, directory: Path) -> None:
+        """Note the checkpoint now in ``directory`` as this agent's own (``save`` may rewrite it)."""
+        cid = _checkpoint_id(directory)
+        if cid is not None:
+            self._own_checkpoints[_folder_key(directory)] = cid
 
     # -- use -----------------------------------------------------------------------------------------
     @property
@@ -90,7 +120,9 @@ class Agent:
         return self._base_env_spaces[1]
 
     def network_input(self, obs: Any) -> np.ndarray:
-        """The flat float32 vector the network sees for ``obs`` (goal input included)."""
+        """The flat float32 vector the network sees for ``obs`` (goal input included). ``obs`` must be one
+        observation of ``observation_space`` (see ``predict``); anything else is a UserError."""
+        self._check_observation(obs, "observation")
         return self._trainer.memory.policy_input(obs)
 
     def predict_raw(self, obs: Any) -> Any:
@@ -99,7 +131,14 @@ class Agent:
 
     def predict(self, obs: Any) -> Any:
         """Greedy action for one observation (a numpy array, or the goal dict of a goal-conditioned env),
-        in the env's own action space: a numpy int64 for Discrete, a numpy array for Box."""
+        in the env's own action space: a numpy int64 for Discrete, a numpy array for Box.
+
+        ``obs`` must be one observation of ``observation_space``, not a batch: an array (or list) of its
+        exact shape, numeric, finite, inside its bounds (Box: each finite bound, any finite float32 where
+        unbounded; MultiBinary: 0/1 only; Discrete: one integer in its range); for a goal-conditioned agent
+        a dict with ``observation`` and ``desired_goal`` (``achieved_goal`` may be left out: the policy does
+        not read it). Anything else is one UserError naming what is wrong, rather than a numpy error or a
+        silently wrong action."""
         a = self.predict_raw(obs)
         if self._convert is not None:
             a = self._convert(a)
@@ -111,14 +150,16 @@ class Agent:
         """``predict`` under the name ``trainer.evaluate_greedy`` calls."""
         return self.predict(obs)
 
-    def evaluate(self, env: Any = None, episodes: int = 10, seed: int = 0, max_steps: int | None = None) -> dict[str, Any]:
+    def evaluate(self, env: Any = None, episodes: int = 10, seed: int | None = 0,
+                 max_steps: int | None = None) -> dict[str, Any]:
         """Greedy test on ``env`` (None: the agent's own test env; a Gymnasium id or name such as
         ``"pendulum"``; or an env instance with the agent's spaces): mean/std return, mean length,
-        success rate (None when the env reports no ``is_success``), per-episode returns."""
-        from selflearn.rl.trainer import evaluate_greedy
+        success rate (None when the env reports no ``is_success``), per-episode returns. ``episodes`` is a
+        whole number >= 1, ``seed`` one in 0..2**32-1 (None: an unseeded first reset), ``max_steps`` a
+        whole number >= 1 or None (the env ends the episodes); anything else is a UserError."""
+        from selflearn.rl.trainer import check_greedy_args, evaluate_greedy
 
-        if episodes < 1:
-            raise UserError(f"episodes must be >= 1, got {episodes}")
+        episodes, max_steps, seed = check_greedy_args(episodes, max_steps, seed)
         env = self.make_env(env) if env is None or isinstance(env, str) else env
         self.check_env(env)
         return evaluate_greedy(self, env, episodes, max_steps, seed=seed)
@@ -159,7 +200,9 @@ class Agent:
             raise UserError(f"cannot make env {name!r} with render_mode={render_mode!r} ({first})") from None
 
     def check_env(self, env: Any) -> None:
-        """Refuse an env whose spaces differ from the ones the agent was trained on (one line)."""
+        """Refuse something that is not an env, or an env whose spaces differ from the ones the agent was
+        trained on (one line)."""
+        _check_env_like(env, str(self.config.env))
         obs_space, act_space = self.observation_space, self.action_space
         if not _same_space(env.observation_space, obs_space) or not _same_space(env.action_space, act_space):
             raise UserError(f"the env's spaces ({env.observation_space}, {env.action_space}) differ from the agent's "
@@ -195,6 +238,241 @@ def make_config(config: Any = None, **kwargs: Any):
 def _unwrap_adapter(env: Any) -> Any:
     """The env below build's ``ActionAdapter`` (the one with the env's own action space)."""
     return env.env if hasattr(env, "_convert") else env
+
+
+def _check_env_like(env: Any, own: str) -> None:
+    """Refuse an ``env`` argument that is not an env instance (a number, a dict, ``gym.make`` itself, a class)."""
+    missing = [name for name in ("reset", "step", "observation_space", "action_space") if not hasattr(env, name)]
+    if isinstance(env, type) or missing:
+        what = f"the class {env.__name__} (pass an instance)" if isinstance(env, type) else _shown(env)
+        raise UserError(f"env must be None (the agent's own test env), a Gymnasium id or name such as {own!r}, or "
+                        f"an env instance with reset/step and the agent's spaces; got {what}")
+
+
+# -- saving: never over another run --------------------------------------------------------------------
+def _folder_key(directory: Path) -> str:
+    return str(Path(directory).resolve())
+
+
+def _checkpoint_id(directory: Path) -> str | None:
+    """The id of the checkpoint in ``directory`` (from its state.json), None when there is none readable."""
+    try:
+        cid = json.loads((Path(directory) / "state.json").read_text()).get("checkpoint_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return cid if isinstance(cid, str) else None
+
+
+def _check_save_folder(directory: Path, what: str, own: Mapping[str, str]) -> None:
+    """Refuse a save path that is a file or cannot be created, and a folder holding a checkpoint other than
+    one of ``own`` (folder -> checkpoint id this agent wrote or loaded): a saved run is never replaced by
+    another. The same rule as ``selflearn train --save`` (``cli.rl._refuse_to_overwrite_a_checkpoint``)."""
+    from selflearn.fileio import check_output_dir
+    from selflearn.rl.checkpoint import FILES
+
+    if directory.exists() and not directory.is_dir():
+        raise UserError(f"{what} {str(directory)!r} is a file, not a folder; give a folder path (it is created if "
+                        f"missing)")
+    check_output_dir(directory, what)
+    if not directory.is_dir() or not any((directory / name).exists() for name in FILES):
+        return
+    cid = _checkpoint_id(directory)
+    if cid is not None and own.get(_folder_key(directory)) == cid:
+        return  # this agent's own checkpoint: rewriting it loses nothing
+    try:
+        episode = f" at episode {int(json.loads((directory / 'state.json').read_text())['episode'])}"
+    except (OSError, ValueError, KeyError, TypeError):
+        episode = ""
+    raise UserError(f"{what} {str(directory)!r} already holds a checkpoint{episode} of another run, which saving "
+                    f"here would replace; give another folder (or delete this one to start again), or use that "
+                    f"run with Agent.load({str(directory)!r}) / continue it with 'selflearn train --resume "
+                    f"{directory}'")
+
+
+# -- observations: one of the agent's observation space --------------------------------------------------
+# ``predict`` runs once per env step, so each check is a few whole-array comparisons on the success path;
+# the details of a refusal (which element, which value) are worked out only when it fails.
+_F32_MAX = float(np.finfo(np.float32).max)
+_UNSIGNED = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}  # by item size
+_GOAL_INPUT = ("observation", "desired_goal")  # what a goal-conditioned (HER) policy reads of the goal dict
+
+
+def _shown(x: Any) -> str:
+    """``x`` in a few words for a message: its type and a short repr (or an array's shape and dtype)."""
+    if isinstance(x, np.ndarray):
+        return f"an array of shape {x.shape} and dtype {x.dtype}"
+    text = repr(x)
+    return f"{type(x).__name__} {text if len(text) <= 40 else text[:40] + '...'}"
+
+
+def _index(a: np.ndarray, flat: int) -> str:
+    idx = np.unravel_index(flat, a.shape)
+    return str(int(idx[0])) if len(idx) == 1 else str(tuple(int(i) for i in idx))
+
+
+def _numeric(x: Any, where: str, expects: str, kinds: str) -> np.ndarray:
+    """``x`` as an array of one of the dtype ``kinds`` (numpy kind letters), or a UserError."""
+    if isinstance(x, np.ndarray):
+        a = x
+    elif x is None or isinstance(x, (str, bytes, Mapping)):
+        a = None
+    else:
+        try:
+            a = np.asarray(x)
+        except (ValueError, TypeError):  # a ragged list, say
+            a = None
+    if a is None or a.dtype.kind not in kinds:
+        kind = "integers" if kinds == "iu" else "numbers"
+        hint = "; a goal dict goes to an agent trained with memory='her'" if isinstance(x, Mapping) else ""
+        raise UserError(f"{where} must be an array of {kind} of shape {expects}, got {_shown(x)}{hint}")
+    return a
+
+
+def _check_shape(a: np.ndarray, shape: tuple[int, ...], where: str, expects: str) -> None:
+    if a.shape == shape:
+        return
+    hint = ""
+    if a.ndim == len(shape) + 1 and a.shape[1:] == shape:
+        hint = f"; predict takes one observation, not a batch of {a.shape[0]} (call it once per observation)"
+    elif a.size == int(np.prod(shape)):
+        hint = f"; reshape it to {shape}"
+    elif a.ndim == 0:
+        hint = f"; pass the whole observation, an array of shape {shape}"
+    raise UserError(f"{where} has shape {a.shape}, the agent expects {expects}{hint}")
+
+
+def _box_checker(space: Any) -> Callable[[Any, str], None]:
+    shape, expects = tuple(space.shape), f"{tuple(space.shape)} ({space})"
+    low, high = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    # A finite bound is enforced, with one float32 step of slack so that a value computed in float64 that
+    # rounds onto the bound passes; an infinite (unbounded) side admits any finite value the float32
+    # network input can hold, so NaN, +-inf and overflowing values are refused everywhere.
+    f32_low = np.asarray(space.low, np.float64).astype(np.float32)
+    f32_high = np.asarray(space.high, np.float64).astype(np.float32)
+    lo = np.where(np.isfinite(low), np.nextafter(f32_low, np.float32(-np.inf)).astype(np.float64), -_F32_MAX)
+    hi = np.where(np.isfinite(high), np.nextafter(f32_high, np.float32(np.inf)).astype(np.float64), _F32_MAX)
+
+    def check(x: Any, where: str) -> None:
+        a = _numeric(x, where, expects, "biuf")
+        if a.shape != shape:
+            _check_shape(a, shape, where, expects)
+        if not ((a >= lo) & (a <= hi)).all():
+            bad = ~((a >= lo) & (a <= hi))
+            i = int(np.flatnonzero(bad)[0])
+            value, at = a.reshape(-1)[i], _index(a, i)
+            if not np.isfinite(value):
+                raise UserError(f"{where}[{at}] is {value}; the agent expects finite numbers ({space})")
+            b_low, b_high = low.reshape(-1)[i], high.reshape(-1)[i]
+            bounds = f"[{b_low:g}, {b_high:g}]" if np.isfinite(b_low) or np.isfinite(b_high) else "float32 range"
+            raise UserError(f"{where}[{at}] = {value:g} is outside the agent's observation space: it must lie in "
+                            f"{bounds} ({space})")
+    return check
+
+
+def _multibinary_checker(space: Any) -> Callable[[Any, str], None]:
+    shape, expects = tuple(space.shape), f"{tuple(space.shape)} ({space})"
+
+    def check(x: Any, where: str) -> None:
+        a = _numeric(x, where, expects, "biuf")
+        if a.shape != shape:
+            _check_shape(a, shape, where, expects)
+        kind = a.dtype.kind
+        if kind == "b":
+            return
+        if kind in "iu" and a.dtype.isnative:  # seen unsigned, a negative integer is huge: one comparison
+            ok = (a.view(_UNSIGNED[a.dtype.itemsize]) <= 1).all()
+        else:
+            ok = ((a == 0) | (a == 1)).all()  # NaN fails both
+        if not ok:
+            i = int(np.flatnonzero(~((a == 0) | (a == 1)))[0])
+            raise UserError(f"{where}[{_index(a, i)}] is {a.reshape(-1)[i]}; the agent expects bits, 0 or 1 "
+                            f"({space})")
+    return check
+
+
+def _multidiscrete_checker(space: Any) -> Callable[[Any, str], None]:
+    shape, expects = tuple(space.shape), f"{tuple(space.shape)} ({space})"
+    start = np.asarray(getattr(space, "start", np.zeros_like(space.nvec)), np.int64)
+    end = start + np.asarray(space.nvec, np.int64)  # exclusive
+
+    def check(x: Any, where: str) -> None:
+        a = _numeric(x, where, expects, "iu")
+        if a.shape != shape:
+            _check_shape(a, shape, where, expects)
+        if not ((a >= start) & (a < end)).all():
+            i = int(np.flatnonzero(~((a >= start) & (a < end)))[0])
+            raise UserError(f"{where}[{_index(a, i)}] is {a.reshape(-1)[i]}; it must be in "
+                            f"{start.reshape(-1)[i]}..{end.reshape(-1)[i] - 1} ({space})")
+    return check
+
+
+def _discrete_checker(space: Any) -> Callable[[Any, str], None]:
+    start, n = int(space.start), int(space.n)
+    end = start + n  # exclusive
+
+    def check(x: Any, where: str) -> None:
+        if isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_)):
+            v = int(x)
+        elif isinstance(x, np.ndarray) and x.shape == () and x.dtype.kind in "iu":
+            v = int(x)
+        else:
+            raise UserError(f"{where} must be one integer in {start}..{end - 1} ({space}), got {_shown(x)}")
+        if not start <= v < end:
+            raise UserError(f"{where} {v} is outside the agent's observation space: it must be in {start}..{end - 1} "
+                            f"({space})")
+    return check
+
+
+def _dict_checker(space: Any) -> Callable[[Any, str], None]:
+    subs = {key: _observation_checker(sub) for key, sub in space.spaces.items()}
+    # A goal-conditioned policy reads only observation and desired_goal: those two are checked;
+    # achieved_goal may be left out and is not checked (it cannot change the action). Any other dict space
+    # needs all its keys. A key the space does not have is refused (a misspelt one, say).
+    goal = all(k in subs for k in _GOAL_INPUT) and "achieved_goal" in subs
+    required = _GOAL_INPUT if goal else tuple(subs)
+    checks = tuple((key, subs[key], f"{{}}[{key!r}]") for key in required)
+    need = " and ".join(repr(k) for k in required)
+
+    def check(x: Any, where: str) -> None:
+        if not isinstance(x, (dict, Mapping)):
+            kind = "this agent is goal-conditioned: " if goal else ""
+            raise UserError(f"{where} must be a dict with keys {need} ({kind}the observations its env's reset/step "
+                            f"return), got {_shown(x)}")
+        if len(x) != len(subs) or not all(k in subs for k in x):  # fast: the env's own dict has every key
+            missing = [k for k in required if k not in x]
+            unknown = [k for k in x if k not in subs]
+            if missing or unknown:
+                wrong = f"lacks {', '.join(map(repr, missing))}" if missing else f"has unknown key {unknown[0]!r}"
+                raise UserError(f"{where} {wrong}; the agent expects a dict with keys {need}"
+                                f"{' (achieved_goal may be left out)' if goal else ''}")
+        for key, sub, at in checks:
+            sub(x[key], at.format(where))
+    return check
+
+
+def _observation_checker(space: Any) -> Callable[[Any, str], None]:
+    """``check(obs, where)``: None for one observation of ``space``, else a UserError naming what is wrong."""
+    from gymnasium import spaces
+
+    if isinstance(space, spaces.Box):
+        return _box_checker(space)
+    if isinstance(space, spaces.MultiBinary):
+        return _multibinary_checker(space)
+    if isinstance(space, spaces.MultiDiscrete):
+        return _multidiscrete_checker(space)
+    if isinstance(space, spaces.Discrete):
+        return _discrete_checker(space)
+    if isinstance(space, spaces.Dict):
+        return _dict_checker(space)
+
+    def check(x: Any, where: str) -> None:  # other spaces: gymnasium's own (slower) test
+        try:
+            ok = bool(space.contains(x))
+        except Exception:  # noqa: BLE001 - a malformed value may make contains itself fail
+            ok = False
+        if not ok:
+            raise UserError(f"{where} is not in the agent's observation space {space}; got {_shown(x)}")
+    return check
 
 
 def _same_space(a: Any, b: Any) -> bool:

@@ -90,7 +90,8 @@ def read_config(directory: str | Path) -> RunConfig:
     try:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise UserError(f"corrupt checkpoint {str(directory)!r}: config.json is not valid JSON ({exc.msg})") from None
+        why = exc.msg if isinstance(exc, json.JSONDecodeError) else "not UTF-8 text"  # UnicodeDecodeError has no .msg
+        raise UserError(f"corrupt checkpoint {str(directory)!r}: config.json is not valid JSON ({why})") from None
     try:
         return RunConfig.from_dict(data)
     except UserError as exc:

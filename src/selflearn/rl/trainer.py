@@ -62,7 +62,9 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
     ends them). Returns mean/std of the summed rewards, mean length, and the success rate when the env
     reports ``info["is_success"]`` (success = the flag was set at some step of the episode, e.g. bit-flip's
     target reached within ``max_steps`` = n flips; the bit-flip test env also ends the episode there).
-    ``seed`` seeds the first reset, so an evaluation is reproducible on its own."""
+    ``seed`` seeds the first reset, so an evaluation is reproducible on its own (None: unseeded). Bad
+    arguments are a UserError (``check_greedy_args``)."""
+    episodes, max_steps, seed = check_greedy_args(episodes, max_steps, seed)
     returns, lengths, successes = [], [], []
     for i in range(episodes):
         obs, info = env.reset(seed=seed if i == 0 else None)
@@ -80,6 +82,25 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
         lengths.append(n)
         successes.append(success)
     return greedy_summary(episodes, returns, lengths, successes)
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def check_greedy_args(episodes: Any, max_steps: Any = None, seed: Any = None) -> tuple[int, int | None, int | None]:
+    """``(episodes, max_steps, seed)`` of a greedy evaluation as ints: episodes a whole number >= 1, max_steps
+    one >= 1 or None, seed one in 0..2**32-1 or None; a UserError naming the argument otherwise."""
+    from selflearn.limits import check_seed
+
+    if not _whole(episodes) or episodes < 1:
+        raise UserError(f"episodes must be a whole number >= 1, got {episodes!r}")
+    if max_steps is not None and (not _whole(max_steps) or max_steps < 1):
+        raise UserError(f"max_steps must be a whole number >= 1 (the most steps per episode) or None (until the "
+                        f"env ends the episode), got {max_steps!r}")
+    if seed is not None:
+        seed = check_seed(int(seed) if _whole(seed) else seed, "seed")
+    return int(episodes), None if max_steps is None else int(max_steps), seed
 
 
 def greedy_summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:
@@ -152,12 +173,18 @@ class Trainer:
             self.method.load_state_dict(ckpt.weights, s["method"])
             self.memory.load_state_dict(ckpt.memory)
             self.exploration.load_state(s["exploration"])
+            if not isinstance(s["env_rng"], dict):
+                raise TypeError(f"env_rng is a {type(s['env_rng']).__name__}, not a generator state")
+            name = s["env_rng"].get("bit_generator")
+            kind = getattr(np.random, name, None) if isinstance(name, str) else None
+            if not (isinstance(kind, type) and issubclass(kind, np.random.BitGenerator)):  # not any np.random name
+                raise ValueError(f"env_rng names no numpy bit generator ({str(name)[:40]!r})")
             _set_env_rng_state(self.env, s["env_rng"])
             if s.get("memory_rng") is not None:
                 self.memory.rng.bit_generator.state = s["memory_rng"]
             self.episode, self.env_steps, self.updates = int(s["episode"]), int(s["env_steps"]), int(s["updates"])
             self.seconds, self.metrics, self.eval_curve = float(s["seconds"]), list(s["metrics"]), list(s["eval_curve"])
-        except (KeyError, RuntimeError, ValueError, TypeError) as exc:
+        except (KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError) as exc:
             raise UserError(f"corrupt checkpoint {str(directory)!r}: it does not match its config "
                             f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
         self.checkpoint = (str(directory), self.episode)
