@@ -296,3 +296,11 @@ def test_load_refuses_a_bad_env_generator_state(saved, tmp_path, env_rng):
 def test_a_good_copy_still_loads(saved, tmp_path):
     agent = Agent.load(copy_of(saved, tmp_path))
     assert agent.predict(bits(1, 0, 1, 0)) == Agent.load(saved).predict(bits(1, 0, 1, 0))
+
+
+def test_a_batch_larger_than_the_replay_capacity_is_refused_from_python_too():
+    """No budget can fill a memory beyond its capacity: the run would act and never learn."""
+    from selflearn.errors import UserError
+
+    with pytest.raises(UserError, match=r"batch_size 100 is larger than the replay capacity 10"):
+        Agent.train(env="bitflip", n_bits=4, batch_size=100, capacity=10, episodes=2, learning_starts=0)

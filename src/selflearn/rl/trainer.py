@@ -204,11 +204,15 @@ class Trainer:
         None: every ``CHECKPOINT_EVERY`` episodes or ``CHECKPOINT_SECONDS`` seconds, the CLI's default) and
         at the end; ``log_metrics``: ``metrics.csv`` beside it. ``handle_signals``: Ctrl-C / SIGTERM finish
         the episode, save it (with ``save_dir``) and raise ``TrainingInterrupted`` with a one-line message.
-        ``require_updates``: refuse a run in which no update can ever happen (a batch larger than the
-        memory can ever hold)."""
+        ``require_updates``: refuse a run in which no update can happen in its budget (the command line's
+        choice; a short run from Python may only act). A batch larger than the replay capacity, which no
+        budget can ever fill, is refused always."""
         c = self.config
         if require_updates:
             self._check_can_update()
+        if c.batch_size > c.capacity:
+            raise UserError(f"batch_size {c.batch_size} is larger than the replay capacity {c.capacity}: no update "
+                            f"could ever happen; choose batch_size <= {c.capacity} or a larger capacity")
         log = MetricsLog(save_dir) if save_dir is not None and log_metrics else None
         if log is not None:
             log.start(self.metrics)
