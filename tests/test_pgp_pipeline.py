@@ -43,3 +43,38 @@ def test_the_pipeline_plans_with_the_domains_own_pomcpow_settings(tmp_path):
     assert params["sims"] == 10 and all(params[k] == v for k, v in POMCPOW_DEFAULTS.items() if k != "sims")
     ds = collect(tmp_path / "h.npz", 1, sims=3, workers=1, domain="fetch-known", keep_failures=0.1, progress=False)
     assert ds.meta["params"]["c"] == POMCPOW_DEFAULTS["c"] and ds.meta["params"]["k_a"] == POMCPOW_DEFAULTS["k_a"]
+
+
+def test_an_interrupted_collection_keeps_its_episodes_and_the_rerun_writes_the_same_file(tmp_path, monkeypatch):
+    """Ctrl-C after two of four episodes: the two stay in OUT.parts/, the same call again runs only the
+    other two, and the file equals an uninterrupted collection's; a rerun with other settings is refused."""
+    from selflearn.errors import UserError
+    from selflearn.experiments import planning
+    from selflearn.experiments.pgp_pipeline import collect
+    from selflearn.plan.history import ARRAYS
+
+    whole = collect(tmp_path / "whole.npz", episodes=4, sims=5, seed=300, workers=1, progress=False)
+    real_job, ran = planning.collect_job, []
+
+    def stop_at_the_third(config):
+        if len(ran) == 2:
+            raise KeyboardInterrupt
+        ran.append(config["seed"])
+        return real_job(config)
+
+    out = tmp_path / "cut.npz"
+    monkeypatch.setattr(planning, "collect_job", stop_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        collect(out, episodes=4, sims=5, seed=300, workers=1, progress=False)
+    parts = tmp_path / "cut.npz.parts"
+    assert not out.exists() and sorted(p.name for p in parts.glob("*.npz")) == ["300.npz", "301.npz"]
+    with pytest.raises(UserError, match="holds episodes of a collection with other settings"):
+        collect(out, episodes=4, sims=6, seed=300, workers=1, progress=False)
+    ran.clear()
+    monkeypatch.setattr(planning, "collect_job", lambda config: ran.append(config["seed"]) or real_job(config))
+    resumed = collect(out, episodes=4, sims=5, seed=300, workers=1, progress=False)
+    assert ran == [302, 303] and not parts.exists()
+    for name in ARRAYS:
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(whole, name), err_msg=name)
+    drop = ("collect_seconds", "format", "summary")
+    assert {k: v for k, v in resumed.meta.items() if k not in drop} == {k: v for k, v in whole.meta.items() if k not in drop}

@@ -23,9 +23,10 @@ collection uses seeds from 100000 so that no evaluation episode is in the traini
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,33 +59,89 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
             ray_address: str | None = None, progress: bool = True) -> HistoryBatch:
     """Run ``episodes`` unguided POMCPOW episodes (seeds ``seed + i``) on the executor and save their
     histories (executed and simulated) as one file. Results come back in any order and are joined in
-    seed order, so the file does not depend on the number of workers."""
+    seed order, so the file does not depend on the number of workers.
+
+    Every finished episode is kept at once in ``OUT.parts/`` (one file per seed, beside the output): an
+    interrupted collection loses nothing, and the same call again collects only the missing seeds, then
+    writes the same file an uninterrupted one would have (its ``collect_seconds`` adds up every attempt's
+    wall time) and removes the folder."""
     planning.check_counts(episodes=episodes, sims=sims, particles=n_particles, workers=workers)
     check_seed(seed, "--seed", count=episodes)
     planning.check_fraction("keep-failures", keep_failures)
     check_output_file(out_path, "dataset file")
     p = POMCPOWParams.from_dict({**planning.with_domain_defaults(domain, params), "sims": sims})
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
-    configs = [dict(domain=domain, seed=seed + i, planner="pomcpow", params=p.to_dict(), model=None,
-                    n_particles=n_particles, keep_failures=keep_failures) for i in range(episodes)]
-    batches: dict[int, HistoryBatch] = {}
-    successes, start = 0, time.perf_counter()
+    settings = dict(domain=domain, planner="pomcpow", params=p.to_dict(), n_particles=n_particles,
+                    keep_failures=keep_failures)
+    parts = CollectionParts(Path(out_path), settings)
+    batches, successes, before = parts.finished(range(seed, seed + episodes))
+    configs = [dict(settings, seed=seed + i, model=None) for i in range(episodes) if seed + i not in batches]
+    start = time.perf_counter()
     with progress_bar("collect", total=episodes, enabled=progress) as bar:
+        bar.advance(len(batches), info=f"success {successes}/{len(batches)} (kept from an interrupted run)"
+                    if batches else None)
         for outcome in make_executor(workers, ray_address).map_unordered(planning.collect_job, configs):
             if outcome.error is not None:
                 raise RuntimeError(f"collection episode seed {outcome.config['seed']} failed: {outcome.error}")
+            success = bool(outcome.result["metrics"]["success"])
             batches[outcome.config["seed"]] = outcome.result["histories"]
-            successes += bool(outcome.result["metrics"]["success"])
+            parts.keep(outcome.config["seed"], outcome.result["histories"], success,
+                       before + time.perf_counter() - start)
+            successes += success
             bar.advance(1, info=f"success {successes}/{len(batches)}")
-    meta = dict(domain=domain, planner="pomcpow", params=p.to_dict(), n_particles=n_particles, first_seed=seed,
-                episodes=episodes, keep_failures=keep_failures, horizon=int(model.horizon),
+    meta = dict(settings, first_seed=seed, episodes=episodes, horizon=int(model.horizon),
                 obs_image=list(getattr(model, "observation_image", ()) or ()),
                 action_low=np.asarray(model.action_low, float).tolist(),
                 action_high=np.asarray(model.action_high, float).tolist(),
-                collect_seconds=time.perf_counter() - start, executed_success_rate=successes / episodes)
+                collect_seconds=before + time.perf_counter() - start, executed_success_rate=successes / episodes)
     histories = HistoryBatch.concat([batches[s] for s in sorted(batches)], meta=meta)
     histories.save(out_path)
+    parts.remove()
     return histories
+
+
+class CollectionParts:
+    """The finished episodes of a collection into ``out``, one ``SEED.npz`` each in ``out.parts/`` with the
+    collection's settings in ``settings.json``: what an interrupted collection keeps and a rerun reuses."""
+
+    def __init__(self, out: Path, settings: dict[str, Any]):
+        self.dir = out.with_name(out.name + ".parts")
+        self.settings = json.loads(json.dumps(settings))          # as JSON reads it back
+        self._clock = self.dir / "seconds.json"
+
+    def finished(self, seeds: range) -> tuple[dict[int, HistoryBatch], int, float]:
+        """(seed -> histories, successes among them, wall seconds of earlier attempts) of the kept episodes
+        of these seeds; a folder kept by a collection with other settings is refused."""
+        if not self.dir.is_dir():
+            return {}, 0, 0.0
+        try:
+            kept = json.loads((self.dir / "settings.json").read_text())
+        except (OSError, ValueError):
+            kept = None
+        if kept != self.settings:
+            raise UserError(f"{str(self.dir)!r} holds episodes of a collection with other settings (or is not a "
+                            f"collection's); rerun with those settings, or delete the folder to start again")
+        batches, successes = {}, 0
+        for s in seeds:
+            path = self.dir / f"{s}.npz"
+            if path.is_file():
+                batches[s] = HistoryBatch.load(path)
+                successes += bool(batches[s].meta.get("success"))
+        try:
+            before = float(json.loads(self._clock.read_text())["seconds"])
+        except (OSError, ValueError, KeyError, TypeError):
+            before = 0.0
+        return batches, successes, before
+
+    def keep(self, seed: int, histories: HistoryBatch, success: bool, seconds: float) -> None:
+        if not self.dir.is_dir():
+            self.dir.mkdir(parents=True)
+            atomic_write_text(self.dir / "settings.json", json.dumps(self.settings, sort_keys=True) + "\n")
+        replace(histories, meta={"success": success}).save(self.dir / f"{seed}.npz")
+        atomic_write_text(self._clock, json.dumps({"seconds": seconds}) + "\n")
+
+    def remove(self) -> None:
+        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 def policy_actions(domain: str = "lightdark"):
