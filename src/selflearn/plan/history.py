@@ -69,7 +69,13 @@ class HistoryBatch:
     def __post_init__(self) -> None:
         """The one validation of the arrays: dtypes, shapes that agree, lengths within the padding."""
         for name, dtype in _DTYPES.items():
-            setattr(self, name, np.asarray(getattr(self, name), dtype=dtype))
+            value = getattr(self, name)
+            if not isinstance(value, np.ndarray):
+                value = np.asarray(value)
+            if value.dtype.kind in "USO":  # np.asarray(["False"], bool) is True: strings are never converted
+                raise UserError(f"history array {name} must hold {_WANT[np.dtype(dtype).kind][1]}, got "
+                                f"{_KIND_WORDS[value.dtype.kind]} ({value.dtype})")
+            setattr(self, name, np.asarray(value, dtype=dtype))
         m = len(self.lengths)
         A, O = self.actions, self.observations
         shapes_ok = (A.ndim == 3 and O.ndim == 3 and self.rewards.ndim == 2 and self.goal.ndim == 2
@@ -280,10 +286,49 @@ class HistoryBatch:
                 raise
             raise UserError(f"{str(path)!r} is not a selflearn history file ({type(exc).__name__}); {fix}") from None
         meta.pop("format"), meta.pop("summary", None)
+        _check_stored_arrays(path, arrays, fix)
         try:
             return cls(**arrays, meta=meta)
         except UserError as exc:
             raise UserError(f"{str(path)!r} is not a consistent history file ({exc}); {fix}") from None
+
+
+_KIND_WORDS = {"b": "booleans", "i": "integers", "u": "integers", "f": "floats", "c": "complex numbers",
+               "U": "strings", "S": "strings", "O": "objects", "V": "records", "M": "dates", "m": "time spans"}
+_WANT = {"b": ("b", "booleans"), "i": ("iu", "integers"), "f": ("f", "floats")}
+
+
+def _check_stored_arrays(path: Path, arrays: dict[str, np.ndarray], fix: str) -> None:
+    """Refuse what :meth:`HistoryBatch.__post_init__` would convert into a wrong batch: a stored array of
+    another kind (booleans saved as strings turn into all True, floats into truncated counts), integers
+    outside their type, non-finite floats (padding is zeros, so every entry must be finite) and negative
+    episode ids. Only reductions over the arrays (no copies), so files of millions of rows load fast."""
+    def bad(what: str) -> UserError:
+        return UserError(f"corrupt history file {str(path)!r}: {what}; {fix}")
+
+    for name, target in _DTYPES.items():
+        a = arrays[name]
+        want_kinds, want_words = _WANT[np.dtype(target).kind]
+        if a.dtype.kind not in want_kinds:
+            raise bad(f"{name} must hold {want_words}, got {_KIND_WORDS.get(a.dtype.kind, str(a.dtype))}")
+        if a.size == 0:
+            continue
+        if a.dtype.kind in "iu":
+            lo, hi = a.min(), a.max()
+            info = np.iinfo(target)
+            if lo < info.min or hi > info.max:
+                raise bad(f"{name} must hold {np.dtype(target).name} values ({info.min} .. {info.max}), "
+                          f"got values from {lo} to {hi}")
+            if name == "episode" and lo < 0:
+                raise bad(f"episode ids must be >= 0 (the episode seeds), got {lo}")
+        elif a.dtype.kind == "f":
+            with np.errstate(over="ignore", invalid="ignore"):
+                lo, hi = target(a.min()), target(a.max())   # NaN propagates; float32 overflow -> inf
+                finite = bool(np.isfinite(lo) and np.isfinite(hi))
+                n = 0 if finite else int(np.count_nonzero(~np.isfinite(a.astype(target))))
+            if not finite:
+                raise bad(f"{name} must hold finite {np.dtype(target).name} values, got {n} NaN or infinite "
+                          f"value{'s' if n != 1 else ''}")
 
 
 def pack(prefix_actions: np.ndarray, prefix_obs: np.ndarray, prefix_rewards: np.ndarray,

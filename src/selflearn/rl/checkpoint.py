@@ -169,3 +169,104 @@ def _check_counters(directory: Path, state: dict[str, Any]) -> None:
         raise bad(f"counters contradict each other: {episode} episodes done at {env_steps} env steps, but the last "
                   f"metrics row is episode {shown(last.get('episode'))} at {shown(last.get('env_steps'))} env steps "
                   f"(episodes count from 0)")
+
+
+def check_arrays(directory: str | Path, weights: dict[str, torch.Tensor], memory: dict[str, np.ndarray],
+                 weights_like: dict[str, torch.Tensor], memory_like: dict[str, np.ndarray],
+                 env_steps: int | None = None) -> None:
+    """Refuse, before anything is loaded, a checkpoint whose arrays are not exactly what the run's config
+    builds: ``weights_like`` / ``memory_like`` are the freshly built method's and memory's own state dicts.
+    Every array must have their names, shapes and dtypes; the weights and optimizer moments must be finite,
+    and so must the stored transitions; the replay counters must agree with the capacity, with each other
+    and with ``env_steps`` (one stored transition per env step). A UserError naming the file and array."""
+    def bad(what: str) -> UserError:
+        return UserError(f"corrupt checkpoint {str(directory)!r}: {what}; restore the folder from a good copy")
+
+    for file, loaded, like in (("weights.safetensors", weights, weights_like), ("memory.safetensors", memory, memory_like)):
+        missing = [k for k in like if k not in loaded]
+        if missing:
+            raise bad(f"{file} lacks {missing[0]}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
+                      + ", which the run's config needs")
+        extra = [k for k in loaded if k not in like]
+        if extra:
+            raise bad(f"{file} holds {extra[0]}" + (f" (and {len(extra) - 1} more)" if len(extra) > 1 else "")
+                      + ", which the run's config does not build")
+        for key, want in like.items():
+            got = loaded[key]
+            if tuple(got.shape) != tuple(want.shape):
+                raise bad(f"{file}'s {key} has shape {tuple(got.shape)}, the run's config needs {tuple(want.shape)}")
+            if got.dtype != want.dtype:
+                raise bad(f"{file}'s {key} has dtype {_dtype_name(got.dtype)}, the run's config needs "
+                          f"{_dtype_name(want.dtype)}")
+    for key, value in weights.items():
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise bad(f"weights.safetensors's {key} holds non-finite values (NaN or infinity)")
+    for key, value in memory.items():
+        if key.startswith("storage.field.") and value.dtype.kind == "f" and not bool(np.isfinite(value).all()):
+            raise bad(f"memory.safetensors's {key} holds non-finite values (NaN or infinity)")
+    _check_storage(bad, memory, env_steps)
+    _check_sampler(bad, memory, memory_like)
+
+
+def _dtype_name(dtype: Any) -> str:
+    return str(dtype).removeprefix("torch.")
+
+
+def _check_storage(bad: Any, memory: dict[str, np.ndarray], env_steps: int | None) -> None:
+    """The ring buffer's counters and slot bookkeeping (``memory.base.Storage``): ``counters`` =
+    (total_added, current_episode_start), 0 <= start <= total_added (= env_steps when the run counts them);
+    slot i holds the newest absolute counter a < total_added with a % capacity == i (-1 if none yet)."""
+    if "storage.counters" not in memory or "storage.absolute" not in memory:
+        return
+    total, start = (int(x) for x in memory["storage.counters"])
+    capacity = memory["storage.absolute"].shape[0]
+    if total < 0 or not 0 <= start <= total:
+        raise bad(f"memory.safetensors's storage.counters are ({total}, {start}): the transitions stored and the "
+                  f"start of the running episode must satisfy 0 <= start <= stored")
+    if env_steps is not None and total != env_steps:
+        raise bad(f"memory.safetensors's storage.counters say {total} transitions were stored, but state.json counts "
+                  f"{env_steps} env steps (one transition each)")
+    slots = np.arange(capacity, dtype=np.int64)
+    newest = total - 1 - ((total - 1 - slots) % capacity)  # the newest a < total with a % capacity == slot
+    expected = np.where(slots < total, newest, -1)
+    absolute = memory["storage.absolute"]
+    if not np.array_equal(absolute, expected):
+        i = int(np.flatnonzero(absolute != expected)[0])
+        raise bad(f"memory.safetensors's storage.absolute has {int(absolute[i])} at slot {i}, but {total} stored "
+                  f"transitions in a capacity of {capacity} put {int(expected[i])} there")
+    filled = expected >= 0
+    for key, low, high in (("episode_start", 0, expected), ("episode_end", expected + 1, total)):
+        name = f"storage.{key}"
+        if name not in memory:
+            continue
+        value = memory[name]
+        wrong = filled & ~((value >= low) & (value <= high))
+        if key == "episode_end":
+            wrong &= value != -1
+        if wrong.any():
+            i = int(np.flatnonzero(wrong)[0])
+            raise bad(f"memory.safetensors's {name} has {int(value[i])} at slot {i}, outside the transitions stored "
+                      f"(0..{total})")
+
+
+def _check_sampler(bad: Any, memory: dict[str, np.ndarray], memory_like: dict[str, np.ndarray]) -> None:
+    """A prioritized sampler's counters (``memory.prioritized``): its clock counts the stored transitions,
+    the rank heap holds each stored transition once and sorts as often as the config says."""
+    if "storage.counters" not in memory or "storage.absolute" not in memory:
+        return
+    total = int(memory["storage.counters"][0])
+    stored = min(total, memory["storage.absolute"].shape[0])
+    if "sampler.scalars" in memory:
+        max_priority, steps = (float(x) for x in memory["sampler.scalars"][:2])
+        if steps != total:
+            raise bad(f"memory.safetensors's sampler.scalars count {steps:g} stored transitions, storage.counters "
+                      f"{total}")
+        if not (np.isfinite(memory["sampler.scalars"]).all() and max_priority > 0):
+            raise bad(f"memory.safetensors's sampler.scalars hold a maximum priority of {max_priority:g}, not a "
+                      f"finite number > 0")
+    if "sampler.counters" in memory and "sampler.counters" in memory_like:
+        size, since_sort, sort_every = (int(x) for x in memory["sampler.counters"])
+        want_every = int(memory_like["sampler.counters"][2])
+        if size != stored or sort_every != want_every or not 0 <= since_sort <= sort_every:
+            raise bad(f"memory.safetensors's sampler.counters are ({size}, {since_sort}, {sort_every}); with {stored} "
+                      f"stored transitions the run's config needs ({stored}, 0..{want_every}, {want_every})")

@@ -67,6 +67,28 @@ def _policy_network(method: Any) -> tuple[Any, bool]:
     return q, False
 
 
+def _check_agent(agent: Any, what: str) -> None:
+    """An Agent, by what export reads of it (this layer does not import the API layer above it)."""
+    if not (hasattr(agent, "observation_space") and hasattr(getattr(agent, "_trainer", None), "method")):
+        raise UserError(f"{what} needs a selflearn Agent (Agent.train(...) or Agent.load(folder)), "
+                        f"got {type(agent).__name__}")
+
+
+def _check_count(value: Any, name: str, minimum: int = 1) -> int:
+    """A whole number >= ``minimum`` (bools and floats are refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise UserError(f"{name} must be a whole number >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _check_observation_list(obs_batch: Any, what: str) -> list[Any]:
+    """A non-empty list (or tuple) of observations; one observation or an empty list is refused."""
+    if not isinstance(obs_batch, (list, tuple)) or len(obs_batch) == 0:
+        got = "an empty list" if isinstance(obs_batch, (list, tuple)) else type(obs_batch).__name__
+        raise UserError(f"{what} must be a list of at least one observation, got {got}")
+    return list(obs_batch)
+
+
 class _Graph:
     """A tiny builder: named nodes and constants."""
 
@@ -186,36 +208,78 @@ def export_onnx(agent: Any, path: str | Path) -> Path:
     """Write ``agent``'s greedy policy to ``path`` (atomically); returns the path."""
     from selflearn.fileio import atomic_write_bytes, check_output_file
 
+    _check_agent(agent, "export_onnx")
     path = check_output_file(path, "ONNX output file")
     model = build_graph(agent)
     return atomic_write_bytes(path, model.SerializeToString())
 
 
 def onnx_inputs(agent: Any, obs_batch: list[Any]) -> dict[str, np.ndarray]:
-    """The ONNX graph's input arrays for a list of env observations."""
+    """The ONNX graph's input arrays for a list of env observations (at least one, each of the agent's
+    observation space's shape: one graph input row per observation)."""
+    _check_agent(agent, "onnx_inputs")
+    obs_batch = _check_observation_list(obs_batch, "onnx_inputs' observations")
     space = agent.observation_space
+
+    def part(o: Any, s: spaces.Space, name: str, i: int) -> np.ndarray:
+        dtype = np.int64 if isinstance(s, spaces.Discrete) else np.float32
+        try:
+            x = None if o is None else np.asarray(o, dtype)
+        except (TypeError, ValueError):
+            x = None
+        shape = tuple(s.shape) if s.shape is not None else ()
+        if x is None or x.shape != shape:
+            want = (f"one integer of {s}" if isinstance(s, spaces.Discrete)
+                    else f"{np.dtype(dtype).name} values of shape {shape}")
+            got = f"shape {x.shape}" if x is not None else f"{type(o).__name__} {o!r:.60}"
+            raise UserError(f"observation {i} has the wrong {name}: expected {want}, got {got}")
+        return x
+
     if isinstance(space, spaces.Dict):
-        return {"observation": np.stack([np.asarray(o["observation"], np.float32) for o in obs_batch]),
-                "desired_goal": np.stack([np.asarray(o["desired_goal"], np.float32) for o in obs_batch])}
-    dtype = np.int64 if isinstance(space, spaces.Discrete) else np.float32
-    return {"observation": np.stack([np.asarray(o, dtype) for o in obs_batch])}
+        for i, o in enumerate(obs_batch):
+            if not isinstance(o, dict) or not {"observation", "desired_goal"} <= set(o):
+                raise UserError(f"observation {i} must be a dict with 'observation' and 'desired_goal' "
+                                f"({space}), got {type(o).__name__}")
+        return {k: np.stack([part(o[k], space[k], k, i) for i, o in enumerate(obs_batch)])
+                for k in ("observation", "desired_goal")}
+    return {"observation": np.stack([part(o, space, "shape", i) for i, o in enumerate(obs_batch)])}
 
 
 def session(path: str | Path, threads: int = 1):
-    """An onnxruntime session on ``threads`` cores (1: the embedded case)."""
+    """An onnxruntime session on ``threads`` cores (1: the embedded case) of the ONNX model at ``path``."""
+    threads = _check_count(threads, "threads")
+    if not isinstance(path, (str, Path)):
+        raise UserError(f"session needs the path of an ONNX model file, got {type(path).__name__}")
+    path = Path(path)
+    if not path.is_file():
+        from selflearn.fileio import not_there
+
+        raise UserError(f"ONNX model file {str(path)!r} {not_there(path)}; write one with export_onnx or "
+                        f"'selflearn export'")
     try:
         import onnxruntime as ort
+        from onnxruntime.capi import onnxruntime_pybind11_state as ort_state
     except ImportError:
         raise UserError("running the ONNX policy needs onnxruntime: pip install 'selflearn[export]'") from None
+    ort_errors = tuple(v for v in vars(ort_state).values() if isinstance(v, type) and issubclass(v, Exception))
     options = ort.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = threads
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+    try:
+        return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
+    except ort_errors as exc:
+        reason = str(exc).rsplit("failed:", 1)[-1].strip() or type(exc).__name__
+        raise UserError(f"{str(path)!r} is not an ONNX model onnxruntime can load ({reason}); "
+                        f"write one with export_onnx or 'selflearn export'") from None
 
 
 def measure_latency(path: str | Path, agent: Any, observations: list[Any], repeats: int = 1000) -> dict[str, float]:
-    """Seconds per action with onnxruntime on one core: one observation per call, ``repeats`` calls."""
+    """Seconds per action with onnxruntime on one core: one observation per call, ``repeats`` calls
+    (at least one, over a list of at least one observation)."""
+    _check_agent(agent, "measure_latency")
+    repeats = _check_count(repeats, "repeats")
+    observations = _check_observation_list(observations, "measure_latency's observations")
     sess = session(path, threads=1)
     feeds = [onnx_inputs(agent, [o]) for o in observations]
     for f in feeds[:20]:  # warm-up
@@ -232,7 +296,11 @@ def measure_latency(path: str | Path, agent: Any, observations: list[Any], repea
 
 
 def random_observations(agent: Any, n: int, seed: int = 0) -> list[Any]:
-    """``n`` observations drawn from the agent's observation space (finite bounds clipped to [-10, 10])."""
+    """``n`` >= 1 observations drawn from the agent's observation space (finite bounds clipped to
+    [-10, 10]), from seed ``seed`` >= 0."""
+    _check_agent(agent, "random_observations")
+    n = _check_count(n, "the number of observations n")
+    seed = _check_count(seed, "seed", minimum=0)
     space = agent.observation_space
     rng = np.random.default_rng(seed)
 

@@ -35,7 +35,7 @@ import torch
 from selflearn.errors import NonFiniteError, UserError
 from selflearn.progress import progress as progress_bar
 from selflearn.rl.build import Parts, build, episode_limit
-from selflearn.rl.checkpoint import load_checkpoint, save_checkpoint
+from selflearn.rl.checkpoint import check_arrays, load_checkpoint, save_checkpoint
 from selflearn.rl.config import RunConfig
 from selflearn.rl.interrupt import TrainingInterrupted, stop_signals
 from selflearn.rl.metrics_log import MetricsLog
@@ -169,6 +169,8 @@ class Trainer:
         ckpt = load_checkpoint(directory)
         _check_resumable(ckpt.config, self.config)
         s = ckpt.state
+        check_arrays(directory, ckpt.weights, ckpt.memory, self.method.state_dict()[0], self.memory.state_dict(),
+                     env_steps=s["env_steps"])  # names, shapes, dtypes, finite, counters: before anything loads
         try:
             self.method.load_state_dict(ckpt.weights, s["method"])
             self.memory.load_state_dict(ckpt.memory)
@@ -290,6 +292,7 @@ class Trainer:
         batch_size, learning_starts, train_freq, gradient_steps = c.batch_size, c.learning_starts, c.train_freq, c.gradient_steps
         t = self.env_steps
         obs, info = env.reset(seed=c.seed if self.episode == 0 else None)
+        self._check_observation(obs, "after reset")  # once per episode: a few shape comparisons
         exploration.reset()
         ep_return, ep_len, td_sum, td_count = 0.0, 0, 0.0, 0
         success = info.get("is_success")
@@ -305,7 +308,11 @@ class Trainer:
                 what = "reward" if not math.isfinite(reward) else "observation"
                 raise NonFiniteError(f"the env {c.env.name!r} returned a non-finite {what} at step {ep_len} of episode "
                                      f"{self.episode}; the env, not the learning, needs fixing; {self._kept()}")
-            add(obs, action, reward, next_obs, terminated, info)
+            try:
+                add(obs, action, reward, next_obs, terminated, info)
+            except ValueError:  # a transition that does not fit the storage: an observation off its space?
+                self._check_observation(next_obs, f"at step {ep_len} of episode {self.episode}")
+                raise
             obs = next_obs
             t += 1
             ep_return += reward
@@ -337,6 +344,16 @@ class Trainer:
         return {"episode": self.episode, "return": float(ep_return), "length": ep_len, "env_steps": t,
                 "success": success, "explore": exploration.level(t),
                 "td_abs_mean": td_sum / td_count if td_count else None, "seconds": None}
+
+    def _check_observation(self, obs: Any, when: str) -> None:
+        """Refuse an env observation whose shape is not its declared observation_space's (Box, and the Box parts
+        of a Dict space): the replay memory and the networks are sized by the space."""
+        space = self.env.observation_space
+        problem = _observation_problem(space, obs)
+        if problem is not None:
+            raise UserError(f"the env {self.config.env.name!r} returned an observation {problem} {when}, but its "
+                            f"observation_space is {space}; make the env return observations of its declared "
+                            f"observation_space (or declare the space its observations have)")
 
     def _lower_lr(self) -> str:
         lr = self.config.to_flat().get("lr")
@@ -412,6 +429,26 @@ def _finite(obs: Any) -> bool:
     if isinstance(obs, (float, np.floating)):
         return math.isfinite(obs)
     return True
+
+
+def _observation_problem(space: gym.Space, obs: Any, key: str = "") -> str | None:
+    """What is wrong with ``obs`` for ``space`` ("of shape (5,)", "lacking 'goal'"), None when nothing is.
+    Only shapes (Box) and keys (Dict) are compared: cheap enough for every reset."""
+    if isinstance(space, gym.spaces.Box):
+        shape = np.shape(obs)
+        if shape == space.shape:
+            return None
+        return f"whose {key!r} has shape {shape}" if key else f"of shape {shape}"
+    if isinstance(space, gym.spaces.Dict):
+        if not isinstance(obs, dict):
+            return f"of type {type(obs).__name__}, not a dict"
+        for k, sub in space.spaces.items():
+            if k not in obs:
+                return f"lacking {k!r}"
+            problem = _observation_problem(sub, obs[k], k)
+            if problem is not None:
+                return problem
+    return None
 
 
 def _progress_info(m: dict[str, Any], ev: dict[str, Any] | None) -> str:
