@@ -27,20 +27,9 @@ from selflearn.errors import UserError
 BITFLIP = ["train", "--env", "bitflip", "--n-bits", "4", "--quiet"]
 
 
-@pytest.fixture(scope="module")
-def saved(tmp_path_factory) -> Path:
-    """A checkpoint of 2 bit-flip episodes (400 env steps, capacity 100000)."""
-    ck = tmp_path_factory.mktemp("saved") / "s1"
-    code, _, err = run_cli(BITFLIP + ["--episodes", "2", "--save", str(ck)])
-    assert code == 0, err
-    return ck
-
-
 @pytest.fixture
-def ck(saved, tmp_path) -> Path:
-    copy = tmp_path / "s1"
-    shutil.copytree(saved, copy)
-    return copy
+def ck(bitflip_checkpoint) -> Path:
+    return bitflip_checkpoint    # tests/conftest.py: a fresh copy of a 2-episode bit-flip checkpoint
 
 
 def _metadata(path: Path) -> dict:
@@ -174,23 +163,13 @@ gym.register("test_checkpoint_tensors/OffSpaceReset-v0", entry_point=_OffSpaceEn
 gym.register("test_checkpoint_tensors/OffSpaceStep-v0", entry_point=_OffSpaceEnv)
 
 
-def test_an_observation_off_its_space_at_reset_names_the_env():
+@pytest.mark.parametrize("name, where", [("test_checkpoint_tensors/OffSpaceReset-v0", "after reset"),
+                                         ("test_checkpoint_tensors/OffSpaceStep-v0", "at step 2 of episode 0")])
+def test_an_observation_off_its_space_names_the_env_and_where(name, where):
     from selflearn.agent import Agent
 
-    name = "test_checkpoint_tensors/OffSpaceReset-v0"
     with pytest.raises(UserError) as e:
         Agent.train(env=name, method="dqn", episodes=2, learning_starts=1, batch_size=2)
     message = str(e.value)
-    assert f"the env {name!r} returned an observation of shape (5,) after reset" in message, message
-    assert "Box(-1.0, 1.0, (3,), float32)" in message, message
-
-
-def test_an_observation_off_its_space_at_a_step_names_the_env_and_the_step():
-    from selflearn.agent import Agent
-
-    name = "test_checkpoint_tensors/OffSpaceStep-v0"
-    with pytest.raises(UserError) as e:
-        Agent.train(env=name, method="dqn", episodes=2, learning_starts=1, batch_size=2)
-    message = str(e.value)
-    assert f"the env {name!r} returned an observation of shape (5,) at step 2 of episode 0" in message, message
+    assert f"the env {name!r} returned an observation of shape (5,) {where}" in message, message
     assert "Box(-1.0, 1.0, (3,), float32)" in message, message

@@ -5,7 +5,6 @@ value is blamed on the learning or the env truly, saying a checkpoint is kept on
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import pytest
@@ -17,20 +16,9 @@ DIVERGING_DDPG = ["train", "--env", "pendulum", "--method", "ddpg", "--explore",
                   "--lr", "1e30", "--gamma", "1", "--learning-starts", "10"]
 
 
-@pytest.fixture(scope="module")
-def saved(tmp_path_factory) -> Path:
-    """A checkpoint of 2 bit-flip episodes (400 env steps)."""
-    ck = tmp_path_factory.mktemp("saved") / "s1"
-    code, _, err = run_cli(BITFLIP + ["--episodes", "2", "--save", str(ck)])
-    assert code == 0, err
-    return ck
-
-
 @pytest.fixture
-def ck(saved, tmp_path) -> Path:
-    copy = tmp_path / "s1"
-    shutil.copytree(saved, copy)
-    return copy
+def ck(bitflip_checkpoint) -> Path:
+    return bitflip_checkpoint    # tests/conftest.py: a fresh copy of a 2-episode bit-flip checkpoint
 
 
 def _one_error_line(err: str) -> str:
