@@ -268,22 +268,19 @@ def _check_save_folder(directory: Path, what: str, own: Mapping[str, str]) -> No
     one of ``own`` (folder -> checkpoint id this agent wrote or loaded): a saved run is never replaced by
     another. The same rule as ``selflearn train --save`` (``cli.rl._refuse_to_overwrite_a_checkpoint``)."""
     from selflearn.fileio import check_output_dir
-    from selflearn.rl.checkpoint import FILES
+    from selflearn.rl.checkpoint import saved_checkpoint
 
     if directory.exists() and not directory.is_dir():
         raise UserError(f"{what} {str(directory)!r} is a file, not a folder; give a folder path (it is created if "
                         f"missing)")
     check_output_dir(directory, what)
-    if not directory.is_dir() or not any((directory / name).exists() for name in FILES):
+    held = saved_checkpoint(directory)
+    if held is None:
         return
     cid = _checkpoint_id(directory)
     if cid is not None and own.get(_folder_key(directory)) == cid:
         return  # this agent's own checkpoint: rewriting it loses nothing
-    try:
-        episode = f" at episode {int(json.loads((directory / 'state.json').read_text())['episode'])}"
-    except (OSError, ValueError, KeyError, TypeError):
-        episode = ""
-    raise UserError(f"{what} {str(directory)!r} already holds a checkpoint{episode} of another run, which saving "
+    raise UserError(f"{what} {str(directory)!r} already holds {held} of another run, which saving "
                     f"here would replace; give another folder (or delete this one to start again), or use that "
                     f"run with Agent.load({str(directory)!r}) / continue it with 'selflearn train --resume "
                     f"{directory}'")

@@ -3,6 +3,7 @@
 * :func:`check_seed`: a seed (and the ``count - 1`` seeds after it, for commands that run paired seeds
   ``seed .. seed + count - 1``) must lie in ``0 .. 2**32 - 1``, the range every generator in the
   project accepts (numpy, torch, Gymnasium, Python's ``random``).
+* :func:`check_whole`: a whole number (not a bool, a float or a string) at least some minimum.
 * :func:`check_number`: a float that must be finite and inside an interval, e.g. ``0 < lr``,
   ``0 <= gamma <= 1``; NaN and infinities are refused by name.
 * :func:`check_memory`: an estimate of the bytes a run will allocate, compared with the memory this
@@ -16,6 +17,8 @@ from __future__ import annotations
 
 import math
 import os
+
+import numpy as np
 from pathlib import Path
 
 from selflearn.errors import UserError
@@ -34,6 +37,15 @@ def check_seed(seed: object, what: str = "--seed", count: int = 1) -> int:
         fix = "seeds are not negative" if seed < 0 else "choose a smaller seed"
         raise UserError(f"{what} must be in 0..{MAX_SEED}, got {seed}{span}; {fix}")
     return seed
+
+
+def check_whole(value: object, what: str, minimum: int = 1, hint: str = "") -> int:
+    """``value`` as an int >= ``minimum`` (Python or numpy integers; bools, floats and strings refused);
+    UserError naming ``what`` otherwise (``hint``: what the value means, added to the message)."""
+    whole = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if not whole or value < minimum:  # type: ignore[operator]
+        raise UserError(f"{what} must be a whole number >= {minimum}{hint}, got {value!r}")
+    return int(value)  # type: ignore[arg-type]
 
 
 def check_number(value: object, what: str, *, low: float | None = None, high: float | None = None,
@@ -107,4 +119,5 @@ def check_memory(need_bytes: float, what: str, fix: str, available: int | None =
                         f"{format_bytes(available)} available; {fix}")
 
 
-__all__ = ["MAX_SEED", "available_memory_bytes", "check_memory", "check_number", "check_seed", "format_bytes"]
+__all__ = ["MAX_SEED", "available_memory_bytes", "check_memory", "check_number", "check_seed", "check_whole",
+           "format_bytes"]

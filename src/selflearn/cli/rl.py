@@ -227,16 +227,12 @@ def train(
 def _refuse_to_overwrite_a_checkpoint(save: Path) -> None:
     """A new run never writes over a saved one: rerunning an interrupted ``train --save DIR`` would otherwise
     start again from episode 0 and replace the checkpoint it could have resumed."""
-    from selflearn.rl.checkpoint import FILES
+    from selflearn.rl.checkpoint import saved_checkpoint
 
-    if not save.is_dir() or not any((save / name).exists() for name in FILES):
-        return
-    try:
-        episode = f" at episode {int(json.loads((save / 'state.json').read_text())['episode'])}"
-    except (OSError, ValueError, KeyError, TypeError):
-        episode = ""
-    raise UserError(f"--save folder {str(save)!r} already holds a checkpoint{episode}; continue it with --resume "
-                    f"{save}, or give another --save folder (or delete this one to start again)")
+    held = saved_checkpoint(save)
+    if held is not None:
+        raise UserError(f"--save folder {str(save)!r} already holds {held}; continue it with --resume {save}, or "
+                        f"give another --save folder (or delete this one to start again)")
 
 
 def _print_summary(result: dict[str, Any]) -> None:

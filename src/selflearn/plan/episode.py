@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.errors import UserError
-from selflearn.limits import check_seed
+from selflearn.limits import check_seed, check_whole
 from selflearn.plan.belief import BootstrapFilter, ParticleBelief
 from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory
@@ -107,8 +107,7 @@ def _checked_arguments(domain, seed, params, guide, n_particles, problem_options
             raise UserError(f"run_episode's guide must be an object with propose_action(node, rng) and "
                             f"value(node, state, rng) (or None for unguided POMCPOW); {guide!r} has no "
                             f"{', '.join(missing)}{hint}")
-    if isinstance(n_particles, (bool, np.bool_)) or not isinstance(n_particles, (int, np.integer)) or n_particles < 1:
-        raise UserError(f"run_episode's n_particles must be a whole number >= 1 (default 100), got {n_particles!r}")
+    check_whole(n_particles, "run_episode's n_particles", hint=" (default 100)")
     for what, options in (("problem_options", problem_options), ("filter_options", filter_options)):
         if options is not None and not isinstance(options, Mapping):
             raise UserError(f"run_episode's {what} must be a dict of keyword arguments or None, got {options!r}")

@@ -78,6 +78,19 @@ def save_checkpoint(directory: str | Path, config: RunConfig, state: dict[str, A
     return directory
 
 
+def saved_checkpoint(directory: str | Path) -> str | None:
+    """What a folder holds that a new save would replace: "a checkpoint" (with its episode when state.json
+    says it) if any checkpoint file is there, else None. The one test of "a saved run is never replaced"
+    (``selflearn train --save``, ``Agent.save``)."""
+    directory = Path(directory)
+    if not directory.is_dir() or not any((directory / name).exists() for name in FILES):
+        return None
+    try:
+        return f"a checkpoint at episode {int(json.loads((directory / 'state.json').read_text())['episode'])}"
+    except (OSError, ValueError, KeyError, TypeError):
+        return "a checkpoint"
+
+
 def read_config(directory: str | Path) -> RunConfig:
     """The RunConfig stored in a checkpoint folder (UserError when missing or malformed)."""
     # Alike in shape to RunConfig.from_toml (check the file, parse it, one line per failure), but a

@@ -31,6 +31,7 @@ import numpy as np
 from gymnasium import spaces
 
 from selflearn.errors import UserError
+from selflearn.limits import check_whole
 
 OPSET = 17
 SUPPORTED = "Box, MultiBinary or Discrete observations (and goal dicts of Box/MultiBinary parts)"
@@ -72,13 +73,6 @@ def _check_agent(agent: Any, what: str) -> None:
     if not (hasattr(agent, "observation_space") and hasattr(getattr(agent, "_trainer", None), "method")):
         raise UserError(f"{what} needs a selflearn Agent (Agent.train(...) or Agent.load(folder)), "
                         f"got {type(agent).__name__}")
-
-
-def _check_count(value: Any, name: str, minimum: int = 1) -> int:
-    """A whole number >= ``minimum`` (bools and floats are refused)."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise UserError(f"{name} must be a whole number >= {minimum}, got {value!r}")
-    return int(value)
 
 
 def _check_observation_list(obs_batch: Any, what: str) -> list[Any]:
@@ -247,7 +241,7 @@ def onnx_inputs(agent: Any, obs_batch: list[Any]) -> dict[str, np.ndarray]:
 
 def session(path: str | Path, threads: int = 1):
     """An onnxruntime session on ``threads`` cores (1: the embedded case) of the ONNX model at ``path``."""
-    threads = _check_count(threads, "threads")
+    threads = check_whole(threads, "threads")
     if not isinstance(path, (str, Path)):
         raise UserError(f"session needs the path of an ONNX model file, got {type(path).__name__}")
     path = Path(path)
@@ -278,7 +272,7 @@ def measure_latency(path: str | Path, agent: Any, observations: list[Any], repea
     """Seconds per action with onnxruntime on one core: one observation per call, ``repeats`` calls
     (at least one, over a list of at least one observation)."""
     _check_agent(agent, "measure_latency")
-    repeats = _check_count(repeats, "repeats")
+    repeats = check_whole(repeats, "repeats")
     observations = _check_observation_list(observations, "measure_latency's observations")
     sess = session(path, threads=1)
     feeds = [onnx_inputs(agent, [o]) for o in observations]
@@ -299,8 +293,8 @@ def random_observations(agent: Any, n: int, seed: int = 0) -> list[Any]:
     """``n`` >= 1 observations drawn from the agent's observation space (finite bounds clipped to
     [-10, 10]), from seed ``seed`` >= 0."""
     _check_agent(agent, "random_observations")
-    n = _check_count(n, "the number of observations n")
-    seed = _check_count(seed, "seed", minimum=0)
+    n = check_whole(n, "the number of observations n")
+    seed = check_whole(seed, "seed", minimum=0)
     space = agent.observation_space
     rng = np.random.default_rng(seed)
 

@@ -84,23 +84,18 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
     return greedy_summary(episodes, returns, lengths, successes)
 
 
-def _whole(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-
-
 def check_greedy_args(episodes: Any, max_steps: Any = None, seed: Any = None) -> tuple[int, int | None, int | None]:
     """``(episodes, max_steps, seed)`` of a greedy evaluation as ints: episodes a whole number >= 1, max_steps
     one >= 1 or None, seed one in 0..2**32-1 or None; a UserError naming the argument otherwise."""
-    from selflearn.limits import check_seed
+    from selflearn.limits import check_seed, check_whole
 
-    if not _whole(episodes) or episodes < 1:
-        raise UserError(f"episodes must be a whole number >= 1, got {episodes!r}")
-    if max_steps is not None and (not _whole(max_steps) or max_steps < 1):
-        raise UserError(f"max_steps must be a whole number >= 1 (the most steps per episode) or None (until the "
-                        f"env ends the episode), got {max_steps!r}")
+    episodes = check_whole(episodes, "episodes")
+    if max_steps is not None:
+        max_steps = check_whole(max_steps, "max_steps", hint=" (the most steps per episode) or None (until the env "
+                                                             "ends the episode)")
     if seed is not None:
-        seed = check_seed(int(seed) if _whole(seed) else seed, "seed")
-    return int(episodes), None if max_steps is None else int(max_steps), seed
+        seed = check_seed(int(seed) if isinstance(seed, np.integer) else seed, "seed")
+    return episodes, max_steps, seed
 
 
 def greedy_summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:

@@ -64,9 +64,11 @@ def build_memory(name: str, env: gym.Env, capacity: int, base: str = "expr", see
     if unknown:   # a typo (alpah=0.6) would otherwise change nothing, silently
         what = name if base_entry is None else f"{name} over {base}"
         raise UserError(f"memory {what} takes no {', '.join(unknown)}; its keys: {', '.join(sorted(taken)) or 'none'}")
-    capacity = _whole_number(capacity, "capacity", 1)
+    from selflearn.limits import check_whole
+
+    capacity = check_whole(capacity, "capacity")
     if total_steps is not None:
-        total_steps = _whole_number(total_steps, "total_steps", 1)
+        total_steps = check_whole(total_steps, "total_steps")
     if seed is not None:
         from selflearn.limits import check_seed
 
@@ -78,14 +80,6 @@ def build_memory(name: str, env: gym.Env, capacity: int, base: str = "expr", see
     except MemoryError:
         raise UserError(f"a replay memory of {capacity} transitions does not fit in this machine's memory; "
                         f"lower capacity") from None
-
-
-def _whole_number(value: Any, what: str, least: int) -> int:
-    from selflearn.errors import UserError
-
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-        raise UserError(f"{what} must be a whole number >= {least}, got {value!r}")
-    return int(value)
 
 
 def _from_flat(entry: Any, flat: Mapping[str, Any]) -> ComponentParams:
