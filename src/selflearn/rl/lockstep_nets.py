@@ -60,13 +60,17 @@ class StackedParams:
         self.layout, self.tanh_out = layouts[0]
         if len({tuple(f.flat.shape) for _, f in nets}) != 1 or any(l != layouts[0] for l in layouts):
             raise ValueError("lockstep agents must have networks of the same shape")
+        # a group of one keeps the single agent's layout (its kernels then read the same memory the same way)
+        self.transposed = len(nets) > 1
         self.flat = torch.stack([self._to_stack(f.flat) for _, f in nets]).contiguous()
         self.grad = torch.zeros_like(self.flat)
         self._views()
 
-    # Each weight block is stored transposed, W^T (in, out) row-major, inside an agent's row: the batched
-    # matmuls then read it without a strided transpose (about twice as fast for [64, 64] layers). On our
-    # BLAS the matmuls give the same bits for either layout. Adam is elementwise, but torch's fused CPU
+    # With K > 1 each weight block is stored transposed, W^T (in, out) row-major, inside an agent's row: the
+    # batched matmuls then read it without a strided transpose (about twice as fast for [64, 64] layers).
+    # Some BLAS builds give the same bits for either layout (MKL on the Intel VM of docs/benchmarks.md),
+    # others do not (the same torch wheel on an AMD EPYC VM): so a group of one keeps the single agent's
+    # (out, in) layout and kernels, and is bitwise the single-agent run on either. Adam is elementwise, but torch's fused CPU
     # kernel runs the last (numel mod vector width) elements of its buffer on a scalar path that rounds
     # v = b2 v + (1 - b2) g^2 differently from the vectorised body (about 1 element in 4 differs in its
     # last bit): so which parameters end the stacked (K, P) buffer (this layout, the group size, an agent's
@@ -76,12 +80,16 @@ class StackedParams:
     # tensor list would give every agent the tail of its run alone, at the price of changing stored cells.
     def _to_stack(self, single: torch.Tensor) -> torch.Tensor:
         out = single.clone()
+        if not self.transposed:
+            return out
         for w_off, _, n_out, n_in in self.layout:
             out[w_off:w_off + n_out * n_in] = single[w_off:w_off + n_out * n_in].view(n_out, n_in).t().reshape(-1)
         return out
 
     def _from_stack(self, row: torch.Tensor) -> torch.Tensor:
         out = row.clone()
+        if not self.transposed:
+            return out
         for w_off, _, n_out, n_in in self.layout:
             out[w_off:w_off + n_out * n_in] = row[w_off:w_off + n_out * n_in].view(n_in, n_out).t().reshape(-1)
         return out
@@ -89,19 +97,21 @@ class StackedParams:
     def _views(self) -> None:
         k = self.flat.shape[0]
         flat_np = self.flat.numpy()
-        self.w, self.w_t, self.b, self.b3, self.gw_t, self.gb, self.w_t_np, self.b_np = ([] for _ in range(8))
+        self.w, self.w_t, self.b, self.b3, self.gw_t, self.gb, self.b_np = ([] for _ in range(7))
         for w_off, b_off, n_out, n_in in self.layout:
-            w_t = self.flat[:, w_off:w_off + n_out * n_in].view(k, n_in, n_out)       # W^T, rows contiguous
+            block = slice(w_off, w_off + n_out * n_in)
+            if self.transposed:          # W^T (in, out), rows contiguous
+                w_t, gw_t = self.flat[:, block].view(k, n_in, n_out), self.grad[:, block].view(k, n_in, n_out)
+            else:                        # the single agent's W (out, in)
+                w_t = self.flat[:, block].view(k, n_out, n_in).transpose(1, 2)
+                gw_t = self.grad[:, block].view(k, n_out, n_in).transpose(1, 2)
             b = self.flat[:, b_off:b_off + n_out]
             self.w_t.append(w_t)
             self.w.append(w_t.transpose(1, 2))
             self.b.append(b)
             self.b3.append(b.unsqueeze(1))
-            self.gw_t.append(self.grad[:, w_off:w_off + n_out * n_in].view(k, n_in, n_out))
+            self.gw_t.append(gw_t)
             self.gb.append(self.grad[:, b_off:b_off + n_out])
-            w_np = flat_np[:, w_off:w_off + n_out * n_in].reshape(k, n_in, n_out)
-            assert np.shares_memory(w_np, flat_np)
-            self.w_t_np.append(w_np)                                        # (K, in, out), live
             self.b_np.append(flat_np[:, b_off:b_off + n_out][:, None, :])  # (K, 1, out), live
         # acting reads W in the single agent's (out, in) layout through a transposed view, as
         # ``FlatParams.forward_np`` does (numpy's matmul rounds differently for the other layout): copies,
@@ -113,7 +123,7 @@ class StackedParams:
         self.single = k == 1
         if self.single:      # the one agent's 2-D views, for the single agent's kernels
             self.w_t1, self.w1, self.b1 = [w[0] for w in self.w_t], [w[0] for w in self.w], [b[0] for b in self.b]
-            self.gw_t1, self.gb1 = [g[0] for g in self.gw_t], [g[0] for g in self.gb]
+            self.gw1, self.gb1 = [g[0].t() for g in self.gw_t], [g[0] for g in self.gb]   # dL/dW (out, in)
 
     def changed(self) -> None:
         """The parameters were updated (an optimizer step): acting's weight copies are stale."""
@@ -194,15 +204,15 @@ class StackedParams:
         return None
 
     def _backward_one(self, keep, d, params, input_grad):
-        """``backward`` of a group of one on 2-D tensors, with ``torch.mm`` (the single agent's kernel)."""
+        """``backward`` of a group of one on 2-D tensors: ``FlatParams.backward``'s kernels, op for op."""
         d = d * (1.0 - keep[-1].square()) if self.tanh_out else d
         for i in range(self.last, -1, -1):
             h = keep[i]
             if params:
-                self.gw_t1[i].copy_(torch.mm(h.t(), d))
+                torch.mm(d.t(), h, out=self.gw1[i])
                 torch.sum(d, 0, out=self.gb1[i])
             if i > 0:
-                d = _relu_backward(torch.mm(d, self.w1[i]), h, 0.0)
+                d = torch.mm(d, self.w1[i]).mul_(h.sign())
             elif input_grad:
                 return torch.mm(d, self.w1[i])
         return None
