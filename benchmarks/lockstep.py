@@ -16,12 +16,15 @@ does not inflate.
     python benchmarks/lockstep.py --episodes 2 --repeats 3
     python benchmarks/lockstep.py --ks 8 --repeats 3 --budget
 
-``--budget`` adds two columns, each a fraction of the 4x target's budget (the K sequential runs' CPU
+``--budget`` adds three columns, each a fraction of the 4x target's budget (the K sequential runs' CPU
 seconds / 4): the CPU seconds the group spent in its batched updates (``UpdateClock`` around the stacked
 method's ``update``, in the timed run), and of those, in its matmuls (``torch.bmm``/``baddbmm``,
 ``mm``/``addmm`` for a group of one; ``MatmulClock``, in one more run of the group, as the mode's own
-cost inflates the run). At 1.0 the updates alone would use the whole budget, with nothing left for the
-env steps, exploration, sampling, acting and tests.
+cost inflates the run); and the floor, the CPU seconds those matmuls' floating-point operations would
+take at the core's fp32 peak (``peak_matmul_flops``, measured first). At 1.0 the updates alone would use
+the whole budget, with nothing left for the env steps, exploration, sampling, acting and tests. The last
+column, 4 / floor, is the ratio lockstep could reach if everything but its matmuls cost nothing and they
+ran at the peak: the arithmetic's own ceiling on this machine, for the paper's network and batch.
 """
 
 from __future__ import annotations
@@ -62,15 +65,17 @@ def configs(combo: dict, k: int, episodes: int, n_bits: int) -> list[RunConfig]:
 
 
 class MatmulClock(TorchFunctionMode):
-    """While active: the CPU seconds (``time.thread_time``) and the number of calls spent inside the stacked
-    networks' matmuls. Every other torch call passes through untimed (the mode's own cost inflates the
-    run's total, so the total comes from a run without it)."""
+    """While active: the CPU seconds (``time.thread_time``), the number of calls and the floating-point
+    operations (2 m k n per product, the bias add not counted) of the stacked networks' matmuls. Every
+    other torch call passes through untimed (the mode's own cost inflates the run's total, so the total
+    comes from a run without it)."""
 
     MATMULS = (torch.bmm, torch.baddbmm, torch.mm, torch.addmm)
+    WITH_BIAS = (torch.baddbmm, torch.addmm)      # (bias, a, b): the product is of args 1 and 2
 
     def __init__(self):
         super().__init__()
-        self.seconds, self.calls = 0.0, 0
+        self.seconds, self.calls, self.flops = 0.0, 0, 0
 
     def __torch_function__(self, func, types, args=(), kwargs=None):
         if func not in self.MATMULS:
@@ -79,7 +84,24 @@ class MatmulClock(TorchFunctionMode):
         out = func(*args, **(kwargs or {}))
         self.seconds += time.thread_time() - t0
         self.calls += 1
+        a, b = args[1:3] if func in self.WITH_BIAS else args[:2]
+        self.flops += 2 * a.numel() * b.shape[-1]   # (.., m, k) @ (.., k, n): 2 m k n per agent
         return out
+
+
+def peak_matmul_flops(sizes=(512, 1024, 2048), seconds: float = 0.5) -> float:
+    """The core's fp32 matmul throughput, FLOP per CPU second: the best of large square ``torch.mm`` on
+    one thread (the kernel the networks' products use, where it is at its most efficient)."""
+    best = 0.0
+    for n in sizes:
+        a, b, c = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
+        torch.mm(a, b, out=c)
+        reps, t0 = 0, time.thread_time()
+        while reps < 3 or time.thread_time() - t0 < seconds:
+            torch.mm(a, b, out=c)
+            reps += 1
+        best = max(best, 2 * n ** 3 * reps / (time.thread_time() - t0))
+    return best
 
 
 class UpdateClock:
@@ -127,13 +149,14 @@ def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False) -> dict[
             lock_s, lock_cpu = time.perf_counter() - t0, time.thread_time() - c0
         steps = sum(int(r["env_steps"]) for r in group)
         assert steps == sum(single_steps[:k])                      # the same work on both sides
-        update_cpu = matmul_cpu = None
+        update_cpu = matmul_cpu = matmul_flops = None
         if budget:
             update_cpu = updates.seconds
             with MatmulClock() as clock:
                 train_group(cfgs[:k])
-            matmul_cpu = clock.seconds
-        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, update_cpu, matmul_cpu)
+            matmul_cpu, matmul_flops = clock.seconds, clock.flops
+        out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, update_cpu, matmul_cpu,
+                  matmul_flops)
     return out
 
 
@@ -167,10 +190,15 @@ def main() -> None:
     print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}, "
           f"repeats={a.repeats}")
-    share_head = " group's updates / 4x budget | their matmuls / 4x budget |" if a.budget else ""
+    peak = peak_matmul_flops() if a.budget else None
+    if peak:
+        print(f"# the core's fp32 matmul peak (torch.mm, one thread, best of 512/1024/2048 squares): "
+              f"{peak / 1e9:.0f} GFLOP per CPU second")
+    share_head = (" group's updates / 4x budget | their matmuls / 4x budget | their FLOPs at the peak / 4x budget"
+                  " | ratio ceiling |") if a.budget else ""
     print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"
           + share_head)
-    print("|---|---|---|---|---|---|" + ("---|---|" if a.budget else ""))
+    print("|---|---|---|---|---|---|" + ("---|---|---|---|" if a.budget else ""))
     rows = []
     for name in a.combos:
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
@@ -192,6 +220,12 @@ def main() -> None:
                     rows[-1][key] = shares
                     share += f" {statistics.median(shares):.2f}" + (f" ({min(shares):.2f}-{max(shares):.2f})"
                                                                    if len(shares) > 1 else "") + " |"
+                # the floor: the group's matmul FLOPs at the core's peak, against the budget; and the ratio
+                # lockstep would reach if every other part of its run cost nothing and its matmuls ran at peak
+                floor = statistics.median(p[k][6] / peak / (p[k][2] / 4) for p in passes)
+                rows[-1].update(matmul_flops=passes[0][k][6], peak_flops_per_s=peak, floor_share_of_4x_budget=floor,
+                                ratio_ceiling=4 / floor)
+                share += f" {floor:.2f} | {4 / floor:.1f}x |"
             print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |{share}", flush=True)
     if a.json:
         with open(a.json, "w") as f:

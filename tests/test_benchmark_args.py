@@ -176,7 +176,73 @@ def test_the_budget_clocks_time_every_update_and_matmul_of_a_lockstep_group_and_
     assert update_clock.calls == updates
     assert 0.0 < update_clock.seconds < update_total
     assert clock.calls == 14 * updates
+    # FLOPs, 2 m k n per product: input 4 (the bits; without hindsight the goal is not an input), layers
+    # 4-16-16-4, batch 16, 2 agents; 3 forwards and dL/dW of every layer, dL/dx of the two upper layers
+    layer_flops = [2 * 16 * n_in * n_out for n_in, n_out in ((4, 16), (16, 16), (16, 4))]
+    assert clock.flops == 2 * updates * (4 * sum(layer_flops) + layer_flops[1] + layer_flops[2])
     assert 0.0 < clock.seconds < total
     assert clock.seconds < update_clock.seconds                # the matmuls are inside the updates
     torch.bmm(torch.ones(1, 2, 2), torch.ones(1, 2, 2))      # outside the mode: not counted
     assert clock.calls == 14 * updates
+
+
+def test_the_peak_is_the_throughput_of_the_square_matmuls_it_times(monkeypatch):
+    """peak_matmul_flops counts 2 n^3 per product of the sizes it is given, over the CPU seconds it took."""
+    import time
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    import lockstep
+
+    clock = iter(range(0, 10_000))
+    monkeypatch.setattr(lockstep.time, "thread_time", lambda: float(next(clock)))   # 1 s per reading
+    # n = 4, seconds=0: the 3 products it always times, between a first reading (0), the loop's check (1)
+    # and the last reading (2): 3 products of 2 n^3 in 2 s
+    assert lockstep.peak_matmul_flops(sizes=(4,), seconds=0.0) == 2 * 4 ** 3 * 3 / 2
+    real = lockstep.peak_matmul_flops(sizes=(64,), seconds=0.01)  # a real measurement is positive
+    monkeypatch.undo()
+    assert real > 0
+
+
+def _lookup_doc(winners: dict, noise: dict, verdicts: dict) -> dict:
+    """A lookup document in the shape ``selflearn report`` writes: cells (action, state, reward) -> winner."""
+    table = [dict(action_space=cell[0], state_space=cell[1], reward=cell[2], within_noise=noise.get(cell),
+                  winner=None if w is None else dict(method=w[0], memory=w[1], exploration="EG", batch_size=64))
+             for cell, w in winners.items()]
+    claims = [dict(claim=name, verdict=v, text=f"{v} text") for name, v in verdicts.items()]
+    return dict(source="test", table=table, claims=claims)
+
+
+def test_the_lookup_agreement_gives_each_cell_and_claim_its_verdict(monkeypatch):
+    """benchmarks/lookup_agreement.py: same / same method / a tie broken the other way / differs, per cell;
+    the same verdict or not, per claim."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    from lookup_agreement import compare, markdown
+
+    cells = [("discrete", "discrete", r) for r in ("shaped", "non-shaped")] + \
+            [("continuous", "continuous", r) for r in ("shaped", "non-shaped")] + [("continuous", "discrete", "shaped")]
+    a = _lookup_doc(dict(zip(cells, [("DDQN", "EXPR"), ("DDQN", "HER(EXPR)"), ("DDPG", "EXPR"), ("DDPG", "PPROP"),
+                                     None])),
+                    {cells[2]: False, cells[3]: False}, {"c1": "supported", "c2": "within noise"})
+    b = _lookup_doc(dict(zip(cells, [("DDQN", "EXPR"), ("DDQN", "PPROP"), ("DQN", "EXPR"), ("DQN", "PPROP"),
+                                     ("DDPG", "EXPR")])),
+                    {cells[2]: True, cells[3]: False}, {"c1": "supported", "c2": "contradicted"})
+    result = compare(a, b)
+    assert [c["verdict"] for c in result["cells"]] == ["same", "same method", "differs, a tie", "differs",
+                                                       "not measured"]
+    assert result["cell_counts"] == {"same": 1, "same method": 1, "differs, a tie": 1, "differs": 1,
+                                     "not measured": 1}
+    assert [c["same"] for c in result["claims"]] == [True, False] and result["claims_same"] == 1
+    text = markdown(result, ("A", "B"))
+    assert "| discrete | discrete | non-shaped | DDQN, HER(EXPR) (EG, 64) | DDQN, PPROP (EG, 64) | same method |" in text
+    assert "DQN, EXPR (EG, 64) (within noise)" in text and "Claims with the same verdict: 1 of 2." in text
+
+
+@pytest.mark.parametrize("content, words", [
+    (None, "cannot be read"), ("{not json", "is not a lookup table"), ('{"table": 1}', "has no 'table' and 'claims'")])
+def test_a_lookup_table_that_is_not_one_is_one_line(tmp_path, content, words):
+    bad = tmp_path / "lookup_table.json"
+    if content is not None:
+        bad.write_text(content)
+    code, err = _run("lookup_agreement.py", str(bad), str(bad))
+    assert code == 2 and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and words in err and str(bad) in err, err

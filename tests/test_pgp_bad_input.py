@@ -119,3 +119,29 @@ def test_run_checks_the_training_settings_before_collecting(tmp_path):
 
     with pytest.raises(UserError, match="--lr must be a finite number"):
         PipelineConfig.quick(out=str(tmp_path / "r"), train=dict(lr=float("inf"))).check()
+
+
+@pytest.mark.parametrize("flags, named", [
+    (["--episodes", "5"], "--episodes"),
+    (["--eval-episodes", "5", "--sims", "10"], "--sims, --eval-episodes"),
+    (["--data-sizes", "10", "--study-sims", "40"], "--data-sizes, --study-sims"),
+])
+def test_run_refuses_a_budget_that_quick_would_drop(tmp_path, flags, named):
+    refused(["pgp", "run", "--out", str(tmp_path / "r"), "--workers", "1", "--quick", *flags], named, "--quick")
+    assert not (tmp_path / "r").exists()
+
+
+def test_run_quick_keeps_the_share_of_failures_it_is_given(tmp_path, monkeypatch):
+    import selflearn.experiments.pgp_pipeline as pipeline
+
+    seen = []
+
+    def fake_run(cfg, **_):
+        seen.append(cfg)
+        return {"claims": []}
+
+    monkeypatch.setattr(pipeline, "run_pipeline", fake_run)
+    for argv, share in ((["--keep-failures", "0.25"], 0.25), ([], 1.0)):
+        code, _, err = run_cli(["pgp", "run", "--out", str(tmp_path / "r"), "--workers", "1", "--quick", *argv])
+        assert code == 0, err
+        assert seen[-1].keep_failures == share and seen[-1].episodes == pipeline.PipelineConfig.quick().episodes

@@ -35,6 +35,16 @@ def _params(pairs: list[str], hint: bool) -> dict:
     return {k: v for k, v in params.items() if k in given or (hint and k == "first_step_hint")}
 
 
+#: the run_cmd options that ``--quick`` replaces with its own values
+QUICK_BUDGETS = ("episodes", "data_sizes", "eval_sims", "eval_episodes", "study_sims")
+
+
+def _from_command_line(ctx: typer.Context, name: str) -> bool:
+    """Whether the command's option ``name`` was given on the command line (not left at its default)."""
+    source = ctx.get_parameter_source(name)
+    return source is not None and source.name == "COMMANDLINE"
+
+
 def _ints(text: str, name: str) -> tuple[int, ...]:
     try:
         vals = tuple(sorted({int(x) for x in text.split(",") if x.strip()}))
@@ -111,6 +121,7 @@ def train_cmd(
 
 @pgp_app.command("run")
 def run_cmd(
+    ctx: typer.Context,
     out: Path = typer.Option(Path("results/pgp"), "--out", help="output folder (data, models, results, report)"),
     workers: int = typer.Option(2, "--workers", help="worker processes"),
     ray_address: str = typer.Option(None, "--ray-address", help="run the episodes on a Ray cluster"),
@@ -143,9 +154,15 @@ def run_cmd(
     study = _ints(study_sims, "--study-sims") if study_sims.strip() else ()
     cfg = PipelineConfig(episodes=episodes, data_sizes=sizes, eval_sims=budgets, eval_episodes=eval_episodes,
                          study_sims=study, keep_failures=keep_failures, **common)
-    cfg.check()  # every flag, those --quick replaces (--episodes, --eval-episodes, --keep-failures, ...) too
+    cfg.check()  # every flag, those --quick replaces (--episodes, --eval-episodes, ...) too
     if quick:
-        cfg = PipelineConfig.quick(**common)
+        # --quick sets the budgets; one given beside it would be silently dropped, so it is refused
+        given = [f"--{name.replace('_', '-')}" for name in QUICK_BUDGETS if _from_command_line(ctx, name)]
+        given = ["--sims" if g == "--eval-sims" else g for g in given]
+        if given:
+            raise UserError(f"--quick sets its own budgets, so {', '.join(given)} would be ignored; drop "
+                            f"{'them' if len(given) > 1 else 'it'} or drop --quick")
+        cfg = PipelineConfig.quick(**common, keep_failures=keep_failures)
     if steps is not None:
         cfg.train = {**cfg.train, "steps": steps}
     if policy_phase is not None:
