@@ -372,6 +372,13 @@ CASES: list[tuple[str, list[str], str]] = [
     ("fetch-pairs-0", ["fetch", "check", "--pairs", "0"], r"--pairs"),
     ("fetch-seed-negative", ["fetch", "check", "--pairs", "2", "--seed", "-1"], r"--seed.*not negative"),
     ("fetch-unknown-option", ["fetch", "check", "--episodes", "3"], r"see 'selflearn fetch check --help'"),
+    # -- an empty path is the current folder to pathlib, never what was meant
+    ("train-save-empty", ["train", "--save", "", "--episodes", "1"], r"--save was given an empty path"),
+    ("train-resume-empty-with-equals", ["train", "--resume="], r"--resume was given an empty path"),
+    ("auto-save-empty", RACE + ["--save", ""], r"--save was given an empty path"),
+    ("report-out-empty", ["report", "--out", ""], r"--out was given an empty path"),
+    ("pgp-run-out-empty", ["pgp", "run", "--out", "", "--quick"], r"--out was given an empty path"),
+    ("play-render-empty", ["play", "--load", "agent", "--render", ""], r"--render was given an empty path"),
 ]
 
 
@@ -436,3 +443,14 @@ def test_reading_a_store_that_holds_cells_creates_nothing_beside_it(tmp_path):
     assert code == 0, err
     assert hashlib.sha256(store.read_bytes()).hexdigest() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["p.sqlite", "rep"]
+
+
+def test_only_path_flags_of_the_named_command_are_checked_for_empty_values():
+    from selflearn.cli import _empty_path
+
+    assert _empty_path(["train", "--save", "."]) is None                  # the current folder, said so
+    assert _empty_path(["pgp", "run", "--study-sims", "", "--quick"]) is None   # an empty list of budgets
+    assert _empty_path(["pgp", "run", "--out", ""]) == "--out"
+    assert _empty_path(["pgp", "collect", "--out="]) == "--out"
+    assert _empty_path(["train", "--config", "", "--save", ""]) == "--config"
+    assert _empty_path(["list", "--save", ""]) is None                   # not a flag of list: typer's own error

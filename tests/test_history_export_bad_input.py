@@ -214,7 +214,7 @@ def test_onnx_inputs_needs_observations_of_the_right_shape(agent):
         onnx_inputs(agent, np.zeros(4))
     with pytest.raises(UserError, match="onnx_inputs needs a selflearn Agent"):
         onnx_inputs(None, [np.zeros(4)])
-    assert onnx_inputs(agent, [np.zeros(4), [1, 2, 3, 4]])["observation"].shape == (2, 4)
+    assert onnx_inputs(agent, [np.zeros(4), [1, 2, 0.1, 4]])["observation"].shape == (2, 4)
 
 
 @pytest.mark.parametrize("n", [0, -1, 2.5])
@@ -229,3 +229,25 @@ def test_random_observations_seed_and_agent(agent):
     with pytest.raises(UserError, match="random_observations needs a selflearn Agent"):
         random_observations(object(), 3)
     assert len(random_observations(agent, 3)) == 3
+
+
+def test_onnx_inputs_refuses_values_outside_the_observation_space(agent):
+    """Shapes alone are not enough: a NaN or a value beyond a bound gives the graph an input no env sends."""
+    with pytest.raises(UserError, match=r"observation 1\[1\] is nan; the agent expects finite numbers"):
+        onnx_inputs(agent, [np.zeros(4), np.array([0.0, np.nan, 0.0, 0.0])])
+    high = agent.observation_space.high.astype(np.float64)
+    beyond = np.where(np.isfinite(high), high * 2 + 1, 0.0)
+    with pytest.raises(UserError, match=r"observation 0\[0\] = .* is outside the agent's observation space"):
+        onnx_inputs(agent, [beyond])
+
+
+def test_onnx_inputs_refuses_a_fraction_for_a_discrete_observation(tmp_path):
+    """Discrete(16) (FrozenLake): 2.7 is not a state; it used to be cut to 2 silently."""
+    from selflearn import Agent
+
+    frozen = Agent.train(env="FrozenLake-v1", method="dqn", steps=30, learning_starts=10, batch_size=8,
+                         eval_episodes=1)
+    assert onnx_inputs(frozen, [2, np.int64(5)])["observation"].tolist() == [2, 5]
+    for bad in (2.7, 16, -1):
+        with pytest.raises(UserError, match="observation 0"):
+            onnx_inputs(frozen, [bad])

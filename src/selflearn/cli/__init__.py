@@ -92,7 +92,41 @@ def main(argv: list[str] | None = None) -> None:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
+def _path_flags(argv: list[str]) -> set[str]:
+    """The flags of the command ``argv`` names (``pgp run``, ``train``, ...) that take a file or folder."""
+    import inspect
+
+    group, commands = app, []
+    for token in argv:
+        sub = {g.name: g.typer_instance for g in group.registered_groups}
+        if token in sub:
+            group = sub[token]
+            continue
+        commands = [c for c in group.registered_commands if (c.name or c.callback.__name__.replace("_", "-")) == token]
+        break
+    flags = set()
+    for command in commands:
+        for name, param in inspect.signature(command.callback).parameters.items():
+            if "Path" in str(param.annotation):
+                flags.update(getattr(param.default, "param_decls", None) or (f"--{name.replace('_', '-')}",))
+    return flags
+
+
+def _empty_path(argv: list[str]) -> str | None:
+    """The first path flag of ``argv`` given an empty value (``--save ""``, ``--out=``): ``Path("")`` is the
+    current folder, which nobody means by it."""
+    flags = _path_flags(argv)
+    for i, token in enumerate(argv):
+        flag, eq, value = token.partition("=")
+        if flag in flags and (value == "" if eq else i + 1 < len(argv) and argv[i + 1] == ""):
+            return flag
+    return None
+
+
 def _run(argv: list[str] | None) -> None:
+    empty = _empty_path(sys.argv[1:] if argv is None else list(argv))
+    if empty:
+        fail(f"{empty} was given an empty path; give a file or folder name (. for the current folder)")
     try:
         result = app(args=argv, prog_name="selflearn", standalone_mode=False)
     except _USAGE_ERRORS as exc:  # unknown option, bad value type, missing argument

@@ -32,6 +32,7 @@ from gymnasium import spaces
 
 from selflearn.errors import UserError
 from selflearn.limits import check_whole
+from selflearn.rl.observation_checks import observation_checker
 
 OPSET = 17
 SUPPORTED = "Box, MultiBinary or Discrete observations (and goal dicts of Box/MultiBinary parts)"
@@ -214,6 +215,7 @@ def onnx_inputs(agent: Any, obs_batch: list[Any]) -> dict[str, np.ndarray]:
     _check_agent(agent, "onnx_inputs")
     obs_batch = _check_observation_list(obs_batch, "onnx_inputs' observations")
     space = agent.observation_space
+    in_space = observation_checker(space)   # values too: a float 2.7 for a Discrete observation, NaN, ...
 
     def part(o: Any, s: spaces.Space, name: str, i: int) -> np.ndarray:
         dtype = np.int64 if isinstance(s, spaces.Discrete) else np.float32
@@ -234,9 +236,13 @@ def onnx_inputs(agent: Any, obs_batch: list[Any]) -> dict[str, np.ndarray]:
             if not isinstance(o, dict) or not {"observation", "desired_goal"} <= set(o):
                 raise UserError(f"observation {i} must be a dict with 'observation' and 'desired_goal' "
                                 f"({space}), got {type(o).__name__}")
-        return {k: np.stack([part(o[k], space[k], k, i) for i, o in enumerate(obs_batch)])
-                for k in ("observation", "desired_goal")}
-    return {"observation": np.stack([part(o, space, "shape", i) for i, o in enumerate(obs_batch)])}
+        arrays = {k: np.stack([part(o[k], space[k], k, i) for i, o in enumerate(obs_batch)])
+                  for k in ("observation", "desired_goal")}
+    else:
+        arrays = {"observation": np.stack([part(o, space, "shape", i) for i, o in enumerate(obs_batch)])}
+    for i, o in enumerate(obs_batch):
+        in_space(o, f"observation {i}")
+    return arrays
 
 
 def session(path: str | Path, threads: int = 1):

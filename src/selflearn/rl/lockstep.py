@@ -259,9 +259,18 @@ class LockstepGroup:
             state, achieved, desired = obs
             x = memory.policy_input(state, desired)
             action = self.explore.select(self.t, lambda: method.act(x[:, None, :])[:, 0])
+            if action.dtype.kind == "f" and not np.isfinite(action).all():
+                self._non_finite(action, "the learning diverged: {method}'s policy chose a non-finite action at "
+                                 "step {step} of episode {episode} on {env} (seed {seed}); try a smaller lr")
             reward, terminated, truncated, success = env.step(action)
             obs = env.obs()                                 # s' now, and the next step's s unless a slot resets
             next_state, next_achieved, _ = obs
+            if not np.isfinite(reward).all():
+                self._non_finite(reward, "the env {env} returned a non-finite reward at step {step} of episode "
+                                 "{episode} (seed {seed}); the env, not the learning, needs fixing")
+            if next_state.dtype.kind == "f" and not np.isfinite(next_state).all():
+                self._non_finite(next_state, "the env {env} returned a non-finite observation at step {step} of "
+                                 "episode {episode} (seed {seed}); the env, not the learning, needs fixing")
             memory.add(state, action, reward, next_state, terminated, desired, next_achieved)  # done stored as 0./1.
             self.t += 1
             t = self.t
@@ -294,6 +303,14 @@ class LockstepGroup:
                 self._end_episodes(ended, callback)
                 clock = time.perf_counter()   # tests and the shrink were booked to the agents they served
         return [r for r in self.results]  # type: ignore[return-value]
+
+    def _non_finite(self, values: np.ndarray, message: str) -> None:
+        """Raise NonFiniteError for the first agent whose row of ``values`` is not finite (the single
+        trainer's per-step checks, for the whole group in one array test)."""
+        p = int(np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))[0])
+        a, c = self.agents[p], self.agents[p].config
+        raise NonFiniteError(message.format(method=_name(c.method), env=repr(_name(c.env)), seed=c.seed, episode=a.episode,
+                                            step=int(self.ep_len[p])))
 
     # -- per-agent episode sums, one array entry per active agent --------------------------------------
     def _init_arrays(self) -> None:
