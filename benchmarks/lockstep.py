@@ -21,7 +21,8 @@ seconds / 4): the CPU seconds the group spent in its batched updates (``UpdateCl
 method's ``update``, in the timed run), and of those, in its matmuls (``torch.bmm``/``baddbmm``,
 ``mm``/``addmm`` for a group of one; ``MatmulClock``, in one more run of the group, as the mode's own
 cost inflates the run); and the floor, the CPU seconds those matmuls' floating-point operations would
-take at the core's fp32 peak (``peak_matmul_flops``, measured first). At 1.0 the updates alone would use
+take at the core's fp32 peak (the faster of ``peak_matmul_flops``, torch's kernel, and
+``peak_numpy_flops``, numpy's BLAS, measured first). At 1.0 the updates alone would use
 the whole budget, with nothing left for the env steps, exploration, sampling, acting and tests. The last
 column, 4 / floor, is the ratio lockstep could reach if everything but its matmuls cost nothing and they
 ran at the peak: the arithmetic's own ceiling on this machine, for the paper's network and batch.
@@ -90,7 +91,7 @@ class MatmulClock(TorchFunctionMode):
 
 
 def peak_matmul_flops(sizes=(512, 1024, 2048), seconds: float = 0.5) -> float:
-    """The core's fp32 matmul throughput, FLOP per CPU second: the best of large square ``torch.mm`` on
+    """torch's fp32 matmul throughput, FLOP per CPU second: the best of large square ``torch.mm`` on
     one thread (the kernel the networks' products use, where it is at its most efficient)."""
     best = 0.0
     for n in sizes:
@@ -102,6 +103,35 @@ def peak_matmul_flops(sizes=(512, 1024, 2048), seconds: float = 0.5) -> float:
             reps += 1
         best = max(best, 2 * n ** 3 * reps / (time.thread_time() - t0))
     return best
+
+
+_NUMPY_PEAK = """
+import sys, time
+import numpy as np
+best = 0.0
+for n in (512, 1024, 2048):
+    a, b = np.random.rand(n, n).astype(np.float32), np.random.rand(n, n).astype(np.float32)
+    c = a @ b
+    reps, t0 = 0, time.process_time()
+    while reps < 3 or time.process_time() - t0 < float(sys.argv[1]):
+        np.matmul(a, b, out=c)
+        reps += 1
+    best = max(best, 2 * n ** 3 * reps / (time.process_time() - t0))
+print(best)
+"""
+
+
+def peak_numpy_flops(seconds: float = 0.5) -> float:
+    """The same for numpy's BLAS (another fp32 kernel on this machine, which may use wider vector units
+    for this CPU than torch's): in a fresh process held to one BLAS thread, CPU seconds of the process."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, **{v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}}
+    out = subprocess.run([sys.executable, "-c", _NUMPY_PEAK, str(seconds)], env=env, capture_output=True, text=True,
+                         check=True, timeout=120)
+    return float(out.stdout.strip())
 
 
 class UpdateClock:
@@ -190,10 +220,12 @@ def main() -> None:
     print(f"# lockstep benchmark, {platform.machine()}, torch {torch.__version__}, one thread, "
           f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; episodes={a.episodes}, n_bits={a.n_bits}, "
           f"repeats={a.repeats}")
-    peak = peak_matmul_flops() if a.budget else None
-    if peak:
-        print(f"# the core's fp32 matmul peak (torch.mm, one thread, best of 512/1024/2048 squares): "
-              f"{peak / 1e9:.0f} GFLOP per CPU second")
+    peak = None
+    if a.budget:
+        peaks = {"torch.mm": peak_matmul_flops(), "numpy's BLAS": peak_numpy_flops()}
+        peak = max(peaks.values())     # the floor is taken at the faster of the two kernels
+        print("# fp32 matmul peak, one thread, best of 512/1024/2048 squares, GFLOP per CPU second: "
+              + ", ".join(f"{k} {v / 1e9:.0f}" for k, v in peaks.items()) + "; the floor uses the higher")
     share_head = (" group's updates / 4x budget | their matmuls / 4x budget | their FLOPs at the peak / 4x budget"
                   " | ratio ceiling |") if a.budget else ""
     print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"

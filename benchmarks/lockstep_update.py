@@ -8,7 +8,9 @@ batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes ove
 * one agent's update (``DDQN.update``, the single-agent trainer's) and the group's (``StackedQ.update``,
   the lockstep trainer's, K agents), so the update's own lockstep ratio K x single / group;
 * the group's matmuls alone: each of the update's 14 matmul shapes timed as ``baddbmm``/``bmm`` over K and
-  as ``addmm``/``mm`` for one agent, and one large (1024 x 1024) matmul for the core's fp32 rate;
+  as ``addmm``/``mm`` for one agent, and one large (1024 x 1024) matmul for the core's fp32 rate; and the
+  same K-stacked products with numpy's BLAS (``np.matmul``, one BLAS thread), another kernel the group's
+  matmuls could use;
 * the same update written as one pure function of the stacked buffers, run eagerly and under
   ``torch.compile`` (inductor; it needs a C++ compiler, and is skipped with a line saying why when there is
   none), in rounds interleaved with the code's update; the compiled function's |TD| is checked against
@@ -24,16 +26,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
-import numpy as np
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # numpy's BLAS on one thread, like torch (before numpy loads)
 
-import bench_args
-from selflearn.rl.build import build
-from selflearn.rl.config import RunConfig
-from selflearn.rl.lockstep_nets import stack_methods
-from selflearn.rl.memory.base import Batch
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import bench_args  # noqa: E402
+from selflearn.rl.build import build  # noqa: E402
+from selflearn.rl.config import RunConfig  # noqa: E402
+from selflearn.rl.lockstep_nets import stack_methods  # noqa: E402
+from selflearn.rl.memory.base import Batch  # noqa: E402
 
 N_BITS, BATCH, HIDDEN = 10, 64, (64, 64)
 
@@ -136,12 +141,18 @@ def main() -> None:
     mm_1 = sum(call_us(lambda x=torch.randn(m, kk), w=torch.randn(kk, n): torch.mm(x, w), 500) for m, kk, n in shapes)
     big = torch.randn(1024, 1024)
     big_rate = 2 * 1024 ** 3 / (call_us(lambda: torch.mm(big, big), 10) * 1e-6) / 1e9
+    # the same 14 products with numpy's BLAS on stacked arrays (another kernel on this machine; a candidate
+    # for the group's matmuls, which would change their last bits): is torch's kernel the bound?
+    mm_np = sum(call_us(lambda x=np.random.rand(k, m, kk).astype(np.float32), w=np.random.rand(k, kk, n).astype(np.float32),
+                        o=np.empty((k, m, n), np.float32): np.matmul(x, w, out=o), 500) for m, kk, n in shapes)
     out.update(matmul_flops_per_agent_update=flops, group_matmuls_us=mm_k, single_matmuls_us=mm_1,
-               large_matmul_gflops=big_rate)
+               large_matmul_gflops=big_rate, group_matmuls_numpy_us=mm_np)
     print(f"K = {k}, DDQN on bit-flip n = {N_BITS}, hidden {list(HIDDEN)}, batch {BATCH}, one thread, CPU us")
     print(f"the update's {len(shapes)} matmuls: one agent {mm_1:.0f} us ({flops / mm_1 / 1e3:.0f} GFLOP/s), the group "
           f"{mm_k:.0f} us ({k * flops / mm_k / 1e3:.0f} GFLOP/s; {k * mm_1 / mm_k:.2f}x over {k} alone); "
           f"a 1024 x 1024 matmul runs at {big_rate:.0f} GFLOP/s")
+    print(f"the group's {len(shapes)} matmuls with numpy's BLAS (one thread): {mm_np:.0f} us "
+          f"({k * flops / mm_np / 1e3:.0f} GFLOP/s; {mm_k / mm_np:.2f}x torch's)")
 
     compiled = None
     if not a.no_compile:

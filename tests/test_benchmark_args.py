@@ -246,3 +246,21 @@ def test_a_lookup_table_that_is_not_one_is_one_line(tmp_path, content, words):
     code, err = _run("lookup_agreement.py", str(bad), str(bad))
     assert code == 2 and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1 and words in err and str(bad) in err, err
+
+
+def test_the_numpy_peak_runs_in_a_process_held_to_one_blas_thread(monkeypatch):
+    """peak_numpy_flops: a fresh process, every BLAS thread count at 1, its printed figure returned."""
+    import subprocess
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    import lockstep
+
+    envs = []
+
+    def fake(argv, env, **kw):
+        envs.append(env)
+        return subprocess.CompletedProcess(argv, 0, stdout="1.5e11\n", stderr="")
+
+    monkeypatch.setattr(subprocess, "run", fake)
+    assert lockstep.peak_numpy_flops() == 1.5e11
+    assert all(envs[0][v] == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"))
