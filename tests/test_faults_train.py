@@ -147,30 +147,6 @@ def test_save_writes_per_episode_metrics_as_csv(tmp_path):
     assert set(modes.values()) == {0o666 & ~mask}, f"written like any file, not 0600 temporaries: {modes}"
 
 
-class _NanAfterThreeSteps:
-    """A tiny env whose 4th observation is NaN (as a broken simulator's would be)."""
-
-    def __new__(cls, *args, **kwargs):
-        import gymnasium as gym
-        import numpy as np
-
-        class Env(gym.Env):
-            observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
-            action_space = gym.spaces.Discrete(2)
-
-            def reset(self, *, seed=None, options=None):
-                super().reset(seed=seed)
-                self.t = 0
-                return np.zeros(2, np.float32), {}
-
-            def step(self, action):
-                self.t += 1
-                obs = np.full(2, np.nan if self.t == 4 else 0.1 * self.t, np.float32)
-                return obs, 0.0, False, self.t >= 20, {}
-
-        return Env()
-
-
 def test_an_env_that_returns_nan_is_named_as_the_cause(tmp_path):
     import gymnasium as gym
 
@@ -178,7 +154,7 @@ def test_an_env_that_returns_nan_is_named_as_the_cause(tmp_path):
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import train
 
-    gym.register("SelflearnNanObs-v0", entry_point=_NanAfterThreeSteps)
+    gym.register("SelflearnNanObs-v0", entry_point="nan_envs:NanAtStepFour")
     config = RunConfig(env="SelflearnNanObs-v0", method="dqn", memory="expr", episodes=2, learning_starts=1,
                        batch_size=2)
     with pytest.raises(NonFiniteError, match=r"env 'SelflearnNanObs-v0' returned a non-finite observation at step 3") as e:

@@ -228,29 +228,6 @@ def test_every_agent_of_a_group_of_eight_draws_what_it_draws_alone(method, memor
                 assert mg["td_abs_mean"] == pytest.approx(ma["td_abs_mean"], rel=1e-3)
 
 
-class _NanAt(__import__("gymnasium").Env):
-    """A small Box env whose observation (or reward) turns NaN at step 4 of every episode."""
-
-    def __init__(self, what: str):
-        import gymnasium as gym
-
-        self.what = what
-        self.observation_space = gym.spaces.Box(-10, 10, (2,), np.float32)
-        self.action_space = gym.spaces.Discrete(2)
-        self.t = 0
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.t = 0
-        return np.zeros(2, np.float32), {}
-
-    def step(self, action):
-        self.t += 1
-        nan = self.t == 4
-        obs = np.full(2, np.nan if nan and self.what == "observation" else 0.1 * self.t, np.float32)
-        return obs, float("nan") if nan and self.what == "reward" else 0.0, False, self.t >= 20, {}
-
-
 @pytest.mark.parametrize("what", ["observation", "reward"])
 def test_a_group_names_the_env_that_returned_a_non_finite_value_at_its_step(what):
     import gymnasium as gym
@@ -258,7 +235,7 @@ def test_a_group_names_the_env_that_returned_a_non_finite_value_at_its_step(what
     from selflearn.errors import NonFiniteError
 
     name = f"SelflearnLockstepNan{what.title()}-v0"
-    gym.register(name, entry_point=_NanAt, kwargs=dict(what=what))
+    gym.register(name, entry_point="nan_envs:NanAtStepFour", kwargs=dict(what=what))
     configs = [RunConfig(env=name, method="dqn", memory="expr", episodes=2, learning_starts=50, batch_size=2,
                          seed=s) for s in (4, 5)]
     with pytest.raises(NonFiniteError, match=rf"env '{name}' returned a non-finite {what} at step 3 of episode 0 "
