@@ -259,3 +259,18 @@ def test_a_group_stops_at_a_non_finite_action_naming_the_agent(monkeypatch):
     with pytest.raises(NonFiniteError, match=r"ddpg's policy chose a non-finite action at step 0 of episode 0 "
                                              r"on 'bitflip' \(seed 8\); try a smaller lr"):
         train_group(configs)
+
+
+def test_a_group_of_one_keeps_the_single_agents_weight_layout():
+    """K = 1 must read the same memory the same way as the single agent (some BLAS builds give other bits for
+    a transposed weight block): its stacked row is the single agent's flat buffer as it is. K > 1 stores W^T."""
+    from selflearn.rl.lockstep_nets import stack_methods
+
+    methods = [build(RunConfig(**small("ddqn", "expr"), seed=s)).method for s in (1, 2)]
+    one = stack_methods(methods[:1])
+    assert torch.equal(one.q.flat[0], methods[0].q_flat.flat) and not one.q.transposed
+    w = methods[0].q[0].weight                                     # the first layer's W (out, in)
+    assert one.q.w1[0].data_ptr() == one.q.flat.data_ptr() and one.q.w1[0].stride() == w.stride()
+    two = stack_methods(methods)
+    assert two.q.transposed and torch.equal(two.q.w[0][0], w)      # the same numbers, through W^T storage
+    assert not torch.equal(two.q.flat[0], methods[0].q_flat.flat)
