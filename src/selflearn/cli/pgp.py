@@ -35,8 +35,9 @@ def _params(pairs: list[str], hint: bool) -> dict:
     return {k: v for k, v in params.items() if k in given or (hint and k == "first_step_hint")}
 
 
-#: the run_cmd options that ``--quick`` replaces with its own values
-QUICK_BUDGETS = ("episodes", "data_sizes", "eval_sims", "eval_episodes", "study_sims")
+#: the run_cmd options that ``--quick`` replaces with its own values (parameter name: flag)
+QUICK_BUDGETS = {"episodes": "--episodes", "data_sizes": "--data-sizes", "eval_sims": "--sims",
+                 "eval_episodes": "--eval-episodes", "study_sims": "--study-sims"}
 
 
 def _from_command_line(ctx: typer.Context, name: str) -> bool:
@@ -157,8 +158,7 @@ def run_cmd(
     cfg.check()  # every flag, those --quick replaces (--episodes, --eval-episodes, ...) too
     if quick:
         # --quick sets the budgets; one given beside it would be silently dropped, so it is refused
-        given = [f"--{name.replace('_', '-')}" for name in QUICK_BUDGETS if _from_command_line(ctx, name)]
-        given = ["--sims" if g == "--eval-sims" else g for g in given]
+        given = [flag for name, flag in QUICK_BUDGETS.items() if _from_command_line(ctx, name)]
         if given:
             raise UserError(f"--quick sets its own budgets, so {', '.join(given)} would be ignored; drop "
                             f"{'them' if len(given) > 1 else 'it'} or drop --quick")
