@@ -274,3 +274,31 @@ def test_a_group_of_one_keeps_the_single_agents_weight_layout():
     two = stack_methods(methods)
     assert two.q.transposed and torch.equal(two.q.w[0][0], w)      # the same numbers, through W^T storage
     assert not torch.equal(two.q.flat[0], methods[0].q_flat.flat)
+
+
+def test_a_group_shrunk_to_one_agent_still_updates_as_that_agent_alone():
+    """A group of two keeps its W^T storage when one agent leaves; the one left then runs the 2-D kernels on
+    strided views of it, and its update must still be its update alone (float tolerance)."""
+    from selflearn.rl.lockstep_nets import stack_methods
+    from selflearn.rl.memory.base import Batch
+
+    torch.set_num_threads(1)
+    for method in ("ddqn", "ddpg"):
+        configs = [RunConfig(**small(method, "expr"), seed=s) for s in (1, 2)]
+        group = stack_methods([build(c).method for c in configs])
+        alone = build(configs[1]).method
+        group.keep([1])
+        assert group.q.transposed if method == "ddqn" else group.critic.transposed
+        rng = np.random.default_rng(3)
+        n_in = alone.input_dim if method == "ddpg" else 4
+        obs, next_obs = rng.random((1, 8, n_in), dtype=np.float32), rng.random((1, 8, n_in), dtype=np.float32)
+        action = (rng.uniform(-1, 1, (1, 8)).astype(np.float32) if method == "ddpg"
+                  else rng.integers(0, 4, (1, 8)).astype(np.int64))
+        reward, done, weights = rng.random((1, 8), dtype=np.float32), np.zeros((1, 8), np.float32), np.ones((1, 8), np.float32)
+        td = group.update(obs, action, reward, next_obs, done, weights)
+        mine = alone.update(Batch(obs[0], action[0], reward[0], next_obs[0], done[0], weights[0], indices=np.arange(8)))
+        np.testing.assert_allclose(td[0], mine, rtol=1e-5, atol=1e-6)
+        group.write_back(0)
+        for net in ("actor", "critic") if method == "ddpg" else ("q",):
+            for x, y in zip(getattr(group.singles[0], net).parameters(), getattr(alone, net).parameters()):
+                torch.testing.assert_close(x, y, rtol=1e-5, atol=1e-6)
