@@ -203,12 +203,11 @@ def test_measure_latency_needs_observations(model, agent):
 def test_onnx_inputs_needs_observations_of_the_right_shape(agent):
     with pytest.raises(UserError, match="at least one observation, got an empty list"):
         onnx_inputs(agent, [])
-    with pytest.raises(UserError, match=r"observation 0 has the wrong shape: expected float32 values of shape \(4,\).*"
-                                        r"got shape \(3,\)"):
+    with pytest.raises(UserError, match=r"observation 0 has shape \(3,\), the agent expects \(4,\)"):
         onnx_inputs(agent, [np.zeros(3)])
-    with pytest.raises(UserError, match=r"observation 1 has the wrong shape.*got shape \(2, 4\)"):
+    with pytest.raises(UserError, match=r"observation 1 has shape \(2, 4\).*a batch of 2, not one observation"):
         onnx_inputs(agent, [np.zeros(4), np.zeros((2, 4))])
-    with pytest.raises(UserError, match="observation 0 has the wrong shape.*got NoneType"):
+    with pytest.raises(UserError, match="observation 0 must be an array of numbers of shape .*got NoneType"):
         onnx_inputs(agent, [None])
     with pytest.raises(UserError, match="list of at least one observation, got ndarray"):
         onnx_inputs(agent, np.zeros(4))

@@ -210,39 +210,21 @@ def export_onnx(agent: Any, path: str | Path) -> Path:
 
 
 def onnx_inputs(agent: Any, obs_batch: list[Any]) -> dict[str, np.ndarray]:
-    """The ONNX graph's input arrays for a list of env observations (at least one, each of the agent's
-    observation space's shape: one graph input row per observation)."""
+    """The ONNX graph's input arrays for a list of env observations (at least one, each an observation of
+    the agent's observation space, checked as ``Agent.predict`` checks it: one graph input row each)."""
     _check_agent(agent, "onnx_inputs")
     obs_batch = _check_observation_list(obs_batch, "onnx_inputs' observations")
     space = agent.observation_space
-    in_space = observation_checker(space)   # values too: a float 2.7 for a Discrete observation, NaN, ...
-
-    def part(o: Any, s: spaces.Space, name: str, i: int) -> np.ndarray:
-        dtype = np.int64 if isinstance(s, spaces.Discrete) else np.float32
-        try:
-            x = None if o is None else np.asarray(o, dtype)
-        except (TypeError, ValueError):
-            x = None
-        shape = tuple(s.shape) if s.shape is not None else ()
-        if x is None or x.shape != shape:
-            want = (f"one integer of {s}" if isinstance(s, spaces.Discrete)
-                    else f"{np.dtype(dtype).name} values of shape {shape}")
-            got = f"shape {x.shape}" if x is not None else f"{type(o).__name__} {o!r:.60}"
-            raise UserError(f"observation {i} has the wrong {name}: expected {want}, got {got}")
-        return x
-
-    if isinstance(space, spaces.Dict):
-        for i, o in enumerate(obs_batch):
-            if not isinstance(o, dict) or not {"observation", "desired_goal"} <= set(o):
-                raise UserError(f"observation {i} must be a dict with 'observation' and 'desired_goal' "
-                                f"({space}), got {type(o).__name__}")
-        arrays = {k: np.stack([part(o[k], space[k], k, i) for i, o in enumerate(obs_batch)])
-                  for k in ("observation", "desired_goal")}
-    else:
-        arrays = {"observation": np.stack([part(o, space, "shape", i) for i, o in enumerate(obs_batch)])}
+    in_space = observation_checker(space)   # shape, dtype and values: a float 2.7 for a Discrete state, NaN, ...
     for i, o in enumerate(obs_batch):
         in_space(o, f"observation {i}")
-    return arrays
+
+    def rows(values: list[Any], s: spaces.Space) -> np.ndarray:
+        return np.stack([np.asarray(v, np.int64 if isinstance(s, spaces.Discrete) else np.float32) for v in values])
+
+    if isinstance(space, spaces.Dict):
+        return {k: rows([o[k] for o in obs_batch], space[k]) for k in ("observation", "desired_goal")}
+    return {"observation": rows(obs_batch, space)}
 
 
 def session(path: str | Path, threads: int = 1):

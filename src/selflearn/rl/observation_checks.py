@@ -60,7 +60,7 @@ def _check_shape(a: np.ndarray, shape: tuple[int, ...], where: str, expects: str
         return
     hint = ""
     if a.ndim == len(shape) + 1 and a.shape[1:] == shape:
-        hint = f"; predict takes one observation, not a batch of {a.shape[0]} (call it once per observation)"
+        hint = f"; that is a batch of {a.shape[0]}, not one observation (pass them one at a time)"
     elif a.size == int(np.prod(shape)):
         hint = f"; reshape it to {shape}"
     elif a.ndim == 0:
