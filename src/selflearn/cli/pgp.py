@@ -35,15 +35,19 @@ def _params(pairs: list[str], hint: bool) -> dict:
     return {k: v for k, v in params.items() if k in given or (hint and k == "first_step_hint")}
 
 
-#: the run_cmd options that ``--quick`` replaces with its own values (parameter name: flag)
-QUICK_BUDGETS = {"episodes": "--episodes", "data_sizes": "--data-sizes", "eval_sims": "--sims",
-                 "eval_episodes": "--eval-episodes", "study_sims": "--study-sims"}
+#: the run_cmd options that ``--quick`` replaces with its own values
+QUICK_BUDGETS = ("episodes", "data_sizes", "eval_sims", "eval_episodes", "study_sims")
 
 
-def _from_command_line(ctx: typer.Context, name: str) -> bool:
-    """Whether the command's option ``name`` was given on the command line (not left at its default)."""
-    source = ctx.get_parameter_source(name)
-    return source is not None and source.name == "COMMANDLINE"
+def _given_flags(ctx: typer.Context, names: tuple[str, ...]) -> list[str]:
+    """The flags (as the command declares them, e.g. ``--sims`` for ``eval_sims``) of the options ``names``
+    that were given on the command line, not left at their defaults."""
+    given = []
+    for param in ctx.command.params:
+        source = ctx.get_parameter_source(param.name) if param.name in names else None
+        if source is not None and source.name == "COMMANDLINE":
+            given.append(param.opts[0])
+    return given
 
 
 def _ints(text: str, name: str) -> tuple[int, ...]:
@@ -158,7 +162,7 @@ def run_cmd(
     cfg.check()  # every flag, those --quick replaces (--episodes, --eval-episodes, ...) too
     if quick:
         # --quick sets the budgets; one given beside it would be silently dropped, so it is refused
-        given = [flag for name, flag in QUICK_BUDGETS.items() if _from_command_line(ctx, name)]
+        given = _given_flags(ctx, QUICK_BUDGETS)
         if given:
             raise UserError(f"--quick sets its own budgets, so {', '.join(given)} would be ignored; drop "
                             f"{'them' if len(given) > 1 else 'it'} or drop --quick")
