@@ -21,8 +21,8 @@ seconds / 4): the CPU seconds the group spent in its batched updates (``UpdateCl
 method's ``update``, in the timed run), and of those, in its matmuls (``torch.bmm``/``baddbmm``,
 ``mm``/``addmm`` for a group of one; ``MatmulClock``, in one more run of the group, as the mode's own
 cost inflates the run); and the floor, the CPU seconds those matmuls' floating-point operations would
-take at the core's fp32 peak (the faster of ``peak_matmul_flops``, torch's kernel, and
-``peak_numpy_flops``, numpy's BLAS, measured first). At 1.0 the updates alone would use
+take at the core's fp32 peak (``peak_flops``: the faster of torch's kernel and numpy's BLAS, measured
+first). At 1.0 the updates alone would use
 the whole budget, with nothing left for the env steps, exploration, sampling, acting and tests. The last
 column, 4 / floor, is the ratio lockstep could reach if everything but its matmuls cost nothing and they
 ran at the peak: the arithmetic's own ceiling on this machine, for the paper's network and batch.
@@ -90,47 +90,43 @@ class MatmulClock(TorchFunctionMode):
         return out
 
 
-def peak_matmul_flops(sizes=(512, 1024, 2048), seconds: float = 0.5) -> float:
-    """torch's fp32 matmul throughput, FLOP per CPU second: the best of large square ``torch.mm`` on
-    one thread (the kernel the networks' products use, where it is at its most efficient)."""
-    best = 0.0
-    for n in sizes:
-        a, b, c = torch.randn(n, n), torch.randn(n, n), torch.empty(n, n)
-        torch.mm(a, b, out=c)
-        reps, t0 = 0, time.thread_time()
-        while reps < 3 or time.thread_time() - t0 < seconds:
-            torch.mm(a, b, out=c)
-            reps += 1
-        best = max(best, 2 * n ** 3 * reps / (time.thread_time() - t0))
-    return best
-
-
-_NUMPY_PEAK = """
+_PEAK = """
 import sys, time
-import numpy as np
+kernel, seconds, sizes = sys.argv[1], float(sys.argv[2]), [int(n) for n in sys.argv[3].split(",")]
+if kernel == "torch":
+    import torch
+    torch.set_num_threads(1)
+    square, matmul = (lambda n: torch.rand(n, n)), (lambda a, b, c: torch.mm(a, b, out=c))
+else:
+    import numpy as np
+    square, matmul = (lambda n: np.random.rand(n, n).astype(np.float32)), (lambda a, b, c: np.matmul(a, b, out=c))
 best = 0.0
-for n in (512, 1024, 2048):
-    a, b = np.random.rand(n, n).astype(np.float32), np.random.rand(n, n).astype(np.float32)
-    c = a @ b
+for n in sizes:
+    a, b, c = square(n), square(n), square(n)
+    matmul(a, b, c)
     reps, t0 = 0, time.process_time()
-    while reps < 3 or time.process_time() - t0 < float(sys.argv[1]):
-        np.matmul(a, b, out=c)
+    while reps < 3 or time.process_time() - t0 < seconds:
+        matmul(a, b, c)
         reps += 1
     best = max(best, 2 * n ** 3 * reps / (time.process_time() - t0))
 print(best)
 """
 
+#: the fp32 kernels whose peak is measured: torch's (the networks' products) and numpy's BLAS (another
+#: kernel on this machine, which may use wider vector units for this CPU than torch's)
+PEAK_KERNELS = {"torch": "torch.mm", "numpy": "numpy's BLAS"}
 
-def peak_numpy_flops(seconds: float = 0.5) -> float:
-    """The same for numpy's BLAS (another fp32 kernel on this machine, which may use wider vector units
-    for this CPU than torch's): in a fresh process held to one BLAS thread, CPU seconds of the process."""
+
+def peak_flops(kernel: str, sizes=(512, 1024, 2048), seconds: float = 0.5) -> float:
+    """A kernel's fp32 matmul throughput, FLOP per CPU second: the best of large square products, in a fresh
+    process held to one thread (every BLAS thread count at 1), where the kernel is at its most efficient."""
     import os
     import subprocess
     import sys
 
     env = {**os.environ, **{v: "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}}
-    out = subprocess.run([sys.executable, "-c", _NUMPY_PEAK, str(seconds)], env=env, capture_output=True, text=True,
-                         check=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", _PEAK, kernel, str(seconds), ",".join(map(str, sizes))], env=env,
+                         capture_output=True, text=True, check=True, timeout=300)
     return float(out.stdout.strip())
 
 
@@ -222,7 +218,7 @@ def main() -> None:
           f"repeats={a.repeats}")
     peak = None
     if a.budget:
-        peaks = {"torch.mm": peak_matmul_flops(), "numpy's BLAS": peak_numpy_flops()}
+        peaks = {name: peak_flops(kernel) for kernel, name in PEAK_KERNELS.items()}
         peak = max(peaks.values())     # the floor is taken at the faster of the two kernels
         print("# fp32 matmul peak, one thread, best of 512/1024/2048 squares, GFLOP per CPU second: "
               + ", ".join(f"{k} {v / 1e9:.0f}" for k, v in peaks.items()) + "; the floor uses the higher")

@@ -186,23 +186,6 @@ def test_the_budget_clocks_time_every_update_and_matmul_of_a_lockstep_group_and_
     assert clock.calls == 14 * updates
 
 
-def test_the_peak_is_the_throughput_of_the_square_matmuls_it_times(monkeypatch):
-    """peak_matmul_flops counts 2 n^3 per product of the sizes it is given, over the CPU seconds it took."""
-    import time
-
-    monkeypatch.syspath_prepend(str(BENCH))
-    import lockstep
-
-    clock = iter(range(0, 10_000))
-    monkeypatch.setattr(lockstep.time, "thread_time", lambda: float(next(clock)))   # 1 s per reading
-    # n = 4, seconds=0: the 3 products it always times, between a first reading (0), the loop's check (1)
-    # and the last reading (2): 3 products of 2 n^3 in 2 s
-    assert lockstep.peak_matmul_flops(sizes=(4,), seconds=0.0) == 2 * 4 ** 3 * 3 / 2
-    real = lockstep.peak_matmul_flops(sizes=(64,), seconds=0.01)  # a real measurement is positive
-    monkeypatch.undo()
-    assert real > 0
-
-
 def _lookup_doc(winners: dict, noise: dict, verdicts: dict) -> dict:
     """A lookup document in the shape ``selflearn report`` writes: cells (action, state, reward) -> winner."""
     table = [dict(action_space=cell[0], state_space=cell[1], reward=cell[2], within_noise=noise.get(cell),
@@ -248,19 +231,30 @@ def test_a_lookup_table_that_is_not_one_is_one_line(tmp_path, content, words):
     assert len(err.strip().splitlines()) == 1 and words in err and str(bad) in err, err
 
 
-def test_the_numpy_peak_runs_in_a_process_held_to_one_blas_thread(monkeypatch):
-    """peak_numpy_flops: a fresh process, every BLAS thread count at 1, its printed figure returned."""
+def test_the_peak_runs_in_a_process_held_to_one_thread(monkeypatch):
+    """peak_flops: a fresh process per kernel, every BLAS thread count at 1, its printed figure returned."""
     import subprocess
 
     monkeypatch.syspath_prepend(str(BENCH))
     import lockstep
 
-    envs = []
+    calls = []
 
     def fake(argv, env, **kw):
-        envs.append(env)
+        calls.append((argv, env))
         return subprocess.CompletedProcess(argv, 0, stdout="1.5e11\n", stderr="")
 
     monkeypatch.setattr(subprocess, "run", fake)
-    assert lockstep.peak_numpy_flops() == 1.5e11
-    assert all(envs[0][v] == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"))
+    assert lockstep.peak_flops("numpy") == 1.5e11
+    argv, env = calls[0]
+    assert argv[3:] == ["numpy", "0.5", "512,1024,2048"]
+    assert all(env[v] == "1" for v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"))
+
+
+@pytest.mark.parametrize("kernel", ["torch", "numpy"])
+def test_the_peak_is_a_real_measurement_of_each_kernel(monkeypatch, kernel):
+    """The script itself, on small squares: a positive throughput below 100 TFLOP/s (one core cannot do more)."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    import lockstep
+
+    assert 0 < lockstep.peak_flops(kernel, sizes=(32, 64), seconds=0.01) < 1e14
