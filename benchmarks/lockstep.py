@@ -26,25 +26,34 @@ first). At 1.0 the updates alone would use
 the whole budget, with nothing left for the env steps, exploration, sampling, acting and tests. The last
 column, 4 / floor, is the ratio lockstep could reach if everything but its matmuls cost nothing and they
 ran at the peak: the arithmetic's own ceiling on this machine, for the paper's network and batch.
+
+``--numpy-matmuls`` runs each group once more with its batched matmuls computed by numpy's BLAS (one
+thread; ``NumpyMatmuls``) and adds that run's CPU-time ratio: what swapping the kernel would buy. It is a
+what-if: the swap changes the last bits of K > 1 updates, so the trainer keeps torch's kernels.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
 
-import torch
-from torch.overrides import TorchFunctionMode
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")   # numpy's BLAS on one thread, like torch (before numpy loads)
 
-import bench_args
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from torch.overrides import TorchFunctionMode  # noqa: E402
 
-from selflearn.rl.config import RunConfig
-from selflearn.rl.lockstep import train_group
-from selflearn.rl.lockstep_nets import StackedDDPG, StackedQ
-from selflearn.rl.trainer import train
+import bench_args  # noqa: E402
+
+import selflearn.rl.lockstep_nets as lockstep_nets  # noqa: E402
+from selflearn.rl.config import RunConfig  # noqa: E402
+from selflearn.rl.lockstep import train_group  # noqa: E402
+from selflearn.rl.lockstep_nets import StackedDDPG, StackedQ  # noqa: E402
+from selflearn.rl.trainer import train  # noqa: E402
 
 COMBOS = {
     "DQN+EXPR bit-flip": dict(env="bitflip", method="dqn", memory="expr", explore="eg"),
@@ -88,6 +97,37 @@ class MatmulClock(TorchFunctionMode):
         a, b = args[1:3] if func in self.WITH_BIAS else args[:2]
         self.flops += 2 * a.numel() * b.shape[-1]   # (.., m, k) @ (.., k, n): 2 m k n per agent
         return out
+
+
+class _TorchWithNumpyBmm:
+    """``torch`` as the stacked networks see it, but ``bmm``/``baddbmm`` computed by numpy's BLAS."""
+
+    def __getattr__(self, name):
+        return getattr(torch, name)
+
+    @staticmethod
+    def bmm(a, b):
+        return torch.from_numpy(np.matmul(a.numpy(), b.numpy()))
+
+    @staticmethod
+    def baddbmm(bias, a, b):
+        out = np.matmul(a.numpy(), b.numpy())
+        out += bias.numpy()
+        return torch.from_numpy(out)
+
+
+class NumpyMatmuls:
+    """While active: a lockstep group's batched matmuls (``bmm``/``baddbmm`` in ``lockstep_nets``) run with
+    numpy's BLAS on one thread instead of torch's kernel. A what-if for ``--numpy-matmuls``: it changes the
+    last bits of K > 1 updates, so the trainer does not do it."""
+
+    def __enter__(self):
+        self._torch = lockstep_nets.torch
+        lockstep_nets.torch = _TorchWithNumpyBmm()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        lockstep_nets.torch = self._torch
 
 
 _PEAK = """
@@ -154,10 +194,11 @@ class UpdateClock:
             cls.update = update
 
 
-def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False) -> dict[int, tuple]:
+def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False, numpy_matmuls: bool = False) -> dict[int, tuple]:
     """One interleaved pass: single runs of configs[0 .. max K) and a lockstep group of the first K
     configs after the first K single runs. Per K: (sequential steps/s, lockstep steps/s, sequential CPU s,
-    lockstep CPU s, and with ``budget`` the group's update CPU s and, in one more run, its matmul CPU s)."""
+    lockstep CPU s, with ``budget`` the group's update CPU s and, in one more run, its matmul CPU s and
+    FLOPs, and with ``numpy_matmuls`` the CPU s of one more run of the group under ``NumpyMatmuls``)."""
     single_s: list[float] = []
     single_cpu: list[float] = []
     single_steps: list[int] = []
@@ -181,8 +222,15 @@ def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False) -> dict[
             with MatmulClock() as clock:
                 train_group(cfgs[:k])
             matmul_cpu, matmul_flops = clock.seconds, clock.flops
+        numpy_cpu = None
+        if numpy_matmuls:
+            with NumpyMatmuls():
+                c0 = time.thread_time()
+                other = train_group(cfgs[:k])
+                numpy_cpu = time.thread_time() - c0
+            assert sum(int(r["env_steps"]) for r in other) == steps
         out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, update_cpu, matmul_cpu,
-                  matmul_flops)
+                  matmul_flops, numpy_cpu)
     return out
 
 
@@ -209,6 +257,8 @@ def main() -> None:
                     help="comma-separated names from: " + ", ".join(COMBOS))
     ap.add_argument("--budget", action="store_true",
                     help="add the group's update and matmul CPU time as fractions of the 4x budget (module docstring)")
+    ap.add_argument("--numpy-matmuls", action="store_true",
+                    help="add the CPU-time ratio of the group with its batched matmuls run by numpy's BLAS (a what-if)")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -224,14 +274,15 @@ def main() -> None:
               + ", ".join(f"{k} {v / 1e9:.0f}" for k, v in peaks.items()) + "; the floor uses the higher")
     share_head = (" group's updates / 4x budget | their matmuls / 4x budget | their FLOPs at the peak / 4x budget"
                   " | ratio ceiling |") if a.budget else ""
+    numpy_head = " CPU-time ratio, numpy's matmuls |" if a.numpy_matmuls else ""
     print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"
-          + share_head)
-    print("|---|---|---|---|---|---|" + ("---|---|---|---|" if a.budget else ""))
+          + share_head + numpy_head)
+    print("|---|---|---|---|---|---|" + ("---|---|---|---|" if a.budget else "") + ("---|" if a.numpy_matmuls else ""))
     rows = []
     for name in a.combos:
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
         train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
-        passes = [measure(cfgs, ks, a.budget) for _ in range(a.repeats)]
+        passes = [measure(cfgs, ks, a.budget, a.numpy_matmuls) for _ in range(a.repeats)]
         for k in ks:
             seq = statistics.median(p[k][0] for p in passes)
             lock = statistics.median(p[k][1] for p in passes)
@@ -254,6 +305,10 @@ def main() -> None:
                 rows[-1].update(matmul_flops=passes[0][k][6], peak_flops_per_s=peak, floor_share_of_4x_budget=floor,
                                 ratio_ceiling=4 / floor)
                 share += f" {floor:.2f} | {4 / floor:.1f}x |"
+            if a.numpy_matmuls:
+                numpy_ratio = statistics.median(p[k][2] / p[k][7] for p in passes)
+                rows[-1]["cpu_ratio_numpy_matmuls"] = numpy_ratio
+                share += f" {numpy_ratio:.2f}x |"
             print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |{share}", flush=True)
     if a.json:
         with open(a.json, "w") as f:

@@ -136,23 +136,31 @@ def main() -> None:
     shapes = [(BATCH, n_in, n_out) for n_in, n_out in layers] * 3
     shapes += [(n_in, BATCH, n_out) for n_in, n_out in layers] + [(BATCH, n_out, n_in) for n_in, n_out in layers[1:]]
     flops = sum(2 * m * kk * n for m, kk, n in shapes)
-    mm_k = sum(call_us(lambda x=torch.randn(k, m, kk), w=torch.randn(k, kk, n): torch.bmm(x, w), 500)
-               for m, kk, n in shapes)
+    per_shape_torch = [call_us(lambda x=torch.randn(k, m, kk), w=torch.randn(k, kk, n): torch.bmm(x, w), 500)
+                       for m, kk, n in shapes]
+    mm_k = sum(per_shape_torch)
     mm_1 = sum(call_us(lambda x=torch.randn(m, kk), w=torch.randn(kk, n): torch.mm(x, w), 500) for m, kk, n in shapes)
     big = torch.randn(1024, 1024)
     big_rate = 2 * 1024 ** 3 / (call_us(lambda: torch.mm(big, big), 10) * 1e-6) / 1e9
     # the same 14 products with numpy's BLAS on stacked arrays (another kernel on this machine; a candidate
     # for the group's matmuls, which would change their last bits): is torch's kernel the bound?
-    mm_np = sum(call_us(lambda x=np.random.rand(k, m, kk).astype(np.float32), w=np.random.rand(k, kk, n).astype(np.float32),
-                        o=np.empty((k, m, n), np.float32): np.matmul(x, w, out=o), 500) for m, kk, n in shapes)
+    per_shape_numpy = [call_us(lambda x=np.random.rand(k, m, kk).astype(np.float32),
+                               w=np.random.rand(k, kk, n).astype(np.float32),
+                               o=np.empty((k, m, n), np.float32): np.matmul(x, w, out=o), 500) for m, kk, n in shapes]
+    mm_np = sum(per_shape_numpy)
     out.update(matmul_flops_per_agent_update=flops, group_matmuls_us=mm_k, single_matmuls_us=mm_1,
-               large_matmul_gflops=big_rate, group_matmuls_numpy_us=mm_np)
+               large_matmul_gflops=big_rate, group_matmuls_numpy_us=mm_np,
+               per_shape=[dict(m=m, k=kk, n=n, torch_us=t, numpy_us=u)
+                          for (m, kk, n), t, u in zip(shapes, per_shape_torch, per_shape_numpy)])
     print(f"K = {k}, DDQN on bit-flip n = {N_BITS}, hidden {list(HIDDEN)}, batch {BATCH}, one thread, CPU us")
     print(f"the update's {len(shapes)} matmuls: one agent {mm_1:.0f} us ({flops / mm_1 / 1e3:.0f} GFLOP/s), the group "
           f"{mm_k:.0f} us ({k * flops / mm_k / 1e3:.0f} GFLOP/s; {k * mm_1 / mm_k:.2f}x over {k} alone); "
           f"a 1024 x 1024 matmul runs at {big_rate:.0f} GFLOP/s")
     print(f"the group's {len(shapes)} matmuls with numpy's BLAS (one thread): {mm_np:.0f} us "
-          f"({k * flops / mm_np / 1e3:.0f} GFLOP/s; {mm_k / mm_np:.2f}x torch's)")
+          f"({k * flops / mm_np / 1e3:.0f} GFLOP/s; {mm_k / mm_np:.2f}x torch's); per product shape, K x (m, k) @ (k, n):")
+    for (m, kk, n), t, u in zip(shapes, per_shape_torch, per_shape_numpy):
+        rate = 2 * k * m * kk * n / 1e3
+        print(f"  ({m}, {kk}) @ ({kk}, {n}): torch {t:.1f} us ({rate / t:.0f} GFLOP/s), numpy {u:.1f} us ({rate / u:.0f} GFLOP/s)")
 
     compiled = None
     if not a.no_compile:

@@ -258,3 +258,38 @@ def test_the_peak_is_a_real_measurement_of_each_kernel(monkeypatch, kernel):
     import lockstep
 
     assert 0 < lockstep.peak_flops(kernel, sizes=(32, 64), seconds=0.01) < 1e14
+
+
+def test_numpy_matmuls_change_only_the_kernel_of_the_groups_products(monkeypatch):
+    """benchmarks/lockstep.py --numpy-matmuls: inside NumpyMatmuls a group's update is the same arithmetic
+    (float tolerance: another BLAS may round differently), and torch is put back afterwards."""
+    import numpy as np
+    import torch
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    import lockstep
+
+    from selflearn.rl import lockstep_nets
+    from selflearn.rl.build import build
+    from selflearn.rl.config import RunConfig
+
+    def group_and_batch():
+        methods = [build(RunConfig(env="bitflip", method="ddqn", memory="expr", n_bits=4, hidden=(16, 16),
+                                   seed=s)).method for s in (0, 1)]
+        rng = np.random.default_rng(0)
+        return lockstep_nets.stack_methods(methods), (
+            rng.random((2, 8, 4), dtype=np.float32), rng.integers(0, 4, (2, 8)), rng.random((2, 8), dtype=np.float32),
+            rng.random((2, 8, 4), dtype=np.float32), np.zeros((2, 8), np.float32), np.ones((2, 8), np.float32))
+
+    group, batch = group_and_batch()
+    td_torch = group.update(*batch)
+    group_np, batch = group_and_batch()
+    calls = []
+    real = lockstep._TorchWithNumpyBmm.bmm
+    monkeypatch.setattr(lockstep._TorchWithNumpyBmm, "bmm", staticmethod(lambda a, b: calls.append(1) or real(a, b)))
+    with lockstep.NumpyMatmuls():
+        assert lockstep_nets.torch is not torch
+        td_numpy = group_np.update(*batch)
+    assert lockstep_nets.torch is torch and calls            # numpy did the products; torch is back
+    np.testing.assert_allclose(td_numpy, td_torch, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(group_np.q.flat, group.q.flat, rtol=1e-5, atol=1e-6)
