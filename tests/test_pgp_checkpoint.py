@@ -134,3 +134,48 @@ def test_weights_of_another_save_are_refused_and_old_checkpoints_without_the_has
     (d / "config.json").write_text(json.dumps(cfg))
     (d / "model.safetensors").write_bytes((other / "model.safetensors").read_bytes())
     assert load_checkpoint(d).method == "pgp"
+
+
+def test_the_same_model_saved_again_is_the_same_file_and_keys_the_same_results(tmp_path):
+    """Two runs that train the same weights give the same weights file, byte for byte, and the same model
+    hash (which keys the model's stored evaluations), whatever their folders, data paths and wall times;
+    any change to the settings, the calibration or one weight gives another hash."""
+    from safetensors.torch import save_file
+
+    from selflearn.experiments.planning import model_hash
+    from selflearn.pgp.checkpoint import model_identity
+    from selflearn.plan.registry import PLANNERS
+
+    torch.manual_seed(0)
+    model = GuideModel(CFG)
+    entry = PLANNERS.get("pgp")
+
+    def save(name, **changes):
+        ck = Checkpoint(method="pgp", model=model, train={"steps": 3}, calibration={"a": 0.5, "b": -1.0},
+                        dataset={"episodes": 2, "path": f"{name}/histories.npz", "collect_seconds": len(name)},
+                        extra={"best_step": 3, "seconds": 0.1 * len(name)}, action_low=[-2, -2], action_high=[2, 2])
+        for key, value in changes.items():
+            setattr(ck, key, value)
+        return save_checkpoint(ck, tmp_path / name)
+
+    runs = [save("r" * (i + 1)) for i in range(8)]  # safetensors orders a metadata table anew on each save
+    assert len({(d / "model.safetensors").read_bytes() for d in runs}) == 1
+    assert len({(d / "config.json").read_text() for d in runs}) == 8       # the run records differ
+    assert len({model_hash(entry, str(d)) for d in runs}) == 1
+    load_checkpoint(runs[0])
+
+    other = {model_hash(entry, str(save("calibration", calibration={"a": 0.5, "b": -0.9}))),
+             model_hash(entry, str(save("settings", train={"steps": 4})))}
+    saved = {k: v.clone() for k, v in model.state_dict().items()}
+    with torch.no_grad():
+        next(model.parameters()).view(-1)[0] += 1e-6
+    other.add(model_hash(entry, str(save("weight"))))
+    assert len(other) == 3 and model_hash(entry, str(runs[0])) not in other
+
+    # a folder saved before the weights file had one metadata entry (two entries, in either order) keeps
+    # the identity of its tensors
+    model.load_state_dict(saved)
+    state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    old = save("old")
+    save_file(state, str(old / "model.safetensors"), metadata={"format": "selflearn.pgp.checkpoint/1", "method": "pgp"})
+    assert model_identity(old) == model_identity(runs[0])

@@ -196,7 +196,6 @@ def train_job(config: dict[str, Any]) -> dict[str, Any]:
         ds = ds.subset_episodes(config["episodes"])
     res = train(ds, config["method"], config["out"], config.get("train"), config.get("reference", False),
                 config.get("seed", 0), progress=False, dataset_path=config["data"])
-    _add_extra(Path(config["out"]), seconds=res.seconds)
     return dict(dir=config["out"], method=config["method"], episodes=config["episodes"], best_step=res.best_step,
                 heldout=res.heldout, seconds=res.seconds, steps_cap=res.checkpoint.train["steps"],
                 steps_run=res.steps_run, stopped_early=res.stopped_early, **res.policy)
@@ -215,13 +214,6 @@ def _train_parallel(configs: list[dict[str, Any]], workers: int, ray_address: st
                                    f"failed: {outcome.error}")
             bar.advance(1, info=f"done: {outcome.config['method']}@{outcome.config['episodes']}")
             yield outcome.result
-
-
-def _add_extra(mdir: Path, **values: Any) -> None:
-    path = Path(mdir) / "config.json"
-    cfg = json.loads(path.read_text())
-    cfg.setdefault("extra", {}).update(values)
-    atomic_write_text(path, json.dumps(cfg, indent=2, default=str))
 
 
 # ---- evaluation -------------------------------------------------------------------------------------

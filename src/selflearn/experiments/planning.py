@@ -70,8 +70,12 @@ def check_planner(name: str, model_dir: str | Path | None, validate: bool = Fals
 
 
 def model_hash(entry: Entry, model_dir: str | Path) -> str:
-    """SHA-256 (16 hex digits) of the files that are the model: the planner's ``model_files`` if it names
-    them, else every file under ``model_dir``; the relative names are hashed with the contents."""
+    """SHA-256 (16 hex digits) of what the model is: the planner's ``model_identity`` bytes if it has one,
+    else the files of its ``model_files``, else every file under ``model_dir`` (the relative names are
+    hashed with the contents)."""
+    identity = entry.info.get("model_identity")
+    if identity is not None:
+        return hashlib.sha256(identity(entry.name, str(model_dir))).hexdigest()[:16]
     base = Path(model_dir)
     pick = entry.info.get("model_files")
     files = [Path(f) for f in pick(entry.name, str(model_dir))] if pick is not None else (

@@ -6,6 +6,11 @@ Loading checks all of it: a missing, corrupt or mismatched file (wrong format, u
 that do not fit the shapes, a calibration or action box that is not finite numbers) is one ``UserError``
 naming the file and what would fix it. ``config.json`` records the SHA-256 of the weights file saved with
 it, so a folder mixed from two saves (another model's ``model.safetensors`` copied in) is refused too.
+
+The same training on the same data gives the same ``model.safetensors``, byte for byte, and the same
+:func:`model_identity`, which keys the model's stored evaluation results; ``config.json`` also records the
+run that made the model (``RUN_RECORD``: where its data lay, how long collection and training took),
+which is not part of that identity.
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ from selflearn.pgp.networks import GuideModel, NetConfig
 FORMAT = "selflearn.pgp.checkpoint/1"
 METHODS = ("pgp", "sf-pgp", "igp")
 WEIGHTS, CONFIG = "model.safetensors", "config.json"
+# the fields of config.json that describe the run that made the model rather than the model: they differ
+# between two runs that train the same weights from the same data (paths, wall-clock times)
+RUN_RECORD = (("dataset", "path"), ("dataset", "collect_seconds"), ("extra", "seconds"), ("weights_sha256",))
 
 
 @dataclass
@@ -50,7 +58,9 @@ def save_checkpoint(ck: Checkpoint, directory: str | Path) -> Path:
                   calibration=ck.calibration, action_low=list(map(float, ck.action_low)),
                   action_high=list(map(float, ck.action_high)), extra=ck.extra)
     tmp_w, tmp_c = directory / (WEIGHTS + ".tmp"), directory / (CONFIG + ".tmp")
-    save_file(state, str(tmp_w), metadata={"format": FORMAT, "method": ck.method})
+    # one metadata entry: safetensors writes a metadata table in an order that changes from process to
+    # process, so two entries would make the same weights two different files
+    save_file(state, str(tmp_w), metadata={"checkpoint": json.dumps({"format": FORMAT, "method": ck.method})})
     config["weights_sha256"] = _sha256(tmp_w)  # ties the two files together: see load_checkpoint
     tmp_c.write_text(json.dumps(config, indent=2, default=str))
     os.replace(tmp_w, directory / WEIGHTS)
@@ -60,6 +70,32 @@ def save_checkpoint(ck: Checkpoint, directory: str | Path) -> Path:
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def model_identity(directory: str | Path) -> bytes:
+    """What the model in ``directory`` *is*, as bytes: its ``config.json`` without the ``RUN_RECORD``
+    fields (canonical JSON) and every weight tensor (name, dtype, shape, values, in name order). Two runs
+    that train the same weights with the same settings on the same data give the same bytes (the
+    folder's name, the data file's path and the wall-clock times do not count); any other difference in
+    the settings, the calibration or a single weight changes them. Read from the files as they are:
+    call it on a folder ``load_checkpoint`` accepted."""
+    from safetensors import safe_open
+
+    directory = Path(directory)
+    config = json.loads((directory / CONFIG).read_text())
+    for path in RUN_RECORD:
+        table = config
+        for key in path[:-1]:
+            table = table.get(key) if isinstance(table, dict) else None
+        if isinstance(table, dict):
+            table.pop(path[-1], None)
+    h = hashlib.sha256()
+    with safe_open(str(directory / WEIGHTS), "pt") as f:
+        for name in sorted(f.keys()):
+            t = f.get_tensor(name).contiguous()
+            h.update(f"{name}\0{t.dtype}\0{tuple(t.shape)}\0".encode())
+            h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return json.dumps(config, sort_keys=True, default=str).encode() + b"\0" + h.digest()
 
 
 def _is_finite(x: Any) -> bool:

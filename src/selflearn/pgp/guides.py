@@ -23,7 +23,8 @@ episode. ``use_value=False`` / ``use_policy=False`` turn either half off (ablati
 
 The factories ``igp``, ``sf-pgp`` and ``pgp`` register themselves in
 :data:`selflearn.plan.registry.PLANNERS` (learned: they need ``--model DIR``, which ``validate_model``
-checks in the driver, and their stored results are keyed by the hash of ``model_files``).
+checks in the driver, and their stored results are keyed by the hash of ``model_identity``: the
+model's settings and weights, so that retraining the same model gives the same keys).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import numpy as np
 
 from selflearn.errors import UserError
 from selflearn.pgp.checkpoint import CONFIG, WEIGHTS, Checkpoint, load_checkpoint, resolve_model_dir
+from selflearn.pgp.checkpoint import model_identity as checkpoint_identity
 from selflearn.pgp.networks import FastEncoder
 from selflearn.plan.guide import random_rollout
 from selflearn.plan.registry import PLANNERS
@@ -180,13 +182,13 @@ def check_model_domain(name: str, model_dir: str, domain: str) -> None:
                         f"{domain!r}; train one on {domain!r} with 'selflearn pgp collect|train --domain {domain}'")
 
 
-def model_files(name: str, model_dir: str) -> list[Path]:
-    """The files that are the model of ``name`` (its weights and config; not the training curves)."""
-    directory = Path(resolve_model_dir(model_dir, name))
-    return [directory / CONFIG, directory / WEIGHTS]
+def model_identity(name: str, model_dir: str) -> bytes:
+    """What the model of ``name`` is (its settings and weights, not the run that made it: see
+    ``checkpoint.model_identity``); its stored results are keyed by this."""
+    return checkpoint_identity(resolve_model_dir(model_dir, name))
 
 
-_LEARNED = dict(needs_model=True, validate=validate_model, model_files=model_files, check_domain=check_model_domain)
+_LEARNED = dict(needs_model=True, validate=validate_model, model_identity=model_identity, check_domain=check_model_domain)
 
 
 @PLANNERS.register("igp", description="IGP: imitation VAE policy and a value regressed on episode outcomes", **_LEARNED)

@@ -550,7 +550,7 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
         model.eval()
         stop = dict(steps_cap=cfg.steps, steps_run=best.last_step, stopped_early=best.stopped_early, **policy)
         return _save(model, cfg, ds, split.train, out_dir, action_low, action_high, dataset_path, curve, best.step, final,
-                     stop)
+                     stop, start)
 
     best, curve = fit(model, ds, cfg, objective, eval_pairs, progress, on_non_finite=lambda b, c: save(b, c))
     model.load_state_dict(best.state)
@@ -560,27 +560,34 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
     final = pair_accuracy(model, ds, eval_pairs)
     final["heldout_is_train"] = float(split.heldout_is_train)
     ck = save(best, curve, final)
-    return TrainResult(checkpoint=ck, curve=curve, seconds=time.perf_counter() - start, best_step=best.step, heldout=final,
+    return TrainResult(checkpoint=ck, curve=curve, seconds=ck.extra["seconds"], best_step=best.step, heldout=final,
                        steps_run=best.last_step, stopped_early=best.stopped_early,
                        policy={k: v for k, v in policy.items() if k != "policy_curve"})
 
 
 def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_path, curve, best_step, final=None,
-          stop=None):
+          stop=None, start=None):
+    """The checkpoint of the trained ``model`` (calibrated here), saved to ``out_dir`` if given. Its extra
+    table records the training's wall seconds since ``start`` (calibration included), so that the model
+    and the time it took are one save. The curve is written first: a folder with a ``model.safetensors``
+    is a finished model (``experiments.pgp_pipeline`` reuses it), so an interrupt can never leave one
+    without its curve."""
     calibration = calibrate(model, ds, train_ids, cfg.method, seed=cfg.seed)
+    seconds = {} if start is None else {"seconds": time.perf_counter() - start}
     dataset_info = dict(ds.meta, summary=ds.summary())
     if dataset_path is not None:
         dataset_info["path"] = str(dataset_path)
     ck = Checkpoint(method=cfg.method, model=model, train=cfg.to_dict(), dataset=dataset_info, calibration=calibration,
                     action_low=list(action_low if action_low is not None else []),
                     action_high=list(action_high if action_high is not None else []),
-                    extra=dict(best_step=best_step, heldout=final or {}, **(stop or {})))
+                    extra=dict(best_step=best_step, heldout=final or {}, **(stop or {}), **seconds))
     if out_dir is not None:
         out_dir = Path(out_dir)
-        save_checkpoint(ck, out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out_dir / "curve.json", json.dumps(curve, indent=1))
         if curve:
             plot_curve(curve, out_dir / "training_curve.png", title=f"{cfg.method} training")
+        save_checkpoint(ck, out_dir)
     return ck
 
 

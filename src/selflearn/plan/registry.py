@@ -11,8 +11,10 @@
   ``needs_model``   True for a learned planner: it needs ``--model DIR`` (default False)
   ``validate``      ``validate(name, model_dir)``: raises UserError for a missing, corrupt or mismatched
                     model, so the driver refuses it before any episode starts
-  ``model_files``   ``model_files(name, model_dir) -> list of paths``: the files whose content *is* the
-                    model; stored results are keyed by their hash (default: every file under model_dir)
+  ``model_identity`` ``model_identity(name, model_dir) -> bytes``: what the model *is* (its settings and
+                    weights, not the run that made it); stored results are keyed by its hash
+  ``model_files``   ``model_files(name, model_dir) -> list of paths``: the files whose content is the
+                    model, hashed when there is no ``model_identity`` (default: every file under model_dir)
 
   ``pomcpow`` (the random guide) registers in :mod:`selflearn.plan.guide`; the learned guides ``igp``,
   ``sf-pgp`` and ``pgp`` in :mod:`selflearn.pgp.guides`. A user's planner is named ``module:factory``;
