@@ -1,6 +1,6 @@
 """Where a lockstep group's update time goes, and whether a compiled update would buy the 4x target.
 
-    python benchmarks/lockstep_update.py [--k 8] [--rounds 4] [--no-compile] [--cpp-wrapper] [--json FILE]
+    python benchmarks/lockstep_update.py [--k 8] [--rounds 4] [--no-compile] [--cpp-wrapper] [--native] [--json FILE]
 
 DDQN on bit-flip (n = 10, the shapes of ``benchmarks/lockstep.py``: hidden [64, 64], batch 64), on random
 batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes over 50 batches per figure:
@@ -17,6 +17,10 @@ batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes ove
   the code's on the same parameters (float tolerance: a compiled kernel may round differently).
   ``--cpp-wrapper`` compiles with inductor's C++ wrapper, which calls the compiled kernels from C++ with no
   Python between them (if the update were bound by per-call overhead, this is where it would show).
+* ``--native``: the same update as one numba function (``benchmarks/native_update.py``: numpy's BLAS for
+  the matmuls, compiled loops for the rest, Adam and the target update included), for the group and for
+  one agent, in the same rounds; checked first against the code's group update over 20 batches (|TD| and
+  parameters to float tolerance).
 
 Nothing here changes the trainer: it measures whether compiling the update (which would change the last
 bits of K > 1 updates, so the published grid would have to run again) is worth it.
@@ -102,6 +106,45 @@ def as_tensors(arrays):
     return (obs, action.unsqueeze(2), *rest)
 
 
+def native_updates(group, batches):
+    """The numba update (``native_update.ddqn_group_update``) on copies of the group's state: for the K
+    agents and for the first agent alone, as ``fn(*arrays)``; and how closely it follows the code's group
+    update over the first 20 batches (run here on a copy of the group, which the timing then reuses)."""
+    import copy
+
+    from native_update import ddqn_group_update
+
+    layout = np.array(group.q.layout, np.int64)
+    o = group.optimizer
+
+    def state(rows):
+        return dict(flat=group.q.flat.numpy()[rows].copy(), target=group.q_target.flat.numpy()[rows].copy(),
+                    grad=np.zeros_like(group.q.flat.numpy()[rows]), m=o.m.numpy()[rows].copy(),
+                    v=o.v.numpy()[rows].copy(), t=[o.t], td=np.empty((len(range(*rows.indices(group.q.k))), BATCH),
+                                                                    np.float32))
+
+    def make(st):
+        def fn(*arrays):
+            st["t"][0] += 1
+            ddqn_group_update(st["flat"], st["target"], st["grad"], st["m"], st["v"], st["t"][0], layout,
+                              group.q.transposed, *arrays, group.gamma, group.tau, o.lr, o.betas[0], o.betas[1],
+                              o.eps, st["td"])
+            return st["td"]
+        return fn
+
+    check, ref = state(slice(None)), copy.deepcopy(group)
+    native = make(check)
+    worst_td = worst_p = 0.0
+    for b in batches[:20]:
+        td_ref = ref.update(*b)
+        td = native(*b)
+        worst_td = max(worst_td, float(np.abs(td - td_ref).max()))
+        worst_p = max(worst_p, float(np.abs(check["flat"] - ref.q.flat.numpy()).max()))
+    if worst_td > 1e-4 or worst_p > 1e-4:
+        raise SystemExit(f"the native update does not follow the code's (|TD| {worst_td:.1e}, parameters {worst_p:.1e})")
+    return make(state(slice(None))), make(state(slice(0, 1))), dict(max_abs_td=worst_td, max_abs_param=worst_p)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--k", type=bench_args.positive_int, default=8, help="agents in the group (default 8)")
@@ -109,6 +152,8 @@ def main() -> None:
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
     ap.add_argument("--cpp-wrapper", action="store_true",
                     help="compile with inductor's C++ wrapper (no Python between the compiled kernels)")
+    ap.add_argument("--native", action="store_true",
+                    help="also time the update as one numba function (benchmarks/native_update.py), group and one agent")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -200,6 +245,13 @@ def main() -> None:
             print(f"torch.compile failed: {type(exc).__name__}: {exc}".splitlines()[0])
             compiled = None
 
+    native_group = native_single = None
+    if a.native:
+        native_group, native_single, agreement = native_updates(group, batches)
+        out["native_agreement"] = agreement
+        print(f"native (numba) update: agrees with the code's group update over 20 batches to |TD| "
+              f"{agreement['max_abs_td']:.1e}, parameters {agreement['max_abs_param']:.1e}")
+
     rows = []
     with torch.no_grad():
         for r in range(a.rounds):
@@ -208,13 +260,18 @@ def main() -> None:
                    "functional_eager_us": best_us(run(eager_fn), batches)}
             if compiled is not None:
                 row["functional_compiled_us"] = best_us(run(compiled), batches)
+            if native_group is not None:
+                row["native_group_us"] = best_us(native_group, batches)
+                row["native_single_us"] = best_us(native_single, [tuple(x[:1] for x in b) for b in batches])
             rows.append(row)
             print(f"round {r}: one agent {row['single_update_us']:.0f} us, the group {row['group_update_us']:.0f} us "
                   f"({k * row['single_update_us'] / row['group_update_us']:.2f}x over {k} alone); the update as one "
                   f"function: eager {row['functional_eager_us']:.0f} us"
                   + (f", compiled {row['functional_compiled_us']:.0f} us "
                      f"({row['functional_compiled_us'] / row['group_update_us']:.2f} of the code's update time)"
-                     if compiled is not None else ""))
+                     if compiled is not None else "")
+                  + (f"; native: the group {row['native_group_us']:.0f} us, one agent {row['native_single_us']:.0f} us"
+                     if native_group is not None else ""))
     out["rounds"] = rows
     med = {key: float(np.median([r[key] for r in rows])) for key in rows[0]}
     out["medians"] = med
@@ -222,6 +279,13 @@ def main() -> None:
           f"alone" + (f"; the compiled update takes {med['functional_compiled_us'] / med['group_update_us']:.2f} "
                       f"of the code's update time"
                       if compiled is not None else ""))
+    if native_group is not None:
+        print(f"medians, native: the group's update {med['native_group_us']:.0f} us "
+              f"({med['native_group_us'] / med['group_update_us']:.2f} of the code's), one agent's "
+              f"{med['native_single_us']:.0f} us ({med['native_single_us'] / med['single_update_us']:.2f} of the "
+              f"code's); the update's lockstep ratio, native on both sides: "
+              f"{k * med['native_single_us'] / med['native_group_us']:.2f}x; the code's single agent against the "
+              f"native group: {k * med['single_update_us'] / med['native_group_us']:.2f}x")
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)

@@ -293,3 +293,43 @@ def test_numpy_matmuls_change_only_the_kernel_of_the_groups_products(monkeypatch
     assert lockstep_nets.torch is torch and calls            # numpy did the products; torch is back
     np.testing.assert_allclose(td_numpy, td_torch, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(group_np.q.flat, group.q.flat, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("k", [1, 3])   # a group of one keeps the single agent's (out, in) layout, larger ones W^T
+def test_the_native_update_is_the_lockstep_update_to_float_tolerance(monkeypatch, k):
+    """benchmarks/native_update.py (numba) must compute the DDQN group update itself (|TD|, Adam, the soft
+    target update), or timing it against the code's update would compare different work."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(BENCH))
+    from native_update import ddqn_group_update
+
+    from selflearn.rl.build import build
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.lockstep_nets import stack_methods
+
+    batch = 16
+    group = stack_methods([build(RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=4,
+                                           seed=s, batch_size=batch, hidden=(8, 8))).method for s in range(k)])
+    assert group.q.transposed == (k > 1)
+    o = group.optimizer
+    flat, target = group.q.flat.numpy().copy(), group.q_target.flat.numpy().copy()
+    grad, m, v, td = np.zeros_like(flat), o.m.numpy().copy(), o.v.numpy().copy(), np.empty((k, batch), np.float32)
+    layout = np.array(group.q.layout, np.int64)
+    initial = flat.copy()
+    rng = np.random.default_rng(2)
+    dim = group.q.layout[0][3]
+    for t in range(1, 6):
+        obs, next_obs = (rng.integers(0, 2, (k, batch, dim)).astype(np.float32) for _ in range(2))
+        action = rng.integers(0, group.n_actions, (k, batch)).astype(np.int64)
+        reward, weights = rng.random((k, batch), dtype=np.float32), rng.random((k, batch), dtype=np.float32)
+        done = (rng.random((k, batch)) < 0.3).astype(np.float32)
+        td_code = group.update(obs, action, reward, next_obs, done, weights)
+        ddqn_group_update(flat, target, grad, m, v, o.t, layout, group.q.transposed, obs, action, reward, next_obs,
+                          done, weights, group.gamma, group.tau, o.lr, o.betas[0], o.betas[1], o.eps, td)
+        assert o.t == t
+        np.testing.assert_allclose(td, td_code, rtol=1e-4, atol=1e-5)
+        np.testing.assert_allclose(flat, group.q.flat.numpy(), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(target, group.q_target.flat.numpy(), rtol=0, atol=1e-6)
+        np.testing.assert_allclose(m, o.m.numpy(), rtol=1e-3, atol=1e-7)
+    assert np.abs(flat - initial).max() > 1e-3      # five Adam steps moved the weights: the check compared work
