@@ -32,8 +32,9 @@ DRIVER = textwrap.dedent("""
     from selflearn.experiments import fetch_demo
     shrink(setattr, lambda d, k, v: d.__setitem__(k, v))
     fetch_demo.EPISODES = 2                  # two fetching episodes, so that one can be stopped between them
-    if len(sys.argv) > 3:                    # "module:attr:N:before|after:SIGNAL"
-        modname, attr, n, when, signame = sys.argv[3].split(":")
+    workers = sys.argv[3]
+    if len(sys.argv) > 4:                    # "module:attr:N:before|after:SIGNAL", in this (the driver) process
+        modname, attr, n, when, signame = sys.argv[4].split(":")
         owner = importlib.import_module(modname)
         if "." in attr:
             cls, attr = attr.split(".")
@@ -51,11 +52,12 @@ DRIVER = textwrap.dedent("""
 
         setattr(owner, attr, hooked)
     from selflearn.cli import main
-    main(["demo", "--out", sys.argv[1], "--workers", "1"])
+    main(["demo", "--out", sys.argv[1], "--workers", workers])
 """)
 
 # (the function, its call, before or after it, the signal): 6 grid cells, 2 collected episodes, 3 models
-# and 8 evaluation episodes of the PGP run, 2 fetching episodes, in that order
+# and 8 evaluation episodes of the PGP run, 2 fetching episodes, in that order; with one worker, so that
+# every stage runs in the driver process where the stop is placed
 STOPS = [
     "selflearn.experiments.store:ResultsStore.put:2:after:SIGINT",             # in Part A's grid
     "selflearn.experiments.pgp_pipeline:CollectionParts.keep:1:after:SIGINT",  # in the PGP collection
@@ -66,14 +68,20 @@ STOPS = [
     "selflearn.experiments.pgp_report:write_report:1:before:SIGINT",           # the PGP report not yet written
     "selflearn.experiments.store:ResultsStore.put:15:after:SIGTERM",           # in the fetching run
 ]
+# with the README's 2 workers the cells, episodes and trainings run in worker processes: the driver stops
+# while they run and abandons them
+STOPS_2_WORKERS = [
+    "selflearn.experiments.store:ResultsStore.put:2:after:SIGINT",             # in Part A's grid
+    "selflearn.experiments.store:ResultsStore.put:10:after:SIGTERM",           # in the planners' evaluation
+]
 EXIT = {"SIGINT": 130, "SIGTERM": 143}
 STORES = ("partA/partA.sqlite", "pgp/results.sqlite", "fetch/fetch.sqlite")
 REPORTS = ("README.md", "partA/report.md", "pgp/report.md", "fetch/report.md")
 CLOCK = re.compile(r"seconds|per_second")  # result fields that are wall-clock measurements
 
 
-def demo(out: Path, stop: str | None = None) -> subprocess.CompletedProcess:
-    argv = [sys.executable, "-c", DRIVER, str(out), str(TESTS)] + ([stop] if stop else [])
+def demo(out: Path, stop: str | None = None, workers: int = 1) -> subprocess.CompletedProcess:
+    argv = [sys.executable, "-c", DRIVER, str(out), str(TESTS), str(workers)] + ([stop] if stop else [])
     return subprocess.run(argv, capture_output=True, text=True, timeout=300, cwd=out.parent)
 
 
@@ -104,19 +112,23 @@ def files(out: Path) -> set[str]:
     return {str(p.relative_to(out)) for p in out.rglob("*")}
 
 
+CASES = [(s, 1) for s in STOPS] + [(s, 2) for s in STOPS_2_WORKERS]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("stop", STOPS, ids=[s.split(":")[1] + ":" + ":".join(s.split(":")[2:4]) for s in STOPS])
-def test_an_interrupted_demo_says_so_keeps_its_work_and_the_rerun_ends_as_an_uninterrupted_run(stop, tmp_path,
+@pytest.mark.parametrize("stop, workers", CASES,
+                         ids=[f"{s.split(':')[1]}:{':'.join(s.split(':')[2:4])}-{w}w" for s, w in CASES])
+def test_an_interrupted_demo_says_so_keeps_its_work_and_the_rerun_ends_as_an_uninterrupted_run(stop, workers, tmp_path,
                                                                                                 uninterrupted):
     out = tmp_path / "demo"
-    stopped = demo(out, stop)
+    stopped = demo(out, stop, workers)
     signame = stop.rsplit(":", 1)[1]
     assert stopped.returncode == EXIT[signame], stopped.stderr
     last = stopped.stderr.strip().splitlines()[-1]
     assert last.startswith("selflearn: ") and "rerun the same command" in last, stopped.stderr
     assert "Traceback" not in stopped.stderr
     assert not (out / "README.md").exists()          # the demo had not finished
-    rerun = demo(out)
+    rerun = demo(out, workers=workers)
     assert rerun.returncode == 0, rerun.stderr
 
     assert files(out) == files(uninterrupted)        # nothing missing, no leftover part or temporary file
