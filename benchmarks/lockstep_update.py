@@ -10,7 +10,7 @@ batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes ove
 * the group's matmuls alone: each of the update's 14 matmul shapes timed as ``baddbmm``/``bmm`` over K and
   as ``addmm``/``mm`` for one agent, and one large (1024 x 1024) matmul for the core's fp32 rate; and the
   same K-stacked products with numpy's BLAS (``np.matmul``, one BLAS thread), another kernel the group's
-  matmuls could use;
+  matmuls could use (the two kernels alternate shape by shape over 3 rounds; medians);
 * the same update written as one pure function of the stacked buffers, run eagerly and under
   ``torch.compile`` (inductor; it needs a C++ compiler, and is skipped with a line saying why when there is
   none), in rounds interleaved with the code's update; the compiled function's |TD| is checked against
@@ -181,17 +181,27 @@ def main() -> None:
     shapes = [(BATCH, n_in, n_out) for n_in, n_out in layers] * 3
     shapes += [(n_in, BATCH, n_out) for n_in, n_out in layers] + [(BATCH, n_out, n_in) for n_in, n_out in layers[1:]]
     flops = sum(2 * m * kk * n for m, kk, n in shapes)
-    per_shape_torch = [call_us(lambda x=torch.randn(k, m, kk), w=torch.randn(k, kk, n): torch.bmm(x, w), 500)
-                       for m, kk, n in shapes]
+    # each product shape with torch (``bmm`` over K) and with numpy's BLAS on the same K-stacked arrays
+    # (``np.matmul``, one BLAS thread: another kernel the group's matmuls could use), the two kernels
+    # alternating shape by shape for 3 rounds (the median of each), so that a drift of the VM's clock
+    # falls on both alike
+    def torch_call(m, kk, n):
+        x, w = torch.randn(k, m, kk), torch.randn(k, kk, n)
+        return lambda: torch.bmm(x, w)
+
+    def numpy_call(m, kk, n):
+        x, w = np.random.rand(k, m, kk).astype(np.float32), np.random.rand(k, kk, n).astype(np.float32)
+        o = np.empty((k, m, n), np.float32)
+        return lambda: np.matmul(x, w, out=o)
+
+    calls = [(torch_call(*shape), numpy_call(*shape)) for shape in shapes]
+    rounds = [[(call_us(t, 500), call_us(u, 500)) for t, u in calls] for _ in range(3)]
+    per_shape_torch = [float(np.median([r[i][0] for r in rounds])) for i in range(len(shapes))]
+    per_shape_numpy = [float(np.median([r[i][1] for r in rounds])) for i in range(len(shapes))]
     mm_k = sum(per_shape_torch)
     mm_1 = sum(call_us(lambda x=torch.randn(m, kk), w=torch.randn(kk, n): torch.mm(x, w), 500) for m, kk, n in shapes)
     big = torch.randn(1024, 1024)
     big_rate = 2 * 1024 ** 3 / (call_us(lambda: torch.mm(big, big), 10) * 1e-6) / 1e9
-    # the same 14 products with numpy's BLAS on stacked arrays (another kernel on this machine; a candidate
-    # for the group's matmuls, which would change their last bits): is torch's kernel the bound?
-    per_shape_numpy = [call_us(lambda x=np.random.rand(k, m, kk).astype(np.float32),
-                               w=np.random.rand(k, kk, n).astype(np.float32),
-                               o=np.empty((k, m, n), np.float32): np.matmul(x, w, out=o), 500) for m, kk, n in shapes]
     mm_np = sum(per_shape_numpy)
     out.update(matmul_flops_per_agent_update=flops, group_matmuls_us=mm_k, single_matmuls_us=mm_1,
                large_matmul_gflops=big_rate, group_matmuls_numpy_us=mm_np,
