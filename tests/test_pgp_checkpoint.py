@@ -179,3 +179,59 @@ def test_the_same_model_saved_again_is_the_same_file_and_keys_the_same_results(t
     old = save("old")
     save_file(state, str(old / "model.safetensors"), metadata={"format": "selflearn.pgp.checkpoint/1", "method": "pgp"})
     assert model_identity(old) == model_identity(runs[0])
+
+
+def test_a_save_stopped_between_its_two_files_is_not_taken_for_a_finished_model(tmp_path):
+    """save_checkpoint renames the config into place before the weights, and ``is_complete`` accepts a
+    folder only when its weights are the ones its config records: a stop between the two renames leaves a
+    folder the pipeline trains again (never a new config read with old weights, nor a crash on rerun)."""
+    import shutil
+
+    from selflearn.pgp.checkpoint import is_complete
+
+    _, d = make(tmp_path)
+    assert is_complete(d)
+    torch.manual_seed(1)
+    newer = save_checkpoint(Checkpoint(method="pgp", model=GuideModel(CFG)), tmp_path / "newer")
+    # overwriting d, stopped after the config's rename: the new config beside the old weights
+    shutil.copy(newer / "config.json", d / "config.json")
+    assert not is_complete(d)
+    with pytest.raises(UserError, match="belongs to another save"):
+        load_checkpoint(d)
+    # a new folder, stopped after the config's rename: no weights yet
+    fresh = tmp_path / "fresh"
+    fresh.mkdir()
+    shutil.copy(newer / "config.json", fresh / "config.json")
+    assert not is_complete(fresh) and not is_complete(tmp_path / "missing")
+    (fresh / "config.json").write_text("{not json")
+    (fresh / "model.safetensors").write_bytes((newer / "model.safetensors").read_bytes())
+    assert not is_complete(fresh)
+    # a checkpoint from before the hash was recorded counts as finished
+    cfg = json.loads((newer / "config.json").read_text())
+    del cfg["weights_sha256"]
+    (newer / "config.json").write_text(json.dumps(cfg))
+    assert is_complete(newer)
+
+
+def test_the_pipeline_trains_again_a_model_whose_save_was_cut_off(tmp_path, monkeypatch):
+    """``train_step`` reuses only finished saves; weights beside a config of another save are trained
+    again, with a line saying so."""
+    import shutil
+
+    from selflearn.experiments import pgp_pipeline as pipeline
+
+    models = tmp_path / "models"
+    _, done = make(models, "pgp")
+    torch.manual_seed(1)
+    other = save_checkpoint(Checkpoint(method="igp", model=GuideModel(CFG)), tmp_path / "other")
+    cut = models / "igp"
+    cut.mkdir()
+    shutil.copy(other / "model.safetensors", cut / "model.safetensors")
+    (cut / "config.json").write_text((done / "config.json").read_text())  # the config of another save
+    cfg = pipeline.PipelineConfig(out=str(tmp_path), planners=("pgp", "igp"), study_methods=())
+    trained, lines = [], []
+    monkeypatch.setattr(pipeline, "_train_parallel", lambda todo, *a: trained.extend(t["method"] for t in todo) or iter(()))
+    pipeline.train_step(cfg, models, tmp_path / "data.npz", lines.append)
+    assert trained == ["igp"]
+    assert any("reusing" in line and line.endswith("pgp") for line in lines)
+    assert any("unfinished save" in line and "igp" in line for line in lines)

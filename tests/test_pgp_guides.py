@@ -194,3 +194,47 @@ def test_plan_model_retrained_into_the_same_folder_gets_fresh_results(models, tm
     with ResultsStore(tmp_path / "s.sqlite") as store:
         keys = {r["config"]["model"] for r in store.rows(P.KIND)}
         assert store.count(P.KIND) == 4 and len(keys) == 2 and first < keys  # fresh episodes for the new model
+
+
+def test_a_store_keyed_by_the_model_files_hash_is_resumed_not_computed_again(models, tmp_path, monkeypatch, capsys):
+    """Stores written before the learned guides keyed their episodes by ``model_identity`` hold them under the
+    hash of the checkpoint files: ``plan`` adopts those episodes under the new key instead of rerunning them,
+    and adopts nothing of another model."""
+    import json
+    import shutil
+
+    from selflearn.cli import main
+    from selflearn.experiments import planning as P
+    from selflearn.experiments.store import ResultsStore
+    from selflearn.plan.registry import PLANNERS
+
+    folder = tmp_path / "igp"
+    shutil.copytree(models / "models" / "igp", folder)
+    args = ["plan", "--planner", "igp", "--model", str(folder), "--sims", "4", "--episodes", "3", "--json"]
+    main(args + ["--store", str(tmp_path / "new.sqlite")])
+    fresh = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    entry = PLANNERS.get("igp")
+    earlier = P.files_hash(entry, str(folder))
+    assert earlier != P.model_hash(entry, str(folder))
+    with ResultsStore(tmp_path / "new.sqlite") as new, ResultsStore(tmp_path / "old.sqlite") as old:
+        rows = new.rows(P.KIND)
+        for r in rows[:2]:   # the store as the earlier code wrote it, two of the three episodes
+            old.put(P.KIND, dict(r["config"], model=earlier), r["result"], seconds=r["seconds"])
+        other = rows[2]      # the third under another model's hash: not this model's episode
+        old.put(P.KIND, dict(other["config"], model="0" * 16), dict(other["result"], success=True), seconds=1.0)
+    ran = []
+    real = P.plan_episode_job
+    monkeypatch.setattr(P, "plan_episode_job", lambda c: ran.append(c["seed"]) or real(c))
+    main(args + ["--store", str(tmp_path / "old.sqlite")])
+    resumed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert ran == [other["config"]["seed"]]          # only the episode the old store did not have ran
+    clock = ("plan_seconds", "sims_per_second", "store", "ran", "skipped")
+
+    def strip(x):  # every figure but the wall-clock ones and the run's own counts
+        if isinstance(x, dict):
+            return {k: strip(v) for k, v in x.items() if not k.startswith(clock)}
+        return [strip(v) for v in x] if isinstance(x, list) else x
+
+    assert strip(resumed) == strip(fresh) and strip(fresh)["points"][0]["episodes"] == 3
+    with ResultsStore(tmp_path / "old.sqlite") as old:
+        assert old.count(P.KIND) == 3 + 3            # the earlier rows stay; the three under the new key

@@ -9,8 +9,9 @@ evaluate all four planners against the number of simulations, run the data-size 
     results.sqlite                     every evaluation episode (kind ``plan_episode``; a rerun resumes)
     report.md, *.png, summary.json     the report (``experiments.pgp_report``)
 
-Each step skips what is already on disk (pass ``fresh=True`` to redo); a model retrained into the same
-folder is a new model to the store (results are keyed by the hash of its files). Defaults are sized to
+Each step skips what is already on disk (pass ``fresh=True`` to redo); a model retrained to other weights
+is a new model to the store (results are keyed by the hash of the model's settings and weights,
+``planning.model_hash``). Defaults are sized to
 finish within an hour on two CPU cores (``docs/results/pgp`` has the measured time): 100 planning
 episodes of data at 100 simulations per step, data-size study on the first 10 and all 100 episodes
 (a study size above ``episodes``, e.g. ``data_sizes=(10, 100, 1000)``, collects the episodes it needs
@@ -337,6 +338,8 @@ def collect_step(cfg: PipelineConfig, data_path: Path, log: Log) -> HistoryBatch
 def train_step(cfg: PipelineConfig, models: Path, data_path: Path, log: Log) -> dict[str, Any]:
     """2. Training: every learned planner on the full data, the study's methods on each smaller size;
     a model already on disk is reused. Returns ``{"method@episodes": info}``."""
+    from selflearn.pgp.checkpoint import WEIGHTS, is_complete
+
     jobs = [(m, cfg.episodes, models / m) for m in LEARNED if m in cfg.planners or m in cfg.study_methods]
     for n in cfg.data_sizes:
         if n != cfg.episodes:
@@ -344,11 +347,13 @@ def train_step(cfg: PipelineConfig, models: Path, data_path: Path, log: Log) -> 
     train_info: dict[str, Any] = {}
     todo = []
     for method, n, mdir in jobs:
-        if (mdir / "model.safetensors").exists() and not cfg.fresh:
+        if not cfg.fresh and is_complete(mdir):
             log(f"train: reusing {mdir}")
             extra = json.loads((mdir / "config.json").read_text()).get("extra", {})
             train_info[f"{method}@{n}"] = dict(dir=str(mdir), method=method, episodes=n, **extra)
             continue
+        if not cfg.fresh and (mdir / WEIGHTS).exists():
+            log(f"train: {mdir} holds an unfinished save (stopped while it was written); training it again")
         todo.append(dict(data=str(data_path), episodes=n, method=method, out=str(mdir), train=cfg.train,
                          reference=cfg.reference, seed=cfg.seed))
     for info in _train_parallel(todo, cfg.workers, cfg.ray_address, cfg.progress):

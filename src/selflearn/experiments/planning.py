@@ -7,10 +7,12 @@ process (a worker unpickles a job function of this module, which runs the two ``
 ``module:Name`` references name a user's domain class or guide factory from outside the package.
 
 * ``plan_configs`` -> one job config per (simulation budget, episode seed), keyed in the results store
-  by domain, planner, POMCPOW parameters, the *content hash* of the model's files (never its path:
-  a model retrained into the same folder is a new model) and seed. ``evaluate`` runs them through
-  ``run_grid`` (kind ``plan_episode``; a sweep resumes where it stopped); ``summarise`` turns stored
-  episodes into one row per budget with standard errors.
+  by domain, planner, POMCPOW parameters, the hash of what the model is (``model_hash``: a learned
+  guide's settings and weights, never its path or the run that trained it, so a model retrained to other
+  weights is a new model and the same training again is the same one) and seed. ``evaluate`` runs them
+  through ``run_grid`` (kind ``plan_episode``; a sweep resumes where it stopped), first adopting the
+  episodes a store holds under the model's earlier key (the hash of its files, the key before
+  ``model_identity``); ``summarise`` turns stored episodes into one row per budget with standard errors.
 * ``plan_episode_job`` (one evaluation episode -> its metrics) and ``collect_job`` (one episode with
   every simulated history recorded -> a :class:`~selflearn.plan.history.HistoryBatch`) are executor jobs.
 * ``plot_sweep`` (success rate and steps against simulations) and ``plot_trajectory`` (the true path and
@@ -49,9 +51,11 @@ DEFAULT_STORE = Path("results") / "partB.sqlite"
 SWEEP_SIMS = (1, 10, 20, 40, 60, 80, 100, 1000)
 DEFAULT_PARTICLES = 100
 
-#: content hash -> model folder, for the models this (driver) process has seen in ``plan_configs``; the
+#: model hash -> model folder, for the models this (driver) process has seen in ``plan_configs``; the
 #: store keys hold the hash, and ``evaluate`` hands the folder to the workers beside the config
 _MODEL_DIRS: dict[str, str] = {}
+#: model hash -> the same model's earlier key (the hash of its files), where the two differ
+_EARLIER_HASHES: dict[str, str] = {}
 
 
 # ---- planners and models ----------------------------------------------------------------------------
@@ -71,11 +75,17 @@ def check_planner(name: str, model_dir: str | Path | None, validate: bool = Fals
 
 def model_hash(entry: Entry, model_dir: str | Path) -> str:
     """SHA-256 (16 hex digits) of what the model is: the planner's ``model_identity`` bytes if it has one,
-    else the files of its ``model_files``, else every file under ``model_dir`` (the relative names are
-    hashed with the contents)."""
+    else the hash of its files (``files_hash``)."""
     identity = entry.info.get("model_identity")
     if identity is not None:
         return hashlib.sha256(identity(entry.name, str(model_dir))).hexdigest()[:16]
+    return files_hash(entry, model_dir)
+
+
+def files_hash(entry: Entry, model_dir: str | Path) -> str:
+    """SHA-256 (16 hex digits) of the files of the planner's ``model_files`` if it names them, else of
+    every file under ``model_dir``; the relative names are hashed with the contents. (A learned guide's
+    stored results were keyed by this before it had a ``model_identity``.)"""
     base = Path(model_dir)
     pick = entry.info.get("model_files")
     files = [Path(f) for f in pick(entry.name, str(model_dir))] if pick is not None else (
@@ -178,6 +188,10 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
     if entry.info.get("needs_model", False):
         model = model_hash(entry, model_dir)
         _MODEL_DIRS[model] = str(model_dir)
+        if entry.info.get("model_identity") is not None and entry.info.get("model_files") is not None:
+            earlier = files_hash(entry, model_dir)
+            if earlier != model:
+                _EARLIER_HASHES[model] = earlier
     base = (params or POMCPOWParams()).to_dict()
     out = []
     for n in sims:
@@ -240,11 +254,35 @@ class _WithModelDirs:
             yield replace(outcome, config={k: v for k, v in outcome.config.items() if k != "model_dir"})
 
 
+def adopt_earlier_keys(store: ResultsStore, configs: Sequence[dict[str, Any]]) -> int:
+    """Store under its config's key every episode of ``configs`` that the store holds only under its
+    model's earlier key (the hash of the model's files, before the learned guides keyed their results by
+    ``model_identity``), so that a store made before that change is resumed, not computed again. The
+    earlier rows stay as they are. Returns how many episodes were adopted."""
+    todo = [c for c in configs if c.get("model") in _EARLIER_HASHES]
+    if not todo:
+        return 0
+    finished = store.finished_keys(KIND)
+    earlier = {r["key"]: r for r in store.rows(KIND)} if finished else {}
+    adopted = 0
+    for c in todo:
+        if config_key(c) in finished:
+            continue
+        row = earlier.get(config_key(dict(c, model=_EARLIER_HASHES[c["model"]])))
+        if row is not None:
+            store.put(KIND, c, row["result"], seconds=row["seconds"])
+            finished.add(config_key(c))
+            adopted += 1
+    return adopted
+
+
 def evaluate(store: ResultsStore, configs: Sequence[dict[str, Any]], executor: Any, show_progress: bool | None = None,
              description: str = "planning episodes"):
-    """Run the episode configs (skipping those already stored) -> GridSummary."""
+    """Run the episode configs (skipping those already stored, under their key or their model's earlier
+    one: ``adopt_earlier_keys``) -> GridSummary."""
     from selflearn.experiments.grid import run_grid
 
+    adopt_earlier_keys(store, configs)
     return run_grid(store, KIND, configs, plan_episode_job, _WithModelDirs(executor), description=description,
                     show_progress=show_progress)
 

@@ -63,9 +63,22 @@ def save_checkpoint(ck: Checkpoint, directory: str | Path) -> Path:
     save_file(state, str(tmp_w), metadata={"checkpoint": json.dumps({"format": FORMAT, "method": ck.method})})
     config["weights_sha256"] = _sha256(tmp_w)  # ties the two files together: see load_checkpoint
     tmp_c.write_text(json.dumps(config, indent=2, default=str))
-    os.replace(tmp_w, directory / WEIGHTS)
+    # the weights last: a folder whose weights match its config is a finished save (``is_complete``), so
+    # a stop between the two renames leaves an unfinished one, never an old config beside new weights
     os.replace(tmp_c, directory / CONFIG)
+    os.replace(tmp_w, directory / WEIGHTS)
     return directory
+
+
+def is_complete(directory: str | Path) -> bool:
+    """Whether ``directory`` holds a finished save: both files, and the weights whose SHA-256 its config
+    records (a config without the hash, from before it was recorded, counts as finished)."""
+    directory = Path(directory)
+    try:
+        recorded = json.loads((directory / CONFIG).read_text()).get("weights_sha256")
+        return (directory / WEIGHTS).is_file() and (recorded is None or recorded == _sha256(directory / WEIGHTS))
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _sha256(path: Path) -> str:

@@ -182,13 +182,21 @@ def check_model_domain(name: str, model_dir: str, domain: str) -> None:
                         f"{domain!r}; train one on {domain!r} with 'selflearn pgp collect|train --domain {domain}'")
 
 
+def model_files(name: str, model_dir: str) -> list[Path]:
+    """The files of the model of ``name`` (its weights and config), whose hash keyed its stored results
+    before ``model_identity``: ``experiments.planning`` adopts the results a store holds under it."""
+    directory = Path(resolve_model_dir(model_dir, name))
+    return [directory / CONFIG, directory / WEIGHTS]
+
+
 def model_identity(name: str, model_dir: str) -> bytes:
     """What the model of ``name`` is (its settings and weights, not the run that made it: see
     ``checkpoint.model_identity``); its stored results are keyed by this."""
     return checkpoint_identity(resolve_model_dir(model_dir, name))
 
 
-_LEARNED = dict(needs_model=True, validate=validate_model, model_identity=model_identity, check_domain=check_model_domain)
+_LEARNED = dict(needs_model=True, validate=validate_model, model_identity=model_identity, model_files=model_files,
+                check_domain=check_model_domain)
 
 
 @PLANNERS.register("igp", description="IGP: imitation VAE policy and a value regressed on episode outcomes", **_LEARNED)

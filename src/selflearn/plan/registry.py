@@ -14,7 +14,8 @@
   ``model_identity`` ``model_identity(name, model_dir) -> bytes``: what the model *is* (its settings and
                     weights, not the run that made it); stored results are keyed by its hash
   ``model_files``   ``model_files(name, model_dir) -> list of paths``: the files whose content is the
-                    model, hashed when there is no ``model_identity`` (default: every file under model_dir)
+                    model, hashed when there is no ``model_identity`` (default: every file under model_dir);
+                    with one, results a store holds under the files' hash (its earlier key) are adopted
 
   ``pomcpow`` (the random guide) registers in :mod:`selflearn.plan.guide`; the learned guides ``igp``,
   ``sf-pgp`` and ``pgp`` in :mod:`selflearn.pgp.guides`. A user's planner is named ``module:factory``;
