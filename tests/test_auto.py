@@ -135,6 +135,8 @@ def test_race_end_to_end_resumes_after_interruption(tmp_path, monkeypatch):
     monkeypatch.setattr(auto, "race_job", interrupted)
     with pytest.raises(Interrupted):
         auto.run_auto(keys, tmp_path / "a", budget=8000, race=2, log=lambda m: None)
+    # every connection to the store is closed when run_auto ends, Optuna's too: no -wal / -shm left behind
+    assert sorted(p.name for p in (tmp_path / "a").glob("auto.sqlite*")) == ["auto.sqlite"]
     from selflearn.experiments.store import ResultsStore
 
     with ResultsStore(tmp_path / "a" / "auto.sqlite") as store:
@@ -145,6 +147,7 @@ def test_race_end_to_end_resumes_after_interruption(tmp_path, monkeypatch):
     assert len(calls) == 3  # the two unfinished rung-0 runs and the winner's training, nothing twice
     monkeypatch.setattr(auto, "race_job", real)
     fresh = auto.run_auto(keys, tmp_path / "b", budget=8000, race=2, log=lambda m: None)
+    assert sorted(p.name for p in (tmp_path / "b").glob("auto.sqlite*")) == ["auto.sqlite"]
     assert resumed["winner"]["combination"] == fresh["winner"]["combination"]
     assert resumed["final"]["mean_return"] == fresh["final"]["mean_return"]
     assert resumed["final"]["total_env_steps"] == 8000

@@ -414,12 +414,14 @@ def _arm_name(arm: Arm, seed: int) -> str:
 
 
 def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePlan, gamma0: float, seed: int,
-               store: Any) -> tuple[list[Arm], Any]:
-    """The race's arms and their Optuna trials: created once, stored (kind ``auto-plan``), reloaded on resume."""
+               store: Any) -> tuple[list[Arm], Any, Any]:
+    """The race's arms and their Optuna trials: created once, stored (kind ``auto-plan``), reloaded on resume.
+    Returns (arms, the study, its storage)."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = f"sqlite:///{store_path.resolve()}"
+    # the storage object itself (not its URL), so that run_auto can close its connections when it ends
+    storage = optuna.storages.RDBStorage(f"sqlite:///{store_path.resolve()}")
     plan_key_config = {"race": race_id}
     stored = [r for r in store.rows("auto-plan") if r["config"] == plan_key_config]
     if stored:
@@ -429,7 +431,7 @@ def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePla
             c = a["candidate"]
             arms.append(Arm(a["index"], Candidate(**{k: v for k, v in c.items() if k != "label"}), a["params"],
                             a["trial"], a["source"]))
-        return arms, study
+        return arms, study, storage
     try:  # a plan that was never stored (interrupted while it was made): start its study again
         optuna.delete_study(study_name=race_id, storage=storage)
     except KeyError:
@@ -453,7 +455,7 @@ def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePla
     store.put("auto-plan", plan_key_config, {"arms": [{"index": a.index, "candidate": a.candidate.to_dict(),
                                                         "params": a.params, "trial": a.trial, "source": a.source}
                                                        for a in arms]})
-    return arms, study
+    return arms, study, storage
 
 
 def check_race_request(budget: int, race: int, seeds: int, workers: int, out: str | Path, seed: int = 0,
@@ -510,9 +512,10 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
         f"{plan.final_steps} for the winner")
     executor = make_executor(workers, ray_address)
     seed_list = [seed + i for i in range(plan.seeds)]
+    storage = None
     try:
         with ResultsStore(store_path) as store:
-            arms, study = _make_arms(store_path, race_id, decision, plan, gamma0, seed, store)
+            arms, study, storage = _make_arms(store_path, race_id, decision, plan, gamma0, seed, store)
             alive = list(arms)
             import optuna
 
@@ -565,6 +568,8 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
             _tell(study, winner, optuna.trial.TrialState.COMPLETE, score_of(final))
     finally:
         executor.close()
+        if storage is not None:  # Optuna's connections to the store closed now, not at interpreter exit
+            storage.engine.dispose()
     if save is not None:
         save = Path(save)
         if save.resolve() != (out / "final").resolve():
