@@ -20,7 +20,8 @@ batches, one torch thread, CPU time (``time.thread_time``), best of 6 passes ove
 * ``--native``: the same update as one numba function (``benchmarks/native_update.py``: numpy's BLAS for
   the matmuls, compiled loops for the rest, Adam and the target update included), for the group and for
   one agent, in the same rounds; checked first against the code's group update over 20 batches (|TD| and
-  parameters to float tolerance).
+  parameters to float tolerance); and its Adam step timed alone, with and without numba's default
+  zero-division checks, beside torch's fused Adam.
 
 Nothing here changes the trainer: it measures whether compiling the update (which would change the last
 bits of K > 1 updates, so the published grid would have to run again) is worth it.
@@ -145,6 +146,37 @@ def native_updates(group, batches):
     return make(state(slice(None))), make(state(slice(0, 1))), dict(max_abs_td=worst_td, max_abs_param=worst_p)
 
 
+def adam_timings(group) -> dict[str, float]:
+    """CPU us of one Adam step plus the soft target update on copies of the group's (K, P) buffers: the
+    native loop, the same loop under numba's default error model (a zero check on every division), and
+    torch's fused Adam kernel with ``lerp_`` (what the code's group update runs)."""
+    from native_update import adam_and_target, adam_and_target_checked
+
+    o = group.optimizer
+    flat, target, grad, m, v = (x.numpy().copy() for x in (group.q.flat, group.q_target.flat, group.q.flat,
+                                                             o.m, o.v))
+    scalars = [np.float32(x) for x in (o.lr, o.betas[0], o.betas[1], o.eps, group.tau)]
+    step = [1]
+
+    def native(fn):
+        def call():
+            step[0] += 1
+            fn(flat, target, grad, m, v, step[0], *scalars)
+        return call
+
+    tf, tt, tg, tm, tv = (torch.from_numpy(x.copy()) for x in (flat, target, grad, m, v))
+    t_step = torch.zeros(())
+
+    def fused():
+        t_step.add_(1)
+        torch._fused_adam_([tf], [tg], [tm], [tv], [], [t_step], lr=o.lr, beta1=o.betas[0], beta2=o.betas[1],
+                           weight_decay=0.0, eps=o.eps, amsgrad=False, maximize=False)
+        tt.lerp_(tf, group.tau)
+
+    return {"numba": call_us(native(adam_and_target)), "numba_checked": call_us(native(adam_and_target_checked)),
+            "torch_fused": call_us(fused)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--k", type=bench_args.positive_int, default=8, help="agents in the group (default 8)")
@@ -261,6 +293,10 @@ def main() -> None:
         out["native_agreement"] = agreement
         print(f"native (numba) update: agrees with the code's group update over 20 batches to |TD| "
               f"{agreement['max_abs_td']:.1e}, parameters {agreement['max_abs_param']:.1e}")
+        out["adam_us"] = adam = adam_timings(group)
+        print(f"Adam + the soft target update on the group's {tuple(group.q.flat.shape)} buffers: numba "
+              f"{adam['numba']:.1f} us, numba with its default zero-division checks {adam['numba_checked']:.1f} us, "
+              f"torch's fused Adam + lerp_ {adam['torch_fused']:.1f} us")
 
     rows = []
     with torch.no_grad():

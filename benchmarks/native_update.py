@@ -103,10 +103,17 @@ def ddqn_group_update(flat, target, grad, m, v, t, layout, transposed, obs, acti
                         if h[r, c] <= 0.0:
                             d_below[r, c] = 0.0
                 d = d_below
+    adam_and_target(flat, target, grad, m, v, t, lr, beta1, beta2, eps, tau)
+
+
+def _adam_and_target(flat, target, grad, m, v, t, lr, beta1, beta2, eps, tau):
+    """Adam step ``t`` (already incremented) on every row of ``flat`` from ``grad``, then the soft target
+    update theta^- <- theta^- + tau (theta - theta^-); float32 scalars."""
+    one = np.float32(1.0)
     c1 = one - beta1 ** np.float32(t)
     c2 = np.sqrt(one - beta2 ** np.float32(t))
     step = lr / c1
-    for k in range(k_agents):
+    for k in range(flat.shape[0]):
         for j in range(flat.shape[1]):
             gj = grad[k, j]
             m[k, j] = beta1 * m[k, j] + (one - beta1) * gj
@@ -115,4 +122,12 @@ def ddqn_group_update(flat, target, grad, m, v, t, layout, transposed, obs, acti
             target[k, j] += tau * (flat[k, j] - target[k, j])
 
 
-__all__ = ["ddqn_group_update"]
+# numba's default error model checks every division for zero, which keeps this loop from vectorising;
+# the checked twin is kept only so that lockstep_update.py --native can show what that costs. Not cached:
+# numba's on-disk cache keys a function by its source, not by its compile options, so the two twins of
+# one function would load each other's machine code.
+adam_and_target = numba.njit(error_model="numpy")(_adam_and_target)
+adam_and_target_checked = numba.njit()(_adam_and_target)
+
+
+__all__ = ["adam_and_target", "adam_and_target_checked", "ddqn_group_update"]

@@ -333,3 +333,13 @@ def test_the_native_update_is_the_lockstep_update_to_float_tolerance(monkeypatch
         np.testing.assert_allclose(target, group.q_target.flat.numpy(), rtol=0, atol=1e-6)
         np.testing.assert_allclose(m, o.m.numpy(), rtol=1e-3, atol=1e-7)
     assert np.abs(flat - initial).max() > 1e-3      # five Adam steps moved the weights: the check compared work
+    # the timing's twin, compiled with numba's zero-division checks, is the same Adam step
+    from native_update import adam_and_target, adam_and_target_checked
+
+    args = [x.copy() for x in (flat, target, grad, m, v)]
+    twin = [x.copy() for x in args]
+    scalars = [np.float32(x) for x in (o.lr, o.betas[0], o.betas[1], o.eps, group.tau)]
+    adam_and_target(*args, 7, *scalars)
+    adam_and_target_checked(*twin, 7, *scalars)
+    for a, b in zip(args, twin):
+        np.testing.assert_array_equal(a, b)
