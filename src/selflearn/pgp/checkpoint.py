@@ -75,14 +75,28 @@ def is_complete(directory: str | Path) -> bool:
     records (a config without the hash, from before it was recorded, counts as finished)."""
     directory = Path(directory)
     try:
-        recorded = json.loads((directory / CONFIG).read_text()).get("weights_sha256")
-        return (directory / WEIGHTS).is_file() and (recorded is None or recorded == _sha256(directory / WEIGHTS))
+        return (directory / WEIGHTS).is_file() and _weights_match(json.loads((directory / CONFIG).read_text()),
+                                                                  directory / WEIGHTS)
     except (OSError, ValueError, AttributeError):
         return False
 
 
+def discard(directory: str | Path) -> None:
+    """Make ``directory`` no longer hold a finished save (its weights removed), before the files of a new
+    save are written beside them: a stop before ``save_checkpoint`` ends then leaves an unfinished folder,
+    never an earlier model beside the new one's files."""
+    (Path(directory) / WEIGHTS).unlink(missing_ok=True)
+
+
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _weights_match(config: dict[str, Any], weights: Path) -> bool:
+    """Whether ``weights`` is the file saved with ``config`` (its recorded SHA-256). Checkpoints saved before
+    the hash was recorded have no weights_sha256: accepted as they are, so that existing folders keep loading."""
+    recorded = config.get("weights_sha256")
+    return recorded is None or recorded == _sha256(weights)
 
 
 def model_identity(directory: str | Path) -> bytes:
@@ -185,10 +199,7 @@ def load_checkpoint(directory: str | Path, method: str | None = None) -> Checkpo
         raise UserError(f"{str(w_path)!r} does not match the shapes in {CONFIG} ({first}); {fix}") from exc
     if any(not bool(torch.isfinite(v).all()) for v in state.values() if v.is_floating_point()):
         raise UserError(f"{str(w_path)!r} holds non-finite weights; {fix}")
-    # checkpoints saved before the hash was recorded have no weights_sha256: accepted as they are, so
-    # that existing model folders keep loading
-    recorded = config.get("weights_sha256")
-    if recorded is not None and recorded != _sha256(w_path):
+    if not _weights_match(config, w_path):
         raise UserError(f"corrupt checkpoint {str(directory)!r}: {WEIGHTS} belongs to another save or was changed "
                         f"(its SHA-256 is not the weights_sha256 recorded in {CONFIG}); copy a model folder whole, "
                         f"or {fix}")

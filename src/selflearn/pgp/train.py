@@ -78,7 +78,7 @@ from selflearn.errors import NonFiniteError, UserError
 from selflearn.figures import new_figure, save_figure
 from selflearn.fileio import atomic_write_text
 from selflearn.limits import check_number
-from selflearn.pgp.checkpoint import METHODS, WEIGHTS, Checkpoint, save_checkpoint
+from selflearn.pgp.checkpoint import METHODS, Checkpoint, discard, save_checkpoint
 from selflearn.pgp.networks import GuideModel, NetConfig, bradley_terry_loss
 from selflearn.pgp.preferences import NodePool, Pairs, PairSampler
 from selflearn.pgp.vae import elbo_loss, q_weights, weighted_elbo_loss
@@ -570,8 +570,8 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
     """The checkpoint of the trained ``model`` (calibrated here), saved to ``out_dir`` if given. Its extra
     table records the training's wall seconds since ``start`` (calibration included), so that the model
     and the time it took are one save. A folder whose weights match its config is a finished model
-    (``checkpoint.is_complete``; ``experiments.pgp_pipeline`` reuses it), so an earlier model's weights
-    are removed first and the curve is written before the checkpoint: a stop anywhere leaves either the
+    (``checkpoint.is_complete``; ``experiments.pgp_pipeline`` reuses it), so an earlier model is discarded
+    first and the curve is written before the checkpoint: a stop anywhere leaves either the
     new model with its curve or an unfinished folder, never a model beside another model's curve."""
     calibration = calibrate(model, ds, train_ids, cfg.method, seed=cfg.seed)
     seconds = {} if start is None else {"seconds": time.perf_counter() - start}
@@ -585,7 +585,7 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / WEIGHTS).unlink(missing_ok=True)
+        discard(out_dir)
         atomic_write_text(out_dir / "curve.json", json.dumps(curve, indent=1))
         if curve:
             plot_curve(curve, out_dir / "training_curve.png", title=f"{cfg.method} training")
