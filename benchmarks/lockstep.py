@@ -15,6 +15,7 @@ does not inflate.
     python benchmarks/lockstep.py                 # default budgets (~5 min on 2 idle cores)
     python benchmarks/lockstep.py --episodes 2 --repeats 3
     python benchmarks/lockstep.py --ks 8 --repeats 3 --budget
+    python benchmarks/lockstep.py --ks 8 --episodes 8 --repeats 2 --budget --native-update
 
 ``--budget`` adds three columns, each a fraction of the 4x target's budget (the K sequential runs' CPU
 seconds / 4): the CPU seconds the group spent in its batched updates (``UpdateClock`` around the stacked
@@ -30,6 +31,13 @@ ran at the peak: the arithmetic's own ceiling on this machine, for the paper's n
 ``--numpy-matmuls`` runs each group once more with its batched matmuls computed by numpy's BLAS (one
 thread; ``NumpyMatmuls``) and adds that run's CPU-time ratio: what swapping the kernel would buy. It is a
 what-if: the swap changes the last bits of K > 1 updates, so the trainer keeps torch's kernels.
+
+``--native-update`` (the DDQN combinations) runs each group once more with the native update
+(``native_update.py``: numpy's BLAS for the 14 matmuls, compiled loops for everything else) beside each of
+its updates, on the same batch and state (``NativeShadow``; its |TD| must match the group's), and adds two
+columns: those native updates' CPU seconds as a fraction of the 4x budget, and 4 / that fraction, the
+ratio lockstep would reach if the group cost nothing but the fastest update built for it. Below 4x, the
+target is out of reach of any loop around that update.
 """
 
 from __future__ import annotations
@@ -194,11 +202,62 @@ class UpdateClock:
             cls.update = update
 
 
-def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False, numpy_matmuls: bool = False) -> dict[int, tuple]:
+class NativeShadow:
+    """While active: before each batched update of a DDQN group, the native update
+    (``native_update.ddqn_group_update``: numpy's BLAS for the matmuls, compiled loops for the rest) runs on
+    copies of the group's weights, target, Adam state and step, with the same batch; its CPU seconds (the
+    call alone, not the copies) are summed. The group then takes its own update, whose |TD| the native one
+    must match to float rounding (``off`` counts the entries that differ by more than 1e-4 of 1 + |TD|: a
+    near-tie in the argmax may flip), so the figure is the fastest update built for this arithmetic, on the
+    run's own batches. A
+    what-if for ``--native-update``: the trainer keeps torch's kernels (the rounding differs)."""
+
+    def __enter__(self):
+        from native_update import ddqn_group_update
+
+        self.seconds, self.calls, self.off, self.entries, self._compiled = 0.0, 0, 0, 0, set()
+        self._own = own = StackedQ.update
+
+        def shadowed(group, obs, action, reward, next_obs, done, weights):
+            if not group.double:
+                raise ValueError("the native update is DDQN's; this group is DQN")
+            o = group.optimizer
+            flat, target = group.q.flat.numpy().copy(), group.q_target.flat.numpy().copy()
+            m, v, grad = o.m.numpy().copy(), o.v.numpy().copy(), np.zeros_like(flat)
+            td = np.empty(np.shape(reward), np.float32)
+            layout = np.asarray(group.q.layout, np.int64)
+            batch = (obs, action, reward, next_obs, done, weights)
+            signature = tuple((x.dtype, x.ndim, x.flags.c_contiguous) for x in batch)
+            if signature not in self._compiled:    # numba compiles per signature: not the update's cost
+                ddqn_group_update(flat.copy(), target.copy(), grad.copy(), m.copy(), v.copy(), o.t + 1, layout,
+                                  group.q.transposed, *batch, group.gamma, group.tau, o.lr, o.betas[0], o.betas[1],
+                                  o.eps, td)
+                self._compiled.add(signature)
+            t0 = time.thread_time()
+            ddqn_group_update(flat, target, grad, m, v, o.t + 1, layout, group.q.transposed, *batch, group.gamma,
+                              group.tau, o.lr, o.betas[0], o.betas[1], o.eps, td)
+            self.seconds += time.thread_time() - t0
+            self.calls += 1
+            own_td = own(group, obs, action, reward, next_obs, done, weights)
+            # agreement to float rounding: a near-tie in DDQN's argmax may flip, so a few entries may differ more
+            self.off += int((np.abs(td - own_td) > 1e-4 * (1.0 + np.abs(own_td))).sum())
+            self.entries += td.size
+            return own_td
+
+        StackedQ.update = shadowed
+        return self
+
+    def __exit__(self, *exc) -> None:
+        StackedQ.update = self._own
+
+
+def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False, numpy_matmuls: bool = False,
+            native_update: bool = False) -> dict[int, tuple]:
     """One interleaved pass: single runs of configs[0 .. max K) and a lockstep group of the first K
     configs after the first K single runs. Per K: (sequential steps/s, lockstep steps/s, sequential CPU s,
     lockstep CPU s, with ``budget`` the group's update CPU s and, in one more run, its matmul CPU s and
-    FLOPs, and with ``numpy_matmuls`` the CPU s of one more run of the group under ``NumpyMatmuls``)."""
+    FLOPs, with ``numpy_matmuls`` the CPU s of one more run of the group under ``NumpyMatmuls``, and with
+    ``native_update`` the CPU s of the native updates in one more run under ``NativeShadow``)."""
     single_s: list[float] = []
     single_cpu: list[float] = []
     single_steps: list[int] = []
@@ -229,8 +288,16 @@ def measure(cfgs: list[RunConfig], ks: list[int], budget: bool = False, numpy_ma
                 other = train_group(cfgs[:k])
                 numpy_cpu = time.thread_time() - c0
             assert sum(int(r["env_steps"]) for r in other) == steps
+        native_cpu = None
+        if native_update:
+            with NativeShadow() as shadow:
+                train_group(cfgs[:k])
+            if shadow.calls != updates.calls or shadow.off > 1e-3 * shadow.entries:
+                raise SystemExit(f"the native update did not shadow the group's ({shadow.calls} of {updates.calls} "
+                                 f"updates; {shadow.off} of {shadow.entries} |TD| entries off by over 1e-4)")
+            native_cpu = (shadow.seconds, shadow.off, shadow.entries)
         out[k] = (steps / sum(single_s[:k]), steps / lock_s, sum(single_cpu[:k]), lock_cpu, update_cpu, matmul_cpu,
-                  matmul_flops, numpy_cpu)
+                  matmul_flops, numpy_cpu, native_cpu)
     return out
 
 
@@ -259,6 +326,9 @@ def main() -> None:
                     help="add the group's update and matmul CPU time as fractions of the 4x budget (module docstring)")
     ap.add_argument("--numpy-matmuls", action="store_true",
                     help="add the CPU-time ratio of the group with its batched matmuls run by numpy's BLAS (a what-if)")
+    ap.add_argument("--native-update", action="store_true",
+                    help="add, for the DDQN combinations, the native update's CPU time on the group's own batches "
+                         "as a fraction of the 4x budget, and the ratio if it were all the group cost (a what-if)")
     ap.add_argument("--json", default=None, help="also write the rows to this JSON file")
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -275,14 +345,17 @@ def main() -> None:
     share_head = (" group's updates / 4x budget | their matmuls / 4x budget | their FLOPs at the peak / 4x budget"
                   " | ratio ceiling |") if a.budget else ""
     numpy_head = " CPU-time ratio, numpy's matmuls |" if a.numpy_matmuls else ""
+    numpy_head += (" native updates / 4x budget | ratio, native updates only |" if a.native_update else "")
     print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"
           + share_head + numpy_head)
-    print("|---|---|---|---|---|---|" + ("---|---|---|---|" if a.budget else "") + ("---|" if a.numpy_matmuls else ""))
-    rows = []
+    print("|---|---|---|---|---|---|" + ("---|---|---|---|" if a.budget else "") + ("---|" if a.numpy_matmuls else "")
+          + ("---|---|" if a.native_update else ""))
+    rows, checks = [], []
     for name in a.combos:
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
         train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
-        passes = [measure(cfgs, ks, a.budget, a.numpy_matmuls) for _ in range(a.repeats)]
+        native = a.native_update and COMBOS[name]["method"] == "ddqn"     # the native update is DDQN's
+        passes = [measure(cfgs, ks, a.budget, a.numpy_matmuls, native) for _ in range(a.repeats)]
         for k in ks:
             seq = statistics.median(p[k][0] for p in passes)
             lock = statistics.median(p[k][1] for p in passes)
@@ -309,7 +382,24 @@ def main() -> None:
                 numpy_ratio = statistics.median(p[k][2] / p[k][7] for p in passes)
                 rows[-1]["cpu_ratio_numpy_matmuls"] = numpy_ratio
                 share += f" {numpy_ratio:.2f}x |"
+            if native:     # the native updates alone against the budget; and the ratio if they were the whole group
+                shares = [p[k][8][0] / (p[k][2] / 4) for p in passes]
+                rows[-1].update(native_updates_share_of_4x_budget=shares,
+                                ratio_native_updates_only=4 / statistics.median(shares),
+                                native_td_entries_off=sum(p[k][8][1] for p in passes),
+                                native_td_entries=sum(p[k][8][2] for p in passes))
+                share += (f" {statistics.median(shares):.2f}" + (f" ({min(shares):.2f}-{max(shares):.2f})"
+                                                                if len(shares) > 1 else "")
+                          + f" | {4 / statistics.median(shares):.1f}x |")
+            elif a.native_update:
+                share += " n/a (DDQN only) | n/a |"
             print(f"| {name} | {k} | {seq:.0f} | {lock:.0f} | {ratio:.2f}x{spread} | {cpu:.2f}x |{share}", flush=True)
+            if native:
+                checks.append(f"# {name}, K = {k}: the native |TD| differed from the group's by over 1e-4 of "
+                              f"1 + |TD| in {rows[-1]['native_td_entries_off']} of {rows[-1]['native_td_entries']} "
+                              "entries")
+    for line in checks:
+        print(line)
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

@@ -343,3 +343,38 @@ def test_the_native_update_is_the_lockstep_update_to_float_tolerance(monkeypatch
     adam_and_target_checked(*twin, 7, *scalars)
     for a, b in zip(args, twin):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_native_shadow_times_every_update_of_a_ddqn_group_without_changing_its_run(monkeypatch):
+    """benchmarks/lockstep.py --native-update: NativeShadow runs the native update beside each of a DDQN
+    group's updates on the same batch and state (its |TD| must match the group's), times only that call,
+    leaves the group's own results untouched, puts the stacked update back, and refuses a DQN group."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    from lockstep import NativeShadow, UpdateClock
+
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.lockstep import train_group
+    from selflearn.rl.lockstep_nets import StackedQ
+
+    def cfgs(method):
+        return [RunConfig(env="bitflip", method=method, memory="her", explore="eg", n_bits=4, seed=s, episodes=3,
+                          batch_size=16, hidden=(16, 16), learning_starts=8, max_episode_steps=20, eval_every=1,
+                          eval_episodes=1) for s in range(2)]
+
+    own_update = StackedQ.update
+    with UpdateClock() as updates:
+        plain = train_group(cfgs("ddqn"))
+    with NativeShadow() as shadow:
+        shadowed = train_group(cfgs("ddqn"))
+    assert StackedQ.update is own_update
+    assert updates.calls > 0 and shadow.calls == updates.calls
+    assert shadow.entries == 2 * 16 * shadow.calls and shadow.off <= 1e-3 * shadow.entries   # the script's rule
+    assert shadow.seconds > 0.0
+    def run_record(results):     # everything but the wall-clock seconds
+        return [(r["eval_curve"], [{k: v for k, v in m.items() if k != "seconds"} for m in r["metrics"]])
+                for r in results]
+
+    assert run_record(shadowed) == run_record(plain)      # the group's run is its own
+    with pytest.raises(ValueError, match="DDQN"), NativeShadow():
+        train_group(cfgs("dqn"))
+    assert StackedQ.update is own_update
