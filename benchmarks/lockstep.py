@@ -209,8 +209,8 @@ class NativeShadow:
     call alone, not the copies) are summed. The group then takes its own update, whose |TD| the native one
     must match to float rounding (``off`` counts the entries that differ by more than 1e-4 of 1 + |TD|: a
     near-tie in the argmax may flip), so the figure is the fastest update built for this arithmetic, on the
-    run's own batches. A
-    what-if for ``--native-update``: the trainer keeps torch's kernels (the rounding differs)."""
+    run's own batches. A what-if for ``--native-update``: the trainer keeps torch's kernels (the rounding
+    differs)."""
 
     def __enter__(self):
         from native_update import ddqn_group_update
@@ -344,10 +344,10 @@ def main() -> None:
               + ", ".join(f"{k} {v / 1e9:.0f}" for k, v in peaks.items()) + "; the floor uses the higher")
     share_head = (" group's updates / 4x budget | their matmuls / 4x budget | their FLOPs at the peak / 4x budget"
                   " | ratio ceiling |") if a.budget else ""
-    numpy_head = " CPU-time ratio, numpy's matmuls |" if a.numpy_matmuls else ""
-    numpy_head += (" native updates / 4x budget | ratio, native updates only |" if a.native_update else "")
+    what_if_head = (" CPU-time ratio, numpy's matmuls |" if a.numpy_matmuls else "") + \
+        (" native updates / 4x budget | ratio, native updates only |" if a.native_update else "")
     print("| combination | K | sequential agent-steps/s | lockstep agent-steps/s | ratio (range) | CPU-time ratio |"
-          + share_head + numpy_head)
+          + share_head + what_if_head)
     print("|---|---|---|---|---|---|" + ("---|---|---|---|" if a.budget else "") + ("---|" if a.numpy_matmuls else "")
           + ("---|---|" if a.native_update else ""))
     rows, checks = [], []
