@@ -213,32 +213,22 @@ class NativeShadow:
     differs)."""
 
     def __enter__(self):
-        from native_update import ddqn_group_update
+        from native_update import GroupCopy
 
         self.seconds, self.calls, self.off, self.entries, self._compiled = 0.0, 0, 0, 0, set()
         self._own = own = StackedQ.update
 
-        def shadowed(group, obs, action, reward, next_obs, done, weights):
-            if not group.double:
-                raise ValueError("the native update is DDQN's; this group is DQN")
-            o = group.optimizer
-            flat, target = group.q.flat.numpy().copy(), group.q_target.flat.numpy().copy()
-            m, v, grad = o.m.numpy().copy(), o.v.numpy().copy(), np.zeros_like(flat)
-            td = np.empty(np.shape(reward), np.float32)
-            layout = np.asarray(group.q.layout, np.int64)
-            batch = (obs, action, reward, next_obs, done, weights)
+        def shadowed(group, *batch):
             signature = tuple((x.dtype, x.ndim, x.flags.c_contiguous) for x in batch)
             if signature not in self._compiled:    # numba compiles per signature: not the update's cost
-                ddqn_group_update(flat.copy(), target.copy(), grad.copy(), m.copy(), v.copy(), o.t + 1, layout,
-                                  group.q.transposed, *batch, group.gamma, group.tau, o.lr, o.betas[0], o.betas[1],
-                                  o.eps, td)
+                GroupCopy(group).update(*batch)
                 self._compiled.add(signature)
+            native = GroupCopy(group)
             t0 = time.thread_time()
-            ddqn_group_update(flat, target, grad, m, v, o.t + 1, layout, group.q.transposed, *batch, group.gamma,
-                              group.tau, o.lr, o.betas[0], o.betas[1], o.eps, td)
+            td = native.update(*batch)
             self.seconds += time.thread_time() - t0
             self.calls += 1
-            own_td = own(group, obs, action, reward, next_obs, done, weights)
+            own_td = own(group, *batch)
             # agreement to float rounding: a near-tie in DDQN's argmax may flip, so a few entries may differ more
             self.off += int((np.abs(td - own_td) > 1e-4 * (1.0 + np.abs(own_td))).sum())
             self.entries += td.size

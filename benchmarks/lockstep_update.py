@@ -113,37 +113,19 @@ def native_updates(group, batches):
     update over the first 20 batches (run here on a copy of the group, which the timing then reuses)."""
     import copy
 
-    from native_update import ddqn_group_update
+    from native_update import GroupCopy
 
-    layout = np.array(group.q.layout, np.int64)
-    o = group.optimizer
-
-    def state(rows):
-        return dict(flat=group.q.flat.numpy()[rows].copy(), target=group.q_target.flat.numpy()[rows].copy(),
-                    grad=np.zeros_like(group.q.flat.numpy()[rows]), m=o.m.numpy()[rows].copy(),
-                    v=o.v.numpy()[rows].copy(), t=[o.t], td=np.empty((len(range(*rows.indices(group.q.k))), BATCH),
-                                                                    np.float32))
-
-    def make(st):
-        def fn(*arrays):
-            st["t"][0] += 1
-            ddqn_group_update(st["flat"], st["target"], st["grad"], st["m"], st["v"], st["t"][0], layout,
-                              group.q.transposed, *arrays, group.gamma, group.tau, o.lr, o.betas[0], o.betas[1],
-                              o.eps, st["td"])
-            return st["td"]
-        return fn
-
-    check, ref = state(slice(None)), copy.deepcopy(group)
-    native = make(check)
+    check, ref = GroupCopy(group), copy.deepcopy(group)
     worst_td = worst_p = 0.0
     for b in batches[:20]:
         td_ref = ref.update(*b)
-        td = native(*b)
+        td = check.update(*b)
         worst_td = max(worst_td, float(np.abs(td - td_ref).max()))
-        worst_p = max(worst_p, float(np.abs(check["flat"] - ref.q.flat.numpy()).max()))
+        worst_p = max(worst_p, float(np.abs(check.flat - ref.q.flat.numpy()).max()))
     if worst_td > 1e-4 or worst_p > 1e-4:
         raise SystemExit(f"the native update does not follow the code's (|TD| {worst_td:.1e}, parameters {worst_p:.1e})")
-    return make(state(slice(None))), make(state(slice(0, 1))), dict(max_abs_td=worst_td, max_abs_param=worst_p)
+    return (GroupCopy(group).update, GroupCopy(group, slice(0, 1)).update,
+            dict(max_abs_td=worst_td, max_abs_param=worst_p))
 
 
 def adam_timings(group) -> dict[str, float]:

@@ -130,4 +130,30 @@ adam_and_target = numba.njit(error_model="numpy")(_adam_and_target)
 adam_and_target_checked = numba.njit()(_adam_and_target)
 
 
-__all__ = ["adam_and_target", "adam_and_target_checked", "ddqn_group_update"]
+class GroupCopy:
+    """Copies of a lockstep DDQN group's state (``StackedQ``: weights, target network, Adam moments and step;
+    all agents, or the ``rows`` given), and the native update on them: ``update(*batch)`` takes the group's
+    own batch arrays and returns |TD| (K, B). The group itself is not touched."""
+
+    def __init__(self, group, rows=slice(None)):
+        if not group.double:
+            raise ValueError("the native update is DDQN's; this group is DQN")
+        o = group.optimizer
+        self.flat = group.q.flat.numpy()[rows].copy()
+        self.target = group.q_target.flat.numpy()[rows].copy()
+        self.grad = np.zeros_like(self.flat)
+        self.m, self.v, self.t = o.m.numpy()[rows].copy(), o.v.numpy()[rows].copy(), o.t
+        self.layout, self.transposed = np.asarray(group.q.layout, np.int64), group.q.transposed
+        self.hyper = (group.gamma, group.tau, o.lr, o.betas[0], o.betas[1], o.eps)
+        self.td = None
+
+    def update(self, obs, action, reward, next_obs, done, weights) -> np.ndarray:
+        self.t += 1
+        if self.td is None or self.td.shape != np.shape(reward):
+            self.td = np.empty(np.shape(reward), np.float32)
+        ddqn_group_update(self.flat, self.target, self.grad, self.m, self.v, self.t, self.layout, self.transposed,
+                          obs, action, reward, next_obs, done, weights, *self.hyper, self.td)
+        return self.td
+
+
+__all__ = ["GroupCopy", "adam_and_target", "adam_and_target_checked", "ddqn_group_update"]
