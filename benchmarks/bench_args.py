@@ -55,7 +55,8 @@ def planning_domain(text: str) -> str:
 
 def run(main) -> None:
     """Run a benchmark's ``main``: a library UserError (a missing or corrupt data file, a setting the
-    library refuses) is one line on stderr and exit 2, as the CLI gives it."""
+    library refuses) is one line on stderr and exit 2, as the CLI gives it; Ctrl-C is one line and exit 130
+    (a benchmark prints its figures as it goes; a store it writes keeps what finished, as the CLI's do)."""
     import sys
     from pathlib import Path
 
@@ -66,3 +67,6 @@ def run(main) -> None:
     except UserError as exc:
         print(f"{Path(sys.argv[0]).name}: error: {exc}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:
+        print(f"{Path(sys.argv[0]).name}: interrupted; the figures printed above are complete", file=sys.stderr)
+        sys.exit(130)

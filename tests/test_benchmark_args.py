@@ -378,3 +378,19 @@ def test_the_native_shadow_times_every_update_of_a_ddqn_group_without_changing_i
     with pytest.raises(ValueError, match="DDQN"), NativeShadow():
         train_group(cfgs("dqn"))
     assert StackedQ.update is own_update
+
+
+def test_a_benchmark_stopped_with_ctrl_c_says_so_in_one_line(monkeypatch, capsys):
+    """bench_args.run: Ctrl-C during a benchmark is one line on stderr and exit 130, no traceback."""
+    monkeypatch.syspath_prepend(str(BENCH))
+    import bench_args
+
+    def main():
+        print("| a row |")
+        raise KeyboardInterrupt
+
+    with pytest.raises(SystemExit) as stop:
+        bench_args.run(main)
+    assert stop.value.code == 130
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "interrupted" in err, err
