@@ -6,7 +6,7 @@ Envs: CartPole-v1, Gymnasium's Pendulum-v1 (torque [-2, 2], 200 steps) and the g
 (``selflearn/PointReach-v0``, sparse reward, 50 steps). Both sides end with a greedy test of 20 episodes;
 the figure is the greedy success rate where the env reports one (point reach), else the mean return.
 The paired difference (auto - single) comes with a bootstrap interval and a sign-flip p-value
-(``selflearn.experiments.stats``); "within noise" when the interval contains 0.
+(``selflearn.runs.stats``); "within noise" when the interval contains 0.
 
 Context (optional, ``--sb3``): Stable-Baselines3 with RL Zoo's tuned hyperparameters for the env, on the
 same seeds: DQN on CartPole-v1 (Zoo: 5e4 steps) and DDPG on Pendulum-v1 (Zoo: 2e4 steps); each at the Zoo's
@@ -40,7 +40,7 @@ def figure(result: dict) -> float:
 
 
 def run_auto_side(env_id: str, budget: int, seed: int, out: Path) -> dict:
-    from selflearn.experiments.auto import run_auto
+    from selflearn.partA.auto.race import run_auto
 
     t = time.perf_counter()
     s = run_auto({"env": env_id}, out / f"auto-{env_id.split('/')[-1]}-s{seed}", budget=budget, race=3, seeds=2,
@@ -52,7 +52,7 @@ def run_auto_side(env_id: str, budget: int, seed: int, out: Path) -> dict:
 
 
 def run_single_side(env_id: str, budget: int, seed: int) -> dict:
-    from selflearn.experiments.auto import decide_env
+    from selflearn.partA.auto.race import decide_env
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import Trainer
 
@@ -70,7 +70,7 @@ def run_single_side(env_id: str, budget: int, seed: int) -> dict:
 def run_adapted_side(env_id: str, budget: int, seed: int) -> dict:
     """Ablation: the single recommended combination with auto's adapted defaults (the discount against the
     episode length, tau 0.005; everything else the paper's), no race, no kept best checkpoint."""
-    from selflearn.experiments.auto import adapted_gamma, decide_env
+    from selflearn.partA.auto.race import adapted_gamma, decide_env
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import Trainer
 
@@ -161,7 +161,7 @@ def main() -> None:
 
 
 def summarise(done: dict, envs: list[str], seeds: list[int], budget: int) -> None:
-    from selflearn.experiments.stats import paired_bootstrap, verdict
+    from selflearn.runs.stats import paired_bootstrap, verdict
 
     print(f"\n| env | figure | auto (race 3, budget {budget}) | single recommended, paper defaults | auto - single "
           f"[95% CI], p | verdict | SB3 + RL Zoo hyperparameters (context) | auto winners |")

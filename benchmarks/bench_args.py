@@ -42,7 +42,7 @@ def seed_list(text: str) -> list[int]:
 
 def planning_domain(text: str) -> str:
     """A registered planning domain (light-dark, the fetching domains, any plugin)."""
-    from selflearn.errors import UserError
+    from selflearn.core.errors import UserError
     from selflearn.plan import DOMAINS
 
     DOMAINS.discover("selflearn.envs")
@@ -60,7 +60,7 @@ def run(main) -> None:
     import sys
     from pathlib import Path
 
-    from selflearn.errors import UserError
+    from selflearn.core.errors import UserError
 
     try:
         main()

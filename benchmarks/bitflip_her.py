@@ -221,7 +221,7 @@ def _success_cell(values: list[float]) -> str:
 
 
 def part_compare(args) -> None:
-    from selflearn.experiments.stats import paired_bootstrap, verdict
+    from selflearn.runs.stats import paired_bootstrap, verdict
 
     c = COMPARE
     print(f"settings (both libraries): n = {c['n']}, {args.steps} env steps, net {c['hidden']}, batch {c['batch']}, "
@@ -301,7 +301,7 @@ def part_sweep(args) -> None:
 
 # -- curriculum: HERGD vs EXPR -----------------------------------------------------------------------
 def part_curriculum(args) -> None:
-    from selflearn.experiments.protocols import bitflip_curriculum
+    from selflearn.partA.protocols import bitflip_curriculum
     from selflearn.rl.config import RunConfig
 
     combos = [("expr", "expr"), ("hergd", "pprop")]

@@ -37,10 +37,10 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
-    from selflearn.envs import fetch_common as F
-    from selflearn.envs.fetch_known import POMCPOW_DEFAULTS, FetchKnownDomain
-    from selflearn.envs.fetch_mujoco import MujocoWorld, mujoco_version
-    from selflearn.envs.fetch_unknown import FetchUnknownDomain
+    from selflearn.envs.fetch import model as F
+    from selflearn.envs.fetch.known import POMCPOW_DEFAULTS, FetchKnownDomain
+    from selflearn.envs.fetch.mujoco_world import MujocoWorld, mujoco_version
+    from selflearn.envs.fetch.unknown import FetchUnknownDomain
     from selflearn.plan.belief import BootstrapFilter
     from selflearn.plan.model import ExecutedHistory
     from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams

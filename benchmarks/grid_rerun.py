@@ -78,8 +78,8 @@ def compare_stores(args) -> None:
     """``--compare``: every cell of the rerun store against the main store (every number but the times),
     and the rerun's own time so far: its finished groups' seconds over the workers (what the time target
     reads once every group is in)."""
-    from selflearn.experiments import partA_lockstep as L
-    from selflearn.experiments.store import ResultsStore, check_store, config_key
+    from selflearn.partA import lockstep_grid as L
+    from selflearn.runs.store import ResultsStore, check_store, config_key
 
     rows = {}
     for path in (args.store, args.compare):
@@ -140,9 +140,9 @@ def main() -> None:
     if args.compare:
         return compare_stores(args)
 
-    from selflearn.experiments import partA_lockstep as L
-    from selflearn.experiments.executor import LocalExecutor
-    from selflearn.experiments.store import ResultsStore, check_store, config_key
+    from selflearn.partA import lockstep_grid as L
+    from selflearn.runs.executor import LocalExecutor
+    from selflearn.runs.store import ResultsStore, check_store, config_key
 
     check_store(args.store, must_exist=True)
     with ResultsStore(args.store, readonly=True) as store:

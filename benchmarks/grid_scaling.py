@@ -18,10 +18,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from selflearn.experiments import partA
-from selflearn.experiments.executor import LocalExecutor, RayExecutor
-from selflearn.experiments.grid import run_grid
-from selflearn.experiments.store import ResultsStore
+from selflearn.partA import grid as partA
+from selflearn.runs.executor import LocalExecutor, RayExecutor
+from selflearn.runs.grid import run_grid
+from selflearn.runs.store import ResultsStore
 
 
 def cells(n: int, episodes: int) -> list[dict]:

@@ -2,7 +2,7 @@
 
 For each combination (DQN+EXPR, DDQN+EXPR, DDQN+PPROP, DDQN+HER on bit-flip, DDPG+EXPR on the paper
 pendulum), K agents that differ only in their seed train (a) one after another with ``trainer.train``
-and (b) together in one lockstep group (``selflearn.rl.lockstep.train_group``), for K = 1, 4, 8, 16.
+and (b) together in one lockstep group (``selflearn.rl.lockstep.group.train_group``), for K = 1, 4, 8, 16.
 Same configs, same budgets, same process, one torch thread; the sequential time for K is the sum of the
 first K single runs' times, measured interleaved with the lockstep runs so both see the same load.
 Aggregate agent env-steps per second = (sum of the agents' env steps) / wall seconds, greedy tests
@@ -57,10 +57,10 @@ from torch.overrides import TorchFunctionMode  # noqa: E402
 
 import bench_args  # noqa: E402
 
-import selflearn.rl.lockstep_nets as lockstep_nets  # noqa: E402
+import selflearn.rl.lockstep.nets as lockstep_nets  # noqa: E402
 from selflearn.rl.config import RunConfig  # noqa: E402
-from selflearn.rl.lockstep import train_group  # noqa: E402
-from selflearn.rl.lockstep_nets import StackedDDPG, StackedQ  # noqa: E402
+from selflearn.rl.lockstep.group import train_group  # noqa: E402
+from selflearn.rl.lockstep.nets import StackedDDPG, StackedQ  # noqa: E402
 from selflearn.rl.trainer import train  # noqa: E402
 
 COMBOS = {

@@ -42,7 +42,7 @@ import torch  # noqa: E402
 import bench_args  # noqa: E402
 from selflearn.rl.build import build  # noqa: E402
 from selflearn.rl.config import RunConfig  # noqa: E402
-from selflearn.rl.lockstep_nets import stack_methods  # noqa: E402
+from selflearn.rl.lockstep.nets import stack_methods  # noqa: E402
 from selflearn.rl.memory.base import Batch  # noqa: E402
 
 N_BITS, BATCH, HIDDEN = 10, 64, (64, 64)

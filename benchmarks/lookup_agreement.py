@@ -28,7 +28,7 @@ from pathlib import Path
 
 import bench_args
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 
 def _load(path: str) -> dict:

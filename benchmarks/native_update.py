@@ -1,6 +1,6 @@
 """A native (numba) DDQN update for a lockstep group, as a what-if for ``benchmarks/lockstep_update.py``.
 
-The same arithmetic as ``StackedQ.update`` (``selflearn/rl/lockstep_nets.py``) and ``DDQN.update``, on the
+The same arithmetic as ``StackedQ.update`` (``selflearn/rl/lockstep/nets.py``) and ``DDQN.update``, on the
 same stacked flat buffers, in one compiled function: no torch op between the 14 matmuls, the ReLU masks, the
 TD error, the gradient, Adam and the soft target update. Its matmuls are numpy's BLAS (``np.dot`` inside
 numba calls the BLAS sgemm that scipy links); everything else is loops that LLVM vectorises. It is not

@@ -1,6 +1,6 @@
 """PGP on light-dark, the full pipeline at default size, side by side with unguided POMCPOW (issue 6).
 
-Runs ``selflearn.experiments.pgp_pipeline.run_pipeline`` (collect unguided POMCPOW data, train PGP, SF-PGP and IGP,
+Runs ``selflearn.partB.pipeline.run_pipeline`` (collect unguided POMCPOW data, train PGP, SF-PGP and IGP,
 evaluate the four planners at {1, 10, 20, 40, 60, 80, 100} simulations with 100 paired-seed episodes
 per point, the data-size study, the report) and prints, from the results store:
 
@@ -44,7 +44,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
+    from selflearn.partB.pipeline import PipelineConfig, run_pipeline
 
     over = {}
     if args.episodes is not None:

@@ -36,7 +36,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from selflearn.experiments import pgp_pipeline as P
+    from selflearn.partB import pipeline as P
     from selflearn.pgp import train as T
     from selflearn.pgp.networks import GuideModel
     from selflearn.plan.history import HistoryBatch

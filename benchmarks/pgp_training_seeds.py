@@ -6,7 +6,7 @@ step and unguided POMCPOW at ``--pomcpow-sims`` on the same ``--eval-episodes`` 
 
 * per training seed: the model's training (best step, steps run, early stopping, held-out accuracy) and
   the paired verdict "PGP@10 at least as successful as POMCPOW@100" (paired bootstrap over the episode
-  seeds, McNemar, ``selflearn.experiments.stats``);
+  seeds, McNemar, ``selflearn.runs.stats``);
 * pooled: per episode seed, PGP's success averaged over the training seeds against POMCPOW's, with the
   paired bootstrap over episode seeds (the training seeds are too few to resample; their spread is
   printed beside it).
@@ -48,10 +48,10 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from selflearn.experiments import pgp_pipeline as P
-    from selflearn.experiments import stats
-    from selflearn.experiments import verdicts as V
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partB import pipeline as P
+    from selflearn.runs import stats
+    from selflearn.partB import verdicts as V
+    from selflearn.runs.store import ResultsStore
     from selflearn.plan.history import HistoryBatch
 
     out = Path(args.out)

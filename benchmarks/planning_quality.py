@@ -22,9 +22,9 @@ import time
 
 import numpy as np
 
-from selflearn.experiments import planning as P
-from selflearn.experiments.executor import make_executor
-from selflearn.experiments.store import ResultsStore
+from selflearn.partB import evaluator as P
+from selflearn.runs.executor import make_executor
+from selflearn.runs.store import ResultsStore
 
 REFERENCE = {10: 0.02, 100: 0.41, 1000: 0.82}  # the reference's unguided POMCPOW, hint on (issue 5)
 
@@ -32,7 +32,7 @@ REFERENCE = {10: 0.02, 100: 0.41, 1000: 0.82}  # the reference's unguided POMCPO
 def reference_filter_episode(seed: int, sims: int, n_particles: int = 100) -> dict:
     """One episode planned by our POMCPOW (hint on) but filtered the way the reference code filters."""
     from selflearn.envs.lightdark import noise_var
-    from selflearn.experiments.planning import get_domain  # the layer that discovers the domains
+    from selflearn.partB.evaluator import get_domain  # the layer that discovers the domains
     from selflearn.plan.belief import ParticleBelief
     from selflearn.plan.episode import episode_rngs
     from selflearn.plan.model import ExecutedHistory

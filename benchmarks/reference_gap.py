@@ -27,7 +27,7 @@ from the episode start in both; in-tree beliefs weight s' by Z(o | s') of the pa
 both; a simulation that enters the goal stops with the goal reward in both.
 
 ``--report`` prints, per budget, each variant's success and steps with a paired interval against
-``base`` (``selflearn.experiments.stats``).
+``base`` (``selflearn.runs.stats``).
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def _reference_filter(model, particles, s_true, a, o, rng):
 
 def episode(variant: str, seed: int, sims: int, n_particles: int = 100) -> dict:
     """One paired episode of ``variant`` (hint on) -> success, steps, return."""
-    from selflearn.experiments.planning import get_domain  # the layer that discovers the domains
+    from selflearn.partB.evaluator import get_domain  # the layer that discovers the domains
     from selflearn.plan import pomcpow as pomcpow_module
     from selflearn.plan.belief import BootstrapFilter, ParticleBelief
     from selflearn.plan.episode import episode_rngs
@@ -153,7 +153,7 @@ def run(args) -> None:
 
 
 def report(args) -> None:
-    from selflearn.experiments.stats import compare_success, steps_difference, verdict
+    from selflearn.runs.stats import compare_success, steps_difference, verdict
 
     out = Path(args.out)
     runs: dict[tuple[str, int], dict[int, dict]] = {}

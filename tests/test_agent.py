@@ -12,7 +12,7 @@ import pytest
 from clirun import run_cli
 
 from selflearn import Agent
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

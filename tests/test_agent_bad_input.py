@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from selflearn import Agent
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.export import random_observations
 from selflearn.rl.trainer import evaluate_greedy
 
@@ -300,7 +300,7 @@ def test_a_good_copy_still_loads(saved, tmp_path):
 
 def test_a_batch_larger_than_the_replay_capacity_is_refused_from_python_too():
     """No budget can fill a memory beyond its capacity: the run would act and never learn."""
-    from selflearn.errors import UserError
+    from selflearn.core.errors import UserError
 
     with pytest.raises(UserError, match=r"batch_size 100 is larger than the replay capacity 10"):
         Agent.train(env="bitflip", n_bits=4, batch_size=100, capacity=10, episodes=2, learning_starts=0)

@@ -15,10 +15,10 @@ from gymnasium.wrappers import TimeLimit
 from clirun import run_cli
 from selflearn.envs.bitflip import BitFlipEnv
 from selflearn.envs.pendulum import PaperPendulumEnv
-from selflearn.errors import UserError
-from selflearn.experiments import auto
-from selflearn.experiments.characterise import characterise
-from selflearn.experiments.report import CELLS, PAPER_TABLE, REWARDS
+from selflearn.core.errors import UserError
+from selflearn.partA.auto import race as auto
+from selflearn.partA.auto.characterise import characterise
+from selflearn.partA.report import CELLS, PAPER_TABLE, REWARDS
 from selflearn.rl.build import adapt_actions
 
 
@@ -137,7 +137,7 @@ def test_race_end_to_end_resumes_after_interruption(tmp_path, monkeypatch):
         auto.run_auto(keys, tmp_path / "a", budget=8000, race=2, log=lambda m: None)
     # every connection to the store is closed when run_auto ends, Optuna's too: no -wal / -shm left behind
     assert sorted(p.name for p in (tmp_path / "a").glob("auto.sqlite*")) == ["auto.sqlite"]
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs.store import ResultsStore
 
     with ResultsStore(tmp_path / "a" / "auto.sqlite") as store:
         assert store.count("auto-run") == 2

@@ -48,7 +48,7 @@ def _foreign_db(path: Path) -> None:
 
 
 def _write_store(path: Path, rows: int) -> None:
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs.store import ResultsStore
 
     with ResultsStore(path) as store:
         for i in range(rows):
@@ -65,7 +65,7 @@ def inputs(tmp_path_factory) -> Path:
     (root / "trunc.sqlite").write_bytes(whole[: len(whole) // 2])
     (root / "big.sqlite").unlink()
     _write_store(root / "store.sqlite", 0)
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs.store import ResultsStore
     with ResultsStore(root / "nofields.sqlite") as store:   # a finished bit-flip cell whose result lost its fields
         store.put("partA", {"protocol": "bitflip", "reward": "shaped", "method": "dqn", "memory": "expr",
                             "exploration": "eg", "batch_size": 64, "seed": 0}, {"curve": []})
@@ -329,7 +329,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("train-explore-function", TB + ["--explore", "os:getcwd"], r"'os:getcwd' is not an exploration"),
     ("train-config-memory-base-number", TB + ["--config", "base5.toml"], r"memory base must be a name"),
     ("plan-domain-module", PLAN + ["--domain", "os:path"], r"'os:path' is not a domain"),
-    ("plan-domain-class-without-sample-problem", PLAN + ["--domain", "selflearn.errors:UserError"],
+    ("plan-domain-class-without-sample-problem", PLAN + ["--domain", "selflearn.core.errors:UserError"],
      r"UserError has no sample_problem"),
     ("plan-planner-wrong-signature", PLAN + ["--planner", "os:getcwd"],
      r"cannot be called as getcwd\(domain, params, model_dir\)"),

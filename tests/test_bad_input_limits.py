@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from selflearn.errors import UserError
-from selflearn.limits import MAX_SEED, available_memory_bytes, check_memory, check_number, check_seed, format_bytes
+from selflearn.core.errors import UserError
+from selflearn.core.limits import MAX_SEED, available_memory_bytes, check_memory, check_number, check_seed, format_bytes
 
 
 def test_seeds_are_whole_numbers_in_range_including_paired_seeds():

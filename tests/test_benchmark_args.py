@@ -67,8 +67,8 @@ def test_the_grid_rerun_compares_every_number_but_the_times(monkeypatch):
 
 
 def test_grid_rerun_compares_a_second_store_cell_by_cell(tmp_path):
-    from selflearn.experiments import partA_lockstep as L
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partA import lockstep_grid as L
+    from selflearn.runs.store import ResultsStore
 
     group = L.groups(L.grid_configs("paper-faithful", 3))[0]
     main, rerun = tmp_path / "main.sqlite", tmp_path / "rerun.sqlite"
@@ -89,8 +89,8 @@ def test_grid_rerun_compares_a_second_store_cell_by_cell(tmp_path):
 
 
 def test_grid_rerun_reruns_a_named_group_repeatedly_in_this_process(tmp_path):
-    from selflearn.experiments import partA_lockstep as L
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partA import lockstep_grid as L
+    from selflearn.runs.store import ResultsStore
 
     group = next(g for g in L.groups(L.grid_configs("paper-faithful", 3))
                  if L.group_label(g[0]) == "ou-study, OU theta=sigma")
@@ -121,7 +121,7 @@ def test_the_update_probe_times_the_same_arithmetic_as_the_lockstep_update(monke
 
     from selflearn.rl.build import build
     from selflearn.rl.config import RunConfig
-    from selflearn.rl.lockstep_nets import stack_methods
+    from selflearn.rl.lockstep.nets import stack_methods
 
     k = 3
     group = stack_methods([build(RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=4,
@@ -155,8 +155,8 @@ def test_the_budget_clocks_time_every_update_and_matmul_of_a_lockstep_group_and_
     from lockstep import MatmulClock, UpdateClock
 
     from selflearn.rl.config import RunConfig
-    from selflearn.rl.lockstep import train_group
-    from selflearn.rl.lockstep_nets import StackedQ
+    from selflearn.rl.lockstep.group import train_group
+    from selflearn.rl.lockstep.nets import StackedQ
 
     cfgs = [RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=4, seed=s, episodes=3,
                       batch_size=16, hidden=(16, 16), learning_starts=8, max_episode_steps=20, eval_every=1,
@@ -269,7 +269,7 @@ def test_numpy_matmuls_change_only_the_kernel_of_the_groups_products(monkeypatch
     monkeypatch.syspath_prepend(str(BENCH))
     import lockstep
 
-    from selflearn.rl import lockstep_nets
+    from selflearn.rl.lockstep import nets as lockstep_nets
     from selflearn.rl.build import build
     from selflearn.rl.config import RunConfig
 
@@ -306,7 +306,7 @@ def test_the_native_update_is_the_lockstep_update_to_float_tolerance(monkeypatch
 
     from selflearn.rl.build import build
     from selflearn.rl.config import RunConfig
-    from selflearn.rl.lockstep_nets import stack_methods
+    from selflearn.rl.lockstep.nets import stack_methods
 
     batch = 16
     group = stack_methods([build(RunConfig(env="bitflip", method="ddqn", memory="expr", explore="eg", n_bits=4,
@@ -353,8 +353,8 @@ def test_the_native_shadow_times_every_update_of_a_ddqn_group_without_changing_i
     from lockstep import NativeShadow, UpdateClock
 
     from selflearn.rl.config import RunConfig
-    from selflearn.rl.lockstep import train_group
-    from selflearn.rl.lockstep_nets import StackedQ
+    from selflearn.rl.lockstep.group import train_group
+    from selflearn.rl.lockstep.nets import StackedQ
 
     def cfgs(method):
         return [RunConfig(env="bitflip", method=method, memory="her", explore="eg", n_bits=4, seed=s, episodes=3,

@@ -22,7 +22,7 @@ from safetensors.torch import load_file as load_torch
 from safetensors.torch import save_file as save_torch
 
 from clirun import run_cli
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 BITFLIP = ["train", "--env", "bitflip", "--n-bits", "4", "--quiet"]
 

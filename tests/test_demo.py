@@ -33,7 +33,7 @@ def test_demo_runs_both_halves_and_resumes(tmp_path, monkeypatch, capsys):
 
 
 def partA_store(out):
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs.store import ResultsStore
 
     return ResultsStore(out / "partA" / "partA.sqlite")
 

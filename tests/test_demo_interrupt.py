@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from selflearn.experiments.store import ResultsStore
+from selflearn.runs.store import ResultsStore
 
 TESTS = Path(__file__).resolve().parent
 DRIVER = textwrap.dedent("""
@@ -29,7 +29,7 @@ DRIVER = textwrap.dedent("""
     signal.signal(signal.SIGINT, signal.default_int_handler)   # a background launcher may leave it ignored
     sys.path.insert(0, sys.argv[2])
     from tiny_demo import shrink
-    from selflearn.experiments import fetch_demo
+    from selflearn.partB import fetch_demo
     shrink(setattr, lambda d, k, v: d.__setitem__(k, v))
     fetch_demo.EPISODES = 2                  # two fetching episodes, so that one can be stopped between them
     workers = sys.argv[3]
@@ -59,20 +59,20 @@ DRIVER = textwrap.dedent("""
 # and 8 evaluation episodes of the PGP run, 2 fetching episodes, in that order; with one worker, so that
 # every stage runs in the driver process where the stop is placed
 STOPS = [
-    "selflearn.experiments.store:ResultsStore.put:2:after:SIGINT",             # in Part A's grid
-    "selflearn.experiments.pgp_pipeline:CollectionParts.keep:1:after:SIGINT",  # in the PGP collection
+    "selflearn.runs.store:ResultsStore.put:2:after:SIGINT",             # in Part A's grid
+    "selflearn.partB.pipeline:CollectionParts.keep:1:after:SIGINT",  # in the PGP collection
     "selflearn.pgp.train:_gradient_step:3:after:SIGTERM",                      # in a model's training
     "selflearn.pgp.train:save_checkpoint:1:before:SIGINT",                     # its curve written, not the model
     "selflearn.pgp.train:save_checkpoint:2:after:SIGINT",                      # a model saved, not yet reported back
-    "selflearn.experiments.store:ResultsStore.put:10:after:SIGINT",            # in the planners' evaluation
-    "selflearn.experiments.pgp_report:write_report:1:before:SIGINT",           # the PGP report not yet written
-    "selflearn.experiments.store:ResultsStore.put:15:after:SIGTERM",           # in the fetching run
+    "selflearn.runs.store:ResultsStore.put:10:after:SIGINT",            # in the planners' evaluation
+    "selflearn.partB.report:write_report:1:before:SIGINT",           # the PGP report not yet written
+    "selflearn.runs.store:ResultsStore.put:15:after:SIGTERM",           # in the fetching run
 ]
 # with the README's 2 workers the cells, episodes and trainings run in worker processes: the driver stops
 # while they run and abandons them
 STOPS_2_WORKERS = [
-    "selflearn.experiments.store:ResultsStore.put:2:after:SIGINT",             # in Part A's grid
-    "selflearn.experiments.store:ResultsStore.put:10:after:SIGTERM",           # in the planners' evaluation
+    "selflearn.runs.store:ResultsStore.put:2:after:SIGINT",             # in Part A's grid
+    "selflearn.runs.store:ResultsStore.put:10:after:SIGTERM",           # in the planners' evaluation
 ]
 EXIT = {"SIGINT": 130, "SIGTERM": 143}
 STORES = ("partA/partA.sqlite", "pgp/results.sqlite", "fetch/fetch.sqlite")

@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 import selflearn  # noqa: F401  (registers the ids)
 from selflearn.envs.bitflip import BitFlipEnv, table_target
 from selflearn.envs.pendulum import PaperPendulumEnv
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 
 @pytest.mark.parametrize("kwargs", [dict(), dict(goal_conditioned=True), dict(target="random", reward="shaped"),

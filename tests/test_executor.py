@@ -4,9 +4,9 @@ import os
 
 import pytest
 
-from selflearn.errors import UserError
-from selflearn.experiments import testing_jobs
-from selflearn.experiments.executor import LocalExecutor, RayExecutor, make_executor, run_job
+from selflearn.core.errors import UserError
+from selflearn.runs import testing_jobs
+from selflearn.runs.executor import LocalExecutor, RayExecutor, make_executor, run_job
 
 
 def _by_x(outcomes):

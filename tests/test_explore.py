@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.explore import (EpsilonGreedy, EpsilonGreedyContinuous, OrnsteinUhlenbeck, OrnsteinUhlenbeckAnnealed,
                                   linear, ou_trace)
 from selflearn.rl.rules import check_method_explore as check_combination

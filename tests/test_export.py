@@ -11,7 +11,7 @@ from gymnasium import spaces
 
 from selflearn import Agent
 from selflearn.cli import main
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 from selflearn.rl.export import _policy_network, export_onnx, onnx_inputs, random_observations, session
 

@@ -14,14 +14,14 @@ from pathlib import Path
 
 import pytest
 
-from selflearn.experiments.store import ResultsStore, config_key
+from selflearn.runs.store import ResultsStore, config_key
 
 DRIVER = textwrap.dedent("""
     import sys
-    from selflearn.experiments import testing_jobs
-    from selflearn.experiments.executor import LocalExecutor
-    from selflearn.experiments.grid import run_grid
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs import testing_jobs
+    from selflearn.runs.executor import LocalExecutor
+    from selflearn.runs.grid import run_grid
+    from selflearn.runs.store import ResultsStore
     store_path, log, n, workers, sleep = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5])
     configs = [{"x": i, "sleep": sleep, "log": log} for i in range(n)]
     with ResultsStore(store_path) as store:
@@ -164,9 +164,9 @@ def test_two_drivers_on_one_store_compute_each_cell_once_and_say_so(tmp_path):
 def test_a_cell_leased_by_another_live_driver_is_skipped_then_waited_for_with_a_message(tmp_path, capsys):
     import threading
 
-    from selflearn.experiments import testing_jobs
-    from selflearn.experiments.executor import LocalExecutor
-    from selflearn.experiments.grid import run_grid
+    from selflearn.runs import testing_jobs
+    from selflearn.runs.executor import LocalExecutor
+    from selflearn.runs.grid import run_grid
 
     path = tmp_path / "r.sqlite"
     configs = [{"x": i} for i in range(3)]

@@ -150,7 +150,7 @@ def test_save_writes_per_episode_metrics_as_csv(tmp_path):
 def test_an_env_that_returns_nan_is_named_as_the_cause(tmp_path):
     import gymnasium as gym
 
-    from selflearn.errors import NonFiniteError
+    from selflearn.core.errors import NonFiniteError
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import train
 

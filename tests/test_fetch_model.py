@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from selflearn.envs import fetch_common as F
-from selflearn.envs.fetch_known import FetchKnownDomain, known_shapes
-from selflearn.envs.fetch_unknown import FetchUnknownDomain
-from selflearn.errors import UserError
+from selflearn.envs.fetch import model as F
+from selflearn.envs.fetch.known import FetchKnownDomain, known_shapes
+from selflearn.envs.fetch.unknown import FetchUnknownDomain
+from selflearn.core.errors import UserError
 from selflearn.plan.belief import BootstrapFilter
 
 
@@ -100,7 +100,7 @@ def test_unknown_shapes_are_drawn_per_problem():
     _, s1 = FetchUnknownDomain().sample_problem(rng)
     _, s2 = FetchUnknownDomain().sample_problem(rng)
     assert not np.allclose(F.objects(s1)[:, F.FAM:F.P4], F.objects(s2)[:, F.FAM:F.P4])
-    from selflearn.envs.fetch_unknown import unknown_shapes
+    from selflearn.envs.fetch.unknown import unknown_shapes
     fams = unknown_shapes(3)(rng, 300)[:, :, 0]
     assert set(np.unique(fams).astype(int)) == {F.BOX, F.CYLINDER, F.LSHAPE}
 
@@ -193,7 +193,7 @@ def test_belief_uses_the_observation_not_the_true_state():
 
 
 def test_step_batch_matches_step_and_guide_proposes_legal_kinds():
-    from selflearn.envs.fetch_common import FetchGuide
+    from selflearn.envs.fetch.model import FetchGuide
 
     m, s = FetchKnownDomain().sample_problem(np.random.default_rng(0), world="analytic")
     rng = np.random.default_rng(0)

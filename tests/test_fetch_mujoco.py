@@ -9,11 +9,11 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from selflearn.envs import fetch_common as F  # noqa: E402
-from selflearn.envs import fetch_mujoco as M  # noqa: E402
-from selflearn.envs.fetch_known import FetchKnownDomain  # noqa: E402
-from selflearn.envs.fetch_unknown import FetchUnknownDomain  # noqa: E402
-from selflearn.errors import UserError  # noqa: E402
+from selflearn.envs.fetch import model as F  # noqa: E402
+from selflearn.envs.fetch import mujoco_world as M  # noqa: E402
+from selflearn.envs.fetch.known import FetchKnownDomain  # noqa: E402
+from selflearn.envs.fetch.unknown import FetchUnknownDomain  # noqa: E402
+from selflearn.core.errors import UserError  # noqa: E402
 from test_fetch_model import BEHIND, scene  # noqa: E402  (same folder)
 
 

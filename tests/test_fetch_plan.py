@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from selflearn.envs import fetch_common as F
-from selflearn.envs.fetch_known import POMCPOW_DEFAULTS, FetchKnownDomain
+from selflearn.envs.fetch import model as F
+from selflearn.envs.fetch.known import POMCPOW_DEFAULTS, FetchKnownDomain
 
 
 def test_plan_command_runs_a_fetch_episode_with_pictures(tmp_path, capsys):
@@ -43,8 +43,8 @@ def test_world_option_chooses_where_executed_actions_run(tmp_path, capsys):
     """--world analytic: every executed step is the analytic model's transition; the default (mujoco,
     also when named) keeps the store keys of earlier runs and executes in MuJoCo; light-dark refuses mujoco."""
     from selflearn.cli import main
-    from selflearn.errors import UserError
-    from selflearn.experiments import planning as P
+    from selflearn.core.errors import UserError
+    from selflearn.partB import evaluator as P
 
     (analytic,) = P.plan_configs("fetch-known", "pomcpow", [3], 1, 4, P.parse_params(P.domain_defaults("fetch-known")),
                                  n_particles=20, world="analytic")
@@ -67,7 +67,7 @@ def test_world_option_chooses_where_executed_actions_run(tmp_path, capsys):
 
 
 def test_report_reads_how_episodes_ended():
-    from selflearn.experiments.fetch_report import ending, format_outcomes, outcome_rows
+    from selflearn.partB.fetch_report import ending, format_outcomes, outcome_rows
 
     def row(seed, status, failure, steps=3):
         last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(status), float(failure)]
@@ -86,9 +86,9 @@ def test_report_reads_how_episodes_ended():
 def test_rash_share_per_planner_counts_rash_fetches_among_failures(tmp_path):
     """A tiny synthetic set: per planner and budget, rash fetches / failures with both counts; the four
     planners in the order pomcpow, igp, sf-pgp, pgp; the section reads only the episodes of its configs."""
-    from selflearn.experiments.fetch_report import format_outcomes, outcome_rows, outcomes_section
-    from selflearn.experiments.planning import KIND
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partB.fetch_report import format_outcomes, outcome_rows, outcomes_section
+    from selflearn.partB.evaluator import KIND
+    from selflearn.runs.store import ResultsStore
 
     def row(planner, seed, status, failure, sims=10):
         last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(status), float(failure)]
@@ -137,7 +137,7 @@ def test_learned_guides_propose_only_places_and_picks_stay_uniform():
 
 
 def test_report_states_the_claims_as_paired_verdicts():
-    from selflearn.experiments.fetch_report import paired_claims
+    from selflearn.partB.fetch_report import paired_claims
 
     def row(planner, seed, ok):
         last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(F.SUCCESS if ok else F.FAILURE), float(F.FAIL_NONE if ok else F.FAIL_RASH)]

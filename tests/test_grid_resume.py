@@ -8,10 +8,10 @@ import sys
 import textwrap
 import time
 
-from selflearn.experiments import testing_jobs
-from selflearn.experiments.executor import LocalExecutor
-from selflearn.experiments.grid import run_grid
-from selflearn.experiments.store import ResultsStore, config_key
+from selflearn.runs import testing_jobs
+from selflearn.runs.executor import LocalExecutor
+from selflearn.runs.grid import run_grid
+from selflearn.runs.store import ResultsStore, config_key
 
 
 def test_failing_cell_is_recorded_and_the_grid_goes_on_then_is_retried(tmp_path):
@@ -42,10 +42,10 @@ DRIVER = textwrap.dedent("""
     # Ctrl-C as a terminal delivers it: a launcher in the background (a non-interactive shell's `cmd &`, as
     # CI may run the suite) leaves SIGINT ignored, and every child would inherit that
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    from selflearn.experiments import testing_jobs
-    from selflearn.experiments.executor import LocalExecutor
-    from selflearn.experiments.grid import run_grid
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs import testing_jobs
+    from selflearn.runs.executor import LocalExecutor
+    from selflearn.runs.grid import run_grid
+    from selflearn.runs.store import ResultsStore
     store_path, log, n, workers = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])
     configs = [{"x": i, "sleep": 0.15, "log": log} for i in range(n)]
     with ResultsStore(store_path) as store:

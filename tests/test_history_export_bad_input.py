@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan.history import HistoryBatch, executed_episode, pack
 
 

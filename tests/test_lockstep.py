@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.build import build
 from selflearn.rl.config import RunConfig
-from selflearn.rl.lockstep import LockstepGroup, partition, train_group
+from selflearn.rl.lockstep.group import LockstepGroup, partition, train_group
 from selflearn.rl.trainer import train
 
 METHODS = ("dqn", "ddqn", "ddpg")
@@ -145,7 +145,7 @@ def test_groups_are_made_of_compatible_runs_only():
 def test_a_rerun_of_a_group_gives_the_same_cells():
     """The grid's unit of work (``partA_lockstep.group_job``): the same cells give the same results again,
     and a cell's curriculum follows the paper's rule (go on while an attempt of n succeeds)."""
-    from selflearn.experiments import partA_lockstep as P
+    from selflearn.partA import lockstep_grid as P
 
     p = P.Preset("tiny", (), attempts=2, episodes=3, flips=30, max_n=3)
     combo = P.Combo("bitflip", "dqn", "expr", None, "eg", ("shaped",), (8,))
@@ -163,8 +163,8 @@ def test_a_rerun_of_a_group_gives_the_same_cells():
 def test_a_group_gives_the_same_cells_in_a_worker_process_as_in_this_one():
     """``selflearn evaluate --workers 1`` runs a group in the driver, ``--workers 2`` in a spawned worker
     (one torch thread, its own imports): the cells must not depend on which (PPROP, agents leaving)."""
-    from selflearn.experiments import partA_lockstep as P
-    from selflearn.experiments.executor import LocalExecutor
+    from selflearn.partA import lockstep_grid as P
+    from selflearn.runs.executor import LocalExecutor
 
     p = P.Preset("tiny", (), attempts=2, episodes=3, flips=30, max_n=3)
     combo = P.Combo("bitflip", "ddqn", "pprop", None, "eg", ("shaped",), (8,))
@@ -178,8 +178,8 @@ def test_a_group_gives_the_same_cells_in_a_worker_process_as_in_this_one():
 
 
 def test_the_curriculum_protocol_trains_its_attempts_in_lockstep_on_request(monkeypatch):
-    import selflearn.rl.lockstep as lockstep
-    from selflearn.experiments.protocols import bitflip_curriculum
+    import selflearn.rl.lockstep.group as lockstep
+    from selflearn.partA.protocols import bitflip_curriculum
 
     groups = []
     real_train_group = lockstep.train_group
@@ -232,7 +232,7 @@ def test_every_agent_of_a_group_of_eight_draws_what_it_draws_alone(method, memor
 def test_a_group_names_the_env_that_returned_a_non_finite_value_at_its_step(what):
     import gymnasium as gym
 
-    from selflearn.errors import NonFiniteError
+    from selflearn.core.errors import NonFiniteError
 
     name = f"SelflearnLockstepNan{what.title()}-v0"
     gym.register(name, entry_point="nan_envs:NanAtStepFour", kwargs=dict(what=what))
@@ -244,8 +244,8 @@ def test_a_group_names_the_env_that_returned_a_non_finite_value_at_its_step(what
 
 
 def test_a_group_stops_at_a_non_finite_action_naming_the_agent(monkeypatch):
-    from selflearn.errors import NonFiniteError
-    from selflearn.rl.lockstep_nets import StackedDDPG
+    from selflearn.core.errors import NonFiniteError
+    from selflearn.rl.lockstep.nets import StackedDDPG
 
     own_act = StackedDDPG.act
 
@@ -264,7 +264,7 @@ def test_a_group_stops_at_a_non_finite_action_naming_the_agent(monkeypatch):
 def test_a_group_of_one_keeps_the_single_agents_weight_layout():
     """K = 1 must read the same memory the same way as the single agent (some BLAS builds give other bits for
     a transposed weight block): its stacked row is the single agent's flat buffer as it is. K > 1 stores W^T."""
-    from selflearn.rl.lockstep_nets import stack_methods
+    from selflearn.rl.lockstep.nets import stack_methods
 
     methods = [build(RunConfig(**small("ddqn", "expr"), seed=s)).method for s in (1, 2)]
     one = stack_methods(methods[:1])
@@ -279,7 +279,7 @@ def test_a_group_of_one_keeps_the_single_agents_weight_layout():
 def test_a_group_shrunk_to_one_agent_still_updates_as_that_agent_alone():
     """A group of two keeps its W^T storage when one agent leaves; the one left then runs the 2-D kernels on
     strided views of it, and its update must still be its update alone (float tolerance)."""
-    from selflearn.rl.lockstep_nets import stack_methods
+    from selflearn.rl.lockstep.nets import stack_methods
     from selflearn.rl.memory.base import Batch
 
     torch.set_num_threads(1)

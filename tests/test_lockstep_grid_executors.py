@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from selflearn.experiments import partA_lockstep as P
-from selflearn.experiments.store import ResultsStore
+from selflearn.partA import lockstep_grid as P
+from selflearn.runs.store import ResultsStore
 
 TIMES = ("train_seconds", "wall_seconds", "group_wall_seconds", "steps_per_second")
 

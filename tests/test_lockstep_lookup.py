@@ -1,4 +1,4 @@
-"""The lookup table that says how sure it is (``experiments.lookup_stats``) and the faithful paper preset."""
+"""The lookup table that says how sure it is (``partA.lookup``) and the faithful paper preset."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ import json
 
 import numpy as np
 
-from selflearn.experiments import lookup_stats as L
-from selflearn.experiments import partA_lockstep as P
+from selflearn.partA import lookup as L
+from selflearn.partA import lockstep_grid as P
 
 
 def bit_row(method, memory, reward, seed, n, success=1.0, eps=5, base=None, batch=64, exploration=None, seconds=10.0):
@@ -176,7 +176,7 @@ def test_within_noise_is_the_shared_verdict_rule_not_the_interval_alone():
 
 
 def test_the_time_target_is_judged_on_the_groups_wall_time_over_two_workers():
-    from selflearn.experiments.partA_lockstep import time_target_line
+    from selflearn.partA.lockstep_grid import time_target_line
 
     assert time_target_line(7.9 * 3600, 3).endswith("at least 3.95 hours at the loads they ran under: met.")
     line = time_target_line(9.0 * 3600, 3)

@@ -13,7 +13,7 @@ from safetensors.numpy import save as st_save
 from scipy import stats
 
 from selflearn.envs.bitflip import BitFlipEnv
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.memory import (MEMORIES, GoalDiscoveryMemory, HindsightMemory, ReplayMemory, base_names,
                                  build_memory, transform_names)
 from selflearn.rl.rules import check_memory_env

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy import stats
 
-from selflearn.errors import NonFiniteError
+from selflearn.core.errors import NonFiniteError
 from selflearn.rl.memory.base import ReplayMemory
 from selflearn.rl.memory.prioritized import MinTree, ProportionalSampler, RankSampler, SumTree
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.build import adapt_actions, section_index, torque_values
 from selflearn.rl.memory.base import Batch
 from selflearn.rl.methods import DDPG, DDQN, DQN, build_method

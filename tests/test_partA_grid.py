@@ -4,10 +4,10 @@ import itertools
 
 import pytest
 
-from selflearn.errors import UserError
-from selflearn.experiments import partA
-from selflearn.experiments.report import action_space, state_space
-from selflearn.experiments.store import config_key
+from selflearn.core.errors import UserError
+from selflearn.partA import grid as partA
+from selflearn.partA.report import action_space, state_space
+from selflearn.runs.store import config_key
 
 
 def combos(cells, protocol):
@@ -91,7 +91,7 @@ TINY = partA.Preset(
 
 
 def test_pendulum_protocol_test_schedule():
-    from selflearn.experiments.protocols import pendulum_protocol
+    from selflearn.partA.protocols import pendulum_protocol
 
     c = partA._cell_config(TINY, "pendulum", "ddqn", "expr", None, "eg", "shaped", 8, 0)
     rc = partA.run_config(c)
@@ -119,7 +119,7 @@ def test_evaluate_and_report_cli_on_a_tiny_grid(tmp_path, monkeypatch, capsys):
     text = (out / "report.md").read_text()
     assert "## The lookup table" in text and "not measured" in text  # the tiny grid has no non-shaped cells
     assert (out / "results.csv").is_file() and (out / "lookup.csv").is_file()
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.runs.store import ResultsStore
 
     with ResultsStore(store) as s:
         rows = s.rows(partA.KIND)

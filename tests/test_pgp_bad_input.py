@@ -88,7 +88,7 @@ def test_train_names_the_flag_and_its_range_for_a_zero_learning_rate(trained, tm
 
 
 def test_train_config_refuses_every_non_finite_or_out_of_range_float():
-    from selflearn.errors import UserError
+    from selflearn.core.errors import UserError
     from selflearn.pgp.train import TrainConfig
 
     for name, bad in (("tau", float("inf")), ("beta", float("nan")), ("weight_decay", float("inf")),
@@ -114,8 +114,8 @@ def test_run_checks_every_flag_even_those_quick_replaces(tmp_path, quick, flag, 
 
 
 def test_run_checks_the_training_settings_before_collecting(tmp_path):
-    from selflearn.errors import UserError
-    from selflearn.experiments.pgp_pipeline import PipelineConfig
+    from selflearn.core.errors import UserError
+    from selflearn.partB.pipeline import PipelineConfig
 
     with pytest.raises(UserError, match="--lr must be a finite number"):
         PipelineConfig.quick(out=str(tmp_path / "r"), train=dict(lr=float("inf"))).check()
@@ -132,7 +132,7 @@ def test_run_refuses_a_budget_that_quick_would_drop(tmp_path, flags, named):
 
 
 def test_run_quick_keeps_the_share_of_failures_it_is_given(tmp_path, monkeypatch):
-    import selflearn.experiments.pgp_pipeline as pipeline
+    import selflearn.partB.pipeline as pipeline
 
     seen = []
 

@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.pgp.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from selflearn.pgp.networks import GuideModel, NetConfig
 
@@ -142,7 +142,7 @@ def test_the_same_model_saved_again_is_the_same_file_and_keys_the_same_results(t
     any change to the settings, the calibration or one weight gives another hash."""
     from safetensors.torch import save_file
 
-    from selflearn.experiments.planning import model_hash
+    from selflearn.partB.evaluator import model_hash
     from selflearn.pgp.checkpoint import model_identity
     from selflearn.plan.registry import PLANNERS
 
@@ -218,7 +218,7 @@ def test_the_pipeline_trains_again_a_model_whose_save_was_cut_off(tmp_path, monk
     again, with a line saying so."""
     import shutil
 
-    from selflearn.experiments import pgp_pipeline as pipeline
+    from selflearn.partB import pipeline
 
     models = tmp_path / "models"
     _, done = make(models, "pgp")

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from selflearn.experiments.planning import get_domain  # the layer that discovers the domains
+from selflearn.partB.evaluator import get_domain  # the layer that discovers the domains
 from selflearn.plan.episode import run_episode
 from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
 
@@ -18,7 +18,7 @@ TINY_TRAIN = dict(steps=12, eval_every=6, batch_pairs=32, value_batch=32, policy
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
-    from selflearn.experiments.pgp_pipeline import collect, train
+    from selflearn.partB.pipeline import collect, train
 
     root = tmp_path_factory.mktemp("pgp")
     ds = collect(root / "data.npz", episodes=3, sims=10, seed=500, workers=1, progress=False)
@@ -122,7 +122,7 @@ def test_value_is_monotone_in_the_preference_score(models, monkeypatch):
 @pytest.mark.slow
 def test_cli_collect_train_and_tiny_pipeline_report(tmp_path, capsys):
     from selflearn.cli import main
-    from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
+    from selflearn.partB.pipeline import PipelineConfig, run_pipeline
 
     data = tmp_path / "h.npz"
     main(["pgp", "collect", "--episodes", "2", "--sims", "6", "--out", str(data)])
@@ -174,9 +174,9 @@ def test_plan_model_retrained_into_the_same_folder_gets_fresh_results(models, tm
     import shutil
 
     from selflearn.cli import main
-    from selflearn.experiments import planning as P
-    from selflearn.experiments.pgp_pipeline import train
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partB import evaluator as P
+    from selflearn.partB.pipeline import train
+    from selflearn.runs.store import ResultsStore
     from selflearn.plan.history import HistoryBatch
 
     folder = tmp_path / "igp"
@@ -204,8 +204,8 @@ def test_a_store_keyed_by_the_model_files_hash_is_resumed_not_computed_again(mod
     import shutil
 
     from selflearn.cli import main
-    from selflearn.experiments import planning as P
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partB import evaluator as P
+    from selflearn.runs.store import ResultsStore
     from selflearn.plan.registry import PLANNERS
 
     folder = tmp_path / "igp"

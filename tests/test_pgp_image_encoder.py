@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.pgp.checkpoint import Checkpoint, save_checkpoint
 from selflearn.pgp.guides import check_model_domain
 from selflearn.pgp.networks import FastEncoder, GuideModel, HistoryNet, ImageEncoder, NetConfig
@@ -82,7 +82,7 @@ def test_a_model_trained_on_another_domain_is_one_user_error(tmp_path):
         check_model_domain("pgp", str(d), "lightdark")
     msg = str(err.value)
     assert "\n" not in msg and "fetch-known" in msg and "lightdark" in msg
-    from selflearn.experiments.planning import plan_configs
+    from selflearn.partB.evaluator import plan_configs
     with pytest.raises(UserError, match="trained on domain 'fetch-known'"):
         plan_configs("lightdark", "pgp", [10], 1, model_dir=str(tmp_path))
 

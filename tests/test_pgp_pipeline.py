@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
-from selflearn.experiments.pgp_pipeline import COLLECT_SEED, PipelineConfig, collect, collect_step
+from selflearn.core.errors import UserError
+from selflearn.partB.pipeline import COLLECT_SEED, PipelineConfig, collect, collect_step
 
 
 def test_a_study_size_above_the_episodes_extends_the_histories_by_the_next_seeds(tmp_path):
@@ -33,9 +33,9 @@ def test_a_data_size_below_one_is_refused(tmp_path):
 
 
 def test_the_pipeline_plans_with_the_domains_own_pomcpow_settings(tmp_path):
-    from selflearn.envs.fetch_common import POMCPOW_DEFAULTS
-    from selflearn.experiments.pgp_pipeline import eval_configs
-    from selflearn.experiments.planning import with_domain_defaults
+    from selflearn.envs.fetch.model import POMCPOW_DEFAULTS
+    from selflearn.partB.pipeline import eval_configs
+    from selflearn.partB.evaluator import with_domain_defaults
 
     assert with_domain_defaults("lightdark", {}) == {}, "light-dark keeps the library defaults (and its store keys)"
     assert with_domain_defaults("fetch-known", {"c": 5.0})["c"] == 5.0, "the user's settings win"
@@ -48,9 +48,9 @@ def test_the_pipeline_plans_with_the_domains_own_pomcpow_settings(tmp_path):
 def test_an_interrupted_collection_keeps_its_episodes_and_the_rerun_writes_the_same_file(tmp_path, monkeypatch):
     """Ctrl-C after two of four episodes: the two stay in OUT.parts/, the same call again runs only the
     other two, and the file equals an uninterrupted collection's; a rerun with other settings is refused."""
-    from selflearn.errors import UserError
-    from selflearn.experiments import planning
-    from selflearn.experiments.pgp_pipeline import collect
+    from selflearn.core.errors import UserError
+    from selflearn.partB import evaluator as planning
+    from selflearn.partB.pipeline import collect
     from selflearn.plan.history import ARRAYS
 
     whole = collect(tmp_path / "whole.npz", episodes=4, sims=5, seed=300, workers=1, progress=False)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan.history import ARRAYS, HistoryBatch, executed_episode, pack
 from selflearn.pgp.preferences import NodePool, PairSampler, preference_label, preference_labels
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from selflearn.experiments import pgp_report
-from selflearn.experiments.pgp_pipeline import _phase_time
+from selflearn.partB import report as pgp_report
+from selflearn.partB.pipeline import _phase_time
 
 
 def _row(planner, sims, sps):

@@ -15,13 +15,13 @@ TINY = dict(steps=12, eval_every=4, batch_pairs=32, value_batch=32, policy_batch
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    from selflearn.experiments.pgp_pipeline import collect
+    from selflearn.partB.pipeline import collect
 
     return collect(tmp_path_factory.mktemp("sel") / "data.npz", episodes=3, sims=10, seed=500, workers=1, progress=False)
 
 
 def _objective(ds, method):
-    from selflearn.experiments.pgp_pipeline import policy_actions
+    from selflearn.partB.pipeline import policy_actions
     from selflearn.pgp.networks import GuideModel
     from selflearn.pgp.train import TrainConfig, make_objective, net_config_for, split_rows
 
@@ -72,7 +72,7 @@ def test_selection_scores(data):
 def test_training_records_the_selection_score_and_keeps_the_best(data, tmp_path, monkeypatch):
     """The curve records every evaluation's selection score, and the saved checkpoint holds the weights of
     the evaluation with the lowest one (snapshots taken as each evaluation is recorded)."""
-    from selflearn.experiments.pgp_pipeline import train
+    from selflearn.partB.pipeline import train
     from selflearn.pgp import train as train_module
     from selflearn.pgp.checkpoint import load_checkpoint
     from selflearn.pgp.networks import GuideModel
@@ -108,7 +108,7 @@ def test_the_checkpoint_records_the_cap_and_whether_early_stopping_fired(data, t
     the cap, and says so; patience larger than the number of evaluations: it runs to the cap."""
     import json
 
-    from selflearn.experiments.pgp_pipeline import train
+    from selflearn.partB.pipeline import train
 
     early = train(data, "igp", tmp_path / "early", {**TINY, "steps": 400, "patience": 1}, progress=False)
     assert early.stopped_early and early.steps_run < 400
@@ -123,7 +123,7 @@ def test_the_checkpoint_records_the_cap_and_whether_early_stopping_fired(data, t
 def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data):
     """A domain whose policy proposes only some actions (fetch: PLACE) restricts the VAE's decision points:
     IGP imitates only such actions, PGP's Q-weighted VAE sits out a batch without such decision points."""
-    from selflearn.experiments.pgp_pipeline import policy_actions
+    from selflearn.partB.pipeline import policy_actions
     from selflearn.pgp.networks import GuideModel
     from selflearn.pgp.train import TrainConfig, make_objective, net_config_for, split_rows
 
@@ -147,8 +147,8 @@ def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data)
 
 
 def test_the_fetching_policy_proposes_places_only():
-    from selflearn.envs.fetch_common import PLACE
-    from selflearn.experiments.pgp_pipeline import policy_actions
+    from selflearn.envs.fetch.model import PLACE
+    from selflearn.partB.pipeline import policy_actions
 
     sampler, keep = policy_actions("fetch-known")
     acts = sampler(200, np.random.default_rng(0))
@@ -179,7 +179,7 @@ def test_the_policy_phase_moves_only_the_vae_and_keeps_its_best_held_out_loss(da
 def test_the_policy_phase_is_the_domains_choice_unless_the_run_sets_it():
     """On for the fetching domains (their selected step comes before the VAE has learned), off on
     light-dark (measured worse there: docs/benchmarks.md); an explicit setting wins."""
-    from selflearn.experiments.pgp_pipeline import train_config
+    from selflearn.partB.pipeline import train_config
 
     assert train_config("pgp", domain="fetch-known").policy_phase is True
     assert train_config("igp", domain="fetch-unknown").policy_phase is True

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan import PLANNERS, get_domain
 from selflearn.plan.episode import run_episode
 from selflearn.plan.guide import RandomGuide

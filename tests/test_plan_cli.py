@@ -7,10 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
-from selflearn.experiments import planning as P
-from selflearn.experiments.executor import LocalExecutor
-from selflearn.experiments.store import ResultsStore
+from selflearn.core.errors import UserError
+from selflearn.partB import evaluator as P
+from selflearn.runs.executor import LocalExecutor
+from selflearn.runs.store import ResultsStore
 from selflearn.plan.history import ARRAYS, HistoryBatch
 
 

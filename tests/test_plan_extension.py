@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from selflearn.errors import UserError
-from selflearn.experiments import planning as P
-from selflearn.experiments.executor import LocalExecutor
-from selflearn.experiments.store import ResultsStore
+from selflearn.core.errors import UserError
+from selflearn.partB import evaluator as P
+from selflearn.runs.executor import LocalExecutor
+from selflearn.runs.store import ResultsStore
 
 HERE = Path(__file__).resolve().parent
 MODULE = Path(__file__).stem  # importable as a top-level module: tests/ is on sys.path (and PYTHONPATH below)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from selflearn.envs.lightdark import LightDark, LightDarkDomain
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan.belief import ParticleBelief
 from selflearn.plan.episode import run_episode
 from selflearn.plan.model import ExecutedHistory, Rollout
@@ -282,7 +282,7 @@ def test_the_planner_imports_no_torch():
     import sys
 
     code = ("import sys\n"
-            "from selflearn.experiments.planning import plan_configs, plan_episode_job, collect_job\n"
+            "from selflearn.partB.evaluator import plan_configs, plan_episode_job, collect_job\n"
             "import selflearn.plan.pomcpow, selflearn.plan.belief, selflearn.plan.history, selflearn.plan.guide\n"
             "plan_episode_job(plan_configs('lightdark', 'pomcpow', [5], 1)[0])\n"
             "print('torch' in sys.modules)\n")

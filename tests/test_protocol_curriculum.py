@@ -6,8 +6,8 @@ import pytest
 import torch
 
 import selflearn.rl.trainer as trainer_module
-from selflearn.errors import UserError
-from selflearn.experiments.protocols import attempt_seed, bitflip_curriculum, curriculum_config
+from selflearn.core.errors import UserError
+from selflearn.partA.protocols import attempt_seed, bitflip_curriculum, curriculum_config
 from selflearn.rl.config import RunConfig
 
 torch.set_num_threads(1)

@@ -4,9 +4,9 @@ import csv
 
 import pytest
 
-from selflearn.experiments import report
-from selflearn.experiments.ou_study import ou_cell, ou_configs
-from selflearn.experiments.store import ResultsStore
+from selflearn.partA import report
+from selflearn.partA.ou_study import ou_cell, ou_configs
+from selflearn.runs.store import ResultsStore
 
 
 def bit(method, memory, reward, n, rate, secs, batch=32, seed=0, base=None, explore=None):
@@ -199,7 +199,7 @@ def test_pendulum_tie_on_final_return_goes_to_the_better_curve():
 
 
 def test_report_of_some_keys_only(store_path, tmp_path):
-    from selflearn.experiments.store import config_key
+    from selflearn.runs.store import config_key
 
     keys = {config_key(ROWS[0][0]), config_key(ROWS[5][0])}
     md = report.write_report(store_path, tmp_path / "some", keys=keys, title="Two cells", figures=False, note="A note.")

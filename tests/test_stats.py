@@ -1,4 +1,4 @@
-"""The paired statistics behind every verdict (selflearn.experiments.stats)."""
+"""The paired statistics behind every verdict (selflearn.runs.stats)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.stats import binomtest
 
-from selflearn.errors import UserError
-from selflearn.experiments import stats as S
+from selflearn.core.errors import UserError
+from selflearn.runs import stats as S
 
 
 def test_constant_difference_gives_a_point_interval_and_supported():

@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from selflearn.experiments.store import ResultsStore, config_key
+from selflearn.runs.store import ResultsStore, config_key
 
 
 def test_config_key_ignores_key_order_and_sees_every_value():
@@ -82,8 +82,8 @@ import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 
-from selflearn.errors import UserError  # noqa: E402
-from selflearn.experiments.store import SCHEMA_VERSION, check_store, inspect_store  # noqa: E402
+from selflearn.core.errors import UserError  # noqa: E402
+from selflearn.runs.store import SCHEMA_VERSION, check_store, inspect_store  # noqa: E402
 
 
 def _sha(path):
@@ -325,7 +325,7 @@ def test_leases_of_dead_or_silent_owners_are_reclaimed(tmp_path):
 
 
 def test_the_lease_keeper_renews_while_the_driver_lives(tmp_path):
-    from selflearn.experiments.store import LeaseKeeper
+    from selflearn.runs.store import LeaseKeeper
 
     with ResultsStore(tmp_path / "r.sqlite") as store:
         store.try_lease("g", "k", ttl=0.4)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from selflearn.errors import NonFiniteError, UserError
+from selflearn.core.errors import NonFiniteError, UserError
 from selflearn.rl.build import make_env
 from selflearn.rl.config import RunConfig
 from selflearn.rl.trainer import Trainer, evaluate_greedy, train

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from selflearn.experiments import verdicts as V
-from selflearn.experiments.planning import KIND
-from selflearn.experiments.store import config_key
+from selflearn.partB import verdicts as V
+from selflearn.partB.evaluator import KIND
+from selflearn.runs.store import config_key
 
 
 class FakeStore:
@@ -79,7 +79,7 @@ def test_the_fetching_targets_compare_pgp_with_igp_and_pomcpow_at_the_top_budget
 
 
 def test_the_pipeline_time_target_is_the_domains():
-    from selflearn.experiments import pgp_report
+    from selflearn.partB import report as pgp_report
 
     import selflearn.envs  # noqa: F401  (registers the domains)
 
@@ -91,8 +91,8 @@ def test_the_pipeline_time_target_is_the_domains():
 
 
 def test_a_quick_pipeline_is_judged_against_the_quick_target_not_the_domains():
-    from selflearn.experiments import pgp_report
-    from selflearn.experiments.pgp_pipeline import QUICK_MINUTES, PipelineConfig
+    from selflearn.partB import report as pgp_report
+    from selflearn.partB.pipeline import QUICK_MINUTES, PipelineConfig
 
     import selflearn.envs  # noqa: F401  (registers the domains)
 

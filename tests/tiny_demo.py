@@ -3,8 +3,10 @@ they run the real code paths (Part A's grid and report, the PGP pipeline, the fe
 
 from __future__ import annotations
 
-from selflearn.experiments import fetch_demo, partA
-from selflearn.experiments import pgp_pipeline as pipeline
+from selflearn.partB import fetch_demo
+
+from selflearn.partA import grid as partA
+from selflearn.partB import pipeline
 
 TINY_GRID = partA.Preset(name="tiny", methods=("dqn",), memories=(("expr", None),), batch_sizes=(8,),
                          explorations=("eg",), rewards=("shaped",), attempts=1, episodes=2, flips=4, max_n=2,

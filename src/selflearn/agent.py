@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.observation_checks import observation_checker, shown
 
 
@@ -75,7 +75,7 @@ class Agent:
 
         directory = Path(directory)
         if not directory.is_dir():
-            from selflearn.fileio import not_there
+            from selflearn.core.fileio import not_there
 
             raise UserError(f"agent folder {str(directory)!r} {not_there(directory, 'folder')}; pass a folder written "
                             f"by Agent.save or selflearn train/auto --save")
@@ -268,7 +268,7 @@ def _check_save_folder(directory: Path, what: str, own: Mapping[str, str]) -> No
     """Refuse a save path that is a file or cannot be created, and a folder holding a checkpoint other than
     one of ``own`` (folder -> checkpoint id this agent wrote or loaded): a saved run is never replaced by
     another. The same rule as ``selflearn train --save`` (``cli.rl._refuse_to_overwrite_a_checkpoint``)."""
-    from selflearn.fileio import check_output_dir
+    from selflearn.core.fileio import check_output_dir
     from selflearn.rl.checkpoint import saved_checkpoint
 
     if directory.exists() and not directory.is_dir():

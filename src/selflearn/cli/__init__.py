@@ -16,7 +16,7 @@ from selflearn.cli import evaluate as _evaluate  # noqa: F401  (evaluate, report
 from selflearn.cli import agent as _agent  # noqa: F401  (play, export)
 from selflearn.cli import auto as _auto  # noqa: F401  (auto)
 from selflearn.cli import fetch as _fetch  # noqa: F401  (fetch check)
-from selflearn.errors import NonFiniteError, UserError
+from selflearn.core.errors import NonFiniteError, UserError
 
 
 def _click_exceptions() -> tuple[tuple[type[BaseException], ...], ...]:

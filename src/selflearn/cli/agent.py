@@ -15,7 +15,7 @@ import numpy as np
 import typer
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 GIF_MS_PER_FRAME = 50
 FRAME_SIZE = 240
@@ -55,7 +55,7 @@ def write_frames(frames: list[Any], out: Path) -> list[Path]:
     """Text frames -> frames.txt; RGB frames -> episode.gif (pillow) plus the first frame as PNG."""
     from PIL import Image
 
-    from selflearn.fileio import atomic_write_text, check_output_dir
+    from selflearn.core.fileio import atomic_write_text, check_output_dir
 
     out = check_output_dir(out, "--render folder")
     out.mkdir(parents=True, exist_ok=True)
@@ -79,7 +79,7 @@ def play(
 ) -> None:
     """Run a saved agent greedily and print its return / success statistics."""
     from selflearn.agent import Agent
-    from selflearn.limits import check_seed
+    from selflearn.core.limits import check_seed
 
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")

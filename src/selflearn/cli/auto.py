@@ -1,7 +1,7 @@
 """``selflearn auto``: characterise an env, look its cell up in the lookup table, and (with ``--budget``)
 race the cell's best combinations with tuned hyperparameters, then train and save the winner.
 
-See ``selflearn.experiments.auto`` for the method. Bad input is one line and exit status 2.
+See ``selflearn.partA.auto.race`` for the method. Bad input is one line and exit status 2.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from typing import Any, Optional
 import typer
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 
 def _print_decision(summary: dict[str, Any]) -> None:
@@ -55,7 +55,7 @@ def auto(
     """Pick (and with --budget race, tune and train) the right combination for an environment."""
     import torch
 
-    from selflearn.experiments.auto import base_config, run_auto
+    from selflearn.partA.auto.race import base_config, run_auto
 
     torch.set_num_threads(1)
     env_keys = base_config(env, reward, n_bits)
@@ -73,7 +73,7 @@ def auto(
                             f"or drop {'it' if one else 'them'}")
         summary = run_auto(env_keys, out, table=table, seed=seed, log=log)
     else:
-        from selflearn.experiments.auto import MIN_SEEDS, check_race_request, decide_env, plan_race
+        from selflearn.partA.auto.race import MIN_SEEDS, check_race_request, decide_env, plan_race
 
         race = 3 if race is None else race
         seeds = MIN_SEEDS if seeds is None else seeds

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 
 #: seeds per setting at most: the paper grid has 600 settings, so 1000 seeds are 600,000 cells (weeks of CPU)
@@ -34,11 +34,11 @@ def evaluate(
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
     to finish the rest."""
-    from selflearn.experiments import partA_lockstep
-    from selflearn.experiments.partA import PRESETS, evaluate as run
+    from selflearn.partA import lockstep_grid as partA_lockstep
+    from selflearn.partA.grid import PRESETS, evaluate as run
 
-    from selflearn.experiments.store import check_store
-    from selflearn.fileio import check_output_dir
+    from selflearn.runs.store import check_store
+    from selflearn.core.fileio import check_output_dir
 
     if not 1 <= seeds <= MAX_GRID_SEEDS:   # the grid's cells are built in memory before any runs
         raise UserError(f"--seeds must be in 1..{MAX_GRID_SEEDS} (the paper ran 1; its faithful grid here runs 3), "
@@ -100,11 +100,11 @@ def report_command(
 
 def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str | None = None, seeds: int = 1,
            note: str | None = None, package_data: bool = False) -> None:
-    from selflearn.experiments import partA_lockstep
-    from selflearn.experiments.partA import PRESETS, grid_keys
-    from selflearn.experiments.report import write_report
-    from selflearn.experiments.store import inspect_store
-    from selflearn.fileio import check_output_dir
+    from selflearn.partA import lockstep_grid as partA_lockstep
+    from selflearn.partA.grid import PRESETS, grid_keys
+    from selflearn.partA.report import write_report
+    from selflearn.runs.store import inspect_store
+    from selflearn.core.fileio import check_output_dir
 
     if not inspect_store(store):  # read-only check: a file that is not a store is refused unchanged
         raise UserError(f"results store {str(store)!r} does not exist or is empty; "

@@ -1,4 +1,4 @@
-"""``selflearn fetch ...``: the object-fetching domains' own tools (SPEC B.10).
+"""``selflearn fetch ...``: the object-fetching domains' own tools (PGP slides 2, 17, 20-22; docs/fetching.md).
 
     selflearn fetch check --domain fetch-known --pairs 1000 [--seed 0] [--json]
 
@@ -14,7 +14,7 @@ import json
 import typer
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 fetch_app = typer.Typer(help="Object fetching: check the analytic model against MuJoCo.", no_args_is_help=True)
 app.add_typer(fetch_app, name="fetch")
@@ -30,16 +30,16 @@ def check(
     as_json: bool = typer.Option(False, "--json", help="last stdout line: one JSON object"),
 ) -> None:
     """Agreement of the analytic fetch model with MuJoCo on (feasible, fell, success)."""
-    from selflearn.envs.fetch_mujoco import check_agreement, mujoco_version
+    from selflearn.envs.fetch.mujoco_world import check_agreement, mujoco_version
     from selflearn.plan import get_domain
     from selflearn.plan.registry import DOMAINS
-    from selflearn.progress import progress
+    from selflearn.core.progress import progress
 
     if domain not in FETCH_DOMAINS:
         raise UserError(f"unknown fetch domain {domain!r}; choose one of: {', '.join(FETCH_DOMAINS)}")
     if pairs < 1:
         raise UserError(f"--pairs must be >= 1, got {pairs}")
-    from selflearn.limits import check_seed
+    from selflearn.core.limits import check_seed
 
     check_seed(seed)
     DOMAINS.discover("selflearn.envs")

@@ -7,7 +7,7 @@
 
 ``train --method all`` writes ``OUT/pgp``, ``OUT/sf-pgp`` and ``OUT/igp``; ``selflearn plan --model`` accepts
 either such a folder of folders or one model's folder. The work is done by
-:mod:`selflearn.experiments.pgp_pipeline`; this module only reads the flags.
+:mod:`selflearn.partB.pipeline`; this module only reads the flags.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from typing import Optional
 import typer
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 pgp_app = typer.Typer(help="PGP: learn to guide POMCPOW from its own search trees (collect, train, run).",
                       no_args_is_help=True)
@@ -28,7 +28,7 @@ app.add_typer(pgp_app, name="pgp")
 
 def _params(pairs: list[str], hint: bool) -> dict:
     """The POMCPOW parameters given on the command line (validated; only the keys given)."""
-    from selflearn.experiments.planning import parse_params
+    from selflearn.partB.evaluator import parse_params
 
     given = {p.split("=", 1)[0].strip() for p in pairs}
     params = parse_params(list(pairs) + (["first_step_hint=1"] if hint else [])).to_dict()
@@ -75,8 +75,8 @@ def collect_cmd(
     keep_failures: float = typer.Option(1.0, "--keep-failures", help="share of failure histories kept (bounds large files)"),
 ) -> None:
     """Run unguided POMCPOW episodes and save every simulated history and executed episode."""
-    from selflearn.experiments.pgp_pipeline import collect
-    from selflearn.fileio import check_output_file
+    from selflearn.partB.pipeline import collect
+    from selflearn.core.fileio import check_output_file
 
     check_output_file(out, "--out dataset", overwrite=False)   # hours of search are not written over a file
 
@@ -100,9 +100,9 @@ def train_cmd(
                                                      "data's domain's choice: on for fetching, off for light-dark)"),
 ) -> None:
     """Train PGP, SF-PGP and/or IGP on a dataset; writes safetensors checkpoints and training-curve PNGs."""
-    from selflearn.experiments.pgp_pipeline import LEARNED, train, train_config
-    from selflearn.experiments.planning import check_counts
-    from selflearn.fileio import check_output_dir
+    from selflearn.partB.pipeline import LEARNED, train, train_config
+    from selflearn.partB.evaluator import check_counts
+    from selflearn.core.fileio import check_output_dir
     from selflearn.plan.history import HistoryBatch
 
     methods = LEARNED if method == "all" else (method,)
@@ -151,7 +151,7 @@ def run_cmd(
     """The whole pipeline: collect, train PGP/SF-PGP/IGP, evaluate the four planners, data-size study, report."""
     import sys
 
-    from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
+    from selflearn.partB.pipeline import PipelineConfig, run_pipeline
 
     common = dict(out=str(out), workers=workers, ray_address=ray_address, params=_params(param, hint), fresh=fresh,
                   reference=reference, domain=domain)

@@ -24,11 +24,11 @@ from pathlib import Path
 import typer
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 
 def parse_sims(text: str) -> list[int]:
-    from selflearn.experiments.planning import SWEEP_SIMS
+    from selflearn.partB.evaluator import SWEEP_SIMS
 
     if text.strip().lower() == "sweep":
         return list(SWEEP_SIMS)
@@ -72,12 +72,12 @@ def plan(
     """Evaluate a planner: success rate, steps, return, planning time (paired seeds, results stored)."""
     from rich.console import Console
 
-    from selflearn.experiments import planning as P
-    from selflearn.experiments.executor import make_executor
-    from selflearn.experiments.fetch_report import outcomes_section
-    from selflearn.experiments.store import ResultsStore
+    from selflearn.partB import evaluator as P
+    from selflearn.runs.executor import make_executor
+    from selflearn.partB.fetch_report import outcomes_section
+    from selflearn.runs.store import ResultsStore
 
-    from selflearn.fileio import check_output_dir
+    from selflearn.core.fileio import check_output_dir
 
     budgets = parse_sims(sims)
     if plot is not None:

@@ -16,7 +16,7 @@ from rich.console import Console
 from rich.table import Table
 
 from selflearn.cli.app import app
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 def _defaults(entry) -> str:
     """A component's parameters as ``flat_key=default`` (what TOML, keywords and --set take)."""
@@ -177,8 +177,8 @@ def train(
     from selflearn.rl.config import RunConfig, check_keys_in_use
     from selflearn.rl.trainer import train as run_training
 
-    from selflearn.fileio import check_output_dir
-    from selflearn.limits import check_seed
+    from selflearn.core.fileio import check_output_dir
+    from selflearn.core.limits import check_seed
 
     torch.set_num_threads(1)
     if resume is not None and config is not None:
@@ -261,9 +261,9 @@ def demo(
     then a short object-fetching run (a few POMCPOW episodes on fetch-known at a small budget).
 
     Both halves are resumable: rerunning the same command skips the finished grid cells and episodes."""
-    from selflearn.experiments.partA import run_quick_grid_and_report
+    from selflearn.partA.grid import run_quick_grid_and_report
 
-    from selflearn.fileio import atomic_write_text, check_output_dir
+    from selflearn.core.fileio import atomic_write_text, check_output_dir
 
     if not (part_a or part_b or fetch):
         raise UserError("nothing to run: drop --no-part-a, --no-part-b or --no-fetch")
@@ -279,7 +279,7 @@ def demo(
         index.append(f"- Part A, quick grid and lookup table: [{report_a.relative_to(out)}]({report_a.relative_to(out)})")
         console.print(f"Part A report: {report_a}")
     if part_b:
-        from selflearn.experiments.pgp_pipeline import PipelineConfig, run_pipeline
+        from selflearn.partB.pipeline import PipelineConfig, run_pipeline
 
         console.print("[bold]Part B[/bold]: a small PGP run (10 episodes of data, short training, 3 budgets)")
         cfg = PipelineConfig.quick(out=str(out / "pgp"), workers=workers)
@@ -288,7 +288,7 @@ def demo(
         index.append(f"- Part B, PGP on light-dark (small run): [{report_b.relative_to(out)}]({report_b.relative_to(out)})")
         console.print(f"Part B report: {report_b}")
     if fetch:
-        from selflearn.experiments.fetch_demo import EPISODES, SIMS, run_fetch_demo
+        from selflearn.partB.fetch_demo import EPISODES, SIMS, run_fetch_demo
 
         console.print(f"[bold]Fetching[/bold]: {EPISODES} POMCPOW episodes on fetch-known at {SIMS} simulations per step")
         report_f = run_fetch_demo(out / "fetch", workers=workers, command=f"selflearn demo --out {out} --workers {workers}")

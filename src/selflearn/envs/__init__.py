@@ -3,7 +3,9 @@
 Ids: ``selflearn/BitFlip-v0`` and ``selflearn/Pendulum-v0`` (the paper's pendulum, 300 steps).
 """
 
-from gymnasium.envs.registration import register, registry
+from gymnasium.envs.registration import register, registry as gym_registry
+
+from selflearn.envs.registry import ENVS
 
 _IDS = {
     "selflearn/BitFlip-v0": dict(entry_point="selflearn.envs.bitflip:BitFlipEnv"),
@@ -12,5 +14,7 @@ _IDS = {
 }
 
 for _id, _kwargs in _IDS.items():
-    if _id not in registry:
+    if _id not in gym_registry:
         register(id=_id, **_kwargs)
+
+ENVS.discover("selflearn.envs")  # the env aliases (bitflip, pendulum) register from their own modules

@@ -24,8 +24,8 @@ from gymnasium import spaces
 from pydantic import Field
 
 from selflearn.envs.registry import ENVS, EnvSpec
-from selflearn.errors import UserError
-from selflearn.registry import ComponentParams
+from selflearn.core.errors import UserError
+from selflearn.core.registry import ComponentParams
 
 REWARDS = ("non-shaped", "shaped")
 TARGETS = ("table", "random")

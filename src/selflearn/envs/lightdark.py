@@ -1,4 +1,4 @@
-"""The 2D light-dark room of PGP (Ahn et al., CoRL 2023; SPEC B.1), as a POMDP model and a Gymnasium env.
+"""The 2D light-dark room of PGP (Ahn et al., CoRL 2023; docs/planning.md), as a POMDP model and a Gymnasium env.
 
 The robot is at an unknown position s = (x, y) and must enter a goal disk it knows.
 

@@ -17,8 +17,8 @@ from gymnasium import spaces
 from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 
 from selflearn.envs.registry import ENVS, EnvSpec
-from selflearn.errors import UserError
-from selflearn.registry import ComponentParams
+from selflearn.core.errors import UserError
+from selflearn.core.registry import ComponentParams
 
 UPRIGHT = np.deg2rad(1.0)
 

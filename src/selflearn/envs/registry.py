@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from selflearn.registry import Registry
+from selflearn.core.registry import Registry
 
 
 @dataclass(frozen=True)
@@ -34,6 +34,6 @@ class EnvSpec:
     limit_kwarg: str | None = None
 
 
-ENVS: Registry[Any] = Registry("environment", discover=("selflearn.envs",))
+ENVS: Registry[Any] = Registry("environment")  # discovers selflearn.envs: envs/__init__.py
 
 __all__ = ["ENVS", "EnvSpec"]

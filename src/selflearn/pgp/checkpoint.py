@@ -25,7 +25,7 @@ from typing import Any
 
 import torch
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.pgp.networks import GuideModel, NetConfig
 
 FORMAT = "selflearn.pgp.checkpoint/1"

@@ -1,4 +1,4 @@
-"""Learned guides for POMCPOW: PGP, SF-PGP and IGP (SPEC B.7, B.8), behind the planner's guide interface.
+"""Learned guides for POMCPOW: PGP, SF-PGP and IGP (PGP slides 13-22), behind the planner's guide interface.
 
 ``LearnedGuide(checkpoint)`` answers POMCPOW's two questions with the trained ``GuideModel``:
 
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.pgp.checkpoint import CONFIG, WEIGHTS, Checkpoint, load_checkpoint, resolve_model_dir
 from selflearn.pgp.checkpoint import model_identity as checkpoint_identity
 from selflearn.pgp.networks import FastEncoder
@@ -184,7 +184,7 @@ def check_model_domain(name: str, model_dir: str, domain: str) -> None:
 
 def model_files(name: str, model_dir: str) -> list[Path]:
     """The files of the model of ``name`` (its weights and config), whose hash keyed its stored results
-    before ``model_identity``: ``experiments.planning`` adopts the results a store holds under it."""
+    before ``model_identity``: ``partB.evaluator`` adopts the results a store holds under it."""
     directory = Path(resolve_model_dir(model_dir, name))
     return [directory / CONFIG, directory / WEIGHTS]
 

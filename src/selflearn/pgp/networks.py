@@ -1,4 +1,4 @@
-"""The history network of PGP (CoRL 2023, slides 12-14; SPEC B.5): one causal transformer backbone over
+"""The history network of PGP (CoRL 2023, slides 12-14): one causal transformer backbone over
 the goal and the action-observation history, a Preference-V head and a Preference-Q head.
 
 Tokens (one per step, as in the reference code): token 0 is the goal, token 1 is ``(0, o_0)`` and token
@@ -73,7 +73,7 @@ class NetConfig:
 
     @classmethod
     def reference(cls, obs_dim: int = 2, act_dim: int = 2, goal_dim: int = 2, max_len: int = 32) -> "NetConfig":
-        """The reference code's light-dark shapes (SPEC B.5, B.6)."""
+        """The reference code's light-dark shapes (PGP slides 12-16)."""
         return cls(obs_dim=obs_dim, act_dim=act_dim, goal_dim=goal_dim, d_model=128, n_layers=3, n_heads=1,
                    d_ff=512, dropout=0.1, max_len=max_len, head_hidden=128, latent_dim=16, vae_hidden=256)
 
@@ -229,7 +229,7 @@ class HistoryNet(nn.Module):
 
 
 def bradley_terry_loss(f_i: torch.Tensor, f_j: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of the Bradley-Terry preference model (slide 12, SPEC B.5).
+    """Cross-entropy of the Bradley-Terry preference model (PGP slide 12).
 
     P(h_i > h_j) = softmax(f(h_i), f(h_j))_0 = exp f_i / (exp f_i + exp f_j) = sigmoid(f_i - f_j);
     loss = -[y log P(h_i > h_j) + (1 - y) log P(h_j > h_i)], y = 1 (i preferred), 0 (j preferred), 0.5 (tie).

@@ -1,4 +1,4 @@
-"""Preference labels between history nodes (PGP slide 11, SPEC B.4), sampled on the fly from a dataset.
+"""Preference labels between history nodes (PGP slide 11), sampled on the fly from a dataset.
 
 A node is a history prefix h_t on a history that either reached the goal (success, with ``remaining``
 = steps left to the goal) or did not (failure). The label y = P(node i preferred to node j):
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan.history import HistoryBatch
 
 RULES = ("pgp", "sf-pgp")

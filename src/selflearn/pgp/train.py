@@ -1,4 +1,4 @@
-"""Training of the three learned guides from one ``HistoryBatch`` of search-tree histories (SPEC B.5, B.6, B.8).
+"""Training of the three learned guides from one ``HistoryBatch`` of search-tree histories (PGP slides 12-16).
 
 * ``pgp``:    Preference-V and Preference-Q, one backbone, Bradley-Terry loss on pairs of all three rules
               (``pgp.preferences``), plus the Q-weighted VAE (N uniform actions per success history,
@@ -47,7 +47,7 @@ Domains whose policy proposes only some actions (``policy_proposes`` / ``sample_
 model; the fetching domains: PLACE, as the reference, while PICK stays the random guide's) restrict the
 VAE to the decision points whose action is of that kind, with uniform candidates of that kind.
 
-CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()``, SPEC B.5/B.6):
+CPU defaults (``TrainConfig()``) versus the reference (``TrainConfig.reference()``, PGP slides 12-16):
 width 64 / 1 layer / feed-forward 256 instead of 128 / 3 / 512 (inside the search every new node costs
 one token through every layer, and on a CPU core a layer costs about 45 us per node, so one layer
 keeps a guided simulation within a few times an unguided one); 128 pairs per step instead of batch
@@ -74,16 +74,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from selflearn.errors import NonFiniteError, UserError
-from selflearn.figures import new_figure, save_figure
-from selflearn.fileio import atomic_write_text
-from selflearn.limits import check_number
+from selflearn.core.errors import NonFiniteError, UserError
+from selflearn.core.figures import new_figure, save_figure
+from selflearn.core.fileio import atomic_write_text
+from selflearn.core.limits import check_number
 from selflearn.pgp.checkpoint import METHODS, Checkpoint, discard, save_checkpoint
 from selflearn.pgp.networks import GuideModel, NetConfig, bradley_terry_loss
 from selflearn.pgp.preferences import NodePool, Pairs, PairSampler
 from selflearn.pgp.vae import elbo_loss, q_weights, weighted_elbo_loss
 from selflearn.plan.history import HistoryBatch
-from selflearn.progress import progress as progress_bar
+from selflearn.core.progress import progress as progress_bar
 
 ActionSampler = Callable[[int, np.random.Generator], np.ndarray]
 
@@ -159,7 +159,7 @@ class TrainConfig:
 
     @classmethod
     def reference(cls, method: str = "pgp", **overrides: Any) -> "TrainConfig":
-        """The reference code's light-dark settings (SPEC B.5/B.6): width 128, 3 layers, ff 512, lr 1e-4,
+        """The reference code's light-dark settings (PGP slides 12-16): width 128, 3 layers, ff 512, lr 1e-4,
         batch 4096 (2048 pairs), 64 x 64 VAE samples, early stopping."""
         net = dict(d_model=128, n_layers=3, n_heads=1, d_ff=512, dropout=0.1, head_hidden=128, vae_hidden=256)
         base = cls(method=method, steps=20000, batch_pairs=2048, value_batch=2048, policy_batch=2048, vae_histories=64,
@@ -570,7 +570,7 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
     """The checkpoint of the trained ``model`` (calibrated here), saved to ``out_dir`` if given. Its extra
     table records the training's wall seconds since ``start`` (calibration included), so that the model
     and the time it took are one save. A folder whose weights match its config is a finished model
-    (``checkpoint.is_complete``; ``experiments.pgp_pipeline`` reuses it), so an earlier model is discarded
+    (``checkpoint.is_complete``; ``partB.pipeline`` reuses it), so an earlier model is discarded
     first and the curve is written before the checkpoint: a stop anywhere leaves either the
     new model with its curve or an unfinished folder, never a model beside another model's curve."""
     calibration = calibrate(model, ds, train_ids, cfg.method, seed=cfg.seed)

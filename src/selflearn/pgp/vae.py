@@ -1,4 +1,4 @@
-"""Conditional VAE over actions, the policy of PGP and IGP (slides 13-16; SPEC B.6, B.8).
+"""Conditional VAE over actions, the policy of PGP and IGP (PGP slides 13-16).
 
 The VAE is conditioned on the history encoding ``z_h`` of the backbone (``pgp.networks``):
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 import inspect
 from typing import Any
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan.registry import DOMAINS, PLANNERS
 from selflearn.plan import guide as _guide  # noqa: F401  (registers this layer's own planner, pomcpow)
 

@@ -1,4 +1,4 @@
-"""Weighted particle beliefs and the bootstrap particle filter for the executed steps (SPEC B.1).
+"""Weighted particle beliefs and the bootstrap particle filter for the executed steps (docs/planning.md).
 
 ``BootstrapFilter.update(b, a, o, rng)`` is sequential importance resampling (Gordon et al. 1993):
 
@@ -92,7 +92,7 @@ def _logsumexp(x: np.ndarray) -> float:
 class BootstrapFilter:
     """Bootstrap particle filter over a :class:`~selflearn.plan.model.POMDPModel` (see module docstring).
 
-    Defaults: 100 particles (SPEC B.1), resampling below ESS = n/2, deprivation ratio 1e-5.
+    Defaults: 100 particles (docs/planning.md), resampling below ESS = n/2, deprivation ratio 1e-5.
     """
 
     def __init__(self, model, n_particles: int = 100, resample_threshold: float = 0.5,

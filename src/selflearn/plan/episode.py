@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError
-from selflearn.limits import check_seed, check_whole
+from selflearn.core.errors import UserError
+from selflearn.core.limits import check_seed, check_whole
 from selflearn.plan.belief import BootstrapFilter, ParticleBelief
 from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory

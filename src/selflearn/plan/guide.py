@@ -1,6 +1,6 @@
 """Guidance for POMCPOW: the small interface every guide implements, and the default random guide.
 
-A guide answers POMCPOW's two questions (SPEC B.2, B.7)::
+A guide answers POMCPOW's two questions (POMCPOW.jl's order; docs/planning.md)::
 
     propose_action(node, rng) -> action          # action progressive widening at observation node `node`
     value(node, state, rng)   -> float | Rollout # estimate of the return from a *new* observation node
@@ -101,7 +101,7 @@ def _recorded_rollout(model, s: np.ndarray, depth: int, rng: np.random.Generator
 
 
 class RandomGuide:
-    """Unguided POMCPOW (SPEC B.8): uniform new actions, random rollouts to value a new node.
+    """Unguided POMCPOW (the baseline of PGP slides 17-22): uniform new actions, random rollouts to value a new node.
 
     ``first_step_hint`` (ref, off by default): at the root of the first executed step, actions come from
     the model's hinted sampler (light-dark: towards the light) instead of the uniform one.

@@ -42,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError
-from selflearn.fileio import atomic_path
+from selflearn.core.errors import UserError
+from selflearn.core.fileio import atomic_path
 
 FORMAT = "selflearn.histories/1"
 _DTYPES = {"actions": np.float32, "observations": np.float32, "rewards": np.float32, "lengths": np.int32,
@@ -271,7 +271,7 @@ class HistoryBatch:
         path = Path(path)
         fix = "collect one with 'selflearn pgp collect'"
         if not path.is_file():
-            from selflearn.fileio import not_there
+            from selflearn.core.fileio import not_there
 
             raise UserError(f"history file {str(path)!r} {not_there(path)}; {fix}")
         try:

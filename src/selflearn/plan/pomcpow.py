@@ -1,4 +1,4 @@
-"""POMCPOW (Sunberg and Kochenderfer, ICAPS 2018) with pluggable guidance (SPEC B.2).
+"""POMCPOW (Sunberg and Kochenderfer, ICAPS 2018) with pluggable guidance (docs/planning.md).
 
 One simulation, in POMCPOW.jl's order (``simulate(h, s, d)``)::
 
@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.plan.guide import RandomGuide
 from selflearn.plan.history import HistoryBatch, pack
 from selflearn.plan.model import ExecutedHistory, Rollout
@@ -52,7 +52,7 @@ UNLIMITED_SIMS = sys.maxsize
 
 @dataclass(frozen=True)
 class POMCPOWParams:
-    """Solver parameters. Defaults: light-dark settings of the PGP reference (SPEC B.2).
+    """Solver parameters. Defaults: light-dark settings of the PGP reference (docs/planning.md).
 
     ``max_depth`` None = the steps left in the episode (horizon - t). ``sims`` simulations per executed
     step; ``time_budget`` (seconds per step), when set, stops the search earlier (``sims`` None = until

@@ -31,12 +31,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from selflearn.errors import UserError
-from selflearn.registry import Entry, Registry, callable_with, class_with
+from selflearn.core.errors import UserError
+from selflearn.core.registry import Entry, Registry, callable_with, class_with
 
 
 class PlanRegistry(Registry):
-    """A :class:`~selflearn.registry.Registry` whose lookup errors never end in an empty list of choices:
+    """A :class:`~selflearn.core.registry.Registry` whose lookup errors never end in an empty list of choices:
     when nothing is registered (no package was scanned and no module registered itself), the error says
     how to make the name known instead (``hint``)."""
 

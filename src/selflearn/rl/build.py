@@ -26,7 +26,7 @@ from gymnasium.wrappers import TimeLimit
 
 from selflearn.envs.bitflip import BitFlipEnv
 from selflearn.envs.registry import ENVS
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 from selflearn.rl.config import RunConfig, is_alias
 from selflearn.rl.footprint import check_run_fits
 from selflearn.rl.explore import EXPLORATIONS, Exploration

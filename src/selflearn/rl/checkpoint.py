@@ -10,7 +10,7 @@ A checkpoint folder holds::
     memory.safetensors   the replay memory's storage and sampler arrays
 
 All four files are written under temporary names first and renamed into place only when every one
-of them is written (``selflearn.fileio.atomic_files``), so a failure, a full disk included, leaves the
+of them is written (``selflearn.core.fileio.atomic_files``), so a failure, a full disk included, leaves the
 last good checkpoint and no temporary file. The two safetensors files carry the id of the state.json
 they belong to, so a folder mixed from two saves is refused as corrupt; state.json records the hash of
 the config, so a checkpoint whose config.json was edited (to another method, say) is refused too.
@@ -34,8 +34,8 @@ from safetensors.numpy import save_file as save_numpy
 from safetensors.torch import load_file as load_torch
 from safetensors.torch import save_file as save_torch
 
-from selflearn.errors import UserError
-from selflearn.fileio import atomic_files
+from selflearn.core.errors import UserError
+from selflearn.core.fileio import atomic_files
 from selflearn.rl.config import RunConfig
 
 FORMAT = 1

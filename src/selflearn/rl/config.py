@@ -32,8 +32,8 @@ from pydantic import (BaseModel, ConfigDict, Field, SerializeAsAny, ValidationEr
                       model_validator)
 
 from selflearn.envs.registry import ENVS
-from selflearn.errors import UserError
-from selflearn.registry import ComponentParams, Entry, NoParams, Registry, booleans_stay_booleans
+from selflearn.core.errors import UserError
+from selflearn.core.registry import ComponentParams, Entry, NoParams, Registry, booleans_stay_booleans
 from selflearn.rl.explore.registry import EXPLORATIONS
 from selflearn.rl.memory.registry import MEMORIES
 from selflearn.rl.methods.registry import METHODS
@@ -191,7 +191,7 @@ class RunConfig(BaseModel):
         """Read a flat TOML file of RunConfig keys (a single ``[run]`` table is accepted too)."""
         path = Path(path)
         if not path.is_file():
-            from selflearn.fileio import not_there
+            from selflearn.core.fileio import not_there
 
             raise UserError(f"config file {str(path)!r} {not_there(path)}; pass a TOML file of run keys such as "
                             f"method = \"ddqn\"")

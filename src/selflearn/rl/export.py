@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from selflearn.errors import UserError
-from selflearn.limits import check_whole
+from selflearn.core.errors import UserError
+from selflearn.core.limits import check_whole
 from selflearn.rl.observation_checks import observation_checker
 
 OPSET = 17
@@ -201,7 +201,7 @@ def build_graph(agent: Any):
 
 def export_onnx(agent: Any, path: str | Path) -> Path:
     """Write ``agent``'s greedy policy to ``path`` (atomically); returns the path."""
-    from selflearn.fileio import atomic_write_bytes, check_output_file
+    from selflearn.core.fileio import atomic_write_bytes, check_output_file
 
     _check_agent(agent, "export_onnx")
     path = check_output_file(path, "ONNX output file")
@@ -234,7 +234,7 @@ def session(path: str | Path, threads: int = 1):
         raise UserError(f"session needs the path of an ONNX model file, got {type(path).__name__}")
     path = Path(path)
     if not path.is_file():
-        from selflearn.fileio import not_there
+        from selflearn.core.fileio import not_there
 
         raise UserError(f"ONNX model file {str(path)!r} {not_there(path)}; write one with export_onnx or "
                         f"'selflearn export'")

@@ -12,7 +12,7 @@ The estimate counts the two big allocations, as float32 / int64 arrays:
   method, plus one mini-batch of inputs for each.
 
 It is an estimate to the right order of magnitude, not an exact byte count; the check refuses a run
-planned above :data:`selflearn.limits.MEMORY_SHARE` of the memory this machine has available.
+planned above :data:`selflearn.core.limits.MEMORY_SHARE` of the memory this machine has available.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from selflearn.limits import check_memory
+from selflearn.core.limits import check_memory
 
 F32, I64, F64 = 4, 8, 8
 NETWORK_COPIES = 5  # weights, target copy, gradients, Adam's first and second moments

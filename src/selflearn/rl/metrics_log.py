@@ -15,7 +15,7 @@ import importlib.util
 from pathlib import Path
 from typing import Any
 
-from selflearn.fileio import atomic_path
+from selflearn.core.fileio import atomic_path
 
 COLUMNS = ("episode", "return", "length", "env_steps", "success", "explore", "td_abs_mean", "seconds")
 FILE = "metrics.csv"

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.errors import UserError
+from selflearn.core.errors import UserError
 
 _F32_MAX = float(np.finfo(np.float32).max)
 _UNSIGNED = {1: np.uint8, 2: np.uint16, 4: np.uint32, 8: np.uint64}  # by item size

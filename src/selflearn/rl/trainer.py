@@ -32,8 +32,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from selflearn.errors import NonFiniteError, UserError
-from selflearn.progress import progress as progress_bar
+from selflearn.core.errors import NonFiniteError, UserError
+from selflearn.core.progress import progress as progress_bar
 from selflearn.rl.build import Parts, build, episode_limit
 from selflearn.rl.checkpoint import check_arrays, load_checkpoint, save_checkpoint
 from selflearn.rl.config import RunConfig
@@ -87,7 +87,7 @@ def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | 
 def check_greedy_args(episodes: Any, max_steps: Any = None, seed: Any = None) -> tuple[int, int | None, int | None]:
     """``(episodes, max_steps, seed)`` of a greedy evaluation as ints: episodes a whole number >= 1, max_steps
     one >= 1 or None, seed one in 0..2**32-1 or None; a UserError naming the argument otherwise."""
-    from selflearn.limits import check_seed, check_whole
+    from selflearn.core.limits import check_seed, check_whole
 
     episodes = check_whole(episodes, "episodes")
     if max_steps is not None:

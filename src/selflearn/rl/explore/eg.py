@@ -9,7 +9,7 @@ from typing import ClassVar
 import numpy as np
 from pydantic import Field
 
-from selflearn.registry import ComponentParams
+from selflearn.core.registry import ComponentParams
 from selflearn.rl.explore.base import Exploration, linear
 from selflearn.rl.explore.registry import EXPLORATIONS
 

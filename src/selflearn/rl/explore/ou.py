@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import Field
 
-from selflearn.registry import ComponentParams
+from selflearn.core.registry import ComponentParams
 from selflearn.rl.explore.base import Exploration, OUProcess
 from selflearn.rl.explore.registry import EXPLORATIONS
 

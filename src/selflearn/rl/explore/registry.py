@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from selflearn.registry import Registry, class_with
+from selflearn.core.registry import Registry, class_with
 
 EXPLORATIONS: Registry[Any] = Registry(
-    "exploration", discover=("selflearn.rl.explore",),
+    "exploration",  # discovers its package: rl/explore/__init__.py
     contract=class_with("select", "reset", "level", "state", "load_state"),
     what="a class built as obj(action_size, rng, **params) with select, reset, level, state and load_state")
 

@@ -1,4 +1,4 @@
-"""Replay memories by name (``registry.py``): base samplers ``expr`` (uniform), ``prank``, ``pprop``
+"""Replay memories by name (``core/registry.py``): base samplers ``expr`` (uniform), ``prank``, ``pprop``
 (prioritized), and relabelling transforms ``her``, ``hergd`` over any base; a new file here that
 registers itself is found by name.
 
@@ -23,12 +23,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from selflearn.registry import ComponentParams
+from selflearn.core.registry import ComponentParams
 from selflearn.rl.memory.base import Batch, ReplayMemory, Storage, UniformSampler
 from selflearn.rl.memory.prioritized import PrioritizedParams, ProportionalSampler, RankSampler, SumTree
 from selflearn.rl.memory.hindsight import (GoalDiscoveryMemory, HindsightBatch, HindsightMemory,  # noqa: I001 (order = registry order)
                                            HindsightParams)
 from selflearn.rl.memory.registry import MEMORIES, base_names, transform_names
+
+MEMORIES.discover("selflearn.rl.memory")  # a new file here that registers itself is found by name
 
 
 def assemble_memory(env: gym.Env, memory: str, memory_params: ComponentParams, base: str | None,
@@ -53,7 +55,7 @@ def build_memory(name: str, env: gym.Env, capacity: int, base: str = "expr", see
     ``her_strategy``, ``her_k``); bad names, values or combinations -> one-line UserError."""
     from selflearn.rl.rules import check_memory_env, memory_entries
 
-    from selflearn.errors import UserError
+    from selflearn.core.errors import UserError
 
     entry, base_entry = memory_entries(name, base)
     if not hasattr(env, "observation_space") or not hasattr(env, "action_space"):
@@ -64,13 +66,13 @@ def build_memory(name: str, env: gym.Env, capacity: int, base: str = "expr", see
     if unknown:   # a typo (alpah=0.6) would otherwise change nothing, silently
         what = name if base_entry is None else f"{name} over {base}"
         raise UserError(f"memory {what} takes no {', '.join(unknown)}; its keys: {', '.join(sorted(taken)) or 'none'}")
-    from selflearn.limits import check_whole
+    from selflearn.core.limits import check_whole
 
     capacity = check_whole(capacity, "capacity")
     if total_steps is not None:
         total_steps = check_whole(total_steps, "total_steps")
     if seed is not None:
-        from selflearn.limits import check_seed
+        from selflearn.core.limits import check_seed
 
         check_seed(seed, "seed")
     memory_params = _from_flat(entry, flat)

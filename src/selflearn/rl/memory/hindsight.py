@@ -56,8 +56,8 @@ from gymnasium import spaces
 
 from pydantic import Field
 
-from selflearn.errors import UserError
-from selflearn.registry import ComponentParams
+from selflearn.core.errors import UserError
+from selflearn.core.registry import ComponentParams
 from selflearn.rl.memory.base import Batch, Sampler, Storage, UniformSampler, action_field, flat_dim, flatten_obs
 from selflearn.rl.memory.registry import MEMORIES
 

@@ -39,8 +39,8 @@ import numpy as np
 from numba import njit
 from pydantic import Field
 
-from selflearn.errors import NonFiniteError
-from selflearn.registry import ComponentParams
+from selflearn.core.errors import NonFiniteError
+from selflearn.core.registry import ComponentParams
 from selflearn.rl.memory.registry import MEMORIES
 
 DEFAULT_ALPHA = 0.6  # Schaul et al.; the ICAART paper uses 0.6 as well

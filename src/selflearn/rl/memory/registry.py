@@ -19,12 +19,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from selflearn.registry import Registry, class_with
+from selflearn.core.registry import Registry, class_with
 
 SAMPLER_METHODS = ("on_add", "sample", "update_priorities", "state_dict", "load_state_dict")
 TRANSFORM_METHODS = ("policy_input", "add", "end_episode", "sample", "update_priorities", "state_dict", "load_state_dict")
 MEMORIES: Registry[Any] = Registry(
-    "memory", discover=("selflearn.rl.memory",),
+    "memory",  # discovers its package: rl/memory/__init__.py
     contract=class_with(*SAMPLER_METHODS, by_role={"transform": TRANSFORM_METHODS}),
     what=f"a sampler class ({', '.join(SAMPLER_METHODS)}) or, with registry_info role 'transform', a relabelling "
          f"memory class ({', '.join(TRANSFORM_METHODS)})")

@@ -2,7 +2,7 @@
 
 Every method has ``act(x)`` (greedy, no autograd), ``update(batch) -> |TD errors|`` (per-sample loss
 multiplied by ``batch.weights``), and ``state_dict()`` / ``load_state_dict()`` as tensors + JSON. Each
-registers itself in ``METHODS`` (``registry.py``); a new file in this package is found by name.
+registers itself in ``METHODS`` (``core/registry.py``); a new file in this package is found by name.
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ from selflearn.rl.methods.dqn import DQN  # noqa: I001  (import order = registry
 from selflearn.rl.methods.ddqn import DDQN
 from selflearn.rl.methods.ddpg import DDPG
 from selflearn.rl.methods.registry import METHODS, MethodParams, method_actions
+
+METHODS.discover("selflearn.rl.methods")  # a new file here that registers itself is found by name
 
 
 def build_method(name: str, input_dim: int, action_size: int, hidden: Sequence[int] = (64, 64), lr: float = 1e-3,

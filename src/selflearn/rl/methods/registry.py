@@ -14,10 +14,11 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from selflearn.registry import ComponentParams, Registry, class_with
+from selflearn.core.registry import ComponentParams, Registry, class_with
 
 METHODS: Registry[Any] = Registry(
-    "method", discover=("selflearn.rl.methods",), contract=class_with("act", "update", "state_dict", "load_state_dict"),
+    "method",  # discovers its package: rl/methods/__init__.py
+    contract=class_with("act", "update", "state_dict", "load_state_dict"),
     what="a class built as cls(input_dim, action_size, **params) with act, update, state_dict and load_state_dict")
 
 

@@ -1,0 +1,399 @@
+"""MuJoCo as the world and the referee of object fetching (PGP slides 2, 17, 20-22; docs/fetching.md): physics, CPU ray casting, no OpenGL.
+
+``MujocoWorld(model, s)`` builds a MuJoCo scene (an MJCF string) of the same shelf, back plate, goal
+platform, floor and objects as the analytic state ``s`` (:mod:`selflearn.envs.fetch.model`):
+every object is a free body (box, vertical cylinder, or an L-shape of two boxes) with its origin at its
+centre of mass. The analytic model is *not* consulted while executing:
+
+* ``observe(rng)``: the camera's depth and segmentation from ``mj_multiRay`` (one call for all rays from
+  the eye; the geom hit gives the object id, an occluded object gets no pixel) plus N(0, 1 mm) depth
+  noise, and the grasp flag; the same layout as the analytic observation.
+* ``execute(a, rng)``: PICK casts a ray straight down at (x, y); the action is feasible when the first
+  geom hit belongs to an object and faces up (normal z > 0.9). The object is then driven kinematically
+  (its free joint set along the path at 0.5 m/s, the rest simulated) 1 cm up and out along -x until it
+  clears the shelf front, then lifted away (parked out of the scene), and the scene settles for 0.6 s.
+  PLACE puts the held object at (x, y) with its yaw turned by dyaw, 3 mm above the surface under its
+  centre; it is infeasible when it then penetrates another object or the back plate by more than
+  2 mm, else the scene settles for 0.6 s. An object whose centre of mass ends below z = 0.2 has fallen.
+* ``state()``: the analytic state read back from MuJoCo (poses, fallen flags, held object, status and
+  failure kind by the reference's rules), so the episode continues from what physics did.
+
+``check_agreement(domain, pairs, seed)`` samples (state, action) pairs (states reached by the domain's
+random policy from sampled problems, actions from that policy) and compares the analytic outcome
+(feasible, fell, success) with MuJoCo's on each, counting every kind of disagreement.
+``mj_multiRay``'s signature gained a ``normal`` argument in mujoco 4: :func:`multi_ray` wraps the call.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from typing import Any
+
+import numpy as np
+
+from selflearn.envs.fetch import model as F
+from selflearn.core.errors import UserError
+
+TIMESTEP = 0.002
+DRAG_SPEED = 0.5
+SETTLE_SECONDS = 0.6
+PLACE_CLEARANCE = 0.003
+PENETRATION = 0.002
+FRICTION = 0.6
+PARK = (-2.0, 0.0, 0.2)
+
+
+def _mujoco():
+    try:
+        import mujoco
+    except ImportError as exc:  # pragma: no cover - a declared dependency
+        raise UserError("the MuJoCo world needs the 'mujoco' package (pip install 'mujoco>=3.1,<5')") from exc
+    return mujoco
+
+
+def multi_ray(m, d, pnt: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(distances (n,), geom ids (n,)) of rays from ``pnt`` along unit rows of ``vec``; -1 / -1 on a miss.
+
+    One wrapper for the binding's two signatures (mujoco >= 4 takes a ``normal`` output before ``nray``).
+    """
+    mujoco = _mujoco()
+    n = len(vec)
+    geomid = np.zeros(n, dtype=np.int32)
+    dist = np.zeros(n, dtype=np.float64)
+    flat = np.ascontiguousarray(vec, dtype=np.float64).reshape(-1)
+    p = np.asarray(pnt, dtype=np.float64)
+    if _has_normal():
+        mujoco.mj_multiRay(m, d, p, flat, None, 1, -1, geomid, dist, None, n, F.MAX_DEPTH)
+    else:  # mujoco 3.x
+        mujoco.mj_multiRay(m, d, p, flat, None, 1, -1, geomid, dist, n, F.MAX_DEPTH)
+    return dist, geomid
+
+
+_NORMAL: list[bool] = []
+
+
+def _has_normal() -> bool:
+    if not _NORMAL:
+        doc = _mujoco().mj_multiRay.__doc__ or ""
+        try:
+            names = list(inspect.signature(_mujoco().mj_multiRay).parameters)
+        except (TypeError, ValueError):
+            names = []
+        _NORMAL.append("normal" in names or "normal:" in doc)
+    return _NORMAL[0]
+
+
+def scene_xml(s: np.ndarray) -> str:
+    """The MJCF of a fetch state: static shelf, back plate, goal platform, floor; one free body per object."""
+    s = np.asarray(s, dtype=float)
+    O, G = F.objects(s), F.glob(s)
+    held = int(G[0])
+    cx = (F.SHELF_X0 + F.SHELF_X1) / 2
+    hx = (F.SHELF_X1 - F.SHELF_X0) / 2
+    parts = F.local_parts(O[None])[0]
+    bodies = []
+    for k in range(len(O)):
+        o = O[k]
+        hz = o[F.P3]
+        if k == held:
+            pos = (PARK[0], PARK[1] + 0.5 * k, PARK[2])
+        else:
+            zb = float(F.base_z(np.array(o[F.X]), np.array(o[F.Y])))
+            pos = (o[F.X], o[F.Y], zb + hz if o[F.FALLEN] < 0.5 else hz)
+        if o[F.FALLEN] > 0.5 and k != held:
+            pos = (PARK[0] + 1.0, PARK[1] + 0.5 * k, hz)
+        geoms = []
+        for j in range(2):
+            lx, ly, phx, phy, cyl, valid = parts[k, j]
+            if valid < 0.5:
+                continue
+            if cyl > 0.5:
+                geoms.append(f'<geom name="obj{k}_{j}" type="cylinder" size="{phx:.5f} {hz:.5f}" pos="{lx:.5f} {ly:.5f} 0"/>')
+            else:
+                geoms.append(f'<geom name="obj{k}_{j}" type="box" size="{phx:.5f} {phy:.5f} {hz:.5f}" pos="{lx:.5f} {ly:.5f} 0"/>')
+        yaw = o[F.YAW]
+        bodies.append(f'<body name="obj{k}" pos="{pos[0]:.5f} {pos[1]:.5f} {pos[2]:.5f}" euler="0 0 {yaw:.6f}">'
+                      f'<freejoint name="free{k}"/>{"".join(geoms)}</body>')
+    gx, gy = F.GOAL_C
+    return f"""<mujoco model="fetch">
+  <option timestep="{TIMESTEP}" gravity="0 0 -9.81"/>
+  <compiler angle="radian"/>
+  <default><geom friction="{FRICTION} 0.005 0.0001" density="500" condim="3"/></default>
+  <worldbody>
+    <geom name="floor" type="plane" size="3 3 0.1"/>
+    <geom name="shelf" type="box" size="{hx:.5f} {F.SHELF_Y:.5f} {F.SHELF_TOP / 2:.5f}" pos="{cx:.5f} 0 {F.SHELF_TOP / 2:.5f}"/>
+    <geom name="back" type="box" size="{F.BACK_THICK / 2:.5f} {F.SHELF_Y:.5f} {F.BACK_TOP / 2:.5f}"
+          pos="{F.SHELF_X1 + F.BACK_THICK / 2:.5f} 0 {F.BACK_TOP / 2:.5f}"/>
+    <geom name="goal" type="box" size="{F.GOAL_HALF:.5f} {F.GOAL_HALF:.5f} {F.GOAL_TOP / 2:.5f}" pos="{gx} {gy} {F.GOAL_TOP / 2:.5f}"/>
+    {''.join(bodies)}
+  </worldbody>
+</mujoco>"""
+
+
+def load_scene(xml: str):
+    """(MjModel, MjData) of an MJCF string; a scene that fails to load is one UserError line."""
+    mujoco = _mujoco()
+    try:
+        m = mujoco.MjModel.from_xml_string(xml)
+    except Exception as exc:  # noqa: BLE001 - MuJoCo raises ValueError with a multi-line message
+        first = str(exc).strip().splitlines()
+        raise UserError(f"the MuJoCo scene failed to load: {' '.join(first[:2])}") from None
+    return m, mujoco.MjData(m)
+
+
+class MujocoWorld:
+    """The executed world of one fetch episode (see the module docstring)."""
+
+    def __init__(self, model: Any, s: np.ndarray):
+        self.model = model
+        self.n = model.n_objects
+        s = np.asarray(s, dtype=float)
+        self.template = s.copy()
+        self.m, self.d = load_scene(scene_xml(s))
+        mujoco = _mujoco()
+        mujoco.mj_forward(self.m, self.d)
+        self.body = [mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_BODY, f"obj{k}") for k in range(self.n)]
+        self.qadr = [int(self.m.jnt_qposadr[self.m.body_jntadr[b]]) for b in self.body]
+        self.vadr = [int(self.m.jnt_dofadr[self.m.body_jntadr[b]]) for b in self.body]
+        self.geom_obj = np.full(self.m.ngeom, -1)
+        for g in range(self.m.ngeom):
+            b = int(self.m.geom_bodyid[g])
+            if b in self.body:
+                self.geom_obj[g] = self.body.index(b)
+        self.back_geom = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_GEOM, "back")
+        self.held = int(F.glob(s)[0])
+        self.status, self.failure = int(F.glob(s)[1]), int(F.glob(s)[2])
+        self.fallen = F.objects(s)[:, F.FALLEN] > 0.5
+        self.rays = F.ray_directions(model.image)
+
+    # ---- sensing ------------------------------------------------------------------------------------
+    def observe(self, rng: np.random.Generator | None) -> np.ndarray:
+        dist, geom = multi_ray(self.m, self.d, F.EYE, self.rays)
+        depth = np.where(dist < 0, F.MAX_DEPTH, np.minimum(dist, F.MAX_DEPTH))
+        obj = np.where(geom >= 0, self.geom_obj[np.maximum(geom, 0)], -1)
+        seg = np.where((obj >= 0) & (dist >= 0), obj + 1, 0).astype(float)
+        if rng is not None:
+            depth = np.minimum(depth + F.DEPTH_NOISE * rng.standard_normal(depth.shape), F.MAX_DEPTH)
+        return np.concatenate([depth, seg, [1.0 if self.held >= 0 else 0.0]])
+
+    # ---- poses --------------------------------------------------------------------------------------
+    def _pose(self, k: int) -> tuple[np.ndarray, float]:
+        q = self.d.qpos[self.qadr[k]:self.qadr[k] + 7]
+        w, x, y, z = q[3:]
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return q[:3].copy(), yaw
+
+    def _set_pose(self, k: int, pos, yaw: float, vel=(0.0, 0.0, 0.0)) -> None:
+        a, v = self.qadr[k], self.vadr[k]
+        self.d.qpos[a:a + 3] = pos
+        self.d.qpos[a + 3:a + 7] = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        self.d.qvel[v:v + 6] = (*vel, 0.0, 0.0, 0.0)
+
+    def _settle(self, seconds: float, hold: int | None = None) -> None:
+        mujoco = _mujoco()
+        steps = int(round(seconds / TIMESTEP))
+        parked = [k for k in range(self.n) if k == self.held or self.fallen[k]]
+        if not parked:
+            mujoco.mj_step(self.m, self.d, steps)
+            return
+        keep = {k: self.d.qpos[self.qadr[k]:self.qadr[k] + 7].copy() for k in parked}
+        for _ in range(steps // 10):
+            mujoco.mj_step(self.m, self.d, 10)
+            for k, q in keep.items():             # parked objects stay where they are
+                self.d.qpos[self.qadr[k]:self.qadr[k] + 7] = q
+                self.d.qvel[self.vadr[k]:self.vadr[k] + 6] = 0.0
+
+    def _update_fallen(self, placed: int | None = None) -> None:
+        """An object has fallen when its centre of mass is below z = 0.2, or when it left the shelf
+        without being placed (pushed off the front, it may land on the goal platform)."""
+        for k in range(self.n):
+            if k != self.held and not self.fallen[k]:
+                pos = self._pose(k)[0]
+                if pos[2] < F.FALL_Z:
+                    self.fallen[k] = True
+                elif k != placed and self._support[k] == 0 and int(F.support_of(np.array(pos[0]), np.array(pos[1]))) != 0:
+                    self.fallen[k] = True
+
+    def _penetrates(self, k: int) -> bool:
+        mujoco = _mujoco()
+        mujoco.mj_forward(self.m, self.d)
+        for i in range(self.d.ncon):
+            c = self.d.contact[i]
+            a, b = self.geom_obj[c.geom1], self.geom_obj[c.geom2]
+            if k not in (a, b) or c.dist > -PENETRATION:
+                continue
+            other = b if a == k else a
+            if other >= 0 or self.back_geom in (c.geom1, c.geom2):
+                return True
+        return False
+
+    # ---- acting -------------------------------------------------------------------------------------
+    def execute(self, a: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
+        """Apply action a with physics -> (state read back, observation, reward, terminal)."""
+        a = np.asarray(a, dtype=float)
+        if self.status != F.RUNNING:
+            return self.state(), self.observe(rng), 0.0, True
+        before = self.fallen.copy()
+        self._support = [int(F.support_of(np.array(self._pose(k)[0][0]), np.array(self._pose(k)[0][1])))
+                         if k != self.held else -2 for k in range(self.n)]
+        placed = self.held if a[0] >= 0.5 else None
+        infeasible = False
+        rash = False
+        place = a[0] >= 0.5
+        if place != (self.held >= 0):
+            infeasible = True
+        elif not place:
+            k = self._suction_target(float(a[1]), float(a[2]))
+            if k is None:
+                infeasible = True
+            else:
+                self._drag_out(k)
+                rash = k == 0
+        else:
+            infeasible = not self._place(float(a[1]), float(a[2]), float(a[3]))
+        self._update_fallen(placed)
+        fell = bool((self.fallen & ~before).any())
+        O = F.objects(self.state())
+        goal = [k for k in range(self.n) if k != self.held and not self.fallen[k]
+                and bool(F.in_goal(np.array(O[k, F.X]), np.array(O[k, F.Y])))]
+        others_goal = any(k != 0 for k in goal)
+        if infeasible or fell or others_goal:
+            self.status = F.FAILURE
+            self.failure = (F.FAIL_INFEASIBLE if infeasible else F.FAIL_RASH if (fell and rash)
+                            else F.FAIL_FELL if fell else F.FAIL_NONTARGET_GOAL)
+            r = F.R_FAILURE
+        elif 0 in goal:
+            self.status, r = F.SUCCESS, F.R_SUCCESS
+        else:
+            r = F.R_STEP
+        return self.state(), self.observe(rng), float(r), self.status != F.RUNNING
+
+    def _suction_target(self, x: float, y: float) -> int | None:
+        mujoco = _mujoco()
+        gid = np.zeros(1, dtype=np.int32)
+        normal = np.zeros(3)
+        dist = mujoco.mj_ray(self.m, self.d, np.array([x, y, 1.5]), np.array([0.0, 0.0, -1.0]), None, 1, -1, gid, normal)
+        if dist < 0 or gid[0] < 0:
+            return None
+        k = int(self.geom_obj[gid[0]])
+        if k < 0 or normal[2] < 0.9:
+            return None
+        return k
+
+    def _drag_out(self, k: int) -> None:
+        """Drive object k kinematically: up by LIFT, then along -x until its footprint clears the shelf
+        front (objects on the goal platform are lifted straight away); then park it and settle."""
+        mujoco = _mujoco()
+        pos, yaw = self._pose(k)
+        on_shelf = pos[0] >= F.SHELF_X0
+        if on_shelf:
+            reach = float(np.max(np.abs(F.local_parts(F.objects(self.template)[k][None, None])[0, 0, :, :2]).sum(-1)
+                                 + F.local_parts(F.objects(self.template)[k][None, None])[0, 0, :, 2:4].max(-1)))
+            end_x = F.SHELF_X0 - reach - 0.02
+            z = pos[2] + F.LIFT
+            step = DRAG_SPEED * TIMESTEP
+            n_lift = max(int(F.LIFT / step), 1)
+            path = [np.array([pos[0], pos[1], pos[2] + F.LIFT * (i + 1) / n_lift]) for i in range(n_lift)]
+            n_pull = max(int((pos[0] - end_x) / step), 1)
+            path += [np.array([pos[0] - (pos[0] - end_x) * (i + 1) / n_pull, pos[1], z]) for i in range(n_pull)]
+            vel = (-DRAG_SPEED, 0.0, 0.0)
+            for p in path:
+                self._set_pose(k, p, yaw, vel)
+                mujoco.mj_step(self.m, self.d, 1)
+        self.held = k
+        self._set_pose(k, (PARK[0], PARK[1] + 0.5 * k, PARK[2]), yaw)
+        self._settle(SETTLE_SECONDS)
+
+    def _place(self, x: float, y: float, dyaw: float) -> bool:
+        k = self.held
+        _, yaw = self._pose(k)
+        yaw = float(F.wrap(np.array(yaw + dyaw)))
+        hz = F.objects(self.template)[k, F.P3]
+        zb = float(F.base_z(np.array(x), np.array(y)))
+        saved_q, saved_v = self.d.qpos.copy(), self.d.qvel.copy()
+        self._set_pose(k, (x, y, zb + hz + PLACE_CLEARANCE), yaw)
+        if self._penetrates(k):
+            self.d.qpos[:], self.d.qvel[:] = saved_q, saved_v
+            _mujoco().mj_forward(self.m, self.d)
+            return False
+        self.held = -1
+        self._settle(SETTLE_SECONDS)
+        return True
+
+    # ---- the analytic view --------------------------------------------------------------------------
+    def state(self) -> np.ndarray:
+        s = self.template.copy()
+        O, G = F.objects(s), F.glob(s)
+        for k in range(self.n):
+            if k == self.held or self.fallen[k]:
+                O[k, F.FALLEN] = float(self.fallen[k])
+                continue
+            pos, yaw = self._pose(k)
+            O[k, F.X], O[k, F.Y], O[k, F.YAW] = pos[0], pos[1], yaw
+        O[:, F.FALLEN] = self.fallen.astype(float)
+        G[:] = (self.held, self.status, self.failure)
+        return s
+
+
+# ---- the referee --------------------------------------------------------------------------------------
+def outcome_of(s: np.ndarray) -> tuple[bool, bool, bool]:
+    """(feasible, fell, success) of a state after one action."""
+    G = F.glob(s)
+    fail = int(G[2])
+    return fail != F.FAIL_INFEASIBLE, fail in (F.FAIL_FELL, F.FAIL_RASH), int(G[1]) == F.SUCCESS
+
+
+def sample_pairs(domain: Any, pairs: int, seed: int) -> list[tuple[Any, np.ndarray, np.ndarray]]:
+    """``pairs`` (model, state, action): states reached by 0-3 random policy steps from sampled problems
+    (running ones only), actions from the domain's random policy."""
+    rng = np.random.default_rng(seed)
+    out: list[tuple[Any, np.ndarray, np.ndarray]] = []
+    while len(out) < pairs:
+        model, s = domain.sample_problem(rng)
+        for _ in range(int(rng.integers(0, 4))):
+            a = F.policy_action(s, rng)
+            sp, _ = F.transition(s[None], a[None])
+            if F.glob(sp[0])[1] != F.RUNNING:
+                break
+            s = sp[0]
+        out.append((model, s, F.policy_action(s, rng)))
+    return out
+
+
+def check_agreement(domain: Any, pairs: int = 1000, seed: int = 0, progress=None) -> dict[str, Any]:
+    """Analytic model vs MuJoCo on ``pairs`` (state, action) pairs: agreement on (feasible, fell, success)
+    and a count of each disagreement kind (``"feasible: analytic yes, mujoco no"``, ...)."""
+    import time
+
+    names = ("feasible", "fell", "success")
+    counts: dict[str, int] = {}
+    agree = 0
+    seconds = 0.0
+    per_field = dict.fromkeys(names, 0)
+    samples = sample_pairs(domain, pairs, seed)
+    for i, (model, s, a) in enumerate(samples):
+        sp, _ = F.transition(s[None], a[None])
+        ana = outcome_of(sp[0])
+        t0 = time.perf_counter()
+        world = MujocoWorld(model, s)
+        sm, _, _, _ = world.execute(a, None)
+        seconds += time.perf_counter() - t0
+        muj = outcome_of(sm)
+        if ana == muj:
+            agree += 1
+        for name, x, y in zip(names, ana, muj):
+            if x == y:
+                per_field[name] += 1
+            else:
+                key = f"{name}: analytic {'yes' if x else 'no'}, mujoco {'yes' if y else 'no'}"
+                counts[key] = counts.get(key, 0) + 1
+        if progress is not None:
+            progress(i + 1)
+    return {"domain": domain.name, "pairs": pairs, "seed": seed, "agreement": agree / pairs,
+            "per_field": {k: v / pairs for k, v in per_field.items()},
+            "disagreements": dict(sorted(counts.items())), "mujoco_seconds_per_pair": seconds / pairs}
+
+
+def mujoco_version() -> str:
+    return _mujoco().__version__

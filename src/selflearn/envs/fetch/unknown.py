@@ -1,0 +1,70 @@
+"""Object fetching with unknown object classes (PGP slides 2, 17, 20-22; docs/fetching.md): domain ``fetch-unknown``.
+
+Per problem, each object's family (box, vertical cylinder or L-shape) and its dimensions are drawn
+from wide ranges; the agent knows only these ranges, so the shapes are part of the belief (visible
+objects' shapes are sampled where the image allows it, hidden ones from the prior). The target is
+smaller than the non-targets (so that it can be hidden at all). Scene, actions, rewards, observation
+and likelihood: :mod:`selflearn.envs.fetch.model`.
+
+Ranges (metres; hz = half height; L-shape: arm lengths Lx, Ly and thickness w)
+    target:     box half x, y U[0.02, 0.04], hz U[0.04, 0.07]; cylinder r U[0.02, 0.035];
+                L Lx, Ly U[0.05, 0.08], w U[0.02, 0.03]
+    non-target: box half x U[0.03, 0.05], half y U[0.06, 0.10], hz U[0.08, 0.11]; cylinder
+                r U[0.045, 0.07]; L Lx, Ly U[0.10, 0.16], w U[0.03, 0.05]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from selflearn.envs.fetch.model import BOX, CYLINDER, LSHAPE, PIPELINE_MINUTES, POMCPOW_DEFAULTS, WORLDS, FetchDomain
+from selflearn.plan.registry import DOMAINS
+
+TARGET_RANGES = {"box": ((0.02, 0.04), (0.02, 0.04), (0.04, 0.07)), "cyl": (0.02, 0.035), "L": ((0.05, 0.08), (0.02, 0.03)),
+                 "hz": (0.04, 0.07)}
+OCCLUDER_RANGES = {"box": ((0.03, 0.05), (0.06, 0.10), (0.08, 0.11)), "cyl": (0.045, 0.07), "L": ((0.10, 0.16), (0.03, 0.05)),
+                   "hz": (0.08, 0.11)}
+
+
+def _draw(rng: np.random.Generator, m: int, ranges: dict) -> np.ndarray:
+    out = np.zeros((m, 5))
+    fam = rng.integers(3, size=m)
+    out[:, 0] = fam
+    u = lambda lo_hi: rng.uniform(lo_hi[0], lo_hi[1], m)  # noqa: E731
+    (bx, by, bz) = ranges["box"]
+    box = np.stack([u(bx), u(by), u(bz), np.zeros(m)], 1)
+    r = u(ranges["cyl"])
+    cyl = np.stack([r, r, u(ranges["hz"]), np.zeros(m)], 1)
+    (ll, lw) = ranges["L"]
+    lsh = np.stack([u(ll), u(ll), u(ranges["hz"]), u(lw)], 1)
+    out[:, 1:] = np.where((fam == BOX)[:, None], box, np.where((fam == CYLINDER)[:, None], cyl, lsh))
+    assert LSHAPE == 2
+    return out
+
+
+def unknown_shapes(n_objects: int):
+    """``shapes_fn(rng, m, only=None) -> (m, n, 5)``: object 0 from the target ranges, the others from the
+    non-target ones; (m, 5) of object ``only`` alone when it is given."""
+
+    def shapes(rng: np.random.Generator, m: int, only: int | None = None) -> np.ndarray:
+        if only is not None:
+            return _draw(rng, m, TARGET_RANGES if only == 0 else OCCLUDER_RANGES)
+        out = np.zeros((m, n_objects, 5))
+        out[:, 0] = _draw(rng, m, TARGET_RANGES)
+        for k in range(1, n_objects):
+            out[:, k] = _draw(rng, m, OCCLUDER_RANGES)
+        return out
+
+    return shapes
+
+
+# Declared like FetchKnownDomain on purpose (same shape, different name and shape sampler): the
+# shared behaviour is FetchDomain in fetch_common.
+@DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
+                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
+                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True, policy_phase=True)
+class FetchUnknownDomain(FetchDomain):
+    """Samples fetch-unknown problems: per problem each object's family and size from the ranges above."""
+
+    name = "fetch-unknown"
+    shapes = staticmethod(unknown_shapes)

@@ -1,0 +1,1 @@
+"""``selflearn auto``: characterise an unknown env, look its cell up, race candidates, train the winner."""

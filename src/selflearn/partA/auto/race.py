@@ -1,0 +1,683 @@
+"""``selflearn auto``: pick, tune and train the right combination for an environment nobody configured.
+
+The ICAART 2020 paper's purpose (its introduction): "one software that can adapt to an application where
+the interfaces to the environment are unknown at design time". Three steps:
+
+1. **Characterise** the env (``characterise.py``): action space, state space, reward kind, goal input.
+2. **Look up** its cell of the lookup table (paper Table 1): ``measured`` (computed from the grid's results
+   store by ``partA.report``'s rule, the default) or ``paper`` (the paper's own table). The cell's
+   ranking gives the recommended (method, memory, exploration, batch size), its score and the runner-up.
+3. **Race** (``--race K --budget STEPS``): the cell's top K combinations, each with H hyperparameter sets
+   (gamma, tau, learning rate, network width; H as large as the budget allows, at most 4), on >= 2
+   seeds, by successive halving: every arm trains r0 env steps, is judged by its greedy evaluation (success
+   rate where the env reports one, else mean return; mean over seeds), the better half goes on to twice the
+   steps (continuing its checkpoints), and so on until one arm is left. The winner's best seed then trains
+   on the remaining budget and is saved.
+
+Hyperparameters: the first set of each combination is the paper's defaults *adapted to the env*: the
+discount set against the episode length T (``adapted_gamma``: an effective horizon 1/(1 - gamma) of T/5,
+clipped to [0.9, 0.995]; 0.99 on CartPole's 500 steps), tau 0.005 and lr 0.001, width 64. The other
+sets are proposed by Optuna (the library RL Zoo tunes with): its study lives in the same SQLite file as
+the results store, one trial per arm, the halving's judgements reported as intermediate values and
+pruned arms marked PRUNED. The halving itself is synchronous and ours: Optuna's SuccessiveHalvingPruner is
+asynchronous (ASHA: a trial is judged against the trials that reported before it, so its verdict depends
+on finishing order), while a race that must resume to the same verdict needs every arm of a rung judged
+together.
+
+Resuming: each run of a rung is one job of the existing executor (local processes or Ray), stored in the
+results store when it finishes (kind ``auto-run``, keyed by its config) with its checkpoint in the output
+folder; the race's plan (its arms and their Optuna trials) is stored too (kind ``auto-plan``). Rerunning
+the same command skips every finished job and continues from the checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selflearn.core.errors import UserError
+from selflearn.partA.auto.characterise import Characterisation, characterise
+
+TABLES = ("measured", "paper")
+MAX_SETS_PER_COMBINATION = 4
+MIN_SEEDS = 2
+RACE_FRACTION = 0.5           # share of the budget the race may spend; the rest trains the winner
+MIN_RUNG_STEPS = 1000         # a rung-0 run gets at least this many env steps (and two episodes)
+RACE_EVAL_EPISODES = 10
+FINAL_TEST_EPISODES = 20
+FINAL_TESTS = 20              # greedy tests during the winner's training; the best tested policy is kept
+DATA_FILE = "lookup_table.json"  # package data: selflearn/data/lookup_table.json
+OUR_ENVS = ("bitflip", "pendulum")   # selflearn's own envs, which take --reward (and bit-flip --n-bits)
+SEARCH_SPACE = {"gamma": (0.9, 0.999), "tau": (1e-3, 2e-2), "lr": (1e-4, 3e-3), "width": (64, 128, 256)}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the lookup table as rankings
+@dataclass
+class Candidate:
+    """One entry of a cell's ranking: a combination with its best measured setting."""
+
+    method: str              # dqn | ddqn | ddpg
+    memory: str              # expr | prank | pprop | her | hergd
+    base: str                # base memory of her/hergd (= memory for the base memories)
+    explore: str             # eg | egc | ou | oua
+    batch_size: int
+    score: str = ""          # the grid's evidence, as text
+    seeds: int = 0
+    note: str = ""
+
+    @property
+    def label(self) -> str:
+        mem = f"{self.memory.upper()}({self.base.upper()})" if self.memory in ("her", "hergd") else self.memory.upper()
+        return f"{self.method.upper()}+{mem}+{self.explore.upper()}/b{self.batch_size}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"method": self.method, "memory": self.memory, "base": self.base, "explore": self.explore,
+                "batch_size": self.batch_size, "label": self.label, "score": self.score, "seeds": self.seeds,
+                "note": self.note}
+
+
+def parse_memory_label(label: str) -> tuple[str, str]:
+    """``HERGD(PPROP)`` -> (hergd, pprop); ``EXPR`` -> (expr, expr)."""
+    label = label.strip().lower()
+    if "(" in label:
+        memory, base = label.rstrip(")").split("(", 1)
+        return memory, base
+    return label, label
+
+
+def _package_data() -> Path | None:
+    from importlib import resources
+
+    try:
+        ref = resources.files("selflearn") / "data" / DATA_FILE
+        return Path(str(ref)) if ref.is_file() else None
+    except (ModuleNotFoundError, FileNotFoundError):
+        return None
+
+
+def measured_source() -> tuple[str, Callable[[], dict[tuple[str, str, str], list[Candidate]]]] | None:
+    """Where the measured table comes from, the one place to switch it: the package data file
+    (``selflearn report --grid paper-faithful --package-data`` writes it from the committed grid's store);
+    None when it is missing or in another format (``load_table`` then falls back to the paper's table)."""
+    data = _package_data()
+    if data is None:
+        return None
+    try:  # the format ``lookup_stats.write_lookup_json`` writes
+        raw = json.loads(data.read_text())
+        table = {tuple(cell.split("/")): [Candidate(**{k: v for k, v in c.items() if k != "label"}) for c in ranked]
+                 for cell, ranked in raw["cells"].items()}
+    except (ValueError, KeyError, TypeError, AttributeError):
+        return None
+    return f"selflearn/data/{DATA_FILE}", lambda: table
+
+
+def paper_rankings() -> dict[tuple[str, str, str], list[Candidate]]:
+    """The paper's Table 1 as one-entry rankings (its exploration: EG for DQN/DDQN; for DDPG EGC on
+    discrete states, the paper's bit-flip choice, OU on continuous ones; batch 64)."""
+    from selflearn.partA.report import PAPER_TABLE
+
+    out = {}
+    for (a, s, r), (method, memory_label) in PAPER_TABLE.items():
+        memory, base = parse_memory_label(memory_label)
+        explore = "eg" if method != "DDPG" else ("egc" if s == "discrete" else "ou")
+        out[(a, s, r)] = [Candidate(method.lower(), memory, base, explore, 64, score="paper Table 1")]
+    return out
+
+
+def load_table(table: str = "measured") -> tuple[str, dict[tuple[str, str, str], list[Candidate]], str]:
+    """(table used, rankings, where from). ``measured`` falls back to ``paper`` (saying so) when no measured
+    table is available."""
+    if table not in TABLES:
+        raise UserError(f"unknown table {table!r}; choose one of: {', '.join(TABLES)}")
+    if table == "measured":
+        found = measured_source()
+        if found is not None:
+            return "measured", found[1](), found[0]
+        return "paper", paper_rankings(), "the paper's Table 1 (no measured table in this install)"
+    return "paper", paper_rankings(), "the paper's Table 1"
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the env and the decision
+def base_config(env: str, reward: str | None = None, n_bits: int | None = None) -> dict[str, Any]:
+    """RunConfig keys that name the env (``reward`` and ``n_bits`` apply to bitflip / pendulum only)."""
+    data: dict[str, Any] = {"env": env}
+    if reward is not None:
+        if env not in OUR_ENVS:
+            raise UserError(f"--reward applies to bitflip and pendulum only, not to env {env!r}")
+        data["reward"] = reward
+    if n_bits is not None:
+        if env != "bitflip":
+            raise UserError(f"--n-bits applies to bitflip only, not to env {env!r}")
+        data["n_bits"] = n_bits
+    return data
+
+
+def make_probe_env(env_keys: dict[str, Any]):
+    """The env as ``train`` builds it (no action conversion), and its episode limit."""
+    from selflearn.rl.build import episode_limit, make_base_env
+    from selflearn.rl.config import RunConfig
+
+    config = RunConfig(**env_keys)
+    env = make_base_env(config)
+    return env, episode_limit(env)
+
+
+def adapted_gamma(episode_limit: int | None) -> float:
+    """Discount set against the episode length T: effective horizon 1/(1 - gamma) = T / 5, in [0.9, 0.995]."""
+    if not episode_limit:
+        return 0.99
+    return float(round(min(max(1.0 - 5.0 / episode_limit, 0.9), 0.995), 4))
+
+
+def fit_candidate(c: Candidate, ch: Characterisation, env_name: str) -> Candidate | None:
+    """The candidate as it can run on this env (memories mapped as the goal input allows), or None."""
+    memory, base, note = c.memory, c.base, ""
+    if ch.goal_conditioned:
+        if memory != "her":
+            memory, note = "her", f"{c.memory.upper()} -> HER({base.upper()}): the env gives the goal (goal dict)"
+    elif memory == "her" and env_name != "bitflip":  # selflearn's bit-flip builds its goal dict for HER itself
+        memory, note = "hergd", f"HER({base.upper()}) -> HERGD({base.upper()}): the env does not give the goal"
+    if c.method in ("dqn", "ddqn") and ch.action_space == "continuous" and ch.action_dim != 1:
+        return None
+    return Candidate(c.method, memory, base, c.explore, c.batch_size, c.score, c.seeds, note)
+
+
+@dataclass
+class Decision:
+    characterisation: Characterisation
+    table: str
+    source: str
+    ranking: list[Candidate]
+    skipped: list[str] = field(default_factory=list)
+
+    @property
+    def recommended(self) -> Candidate:
+        return self.ranking[0]
+
+    @property
+    def runner_up(self) -> Candidate | None:
+        return self.ranking[1] if len(self.ranking) > 1 else None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"cell": list(self.characterisation.cell), "table": self.table, "source": self.source,
+                "recommended": self.recommended.to_dict(),
+                "runner_up": None if self.runner_up is None else self.runner_up.to_dict(),
+                "ranking": [c.to_dict() for c in self.ranking], "skipped": self.skipped}
+
+
+def decide(ch: Characterisation, table: str = "measured", env_name: str = "") -> Decision:
+    """Look the env's cell up in the table and fit its ranking to the env."""
+    used, rankings, source = load_table(table)
+    ranked = list(rankings.get(ch.cell, []))
+    if used == "paper" or not ranked:
+        # the paper gives one entry per cell; the rest of the measured ranking (if any) backs it up
+        paper = paper_rankings()[ch.cell]
+        if used != "paper":
+            source = f"{source}; cell not measured, the paper's Table 1"
+            used = "paper"
+        ranked = paper + [c for c in ranked if (c.method, c.memory, c.base) != (paper[0].method, paper[0].memory,
+                                                                                 paper[0].base)]
+    fitted, skipped, seen = [], [], set()
+    for c in ranked:
+        f = fit_candidate(c, ch, env_name)
+        if f is None:
+            skipped.append(f"{c.label}: {c.method} needs a Discrete or 1-D Box action space")
+            continue
+        if (f.method, f.memory, f.base) in seen:
+            skipped.append(f"{c.label}: same as a better-ranked entry on this env")
+            continue
+        seen.add((f.method, f.memory, f.base))
+        fitted.append(f)
+    if not fitted:
+        raise UserError(f"no combination of cell {'/'.join(ch.cell)} runs on this env ({'; '.join(skipped)})")
+    return Decision(ch, used, source, fitted, skipped)
+
+
+def decide_env(env_keys: dict[str, Any], table: str = "measured", seed: int = 0) -> Decision:
+    """Characterise the env named by ``env_keys`` (see ``base_config``) and decide."""
+    from selflearn.core.limits import check_seed
+
+    check_seed(seed)
+    env, limit = make_probe_env(env_keys)
+    try:
+        ch = characterise(env, seed=seed, episode_limit=limit)
+    finally:
+        env.close()
+    return decide(ch, table, env_keys["env"])
+
+
+# ----------------------------------------------------------------------------------------------------------
+# the race plan
+@dataclass
+class RacePlan:
+    combinations: int
+    sets: int                 # hyperparameter sets per combination
+    seeds: int
+    r0: int                   # env steps of a rung-0 run; rung i trains to r0 * 2^i
+    rungs: list[int]          # arms trained in each rung (halved after each)
+    race_steps: int           # env steps the race spends
+    budget: int
+
+    @property
+    def arms(self) -> int:
+        return self.combinations * self.sets
+
+    @property
+    def final_steps(self) -> int:
+        return self.budget - self.race_steps
+
+
+def _rungs(arms: int) -> list[int]:
+    sizes = []
+    while arms > 1:
+        sizes.append(arms)
+        arms = max(1, arms // 2)
+    return sizes
+
+
+def _race_cost(arms: int, seeds: int, r0: int) -> int:
+    """Env steps of the rungs: rung 0 trains every arm r0 steps, rung i > 0 its survivors r0 * 2^(i-1) more."""
+    sizes = _rungs(arms)
+    return seeds * r0 * sum(n if i == 0 else n * 2 ** (i - 1) for i, n in enumerate(sizes))
+
+
+def plan_race(budget: int, combinations: int, seeds: int = MIN_SEEDS, episode_limit: int | None = None,
+              max_sets: int = MAX_SETS_PER_COMBINATION, race_fraction: float = RACE_FRACTION) -> RacePlan:
+    """The largest number of hyperparameter sets per combination whose rung-0 runs still get
+    ``MIN_RUNG_STEPS`` (and two episodes); UserError when even one set per combination does not fit."""
+    if seeds < MIN_SEEDS:
+        raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
+    if combinations < 1:
+        raise UserError(f"--race must be >= 1, got {combinations}")
+    r_min = max(MIN_RUNG_STEPS, 2 * (episode_limit or 0))
+    for sets in range(max_sets, 0, -1):
+        arms = combinations * sets
+        unit = _race_cost(arms, seeds, 1)
+        if unit == 0:  # one arm: nothing to race, the whole budget trains it
+            return RacePlan(combinations, sets, seeds, 0, [], 0, budget)
+        r0 = int(budget * race_fraction // unit)
+        if r0 >= r_min:
+            return RacePlan(combinations, sets, seeds, r0, _rungs(arms), _race_cost(arms, seeds, r0), budget)
+    need = math.ceil(_race_cost(combinations, seeds, r_min) / race_fraction)
+    raise UserError(f"budget {budget} steps is too small for a race of {combinations} combinations x {seeds} seeds "
+                    f"(each run needs at least {r_min} steps): give --budget {need} or more, or a smaller --race")
+
+
+def trial_params(trial: Any, gamma0: float) -> dict[str, Any]:
+    lo, hi = SEARCH_SPACE["gamma"]
+    return {"gamma": trial.suggest_float("gamma", lo, hi),
+            "tau": trial.suggest_float("tau", *SEARCH_SPACE["tau"], log=True),
+            "lr": trial.suggest_float("lr", *SEARCH_SPACE["lr"], log=True),
+            "width": trial.suggest_categorical("width", list(SEARCH_SPACE["width"]))}
+
+
+def arm_run_config(env_keys: dict[str, Any], c: Candidate, params: dict[str, Any], seed: int, steps: int,
+                   budget: int) -> dict[str, Any]:
+    """The RunConfig keys of one arm's run. Only ``steps`` changes from rung to rung (so a run resumes)."""
+    width = int(params["width"])
+    return {**env_keys, "method": c.method, "memory": c.memory, "memory_base": c.base, "explore": c.explore,
+            "batch_size": c.batch_size, "gamma": float(params["gamma"]), "tau": float(params["tau"]),
+            "lr": float(params["lr"]), "hidden": [width, width], "steps": int(steps), "episodes": None,
+            "epsilon_decay_steps": max(1000, min(5000, budget // 10)), "oua_decay_steps": max(1000, min(10_000, budget // 5)),
+            "eval_episodes": RACE_EVAL_EPISODES, "seed": int(seed)}
+
+
+def score_of(result: dict[str, Any]) -> float:
+    """Greedy success rate where the env reports one, else the greedy mean return."""
+    return float(result["success_rate"]) if result.get("success_rate") is not None else float(result["mean_return"])
+
+
+def race_job(job: dict[str, Any]) -> dict[str, Any]:
+    """Executor job: train (or continue) one run to ``job["run"]["steps"]`` and checkpoint it.
+
+    The winner's final training (``job["keep_best"]`` = K) also tests the greedy policy about K times on
+    the way (``RACE_EVAL_EPISODES`` episodes each, on their own seeds; acting only, so training is
+    unchanged), keeps the best of those policies and the last one, and returns the better of the two
+    by those tests (the last one's is its end-of-run test), saved in ``checkpoint``; then its own
+    ``job["test_episodes"]``-episode greedy test on a fresh seed."""
+    import torch
+
+    from selflearn.rl.config import RunConfig
+    from selflearn.rl.trainer import Trainer
+
+    torch.set_num_threads(1)
+    config = RunConfig.from_dict(job["run"])
+    trainer = Trainer(config)
+    checkpoint = Path(job["checkpoint"])
+    start = Path(job.get("start_from") or checkpoint)
+    if (start / "state.json").is_file():
+        trainer.load(start)
+    best = {"score": -math.inf, "env_steps": None}
+    best_dir = checkpoint.parent / f"{checkpoint.name}-best"
+    callback = None
+    if job.get("keep_best"):
+        interval = max(1, (int(job["run"]["steps"]) - trainer.env_steps) // int(job["keep_best"]))
+        last_test = [trainer.env_steps]
+
+        def callback(event: dict[str, Any]) -> None:
+            t = event["trainer"]
+            if t.env_steps - last_test[0] < interval:
+                return
+            last_test[0] = t.env_steps
+            score = score_of(t.evaluate(episodes=RACE_EVAL_EPISODES, tag=t.episode))
+            if score > best["score"]:
+                best.update(score=score, env_steps=t.env_steps)
+                t.save(best_dir)
+
+    result = trainer.run(save_dir=checkpoint, callback=callback)
+    last_score = score_of(result)  # the last policy's end-of-run greedy test
+    kept = "last"
+    if best["env_steps"] is not None and best["score"] > score_of(result):
+        kept = f"best greedy test during training, at {best['env_steps']} env steps"
+        trainer = Trainer(config)
+        trainer.load(best_dir)
+        trainer.save(checkpoint)  # the kept agent is what the folder holds
+    if job.get("test_episodes"):  # the final agent's own greedy test, longer than the race's
+        test = trainer.evaluate(episodes=int(job["test_episodes"]), tag=-2)
+        result = {**result, **{k: test[k] for k in ("mean_return", "std_return", "success_rate")}}
+    curve = [(m["env_steps"], m["return"]) for m in result["metrics"]]
+    return {"mean_return": result["mean_return"], "std_return": result["std_return"],
+            "success_rate": result["success_rate"], "env_steps": result["env_steps"], "episodes": result["episodes"],
+            "seconds": result["seconds"], "score": score_of(result), "curve": curve, "kept": kept,
+            "kept_env_steps": best["env_steps"] if kept != "last" else result["env_steps"],
+            "last_policy_score": last_score, "best_tested_score": None if best["env_steps"] is None else best["score"]}
+
+
+@dataclass
+class Arm:
+    index: int
+    candidate: Candidate
+    params: dict[str, Any]
+    trial: int
+    source: str               # "adapted defaults" | "optuna"
+    scores: dict[int, float] = field(default_factory=dict)      # rung -> mean score over seeds
+    seed_scores: dict[int, list[float]] = field(default_factory=dict)
+    status: str = "racing"    # racing | dropped at rung i | winner
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"arm": self.index, "combination": self.candidate.label, "params": self.params, "trial": self.trial,
+                "source": self.source, "scores": {str(k): v for k, v in self.scores.items()},
+                "seed_scores": {str(k): v for k, v in self.seed_scores.items()}, "status": self.status}
+
+
+def _arm_name(arm: Arm, seed: int) -> str:
+    return f"arm{arm.index:02d}-s{seed}"
+
+
+def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePlan, gamma0: float, seed: int,
+               store: Any) -> tuple[list[Arm], Any, Any]:
+    """The race's arms and their Optuna trials: created once, stored (kind ``auto-plan``), reloaded on resume.
+    Returns (arms, the study, its storage)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    # the storage object itself (not its URL), so that run_auto can close its connections when it ends
+    storage = optuna.storages.RDBStorage(f"sqlite:///{store_path.resolve()}")
+    plan_key_config = {"race": race_id}
+    stored = [r for r in store.rows("auto-plan") if r["config"] == plan_key_config]
+    if stored:
+        study = optuna.load_study(study_name=race_id, storage=storage)
+        arms = []
+        for a in stored[0]["result"]["arms"]:
+            c = a["candidate"]
+            arms.append(Arm(a["index"], Candidate(**{k: v for k, v in c.items() if k != "label"}), a["params"],
+                            a["trial"], a["source"]))
+        return arms, study, storage
+    try:  # a plan that was never stored (interrupted while it was made): start its study again
+        optuna.delete_study(study_name=race_id, storage=storage)
+    except KeyError:
+        pass
+    study = optuna.create_study(study_name=race_id, storage=storage, direction="maximize",
+                                sampler=optuna.samplers.TPESampler(seed=seed))
+    combos = decision.ranking[:plan.combinations]
+    arms: list[Arm] = []
+    for c in combos:
+        study.enqueue_trial({"combination": c.label, "gamma": gamma0, "tau": 0.005, "lr": 1e-3, "width": 64})
+    for c in combos:
+        for _ in range(plan.sets - 1):
+            study.enqueue_trial({"combination": c.label})
+    labels = [c.label for c in combos]
+    for i in range(plan.arms):
+        trial = study.ask()
+        label = trial.suggest_categorical("combination", labels)
+        params = trial_params(trial, gamma0)
+        arms.append(Arm(i, combos[labels.index(label)], params, trial.number,
+                        "adapted defaults" if i < len(combos) else "optuna"))
+    store.put("auto-plan", plan_key_config, {"arms": [{"index": a.index, "candidate": a.candidate.to_dict(),
+                                                        "params": a.params, "trial": a.trial, "source": a.source}
+                                                       for a in arms]})
+    return arms, study, storage
+
+
+def check_race_request(budget: int, race: int, seeds: int, workers: int, out: str | Path, seed: int = 0,
+                       save: str | Path | None = None) -> Path:
+    """The race's settings that do not depend on the env, checked before the env is probed (UserError
+    with the fix); returns the checked output folder. ``plan_race`` checks the budget against the env."""
+    from selflearn.core.fileio import check_output_dir
+    from selflearn.core.limits import check_seed
+
+    check_seed(seed, "--seed", count=seeds)   # the arms' runs take seeds seed .. seed + seeds - 1
+
+    if budget < 1:
+        raise UserError(f"--budget must be a positive number of env steps, got {budget}")
+    if race < 1:
+        raise UserError(f"--race must be >= 1, got {race}")
+    if seeds < MIN_SEEDS:
+        raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    if save is not None:
+        check_output_dir(save, "--save folder")   # the winner is copied there at the end: fail now, not then
+    return check_output_dir(out, "auto output folder")
+
+
+def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = None, race: int = 3,
+             seeds: int = MIN_SEEDS, table: str = "measured", workers: int = 1, ray_address: str | None = None,
+             save: str | Path | None = None, seed: int = 0, log: Callable[[str], Any] = print,
+             decision: Decision | None = None) -> dict[str, Any]:
+    """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary.
+    ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already."""
+    if budget is not None:
+        out = check_race_request(budget, race, seeds, workers, out, seed, save)
+    decision = decision or decide_env(env_keys, table, seed=seed)
+    ch = decision.characterisation
+    summary: dict[str, Any] = {"env": env_keys, "characterisation": ch.to_dict(), "decision": decision.to_dict()}
+    if budget is None:
+        return summary
+    from selflearn.runs.executor import make_executor
+    from selflearn.runs.grid import run_grid
+    from selflearn.runs.store import ResultsStore, config_key
+
+    k = min(race, len(decision.ranking))
+    plan = plan_race(budget, k, seeds, ch.episode_limit)
+    out.mkdir(parents=True, exist_ok=True)
+    store_path = out / "auto.sqlite"
+    gamma0 = adapted_gamma(ch.episode_limit)
+    race_id = "auto-" + config_key({"env": env_keys, "budget": budget, "race": k, "seeds": seeds, "seed": seed,
+                                    "ranking": [c.label for c in decision.ranking[:k]], "version": 1})[:16]
+    summary["plan"] = {"combinations": k, "sets_per_combination": plan.sets, "arms": plan.arms, "seeds": plan.seeds,
+                       "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
+                       "final_steps": plan.final_steps, "adapted_gamma": gamma0, "race_id": race_id}
+    log(f"race: {k} combinations x {plan.sets} hyperparameter sets = {plan.arms} arms, {plan.seeds} seeds, "
+        f"rungs {plan.rungs} from {plan.r0} steps (doubling), {plan.race_steps} race steps, "
+        f"{plan.final_steps} for the winner")
+    executor = make_executor(workers, ray_address)
+    seed_list = [seed + i for i in range(plan.seeds)]
+    storage = None
+    try:
+        with ResultsStore(store_path) as store:
+            arms, study, storage = _make_arms(store_path, race_id, decision, plan, gamma0, seed, store)
+            alive = list(arms)
+            import optuna
+
+            for rung, _ in enumerate(plan.rungs):
+                steps = plan.r0 * 2 ** rung
+                jobs = {(a.index, s): {"race": race_id, "run": arm_run_config(env_keys, a.candidate, a.params, s, steps, budget),
+                                       "checkpoint": str(out / "runs" / _arm_name(a, s))} for a in alive for s in seed_list}
+                log(f"rung {rung}: {len(alive)} arms x {len(seed_list)} seeds to {steps} steps")
+                run_grid(store, "auto-run", list(jobs.values()), race_job, executor, description=f"auto rung {rung}")
+                results = {r["key"]: r for r in store.rows("auto-run")}
+                failed = []
+                for a in alive:
+                    rows = [results.get(config_key(jobs[(a.index, s)])) for s in seed_list]
+                    if any(r is None for r in rows):
+                        failed.append(a)
+                        continue
+                    a.seed_scores[rung] = [r["result"]["score"] for r in rows]
+                    a.scores[rung] = float(np.mean(a.seed_scores[rung]))
+                    _report(study, a, a.scores[rung], steps)
+                if failed:
+                    raise UserError(f"{len(failed)} run(s) of rung {rung} failed (see the store {store_path}); "
+                                    f"rerun the same command to retry them")
+                keep = max(1, len(alive) // 2)
+                ranked = sorted(alive, key=lambda a: (-a.scores[rung], a.index))
+                for a in ranked[keep:]:
+                    a.status = f"dropped at rung {rung}"
+                    _tell(study, a, optuna.trial.TrialState.PRUNED)
+                alive = ranked[:keep]
+            winner = alive[0]
+            winner.status = "winner"
+            last = len(plan.rungs) - 1
+            if last >= 0:
+                best_seed = seed_list[int(np.argmax(winner.seed_scores[last]))]
+                start_steps = plan.r0 * 2 ** last
+            else:
+                best_seed, start_steps = seed_list[0], 0
+            final_steps = start_steps + plan.final_steps
+            final_job = {"race": race_id, "final": True,
+                         "run": arm_run_config(env_keys, winner.candidate, winner.params, best_seed, final_steps, budget),
+                         "test_episodes": FINAL_TEST_EPISODES, "keep_best": FINAL_TESTS,
+                         "checkpoint": str(out / "final"),
+                         "start_from": str(out / "runs" / _arm_name(winner, best_seed)) if last >= 0 else None}
+            log(f"winner: arm {winner.index} {winner.candidate.label} {_params_text(winner.params)}; "
+                f"training it to {final_steps} steps")
+            run_grid(store, "auto-final", [final_job], race_job, executor, description="auto winner")
+            row = next((r for r in store.rows("auto-final") if r["key"] == config_key(final_job)), None)
+            if row is None:
+                raise UserError(f"training the winner failed (see the store {store_path}); rerun the same command to retry")
+            final = row["result"]
+            _tell(study, winner, optuna.trial.TrialState.COMPLETE, score_of(final))
+    finally:
+        executor.close()
+        if storage is not None:  # Optuna's connections to the store closed now, not at interpreter exit
+            storage.engine.dispose()
+    if save is not None:
+        save = Path(save)
+        if save.resolve() != (out / "final").resolve():
+            shutil.copytree(out / "final", save, dirs_exist_ok=True)
+    summary["race"] = [a.to_dict() for a in arms]
+    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"]}
+    summary["final"] = {k: v for k, v in final.items() if k != "curve"}
+    summary["final"]["total_env_steps"] = plan.race_steps + plan.final_steps
+    summary["saved"] = str(save) if save is not None else str(out / "final")
+    write_auto_report(out, summary, arms, store_path, final)
+    summary["report"] = str(out / "report.md")
+    return summary
+
+
+def _params_text(p: dict[str, Any]) -> str:
+    return f"gamma {p['gamma']:.4g}, tau {p['tau']:.3g}, lr {p['lr']:.3g}, width {p['width']}"
+
+
+def _trial(study: Any, arm: Arm) -> Any:
+    import optuna
+
+    frozen = study.trials[arm.trial]
+    return frozen, optuna.trial.Trial(study, frozen._trial_id)
+
+
+def _report(study: Any, arm: Arm, value: float, step: int) -> None:
+    import optuna
+
+    frozen, trial = _trial(study, arm)
+    if frozen.state == optuna.trial.TrialState.RUNNING and step not in frozen.intermediate_values:
+        trial.report(value, step)
+
+
+def _tell(study: Any, arm: Arm, state: Any, value: float | None = None) -> None:
+    import optuna
+
+    frozen, _ = _trial(study, arm)
+    if frozen.state == optuna.trial.TrialState.RUNNING:
+        study.tell(arm.trial, value if state == optuna.trial.TrialState.COMPLETE else None, state=state)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# report
+def write_auto_report(out: Path, summary: dict[str, Any], arms: list[Arm], store_path: Path,
+                      final: dict[str, Any]) -> Path:
+    from selflearn.runs.store import ResultsStore
+    from selflearn.core.figures import new_figure, save_figure
+    from selflearn.core.fileio import atomic_write_text
+
+    with ResultsStore(store_path) as store:
+        rows = [r for r in store.rows("auto-run") if r["config"].get("race") == summary["plan"]["race_id"]]
+    fig, ax = new_figure(1, 1, size=(9, 5))
+    for a in arms:
+        best: dict[int, list[tuple[int, float]]] = {}
+        for r in rows:
+            name = Path(r["config"]["checkpoint"]).name
+            if name.startswith(f"arm{a.index:02d}-"):
+                s = int(name.split("-s")[-1])
+                if len(r["result"]["curve"]) > len(best.get(s, [])):
+                    best[s] = r["result"]["curve"]
+        for j, (s, curve) in enumerate(sorted(best.items())):
+            x = np.array([c[0] for c in curve])
+            y = np.array([c[1] for c in curve])
+            w = max(1, len(y) // 20)
+            smooth = np.convolve(y, np.ones(w) / w, mode="valid")
+            ax.plot(x[w - 1:], smooth, lw=1.0, color=f"C{a.index % 10}", alpha=0.9 if j == 0 else 0.5,
+                    label=f"arm {a.index}: {a.candidate.label} ({a.status})" if j == 0 else None)
+    if final.get("curve"):
+        x = np.array([c[0] for c in final["curve"]])
+        y = np.array([c[1] for c in final["curve"]])
+        w = max(1, len(y) // 20)
+        ax.plot(x[w - 1:], np.convolve(y, np.ones(w) / w, mode="valid"), lw=2.0, color="black", label="winner, final training")
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("training episode return (moving mean)")
+    ax.set_title(f"auto on {summary['env']['env']}: learning curves of every candidate (one line per seed)")
+    ax.legend(fontsize=7)
+    save_figure(fig, out / "learning_curves.png")
+    ch, d, plan = summary["characterisation"], summary["decision"], summary["plan"]
+    lines = [f"# selflearn auto on {summary['env']['env']}", "", "## The environment", ""]
+    lines += [f"- {e}" for e in ch["evidence"]]
+    lines += ["", f"Cell: **{' / '.join(ch['cell'])}** (action space / state space / reward).", "",
+              "## The decision", "", f"Table: {d['table']} ({d['source']}).", "",
+              "| rank | combination | grid evidence | note |", "|---|---|---|---|"]
+    lines += [f"| {i + 1} | {c['label']} | {c['score']} | {c['note']} |" for i, c in enumerate(d["ranking"])]
+    lines += ["", "## The race", "",
+              f"{plan['combinations']} combinations x {plan['sets_per_combination']} hyperparameter sets = {plan['arms']} arms, "
+              f"{plan['seeds']} seeds each; successive halving over rungs {plan['rungs']} from {plan['rung0_steps']} steps "
+              f"(doubling); judged by greedy evaluation ({RACE_EVAL_EPISODES} episodes: success rate if the env reports it, "
+              f"else mean return); adapted discount {plan['adapted_gamma']}. Race: {plan['race_steps']} env steps; the "
+              f"winner's best seed then trains {plan['final_steps']} more.", "",
+              "| arm | combination | gamma | tau | lr | width | from | " +
+              " | ".join(f"rung {i} score" for i in range(len(plan["rungs"]))) + " | status |",
+              "|" + "---|" * (8 + len(plan["rungs"]))]
+    for a in arms:
+        p = a.params
+        cells = [f"{a.scores[i]:.3f}" if i in a.scores else "" for i in range(len(plan["rungs"]))]
+        lines.append(f"| {a.index} | {a.candidate.label} | {p['gamma']:.4f} | {p['tau']:.4f} | {p['lr']:.2e} | {p['width']} | "
+                     f"{a.source} | " + " | ".join(cells) + f" | {a.status} |")
+    lines += ["", "## The result", "",
+              f"Winner: {summary['winner']['combination']} ({_params_text(summary['winner']['params'])}), seed "
+              f"{summary['winner']['seed']}, trained to {final['env_steps']} env steps (kept: {final.get('kept', 'last')}); greedy test over {FINAL_TEST_EPISODES} episodes: "
+              f"mean return {final['mean_return']:.2f} ± {final['std_return']:.2f}"
+              + (f", success rate {100 * final['success_rate']:.0f}%" if final.get("success_rate") is not None else "")
+              + f". Saved to `{summary['saved']}`.", "", "![learning curves](learning_curves.png)", ""]
+    path = out / "report.md"
+    atomic_write_text(path, "\n".join(lines))
+    return path
+
+
+__all__ = ["Candidate", "Decision", "RacePlan", "TABLES", "adapted_gamma", "check_race_request", "decide", "decide_env",
+           "load_table", "plan_race", "race_job", "run_auto"]

@@ -1,0 +1,165 @@
+"""Object-fetching reports (PGP slides 2, 17, 20-22; docs/fetching.md): how the stored planning episodes ended, per planner and budget.
+
+``python -m selflearn.partB.fetch_report STORE --domain fetch-known [--out docs/results/fetch-known]``
+
+reads the ``plan_episode`` rows of a results store (written by ``selflearn plan --domain fetch-...``) and
+prints (or writes as ``OUT/outcomes.md``) one row per (planner, simulations per step): episodes, success
+rate and steps of successful episodes with standard errors, planning seconds per step, and how the
+failures ended: infeasible action, a fall, a *rash fetch* (an object fell while the target was dragged
+out: the failure the slides name as IGP's), a non-target in the goal, or the 8 actions used up. The end
+of each episode is read from its last true state (the ``path`` of the stored metrics).
+
+The *rash share* of a (planner, budget) row is the number of rash fetches over the number of failures,
+every episode that did not end in success (the 8 actions used up included), printed with both counts
+("2 / 4 = 50 %"; "-" when nothing failed). The four planners come first in the order
+pomcpow, igp, sf-pgp, pgp; ``outcomes_section`` gives the same table for the episodes of a list of
+configs (``selflearn pgp run`` puts it into its report on the fetching domains).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selflearn.envs.fetch import model as F
+
+ENDINGS = ("success", "infeasible", "fell", "rash fetch", "non-target in goal", "out of actions")
+PLANNER_ORDER = ("pomcpow", "igp", "sf-pgp", "pgp")
+FETCH_DOMAINS = ("fetch-known", "fetch-unknown")
+
+
+def ending(result: dict[str, Any]) -> str:
+    """How one stored episode ended (from the global fields of its last true state)."""
+    held, status, failure = result["path"][-1][-3:]
+    if int(status) == F.SUCCESS:
+        return "success"
+    if int(status) == F.RUNNING:
+        return "out of actions"
+    return F.FAILURE_NAMES[int(failure)]
+
+
+def _se(p: float, n: int) -> float:
+    return math.sqrt(p * (1 - p) / n) if n else float("nan")
+
+
+def _planner_rank(planner: str) -> tuple[int, str]:
+    return (PLANNER_ORDER.index(planner) if planner in PLANNER_ORDER else len(PLANNER_ORDER), planner)
+
+
+def outcome_rows(rows: list[dict[str, Any]], domain: str) -> list[dict[str, Any]]:
+    """Stored episode rows ({"config", "result"}) of ``domain`` -> one row per (planner, budget): episodes,
+    success and steps with standard errors, planning seconds, the count of each ending, ``failures``,
+    ``rash`` and ``rash_share`` = rash / failures (NaN when nothing failed)."""
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        c = r["config"]
+        if c.get("domain") == domain:
+            groups[(c["planner"], int(c["params"]["sims"]))].append(r["result"])
+    out = []
+    for (planner, sims), res in sorted(groups.items(), key=lambda g: (_planner_rank(g[0][0]), g[0][1])):
+        n = len(res)
+        ends = [ending(r) for r in res]
+        succ = np.array([e == "success" for e in ends], dtype=float)
+        steps = np.array([r["steps"] for r, e in zip(res, ends) if e == "success"], dtype=float)
+        secs = np.array([r["plan_seconds_per_step"] for r in res], dtype=float)
+        fails = n - int(succ.sum())
+        counts = {e: ends.count(e) for e in ENDINGS}
+        out.append({"planner": planner, "sims": sims, "episodes": n, "success": float(succ.mean()),
+                    "success_se": _se(float(succ.mean()), n),
+                    "steps": float(steps.mean()) if len(steps) else float("nan"),
+                    "steps_se": float(steps.std(ddof=1) / math.sqrt(len(steps))) if len(steps) > 1 else float("nan"),
+                    "plan_seconds": float(secs.mean()), "plan_seconds_se": float(secs.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0,
+                    "endings": counts, "failures": fails, "rash": counts["rash fetch"],
+                    "rash_share": counts["rash fetch"] / fails if fails else float("nan")})
+    return out
+
+
+def rash_text(row: dict[str, Any]) -> str:
+    """The rash share of failures with its counts: "2 / 4 = 50 %", or "- (no failures)"."""
+    if not row["failures"]:
+        return "- (no failures)"
+    return f"{row['rash']} / {row['failures']} = {100 * row['rash_share']:.0f} %"
+
+
+def format_outcomes(rows: list[dict[str, Any]]) -> str:
+    head = ("| planner | sims | episodes | success % (±se) | steps of successes (±se) | s / step (±se) | "
+            + " | ".join(ENDINGS[1:]) + " | rash fetches / failures |")
+    lines = [head, "|" + "---|" * (7 + len(ENDINGS) - 1)]
+    for r in rows:
+        e = r["endings"]
+        lines.append(f"| {r['planner']} | {r['sims']} | {r['episodes']} | {100 * r['success']:.0f} ± {100 * r['success_se']:.0f} "
+                     f"| {r['steps']:.2f} ± {r['steps_se']:.2f} | {r['plan_seconds']:.3f} ± {r['plan_seconds_se']:.3f} | "
+                     + " | ".join(str(e[k]) for k in ENDINGS[1:])
+                     + f" | {rash_text(r)} |")
+    return "\n".join(lines)
+
+
+def outcomes_section(store: Any, configs: list[dict[str, Any]], domain: str) -> list[str]:
+    """Markdown lines: how the stored episodes of ``configs`` on a fetching ``domain`` ended, per planner
+    and budget, with the rash share of failures (empty for other domains)."""
+    from selflearn.partB.evaluator import KIND
+    from selflearn.runs.store import config_key
+
+    if domain not in FETCH_DOMAINS:
+        return []
+    keys = {config_key(c) for c in configs}
+    rows = outcome_rows([r for r in store.rows(KIND) if r["key"] in keys], domain)
+    if not rows:
+        return []
+    return ["## How the episodes ended", "",
+            "Per planner and budget; *rash fetch*: an object fell while the target was pulled out. "
+            "Failures are the episodes that did not succeed.", "", format_outcomes(rows), ""]
+
+
+def sweep_table(rows: list[dict[str, Any]], domain: str) -> dict[tuple[str, int], dict[int, dict[str, Any]]]:
+    """{(planner, sims): {seed: {"success", "steps"}}} of one domain's stored episodes: the table that
+    :mod:`selflearn.partB.verdicts` judges (success read from each episode's last true state)."""
+    table: dict[tuple[str, int], dict[int, dict[str, Any]]] = defaultdict(dict)
+    for r in rows:
+        c = r["config"]
+        if c.get("domain") == domain:
+            res = r["result"]
+            table[(c["planner"], int(c["params"]["sims"]))][int(c["seed"])] = dict(
+                success=float(ending(res) == "success"), steps=float(res["steps"]))
+    return dict(table)
+
+
+def paired_claims(rows: list[dict[str, Any]], domain: str, sims: int) -> list[str]:
+    """The fetching targets at one budget (PGP's success >= IGP's and >= unguided POMCPOW's, PGP's steps
+    <= IGP's), judged by the pipeline report's own function,
+    :func:`selflearn.partB.verdicts.top_budget_claims`, on the seeds both planners ran."""
+    from selflearn.partB.verdicts import top_budget_claims
+
+    at = {k: v for k, v in sweep_table(rows, domain).items() if k[1] == sims}
+    return [f"{c['claim']} ({c['measured']}): {c['verdict']}" for c in top_budget_claims(at)]
+
+
+def main() -> None:
+    from selflearn.runs.store import ResultsStore
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("store")
+    ap.add_argument("--domain", default="fetch-known")
+    ap.add_argument("--out", default=None, help="folder to write outcomes.md into")
+    ap.add_argument("--claims", default="", help="budgets (comma list) at which to print the paired claims")
+    args = ap.parse_args()
+    with ResultsStore(args.store, readonly=True) as st:
+        stored = st.rows("plan_episode")
+    rows = outcome_rows(stored, args.domain)
+    text = format_outcomes(rows)
+    for sims in [int(x) for x in args.claims.split(",") if x.strip()]:
+        text += "\n\n" + "\n".join(f"* {c}" for c in paired_claims(stored, args.domain, sims))
+    print(text)
+    if args.out:
+        from selflearn.core.fileio import atomic_write_text
+
+        atomic_write_text(Path(args.out) / "outcomes.md", f"# {args.domain}: how the episodes ended\n\n{text}\n")
+
+
+if __name__ == "__main__":
+    main()
