@@ -1,4 +1,4 @@
-"""Object fetching speed (SPEC B.10): the analytic generative step, the particle filter, MuJoCo execution.
+"""Object fetching speed (docs/fetching.md): the analytic generative step, the particle filter, MuJoCo execution.
 
     python benchmarks/fetch_speed.py [--domain fetch-known] [--repeats 300] [--json]
 
@@ -37,9 +37,12 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
-    from selflearn.envs.fetch import model as F
-    from selflearn.envs.fetch.known import POMCPOW_DEFAULTS, FetchKnownDomain
+    from selflearn.envs.fetch.domain import POMCPOW_DEFAULTS
+    from selflearn.envs.fetch.guide import policy_action
+    from selflearn.envs.fetch.known import FetchKnownDomain
     from selflearn.envs.fetch.mujoco_world import MujocoWorld, mujoco_version
+    from selflearn.envs.fetch.scene import RUNNING, global_fields
+    from selflearn.envs.fetch.transition import transition
     from selflearn.envs.fetch.unknown import FetchUnknownDomain
     from selflearn.plan.belief import BootstrapFilter
     from selflearn.plan.model import ExecutedHistory
@@ -51,11 +54,11 @@ def main() -> None:
     while len(pairs) < args.repeats:
         model, s = domain.sample_problem(rng, world="analytic")
         for _ in range(int(rng.integers(0, 3))):
-            sp, _ = F.transition(s[None], F.policy_action(s, rng)[None])
-            if F.glob(sp[0])[1] != F.RUNNING:
+            sp, _ = transition(s[None], policy_action(s, rng)[None])
+            if global_fields(sp[0])[1] != RUNNING:
                 break
             s = sp[0]
-        pairs.append((model, s, F.policy_action(s, rng)))
+        pairs.append((model, s, policy_action(s, rng)))
     out: dict[str, object] = {"domain": args.domain, "machine": platform.machine(), "mujoco": mujoco_version()}
 
     ts, tl = [], []
@@ -76,7 +79,7 @@ def main() -> None:
         pf = BootstrapFilter(model, 100)
         o = model.initial_observation(s, rng)
         b = pf.initial(o, rng)
-        a = F.policy_action(s, rng)
+        a = policy_action(s, rng)
         sp, o1, _, done = model.step(s, a, rng)
         if done:
             continue

@@ -6,7 +6,7 @@ cost on this machine now?
 
 Picks ``--groups`` fully stored groups at random, one per (protocol, method) stratum first (timing
 groups excluded: their result is a time), reruns them with the grid's own job
-(``partA_lockstep.group_job``) on ``--workers`` local processes, as ``selflearn evaluate`` does, into
+(``selflearn.partA.cells.group_job``) on ``--workers`` local processes, as ``selflearn evaluate`` does, into
 memory (the store is only read), and prints per group:
 
 * whether every cell's result equals the stored one, every number but the times (``*seconds*``,
@@ -15,7 +15,7 @@ memory (the store is only read), and prints per group:
 * the group's wall seconds now and as the store recorded them (the grid ran over several sessions at
   mixed load), and their ratio.
 
-``--match LABEL`` reruns instead every stored group whose report label (``partA_lockstep.group_label``,
+``--match LABEL`` reruns instead every stored group whose report label (``selflearn.partA.paper_report.group_label``,
 e.g. ``"bitflip, dqn, pprop, None, 64, shaped"``) contains LABEL; ``--repeat N`` runs each chosen group N
 times (are reruns in the same setup equal to each other?); ``--workers 1`` runs the groups in this process
 instead of in worker processes.
@@ -25,7 +25,7 @@ rerun from an empty store, resumable across sessions) are compared with ``--stor
 finished groups' seconds are added up (once every group is in, that is the measured time target).
 
 Then an estimate, labelled as one, of the whole grid's wall time on ``--workers`` processes at the load
-of this rerun: the sum of every stored group's recorded seconds (``partA_lockstep.group_seconds``; the
+of this rerun: the sum of every stored group's recorded seconds (``selflearn.partA.paper_report.group_seconds``; the
 timing groups included) times the sample's ratio (sum now / sum recorded), divided by the workers (the
 least time the workers can take; the longest group bounds it from below too). Exit status 1 if any cell
 differs.
@@ -78,23 +78,24 @@ def compare_stores(args) -> None:
     """``--compare``: every cell of the rerun store against the main store (every number but the times),
     and the rerun's own time so far: its finished groups' seconds over the workers (what the time target
     reads once every group is in)."""
-    from selflearn.partA import lockstep_grid as L
+    from selflearn.partA.paper_report import group_seconds, time_target_line
+    from selflearn.partA.presets import KIND, grid_configs, groups as lockstep_groups
     from selflearn.runs.store import ResultsStore, check_store, config_key
 
     rows = {}
     for path in (args.store, args.compare):
         check_store(path, must_exist=True)
         with ResultsStore(path, readonly=True) as store:
-            rows[path] = {r["key"]: r for r in store.rows(L.KIND)}
+            rows[path] = {r["key"]: r for r in store.rows(KIND)}
     main, rerun = rows[args.store], rows[args.compare]
-    groups = L.groups(L.grid_configs(args.grid, args.seeds))
+    groups = lockstep_groups(grid_configs(args.grid, args.seeds))
     done = [g for g in groups if all(config_key(c) in rerun for c in g)]
     keys = [config_key(c) for g in done for c in g]
     diffs = {k: first_difference(strip_times(main[k]["result"]), strip_times(rerun[k]["result"]))
              for k in keys if k in main}
     same = sum(d is None for d in diffs.values())
-    seconds = sum(L.group_seconds([rerun[config_key(c)] for c in g]) for g in done)
-    recorded = sum(L.group_seconds([main[config_key(c)] for c in g]) for g in done if all(config_key(c) in main for c in g))
+    seconds = sum(group_seconds([rerun[config_key(c)] for c in g]) for g in done)
+    recorded = sum(group_seconds([main[config_key(c)] for c in g]) for g in done if all(config_key(c) in main for c in g))
     print(f"{len(done)} of {len(groups)} groups finished in {args.compare} ({len(keys)} cells)")
     print(f"{same} of {len(diffs)} of those cells identical to {args.store} (every number but the times)")
     for k, d in diffs.items():
@@ -103,7 +104,7 @@ def compare_stores(args) -> None:
     print(f"their group seconds: {seconds:.0f} in the rerun, {recorded:.0f} as {args.store} recorded them "
           f"(ratio {seconds / max(recorded, 1e-9):.2f}); so far {seconds / args.workers / 3600:.2f} h on {args.workers} workers")
     if len(done) == len(groups):
-        print(L.time_target_line(seconds, args.seeds))
+        print(time_target_line(seconds, args.seeds))
     if same != len(diffs):
         sys.exit(1)
 
@@ -140,24 +141,26 @@ def main() -> None:
     if args.compare:
         return compare_stores(args)
 
-    from selflearn.partA import lockstep_grid as L
+    from selflearn.partA.cells import group_job
+    from selflearn.partA.paper_report import group_label, group_seconds
+    from selflearn.partA.presets import KIND, grid_configs, group_of, groups as lockstep_groups
     from selflearn.runs.executor import LocalExecutor
     from selflearn.runs.store import ResultsStore, check_store, config_key
 
     check_store(args.store, must_exist=True)
     with ResultsStore(args.store, readonly=True) as store:
-        stored_rows = {r["key"]: r for r in store.rows(L.KIND)}
+        stored_rows = {r["key"]: r for r in store.rows(KIND)}
     stored = {k: r["result"] for k, r in stored_rows.items()}
-    every = [g for g in L.groups(L.grid_configs(args.grid, args.seeds)) if all(config_key(c) in stored for c in g)]
+    every = [g for g in lockstep_groups(grid_configs(args.grid, args.seeds)) if all(config_key(c) in stored for c in g)]
     groups = [g for g in every if g[0]["protocol"] != "timing"]
     if not groups:
         raise SystemExit(f"{args.store}: no fully stored {args.grid} group to rerun")
-    recorded = {config_key(g[0]): L.group_seconds([stored_rows[config_key(c)] for c in g]) for g in groups}
+    recorded = {config_key(g[0]): group_seconds([stored_rows[config_key(c)] for c in g]) for g in groups}
     if args.match is not None:
-        sample = [g for g in groups if args.match in L.group_label(g[0])]
+        sample = [g for g in groups if args.match in group_label(g[0])]
         if not sample:
             raise SystemExit(f"no fully stored {args.grid} group's label contains {args.match!r}; labels look like "
-                             f"{L.group_label(groups[0][0])!r}")
+                             f"{group_label(groups[0][0])!r}")
     else:
         sample = stratified_sample(groups, args.groups, args.sample_seed)
 
@@ -165,24 +168,24 @@ def main() -> None:
     rows, differing = [], 0
     runs: dict[str, list] = {}   # per group: every run's results without their times (for --repeat)
     jobs = [{"cells": g} for g in sample for _ in range(args.repeat)]
-    for outcome in LocalExecutor(args.workers).map_unordered(L.group_job, jobs):
+    for outcome in LocalExecutor(args.workers).map_unordered(group_job, jobs):
         members = outcome.config["cells"]
         if outcome.error is not None:
-            raise SystemExit(f"group {L.group_of(members[0])[:5]} failed: {outcome.error.splitlines()[0]}")
+            raise SystemExit(f"group {group_of(members[0])[:5]} failed: {outcome.error.splitlines()[0]}")
         diffs = [first_difference(strip_times(stored[config_key(c)]), strip_times(r))
                  for c, r in zip(members, outcome.result["results"])]
         runs.setdefault(config_key(members[0]), []).append(strip_times(outcome.result["results"]))
         same = sum(d is None for d in diffs)
         differing += len(members) - same
         then = recorded[config_key(members[0])]
-        rows.append(dict(group=str(L.group_of(members[0])[:5]), cells=len(members), identical=same,
+        rows.append(dict(group=str(group_of(members[0])[:5]), cells=len(members), identical=same,
                          first_difference=next((d for d in diffs if d), None),
                          seconds_now=outcome.seconds, seconds_recorded=then))
         print(f"{rows[-1]['group']}: {same}/{len(members)} cells identical; {outcome.seconds:.0f} s now, "
               f"{then:.0f} s recorded", flush=True)
     wall = time.perf_counter() - start
     now, then = sum(r["seconds_now"] for r in rows), sum(r["seconds_recorded"] for r in rows)
-    total_recorded = sum(L.group_seconds([stored_rows[config_key(c)] for c in g]) for g in every)
+    total_recorded = sum(group_seconds([stored_rows[config_key(c)] for c in g]) for g in every)
     ratio = now / then
     estimate_h = total_recorded * ratio / args.workers / 3600
     summary = dict(groups_rerun=len(rows), cells_rerun=sum(r["cells"] for r in rows),

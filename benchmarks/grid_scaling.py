@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from selflearn.partA import grid as partA
+from selflearn.partA.cells import cell
 from selflearn.runs.executor import LocalExecutor, RayExecutor
 from selflearn.runs.grid import run_grid
 from selflearn.runs.store import ResultsStore
@@ -35,7 +35,7 @@ def timed(executor, configs, label: str) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         with ResultsStore(Path(tmp) / "bench.sqlite") as store:
             start = time.perf_counter()
-            summary = run_grid(store, "bench", configs, partA.cell, executor, show_progress=False)
+            summary = run_grid(store, "bench", configs, cell, executor, show_progress=False)
             seconds = time.perf_counter() - start
     assert summary.ran == len(configs) and summary.failed == 0, summary
     per_min = 60.0 * len(configs) / seconds

@@ -14,7 +14,7 @@ step and unguided POMCPOW at ``--pomcpow-sims`` on the same ``--eval-episodes`` 
     .venv/bin/python benchmarks/pgp_training_seeds.py --out RUN [--domain lightdark] [--train-seeds 0,1,2]
         [--episodes 100] [--eval-episodes 300] [--workers 2] [--json]
 
-The data are the pipeline's (``pgp_pipeline.collect``: unguided POMCPOW at 100 simulations, seeds from
+The data are the pipeline's (``partB.pipeline.collect``: unguided POMCPOW at 100 simulations, seeds from
 100000, so no evaluation seed is in the data), the models the pipeline's defaults with ``seed`` set; a
 rerun reuses the data, the models and every stored episode under ``--out``.
 """
@@ -48,9 +48,11 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
+    from selflearn.partB import evaluator as planning
     from selflearn.partB import pipeline as P
     from selflearn.runs import stats
     from selflearn.partB import verdicts as V
+    from selflearn.runs.executor import make_executor
     from selflearn.runs.store import ResultsStore
     from selflearn.plan.history import HistoryBatch
 
@@ -79,11 +81,12 @@ def main() -> None:
 
     t0 = time.perf_counter()
     E = args.eval_episodes
-    base = P.eval_configs("pomcpow", [args.pomcpow_sims], E, 0, None, args.domain)
-    learned = {s: P.eval_configs("pgp", [args.pgp_sims], E, 0, m, args.domain) for s, m in models.items()}
+    params = planning.domain_params(args.domain)
+    base = planning.plan_configs(args.domain, "pomcpow", [args.pomcpow_sims], E, 0, params)
+    learned = {s: planning.plan_configs(args.domain, "pgp", [args.pgp_sims], E, 0, params, m) for s, m in models.items()}
     with ResultsStore(out / "results.sqlite") as store:
-        P.run_evaluation(store, base + [c for cs in learned.values() for c in cs], args.workers,
-                         description="episodes", progress=True)
+        planning.evaluate(store, base + [c for cs in learned.values() for c in cs], make_executor(args.workers),
+                          show_progress=True, description="episodes")
         base_t = V.outcomes(store, base)[("pomcpow", args.pomcpow_sims)]
         tables = {s: V.outcomes(store, cs)[("pgp", args.pgp_sims)] for s, cs in learned.items()}
     eval_s = time.perf_counter() - t0

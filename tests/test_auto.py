@@ -18,7 +18,8 @@ from selflearn.envs.pendulum import PaperPendulumEnv
 from selflearn.core.errors import UserError
 from selflearn.partA.auto import race as auto
 from selflearn.partA.auto.characterise import characterise
-from selflearn.partA.report import CELLS, PAPER_TABLE, REWARDS
+from selflearn.partA.lookup import CELLS, PAPER_TABLE
+from selflearn.partA.presets import REWARDS
 from selflearn.rl.build import adapt_actions
 
 

@@ -67,15 +67,15 @@ def test_the_grid_rerun_compares_every_number_but_the_times(monkeypatch):
 
 
 def test_grid_rerun_compares_a_second_store_cell_by_cell(tmp_path):
-    from selflearn.partA import lockstep_grid as L
+    from selflearn.partA import presets as P
     from selflearn.runs.store import ResultsStore
 
-    group = L.groups(L.grid_configs("paper-faithful", 3))[0]
+    group = P.groups(P.grid_configs("paper-faithful", 3))[0]
     main, rerun = tmp_path / "main.sqlite", tmp_path / "rerun.sqlite"
     for path, wall, rate in ((main, 300.0, 0.5), (rerun, 100.0, 0.5)):
         with ResultsStore(path) as store:
             for i, c in enumerate(group):
-                store.put(L.KIND, c, {"success_rate": rate + i, "group_wall_seconds": wall}, None, wall)
+                store.put(P.KIND, c, {"success_rate": rate + i, "group_wall_seconds": wall}, None, wall)
     proc = subprocess.run([sys.executable, str(BENCH / "grid_rerun.py"), "--store", str(main), "--compare", str(rerun)],
                           capture_output=True, text=True, cwd=BENCH, timeout=120)
     out = proc.stdout
@@ -83,22 +83,24 @@ def test_grid_rerun_compares_a_second_store_cell_by_cell(tmp_path):
     assert "1 of 117 groups finished" in out and f"{len(group)} of {len(group)} of those cells identical" in out, out
     assert "100 in the rerun, 300 as" in out and "(ratio 0.33)" in out, out
     with ResultsStore(rerun) as store:  # one cell of the rerun differs in a number that is not a time
-        store.put(L.KIND, group[0], {"success_rate": 0.25, "group_wall_seconds": 100.0}, None, 100.0)
+        store.put(P.KIND, group[0], {"success_rate": 0.25, "group_wall_seconds": 100.0}, None, 100.0)
     code, err = _run("grid_rerun.py", "--store", str(main), "--compare", str(rerun))
     assert code == 1, err
 
 
 def test_grid_rerun_reruns_a_named_group_repeatedly_in_this_process(tmp_path):
-    from selflearn.partA import lockstep_grid as L
+    from selflearn.partA import presets as P
+    from selflearn.partA.cells import group_job
+    from selflearn.partA.paper_report import group_label
     from selflearn.runs.store import ResultsStore
 
-    group = next(g for g in L.groups(L.grid_configs("paper-faithful", 3))
-                 if L.group_label(g[0]) == "ou-study, OU theta=sigma")
+    group = next(g for g in P.groups(P.grid_configs("paper-faithful", 3))
+                 if group_label(g[0]) == "ou-study, OU theta=sigma")
     store_path = tmp_path / "main.sqlite"
-    results = L.group_job({"cells": group})["results"]
+    results = group_job({"cells": group})["results"]
     with ResultsStore(store_path) as store:
         for c, r in zip(group, results):
-            store.put(L.KIND, c, r, None, 0.01)
+            store.put(P.KIND, c, r, None, 0.01)
     proc = subprocess.run([sys.executable, str(BENCH / "grid_rerun.py"), "--store", str(store_path), "--match",
                            "OU theta=sigma", "--repeat", "2", "--workers", "1"],
                           capture_output=True, text=True, cwd=BENCH, timeout=120)

@@ -126,6 +126,24 @@ def test_non_finite_weights_or_optimizer_moments_are_refused(ck, key):
     _refused(ck, f"weights.safetensors's {key} holds non-finite values")
 
 
+def test_a_config_edited_after_the_save_is_refused_by_the_key_recorded_with_the_weights(ck):
+    """state.json records ``core.keys.config_key`` of the config (the results store keys its rows with the same
+    function): a config.json changed afterwards, still a valid config (another seed), is refused at load."""
+    import json
+
+    from selflearn.core.keys import config_key
+    from selflearn.rl.checkpoint import load_checkpoint, read_config
+    from selflearn.runs.store import config_key as store_key
+
+    assert store_key is config_key
+    assert json.loads((ck / "state.json").read_text())["config_key"] == config_key(read_config(ck).to_dict())
+    load_checkpoint(ck)
+    config = json.loads((ck / "config.json").read_text())
+    (ck / "config.json").write_text(json.dumps({**config, "seed": config["seed"] + 1}))
+    with pytest.raises(UserError, match=r"config.json was changed after the save"):
+        load_checkpoint(ck)
+
+
 def test_good_checkpoints_still_load_and_resume(tmp_path):
     """No false alarm: a ring buffer that wrapped, and a rank-prioritized memory, resume as before."""
     from selflearn.agent import Agent

@@ -7,7 +7,7 @@ from gymnasium.envs.classic_control.pendulum import PendulumEnv, angle_normalize
 from gymnasium.utils.env_checker import check_env
 
 import selflearn  # noqa: F401  (registers the ids)
-from selflearn.envs.bitflip import BitFlipEnv, table_target
+from selflearn.envs.bitflip import BitFlipEnv, bitflip_reward, table_target
 from selflearn.envs.pendulum import PaperPendulumEnv
 from selflearn.core.errors import UserError
 
@@ -128,6 +128,29 @@ def test_goal_conditioned_observation_and_vectorised_compute_reward():
     assert env.compute_reward(achieved, desired, None).tolist() == [1.0, -1.0]
     shaped = BitFlipEnv(n_bits=4, goal_conditioned=True, reward="shaped")
     assert shaped.compute_reward(achieved, desired, None) == pytest.approx([4 / 3, 0.0])
+
+
+def test_bitflip_reward_per_row_is_each_rows_env_reward():
+    """``bitflip_reward``, the one bit-flip reward (the env's step and compute_reward, the lockstep vector env,
+    HER's lockstep relabelling): with a reward mode per leading row (one per lockstep agent) every row is
+    its own env's ``compute_reward``, and one mode for every row gives that mode's rewards."""
+    rng = np.random.default_rng(0)
+    n, modes = 5, ("shaped", "non-shaped", "shaped", "non-shaped")
+    envs = [BitFlipEnv(n_bits=n, reward=m) for m in modes]
+    achieved = rng.integers(0, 2, (4, 6, n)).astype(np.int8)
+    desired = rng.integers(0, 2, (4, 6, n)).astype(np.int8)
+    desired[:, 0] = achieved[:, 0]                                      # some goals reached
+    shaped = np.array([m == "shaped" for m in modes])[:, None]
+    divisor = np.array([e.shaping_divisor for e in envs])[:, None]
+    rewards = bitflip_reward(achieved, desired, shaped, divisor)
+    assert rewards.dtype == np.float64 and rewards.shape == (4, 6)
+    for i, env in enumerate(envs):
+        np.testing.assert_array_equal(rewards[i].astype(np.float32), env.compute_reward(achieved[i], desired[i]))
+        assert [env.compute_reward(a, d) for a, d in zip(achieved[i], desired[i])] == rewards[i].tolist()
+    assert rewards[0, 0] == n / (n - 1) and rewards[1, 0] == 1.0
+    for mode in (True, False):
+        np.testing.assert_array_equal(bitflip_reward(achieved, desired, mode, divisor),
+                                      bitflip_reward(achieved, desired, np.full((4, 1), mode), divisor))
 
 
 def test_bitflip_bad_options():

@@ -7,8 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from selflearn.envs.fetch import model as F
-from selflearn.envs.fetch.known import POMCPOW_DEFAULTS, FetchKnownDomain
+from selflearn.envs.fetch.domain import POMCPOW_DEFAULTS
+from selflearn.envs.fetch.known import FetchKnownDomain
+from selflearn.envs.fetch.scene import (FAILURE, FAIL_FELL, FAIL_INFEASIBLE, FAIL_NONE, FAIL_RASH, PICK, PLACE, RUNNING,
+                                        SUCCESS, global_fields, objects, state_dim)
+from selflearn.envs.fetch.transition import transition
 
 
 def test_plan_command_runs_a_fetch_episode_with_pictures(tmp_path, capsys):
@@ -34,7 +37,7 @@ def test_episode_executes_in_mujoco_and_the_filter_follows():
     assert 1 <= ep.steps <= 8 and len(ep.observations) == ep.steps + 1
     for t, a in enumerate(ep.actions):                        # every action is the kind the hand allowed
         holding = ep.observations[t][-1] > 0.5
-        assert (a[0] >= 0.5) == holding or F.glob(ep.states[t + 1])[2] == F.FAIL_INFEASIBLE
+        assert (a[0] >= 0.5) == holding or global_fields(ep.states[t + 1])[2] == FAIL_INFEASIBLE
     for b in ep.beliefs:
         assert np.all(np.isfinite(b.weights)) and abs(b.weights.sum() - 1) < 1e-9
 
@@ -54,10 +57,10 @@ def test_world_option_chooses_where_executed_actions_run(tmp_path, capsys):
     assert "problem_options" not in default and named == default
     ep = P._episode_from_config(analytic)
     for t, a in enumerate(ep.actions):
-        sp, _ = F.transition(ep.states[t][None], a[None])
+        sp, _ = transition(ep.states[t][None], a[None])
         assert np.array_equal(sp[0], ep.states[t + 1])
     mj = P._episode_from_config(dict(analytic, params=analytic["params"], problem_options={}))
-    assert any(not np.array_equal(F.transition(mj.states[t][None], a[None])[0][0], mj.states[t + 1])
+    assert any(not np.array_equal(transition(mj.states[t][None], a[None])[0][0], mj.states[t + 1])
                for t, a in enumerate(mj.actions))                       # MuJoCo's physics, read back
     main(["plan", "--domain", "fetch-known", "--sims", "3", "--episodes", "1", "--particles", "20", "--world",
           "analytic", "--store", str(tmp_path / "s.sqlite"), "--json"])
@@ -70,12 +73,12 @@ def test_report_reads_how_episodes_ended():
     from selflearn.partB.fetch_report import ending, format_outcomes, outcome_rows
 
     def row(seed, status, failure, steps=3):
-        last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(status), float(failure)]
+        last = [0.0] * (state_dim(3) - 3) + [-1.0, float(status), float(failure)]
         return {"config": {"domain": "fetch-known", "planner": "pomcpow", "params": {"sims": 10}, "seed": seed},
                 "result": {"path": [last], "steps": steps, "plan_seconds_per_step": 0.5}}
 
-    rows = [row(0, F.SUCCESS, F.FAIL_NONE, 4), row(1, F.FAILURE, F.FAIL_RASH), row(2, F.FAILURE, F.FAIL_RASH),
-            row(3, F.FAILURE, F.FAIL_INFEASIBLE), row(4, F.RUNNING, F.FAIL_NONE, 8)]
+    rows = [row(0, SUCCESS, FAIL_NONE, 4), row(1, FAILURE, FAIL_RASH), row(2, FAILURE, FAIL_RASH),
+            row(3, FAILURE, FAIL_INFEASIBLE), row(4, RUNNING, FAIL_NONE, 8)]
     assert [ending(r["result"]) for r in rows] == ["success", "rash fetch", "rash fetch", "infeasible", "out of actions"]
     (out,) = outcome_rows(rows, "fetch-known")
     assert out["success"] == 0.2 and out["steps"] == 4 and out["rash_share"] == 0.5
@@ -91,13 +94,13 @@ def test_rash_share_per_planner_counts_rash_fetches_among_failures(tmp_path):
     from selflearn.runs.store import ResultsStore
 
     def row(planner, seed, status, failure, sims=10):
-        last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(status), float(failure)]
+        last = [0.0] * (state_dim(3) - 3) + [-1.0, float(status), float(failure)]
         return {"config": {"domain": "fetch-known", "planner": planner, "params": {"sims": sims}, "seed": seed},
                 "result": {"path": [last], "steps": 3, "plan_seconds_per_step": 0.5}}
 
-    ok, rash, inf, fell = (F.SUCCESS, F.FAIL_NONE), (F.FAILURE, F.FAIL_RASH), (F.FAILURE, F.FAIL_INFEASIBLE), (F.FAILURE, F.FAIL_FELL)
+    ok, rash, inf, fell = (SUCCESS, FAIL_NONE), (FAILURE, FAIL_RASH), (FAILURE, FAIL_INFEASIBLE), (FAILURE, FAIL_FELL)
     ends = {"pgp": [ok, ok, ok, ok], "igp": [rash, rash, inf, fell, ok],           # igp: 2 rash of 4 failures
-            "sf-pgp": [rash, ok, (F.RUNNING, F.FAIL_NONE)], "pomcpow": [inf, inf, ok]}
+            "sf-pgp": [rash, ok, (RUNNING, FAIL_NONE)], "pomcpow": [inf, inf, ok]}
     rows = [row(p, i, *e) for p, es in ends.items() for i, e in enumerate(es)] + [row("igp", 0, *rash, sims=100)]
     out = {(r["planner"], r["sims"]): r for r in outcome_rows(rows, "fetch-known")}
     assert [k for k in out] == [("pomcpow", 10), ("igp", 10), ("igp", 100), ("sf-pgp", 10), ("pgp", 10)]
@@ -127,20 +130,20 @@ def test_learned_guides_propose_only_places_and_picks_stay_uniform():
 
     empty = Node(m.initial_observation(s, rng))
     a = m.node_action(empty, rng, np.array([1.0, 0.5, 0.1, 0.3]))     # a proposed PLACE with an empty hand
-    assert a[0] == F.PICK                                                # becomes the domain's uniform PICK
-    held, _ = F.transition(s[None], np.array([[F.PICK, *F.objects(s)[2, :2], 0.0]]))
+    assert a[0] == PICK                                                  # becomes the domain's uniform PICK
+    held, _ = transition(s[None], np.array([[PICK, *objects(s)[2, :2], 0.0]]))
     full = Node(m.initial_observation(held[0], rng))
     assert full.o[-1] == 1.0
     a = m.node_action(full, rng, np.array([0.0, 0.45, -0.2, 0.3]))      # kind forced to PLACE, the rest kept
-    assert a[0] == F.PLACE and np.allclose(a[1:], (0.45, -0.2, 0.3))
-    assert m.node_action(full, rng, None)[0] == F.PLACE
+    assert a[0] == PLACE and np.allclose(a[1:], (0.45, -0.2, 0.3))
+    assert m.node_action(full, rng, None)[0] == PLACE
 
 
 def test_report_states_the_claims_as_paired_verdicts():
     from selflearn.partB.fetch_report import paired_claims
 
     def row(planner, seed, ok):
-        last = [0.0] * (F.state_dim(3) - 3) + [-1.0, float(F.SUCCESS if ok else F.FAILURE), float(F.FAIL_NONE if ok else F.FAIL_RASH)]
+        last = [0.0] * (state_dim(3) - 3) + [-1.0, float(SUCCESS if ok else FAILURE), float(FAIL_NONE if ok else FAIL_RASH)]
         return {"config": {"domain": "fetch-known", "planner": planner, "params": {"sims": 100}, "seed": seed},
                 "result": {"path": [last], "steps": 4 if ok else 2, "plan_seconds_per_step": 0.1}}
 

@@ -174,3 +174,90 @@ def test_sigterm_stops_selflearn_evaluate_like_ctrl_c_even_when_sigint_is_ignore
     statuses = [s for (s,) in db.execute("SELECT status FROM runs")]
     db.close()
     assert 1 <= len(statuses) < 12 and set(statuses) == {"ok"}, statuses
+
+
+# ---- jobs of several rows (``members``: Part A's lockstep groups) --------------------------------------
+def _squares(job):
+    """A job of several rows: one result per member cell, each with its own seconds."""
+    if any(c.get("fail") for c in job["cells"]):
+        raise RuntimeError("asked to fail")
+    return {"results": [{"y": c["x"] ** 2} for c in job["cells"]], "seconds": [0.5 + c["x"] for c in job["cells"]]}
+
+
+def _cells(job):
+    return job["cells"]
+
+
+def test_a_job_of_several_rows_stores_one_row_per_member_and_resumes_job_by_job(tmp_path):
+    jobs = [{"cells": [{"x": 0}, {"x": 1}]}, {"cells": [{"x": 2}]}]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", jobs, _squares, LocalExecutor(1), show_progress=False, members=_cells)
+        assert (s.total, s.skipped, s.ran, s.failed) == (3, 0, 3, 0), "counts are rows"
+        rows = {r["key"]: r for r in store.rows("g")}
+        assert set(rows) == {config_key({"x": i}) for i in range(3)}, "each row keyed by its member's own config"
+        assert [(rows[config_key({"x": i})]["result"]["y"], rows[config_key({"x": i})]["seconds"]) for i in range(3)] == \
+            [(0, 0.5), (1, 1.5), (4, 2.5)]
+        s = run_grid(store, "g", jobs, _squares, LocalExecutor(1), show_progress=False, members=_cells)
+        assert (s.skipped, s.ran) == (3, 0), "every member stored: the job is skipped"
+        with store.db:  # the first job was cut off after one of its rows was written
+            store.db.execute("DELETE FROM runs WHERE key = ?", (config_key({"x": 1}),))
+        s = run_grid(store, "g", jobs, _squares, LocalExecutor(1), show_progress=False, members=_cells)
+        assert (s.total, s.skipped, s.ran) == (3, 1, 2), "a job with a member missing runs again whole"
+        assert store.count("g") == 3 and store.leases() == []
+
+
+def test_a_failing_job_of_several_rows_fails_each_member_and_is_retried(tmp_path, capsys):
+    jobs = [{"cells": [{"x": 0}, {"x": 1, "fail": True}]}, {"cells": [{"x": 2}]}]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", jobs, _squares, LocalExecutor(1), description="groups", members=_cells)
+        assert (s.total, s.ran, s.failed) == (3, 3, 2)
+        err = capsys.readouterr().err
+        assert "groups: 3 in all, 0 already finished, 3 to run (2 jobs, 2 to run)" in err
+        assert "(2 of 2 rows): RuntimeError: asked to fail" in err
+        failed = store.rows("g", status="failed")
+        assert sorted(r["config"]["x"] for r in failed) == [0, 1] and all("asked to fail" in r["error"] for r in failed)
+        s = run_grid(store, "g", jobs, _squares, LocalExecutor(1), show_progress=False, members=_cells)
+        assert (s.skipped, s.ran, s.failed) == (1, 2, 2), "the failed job is retried whole"
+
+
+def _short(job):
+    return {"results": [{"y": 0}]}
+
+
+def test_a_job_that_returns_too_few_results_fails_its_members(tmp_path):
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", [{"cells": [{"x": 0}, {"x": 1}]}], _short, LocalExecutor(1), show_progress=False,
+                     members=_cells)
+        assert (s.ran, s.failed) == (2, 2)
+        assert all("returned 1 results for its 2 members" in r["error"] for r in store.rows("g", status="failed"))
+
+
+def test_a_job_whose_member_another_driver_leased_waits_then_runs_whole(tmp_path, capsys):
+    import threading
+
+    path = tmp_path / "r.sqlite"
+    jobs = [{"cells": [{"x": 0}, {"x": 1}]}, {"cells": [{"x": 2}]}]
+    other = ResultsStore(path)  # another live driver, computing the cell x = 1
+    assert other.try_lease("g", config_key({"x": 1})).status == "leased"
+    me = ResultsStore(path)
+
+    def other_finishes():  # once this driver has run the other job and waits, the other driver stores x = 1
+        with ResultsStore(path) as late:
+            deadline = time.time() + 60
+            while config_key({"x": 2}) not in late.finished_keys("g") and time.time() < deadline:
+                time.sleep(0.05)
+            time.sleep(0.5)
+            late.owner = other.owner
+            late.put("g", {"x": 1}, {"y": 1, "by": "other"})
+
+    thread = threading.Thread(target=other_finishes)
+    thread.start()
+    summary = run_grid(me, "g", jobs, _squares, LocalExecutor(1), description="groups", wait_poll_s=0.1,
+                       members=_cells)
+    thread.join()
+    assert "groups: 1 skipped here because another selflearn process" in capsys.readouterr().err
+    # x = 0 was never stored, so once x = 1 is in, the job runs whole here (its row x = 1 written again)
+    assert (summary.total, summary.ran, summary.elsewhere, summary.failed) == (3, 3, 0, 0)
+    assert {r["config"]["x"]: r["result"]["y"] for r in me.rows("g")} == {0: 0, 1: 1, 2: 4}
+    assert me.leases() == []
+    me.close(), other.close()

@@ -151,3 +151,25 @@ def test_a_part_a_agent_trains_on_the_gymnasium_view(capsys):
     assert out["updates"] > 0                          # the agent learned, not only acted
     assert all(np.isfinite(m["td_abs_mean"]) for m in out["metrics"][1:])
     assert np.isfinite(out["mean_return"]) and 0.0 <= out["success_rate"] <= 1.0
+
+
+def test_the_domain_draws_an_episode_and_records_what_its_picture_needs(tmp_path):
+    """plot_episode draws a run episode and the same episode rebuilt from drawing_record alike: the beliefs
+    at BELIEF_STEPS evenly spaced steps, rounded like the stored path, as JSON."""
+    from types import SimpleNamespace
+
+    from selflearn.envs.lightdark import BELIEF_STEPS, drawn_beliefs
+    from selflearn.plan.episode import run_episode
+    from selflearn.plan.pomcpow import POMCPOWParams
+
+    domain = LightDarkDomain()
+    ep = run_episode(domain, 2, POMCPOWParams(sims=5), n_particles=30, keep_beliefs=True)
+    record = json.loads(json.dumps(domain.drawing_record(ep)))
+    steps = [int(t) for t in record["beliefs"]]
+    assert len(steps) <= BELIEF_STEPS and steps[0] == 0 and steps[-1] == len(ep.beliefs) - 1
+    stored = SimpleNamespace(seed=2, goal=ep.goal, states=ep.states, success=ep.success, steps=ep.steps,
+                             beliefs={int(t): np.asarray(p) for t, p in record["beliefs"].items()})
+    for (t, p), (u, q) in zip(drawn_beliefs(ep), drawn_beliefs(stored)):
+        assert t == u and np.allclose(p, q, atol=1e-4) and q.shape == (30, 2)
+    for name, episode in (("run.png", ep), ("stored.png", stored)):
+        assert domain.plot_episode(episode, tmp_path / name).stat().st_size > 10_000

@@ -98,6 +98,17 @@ def test_a_group_of_one_is_bitwise_the_single_trainer_on_the_pendulum_with_hergd
         assert curve(train_group([config])[0]) == curve(train(config)), kw
 
 
+def test_a_group_of_one_is_bitwise_the_single_trainer_on_gymnasium_envs():
+    """Envs a group steps one by one (``LoopEnv``), trained and tested: CartPole reports no success (None),
+    PointReach is goal-conditioned (HER over its own compute_reward) and reports success at every step."""
+    for kw in (dict(env="CartPole-v1", method="dqn", memory="expr"),
+               dict(env="selflearn.envs.reach:selflearn/PointReach-v0", method="ddpg", memory="her", explore="ou")):
+        config = RunConfig(**{**small(kw.pop("method"), kw.pop("memory")), **kw, "max_episode_steps": 20}, seed=2)
+        alone = train(config)
+        assert curve(train_group([config])[0]) == curve(alone), kw
+        assert (alone["success_rate"] is None) == (config.env == "CartPole-v1")
+
+
 def test_learning_curves_in_a_group_and_alone_are_statistically_indistinguishable():
     """DDPG on the pendulum (continuous actions: rounding differences do propagate). Per seed, the paired
     difference of the mean training return (group - alone) must be small against the spread between
@@ -143,15 +154,16 @@ def test_groups_are_made_of_compatible_runs_only():
 
 
 def test_a_rerun_of_a_group_gives_the_same_cells():
-    """The grid's unit of work (``partA_lockstep.group_job``): the same cells give the same results again,
+    """The grid's unit of work (``partA.cells.group_job``): the same cells give the same results again,
     and a cell's curriculum follows the paper's rule (go on while an attempt of n succeeds)."""
-    from selflearn.partA import lockstep_grid as P
+    from selflearn.partA import presets as P
+    from selflearn.partA.cells import group_job
 
-    p = P.Preset("tiny", (), attempts=2, episodes=3, flips=30, max_n=3)
+    p = P.Preset("tiny", engine=P.LOCKSTEP, attempts=2, episodes=3, flips=30, max_n=3)
     combo = P.Combo("bitflip", "dqn", "expr", None, "eg", ("shaped",), (8,))
     cells = [P.cell_config(p, combo, "shaped", 8, s) | {"run": {"learning_starts": 20, "hidden": [16]}} for s in range(2)]
     drop = ("train_seconds", "wall_seconds", "group_wall_seconds")
-    first, again = (P.group_job({"cells": cells})["results"] for _ in range(2))
+    first, again = (group_job({"cells": cells})["results"] for _ in range(2))
     assert [{k: v for k, v in r.items() if k not in drop} for r in first] == \
            [{k: v for k, v in r.items() if k not in drop} for r in again]
     for r in first:
@@ -163,15 +175,16 @@ def test_a_rerun_of_a_group_gives_the_same_cells():
 def test_a_group_gives_the_same_cells_in_a_worker_process_as_in_this_one():
     """``selflearn evaluate --workers 1`` runs a group in the driver, ``--workers 2`` in a spawned worker
     (one torch thread, its own imports): the cells must not depend on which (PPROP, agents leaving)."""
-    from selflearn.partA import lockstep_grid as P
+    from selflearn.partA import presets as P
+    from selflearn.partA.cells import group_job
     from selflearn.runs.executor import LocalExecutor
 
-    p = P.Preset("tiny", (), attempts=2, episodes=3, flips=30, max_n=3)
+    p = P.Preset("tiny", engine=P.LOCKSTEP, attempts=2, episodes=3, flips=30, max_n=3)
     combo = P.Combo("bitflip", "ddqn", "pprop", None, "eg", ("shaped",), (8,))
     cells = [P.cell_config(p, combo, "shaped", 8, s) | {"run": {"learning_starts": 20, "hidden": [16]}} for s in range(2)]
     drop = ("train_seconds", "wall_seconds", "group_wall_seconds")
-    here = P.group_job({"cells": cells})["results"]
-    (outcome,) = list(LocalExecutor(2).map_unordered(P.group_job, [{"cells": cells}]))
+    here = group_job({"cells": cells})["results"]
+    (outcome,) = list(LocalExecutor(2).map_unordered(group_job, [{"cells": cells}]))
     assert outcome.error is None, outcome.error
     assert [{k: v for k, v in r.items() if k not in drop} for r in here] == \
            [{k: v for k, v in r.items() if k not in drop} for r in outcome.result["results"]]

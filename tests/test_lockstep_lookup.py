@@ -6,8 +6,10 @@ import json
 
 import numpy as np
 
+from selflearn.partA.cells import timing_cell
 from selflearn.partA import lookup as L
-from selflearn.partA import lockstep_grid as P
+from selflearn.partA import presets as P
+from selflearn.runs.store import config_key
 
 
 def bit_row(method, memory, reward, seed, n, success=1.0, eps=5, base=None, batch=64, exploration=None, seconds=10.0):
@@ -103,7 +105,7 @@ def test_paper_preset_is_what_the_paper_ran():
         per_combo.setdefault((c["method"], c["memory"], c["reward"]), set()).add(c["batch_size"])
     assert set(map(frozenset, per_combo.values())) == {frozenset(P.BATCH_SIZES)}         # same settings for all
     extra = P.grid_configs("paper-extra", seeds=1)
-    assert not {P.config_key_of(c) for c in extra} & {P.config_key_of(c) for c in cells}
+    assert not {config_key(c) for c in extra} & {config_key(c) for c in cells}
     assert {c["protocol"] for c in cells} == {"bitflip", "pendulum", "ou-study", "timing"}
     timing = [c for c in cells if c["protocol"] == "timing"]
     assert {(c["env"], c["method"], c["memory"]) for c in timing} == {
@@ -157,7 +159,7 @@ def test_time_claims_come_from_the_single_agent_timing_study():
 def test_timing_cell_trains_one_agent_alone():
     c = timing_row("bitflip", "ddqn", "pprop", 0, 0.0)["config"]
     c.update(steps=300, n_bits=4)
-    r = P.timing_cell(c)
+    r = timing_cell(c)
     assert r["env_steps"] == 300 and r["train_seconds"] > 0 and np.isclose(r["ms_per_step"], 1000 * r["train_seconds"] / 300)
 
 
@@ -176,7 +178,7 @@ def test_within_noise_is_the_shared_verdict_rule_not_the_interval_alone():
 
 
 def test_the_time_target_is_judged_on_the_groups_wall_time_over_two_workers():
-    from selflearn.partA.lockstep_grid import time_target_line
+    from selflearn.partA.paper_report import time_target_line
 
     assert time_target_line(7.9 * 3600, 3).endswith("at least 3.95 hours at the loads they ran under: met.")
     line = time_target_line(9.0 * 3600, 3)

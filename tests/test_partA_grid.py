@@ -5,8 +5,9 @@ import itertools
 import pytest
 
 from selflearn.core.errors import UserError
+from selflearn.partA import cells, presets
 from selflearn.partA import grid as partA
-from selflearn.partA.report import action_space, state_space
+from selflearn.partA.lookup import action_space, state_space
 from selflearn.runs.store import config_key
 
 
@@ -15,7 +16,7 @@ def combos(cells, protocol):
 
 
 def test_paper_grid_is_every_valid_combination():
-    cells = partA.grid_configs("paper", seeds=1)
+    cells = presets.grid_configs("paper", seeds=1)
     bit = [c for c in cells if c["protocol"] == "bitflip"]
     pend = [c for c in cells if c["protocol"] == "pendulum"]
     ou = [c for c in cells if c["protocol"] == "ou-study"]
@@ -36,7 +37,7 @@ def test_paper_grid_is_every_valid_combination():
 
 
 def test_seeds_multiply_and_order_fills_the_table_first():
-    one, three = partA.grid_configs("paper", 1), partA.grid_configs("paper", 3)
+    one, three = presets.grid_configs("paper", 1), presets.grid_configs("paper", 3)
     train = lambda cells: [c for c in cells if c["protocol"] != "ou-study"]  # noqa: E731
     assert len(train(three)) == 3 * len(train(one))
     assert [c["seed"] for c in train(three)][: len(train(one))] == [0] * len(train(one))
@@ -49,41 +50,41 @@ def test_seeds_multiply_and_order_fills_the_table_first():
     assert len({(action_space(c["method"]), state_space(c["protocol"]), c["reward"]) for c in first}) == 8
     assert len({(c["protocol"], c["reward"], c["method"]) for c in first}) == 12
     with pytest.raises(UserError, match="--seeds"):
-        partA.grid_configs("quick", seeds=0)
+        presets.grid_configs("quick", seeds=0)
 
 
 def test_quick_grid_covers_every_lookup_table_cell():
-    cells = partA.grid_configs("quick")
+    cells = presets.grid_configs("quick")
     covered = {(action_space(c["method"]), state_space(c["protocol"]), c["reward"]) for c in cells if c["protocol"] != "ou-study"}
     assert covered == {(a, s, r) for a in ("continuous", "discrete") for s in ("continuous", "discrete")
                        for r in ("non-shaped", "shaped")}
     # the paper's picks are in the quick grid, so agreement can be measured
     memories = {(c["method"], c["memory"], c["base"]) for c in cells if c["protocol"] == "bitflip"}
     assert {("ddqn", "hergd", "pprop"), ("ddpg", "hergd", "pprop"), ("ddqn", "pprop", None), ("ddpg", "expr", None)} <= memories
-    assert len(cells) < len(partA.grid_configs("paper"))
+    assert len(cells) < len(presets.grid_configs("paper"))
     assert len({c["batch_size"] for c in cells if c["protocol"] == "bitflip"}) >= 2  # some batch-size study
 
 
 def test_run_config_of_a_cell():
-    c = next(c for c in partA.grid_configs("paper") if c["protocol"] == "bitflip" and c["memory"] == "hergd"
+    c = next(c for c in presets.grid_configs("paper") if c["protocol"] == "bitflip" and c["memory"] == "hergd"
              and c["method"] == "ddpg" and c["exploration"] == "oua")
-    rc = partA.run_config(c, n_bits=5)
+    rc = cells.run_config(c, n_bits=5)
     assert (rc.env, rc.method, rc.memory, rc.memory_base, rc.explore, rc.n_bits) == ("bitflip", "ddpg", "hergd", c["base"], "oua", 5)
     assert rc.batch_size == c["batch_size"] and rc.max_episode_steps == 200 and rc.episodes == 50
     assert rc.oua_decay_steps == 50 * 200  # exploration ends with the training budget (paper 5.2)
 
 
 def test_cell_dispatch_and_unknown_protocol():
-    ou = next(c for c in partA.grid_configs("quick") if c["protocol"] == "ou-study")
-    result = partA.cell({**ou, "steps": 100})
+    ou = next(c for c in presets.grid_configs("quick") if c["protocol"] == "ou-study")
+    result = cells.cell({**ou, "steps": 100})
     assert len(result["trace"]) == 100
     with pytest.raises(UserError, match="unknown protocol"):
-        partA.cell({"protocol": "chess"})
+        cells.cell({"protocol": "chess"})
     with pytest.raises(UserError, match="unknown grid"):
         partA.evaluate("huge")
 
 
-TINY = partA.Preset(
+TINY = presets.Preset(
     name="tiny", methods=("ddqn", "ddpg"), memories=(("expr", None), ("hergd", "pprop")), batch_sizes=(8,),
     explorations=("eg", "ou"), rewards=("shaped",), pendulum_memories=(("expr", None),),
     attempts=2, episodes=2, flips=4, max_n=2, pendulum_episodes=2, pendulum_steps=10, test_every=1, test_episodes=2,
@@ -93,8 +94,8 @@ TINY = partA.Preset(
 def test_pendulum_protocol_test_schedule():
     from selflearn.partA.protocols import pendulum_protocol
 
-    c = partA._cell_config(TINY, "pendulum", "ddqn", "expr", None, "eg", "shaped", 8, 0)
-    rc = partA.run_config(c)
+    c = presets.cell_config(TINY, presets.Combo("pendulum", "ddqn", "expr", None, "eg", ("shaped",), (8,)), "shaped", 8, 0)
+    rc = cells.run_config(c)
     out = pendulum_protocol(rc, episodes=7, test_every=3, test_episodes=2, steps=10)
     assert out["eval_episodes"] == [3, 6] and out["episodes"] == 7 and out["env_steps"] == 70
     assert len(out["eval_mean"]) == len(out["eval_std"]) == 2 and all(s >= 0 for s in out["eval_std"])
@@ -108,11 +109,11 @@ def test_pendulum_protocol_test_schedule():
 def test_evaluate_and_report_cli_on_a_tiny_grid(tmp_path, monkeypatch, capsys):
     from selflearn.cli import main
 
-    monkeypatch.setitem(partA.PRESETS, "quick", TINY)
+    monkeypatch.setitem(presets.PRESETS, "quick", TINY)
     store, out = tmp_path / "r.sqlite", tmp_path / "report"
     main(["evaluate", "--grid", "quick", "--workers", "1", "--store", str(store)])
     first = capsys.readouterr().out
-    n = len(partA.grid_configs(TINY))
+    n = len(presets.grid_configs(TINY))
     assert f"{n} cells, 0 already finished, {n} run, 0 failed" in first
     main(["evaluate", "--grid", "quick", "--workers", "1", "--store", str(store), "--report", str(out)])
     assert f"{n} cells, {n} already finished, 0 run" in capsys.readouterr().out  # nothing recomputed
@@ -122,7 +123,7 @@ def test_evaluate_and_report_cli_on_a_tiny_grid(tmp_path, monkeypatch, capsys):
     from selflearn.runs.store import ResultsStore
 
     with ResultsStore(store) as s:
-        rows = s.rows(partA.KIND)
+        rows = s.rows(presets.KIND)
     assert len(rows) == n
     bit = [r["result"] for r in rows if r["config"]["protocol"] == "bitflip"]
     assert bit and all(0 <= r["largest_n"] <= 2 and 0 <= r["success_rate"] <= 1 for r in bit)
@@ -141,16 +142,16 @@ def test_cli_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
 
 
 def test_run_quick_grid_and_report_is_the_main_job(tmp_path, monkeypatch):
-    tiny = partA.Preset(name="tiny", methods=("dqn",), memories=(("expr", None),), batch_sizes=(8,), explorations=("eg",),
-                        rewards=("shaped",), attempts=1, episodes=2, flips=4, max_n=2, pendulum_episodes=2,
-                        pendulum_steps=5, test_every=1, test_episodes=1, ou_steps=20,
-                        run=dict(learning_starts=4, hidden=(8,)))
-    monkeypatch.setitem(partA.PRESETS, "quick", tiny)
+    tiny = presets.Preset(name="tiny", methods=("dqn",), memories=(("expr", None),), batch_sizes=(8,), explorations=("eg",),
+                          rewards=("shaped",), attempts=1, episodes=2, flips=4, max_n=2, pendulum_episodes=2,
+                          pendulum_steps=5, test_every=1, test_episodes=1, ou_steps=20,
+                          run=dict(learning_starts=4, hidden=(8,)))
+    monkeypatch.setitem(presets.PRESETS, "quick", tiny)
     md = partA.run_quick_grid_and_report(tmp_path / "demo", workers=1, show_progress=False)
     assert md == tmp_path / "demo" / "report.md"
     text = md.read_text()
     assert text.startswith("# Part A, quick grid") and "--grid quick --workers 1" in text
-    assert f"{len(partA.grid_configs(tiny))} finished cells" in text
+    assert f"{len(presets.grid_configs(tiny))} finished cells" in text
     assert (tmp_path / "demo" / "partA.sqlite").is_file() and (tmp_path / "demo" / "ou_oua_traces.png").is_file()
 
 
@@ -172,8 +173,8 @@ def test_bitflip_cell_runs_the_curriculum_and_stops_at_the_first_failing_n(monke
         return {"seconds": 0.5, "env_steps": episodes * config.max_episode_steps}
 
     monkeypatch.setattr(trainer, "train", fake_train)
-    c = next(c for c in partA.grid_configs("quick") if c["protocol"] == "bitflip" and c["memory"] == "hergd")
-    out = partA.cell(c)
+    c = next(c for c in presets.grid_configs("quick") if c["protocol"] == "bitflip" and c["memory"] == "hergd")
+    out = cells.cell(c)
     assert out["largest_n"] == 3 and out["attempts"] == 4 * c["attempts"] and out["successes"] == 3
     assert [p["n"] for p in out["per_n"]] == [1, 2, 3, 4]  # n = 4 failed every attempt: the curriculum stopped
     assert out["per_n"][0]["episodes_to_solve"] == [2] + [None] * (c["attempts"] - 1)

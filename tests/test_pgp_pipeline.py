@@ -33,13 +33,13 @@ def test_a_data_size_below_one_is_refused(tmp_path):
 
 
 def test_the_pipeline_plans_with_the_domains_own_pomcpow_settings(tmp_path):
-    from selflearn.envs.fetch.model import POMCPOW_DEFAULTS
-    from selflearn.partB.pipeline import eval_configs
+    from selflearn.envs.fetch.domain import POMCPOW_DEFAULTS
     from selflearn.partB.evaluator import with_domain_defaults
 
     assert with_domain_defaults("lightdark", {}) == {}, "light-dark keeps the library defaults (and its store keys)"
     assert with_domain_defaults("fetch-known", {"c": 5.0})["c"] == 5.0, "the user's settings win"
-    params = eval_configs("pomcpow", [10], 1, 0, None, domain="fetch-known")[0]["params"]
+    cfg = PipelineConfig(out=str(tmp_path / "run"), domain="fetch-known")
+    params = cfg.episode_configs("pomcpow", [10], tmp_path / "models", episodes=1)[0]["params"]
     assert params["sims"] == 10 and all(params[k] == v for k, v in POMCPOW_DEFAULTS.items() if k != "sims")
     ds = collect(tmp_path / "h.npz", 1, sims=3, workers=1, domain="fetch-known", keep_failures=0.1, progress=False)
     assert ds.meta["params"]["c"] == POMCPOW_DEFAULTS["c"] and ds.meta["params"]["k_a"] == POMCPOW_DEFAULTS["k_a"]

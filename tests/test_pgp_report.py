@@ -1,5 +1,5 @@
-"""The PGP report's cost check reads the like-for-like measurement, and a resumed pipeline keeps the
-phase times of the run that did the work."""
+"""The PGP report's cost check reads the like-for-like measurement, a resumed pipeline keeps the phase
+times of the run that did the work, and the trajectory figures are drawn from the stored episodes."""
 
 from __future__ import annotations
 
@@ -22,12 +22,12 @@ def test_the_cost_verdict_reads_the_interleaved_measurement_not_the_loaded_sweep
     # the sweep under load says 5x (not met); the interleaved CPU measurement says 2.5x (met)
     rows = [_row("pomcpow", 10, 5000.0), _row("igp", 10, 1000.0), _row("pgp", 10, 2500.0)]
     cost = _cost({("pomcpow", 10): 1.0, ("igp", 10): 2.5, ("pgp", 10): 1.8})
-    (claim,) = pgp_report.guided_simulation_cost(rows, [10], {}, cost)
+    (claim,) = pgp_report.guided_simulation_cost(rows, [10], cost)
     assert claim["verdict"] == "met"
     assert "worst 2.50x (igp at 10 simulations)" in claim["measured"] and "5.00x" in claim["measured"]
-    (claim,) = pgp_report.guided_simulation_cost(rows, [10], {}, _cost({("pomcpow", 10): 1.0, ("igp", 10): 4.2}))
+    (claim,) = pgp_report.guided_simulation_cost(rows, [10], _cost({("pomcpow", 10): 1.0, ("igp", 10): 4.2}))
     assert claim["verdict"] == "not met"
-    (claim,) = pgp_report.guided_simulation_cost(rows, [10], {})  # no measurement: the sweep decides
+    (claim,) = pgp_report.guided_simulation_cost(rows, [10])  # no measurement: the sweep decides
     assert claim["verdict"] == "not met" and claim["measured"].startswith("sweep")
 
 
@@ -35,3 +35,21 @@ def test_phase_time_keeps_the_stored_time_of_a_phase_that_only_reused():
     assert _phase_time({"train": 600.0}, "train", 0.5, did_work=False) == 600.0
     assert _phase_time({"train": 600.0}, "train", 100.0, did_work=True) == pytest.approx(700.0)  # resumed: summed
     assert _phase_time({}, "train", 3.0, did_work=False) == 3.0
+
+
+def test_the_report_draws_its_trajectories_from_the_stored_episodes(tmp_path, monkeypatch):
+    """The trajectory figures read the stored rows (path and beliefs); no episode is planned again."""
+    from types import SimpleNamespace
+
+    from selflearn.partB import evaluator as planning
+    from selflearn.runs.executor import LocalExecutor
+    from selflearn.runs.store import ResultsStore
+
+    configs = planning.plan_configs("lightdark", "pomcpow", [6], 2, seed=0)
+    cfg = SimpleNamespace(planners=("pomcpow",), trajectory_seeds=(0, 1), trajectory_sims=6, domain="lightdark")
+    with ResultsStore(tmp_path / "results.sqlite") as store:
+        planning.evaluate(store, configs, LocalExecutor(1), show_progress=False)
+        monkeypatch.setattr(planning, "_episode_from_config", lambda *a, **k: pytest.fail("planned again"))
+        names = pgp_report._trajectory_figures(tmp_path, cfg, store, configs)
+    assert names == ["trajectory_pomcpow_seed0.png", "trajectory_pomcpow_seed1.png"]
+    assert all((tmp_path / n).stat().st_size > 10_000 for n in names)

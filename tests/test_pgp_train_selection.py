@@ -147,7 +147,7 @@ def test_the_policy_learns_only_at_decision_points_of_the_kind_it_proposes(data)
 
 
 def test_the_fetching_policy_proposes_places_only():
-    from selflearn.envs.fetch.model import PLACE
+    from selflearn.envs.fetch.scene import PLACE
     from selflearn.partB.pipeline import policy_actions
 
     sampler, keep = policy_actions("fetch-known")

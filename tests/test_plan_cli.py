@@ -11,6 +11,7 @@ from selflearn.core.errors import UserError
 from selflearn.partB import evaluator as P
 from selflearn.runs.executor import LocalExecutor
 from selflearn.runs.store import ResultsStore
+from selflearn.plan.episode import EpisodeResult
 from selflearn.plan.history import ARRAYS, HistoryBatch
 
 
@@ -50,7 +51,7 @@ def test_cli_json_plot_and_resume(tmp_path):
     (["--param", "c"], "malformed parameter 'c'"),
     (["--param", "c=abc"], "c='abc'"),
     (["--param", "foo=1"], "unknown POMCPOW parameter 'foo'"),
-    (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--episodes", "0"], "--episodes must be a whole number >= 1"),
     (["--world", "mujoco"], "--world mujoco: domain 'lightdark' executes its episodes in analytic only"),
 ])
 def test_bad_input_is_one_line_and_exit_2(args, needle, tmp_path, capsys):
@@ -157,7 +158,31 @@ def test_plots_are_written(tmp_path):
     ep = P.trajectory_episode(cfg)
     assert ep.beliefs is not None and len(ep.beliefs) >= 1
     p = P.plot_trajectory(ep, tmp_path / "t.png")
+    toy = P.plot_trajectory(ep, tmp_path / "plain.png", domain="test_plan_extension:ToyDomain")  # no own drawing
+    assert toy.stat().st_size > 10_000
     rows = [{"planner": "pomcpow", "sims": s, "success_rate": r, "success_se": 0.05, "mean_steps": 20, "steps_se": 1}
             for s, r in [(1, 0.0), (10, 0.1), (100, 0.4)]]
     q = P.plot_sweep(rows, tmp_path / "s.png")
     assert p.stat().st_size > 10_000 and q.stat().st_size > 10_000
+
+
+def test_a_stored_light_dark_episode_is_drawn_from_its_row_without_planning_it_again(tmp_path, monkeypatch):
+    """The row holds the path and the beliefs the picture shows; a row without them (an older store) and a
+    missing row plan the episode again, with the same seed."""
+    cfg = P.plan_configs("lightdark", "pomcpow", [8], 1, seed=4)[0]
+    with ResultsStore(tmp_path / "s.sqlite") as st:
+        P.evaluate(st, [cfg], LocalExecutor(1), show_progress=False)
+        stored = P.stored_results(st, [cfg])
+    rerun = P.trajectory_episode(cfg)
+    real = P._episode_from_config
+    monkeypatch.setattr(P, "_episode_from_config", lambda *a, **k: pytest.fail("planned again"))
+    ep = P.trajectory_episode(cfg, stored)
+    assert isinstance(ep, P.StoredEpisode) and (ep.seed, ep.steps, ep.success) == (4, rerun.steps, rerun.success)
+    assert np.allclose(ep.states, rerun.states, atol=1e-4) and len(ep.beliefs) <= 4
+    assert P.plot_trajectory(ep, tmp_path / "t.png").stat().st_size > 10_000
+    planned = []
+    monkeypatch.setattr(P, "_episode_from_config", lambda *a, **k: planned.append(k) or real(*a, **k))
+    old = {key: {k: v for k, v in row.items() if k != "beliefs"} for key, row in stored.items()}
+    for rows in (old, {}, None):
+        assert isinstance(P.trajectory_episode(cfg, rows), EpisodeResult)
+    assert planned == [{"keep_beliefs": True}] * 3

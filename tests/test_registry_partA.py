@@ -168,7 +168,7 @@ def test_a_new_file_in_a_scanned_package_is_found(tmp_path, monkeypatch):
     pkg = tmp_path / "toy_components"
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
-    (pkg / "core/registry.py").write_text("from selflearn.core.registry import Registry\nTHINGS = Registry('thing', "
+    (pkg / "registry.py").write_text("from selflearn.core.registry import Registry\nTHINGS = Registry('thing', "
                                      "discover=('toy_components',))\n")
     (pkg / "mine.py").write_text("from toy_components.registry import THINGS\n\n@THINGS.register('mine')\n"
                                  "class Mine:\n    '''my thing'''\n")

@@ -1,23 +1,25 @@
-"""Report: the lookup table follows from the rows (rule, ties, best setting, agreement), files are written."""
+"""Report: the lookup table follows from the rows by the one rule (``partA.lookup``), files are written."""
 
 import csv
 
 import pytest
 
-from selflearn.partA import report
+from selflearn.partA import lookup, report
 from selflearn.partA.ou_study import ou_cell, ou_configs
+from selflearn.partA.presets import KIND
 from selflearn.runs.store import ResultsStore
 
 
-def bit(method, memory, reward, n, rate, secs, batch=32, seed=0, base=None, explore=None):
+def bit(method, memory, reward, n, rate, secs, batch=64, seed=0, base=None, explore=None, eps=5):
     config = dict(protocol="bitflip", method=method, memory=memory, base=base or ("expr" if memory in ("her", "hergd") else None),
                   exploration=explore or ("egc" if method == "ddpg" else "eg"), reward=reward, batch_size=batch, seed=seed)
-    return config, dict(largest_n=n, success_rate=rate, train_seconds=secs, attempts=5, successes=int(5 * rate))
+    per_n = [dict(n=i, successes=1, episodes_to_solve=[eps]) for i in range(1, n + 1)]
+    return config, dict(largest_n=n, success_rate=rate, train_seconds=secs, attempts=5, successes=int(5 * rate), per_n=per_n)
 
 
-def pend(method, memory, reward, curve, secs=10.0, batch=32, seed=0, explore=None):
+def pend(method, memory, reward, curve, secs=10.0, batch=64, seed=0, explore=None):
     config = dict(protocol="pendulum", method=method, memory=memory, base=None,
-                  exploration=explore or ("ou" if method == "ddpg" else "eg"), reward=reward, batch_size=batch, seed=seed)
+                  exploration=explore or ("egc" if method == "ddpg" else "eg"), reward=reward, batch_size=batch, seed=seed)
     return config, dict(eval_episodes=[10 * (i + 1) for i in range(len(curve))], eval_mean=curve,
                         eval_std=[5.0] * len(curve), train_seconds=secs)
 
@@ -29,15 +31,17 @@ ROWS = [
     bit("ddqn", "expr", "non-shaped", 5, 0.9, 5.0),
     bit("dqn", "pprop", "non-shaped", 3, 1.0, 2.0),
     bit("dqn", "pprop", "non-shaped", 3, 1.0, 2.0, seed=1),
-    # disc. A x disc. S, shaped: a tie on n and success rate, decided by training time: DQN+EXPR (faster)
-    bit("ddqn", "pprop", "shaped", 9, 0.8, 20.0),
-    bit("dqn", "expr", "shaped", 9, 0.8, 4.0),
-    # ... and a combination whose best setting (batch 128) is what counts, not its bad batch-16 one
+    # disc. A x disc. S, shaped: a tie on n and success rate, decided by fewer episodes to solve (DQN+EXPR),
+    # not by the shorter training time (DDQN+PPROP's)
+    bit("ddqn", "pprop", "shaped", 9, 0.8, 2.0, eps=8),
+    bit("dqn", "expr", "shaped", 9, 0.8, 40.0, eps=5),
+    # ... and settings off the lookup setting never compete, however good (the batch-size study)
     bit("dqn", "prank", "shaped", 2, 0.2, 1.0, batch=16),
-    bit("dqn", "prank", "shaped", 8, 0.9, 3.0, batch=128),
-    # cont. A x disc. S, non-shaped: DDPG only, HER(EXPR) beats EXPR -> method only
-    bit("ddpg", "her", "non-shaped", 4, 0.6, 50.0, base="expr", explore="ou"),
+    bit("dqn", "prank", "shaped", 12, 0.9, 3.0, batch=128),
+    # cont. A x disc. S, non-shaped: DDPG only, HER(EXPR) beats EXPR; the paper's HERGD(PPROP) is not in the store
+    bit("ddpg", "her", "non-shaped", 4, 0.6, 50.0, base="expr"),
     bit("ddpg", "expr", "non-shaped", 2, 0.6, 20.0),
+    bit("ddpg", "pprop", "non-shaped", 10, 0.9, 20.0, explore="ou"),  # the exploration study: never competes
     # pendulum, shaped: DDPG+EXPR has the best *final* tests although DDPG+PPROP peaked higher
     pend("ddpg", "expr", "shaped", [-900, -600, -300, -200, -150]),  # last 3 mean: -216.7
     pend("ddpg", "pprop", "shaped", [-900, -100, -250, -250, -250]),  # last 3 mean: -250
@@ -53,63 +57,66 @@ def store_path(tmp_path):
     path = tmp_path / "results.sqlite"
     with ResultsStore(path) as store:
         for config, result in ROWS:
-            store.put(report.KIND, config, result, seconds=result["train_seconds"])
-        store.put(report.KIND, dict(protocol="bitflip", method="ddqn", memory="pprop", base=None, exploration="eg",
-                                    reward="shaped", batch_size=64, seed=0), None, error="RuntimeError: exploded")
+            store.put(KIND, config, result, seconds=result["train_seconds"])
+        store.put(KIND, dict(protocol="bitflip", method="ddqn", memory="pprop", base=None, exploration="eg",
+                             reward="shaped", batch_size=64, seed=7), None, error="RuntimeError: exploded")
         for c in ou_configs(steps=300):
-            store.put(report.KIND, c, ou_cell(c))
+            store.put(KIND, c, ou_cell(c))
     return path
 
 
 def rows_of(path):
     with ResultsStore(path) as store:
-        return store.rows(report.KIND)
+        return store.rows(KIND)
 
 
-def test_labels_and_agreement():
-    assert report.memory_label("hergd", "pprop") == "HERGD(PPROP)"
-    assert report.memory_label("her", None) == "HER(EXPR)"
-    assert report.memory_label("pprop", None) == "PPROP"
-    assert report.agreement(("DDQN", "EXPR"), ("DDQN", "EXPR")) == "agree"
-    assert report.agreement(("DQN", "EXPR"), ("DDQN", "EXPR")) == "memory only"
-    assert report.agreement(("DDQN", "PPROP"), ("DDQN", "EXPR")) == "method only"
-    assert report.agreement(("DQN", "PPROP"), ("DDQN", "EXPR")) == "disagree"
-    assert report.agreement(None, ("DDQN", "EXPR")) == "not measured"
+def test_memory_labels():
+    assert lookup.memory_label("hergd", "pprop") == "HERGD(PPROP)"
+    assert lookup.memory_label("her", None) == "HER(EXPR)"
+    assert lookup.memory_label("pprop", None) == "PPROP"
 
 
 def test_settings_average_over_seeds(store_path):
-    sets = {(s["env"], s["reward"], s["method"], s["memory"], s["batch_size"]): s for s in report.settings(rows_of(store_path))}
-    hergd = sets[("bitflip", "non-shaped", "DDQN", "HERGD(PPROP)", 32)]
+    sets = {(s["env"], s["reward"], s["method"], s["memory"], s["exploration"], s["batch_size"]): s
+            for s in report.settings(rows_of(store_path))}
+    hergd = sets[("bitflip", "non-shaped", "DDQN", "HERGD(PPROP)", "EG", 64)]
     assert hergd["seeds"] == 2 and hergd["largest_n"] == 7.0 and hergd["success_rate"] == pytest.approx(0.6)
     assert (hergd["largest_n_min"], hergd["largest_n_max"]) == (6, 8)
-    assert sets[("pendulum", "shaped", "DDPG", "EXPR", 32)]["final_return"] == pytest.approx(-650 / 3)
+    assert sets[("pendulum", "shaped", "DDPG", "EXPR", "EGC", 64)]["final_return"] == pytest.approx(-650 / 3)
+    assert ("bitflip", "shaped", "DQN", "PRANK", "EG", 128) in sets  # every setting is listed, picked or not
     assert not any(s["env"] == "ou-study" for s in sets.values())
 
 
-def test_lookup_table_follows_from_the_rows(store_path):
-    table = report.lookup_table(rows_of(store_path))
-    assert set(table) == {(a, s, r) for a, s in report.CELLS for r in report.REWARDS}
+def test_lookup_table_follows_from_the_rows_by_the_one_rule(store_path):
+    rows = rows_of(store_path)
+    table = report.lookup_table(rows)
+    assert set(table) == {(a, s, r) for a, s in lookup.CELLS for r in lookup.REWARDS}
+    shipped = {(e["action_space"], e["state_space"], e["reward"]): e for e in lookup.lookup_table(rows)}
+    for cell, e in table.items():  # the shipped table's rule, cell by cell
+        w = shipped[cell]["winner"]
+        assert e["ours"] == (None if w is None else (w["method"], w["memory"]))
+        assert (e["agreement"], e["paper_rank"], e["candidates"]) == \
+            (shipped[cell]["agreement"], shipped[cell]["paper_rank"], shipped[cell]["candidates"])
     dd_ns = table[("discrete", "discrete", "non-shaped")]
     assert dd_ns["ours"] == ("DDQN", "HERGD(PPROP)") and dd_ns["agreement"] == "agree" and dd_ns["paper_rank"] == 1
-    assert dd_ns["candidates"] == 3
+    assert dd_ns["candidates"] == 3 and dd_ns["decided_by"] == "largest n"
     dd_s = table[("discrete", "discrete", "shaped")]
-    assert dd_s["ours"] == ("DQN", "EXPR"), "tie on n and success rate goes to the shorter training time"
+    assert dd_s["ours"] == ("DQN", "EXPR"), "a tie on n and success rate goes to fewer episodes to solve"
+    assert dd_s["decided_by"] == "episodes to solve", "never to the training time"
     assert dd_s["agreement"] == "within noise", "one seed each: the paper's pick cannot be told from ours"
-    assert dd_s["paper_rank"] == 2 and dd_s["decided_by"] == "training time"
+    assert dd_s["paper_rank"] == 2 and dd_s["candidates"] == 2, "PRANK at batch 16 and 128 does not compete"
     assert dd_s["within_noise"] and dd_s["lead"][1].n == 1
-    assert dd_ns["decided_by"] == "largest n"
-    ranked = report.combinations(report.settings(rows_of(store_path)))[("discrete", "discrete", "shaped")]
-    prank = next(s for s in ranked if s["memory"] == "PRANK")
-    assert prank["batch_size"] == 128, "a combination is scored by its best setting"
+    assert (dd_s["best"]["exploration"], dd_s["best"]["batch_size"]) == ("EG", 64)
     cd_ns = table[("continuous", "discrete", "non-shaped")]
-    assert cd_ns["ours"] == ("DDPG", "HER(EXPR)") and cd_ns["agreement"] == "method only" and cd_ns["paper_rank"] is None
+    assert cd_ns["ours"] == ("DDPG", "HER(EXPR)"), "DDPG+PPROP with OU is the exploration study: not a candidate"
+    assert cd_ns["agreement"] == "paper's pick not measured" and cd_ns["paper_rank"] is None
     cc_s = table[("continuous", "continuous", "shaped")]
     assert cc_s["ours"] == ("DDPG", "EXPR") and cc_s["agreement"] == "agree", "final tests, not the peak, count"
+    assert cc_s["decided_by"] == "final return"
     dc_s = table[("discrete", "continuous", "shaped")]
     assert dc_s["ours"] == ("DQN", "PPROP") and dc_s["agreement"] == "within noise" and dc_s["paper_rank"] == 2
     assert table[("discrete", "continuous", "non-shaped")]["agreement"] == "agree"
     assert table[("discrete", "continuous", "non-shaped")]["decided_by"] == "only one"
-    assert cc_s["decided_by"] == "final return"
     assert table[("continuous", "continuous", "non-shaped")]["ours"] is None
     assert table[("continuous", "continuous", "non-shaped")]["agreement"] == "not measured"
     assert table[("continuous", "discrete", "shaped")]["agreement"] == "not measured"
@@ -118,9 +125,9 @@ def test_lookup_table_follows_from_the_rows(store_path):
 def test_changing_a_row_changes_the_table(tmp_path):
     rows = [dict(config=c, result=r) for c, r in ROWS]
     assert report.lookup_table(rows)[("discrete", "discrete", "non-shaped")]["ours"] == ("DDQN", "HERGD(PPROP)")
-    better = bit("dqn", "pprop", "non-shaped", 12, 0.2, 2.0, batch=64)
+    better = bit("dqn", "her", "non-shaped", 12, 0.2, 2.0)
     rows.append(dict(config=better[0], result=better[1]))
-    assert report.lookup_table(rows)[("discrete", "discrete", "non-shaped")]["ours"] == ("DQN", "PPROP")
+    assert report.lookup_table(rows)[("discrete", "discrete", "non-shaped")]["ours"] == ("DQN", "HER(EXPR)")
 
 
 def _seeds(method, memory, ns, reward="shaped"):
@@ -134,6 +141,8 @@ def test_a_lead_on_every_one_of_six_seeds_is_a_disagreement_not_noise():
     criterion, interval, verdict = cell["lead"]
     assert criterion == "largest n" and interval.n == 6 and interval.estimate == pytest.approx(3.0)
     assert verdict.label == "supported" and not cell["within_noise"]
+    rows = _seeds("ddqn", "expr", [9, 10, 9, 10, 9, 10]) + _seeds("ddqn", "pprop", [6, 7, 6, 7, 6, 7])
+    assert report.lookup_table(rows)[("discrete", "discrete", "shaped")]["agreement"] == "method only"
 
 
 def test_a_lead_that_flips_sign_across_seeds_is_within_noise():
@@ -152,14 +161,15 @@ def test_write_report_files(store_path, tmp_path):
     assert "**DDQN, HERGD(PPROP)** / DDQN, HERGD(PPROP): agree" in text
     assert "**DQN, EXPR** / DDQN, PPROP: within noise" in text
     assert "3 of 6 measured cells agree with the paper (method and memory both); in 2 more" in text
-    assert "within noise: training time" in text and "[95% CI n/a, n/a" in text
-    assert report.RULE in text                             # the selection rule is stated in the report
+    assert "within noise: episodes to solve" in text and "[95% CI n/a, n/a" in text
+    assert lookup.RULE in text                             # the one rule is stated in the report
+    assert "paper's pick not measured" in text
     assert "exploded" in text and "Failed cells" in text
     assert "OU theta>sigma" in text
     with (out / "lookup.csv").open() as f:
-        lookup = list(csv.DictReader(f))
-    assert len(lookup) == 8
-    row = next(r for r in lookup if (r["action_space"], r["state_space"], r["reward"]) == ("discrete", "discrete", "shaped"))
+        table = list(csv.DictReader(f))
+    assert len(table) == 8
+    row = next(r for r in table if (r["action_space"], r["state_space"], r["reward"]) == ("discrete", "discrete", "shaped"))
     assert (row["ours_method"], row["ours_memory"], row["agreement"]) == ("DQN", "EXPR", "within noise")
     with (out / "results.csv").open() as f:
         assert len(list(csv.DictReader(f))) == len(ROWS) + 1 + 4
@@ -193,9 +203,9 @@ def test_pendulum_tie_on_final_return_goes_to_the_better_curve():
         pend("dqn", "expr", "non-shaped", [-300, -300, -300, -300], secs=9.0))]
     cell = report.lookup_table(rows)[("discrete", "continuous", "non-shaped")]
     assert cell["ours"] == ("DDQN", "PPROP") and cell["decided_by"] == "curve mean"
-    rows = rows[:1] + rows[2:]  # without it: a tie on both, the shorter training time wins
+    rows = rows[:1] + rows[2:]  # without it: a tie on both criteria, which the training time does not break
     cell = report.lookup_table(rows)[("discrete", "continuous", "non-shaped")]
-    assert cell["ours"] == ("DDQN", "EXPR") and cell["decided_by"] == "training time"
+    assert cell["decided_by"] == "tie" and cell["within_noise"]
 
 
 def test_report_of_some_keys_only(store_path, tmp_path):

@@ -9,7 +9,7 @@ import torch
 from selflearn.core.errors import NonFiniteError, UserError
 from selflearn.rl.build import make_env
 from selflearn.rl.config import RunConfig
-from selflearn.rl.trainer import Trainer, evaluate_greedy, train
+from selflearn.rl.trainer import Trainer, eval_seed, evaluate_greedy, train
 
 torch.set_num_threads(1)
 SMALL = dict(n_bits=4, max_episode_steps=30, learning_starts=20, batch_size=16, hidden=(16,), eval_episodes=2)
@@ -42,6 +42,19 @@ def test_steps_budget_and_eval_curve():
     assert r["env_steps"] == 75 and r["episodes"] == 3               # 30 + 30 + 15
     assert [p["episode"] for p in r["eval_curve"]] == [1, 2, 3]
     assert all(p["success_rate"] in (0.0, 0.5, 1.0) for p in r["eval_curve"])
+
+
+def test_an_evaluation_is_seeded_by_the_run_seed_and_its_tag_alone():
+    """``Trainer.evaluate`` (and a lockstep group's tests) seed the greedy test with ``eval_seed(seed, tag)``:
+    the same test again, whatever ran before it; another tag, another seed."""
+    trainer = Trainer(RunConfig(target="random", episodes=1, seed=7, **SMALL))
+    c = trainer.config
+    first = trainer.evaluate(tag=3)
+    trainer.evaluate(tag=4)
+    assert trainer.evaluate(tag=3) == first == evaluate_greedy(trainer.agent, trainer.eval_env, c.eval_episodes,
+                                                               seed=eval_seed(7, 3))
+    assert len({eval_seed(7, tag) for tag in (-1, 0, 1, 2)} | {eval_seed(8, 0)}) == 5
+    assert all(0 <= eval_seed(s, tag) < 2**31 for s in (0, 2**32 - 1) for tag in (-1, 10**6))
 
 
 def test_callback_stops_early_and_sees_evaluations():

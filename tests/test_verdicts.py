@@ -88,6 +88,11 @@ def test_the_pipeline_time_target_is_the_domains():
     slow = pgp_report.pipeline_time(dict(pipeline=75 * 60.0), pgp_report.domain_targets("fetch-unknown")["minutes"])
     assert "90 minutes" in slow[0]["claim"] and slow[0]["verdict"] == "met"
     assert pgp_report.pipeline_time(dict(pipeline=75 * 60.0), 60)[0]["verdict"] == "not met"
+    from selflearn.envs.lightdark import PIPELINE_MINUTES
+    assert PIPELINE_MINUTES == 60 and not hasattr(pgp_report, "PIPELINE_MINUTES"), "one declaration, the domain's"
+    # a domain that declares no target (a user's module:Class) gets no time claim
+    assert pgp_report.domain_targets("no_such_module:Domain")["minutes"] is None
+    assert pgp_report.pipeline_time(dict(pipeline=75 * 60.0), None) == []
 
 
 def test_a_quick_pipeline_is_judged_against_the_quick_target_not_the_domains():

@@ -70,15 +70,12 @@ class Agent:
     @classmethod
     def load(cls, directory: str | Path) -> "Agent":
         """Load an agent saved by ``Agent.save``, ``selflearn train --save`` or ``selflearn auto --save``."""
+        from selflearn.core.fileio import check_input
         from selflearn.rl.checkpoint import read_config
         from selflearn.rl.trainer import Trainer
 
-        directory = Path(directory)
-        if not directory.is_dir():
-            from selflearn.core.fileio import not_there
-
-            raise UserError(f"agent folder {str(directory)!r} {not_there(directory, 'folder')}; pass a folder written "
-                            f"by Agent.save or selflearn train/auto --save")
+        directory = check_input(directory, "agent folder", "pass a folder written by Agent.save or selflearn "
+                                                           "train/auto --save", want="folder")
         if not (directory / "config.json").is_file():
             raise UserError(f"{str(directory)!r} is not a saved agent (no config.json); pass a folder written by "
                             f"Agent.save or selflearn train/auto --save")

@@ -34,8 +34,8 @@ def evaluate(
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
     to finish the rest."""
-    from selflearn.partA import lockstep_grid as partA_lockstep
-    from selflearn.partA.grid import PRESETS, evaluate as run
+    from selflearn.partA.grid import check_limit, evaluate as run
+    from selflearn.partA.presets import PRESETS
 
     from selflearn.runs.store import check_store
     from selflearn.core.fileio import check_output_dir
@@ -43,21 +43,9 @@ def evaluate(
     if not 1 <= seeds <= MAX_GRID_SEEDS:   # the grid's cells are built in memory before any runs
         raise UserError(f"--seeds must be in 1..{MAX_GRID_SEEDS} (the paper ran 1; its faithful grid here runs 3), "
                         f"got {seeds}")
-    if grid in partA_lockstep.PRESETS:  # the faithful paper presets: cells trained in lockstep groups
-        if limit is not None:
-            raise UserError(f"--limit is for the quick and paper grids; {grid} runs whole lockstep groups "
-                            f"(stop it any time and rerun the same command to continue)")
-        check_store(store)
-        if report is not None:
-            check_output_dir(report, "--report folder")
-        lock = partA_lockstep.run_grid(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store)
-        print(f"{grid} grid: {lock.total} cells, {lock.skipped} already finished, {lock.ran} run, {lock.failed} failed; "
-              f"store {store}")
-        if report is not None:
-            _write(store, report, "selflearn " + " ".join(shlex.quote(a) for a in sys.argv[1:]), grid=grid, seeds=seeds)
-        return
     if grid not in PRESETS:
-        raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join([*PRESETS, *partA_lockstep.PRESETS])}")
+        raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
+    check_limit(PRESETS[grid], limit)
     check_store(store)  # every output path refused before any work: the store, then the report folder
     if report is not None:
         check_output_dir(report, "--report folder")
@@ -100,8 +88,8 @@ def report_command(
 
 def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str | None = None, seeds: int = 1,
            note: str | None = None, package_data: bool = False) -> None:
-    from selflearn.partA import lockstep_grid as partA_lockstep
-    from selflearn.partA.grid import PRESETS, grid_keys
+    from selflearn.partA.paper_report import write_paper_report
+    from selflearn.partA.presets import LOCKSTEP, PRESETS, grid_keys
     from selflearn.partA.report import write_report
     from selflearn.runs.store import inspect_store
     from selflearn.core.fileio import check_output_dir
@@ -110,9 +98,9 @@ def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str
         raise UserError(f"results store {str(store)!r} does not exist or is empty; "
                         f"run 'selflearn evaluate --store {store}' first")
     check_output_dir(out, "--out folder")
-    if grid in partA_lockstep.PRESETS:  # the lookup table with its certainty, the claims, every setting
-        path = partA_lockstep.write_paper_report(store, out, grid, seeds, command, package_data=package_data,
-                                                 figures=figures, note=note)
+    if grid in PRESETS and PRESETS[grid].engine == LOCKSTEP:  # the table with its certainty, the claims, every setting
+        path = write_paper_report(store, out, grid, seeds, command, package_data=package_data, figures=figures,
+                                  note=note)
         print(f"report written to {path}")
         return
     if package_data:
@@ -120,7 +108,7 @@ def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str
     keys = None
     if grid is not None:
         if grid not in PRESETS:
-            raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join([*PRESETS, *partA_lockstep.PRESETS])}")
+            raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
         keys = grid_keys(grid, seeds)
     path = write_report(store, out, command=command, figures=figures, keys=keys,
                         title=None if grid is None else f"Part A, {grid} grid", note=note)

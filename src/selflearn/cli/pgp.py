@@ -101,7 +101,7 @@ def train_cmd(
 ) -> None:
     """Train PGP, SF-PGP and/or IGP on a dataset; writes safetensors checkpoints and training-curve PNGs."""
     from selflearn.partB.pipeline import LEARNED, train, train_config
-    from selflearn.partB.evaluator import check_counts
+    from selflearn.core.limits import check_whole
     from selflearn.core.fileio import check_output_dir
     from selflearn.plan.history import HistoryBatch
 
@@ -112,7 +112,7 @@ def train_cmd(
     for m in methods:  # every flag is checked before the data is read
         train_config(m, over, reference, seed)
     if episodes is not None:
-        check_counts(episodes=episodes)
+        check_whole(episodes, "--episodes")
     check_output_dir(out, "--out")
     ds = HistoryBatch.load(data)
     if episodes is not None:

@@ -90,6 +90,8 @@ def plan(
         summary = P.evaluate(st, configs, executor)
         rows = P.summarise(st, configs)
         endings = outcomes_section(st, configs, domain)          # fetching domains: how episodes ended
+        traj_config = next(c for c in configs if c["params"]["sims"] == budgets[-1])
+        traj_stored = P.stored_results(st, [traj_config]) if plot is not None else {}
     failed = summary.failed
     console = Console(stderr=as_json, soft_wrap=True)
     console.print(f"results store {st.path}: {summary.skipped} of {summary.total} episode(s) reused from earlier runs, "
@@ -106,8 +108,7 @@ def plan(
         name = f"{_file_part(domain)}_{_file_part(planner)}{tag}"
         P.plot_sweep(rows, plot / f"plan_{name}.png",
                      title=f"{domain}: {planner}, first-step hint {'on' if params.first_step_hint else 'off'}")
-        traj_config = next(c for c in configs if c["params"]["sims"] == budgets[-1])
-        ep = P.trajectory_episode(traj_config)
+        ep = P.trajectory_episode(traj_config, traj_stored)   # from its stored row where the row holds the picture
         P.plot_trajectory(ep, plot / f"trajectory_{name}_{budgets[-1]}sims_seed{ep.seed}.png",
                           title=f"{planner}, {budgets[-1]} sims/step, seed {ep.seed}: "
                                 f"{'success' if ep.success else 'failure'} in {ep.steps} steps", domain=domain)

@@ -1,1 +1,1 @@
-"""The shared base every layer may use: errors, registries, progress, figures, file output, value checks."""
+"""The shared base every layer may use: errors, registries, progress, figures, file output, value checks, config keys."""

@@ -1,8 +1,10 @@
-"""Output paths checked before any work starts, and writes that are atomic.
+"""Input and output paths checked before any work starts, and writes that are atomic.
 
 * :func:`check_output_file` / :func:`check_output_dir`: called by a command before it computes
   anything; a path that cannot be written (a missing or read-only parent, a directory where a file is
   wanted, a file where a folder is wanted) is one :class:`~selflearn.core.errors.UserError`.
+* :func:`check_input`: an input file or folder that is missing or of the other kind is one UserError
+  naming what it is for and how to get one (:func:`not_there` words the why).
 * :func:`atomic_path`: ``with atomic_path(p) as tmp: write(tmp)`` writes a temporary file beside ``p``
   and renames it over ``p`` only when the write succeeded; on any failure (a full disk included) the
   temporary file is removed and ``p`` keeps its last good content. A full disk is one UserError.
@@ -84,6 +86,15 @@ def not_there(path: str | Path, want: str = "file") -> str:
     if not path.exists():
         return "does not exist"
     return "is a folder, not a file" if path.is_dir() else "is a file, not a folder"
+
+
+def check_input(path: str | Path, what: str, fix: str, want: str = "file") -> Path:
+    """Refuse an input path that is not the ``want`` ("file" or "folder") it must be: one UserError
+    "``what`` 'path' does not exist; ``fix``" (or "is a folder, not a file", ...). Returns it as a Path."""
+    path = Path(path)
+    if not (path.is_dir() if want == "folder" else path.is_file()):
+        raise UserError(f"{what} {str(path)!r} {not_there(path, want)}; {fix}")
+    return path
 
 
 def check_output_dir(path: str | Path, what: str = "output folder") -> Path:

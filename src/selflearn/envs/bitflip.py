@@ -4,7 +4,8 @@ The state is a bit vector of length n that starts at all zeros; action k flips b
 for a target vector, taken either from a fixed, seeded look-up table per n (the paper, ``target="table"``)
 or drawn per episode (the HER paper, ``target="random"``).
 
-Rewards (paper):
+Rewards (paper), ``bitflip_reward``, the one definition that the env's ``step`` and ``compute_reward``,
+the lockstep vector env and the lockstep hindsight relabelling all call:
     non-shaped: r = +1 if s' == target else -1
     shaped:     r = (number of bits of s' equal to the target) / (n - 1)      (for n = 1 we divide by 1)
 
@@ -30,6 +31,21 @@ from selflearn.core.registry import ComponentParams
 REWARDS = ("non-shaped", "shaped")
 TARGETS = ("table", "random")
 TABLE_SEED = 20200222  # the look-up table is fixed for every n: same targets on every machine
+
+
+def bitflip_reward(achieved: Any, desired: Any, shaped: Any, divisor: Any) -> Any:
+    """The bit-flip reward of bit vectors ``achieved`` against ``desired`` (0/1 along the last axis, any
+    leading axes), float64: shaped, the bits equal to ``desired`` / ``divisor``; non-shaped, +1 where every
+    bit is equal, else -1. ``shaped`` (a bool) and ``divisor`` may be arrays that broadcast against the
+    leading axes (one reward mode per lockstep agent)."""
+    equal = np.asarray(achieved) == np.asarray(desired)
+    shaped = np.asarray(shaped)
+    if shaped.all():
+        return equal.sum(axis=-1) / divisor
+    reached = np.where(equal.all(axis=-1), 1.0, -1.0)
+    if not shaped.any():
+        return reached
+    return np.where(shaped, equal.sum(axis=-1) / divisor, reached)
 
 
 def table_target(n_bits: int, seed: int = TABLE_SEED) -> np.ndarray:
@@ -69,7 +85,7 @@ class BitFlipEnv(gym.Env):
         self.max_steps = int(max_steps)
         self.end_on_success = end_on_success
         self.render_mode = render_mode
-        self.shaping_divisor = float(max(self.n_bits - 1, 1))
+        self.shaping_divisor = float(max(self.n_bits - 1, 1))  # the shaped reward's n - 1 (1 for n = 1)
 
         bits = spaces.MultiBinary(self.n_bits)
         if goal_conditioned:
@@ -86,12 +102,8 @@ class BitFlipEnv(gym.Env):
 
     # -- the reward function, shared by step() and hindsight relabelling ---------------------------
     def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any = None) -> np.ndarray | float:
-        achieved = np.asarray(achieved_goal)
-        desired = np.asarray(desired_goal)
-        if self.reward_mode == "shaped":
-            reward = (achieved == desired).sum(axis=-1) / self.shaping_divisor
-        else:
-            reward = np.where((achieved == desired).all(axis=-1), 1.0, -1.0)
+        """``bitflip_reward`` in this env's reward mode: a float for one goal, float32 for a batch."""
+        reward = bitflip_reward(achieved_goal, desired_goal, self.reward_mode == "shaped", self.shaping_divisor)
         return reward.astype(np.float32) if reward.ndim else float(reward)
 
     def is_success(self, achieved_goal: Any, desired_goal: Any) -> bool:

@@ -15,7 +15,11 @@ The robot is at an unknown position s = (x, y) and must enter a goal disk it kno
   default; the planner's ``first_step_hint`` parameter turns it on.
 
 ``LightDark`` is one problem (one goal) implementing :class:`selflearn.plan.model.POMDPModel`;
-``LightDarkDomain`` samples problems (registered as the planning domain ``lightdark``); ``LightDarkEnv`` (``selflearn/LightDark-v0``) is the Gymnasium view:
+``LightDarkDomain`` samples problems (registered as the planning domain ``lightdark``, with the PGP
+pipeline's time target ``PIPELINE_MINUTES``) and draws its episodes: ``plot_episode`` puts the true path
+and the belief particles at ``BELIEF_STEPS`` steps on the room's map (the light band, the goal disk), and
+``drawing_record`` is what that picture needs beyond an episode's stored metrics, so that a stored episode
+is drawn without planning it again. ``LightDarkEnv`` (``selflearn/LightDark-v0``) is the Gymnasium view:
 observation = (o_x, o_y, g_x, g_y), action = Box([-2, 2]^2), info["state"] = the true position.
 """
 
@@ -43,6 +47,10 @@ START_LOW, START_HIGH = np.array([0.0, 3.0]), np.array([2.0, 5.0])
 GOAL_LOW, GOAL_HIGH = np.array([-2.0, -0.5]), np.array([-1.0, 0.5])
 HINT_ANGLE = math.pi / 3  # +-60 degrees
 TWO_PI = 2.0 * math.pi
+#: the time target of the whole PGP pipeline on light-dark (collect, train, evaluate) on 2 CPU cores, in minutes
+PIPELINE_MINUTES = 60
+#: the beliefs a trajectory picture shows: this many steps, evenly spaced from b_0 to the last belief
+BELIEF_STEPS = 4
 
 
 def noise_var(x: np.ndarray | float) -> np.ndarray | float:
@@ -177,10 +185,75 @@ class LightDark:
         return Rollout(value, steps, reached, actions, obs, rewards)
 
 
+# ---- drawing -------------------------------------------------------------------------------------------
+def drawn_beliefs(episode: Any) -> list[tuple[int, np.ndarray]]:
+    """(step, particles) of the beliefs a picture shows: ``BELIEF_STEPS`` evenly spaced ones of an episode's
+    b_0 .. b_T (``beliefs`` a list of ParticleBelief), or those a stored episode kept (a dict step ->
+    particles); [] when the episode kept none."""
+    beliefs = getattr(episode, "beliefs", None)
+    if not beliefs:
+        return []
+    if isinstance(beliefs, dict):
+        return sorted((int(t), np.asarray(p, dtype=float)) for t, p in beliefs.items())
+    steps = np.unique(np.linspace(0, len(beliefs) - 1, BELIEF_STEPS).round().astype(int))
+    return [(int(t), beliefs[t].particles) for t in steps]
+
+
+def drawing_record(episode: Any) -> dict[str, Any]:
+    """What ``plot_episode`` draws of an episode beyond its stored metrics (the ``path``, ``goal``,
+    ``success`` and ``steps``): ``{"beliefs": {step: particles}}`` at the steps it shows, rounded like the
+    path, as JSON for the results store."""
+    return {"beliefs": {str(t): np.round(p, 4).tolist() for t, p in drawn_beliefs(episode)}}
+
+
+def _draw_room(ax: Any, goal: np.ndarray) -> None:
+    """The light band (brighter where the noise is small) and the goal disk."""
+    from matplotlib.patches import Circle
+
+    xs, ys = np.linspace(-3, 6, 300), np.linspace(-3, 7, 2)
+    light = -np.log(noise_var(xs))[None, :].repeat(2, axis=0)
+    ax.imshow(light, extent=(xs[0], xs[-1], ys[0], ys[-1]), origin="lower", aspect="auto", cmap="gray", alpha=0.6)
+    ax.add_patch(Circle(tuple(goal), GOAL_RADIUS, color="tab:green", alpha=0.5, label="goal"))
+    ax.set_xlim(xs[0], xs[-1])
+    ax.set_ylim(ys[0], ys[-1])
+    ax.set_xlabel("x (light at x = 4)")
+    ax.set_ylabel("y")
+
+
+def plot_episode(episode: Any, path: Any, title: str | None = None, room: bool = True):
+    """The true path and the belief particles at a few steps (``drawn_beliefs``) of an episode (an
+    EpisodeResult, or a stored episode with the same fields), on the map of the room (``room``: the light
+    band and the goal disk). Without the room it is the plain picture of any domain's episode: the plane
+    for 2-D states, the first coordinate against the step otherwise."""
+    from selflearn.core.figures import new_figure, pyplot, save_figure
+
+    fig, ax = new_figure(size=(7, 5))
+    S = np.asarray(episode.states)
+    planar = S.shape[1] >= 2
+    if room:
+        _draw_room(ax, episode.goal)
+    shown = drawn_beliefs(episode)
+    for j, (t, P) in enumerate(shown):
+        colour = pyplot().get_cmap("autumn")(j / max(len(shown) - 1, 1))
+        xy = (P[:, 0], P[:, 1]) if planar else (np.full(len(P), t), P[:, 0])
+        ax.scatter(*xy, s=4, color=colour, alpha=0.6, label=f"belief t={t}")
+    xy = (S[:, 0], S[:, 1]) if planar else (np.arange(len(S)), S[:, 0])
+    ax.plot(*xy, "-o", color="tab:blue", ms=3, label="true path")
+    ax.plot(xy[0][0], xy[1][0], "s", color="tab:blue", ms=7)
+    if not planar:
+        ax.set_xlabel("step")
+        ax.set_ylabel("state")
+    outcome = f"success in {episode.steps} steps" if episode.success else f"failure after {episode.steps} steps"
+    ax.set_title(title or f"seed {episode.seed}: {outcome}")
+    ax.legend(loc="upper left", fontsize=7)
+    return save_figure(fig, path)
+
+
 @DOMAINS.register("lightdark", description="PGP's 2-D light-dark room (quartic noise, light at x = 4)",
-                  pipeline_minutes=60)
+                  pipeline_minutes=PIPELINE_MINUTES)
 class LightDarkDomain:
-    """Samples light-dark problems: goal centre U([-2, -1] x [-0.5, 0.5]), start U([0, 2] x [3, 5])."""
+    """Samples light-dark problems: goal centre U([-2, -1] x [-0.5, 0.5]), start U([0, 2] x [3, 5]); draws
+    their episodes (``plot_episode``) from what an evaluation episode stores (``drawing_record``)."""
 
     name = "lightdark"
 
@@ -188,6 +261,14 @@ class LightDarkDomain:
         goal = GOAL_LOW + (GOAL_HIGH - GOAL_LOW) * rng.random(2)
         start = START_LOW + (START_HIGH - START_LOW) * rng.random(2)
         return LightDark(goal, **options), start
+
+    def plot_episode(self, episode: Any, path: Any, title: str | None = None):
+        """The true path and belief particles of an episode on the room's map."""
+        return plot_episode(episode, path, title)
+
+    def drawing_record(self, episode: Any) -> dict[str, Any]:
+        """What ``plot_episode`` needs of an episode beyond its stored metrics (the beliefs it shows)."""
+        return drawing_record(episode)
 
 
 class LightDarkEnv(gym.Env):

@@ -1,12 +1,13 @@
 """The lookup table (paper Table 1) with how sure each cell is, and the paper's fidelity claims, measured.
 
-Computed from the results store (rows of kind ``partA``, e.g. the ``paper-faithful`` grid of
-``partA_lockstep``); nothing is typed in but the paper's own table and claims.
+Computed from the results store (rows of kind ``partA``, e.g. the ``paper-faithful`` grid); nothing is typed
+in but the paper's own table (``PAPER_TABLE``) and claims. This is the one rule of Part A: the shipped table,
+``selflearn auto`` and every report (``partA.report``, ``partA.paper_report``) pick their winners with it.
 
 **Per cell** (action space x state space x reward):
 
 * candidates: every (method, memory) at its *lookup setting*, batch 64 and the paper's exploration
-  (EG for DQN/DDQN, EGC for DDPG; ``partA_lockstep.lookup_selection``): one setting per combination, so
+  (EG for DQN/DDQN, EGC for DDPG; ``presets.lookup_selection``): one setting per combination, so
   none wins by taking the best of more noisy draws;
 * per-seed score, compared in order (higher is better): bit-flip: largest n solved, success rate,
   then fewer episodes to solve (the mean over successful attempts; so a tie at the curriculum's cap is
@@ -54,12 +55,12 @@ and batch sizes, as budgets: a resample draws whole seeds) with its interval and
                  "p_value": .., "seeds": <int>, "budgets": <int>, "verdict": "supported" | "contradicted" |
                  "within noise" | "not measured", "text": "<interval text>"}, ...]}
 
-Command: ``python -m selflearn.partA.lookup --store STORE --out DIR [--package-data]``.
+Command: ``selflearn report --grid paper-faithful --seeds 3 --store STORE --out DIR [--package-data]``
+(``partA.paper_report``).
 """
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 import math
@@ -70,14 +71,27 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.partA.report import (CELLS, PAPER_TABLE, REWARDS, action_space, final_return,
-                                        memory_label, state_space)
+from selflearn.envs.registry import ENVS
+from selflearn.partA.presets import REWARDS, lookup_selection
+from selflearn.rl.memory import MEMORIES
+from selflearn.rl.methods import method_actions
 
 SCHEMA = "selflearn.lookup_table/1"
-KIND = "partA"
 PACKAGE_DATA = Path(__file__).resolve().parent.parent / "data" / "lookup_table.json"
-PAPER_EXPLORE = {"dqn": "eg", "ddqn": "eg", "ddpg": "egc"}
-LOOKUP_BATCH = 64
+FINAL_TESTS = 3  # a pendulum cell's final greedy return: the mean of its last FINAL_TESTS tests
+CELLS = [(a, s) for a in ("continuous", "discrete") for s in ("continuous", "discrete")]  # paper's row order
+
+# Paper Table 1 (Evaluation of RL Methods for a Self-learning System, ICAART 2020): for comparison only.
+PAPER_TABLE: dict[tuple[str, str, str], tuple[str, str]] = {
+    ("continuous", "continuous", "non-shaped"): ("DDPG", "EXPR"),
+    ("continuous", "continuous", "shaped"): ("DDPG", "EXPR"),
+    ("discrete", "continuous", "non-shaped"): ("DDQN", "EXPR"),
+    ("discrete", "continuous", "shaped"): ("DDQN", "EXPR"),
+    ("continuous", "discrete", "non-shaped"): ("DDPG", "HERGD(PPROP)"),
+    ("continuous", "discrete", "shaped"): ("DDPG", "EXPR"),
+    ("discrete", "discrete", "non-shaped"): ("DDQN", "HERGD(PPROP)"),
+    ("discrete", "discrete", "shaped"): ("DDQN", "PPROP"),
+}
 CRITERIA = {"bitflip": ("largest_n", "success_rate", "episodes_to_solve"), "pendulum": ("final_return", "curve_mean")}
 LOWER_IS_BETTER = {"episodes_to_solve"}
 RULE = ("Candidates: every (method, memory) at batch 64 with the paper's exploration (EG for DQN/DDQN, EGC for "
@@ -87,6 +101,39 @@ RULE = ("Candidates: every (method, memory) at batch 64 with the paper's explora
         "paired over seeds on the first criterion where the means differ, with a 95% percentile bootstrap "
         "interval over seeds and the paired sign-flip p; within noise unless runs.stats.verdict separates them "
         "(the interval excludes 0 and the sign-flip p is below 0.05: never with 3 seeds, whose smallest p is 0.25).")
+#: the table's cells and the agreement labels, as the every-setting report (``partA.report``) states them
+CELLS_AND_AGREEMENT = """\
+A table cell is (action space, state space, reward): DQN/DDQN = discrete actions (21 torques on the pendulum),
+DDPG = continuous actions (n sections of [-1, 1] on bit-flip); bit-flip = discrete states, pendulum =
+continuous states. Agreement with the paper: "agree" when method and memory match; "within noise" when they do
+not but the paper's pick is within noise of ours (the same paired difference, on the criterion that separates
+the two); otherwise "method only" when the method matches, "disagree" when it does not; "paper's pick not
+measured" when the paper's combination has no cells in the store."""
+
+
+# ------------------------------------------------------------------------------------------------------
+# names
+def memory_label(memory: str, base: str | None = None) -> str:
+    """``expr`` -> ``EXPR``; a relabelling transform shows its base as the paper does: ``HERGD(PPROP)``."""
+    if base is None and memory in MEMORIES and MEMORIES.get(memory).info.get("role") == "transform":
+        base = "expr"
+    return f"{memory.upper()}({base.upper()})" if base else memory.upper()
+
+
+def action_space(method: str) -> str:
+    """A table cell's action space: the method's action kind (its registry entry)."""
+    return method_actions(method)
+
+
+def state_space(env: str) -> str:
+    """A table cell's state space: the env alias's ``states`` info (bit-flip discrete, pendulum continuous)."""
+    return str(ENVS.get(env).info.get("states", "continuous"))
+
+
+def final_return(result: dict[str, Any], k: int = FINAL_TESTS) -> float:
+    """A pendulum cell's final greedy return: the mean of its last ``k`` test means."""
+    means = result["eval_mean"]
+    return float(np.mean(means[-k:])) if means else float("nan")
 
 
 # ------------------------------------------------------------------------------------------------------
@@ -108,7 +155,7 @@ def figures(row: dict[str, Any]) -> dict[str, float]:
                 train_seconds=float(r["train_seconds"]), ms_per_step=ms)
 
 
-def _key(score: dict[str, float], env: str) -> tuple:
+def score_key(score: dict[str, float], env: str) -> tuple:
     """The score as a tuple to compare (higher is better; an unmeasured criterion, e.g. no attempt solved, is worst)."""
     out = []
     for k in CRITERIA[env]:
@@ -121,13 +168,10 @@ def training_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
     return [r for r in rows if r["config"].get("protocol") in ("bitflip", "pendulum") and r.get("result")]
 
 
-def is_lookup(c: dict[str, Any]) -> bool:
-    return int(c["batch_size"]) == LOOKUP_BATCH and c["exploration"] == PAPER_EXPLORE.get(c["method"])
-
-
 # ------------------------------------------------------------------------------------------------------
 # the table
-def _combo_stats(members: list[dict[str, Any]]) -> dict[str, Any]:
+def combo_stats(members: list[dict[str, Any]]) -> dict[str, Any]:
+    """One setting's rows (one per seed) scored by the rule: per-seed figures, the mean score and its ``key``."""
     env = members[0]["config"]["protocol"]
     per_seed = {int(m["config"]["seed"]): figures(m) for m in members}
     mean = {k: float(np.nanmean([f[k] for f in per_seed.values()])) if any(math.isfinite(f[k]) for f in per_seed.values())
@@ -135,7 +179,7 @@ def _combo_stats(members: list[dict[str, Any]]) -> dict[str, Any]:
     c = members[0]["config"]
     return dict(method=c["method"].upper(), memory=memory_label(c["memory"], c.get("base")),
                 exploration=c["exploration"].upper(), batch_size=int(c["batch_size"]), env=env,
-                per_seed=per_seed, score=mean, key=_key(mean, env))
+                per_seed=per_seed, score=mean, key=score_key(mean, env))
 
 
 def _public(s: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -145,7 +189,8 @@ def _public(s: dict[str, Any] | None) -> dict[str, Any] | None:
                 score={k: (None if not math.isfinite(v) else v) for k, v in s["score"].items()})
 
 
-def _paired(a: dict[str, Any], b: dict[str, Any], criterion: str):
+def paired(a: dict[str, Any], b: dict[str, Any], criterion: str):
+    """``a`` - ``b`` on ``criterion``, paired over their shared seeds (``stats.paired_bootstrap``; None without one)."""
     from selflearn.runs.stats import paired_bootstrap
 
     seeds = sorted(set(a["per_seed"]) & set(b["per_seed"]))
@@ -154,7 +199,8 @@ def _paired(a: dict[str, Any], b: dict[str, Any], criterion: str):
     return paired_bootstrap(x, y) if seeds else None
 
 
-def _deciding(a: dict[str, Any], b: dict[str, Any]) -> str:
+def deciding(a: dict[str, Any], b: dict[str, Any]) -> str:
+    """The first criterion on which two combinations' mean scores differ (the first one when none does)."""
     for k, x, y in zip(CRITERIA[a["env"]], a["key"], b["key"]):
         if x != y:
             return k
@@ -169,7 +215,7 @@ def _interval_dict(iv, criterion: str) -> dict[str, Any] | None:
                 level=iv.level, seeds=iv.n)
 
 
-def _noise(iv) -> bool:
+def within_noise(iv) -> bool:
     """Within noise unless ``stats.verdict`` separates the two (the one rule of every report: the paired
     interval excludes 0 and the sign-flip p is below 0.05; never with 3 seeds, whose smallest p is 0.25)."""
     from selflearn.runs.stats import WITHIN_NOISE, verdict
@@ -177,14 +223,14 @@ def _noise(iv) -> bool:
     return iv is None or verdict(iv).label == WITHIN_NOISE
 
 
-def _ranked(rows: Iterable[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
-    """Per cell, every combination at its lookup setting, best first."""
+def ranked(rows: Iterable[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
+    """Per (action, state, reward) cell, every combination at its lookup setting (``combo_stats``), best first."""
     by: dict[tuple, dict[tuple, list[dict[str, Any]]]] = defaultdict(lambda: defaultdict(list))
     for r in training_rows(rows):
         c = r["config"]
-        if is_lookup(c):
+        if lookup_selection(c):
             by[(action_space(c["method"]), state_space(c["protocol"]), c["reward"])][(c["method"], c["memory"], c.get("base"))].append(r)
-    return {cell: sorted((_combo_stats(m) for m in combos.values()), key=lambda s: s["key"], reverse=True)
+    return {cell: sorted((combo_stats(m) for m in combos.values()), key=lambda s: s["key"], reverse=True)
             for cell, combos in by.items()}
 
 
@@ -200,36 +246,38 @@ def rankings(rows: Iterable[dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
     """``partA.auto.race``'s rankings: per "action/state/reward" cell every combination at its lookup
     setting, best first, with its mean score and how sure the order is (``note``)."""
     out = {}
-    for cell, combos in _ranked(rows).items():
-        ranked = []
+    for cell, combos in ranked(rows).items():
+        order = []
         for i, s in enumerate(combos):
             memory = s["memory"].lower()
             name, base = (memory.rstrip(")").split("(", 1) if "(" in memory else (memory, memory))
             note = ""
             if i + 1 < len(combos):
                 nxt = combos[i + 1]
-                crit = _deciding(s, nxt)
-                iv = _paired(s, nxt, crit)
+                crit = deciding(s, nxt)
+                iv = paired(s, nxt, crit)
                 note = (f"vs next ({nxt['method']}, {nxt['memory']}): {crit} "
-                        f"{'within noise' if _noise(iv) else 'ahead'}"
+                        f"{'within noise' if within_noise(iv) else 'ahead'}"
                         + ("" if iv is None else f" ({iv.estimate:+.2f} [{iv.low:+.2f}, {iv.high:+.2f}])"))
             label = f"{s['method']}+{s['memory']}+{s['exploration']}/b{s['batch_size']}"
-            ranked.append(dict(method=s["method"].lower(), memory=name, base=base, explore=s["exploration"].lower(),
-                               batch_size=s["batch_size"], label=label, score=_score_text(s),
-                               seeds=len(s["per_seed"]), note=note))
-        out["/".join(cell)] = ranked
+            order.append(dict(method=s["method"].lower(), memory=name, base=base, explore=s["exploration"].lower(),
+                              batch_size=s["batch_size"], label=label, score=_score_text(s),
+                              seeds=len(s["per_seed"]), note=note))
+        out["/".join(cell)] = order
     return out
 
 
-def lookup_table(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The 8 cells of the table, each with its winner, its certainty and the paper's pick (module docstring)."""
-    ranked = _ranked(rows)
+def lookup_table(rows: Iterable[dict[str, Any]], by_cell: dict[tuple, list[dict[str, Any]]] | None = None
+                 ) -> list[dict[str, Any]]:
+    """The 8 cells of the table, each with its winner, its certainty and the paper's pick (module
+    docstring); ``by_cell``: ``ranked(rows)``, when the caller has it already."""
+    by_cell = ranked(rows) if by_cell is None else by_cell
     out = []
     for action, state in CELLS:
         for reward in REWARDS:
             cell = (action, state, reward)
             paper = PAPER_TABLE[cell]
-            combos = ranked.get(cell, [])
+            combos = by_cell.get(cell, [])
             entry: dict[str, Any] = dict(action_space=action, state_space=state, reward=reward,
                                          paper=dict(method=paper[0], memory=paper[1]), candidates=len(combos),
                                          winner=None, runner_up=None, seeds=0, seeds_picking_winner=0,
@@ -240,14 +288,14 @@ def lookup_table(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                 picks = 0
                 for s in seeds:
                     here = [c for c in combos if s in c["per_seed"]]
-                    best = max(here, key=lambda c: _key(c["per_seed"][s], c["env"]))
+                    best = max(here, key=lambda c: score_key(c["per_seed"][s], c["env"]))
                     picks += best is win
                 entry.update(winner=_public(win), seeds=len(seeds), seeds_picking_winner=picks)
                 if len(combos) > 1:
                     run = combos[1]
-                    crit = _deciding(win, run)
-                    iv = _paired(win, run, crit)
-                    entry.update(runner_up=_public(run), difference=_interval_dict(iv, crit), within_noise=_noise(iv))
+                    crit = deciding(win, run)
+                    iv = paired(win, run, crit)
+                    entry.update(runner_up=_public(run), difference=_interval_dict(iv, crit), within_noise=within_noise(iv))
                 ours = (win["method"], win["memory"])
                 rank = next((i + 1 for i, c in enumerate(combos) if (c["method"], c["memory"]) == paper), None)
                 entry["paper_rank"] = rank
@@ -257,7 +305,7 @@ def lookup_table(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
                     entry["agreement"] = "paper's pick not measured"
                 else:
                     theirs = combos[rank - 1] if rank else None
-                    tied = theirs is not None and _noise(_paired(win, theirs, _deciding(win, theirs)))
+                    tied = theirs is not None and within_noise(paired(win, theirs, deciding(win, theirs)))
                     entry["agreement"] = "within noise" if tied else ("method only" if ours[0] == paper[0] else "disagree")
             out.append(entry)
     return out
@@ -303,7 +351,7 @@ LOCKSTEP_TIME_NOTE = ("not measured here: these cells were trained in lockstep g
 
 
 def timing_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The training-time study's cells (``partA_lockstep.timing_configs``: single agents, fixed budget)."""
+    """The training-time study's cells (``presets.timing_configs``: single agents, fixed budget)."""
     return [r for r in rows if r["config"].get("protocol") == "timing" and r.get("result")]
 
 
@@ -439,35 +487,3 @@ def markdown(doc: dict[str, Any]) -> str:
     for c in doc["claims"]:
         lines.append(f"| {c['claim']} | {c['measure']} | {c['verdict']} | {c['text']} | {c['seeds']} x {c['budgets']} |")
     return "\n".join(lines) + "\n"
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    from selflearn.runs.store import ResultsStore
-
-    ap = argparse.ArgumentParser(prog="python -m selflearn.partA.lookup", description=__doc__.splitlines()[0])
-    ap.add_argument("--store", required=True)
-    ap.add_argument("--out", required=True, help="folder for lookup_table.json and lookup_stats.md")
-    ap.add_argument("--grid", default=None, help="only the cells of this partA_lockstep preset")
-    ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--package-data", action="store_true", help="also write the package's lookup_table.json")
-    a = ap.parse_args(argv)
-    with ResultsStore(a.store) as store:
-        rows = store.rows(KIND)
-    if a.grid:
-        from selflearn.partA.lockstep_grid import grid_configs
-        from selflearn.runs.store import config_key
-
-        keys = {config_key(c) for c in grid_configs(a.grid, a.seeds)}
-        rows = [r for r in rows if r["key"] in keys]
-    doc = document(rows, Path(a.store).name, a.grid, a.seeds if a.grid else None)
-    out = Path(a.out)
-    write_lookup_json(doc, out / "lookup_table.json")
-    (out / "lookup_stats.md").write_text(markdown(doc))
-    if a.package_data:
-        write_lookup_json(doc, PACKAGE_DATA)
-    print(markdown(doc))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -23,6 +23,11 @@ from selflearn.core.errors import UserError
 ATTEMPTS = 5  # paper 5.3.1: "After five tries ..."
 EPISODES = 50  # "... fails to solve a certain bit vector within 50 episodes"
 FLIPS = 200  # "... each episode, which is exactly after 200 bit flips"
+MAX_N = 30  # the longest bit vector the curriculum goes to
+PENDULUM_EPISODES = 250  # paper 5.3.3: 250 episodes of 300 steps, 20 greedy test episodes after every 10th
+PENDULUM_STEPS = 300
+TEST_EVERY = 10
+TEST_EPISODES = 20
 # An attempt's seed is (seed * SEED_STRIDE + n * N_STRIDE + attempt) mod SEED_MODULUS: the strides are primes
 # larger than any attempt count (resp. any n times N_STRIDE), so distinct (seed, n, attempt) get distinct seeds.
 SEED_STRIDE = 1_000_003
@@ -46,7 +51,7 @@ def curriculum_config(template: Any, n: int, attempt: int, episodes: int = EPISO
                             steps=None, max_episode_steps=flips, epsilon_decay_steps=budget, oua_decay_steps=budget)
 
 
-def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: int = ATTEMPTS, max_n: int = 30,
+def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: int = ATTEMPTS, max_n: int = MAX_N,
                        start_n: int = 1, time_limit_s: float | None = None,
                        on_attempt: Callable[[dict[str, Any]], None] | None = None, lockstep: bool = False) -> dict[str, Any]:
     """Run the paper's bit-flip curriculum (see the module docstring).
@@ -121,9 +126,9 @@ def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: i
 
 
 # --------------------------------------------------------------------------------------------------------
-# Pendulum protocol (paper section 5.3.3; added by the evaluation issue)
-def pendulum_protocol(config: Any, episodes: int = 250, test_every: int = 10, test_episodes: int = 20,
-                      steps: int = 300) -> dict[str, Any]:
+# Pendulum protocol (paper section 5.3.3)
+def pendulum_protocol(config: Any, episodes: int = PENDULUM_EPISODES, test_every: int = TEST_EVERY,
+                      test_episodes: int = TEST_EPISODES, steps: int = PENDULUM_STEPS) -> dict[str, Any]:
     """The paper's pendulum protocol: ``episodes`` (250) training episodes of ``steps`` (300) steps; after
     every ``test_every``-th (10th) episode the greedy policy is tested on ``test_episodes`` (20) episodes and
     the mean and standard deviation of their summed rewards are recorded (the learning curve with its
@@ -147,4 +152,5 @@ def pendulum_protocol(config: Any, episodes: int = 250, test_every: int = 10, te
                 env_steps=int(out["env_steps"]), steps_per_second=out["steps_per_second"], episodes=int(out["episodes"]))
 
 
-__all__ = ["bitflip_curriculum", "curriculum_config", "attempt_seed", "ATTEMPTS", "EPISODES", "FLIPS", "pendulum_protocol"]
+__all__ = ["bitflip_curriculum", "curriculum_config", "attempt_seed", "ATTEMPTS", "EPISODES", "FLIPS", "MAX_N",
+           "PENDULUM_EPISODES", "PENDULUM_STEPS", "TEST_EVERY", "TEST_EPISODES", "pendulum_protocol"]

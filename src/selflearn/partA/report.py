@@ -1,31 +1,22 @@
-"""Part A report: the lookup table (paper Table 1) computed from the results store, CSVs and PNG figures.
+"""Part A report: the lookup table (paper Table 1) computed from the results store, every setting, CSVs and PNG figures.
 
-Everything here is computed from the rows of the store (kind ``partA``, see ``partA.py`` for the cell
-configs and results); the only typed-in numbers are the paper's own Table 1, shown beside ours.
+Everything here is computed from the rows of the store (kind ``partA``; ``partA.presets`` makes the cell
+configs, ``partA.cells`` their results); the only typed-in numbers are the paper's own Table 1, shown
+beside ours.
 
-The rule that picks the best combination (documented in the report itself, ``RULE``):
+The lookup table follows Part A's one rule (``partA.lookup``, stated in the report itself): per (action
+space, state space, reward) cell the candidates are the (method, memory) combinations at their lookup
+setting (batch 64, the paper's exploration), scored per seed and compared in order (bit-flip: largest n,
+success rate, fewer episodes to solve; pendulum: final greedy return, mean over all tests), the winner the
+best mean score; its lead over the runner-up, and over the paper's pick, is a paired difference over seeds
+with a bootstrap interval and the sign-flip p (``runs.stats``), "within noise" unless ``stats.verdict``
+separates them. This report shows the same table as ``lookup.lookup_table``, laid out beside the paper's,
+with the winning setting's figures; every other setting (the batch-size and exploration studies) is listed
+with its own figures, never picked.
 
-1. A *setting* is (env, reward, method, memory, exploration, batch size). Its figures are averaged over
-   its seeds.
-2. A *combination* is (method, memory), the paper's table entry (e.g. ``DDQN, HERGD(PPROP)``). Its score
-   is the score of its best setting: the exploration function and the batch size are tuned per
-   problem, as the paper recommends (section 5.3.4).
-3. Scores, higher is better, compared in order:
-   * bit-flip (discrete states): largest n solved, then success rate (successful attempts /
-     attempts), then shorter training time;
-   * pendulum (continuous states): final greedy return (the mean of the last ``FINAL_TESTS`` greedy
-     test means), then the mean over all tests (area under the learning curve), then shorter training
-     time.
-4. Each lookup-table cell is (action space, state space, reward): DQN and DDQN act on discrete actions
-   (21 torques on the pendulum), DDPG on continuous ones (n sections of [-1, 1] on bit-flip);
-   bit-flip has a discrete state space, the pendulum a continuous one. The cell's best combination
-   is the highest-scoring combination among the rows of that cell.
-5. How sure (``runs.stats``, the function behind every verdict in every report): the winner's
-   lead over the runner-up, and over the paper's pick, is a paired difference over the seeds both
-   best settings share, on the criterion that separated them, with a bootstrap interval and the
-   sign-flip p. It is "within noise" unless ``stats.verdict`` calls it supported (never with one
-   seed: one seed has no spread); a cell whose winner differs from the paper's pick only within noise
-   is marked "within noise", not "disagree".
+Every setting is (env, reward, method, memory, exploration, batch size, protocol budget), its figures the
+means over its seeds (``settings``); the listings show them by largest n (bit-flip) or final return
+(pendulum), then success rate or the mean over all tests, then shorter training time.
 """
 
 from __future__ import annotations
@@ -40,94 +31,29 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.envs.registry import ENVS
 from selflearn.core.errors import UserError
+from selflearn.partA import lookup
+from selflearn.partA.lookup import (CELLS, FINAL_TESTS, PAPER_TABLE, action_space, final_return, memory_label,
+                                    state_space)
+from selflearn.partA.presets import KIND, REWARDS
 from selflearn.runs import stats
 from selflearn.runs.store import ResultsStore
 from selflearn.core.fileio import atomic_path, atomic_write_text
 from selflearn.core.figures import new_figure, save_figure
-from selflearn.rl.memory import MEMORIES
-from selflearn.rl.methods import method_actions
 
-KIND = "partA"
-FINAL_TESTS = 3
-REWARDS = ("non-shaped", "shaped")
-CELLS = [(a, s) for a in ("continuous", "discrete") for s in ("continuous", "discrete")]  # paper's row order
-
-# Paper Table 1 (Evaluation of RL Methods for a Self-learning System, ICAART 2020): for comparison only.
-PAPER_TABLE: dict[tuple[str, str, str], tuple[str, str]] = {
-    ("continuous", "continuous", "non-shaped"): ("DDPG", "EXPR"),
-    ("continuous", "continuous", "shaped"): ("DDPG", "EXPR"),
-    ("discrete", "continuous", "non-shaped"): ("DDQN", "EXPR"),
-    ("discrete", "continuous", "shaped"): ("DDQN", "EXPR"),
-    ("continuous", "discrete", "non-shaped"): ("DDPG", "HERGD(PPROP)"),
-    ("continuous", "discrete", "shaped"): ("DDPG", "EXPR"),
-    ("discrete", "discrete", "non-shaped"): ("DDQN", "HERGD(PPROP)"),
-    ("discrete", "discrete", "shaped"): ("DDQN", "PPROP"),
-}
-
-RULE = """\
-1. A *setting* is (env, reward, method, memory, exploration, batch size); its figures are the means over its seeds.
-2. A *combination* is (method, memory), the paper's table entry; its score is the score of its best setting
-   (exploration function and batch size tuned per problem, as the paper recommends in section 5.3.4).
-3. Scores, compared in order, higher is better:
-   bit-flip (discrete states): largest n solved, then success rate (successful attempts / attempts), then
-   shorter training time; pendulum (continuous states): final greedy return (mean of the last {k} greedy test
-   means), then the mean over all tests (area under the learning curve), then shorter training time.
-   The report says which criterion separated the winner from the runner-up ("decided by").
-4. A table cell is (action space, state space, reward): DQN/DDQN = discrete actions (21 torques on the pendulum),
-   DDPG = continuous actions (n sections of [-1, 1] on bit-flip); bit-flip = discrete states, pendulum =
-   continuous states. The cell's entry is its highest-scoring combination.
-5. Agreement with the paper: "agree" when method and memory match; "within noise" when they do not but the
-   paper's pick is within noise of ours (the paired difference over shared seeds on the deciding criterion,
-   runs.stats: its 95% bootstrap interval contains 0 or its sign-flip p is not below 0.05; always so with
-   one seed); otherwise "method only" / "memory only" when one matches, "disagree" when neither does.
-6. Certainty: the winner's lead over the runner-up is the same paired difference, printed with its interval.""".format(k=FINAL_TESTS)
+#: the rule's criteria (``lookup.CRITERIA``) as the report names them
+CRITERION_NAMES = {"largest_n": "largest n", "success_rate": "success rate", "episodes_to_solve": "episodes to solve",
+                   "final_return": "final return", "curve_mean": "curve mean"}
 
 
 # ----------------------------------------------------------------------------------------------------------
 # names
-def memory_label(memory: str, base: str | None = None) -> str:
-    """``expr`` -> ``EXPR``; a relabelling transform shows its base as the paper does: ``HERGD(PPROP)``."""
-    if base is None and memory in MEMORIES and MEMORIES.get(memory).info.get("role") == "transform":
-        base = "expr"
-    return f"{memory.upper()}({base.upper()})" if base else memory.upper()
-
-
-def action_space(method: str) -> str:
-    """A table cell's action space: the method's action kind (its registry entry)."""
-    return method_actions(method)
-
-
-def state_space(env: str) -> str:
-    """A table cell's state space: the env alias's ``states`` info (bit-flip discrete, pendulum continuous)."""
-    return str(ENVS.get(env).info.get("states", "continuous"))
-
-
 def combination_label(method: str, memory: str, base: str | None = None) -> str:
     return f"{method.upper()}, {memory_label(memory, base)}"
 
 
-def agreement(ours: tuple[str, str] | None, paper: tuple[str, str]) -> str:
-    if ours is None:
-        return "not measured"
-    same_method, same_memory = ours[0] == paper[0], ours[1] == paper[1]
-    if same_method and same_memory:
-        return "agree"
-    if same_method:
-        return "method only"
-    if same_memory:
-        return "memory only"
-    return "disagree"
-
-
 # ----------------------------------------------------------------------------------------------------------
 # aggregation
-def final_return(result: dict[str, Any], k: int = FINAL_TESTS) -> float:
-    means = result["eval_mean"]
-    return float(np.mean(means[-k:])) if means else float("nan")
-
-
 def budget(c: dict[str, Any]) -> str:
     """A protocol's budget as a short label: cells with different budgets are never averaged together.
     Bit-flip: attempts x episodes x flips (max n); pendulum: episodes x steps, tests every k x episodes."""
@@ -159,7 +85,8 @@ def check_rows(rows: Iterable[dict[str, Any]], store_path: str | Path) -> None:
 
 
 def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Average training cells (bit-flip curriculum, pendulum protocol) over seeds, one dict per setting."""
+    """Average training cells (bit-flip curriculum, pendulum protocol) over seeds, one dict per setting;
+    ``key`` is the setting's score by the lookup rule (``lookup.combo_stats``)."""
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for row in rows:
         c = row["config"]
@@ -174,8 +101,9 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         s: dict[str, Any] = dict(env=env, reward=reward, method=method.upper(), memory=memory,
                                  exploration=exploration.upper(), batch_size=batch, seeds=len(members), budget=bud,
                                  action_space=action_space(method), state_space=state_space(env),
-                                 train_seconds=float(np.mean([r["train_seconds"] for r in results])))
-        if all(r.get("env_steps") for r in results):  # older bit-flip rows may lack the step count
+                                 train_seconds=float(np.mean([r["train_seconds"] for r in results])),
+                                 key=lookup.combo_stats(members)["key"])
+        if all(r.get("env_steps") for r in results):  # a row without a step count has no per-step cost
             s["ms_per_step"] = 1000.0 * float(np.mean([r["train_seconds"] / r["env_steps"] for r in results]))
         if env == "bitflip":
             s["largest_n"] = float(np.mean([r["largest_n"] for r in results]))
@@ -183,10 +111,6 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             s["largest_n_max"] = int(max(r["largest_n"] for r in results))
             s["success_rate"] = float(np.mean([r["success_rate"] for r in results]))
             s["capped"] = any(r.get("capped") for r in results)  # reached the curriculum's max_n: n is a lower bound
-            s["score"] = (s["largest_n"], s["success_rate"], -s["train_seconds"])
-            s["per_seed"] = {int(m["config"].get("seed", 0)): (float(m["result"]["largest_n"]),
-                                                                float(m["result"]["success_rate"]),
-                                                                -float(m["result"]["train_seconds"])) for m in members}
         else:
             finals = [final_return(r) for r in results]
             s["final_return"] = float(np.mean(finals))
@@ -198,82 +122,57 @@ def settings(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
             # the shaded band: the mean over seeds of each test's standard deviation over its 20 episodes
             s["curve_std"] = np.mean([r["eval_std"] for r in same], axis=0).tolist()
             s["curve_area"] = float(np.mean(s["curve_mean"]))  # mean over every test: area under the curve
-            s["score"] = (s["final_return"], s["curve_area"], -s["train_seconds"])
-            s["per_seed"] = {int(m["config"].get("seed", 0)): (
-                final_return(m["result"]),
-                float(np.mean(m["result"]["eval_mean"])) if m["result"]["eval_mean"] else float("nan"),
-                -float(m["result"]["train_seconds"])) for m in members}
         out.append(s)
     return out
 
 
-def combinations(setting_list: Sequence[dict[str, Any]]) -> dict[tuple[str, str, str], list[dict[str, Any]]]:
-    """Per lookup-table cell, every combination's best setting, best first."""
-    best: dict[tuple, dict[tuple[str, str], dict[str, Any]]] = defaultdict(dict)
-    for s in setting_list:
-        cell = (s["action_space"], s["state_space"], s["reward"])
-        combo = (s["method"], s["memory"])
-        if combo not in best[cell] or s["score"] > best[cell][combo]["score"]:
-            best[cell][combo] = s
-    return {cell: sorted(by_combo.values(), key=lambda s: s["score"], reverse=True) for cell, by_combo in best.items()}
-
-
-CRITERIA = {"bitflip": ("largest n", "success rate", "training time"),
-            "pendulum": ("final return", "curve mean", "training time")}
+def _listing_order(s: dict[str, Any]) -> tuple:
+    """The order the every-setting listings show (module docstring): best figures first, then faster."""
+    if s["env"] == "bitflip":
+        return (s["reward"], -s["largest_n"], -s["success_rate"], s["train_seconds"])
+    return (s["reward"], -s["final_return"], -s["curve_area"], s["train_seconds"])
 
 
 def decided_by(candidates: Sequence[dict[str, Any]]) -> str:
-    """Which score criterion put the winner ahead of the runner-up ("only one" / "tie" when none did)."""
+    """Which criterion of the rule put the winner ahead of the runner-up ("only one" / "tie" when none did);
+    ``candidates``: one cell's ``lookup.ranked`` list."""
     if len(candidates) < 2:
         return "only one" if candidates else ""
     first, second = candidates[0], candidates[1]
-    for name, a, b in zip(CRITERIA[first["env"]], first["score"], second["score"]):
+    for name, a, b in zip(lookup.CRITERIA[first["env"]], first["key"], second["key"]):
         if a != b:
-            return name
+            return CRITERION_NAMES[name]
     return "tie"
 
 
-def lead(first: dict[str, Any], second: dict[str, Any]) -> tuple[str, stats.Interval, stats.Verdict] | None:
-    """How far ``first``'s setting is ahead of ``second``'s: the paired difference over the seeds both
-    have, on the first score criterion where their means differ (the one that ranked them), with its
-    bootstrap interval and ``stats.verdict`` ("supported" = a real lead, else "within noise").
-    None when the two share no seed."""
-    shared = sorted(set(first["per_seed"]) & set(second["per_seed"]))
-    if not shared:
-        return None
-    index = next((i for i, (a, b) in enumerate(zip(first["score"], second["score"])) if a != b), 0)
-    a = np.array([first["per_seed"][s][index] for s in shared], dtype=float)
-    b = np.array([second["per_seed"][s][index] for s in shared], dtype=float)
-    interval = stats.paired_bootstrap(a, b)
-    return CRITERIA[first["env"]][index], interval, stats.verdict(interval, digits=2)
-
-
-def _within_noise(result: tuple[str, stats.Interval, stats.Verdict] | None) -> bool:
-    return result is None or result[2].label != stats.SUPPORTED
-
-
 def lookup_table(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], dict[str, Any]]:
-    """The paper's Table 1 computed from rows: for each (action, state, reward) our best combination,
-    the paper's, their agreement (RULE 5: "within noise" when the paper's pick cannot be told from
-    ours), the paper's combination's rank among ours (None if not measured) and the winner's lead over
-    the runner-up (``lead``: criterion, interval, verdict; None with one candidate)."""
-    ranked = combinations(settings(rows))
+    """The lookup table by the one rule (``lookup.lookup_table``), per (action, state, reward): our winner
+    (``ours``) and its setting (``best``, a ``settings`` entry), the paper's pick, their agreement, the
+    paper's combination's rank among ours (None if not measured), the number of candidates, the criterion
+    that separated the winner from the runner-up (``decided_by``), the winner's lead over the runner-up
+    (``lead``: criterion, interval, verdict; None with one candidate) and ``within_noise``."""
+    rows = list(rows)
+    by_cell = lookup.ranked(rows)
+    by_setting: dict[tuple, dict[str, Any]] = {}
+    for s in settings(rows):
+        by_setting.setdefault((s["env"], s["reward"], s["method"], s["memory"], s["exploration"], s["batch_size"]), s)
     table = {}
-    for action, state in CELLS:
-        for reward in REWARDS:
-            cell = (action, state, reward)
-            candidates = ranked.get(cell, [])
-            ours = (candidates[0]["method"], candidates[0]["memory"]) if candidates else None
-            paper = PAPER_TABLE[cell]
-            rank = next((i + 1 for i, s in enumerate(candidates) if (s["method"], s["memory"]) == paper), None)
-            label = agreement(ours, paper)
-            if label != "agree" and rank is not None and _within_noise(lead(candidates[0], candidates[rank - 1])):
-                label = "within noise"
-            runner_up = lead(candidates[0], candidates[1]) if len(candidates) > 1 else None
-            table[cell] = dict(ours=ours, best=candidates[0] if candidates else None, paper=paper,
-                               agreement=label, paper_rank=rank, candidates=len(candidates),
-                               decided_by=decided_by(candidates), lead=runner_up,
-                               within_noise=len(candidates) > 1 and _within_noise(runner_up))
+    for entry in lookup.lookup_table(rows, by_cell):
+        cell = (entry["action_space"], entry["state_space"], entry["reward"])
+        candidates = by_cell.get(cell, [])
+        win = candidates[0] if candidates else None
+        runner_up = None
+        if len(candidates) > 1:
+            criterion = lookup.deciding(win, candidates[1])
+            interval = lookup.paired(win, candidates[1], criterion)
+            if interval is not None:
+                runner_up = (CRITERION_NAMES[criterion], interval, stats.verdict(interval, digits=2))
+        best = None if win is None else by_setting.get((win["env"], entry["reward"], win["method"], win["memory"],
+                                                        win["exploration"], win["batch_size"]))
+        table[cell] = dict(ours=None if win is None else (win["method"], win["memory"]), best=best,
+                           paper=PAPER_TABLE[cell], agreement=entry["agreement"], paper_rank=entry["paper_rank"],
+                           candidates=entry["candidates"], decided_by=decided_by(candidates), lead=runner_up,
+                           within_noise=entry["within_noise"])
     return table
 
 
@@ -367,7 +266,8 @@ def write_report(store_path: str | Path, out_dir: str | Path, command: str | Non
     if budgets:
         parts += ["", f"Protocol budgets in these cells: {'; '.join(budgets)} (bit-flip: attempts x episodes x flips; "
                   "pendulum: episodes x steps, greedy tests)."]
-    parts += ["", "## The lookup table (paper Table 1 layout)", "", "How the best combination is chosen:", "", RULE, "",
+    parts += ["", "## The lookup table (paper Table 1 layout)", "", "How the best combination is chosen (Part A's one "
+              "rule, `partA.lookup`, that of the shipped table):", "", lookup.RULE, "", lookup.CELLS_AND_AGREEMENT, "",
               lookup_markdown(table)]
     parts += ["## Bit-flip (discrete states): every setting", "", _bitflip_table(sets), ""]
     parts += ["## Pendulum (continuous states): every setting", "", _pendulum_table(sets), ""]
@@ -397,7 +297,7 @@ def _bitflip_table(sets: Sequence[dict[str, Any]]) -> str:
              f"{s['largest_n']:.1f} [{s['largest_n_min']}, {s['largest_n_max']}]" + (" (max n)" if s["capped"] else ""),
              f"{100 * s['success_rate']:.0f}%",
              f"{s['train_seconds']:.1f}")
-            for s in sorted((s for s in sets if s["env"] == "bitflip"), key=lambda s: (s["reward"], [-x for x in s["score"]]))]
+            for s in sorted((s for s in sets if s["env"] == "bitflip"), key=_listing_order)]
     if not body:
         return "No bit-flip cells in the store."
     return _table(["reward", "method", "memory", "exploration", "batch", "budget", "seeds", "largest n (mean [min, max])",
@@ -408,7 +308,7 @@ def _pendulum_table(sets: Sequence[dict[str, Any]]) -> str:
     body = [(s["reward"], s["method"], s["memory"], s["exploration"], s["batch_size"], s["budget"], s["seeds"],
              f"{s['final_return']:.1f} ± {s['final_return_std']:.1f}", f"{max(s['curve_mean']):.1f}",
              f"{s['train_seconds']:.1f}")
-            for s in sorted((s for s in sets if s["env"] == "pendulum"), key=lambda s: (s["reward"], [-x for x in s["score"]]))]
+            for s in sorted((s for s in sets if s["env"] == "pendulum"), key=_listing_order)]
     if not body:
         return "No pendulum cells in the store."
     return _table(["reward", "method", "memory", "exploration", "batch", "budget", "seeds",
@@ -547,9 +447,9 @@ def _pendulum_figures(sets: Sequence[dict[str, Any]], out: Path) -> list[Path]:
         if not sub:
             continue
         best: dict[tuple[str, str, str], dict[str, Any]] = {}
-        for s in sub:  # one curve per (method, memory, exploration): its best batch size
+        for s in sub:  # one curve per (method, memory, exploration): its best batch size by the lookup rule
             k = (s["method"], s["memory"], s["exploration"])
-            if k not in best or s["score"] > best[k]["score"]:
+            if k not in best or s["key"] > best[k]["key"]:
                 best[k] = s
         fig, ax = new_figure(size=(9, 5))
         for (method, memory, exploration), s in sorted(best.items()):
@@ -592,6 +492,5 @@ def _bar_by_batch(sub, field, xlabel, title, path, errors=False):
     return save_figure(fig, path)
 
 
-__all__ = ["PAPER_TABLE", "RULE", "agreement", "combination_label", "combinations", "lookup_table", "memory_label",
-           "settings", "write_report", "final_return"]
+__all__ = ["combination_label", "lookup_table", "lookup_markdown", "settings", "write_report"]
 

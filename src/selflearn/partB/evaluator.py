@@ -6,17 +6,20 @@ a new domain or guide file there is found without editing a list, in this proces
 process (a worker unpickles a job function of this module, which runs the two ``discover`` calls).
 ``module:Name`` references name a user's domain class or guide factory from outside the package.
 
+* ``domain_params`` -> the POMCPOW parameters of a run: the domain's own settings under the given ones.
 * ``plan_configs`` -> one job config per (simulation budget, episode seed), keyed in the results store
   by domain, planner, POMCPOW parameters, the hash of what the model is (``model_hash``: a learned
   guide's settings and weights, never its path or the run that trained it, so a model retrained to other
   weights is a new model and the same training again is the same one) and seed. ``evaluate`` runs them
   through ``run_grid`` (kind ``plan_episode``; a sweep resumes where it stopped), first adopting the
-  episodes a store holds under the model's earlier key (the hash of its files, the key before
-  ``model_identity``); ``summarise`` turns stored episodes into one row per budget with standard errors.
-* ``plan_episode_job`` (one evaluation episode -> its metrics) and ``collect_job`` (one episode with
-  every simulated history recorded -> a :class:`~selflearn.plan.history.HistoryBatch`) are executor jobs.
-* ``plot_sweep`` (success rate and steps against simulations) and ``plot_trajectory`` (the true path and
-  belief particles; on light-dark with the light band and the goal disk).
+  episodes a store holds under the model's files hash (``adopt_earlier_keys``); ``summarise`` turns
+  stored episodes into one row per budget with standard errors.
+* ``plan_episode_job`` (one evaluation episode -> its metrics, and what the domain's picture of it needs
+  when the domain draws from stored rows) and ``collect_job`` (one episode with every simulated history
+  recorded -> a :class:`~selflearn.plan.history.HistoryBatch`) are executor jobs.
+* ``plot_sweep`` (success rate and steps against simulations) and ``plot_trajectory`` (one episode, drawn
+  by its domain's ``plot_episode``, the plain path and belief particles for a domain without one);
+  ``trajectory_episode`` gives the episode to draw, from its stored row when the row holds the picture.
 
 Episode seeds are ``seed + i`` for i < episodes, the same for every planner and budget (paired).
 """
@@ -26,7 +29,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +38,7 @@ import numpy as np
 from selflearn.core.errors import UserError
 from selflearn.runs.store import ResultsStore, config_key
 from selflearn.core.figures import new_figure, save_figure
-from selflearn.core.limits import check_seed
+from selflearn.core.limits import check_number, check_seed, check_whole
 from selflearn.plan import get_domain
 from selflearn.plan.episode import EpisodeResult, run_episode
 from selflearn.plan.history import HistoryBatch
@@ -54,7 +57,8 @@ DEFAULT_PARTICLES = 100
 #: model hash -> model folder, for the models this (driver) process has seen in ``plan_configs``; the
 #: store keys hold the hash, and ``evaluate`` hands the folder to the workers beside the config
 _MODEL_DIRS: dict[str, str] = {}
-#: model hash -> the same model's earlier key (the hash of its files), where the two differ
+#: model hash -> the hash of the same model's files (``files_hash``), where the two differ: the key under
+#: which ``adopt_earlier_keys`` also looks for its stored episodes
 _EARLIER_HASHES: dict[str, str] = {}
 
 
@@ -84,8 +88,9 @@ def model_hash(entry: Entry, model_dir: str | Path) -> str:
 
 def files_hash(entry: Entry, model_dir: str | Path) -> str:
     """SHA-256 (16 hex digits) of the files of the planner's ``model_files`` if it names them, else of
-    every file under ``model_dir``; the relative names are hashed with the contents. (A learned guide's
-    stored results were keyed by this before it had a ``model_identity``.)"""
+    every file under ``model_dir``; the relative names are hashed with the contents. A planner without a
+    ``model_identity`` keys its results by this; for one with both, it is the model's earlier key
+    (``adopt_earlier_keys``)."""
     base = Path(model_dir)
     pick = entry.info.get("model_files")
     files = [Path(f) for f in pick(entry.name, str(model_dir))] if pick is not None else (
@@ -124,9 +129,16 @@ def parse_params(pairs: Sequence[str] | dict[str, Any] | None, sims: int | None 
 
 
 def with_domain_defaults(domain: str, params: dict[str, Any] | None) -> dict[str, Any]:
-    """``params`` over the domain's own POMCPOW settings (``domain_defaults``): what the pipeline's
-    collection and evaluation run, as ``selflearn plan`` does (the user's keys win)."""
+    """``params`` over the domain's own POMCPOW settings (registry info ``pomcpow_defaults``; the given
+    keys win): the settings a run sets, as a dict of those keys only."""
     return {**(DOMAINS.get(domain).info.get("pomcpow_defaults") or {}), **(params or {})}
+
+
+def domain_params(domain: str, params: dict[str, Any] | None = None, sims: int | None = None) -> POMCPOWParams:
+    """The validated POMCPOW parameters of a run on ``domain``: ``params`` over the domain's own settings
+    (``with_domain_defaults``), ``sims`` when given; what the PGP pipeline's collection and evaluation
+    plan with, as ``selflearn plan`` does."""
+    return parse_params(with_domain_defaults(domain, params), sims)
 
 
 def domain_defaults(domain: str) -> list[str]:
@@ -154,18 +166,9 @@ def world_options(domain: str, world: str | None) -> dict[str, Any]:
     return {"world": world}
 
 
-def check_counts(**counts: int) -> None:
-    """Each named count (``episodes=3``) must be an integer >= 1: one UserError naming the flag."""
-    for name, n in counts.items():
-        if not isinstance(n, (int, np.integer)) or n < 1:
-            raise UserError(f"--{name.replace('_', '-')} must be >= 1, got {n!r}")
-
-
-def check_fraction(name: str, value: float) -> float:
-    """A share in (0, 1], e.g. --keep-failures; anything else (NaN included) is one UserError."""
-    if not (isinstance(value, (int, float)) and 0.0 < value <= 1.0):
-        raise UserError(f"--{name} must be in (0, 1], got {value!r}")
-    return float(value)
+def check_keep_failures(value: object) -> float:
+    """The share of failure histories a collection keeps, in (0, 1] (``--keep-failures``)."""
+    return check_number(value, "--keep-failures", low=0.0, high=1.0, low_open=True)
 
 
 # ---- jobs -------------------------------------------------------------------------------------------
@@ -179,7 +182,8 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
     entry = check_planner(planner, model_dir, validate=True)
     if model_dir is not None and entry.info.get("check_domain") is not None:
         entry.info["check_domain"](planner, str(model_dir), domain)   # a model of another domain: one UserError
-    check_counts(episodes=episodes, particles=n_particles)
+    check_whole(episodes, "--episodes")
+    check_whole(n_particles, "--particles")
     check_seed(seed, "--seed", count=episodes)
     model = None
     if model_dir is not None and not entry.info.get("needs_model", False):
@@ -203,8 +207,9 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
     return out
 
 
-def _episode_from_config(config: dict[str, Any], record: bool = False, keep_beliefs: bool = False) -> EpisodeResult:
-    domain = get_domain(config["domain"])
+def _episode_from_config(config: dict[str, Any], record: bool = False, keep_beliefs: bool = False,
+                         domain: Any = None) -> EpisodeResult:
+    domain = get_domain(config["domain"]) if domain is None else domain
     params = POMCPOWParams.from_dict(config["params"])
     return run_episode(domain, int(config["seed"]), params, make_guide(config, domain, params),
                        int(config.get("n_particles", DEFAULT_PARTICLES)), record=record, keep_beliefs=keep_beliefs,
@@ -212,8 +217,13 @@ def _episode_from_config(config: dict[str, Any], record: bool = False, keep_beli
 
 
 def plan_episode_job(config: dict[str, Any]) -> dict[str, Any]:
-    """Executor job: one evaluation episode -> its metrics (and the true path, for plots)."""
-    return _episode_from_config(config).metrics()
+    """Executor job: one evaluation episode -> its metrics with the true path, and, for a domain that
+    draws its episodes from their stored rows (``drawing_record``: light-dark), what its picture needs
+    beyond them (the beliefs it shows), so that a report draws the episode without planning it again."""
+    domain = get_domain(config["domain"])
+    record = getattr(domain, "drawing_record", None)
+    episode = _episode_from_config(config, keep_beliefs=record is not None, domain=domain)
+    return episode.metrics() | (record(episode) if record is not None else {})
 
 
 def collect_job(config: dict[str, Any]) -> dict[str, Any]:
@@ -227,7 +237,7 @@ def collect_job(config: dict[str, Any]) -> dict[str, Any]:
     """
     config = {"planner": "pomcpow", "params": POMCPOWParams().to_dict(), "model": None,
               "n_particles": DEFAULT_PARTICLES, "keep_failures": 1.0, **config}
-    keep_failures = check_fraction("keep-failures", config["keep_failures"])
+    keep_failures = check_keep_failures(config["keep_failures"])
     ep = _episode_from_config(config, record=True)
     histories = HistoryBatch.concat([ep.executed_batch(), ep.simulated])
     if keep_failures < 1.0:
@@ -256,9 +266,9 @@ class _WithModelDirs:
 
 def adopt_earlier_keys(store: ResultsStore, configs: Sequence[dict[str, Any]]) -> int:
     """Store under its config's key every episode of ``configs`` that the store holds only under its
-    model's earlier key (the hash of the model's files, before the learned guides keyed their results by
-    ``model_identity``), so that a store made before that change is resumed, not computed again. The
-    earlier rows stay as they are. Returns how many episodes were adopted."""
+    model's earlier key (the hash of the model's files, ``files_hash``, for a planner that also has a
+    ``model_identity``), so that a store keyed by the files is resumed, not computed again. The earlier
+    rows stay as they are. Returns how many episodes were adopted."""
     todo = [c for c in configs if c.get("model") in _EARLIER_HASHES]
     if not todo:
         return 0
@@ -313,9 +323,15 @@ def summarise_results(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "sims_per_second_se": _mean_se(sps_each)[1]}
 
 
+def stored_results(store: ResultsStore, configs: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Config key -> stored result, for the episodes of ``configs`` the store holds."""
+    keys = {config_key(c) for c in configs}
+    return {r["key"]: r["result"] for r in store.rows(KIND) if r["key"] in keys}
+
+
 def summarise(store: ResultsStore, configs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One summary row per (planner, simulation budget) over the stored episodes of ``configs``."""
-    by_key = {r["key"]: r["result"] for r in store.rows(KIND)}
+    by_key = stored_results(store, configs)
     groups: dict[tuple[str, int | None], list[dict[str, Any]]] = {}
     for c in configs:
         res = by_key.get(config_key(c))
@@ -359,59 +375,44 @@ def plot_sweep(rows: Sequence[dict[str, Any]], path: str | Path, title: str = "l
     return save_figure(fig, path)
 
 
-def _draw_lightdark(ax: Any, episode: EpisodeResult) -> None:
-    """The light band (brighter where the noise is small) and the goal disk of light-dark."""
-    from matplotlib.patches import Circle
+@dataclass
+class StoredEpisode:
+    """An evaluation episode as its stored row holds it, with the fields a domain's drawing reads:
+    ``states`` (the stored ``path``), ``goal``, ``success``, ``steps`` and ``beliefs`` (step -> particles
+    of the beliefs its picture shows)."""
 
-    from selflearn.envs.lightdark import GOAL_RADIUS, noise_var
-
-    xs, ys = np.linspace(-3, 6, 300), np.linspace(-3, 7, 2)
-    light = -np.log(noise_var(xs))[None, :].repeat(2, axis=0)
-    ax.imshow(light, extent=(xs[0], xs[-1], ys[0], ys[-1]), origin="lower", aspect="auto", cmap="gray", alpha=0.6)
-    ax.add_patch(Circle(tuple(episode.goal), GOAL_RADIUS, color="tab:green", alpha=0.5, label="goal"))
-    ax.set_xlim(xs[0], xs[-1])
-    ax.set_ylim(ys[0], ys[-1])
-    ax.set_xlabel("x (light at x = 4)")
-    ax.set_ylabel("y")
+    seed: int
+    goal: np.ndarray
+    states: np.ndarray
+    success: bool
+    steps: int
+    beliefs: dict[int, np.ndarray]
 
 
-def plot_trajectory(episode: EpisodeResult, path: str | Path, belief_steps: int = 4, title: str | None = None,
+def trajectory_episode(config: dict[str, Any], stored: dict[str, dict[str, Any]] | None = None
+                       ) -> EpisodeResult | StoredEpisode:
+    """The episode of a job config to draw: read from ``stored`` (config key -> stored result, as
+    ``stored_results`` gives) when its row holds what the domain's picture needs (a ``beliefs`` field,
+    written by ``plan_episode_job`` for a domain with a ``drawing_record``); else the episode run again with
+    its beliefs kept (the same seed and config give the same episode): no stored row, a row without a
+    ``beliefs`` field, or a domain whose picture needs more than a row holds (the fetching domains' camera
+    images)."""
+    row = (stored or {}).get(config_key(config))
+    if row is not None and "beliefs" in row:
+        return StoredEpisode(int(config["seed"]), np.asarray(row["goal"], dtype=float),
+                             np.asarray(row["path"], dtype=float), bool(row["success"]), int(row["steps"]),
+                             {int(t): np.asarray(p, dtype=float) for t, p in row["beliefs"].items()})
+    return _episode_from_config(config, keep_beliefs=True)
+
+
+def plot_trajectory(episode: EpisodeResult | StoredEpisode, path: str | Path, title: str | None = None,
                     domain: str = "lightdark") -> Path:
-    """The true path and belief particles at a few steps: the plane for 2-D states (on light-dark with its
-    light band and goal disk), the first coordinate against the step otherwise."""
-    own = getattr(get_domain(domain), "plot_episode", None)       # a domain that draws its own episodes
+    """One episode's picture, drawn by its domain's ``plot_episode(episode, path, title)`` (light-dark: the
+    path and beliefs on the room's map; fetching: the camera and the scene at every step); for a domain
+    without one, the plain picture of the true path and belief particles (light-dark's without the room)."""
+    own = getattr(get_domain(domain), "plot_episode", None)
     if own is not None:
         return own(episode, path, title)
-    fig, ax = new_figure(size=(7, 5))
-    S = episode.states
-    planar = S.shape[1] >= 2
-    if domain == "lightdark":
-        _draw_lightdark(ax, episode)
-    if episode.beliefs:
-        idx = np.unique(np.linspace(0, len(episode.beliefs) - 1, belief_steps).round().astype(int))
-        for j, t in enumerate(idx):
-            P = episode.beliefs[t].particles
-            colour = _autumn(j / max(len(idx) - 1, 1))
-            xy = (P[:, 0], P[:, 1]) if planar else (np.full(len(P), t), P[:, 0])
-            ax.scatter(*xy, s=4, color=colour, alpha=0.6, label=f"belief t={t}")
-    xy = (S[:, 0], S[:, 1]) if planar else (np.arange(len(S)), S[:, 0])
-    ax.plot(*xy, "-o", color="tab:blue", ms=3, label="true path")
-    ax.plot(xy[0][0], xy[1][0], "s", color="tab:blue", ms=7)
-    if not planar:
-        ax.set_xlabel("step")
-        ax.set_ylabel("state")
-    outcome = f"success in {episode.steps} steps" if episode.success else f"failure after {episode.steps} steps"
-    ax.set_title(title or f"seed {episode.seed}: {outcome}")
-    ax.legend(loc="upper left", fontsize=7)
-    return save_figure(fig, path)
+    from selflearn.envs.lightdark import plot_episode
 
-
-def _autumn(x: float):
-    from selflearn.core.figures import pyplot
-
-    return pyplot().get_cmap("autumn")(x)
-
-
-def trajectory_episode(config: dict[str, Any]) -> EpisodeResult:
-    """Rerun a stored episode config with its beliefs kept (same seed, same episode) for plotting."""
-    return _episode_from_config(config, keep_beliefs=True)
+    return plot_episode(episode, path, title, room=False)

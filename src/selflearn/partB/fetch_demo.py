@@ -24,7 +24,7 @@ def run_fetch_demo(out: str | Path, episodes: int | None = None, sims: int | Non
     """Run the episodes (resumably), write the report and the picture; returns the report's path."""
     episodes = EPISODES if episodes is None else int(episodes)
     sims = SIMS if sims is None else int(sims)
-    from selflearn.envs.fetch.model import FAILURE_NAMES, glob
+    from selflearn.envs.fetch.scene import FAILURE_NAMES, global_fields
     from selflearn.partB import evaluator as P
     from selflearn.runs.executor import make_executor
     from selflearn.runs.store import ResultsStore
@@ -39,7 +39,7 @@ def run_fetch_demo(out: str | Path, episodes: int | None = None, sims: int | Non
     ep = P.trajectory_episode(configs[0])
     picture = P.plot_trajectory(ep, out / "episode.png", title=f"pomcpow, {sims} sims/step, seed {ep.seed}",
                                 domain=DOMAIN)
-    ended = "success" if ep.success else f"failure ({FAILURE_NAMES[int(glob(ep.states[-1])[2])]})"
+    ended = "success" if ep.success else f"failure ({FAILURE_NAMES[int(global_fields(ep.states[-1])[2])]})"
     lines = [f"# Object fetching ({DOMAIN}), a short run", "",
              f"Made by `{command or 'selflearn demo'}`: {episodes} episodes (seeds {seed}..{seed + episodes - 1}) of "
              f"unguided POMCPOW with the domain's defaults at {sims} simulations per step, 100 particles, executed "

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.envs.fetch import model as F
+from selflearn.envs.fetch.scene import FAILURE_NAMES, RUNNING, SUCCESS
 
 ENDINGS = ("success", "infeasible", "fell", "rash fetch", "non-target in goal", "out of actions")
 PLANNER_ORDER = ("pomcpow", "igp", "sf-pgp", "pgp")
@@ -36,11 +36,11 @@ FETCH_DOMAINS = ("fetch-known", "fetch-unknown")
 def ending(result: dict[str, Any]) -> str:
     """How one stored episode ended (from the global fields of its last true state)."""
     held, status, failure = result["path"][-1][-3:]
-    if int(status) == F.SUCCESS:
+    if int(status) == SUCCESS:
         return "success"
-    if int(status) == F.RUNNING:
+    if int(status) == RUNNING:
         return "out of actions"
-    return F.FAILURE_NAMES[int(failure)]
+    return FAILURE_NAMES[int(failure)]
 
 
 def _se(p: float, n: int) -> float:

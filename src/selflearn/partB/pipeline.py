@@ -11,14 +11,18 @@ evaluate all four planners against the number of simulations, run the data-size 
 
 Each step skips what is already on disk (pass ``fresh=True`` to redo); a model retrained to other weights
 is a new model to the store (results are keyed by the hash of the model's settings and weights,
-``planning.model_hash``). Defaults are sized to
-finish within an hour on two CPU cores (``docs/results/pgp`` has the measured time): 100 planning
-episodes of data at 100 simulations per step, data-size study on the first 10 and all 100 episodes
-(a study size above ``episodes``, e.g. ``data_sizes=(10, 100, 1000)``, collects the episodes it needs
-as well, extending a shorter histories file by the next seeds; the main models still train on the
-first ``episodes``), evaluation at
-{1, 10, 20, 40, 60, 80, 100} simulations with 100 paired-seed episodes per point (seeds 0..99; the
-collection uses seeds from 100000 so that no evaluation episode is in the training data).
+``evaluator.model_hash``). The steps read top to bottom: ``run_pipeline`` calls ``collect_step``,
+``train_step``, ``evaluate_step``, ``measure_guided_cost`` and ``report.write_report`` in turn; the job
+configs and the jobs come from :mod:`selflearn.partB.evaluator`, which imports nothing of this module or
+of the report, and the value checks from :mod:`selflearn.core.limits`.
+
+Defaults are sized to finish within an hour on two CPU cores (``docs/results/pgp`` has the measured
+time): 100 planning episodes of data at 100 simulations per step, data-size study on the first 10 and all
+100 episodes (a study size above ``episodes``, e.g. ``data_sizes=(10, 100, 1000)``, collects the episodes
+it needs as well, extending a shorter histories file by the next seeds; the main models train on the
+first ``episodes``), evaluation at {1, 10, 20, 40, 60, 80, 100} simulations with 100 paired-seed
+episodes per point (seeds 0..99; the collection uses seeds from 100000 so that no evaluation episode is
+in the training data).
 """
 
 from __future__ import annotations
@@ -34,17 +38,17 @@ from typing import Any
 import numpy as np
 
 from selflearn.core.errors import UserError
-from selflearn.partB import report as pgp_report
-from selflearn.partB import evaluator as planning
-from selflearn.partB.report import LEARNED
-from selflearn.runs.executor import make_executor
-from selflearn.runs.store import ResultsStore
 from selflearn.core.fileio import atomic_write_text, check_output_dir, check_output_file
-from selflearn.core.limits import MAX_SEED, check_seed
+from selflearn.core.limits import MAX_SEED, check_seed, check_whole
+from selflearn.core.progress import progress as progress_bar
+from selflearn.partB import evaluator as planning
+from selflearn.partB import report as pgp_report
+from selflearn.partB.report import LEARNED
+from selflearn.partB.verdicts import MIN_COMPARED_SIMS
 from selflearn.plan import DOMAINS, get_domain
 from selflearn.plan.history import HistoryBatch
-from selflearn.plan.pomcpow import POMCPOWParams
-from selflearn.core.progress import progress as progress_bar
+from selflearn.runs.executor import make_executor
+from selflearn.runs.store import ResultsStore
 
 EVAL_SIMS = (1, 10, 20, 40, 60, 80, 100)
 #: the planners of the paper's comparison
@@ -67,11 +71,12 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
     interrupted collection loses nothing, and the same call again collects only the missing seeds, then
     writes the same file an uninterrupted one would have (its ``collect_seconds`` adds up every attempt's
     wall time) and removes the folder."""
-    planning.check_counts(episodes=episodes, sims=sims, particles=n_particles, workers=workers)
+    for flag, n in (("--episodes", episodes), ("--sims", sims), ("--particles", n_particles), ("--workers", workers)):
+        check_whole(n, flag)
     check_seed(seed, "--seed", count=episodes)
-    planning.check_fraction("keep-failures", keep_failures)
+    planning.check_keep_failures(keep_failures)
     check_output_file(out_path, "dataset file")
-    p = POMCPOWParams.from_dict({**planning.with_domain_defaults(domain, params), "sims": sims})
+    p = planning.domain_params(domain, params, sims)
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
     settings = dict(domain=domain, planner="pomcpow", params=p.to_dict(), n_particles=n_particles,
                     keep_failures=keep_failures)
@@ -218,23 +223,6 @@ def _train_parallel(configs: list[dict[str, Any]], workers: int, ray_address: st
             yield outcome.result
 
 
-# ---- evaluation -------------------------------------------------------------------------------------
-def eval_configs(planner: str, sims: Sequence[int], episodes: int, seed: int, model_dir: str | Path | None,
-                 domain: str = "lightdark", params: dict[str, Any] | None = None,
-                 n_particles: int = planning.DEFAULT_PARTICLES) -> list[dict]:
-    """The evaluation episodes of one planner (a learned one from ``model_dir``, a model folder or a
-    folder of them), keyed by the hash of its model."""
-    return planning.plan_configs(domain, planner, sims, episodes, seed,
-                                 planning.parse_params(planning.with_domain_defaults(domain, params)),
-                                 None if model_dir is None else str(model_dir), n_particles)
-
-
-def run_evaluation(store: ResultsStore, configs: list[dict], workers: int = 1, ray_address: str | None = None,
-                   description: str = "planning episodes", progress: bool | None = None):
-    return planning.evaluate(store, configs, make_executor(workers, ray_address), show_progress=progress,
-                             description=description)
-
-
 # ---- the whole pipeline -----------------------------------------------------------------------------
 #: the ``--quick`` pipeline's time target on two cores, in minutes, on every domain
 QUICK_MINUTES = 10.0
@@ -283,12 +271,23 @@ class PipelineConfig:
         """Planning episodes the histories file must hold: the main models' and the largest study size."""
         return max(self.episodes, *self.data_sizes) if self.data_sizes else self.episodes
 
+    def episode_configs(self, planner: str, sims: Sequence[int], models: Path,
+                        episodes: int | None = None) -> list[dict[str, Any]]:
+        """The evaluation episodes of ``planner`` at ``sims`` (``evaluator.plan_configs``): paired seeds from
+        ``eval_seed`` (``eval_episodes`` of them unless ``episodes``), the domain's POMCPOW settings under
+        ``params``, a learned planner's model from the folder of model folders ``models``."""
+        return planning.plan_configs(self.domain, planner, sims, self.eval_episodes if episodes is None else episodes,
+                                     self.eval_seed, planning.domain_params(self.domain, self.params),
+                                     models if planner in LEARNED else None)
+
     def check(self) -> None:
         """Every setting that can be wrong, refused before any work starts."""
         get_domain(self.domain)  # an unknown domain: one UserError naming the registered ones
-        planning.check_counts(episodes=self.episodes, sims=self.collect_sims, eval_episodes=self.eval_episodes,
-                              workers=self.workers, **{k: v for k, v in self.train.items() if k == "steps"})
-        planning.check_fraction("keep-failures", self.keep_failures)
+        counts = {"--episodes": self.episodes, "--sims": self.collect_sims, "--eval-episodes": self.eval_episodes,
+                  "--workers": self.workers} | ({"--steps": self.train["steps"]} if "steps" in self.train else {})
+        for flag, n in counts.items():
+            check_whole(n, flag)
+        planning.check_keep_failures(self.keep_failures)
         if self.eval_episodes > MAX_SEED - self.eval_seed + 1:   # pgp run has no --seed: name the count
             raise UserError(f"--eval-episodes {self.eval_episodes} needs that many paired seeds from {self.eval_seed}, "
                             f"more than the seed range 0..{MAX_SEED} holds; give fewer episodes")
@@ -375,22 +374,19 @@ def evaluate_step(cfg: PipelineConfig, models: Path, store: ResultsStore, log: L
     models of each data size). Returns their configs; appends to ``ran`` how many episodes each run
     computed (0 when the store had them all)."""
     ran = [] if ran is None else ran
-    sweep: list[dict] = []
-    for planner in cfg.planners:
-        sweep += eval_configs(planner, cfg.eval_sims, cfg.eval_episodes, cfg.eval_seed,
-                              models if planner in LEARNED else None, cfg.domain, cfg.params)
-    summary = run_evaluation(store, sweep, cfg.workers, cfg.ray_address, 'evaluate', cfg.progress)
+    executor = make_executor(cfg.workers, cfg.ray_address)
+    sweep = [c for planner in cfg.planners for c in cfg.episode_configs(planner, cfg.eval_sims, models)]
+    summary = planning.evaluate(store, sweep, executor, show_progress=cfg.progress, description="evaluate")
     ran.append(summary.ran)
     log(f"evaluate: {summary}")
     study: dict[int, list[dict]] = {}
     if cfg.study_sims:
         for n in cfg.data_sizes:
             root = models if n == cfg.episodes else models / f"size{n}"
-            study[n] = [c for m in cfg.study_methods
-                        for c in eval_configs(m, cfg.study_sims, cfg.eval_episodes, cfg.eval_seed, root, cfg.domain,
-                                              cfg.params)]
+            study[n] = [c for m in cfg.study_methods for c in cfg.episode_configs(m, cfg.study_sims, root)]
         all_study = [c for cs in study.values() for c in cs]
-        summary = run_evaluation(store, all_study, cfg.workers, cfg.ray_address, 'data-size study', cfg.progress)
+        summary = planning.evaluate(store, all_study, executor, show_progress=cfg.progress,
+                                    description="data-size study")
         ran.append(summary.ran)
         log(f"data-size study: {summary}")
     return sweep, study
@@ -410,14 +406,13 @@ def measure_guided_cost(cfg: PipelineConfig, models: Path, log: Log, episodes: i
     which a busy machine inflates far less than wall time) per simulation of the whole episode (the
     search plus the belief update and the environment step every planner shares). The sweep's figure is
     wall time per simulation, measured by parallel workers at different moments; it is kept beside this."""
-    budgets = [s for s in cfg.eval_sims if s >= pgp_report.MIN_COMPARED_SIMS]
+    budgets = [s for s in cfg.eval_sims if s >= MIN_COMPARED_SIMS]
     planners = ["pomcpow"] + [p for p in cfg.planners if p in LEARNED]
     start = time.perf_counter()
     if not budgets or len(planners) < 2:  # no budget the comparisons read, or no guide to compare
         return dict(episodes=episodes, seeds=[cfg.eval_seed, cfg.eval_seed + episodes - 1], budgets=budgets, rows=[],
                     seconds=0.0)
-    configs = {(p, s): eval_configs(p, [s], episodes, cfg.eval_seed, models if p in LEARNED else None, cfg.domain,
-                                    cfg.params) for p in planners for s in budgets}
+    configs = {(p, s): cfg.episode_configs(p, [s], models, episodes) for p in planners for s in budgets}
     for p in planners:  # warm-up: load each checkpoint once, outside the measurement
         planning.plan_episode_job(configs[(p, budgets[0])][0])
     totals = {k: [0.0, 0, 0.0] for k in configs}  # cpu seconds, simulations, wall planning seconds

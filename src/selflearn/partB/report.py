@@ -6,7 +6,11 @@ episodes with standard errors, planning time per step, simulations per second, f
 budget), the cost of a guided simulation against an unguided one, the data-size study (preference
 against regression), trajectory plots per planner, and a check of the targets and the slides' three
 claims (:func:`claims`): comparisons between planners from paired episodes with the interval printed
-beside each verdict (``selflearn.partB.verdicts``), the cost and time targets from the summaries.
+beside each verdict (``selflearn.partB.verdicts``), the cost and time targets from the summaries (the
+time target is the one the domain declares, ``pipeline_minutes`` in its registration). The trajectory
+plots are drawn from the stored episodes (``evaluator.trajectory_episode``); an episode whose row lacks
+what its picture needs (a row without the ``beliefs`` field, or a fetching episode, whose camera images
+are not stored) is planned again with the same seed.
 """
 
 from __future__ import annotations
@@ -18,24 +22,20 @@ import platform
 import shutil
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from selflearn.partB import evaluator as planning
-from selflearn.partB import verdicts as paired
 from selflearn.core.figures import new_figure, save_figure
 from selflearn.core.fileio import atomic_write_text
+from selflearn.partB import evaluator as planning
+from selflearn.partB import verdicts as paired
+from selflearn.partB.verdicts import MIN_COMPARED_SIMS
+from selflearn.plan import DOMAINS
 
 #: the learned guides the PGP experiment trains and compares (the methods of ``selflearn.pgp.train``)
 LEARNED = ("pgp", "sf-pgp", "igp")
 #: a guided simulation may cost at most this many unguided ones (the target of the PGP experiment)
 MAX_GUIDED_COST = 4.0
-#: the pipeline's time target on two CPU cores, in minutes, where the domain does not declare its own
-#: (``pipeline_minutes`` in its registration: light-dark 60, the fetching domains 90)
-PIPELINE_MINUTES = 60
-#: the smallest budget the comparisons between planners read (1 simulation per step is noise)
-MIN_COMPARED_SIMS = 10
 
 Rows = list[dict]
 Claim = dict[str, str]
@@ -46,9 +46,9 @@ def _row(rows: Rows, planner: str, sims: int) -> dict | None:
 
 
 # ---- the checks, one function each --------------------------------------------------------------------
-def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict, cost: dict | None = None) -> list[Claim]:
+def guided_simulation_cost(rows: Rows, budgets: list[int], cost: dict | None = None) -> list[Claim]:
     """Target: a guided simulation costs at most MAX_GUIDED_COST unguided ones. The verdict reads the
-    like-for-like measurement (``pgp_pipeline.measure_guided_cost``: CPU time, planners interleaved on
+    like-for-like measurement (``pipeline.measure_guided_cost``: CPU time, planners interleaved on
     the same seeds in one process) when there is one; the sweep's wall-time ratio is printed beside it."""
     ratios = []
     for s in budgets:
@@ -76,9 +76,10 @@ def guided_simulation_cost(rows: Rows, budgets: list[int], timings: dict, cost: 
     return [dict(claim=claim, measured=text, verdict="met" if max(measured)[0] <= MAX_GUIDED_COST else "not met")]
 
 
-def pipeline_time(timings: dict, minutes: float = PIPELINE_MINUTES) -> list[Claim]:
-    """Target: collect, train and evaluate within ``minutes`` (the domain's) on two cores."""
-    if "pipeline" not in timings:
+def pipeline_time(timings: dict, minutes: float | None) -> list[Claim]:
+    """Target: collect, train and evaluate within ``minutes`` (the domain's) on two cores; no claim
+    without a target (a domain that declares none)."""
+    if "pipeline" not in timings or minutes is None:
         return []
     mins = timings["pipeline"] / 60
     return [dict(claim=f"target: the pipeline (collect, train, evaluate) finishes within {minutes:g} minutes "
@@ -89,12 +90,11 @@ def pipeline_time(timings: dict, minutes: float = PIPELINE_MINUTES) -> list[Clai
 
 
 def domain_targets(domain: str) -> dict[str, Any]:
-    """What the domain's registration declares about the experiment: its pipeline minutes and whether its
-    targets compare the planners at the top budget (the fetching domains)."""
-    from selflearn.plan import DOMAINS
-
+    """What the domain's registration declares about the experiment: its pipeline minutes (None where it
+    declares none) and whether its targets compare the planners at the top budget (the fetching domains)."""
     info = DOMAINS.get(domain).info if domain in DOMAINS.names() else {}
-    return dict(minutes=float(info.get("pipeline_minutes", PIPELINE_MINUTES)), at_top=bool(info.get("compare_at_top")))
+    minutes = info.get("pipeline_minutes")
+    return dict(minutes=None if minutes is None else float(minutes), at_top=bool(info.get("compare_at_top")))
 
 
 def claims(rows: Rows, timings: dict[str, float], sweep_episodes: paired.Table,
@@ -109,7 +109,8 @@ def claims(rows: Rows, timings: dict[str, float], sweep_episodes: paired.Table,
     target = domain_targets(domain)
     out = paired.top_budget_claims(sweep_episodes) if target["at_top"] else []
     out += paired.paired_claims(sweep_episodes, study_episodes)
-    return out + guided_simulation_cost(rows, budgets, timings, cost) + pipeline_time(timings, target["minutes"] if minutes is None else minutes)
+    return (out + guided_simulation_cost(rows, budgets, cost)
+            + pipeline_time(timings, target["minutes"] if minutes is None else minutes))
 
 
 # ---- figures ----------------------------------------------------------------------------------------
@@ -138,16 +139,18 @@ def _plot_study(study_rows: dict[int, Rows], train_info: dict[str, Any], path: P
     return save_figure(fig, path)
 
 
-def _trajectory_figures(out: Path, cfg: Any, sweep: list[dict]) -> list[str]:
-    """One trajectory PNG per planner and trajectory seed (the stored episode, rerun with its beliefs)."""
+def _trajectory_figures(out: Path, cfg: Any, store: Any, sweep: list[dict]) -> list[str]:
+    """One trajectory PNG per planner and trajectory seed, drawn from the stored episode
+    (``evaluator.trajectory_episode``: planned again only where the row lacks the picture's data)."""
+    picks = [c for c in sweep if c["params"]["sims"] == cfg.trajectory_sims and c["seed"] in cfg.trajectory_seeds]
+    stored = planning.stored_results(store, picks)
     names = []
     for planner in cfg.planners:
         for seed in cfg.trajectory_seeds:
-            c = next((c for c in sweep if c["planner"] == planner and c["params"]["sims"] == cfg.trajectory_sims
-                      and c["seed"] == seed), None)
+            c = next((c for c in picks if c["planner"] == planner and c["seed"] == seed), None)
             if c is None:
                 continue
-            ep = planning.trajectory_episode(c)
+            ep = planning.trajectory_episode(c, stored)
             name = f"trajectory_{planner}_seed{seed}.png"
             outcome = f"success in {ep.steps} steps" if ep.success else f"failure after {ep.steps} steps"
             planning.plot_trajectory(ep, out / name, title=f"{planner}, {cfg.trajectory_sims} sims, seed {seed}: {outcome}",
@@ -159,9 +162,7 @@ def _trajectory_figures(out: Path, cfg: Any, sweep: list[dict]) -> list[str]:
 # ---- the report -------------------------------------------------------------------------------------
 def _setup_lines(cfg: Any, ds: Any, timings: dict[str, float], command: str) -> list[str]:
     params = ds.meta.get("params", {})
-    from selflearn.partB.evaluator import with_domain_defaults
-
-    own = with_domain_defaults(cfg.domain, cfg.params)  # the domain's own settings under the user's
+    own = planning.with_domain_defaults(cfg.domain, cfg.params)  # the domain's own settings under the user's
     pomcpow = json.dumps(own) if own else "default (c=10, k_a=alpha_a=0.5, k_o=2, alpha_o=0.5, hint off)"
     title = {"lightdark": "light-dark"}.get(cfg.domain, cfg.domain)
     executed_success = float(ds.success[ds.executed].mean()) if ds.n_episodes else float("nan")
@@ -220,7 +221,7 @@ def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
 
 
 def _cost_lines(cost: dict | None) -> list[str]:
-    """The like-for-like guided-simulation cost table (``pgp_pipeline.measure_guided_cost``)."""
+    """The like-for-like guided-simulation cost table (``pipeline.measure_guided_cost``)."""
     if not cost or not cost.get("rows"):
         return []
     lines = ["## Cost of a guided simulation", "",
@@ -266,7 +267,7 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict
         src = out / "models" / m / "training_curve.png"
         if src.exists():
             shutil.copyfile(src, out / f"training_{m}.png")
-    traj = _trajectory_figures(out, cfg, sweep)
+    traj = _trajectory_figures(out, cfg, store, sweep)
     verdicts = claims(rows, timings, paired.outcomes(store, sweep),
                       {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost,
                       cfg.domain, cfg.minutes_target)

@@ -31,10 +31,10 @@ Table = dict[tuple[str, int], dict[int, dict[str, Any]]]
 
 def outcomes(store: Any, configs: Sequence[dict[str, Any]]) -> Table:
     """{(planner, sims): {seed: episode metrics}} for the stored episodes of ``configs``."""
-    from selflearn.partB.evaluator import KIND
+    from selflearn.partB.evaluator import stored_results
     from selflearn.runs.store import config_key
 
-    by_key = {r["key"]: r["result"] for r in store.rows(KIND)}
+    by_key = stored_results(store, configs)
     table: Table = {}
     for c in configs:
         res = by_key.get(config_key(c))

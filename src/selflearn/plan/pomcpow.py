@@ -196,12 +196,6 @@ class ObsNode:
         self.cache: dict[str, Any] = {}
 
     # ---- belief B(h) ------------------------------------------------------------------------------
-    def push(self, sp: np.ndarray, r: float, w: float) -> None:
-        """Append s' (with its reward) to B(h) with weight w = Z(o | s, a, s')."""
-        self.states.append(sp)
-        self.rewards.append(r)
-        self.cum.append((self.cum[-1] if self.cum else 0.0) + w)
-
     def sample(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
         """(s', r) drawn from B(h) by weight (uniformly if every weight underflowed to 0)."""
         cum = self.cum

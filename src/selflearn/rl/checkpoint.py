@@ -18,7 +18,6 @@ the config, so a checkpoint whose config.json was edited (to another method, say
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sys
 import uuid
@@ -36,20 +35,18 @@ from safetensors.torch import save_file as save_torch
 
 from selflearn.core.errors import UserError
 from selflearn.core.fileio import atomic_files
+from selflearn.core.keys import config_key
 from selflearn.rl.config import RunConfig
 
 FORMAT = 1
 FILES = ("config.json", "state.json", "weights.safetensors", "memory.safetensors")
 
 
-def config_key(config: dict[str, Any]) -> str:
-    """The hash of a config recorded with the weights: SHA-256 of its canonical JSON (as the results store's keys)."""
-    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(canonical.encode()).hexdigest()[:32]
-
-
 @dataclass
-class Checkpoint:
+class RunCheckpoint:
+    """A training run's checkpoint as ``load_checkpoint`` reads it: the config, state.json's counters and
+    generator states, the method's tensors and the replay memory's arrays."""
+
     config: RunConfig
     state: dict[str, Any]
     weights: dict[str, torch.Tensor]
@@ -111,7 +108,7 @@ def read_config(directory: str | Path) -> RunConfig:
         raise UserError(f"corrupt checkpoint {str(directory)!r}: {exc}") from None
 
 
-def load_checkpoint(directory: str | Path) -> Checkpoint:
+def load_checkpoint(directory: str | Path) -> RunCheckpoint:
     directory = Path(directory)
     config = read_config(directory)
     for name in FILES:
@@ -119,7 +116,7 @@ def load_checkpoint(directory: str | Path) -> Checkpoint:
             raise UserError(f"no checkpoint in {str(directory)!r}: {name} is missing; pass a folder written by --save")
     try:
         state = json.loads((directory / "state.json").read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError):
         raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json is not valid JSON") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise UserError(f"corrupt checkpoint {str(directory)!r}: state.json has no format {FORMAT} header")
@@ -141,7 +138,7 @@ def load_checkpoint(directory: str | Path) -> Checkpoint:
         if isinstance(exc, UserError):
             raise
         raise UserError(f"corrupt checkpoint {str(directory)!r}: {str(exc).splitlines()[0]}") from None
-    return Checkpoint(config, state, weights, memory)
+    return RunCheckpoint(config, state, weights, memory)
 
 
 def _check_counters(directory: Path, state: dict[str, Any]) -> None:

@@ -13,7 +13,7 @@ The flat keys users know keep working, in Python, TOML and on the command line::
 
 A flat key goes to the chosen component whose parameters declare it (``alpha`` to the base sampler,
 ``n_bits`` to the ``bitflip`` env, ``ou_sigma`` to ``ou``/``oua``); a key that only components *not*
-in this run declare (``ou_sigma`` with ``eg``) has no effect, as before; a key no component declares
+in this run declare (``ou_sigma`` with ``eg``) has no effect; a key no component declares
 is a one-line error listing the valid ones. Reading works the same way (``config.n_bits``,
 ``config.memory_base``), and a component compares equal to its name (``config.memory == "her"``).
 Nested dicts (what ``to_dict`` writes) are read back as they are.
@@ -33,6 +33,7 @@ from pydantic import (BaseModel, ConfigDict, Field, SerializeAsAny, ValidationEr
 
 from selflearn.envs.registry import ENVS
 from selflearn.core.errors import UserError
+from selflearn.core.fileio import check_input
 from selflearn.core.registry import ComponentParams, Entry, NoParams, Registry, booleans_stay_booleans
 from selflearn.rl.explore.registry import EXPLORATIONS
 from selflearn.rl.memory.registry import MEMORIES
@@ -156,10 +157,6 @@ class RunConfig(BaseModel):
         return flat
 
     # -- helpers ---------------------------------------------------------------------------------------
-    @property
-    def env_kind(self) -> str:
-        return self.env.name if is_alias(self.env.name) else "gym"
-
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able nested dict (the run's identity for ``config_key``)."""
         return self.model_dump(mode="json")
@@ -181,7 +178,7 @@ class RunConfig(BaseModel):
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "RunConfig":
-        """From ``to_dict``'s nested form, from flat keys, or from a mix (an old flat checkpoint config)."""
+        """From ``to_dict``'s nested form, from flat keys, or from a mix of the two."""
         if not isinstance(data, dict):
             raise UserError(f"a run config must be a table of keys, got {type(data).__name__}")
         return cls(**data)
@@ -189,12 +186,7 @@ class RunConfig(BaseModel):
     @classmethod
     def from_toml(cls, path: str | Path) -> "RunConfig":
         """Read a flat TOML file of RunConfig keys (a single ``[run]`` table is accepted too)."""
-        path = Path(path)
-        if not path.is_file():
-            from selflearn.core.fileio import not_there
-
-            raise UserError(f"config file {str(path)!r} {not_there(path)}; pass a TOML file of run keys such as "
-                            f"method = \"ddqn\"")
+        path = check_input(path, "config file", 'pass a TOML file of run keys such as method = "ddqn"')
         try:
             data = tomllib.loads(path.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
@@ -235,7 +227,7 @@ def _entries(names: dict[str, str | None]) -> dict[str, Entry | None]:
     """kind -> registry entry of the chosen components (None: an env that is a plain Gymnasium id, or no base)."""
     memory, base = memory_entries(names["memory"], names["memory_base"])
     # a base under a base memory would do nothing: refused, except the default "expr" and the memory's own
-    # name, which older checkpoints and the grids write for every memory (inert, as before)
+    # name, which flat configs (the grids', checkpoints' config.json) may carry for every memory: inert
     if base is None and names["memory_base"] not in (None, "expr", names["memory"]):
         from selflearn.rl.memory.registry import transform_names
 

@@ -31,6 +31,7 @@ import numpy as np
 from gymnasium import spaces
 
 from selflearn.core.errors import UserError
+from selflearn.core.fileio import check_input
 from selflearn.core.limits import check_whole
 from selflearn.rl.observation_checks import observation_checker
 
@@ -181,9 +182,7 @@ def build_graph(agent: Any):
             out = g.op("Add", [idx, g.const(np.array(int(act_space.start), np.int64))], "action")
             out_vi = h.make_tensor_value_info(out, T.INT64, ["N"])
         else:                                                                   # 21 values from low to high
-            from selflearn.rl import build as _build
-
-            n = int(getattr(_build, "N_TORQUES", 21))
+            from selflearn.rl.build import N_TORQUES as n
             lo, hi = float(np.ravel(act_space.low)[0]), float(np.ravel(act_space.high)[0])
             table = np.linspace(lo, hi, n, dtype=np.float32).reshape(n, *act_space.shape)
             out = g.op("Gather", [g.const(table, "torques"), idx], "action", axis=0)
@@ -232,12 +231,7 @@ def session(path: str | Path, threads: int = 1):
     threads = check_whole(threads, "threads")
     if not isinstance(path, (str, Path)):
         raise UserError(f"session needs the path of an ONNX model file, got {type(path).__name__}")
-    path = Path(path)
-    if not path.is_file():
-        from selflearn.core.fileio import not_there
-
-        raise UserError(f"ONNX model file {str(path)!r} {not_there(path)}; write one with export_onnx or "
-                        f"'selflearn export'")
+    path = check_input(path, "ONNX model file", "write one with export_onnx or 'selflearn export'")
     try:
         import onnxruntime as ort
         from onnxruntime.capi import onnxruntime_pybind11_state as ort_state

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from selflearn.core.errors import UserError, unknown
 from selflearn.core.registry import Entry
 from selflearn.rl.explore.registry import EXPLORATIONS, valid_for
-from selflearn.rl.memory.hindsight import is_goal_env as is_goal_space  # the dict of observation/achieved/desired goal
+from selflearn.rl.memory.hindsight import is_goal_space  # the dict of observation/achieved/desired goal
 from selflearn.rl.memory.registry import MEMORIES, base_names
 from selflearn.rl.methods.registry import METHODS
 

@@ -14,9 +14,9 @@
         memory.end_episode(); greedy evaluation every eval_every episodes; callback(event)
 
 ``train(config)`` returns a JSON-able result: greedy evaluation, episodes, env steps, seconds, the
-per-episode metrics and the evaluation curve. ``evaluate_greedy`` is the reusable greedy test. A run
-saves checkpoints (``save_dir``) and continues one exactly (``resume_dir``): same config and seed, same
-numbers, interrupted or not.
+per-episode metrics and the evaluation curve (built by ``run_result``). ``evaluate_greedy`` is the
+reusable greedy test, seeded by ``eval_seed``. A run saves checkpoints (``save_dir``) and continues one
+exactly (``resume_dir``): same config and seed, same numbers, interrupted or not.
 """
 
 from __future__ import annotations
@@ -46,8 +46,14 @@ CHECKPOINT_SECONDS = 120.0  # ... or after 2 minutes of training since the last 
 EVAL_SEED_STRIDE = 1_000_003  # evaluation seed = seed * stride + tag: distinct per (seed, evaluation), a prime
 
 
-class Agent:
-    """The greedy policy of a run: env observation -> the method's greedy action."""
+def eval_seed(seed: int, tag: int) -> int:
+    """The seed of a run's greedy evaluation ``tag`` (the episode it follows; -1 for the final one): it
+    depends on (run seed, tag) alone, so an evaluation does not depend on earlier ones."""
+    return (seed * EVAL_SEED_STRIDE + tag) % (2**31)
+
+
+class GreedyPolicy:
+    """The greedy policy of a run: env observation -> the memory's network input -> the method's greedy action."""
 
     def __init__(self, method: Any, memory: Any):
         self.method, self.memory = method, memory
@@ -56,12 +62,13 @@ class Agent:
         return self.method.act(self.memory.policy_input(obs))
 
 
-def evaluate_greedy(agent: Agent, env: gym.Env, episodes: int, max_steps: int | None = None,
+def evaluate_greedy(agent: Any, env: gym.Env, episodes: int, max_steps: int | None = None,
                     seed: int | None = None) -> dict[str, Any]:
-    """Run the greedy policy for ``episodes`` episodes (at most ``max_steps`` steps each, else until the env
-    ends them). Returns mean/std of the summed rewards, mean length, and the success rate when the env
-    reports ``info["is_success"]`` (success = the flag was set at some step of the episode, e.g. bit-flip's
-    target reached within ``max_steps`` = n flips; the bit-flip test env also ends the episode there).
+    """Run the greedy policy ``agent.act`` (a ``GreedyPolicy``, a ``selflearn.Agent``) for ``episodes``
+    episodes (at most ``max_steps`` steps each, else until the env ends them). Returns mean/std of the
+    summed rewards, mean length, and the success rate when the env reports ``info["is_success"]``
+    (success = the flag was set at some step of the episode, e.g. bit-flip's target reached within
+    ``max_steps`` = n flips; the bit-flip test env also ends the episode there).
     ``seed`` seeds the first reset, so an evaluation is reproducible on its own (None: unseeded). Bad
     arguments are a UserError (``check_greedy_args``)."""
     episodes, max_steps, seed = check_greedy_args(episodes, max_steps, seed)
@@ -99,7 +106,8 @@ def check_greedy_args(episodes: Any, max_steps: Any = None, seed: Any = None) ->
 
 
 def greedy_summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:
-    """A greedy evaluation's figures from its episodes (``evaluate_greedy``; lockstep groups share it)."""
+    """A greedy evaluation's figures from its episodes' returns, lengths and successes (None: the env
+    reports none): of ``evaluate_greedy`` and of every agent of a lockstep group."""
     has_success = all(s is not None for s in successes)
     return {
         "episodes": episodes,
@@ -139,7 +147,7 @@ class Trainer:
         self.parts: Parts = build(config)
         self.env, self.eval_env = self.parts.env, self.parts.eval_env
         self.memory, self.method, self.exploration = self.parts.memory, self.parts.method, self.parts.exploration
-        self.agent = Agent(self.method, self.memory)
+        self.agent = GreedyPolicy(self.method, self.memory)
         self.episode = 0
         self.env_steps = 0
         self.updates = 0
@@ -188,9 +196,9 @@ class Trainer:
 
     # -- evaluation ----------------------------------------------------------------------------------
     def evaluate(self, episodes: int | None = None, tag: int | None = None) -> dict[str, Any]:
-        """Greedy test, seeded by (seed, tag) so that it does not depend on earlier evaluations."""
-        tag = self.episode if tag is None else tag
-        seed = (self.config.seed * EVAL_SEED_STRIDE + tag) % (2**31)
+        """Greedy test seeded by ``eval_seed(seed, tag)`` (tag: the episodes done), so that it does not depend
+        on earlier evaluations."""
+        seed = eval_seed(self.config.seed, self.episode if tag is None else tag)
         return evaluate_greedy(self.agent, self.eval_env, episodes or self.config.eval_episodes, None, seed=seed)
 
     # -- the loop ------------------------------------------------------------------------------------
@@ -336,9 +344,7 @@ class Trainer:
             raise NonFiniteError(f"the learning diverged: non-finite TD error or return in episode {self.episode} "
                                  f"({c.method} on {c.env}); {self._lower_lr()}; {self._kept()}")
         self.env_steps = t
-        return {"episode": self.episode, "return": float(ep_return), "length": ep_len, "env_steps": t,
-                "success": success, "explore": exploration.level(t),
-                "td_abs_mean": td_sum / td_count if td_count else None, "seconds": None}
+        return episode_row(self.episode, ep_return, ep_len, t, success, exploration.level(t), td_sum, td_count)
 
     def _check_observation(self, obs: Any, when: str) -> None:
         """Refuse an env observation whose shape is not its declared observation_space's (Box, and the Box parts
@@ -367,29 +373,55 @@ class Trainer:
         if not every or self.episode % every:
             return None
         ev = self.evaluate()
-        self.eval_curve.append({"episode": self.episode, "env_steps": self.env_steps,
-                                **{k: v for k, v in ev.items() if k != "returns"}})
+        self.eval_curve.append(curve_row(self.episode, self.env_steps, ev))
         return ev
 
     def result(self, final: dict[str, Any], stopped_early: bool = False) -> dict[str, Any]:
-        c = self.config
-        return {
-            "config": c.to_dict(),
-            "env": c.env.name, "method": c.method.name, "memory": c.memory.name, "explore": c.explore.name,
-            "success_rate": final["success_rate"],
-            "mean_return": final["mean_return"],
-            "std_return": final["std_return"],
-            "final_eval": final,
-            "episodes": self.episode,
-            "env_steps": self.env_steps,
-            "updates": self.updates,
-            "seconds": self.seconds,
-            "steps_per_second": self.env_steps / self.seconds if self.seconds > 0 else None,
-            "stopped_early": stopped_early,
-            "episode_limit": episode_limit(self.env),
-            "metrics": self.metrics,
-            "eval_curve": self.eval_curve,
-        }
+        return run_result(self.config, final, episodes=self.episode, env_steps=self.env_steps, updates=self.updates,
+                          seconds=self.seconds, stopped_early=stopped_early, episode_limit=episode_limit(self.env),
+                          metrics=self.metrics, eval_curve=self.eval_curve)
+
+
+def episode_row(episode: int, ep_return: float, length: int, env_steps: int, success: bool | None, explore: float,
+                td_sum: float, td_count: int, seconds: float | None = None) -> dict[str, Any]:
+    """One row of a result's ``metrics``: the episode's return, length, env steps at its end, success (None:
+    the env reports none), exploration level, mean |TD| of its updates (None without one) and seconds."""
+    return {"episode": episode, "return": float(ep_return), "length": int(length), "env_steps": env_steps,
+            "success": success, "explore": explore, "td_abs_mean": td_sum / td_count if td_count else None,
+            "seconds": seconds}
+
+
+def curve_row(episode: int, env_steps: int, evaluation: dict[str, Any]) -> dict[str, Any]:
+    """One row of a result's ``eval_curve``: a greedy evaluation after ``episode`` episodes, without its
+    per-episode returns."""
+    return {"episode": episode, "env_steps": env_steps, **{k: v for k, v in evaluation.items() if k != "returns"}}
+
+
+def run_result(config: RunConfig, final: dict[str, Any], *, episodes: int, env_steps: int, updates: int,
+               seconds: float, stopped_early: bool, episode_limit: int | None, metrics: list[dict[str, Any]],
+               eval_curve: list[dict[str, Any]]) -> dict[str, Any]:
+    """The JSON-able result of one run (``train``; every agent of a lockstep group): its config and
+    component names, the final greedy evaluation ``final`` (its success rate and returns also at the top),
+    the counters, the wall time, the per-episode metrics (``episode_row``) and the evaluation curve
+    (``curve_row``)."""
+    c = config
+    return {
+        "config": c.to_dict(),
+        "env": c.env.name, "method": c.method.name, "memory": c.memory.name, "explore": c.explore.name,
+        "success_rate": final["success_rate"],
+        "mean_return": final["mean_return"],
+        "std_return": final["std_return"],
+        "final_eval": final,
+        "episodes": episodes,
+        "env_steps": env_steps,
+        "updates": updates,
+        "seconds": seconds,
+        "steps_per_second": env_steps / seconds if seconds > 0 else None,
+        "stopped_early": stopped_early,
+        "episode_limit": episode_limit,
+        "metrics": metrics,
+        "eval_curve": eval_curve,
+    }
 
 
 def train(config: RunConfig, callback: Callable[[dict[str, Any]], Any] | None = None,

@@ -15,19 +15,24 @@ from __future__ import annotations
 
 import sqlite3
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from selflearn.runs.executor import Job, LocalExecutor, RayExecutor
+from selflearn.runs.executor import Job, JobOutcome, LocalExecutor, RayExecutor
 from selflearn.runs.store import LEASE_SECONDS, LeaseHolder, LeaseKeeper, ResultsStore, config_key
 from selflearn.core.progress import progress
 
 WAIT_POLL_S = 2.0  # how often a driver looks whether the jobs another driver computes have finished
 
 
+Members = Callable[[dict[str, Any]], Sequence[dict[str, Any]]]
+
+
 @dataclass
 class GridSummary:
+    """Counts of stored rows: a job of several members (``members``) counts each of them."""
+
     total: int
     skipped: int
     ran: int
@@ -41,46 +46,70 @@ class GridSummary:
 
 def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], fn: Job,
              executor: LocalExecutor | RayExecutor, description: str = "jobs", show_progress: bool | None = None,
-             lease_seconds: float = LEASE_SECONDS, wait_poll_s: float = WAIT_POLL_S) -> GridSummary:
+             lease_seconds: float = LEASE_SECONDS, wait_poll_s: float = WAIT_POLL_S,
+             members: Members | None = None) -> GridSummary:
     """Run the configs not yet stored with status ok; see the module docstring. ``show_progress=False``
-    prints nothing; None or True print progress (a bar on a terminal, plain lines otherwise)."""
+    prints nothing; None or True print progress (a bar on a terminal, plain lines otherwise). With
+    ``members`` each config is a job of several stored rows (module docstring)."""
     finished = store.finished_keys(kind)
     unique: dict[str, dict[str, Any]] = {}
     for c in configs:
         unique.setdefault(config_key(c), c)
-    todo = {k: c for k, c in unique.items() if k not in finished}
-    skipped = len(unique) - len(todo)
+    rows_of = {k: [k] if members is None else [config_key(m) for m in members(c)]  # job key -> its rows' keys
+               for k, c in unique.items()}
+    todo = {k: c for k, c in unique.items() if any(m not in finished for m in rows_of[k])}
+    total = sum(len(v) for v in rows_of.values())
+    to_run = sum(len(rows_of[k]) for k in todo)
+    skipped = total - to_run
     counts = {"ran": 0, "failed": 0, "elsewhere": 0}
-    busy: dict[str, LeaseHolder] = {}  # key -> the other driver computing it
+    busy: dict[str, LeaseHolder] = {}  # job key -> the other driver computing it
     enabled = show_progress is not False and bool(todo)
     workers = getattr(executor, "workers", None) or getattr(executor, "max_in_flight", 1)
 
     def leased(keys: list[str]) -> Iterator[dict[str, Any]]:
-        """The configs of ``keys`` this driver may run now, leased one by one as the executor takes them."""
+        """The jobs of ``keys`` this driver may run now, leased one by one as the executor takes them."""
         for k in keys:
-            answer = store.try_lease(kind, k, lease_seconds)
-            if answer.status == "finished":  # another driver stored it since we looked
-                counts["elsewhere"] += 1
-                bar.advance(1, info=_info(counts))
-            elif answer.status == "busy":
-                busy[k] = answer.holder
+            taken, holder, reclaimed, stored = [], None, False, 0
+            for m in rows_of[k]:
+                answer = store.try_lease(kind, m, lease_seconds)
+                if answer.status == "busy":
+                    holder = answer.holder
+                    break
+                if answer.status == "finished":
+                    stored += 1
+                else:
+                    taken.append(m)
+                    reclaimed = reclaimed or answer.reclaimed
+            if holder is not None:
+                if taken:
+                    store.release_leases(set(taken))
+                busy[k] = holder
+            elif stored == len(rows_of[k]):  # another driver stored it since we looked
+                counts["elsewhere"] += stored
+                bar.advance(stored, info=_info(counts))
             else:
-                if answer.reclaimed:
+                if reclaimed:
                     bar.print(f"{description}: taking over {k[:8]}, whose driver stopped renewing its lease")
                 yield todo[k]
 
     def run(keys: list[str]) -> None:
         for outcome in executor.map_unordered(fn, leased(keys)):
-            store.put(kind, outcome.config, outcome.result, outcome.error, outcome.seconds)
-            counts["ran"] += 1
-            if outcome.error is not None:
-                counts["failed"] += 1
-                bar.print(f"failed {config_key(outcome.config)[:8]}: {outcome.error.splitlines()[0]}")
-            bar.advance(1, info=_info(counts))
+            rows = [(outcome.config, outcome.result, outcome.error, outcome.seconds)] if members is None else \
+                _rows(outcome, members)
+            for config, result, error, seconds in rows:
+                store.put(kind, config, result, error, seconds)
+            errors = [error for _, _, error, _ in rows if error is not None]
+            counts["ran"] += len(rows)
+            if errors:
+                counts["failed"] += len(errors)
+                cells = f" ({len(errors)} of {len(rows)} rows)" if members is not None else ""
+                bar.print(f"failed {config_key(outcome.config)[:8]}{cells}: {errors[0].splitlines()[0]}")
+            bar.advance(len(rows), info=_info(counts))
 
-    with progress(description, total=len(todo), enabled=enabled) as bar, LeaseKeeper(store, lease_seconds):
+    with progress(description, total=to_run, enabled=enabled) as bar, LeaseKeeper(store, lease_seconds):
         if todo:
-            bar.print(f"{description}: {len(unique)} in all, {skipped} already finished, {len(todo)} to run "
+            jobs = "" if members is None else f" ({len(unique)} jobs, {len(todo)} to run)"
+            bar.print(f"{description}: {total} in all, {skipped} already finished, {to_run} to run{jobs} "
                       f"on {workers} worker(s); store {store.path}")
         try:
             run(list(todo))
@@ -102,8 +131,25 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
                 store.release_leases()  # Ctrl-C or an error: nothing of ours stays leased
             except sqlite3.Error:  # the store failed (full disk): the leases expire by themselves
                 pass
-    return GridSummary(total=len(unique), skipped=skipped, ran=counts["ran"], failed=counts["failed"],
+    return GridSummary(total=total, skipped=skipped, ran=counts["ran"], failed=counts["failed"],
                        elsewhere=counts["elsewhere"])
+
+
+def _rows(outcome: JobOutcome, members: Members) -> list[tuple[dict[str, Any], dict[str, Any] | None, str | None, float]]:
+    """The stored rows of a job of several members: (config, result, error, seconds) per member."""
+    cells = list(members(outcome.config))
+    error = outcome.error
+    if error is None:
+        results = (outcome.result or {}).get("results")
+        if not isinstance(results, list) or len(results) != len(cells):
+            got = len(results) if isinstance(results, list) else "no"
+            error = f"ValueError: the job returned {got} results for its {len(cells)} members"
+    if error is not None:
+        return [(c, None, error, outcome.seconds) for c in cells]
+    seconds = outcome.result.get("seconds")
+    if not isinstance(seconds, list) or len(seconds) != len(cells):
+        seconds = [None] * len(cells)
+    return [(c, r, None, outcome.seconds if s is None else float(s)) for c, r, s in zip(cells, results, seconds)]
 
 
 def _info(counts: dict[str, int]) -> str:

@@ -22,7 +22,6 @@ Finishing a job writes its row and drops its lease in one transaction.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import os
 import socket
@@ -35,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from selflearn.core.errors import UserError
+from selflearn.core.keys import config_key  # the rows' key; imported from here by the grids and reports
 
 FORMAT_NAME = "selflearn.results"
 SCHEMA_VERSION = 2
@@ -73,12 +73,6 @@ COMMIT;
 """
 RUNS_COLUMNS = ("key", "kind", "config", "status", "result", "error", "seconds", "finished_at")
 _OWN_TABLES = {"selflearn_meta", "runs", "leases"}
-
-
-def config_key(config: dict[str, Any]) -> str:
-    """Stable identity of a job: SHA-256 of its canonical JSON (sorted keys, no whitespace)."""
-    canonical = json.dumps(config, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(canonical.encode()).hexdigest()[:32]
 
 
 # ---- recognising a store ------------------------------------------------------------------------------

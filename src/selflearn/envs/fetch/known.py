@@ -4,15 +4,15 @@ Cuboids whose sizes are fixed per class and known to the agent: the target (clas
 6 x 6 x 12 cm box, every non-target (class 1) an 8 x 16 x 20 cm box. One target and two non-targets
 by default, as the reference (``n_occluders`` for more). Only the poses are uncertain: the belief fits
 the visible objects to the image and samples the hidden target where the image allows it. Scene,
-actions, rewards, observation and likelihood: :mod:`selflearn.envs.fetch.model`.
+actions, rewards, observation and likelihood: the modules of :mod:`selflearn.envs.fetch`.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from selflearn.envs.fetch.model import BOX, PIPELINE_MINUTES, POMCPOW_DEFAULTS, WORLDS, FetchDomain
-from selflearn.plan.registry import DOMAINS
+from selflearn.envs.fetch.domain import FetchDomain, fetch_domain
+from selflearn.envs.fetch.scene import BOX
 
 TARGET_HALF = (0.03, 0.03, 0.06)
 OCCLUDER_HALF = (0.04, 0.08, 0.10)
@@ -34,11 +34,8 @@ def known_shapes(n_objects: int):
     return shapes
 
 
-@DOMAINS.register("fetch-known", description="fetch a hidden target from a shelf; object classes of known size",
-                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
-                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True, policy_phase=True)
+@fetch_domain("fetch-known", "fetch a hidden target from a shelf; object classes of known size")
 class FetchKnownDomain(FetchDomain):
     """Samples fetch-known problems: 1 target + ``n_occluders`` (2) boxes of known size, target hidden."""
 
-    name = "fetch-known"
     shapes = staticmethod(known_shapes)

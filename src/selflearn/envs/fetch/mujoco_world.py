@@ -1,7 +1,7 @@
 """MuJoCo as the world and the referee of object fetching (PGP slides 2, 17, 20-22; docs/fetching.md): physics, CPU ray casting, no OpenGL.
 
 ``MujocoWorld(model, s)`` builds a MuJoCo scene (an MJCF string) of the same shelf, back plate, goal
-platform, floor and objects as the analytic state ``s`` (:mod:`selflearn.envs.fetch.model`):
+platform, floor and objects as the analytic state ``s`` (:mod:`selflearn.envs.fetch.scene`):
 every object is a free body (box, vertical cylinder, or an L-shape of two boxes) with its origin at its
 centre of mass. The analytic model is *not* consulted while executing:
 
@@ -21,7 +21,7 @@ centre of mass. The analytic model is *not* consulted while executing:
 ``check_agreement(domain, pairs, seed)`` samples (state, action) pairs (states reached by the domain's
 random policy from sampled problems, actions from that policy) and compares the analytic outcome
 (feasible, fell, success) with MuJoCo's on each, counting every kind of disagreement.
-``mj_multiRay``'s signature gained a ``normal`` argument in mujoco 4: :func:`multi_ray` wraps the call.
+``mj_multiRay`` takes a ``normal`` argument in mujoco 4 and none in 3.x: :func:`multi_ray` wraps the call.
 """
 
 from __future__ import annotations
@@ -32,8 +32,16 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.envs.fetch import model as F
 from selflearn.core.errors import UserError
+from selflearn.envs.fetch.camera import DEPTH_NOISE, EYE, MAX_DEPTH, ray_directions
+from selflearn.envs.fetch.geometry import local_parts
+from selflearn.envs.fetch.guide import policy_action
+from selflearn.envs.fetch.scene import (BACK_THICK, BACK_TOP, FAILURE, FAIL_FELL, FAIL_INFEASIBLE,
+                                        FAIL_NONTARGET_GOAL, FAIL_RASH, FALLEN, FALL_Z, GOAL_C, GOAL_HALF, GOAL_TOP,
+                                        LIFT, P3, RUNNING, R_FAILURE, R_STEP, R_SUCCESS, SHELF_TOP, SHELF_X0,
+                                        SHELF_X1, SHELF_Y, SUCCESS, X, Y, YAW, base_z, global_fields, in_goal,
+                                        objects, support_of, wrap)
+from selflearn.envs.fetch.transition import transition
 
 TIMESTEP = 0.002
 DRAG_SPEED = 0.5
@@ -48,7 +56,7 @@ def _mujoco():
     try:
         import mujoco
     except ImportError as exc:  # pragma: no cover - a declared dependency
-        raise UserError("the MuJoCo world needs the 'mujoco' package (pip install 'mujoco>=3.1,<5')") from exc
+        raise UserError("the MuJoCo world needs the 'mujoco' package (pip install 'mujoco>=4.0.1,<5')") from exc
     return mujoco
 
 
@@ -64,9 +72,9 @@ def multi_ray(m, d, pnt: np.ndarray, vec: np.ndarray) -> tuple[np.ndarray, np.nd
     flat = np.ascontiguousarray(vec, dtype=np.float64).reshape(-1)
     p = np.asarray(pnt, dtype=np.float64)
     if _has_normal():
-        mujoco.mj_multiRay(m, d, p, flat, None, 1, -1, geomid, dist, None, n, F.MAX_DEPTH)
+        mujoco.mj_multiRay(m, d, p, flat, None, 1, -1, geomid, dist, None, n, MAX_DEPTH)
     else:  # mujoco 3.x
-        mujoco.mj_multiRay(m, d, p, flat, None, 1, -1, geomid, dist, n, F.MAX_DEPTH)
+        mujoco.mj_multiRay(m, d, p, flat, None, 1, -1, geomid, dist, n, MAX_DEPTH)
     return dist, geomid
 
 
@@ -87,21 +95,21 @@ def _has_normal() -> bool:
 def scene_xml(s: np.ndarray) -> str:
     """The MJCF of a fetch state: static shelf, back plate, goal platform, floor; one free body per object."""
     s = np.asarray(s, dtype=float)
-    O, G = F.objects(s), F.glob(s)
+    O, G = objects(s), global_fields(s)
     held = int(G[0])
-    cx = (F.SHELF_X0 + F.SHELF_X1) / 2
-    hx = (F.SHELF_X1 - F.SHELF_X0) / 2
-    parts = F.local_parts(O[None])[0]
+    cx = (SHELF_X0 + SHELF_X1) / 2
+    hx = (SHELF_X1 - SHELF_X0) / 2
+    parts = local_parts(O[None])[0]
     bodies = []
     for k in range(len(O)):
         o = O[k]
-        hz = o[F.P3]
+        hz = o[P3]
         if k == held:
             pos = (PARK[0], PARK[1] + 0.5 * k, PARK[2])
         else:
-            zb = float(F.base_z(np.array(o[F.X]), np.array(o[F.Y])))
-            pos = (o[F.X], o[F.Y], zb + hz if o[F.FALLEN] < 0.5 else hz)
-        if o[F.FALLEN] > 0.5 and k != held:
+            zb = float(base_z(np.array(o[X]), np.array(o[Y])))
+            pos = (o[X], o[Y], zb + hz if o[FALLEN] < 0.5 else hz)
+        if o[FALLEN] > 0.5 and k != held:
             pos = (PARK[0] + 1.0, PARK[1] + 0.5 * k, hz)
         geoms = []
         for j in range(2):
@@ -112,20 +120,20 @@ def scene_xml(s: np.ndarray) -> str:
                 geoms.append(f'<geom name="obj{k}_{j}" type="cylinder" size="{phx:.5f} {hz:.5f}" pos="{lx:.5f} {ly:.5f} 0"/>')
             else:
                 geoms.append(f'<geom name="obj{k}_{j}" type="box" size="{phx:.5f} {phy:.5f} {hz:.5f}" pos="{lx:.5f} {ly:.5f} 0"/>')
-        yaw = o[F.YAW]
+        yaw = o[YAW]
         bodies.append(f'<body name="obj{k}" pos="{pos[0]:.5f} {pos[1]:.5f} {pos[2]:.5f}" euler="0 0 {yaw:.6f}">'
                       f'<freejoint name="free{k}"/>{"".join(geoms)}</body>')
-    gx, gy = F.GOAL_C
+    gx, gy = GOAL_C
     return f"""<mujoco model="fetch">
   <option timestep="{TIMESTEP}" gravity="0 0 -9.81"/>
   <compiler angle="radian"/>
   <default><geom friction="{FRICTION} 0.005 0.0001" density="500" condim="3"/></default>
   <worldbody>
     <geom name="floor" type="plane" size="3 3 0.1"/>
-    <geom name="shelf" type="box" size="{hx:.5f} {F.SHELF_Y:.5f} {F.SHELF_TOP / 2:.5f}" pos="{cx:.5f} 0 {F.SHELF_TOP / 2:.5f}"/>
-    <geom name="back" type="box" size="{F.BACK_THICK / 2:.5f} {F.SHELF_Y:.5f} {F.BACK_TOP / 2:.5f}"
-          pos="{F.SHELF_X1 + F.BACK_THICK / 2:.5f} 0 {F.BACK_TOP / 2:.5f}"/>
-    <geom name="goal" type="box" size="{F.GOAL_HALF:.5f} {F.GOAL_HALF:.5f} {F.GOAL_TOP / 2:.5f}" pos="{gx} {gy} {F.GOAL_TOP / 2:.5f}"/>
+    <geom name="shelf" type="box" size="{hx:.5f} {SHELF_Y:.5f} {SHELF_TOP / 2:.5f}" pos="{cx:.5f} 0 {SHELF_TOP / 2:.5f}"/>
+    <geom name="back" type="box" size="{BACK_THICK / 2:.5f} {SHELF_Y:.5f} {BACK_TOP / 2:.5f}"
+          pos="{SHELF_X1 + BACK_THICK / 2:.5f} 0 {BACK_TOP / 2:.5f}"/>
+    <geom name="goal" type="box" size="{GOAL_HALF:.5f} {GOAL_HALF:.5f} {GOAL_TOP / 2:.5f}" pos="{gx} {gy} {GOAL_TOP / 2:.5f}"/>
     {''.join(bodies)}
   </worldbody>
 </mujoco>"""
@@ -162,19 +170,19 @@ class MujocoWorld:
             if b in self.body:
                 self.geom_obj[g] = self.body.index(b)
         self.back_geom = mujoco.mj_name2id(self.m, mujoco.mjtObj.mjOBJ_GEOM, "back")
-        self.held = int(F.glob(s)[0])
-        self.status, self.failure = int(F.glob(s)[1]), int(F.glob(s)[2])
-        self.fallen = F.objects(s)[:, F.FALLEN] > 0.5
-        self.rays = F.ray_directions(model.image)
+        self.held = int(global_fields(s)[0])
+        self.status, self.failure = int(global_fields(s)[1]), int(global_fields(s)[2])
+        self.fallen = objects(s)[:, FALLEN] > 0.5
+        self.rays = ray_directions(model.image)
 
     # ---- sensing ------------------------------------------------------------------------------------
     def observe(self, rng: np.random.Generator | None) -> np.ndarray:
-        dist, geom = multi_ray(self.m, self.d, F.EYE, self.rays)
-        depth = np.where(dist < 0, F.MAX_DEPTH, np.minimum(dist, F.MAX_DEPTH))
+        dist, geom = multi_ray(self.m, self.d, EYE, self.rays)
+        depth = np.where(dist < 0, MAX_DEPTH, np.minimum(dist, MAX_DEPTH))
         obj = np.where(geom >= 0, self.geom_obj[np.maximum(geom, 0)], -1)
         seg = np.where((obj >= 0) & (dist >= 0), obj + 1, 0).astype(float)
         if rng is not None:
-            depth = np.minimum(depth + F.DEPTH_NOISE * rng.standard_normal(depth.shape), F.MAX_DEPTH)
+            depth = np.minimum(depth + DEPTH_NOISE * rng.standard_normal(depth.shape), MAX_DEPTH)
         return np.concatenate([depth, seg, [1.0 if self.held >= 0 else 0.0]])
 
     # ---- poses --------------------------------------------------------------------------------------
@@ -210,9 +218,9 @@ class MujocoWorld:
         for k in range(self.n):
             if k != self.held and not self.fallen[k]:
                 pos = self._pose(k)[0]
-                if pos[2] < F.FALL_Z:
+                if pos[2] < FALL_Z:
                     self.fallen[k] = True
-                elif k != placed and self._support[k] == 0 and int(F.support_of(np.array(pos[0]), np.array(pos[1]))) != 0:
+                elif k != placed and self._support[k] == 0 and int(support_of(np.array(pos[0]), np.array(pos[1]))) != 0:
                     self.fallen[k] = True
 
     def _penetrates(self, k: int) -> bool:
@@ -232,10 +240,10 @@ class MujocoWorld:
     def execute(self, a: np.ndarray, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
         """Apply action a with physics -> (state read back, observation, reward, terminal)."""
         a = np.asarray(a, dtype=float)
-        if self.status != F.RUNNING:
+        if self.status != RUNNING:
             return self.state(), self.observe(rng), 0.0, True
         before = self.fallen.copy()
-        self._support = [int(F.support_of(np.array(self._pose(k)[0][0]), np.array(self._pose(k)[0][1])))
+        self._support = [int(support_of(np.array(self._pose(k)[0][0]), np.array(self._pose(k)[0][1])))
                          if k != self.held else -2 for k in range(self.n)]
         placed = self.held if a[0] >= 0.5 else None
         infeasible = False
@@ -254,20 +262,20 @@ class MujocoWorld:
             infeasible = not self._place(float(a[1]), float(a[2]), float(a[3]))
         self._update_fallen(placed)
         fell = bool((self.fallen & ~before).any())
-        O = F.objects(self.state())
+        O = objects(self.state())
         goal = [k for k in range(self.n) if k != self.held and not self.fallen[k]
-                and bool(F.in_goal(np.array(O[k, F.X]), np.array(O[k, F.Y])))]
+                and bool(in_goal(np.array(O[k, X]), np.array(O[k, Y])))]
         others_goal = any(k != 0 for k in goal)
         if infeasible or fell or others_goal:
-            self.status = F.FAILURE
-            self.failure = (F.FAIL_INFEASIBLE if infeasible else F.FAIL_RASH if (fell and rash)
-                            else F.FAIL_FELL if fell else F.FAIL_NONTARGET_GOAL)
-            r = F.R_FAILURE
+            self.status = FAILURE
+            self.failure = (FAIL_INFEASIBLE if infeasible else FAIL_RASH if (fell and rash)
+                            else FAIL_FELL if fell else FAIL_NONTARGET_GOAL)
+            r = R_FAILURE
         elif 0 in goal:
-            self.status, r = F.SUCCESS, F.R_SUCCESS
+            self.status, r = SUCCESS, R_SUCCESS
         else:
-            r = F.R_STEP
-        return self.state(), self.observe(rng), float(r), self.status != F.RUNNING
+            r = R_STEP
+        return self.state(), self.observe(rng), float(r), self.status != RUNNING
 
     def _suction_target(self, x: float, y: float) -> int | None:
         mujoco = _mujoco()
@@ -286,15 +294,15 @@ class MujocoWorld:
         front (objects on the goal platform are lifted straight away); then park it and settle."""
         mujoco = _mujoco()
         pos, yaw = self._pose(k)
-        on_shelf = pos[0] >= F.SHELF_X0
+        on_shelf = pos[0] >= SHELF_X0
         if on_shelf:
-            reach = float(np.max(np.abs(F.local_parts(F.objects(self.template)[k][None, None])[0, 0, :, :2]).sum(-1)
-                                 + F.local_parts(F.objects(self.template)[k][None, None])[0, 0, :, 2:4].max(-1)))
-            end_x = F.SHELF_X0 - reach - 0.02
-            z = pos[2] + F.LIFT
+            reach = float(np.max(np.abs(local_parts(objects(self.template)[k][None, None])[0, 0, :, :2]).sum(-1)
+                                 + local_parts(objects(self.template)[k][None, None])[0, 0, :, 2:4].max(-1)))
+            end_x = SHELF_X0 - reach - 0.02
+            z = pos[2] + LIFT
             step = DRAG_SPEED * TIMESTEP
-            n_lift = max(int(F.LIFT / step), 1)
-            path = [np.array([pos[0], pos[1], pos[2] + F.LIFT * (i + 1) / n_lift]) for i in range(n_lift)]
+            n_lift = max(int(LIFT / step), 1)
+            path = [np.array([pos[0], pos[1], pos[2] + LIFT * (i + 1) / n_lift]) for i in range(n_lift)]
             n_pull = max(int((pos[0] - end_x) / step), 1)
             path += [np.array([pos[0] - (pos[0] - end_x) * (i + 1) / n_pull, pos[1], z]) for i in range(n_pull)]
             vel = (-DRAG_SPEED, 0.0, 0.0)
@@ -308,9 +316,9 @@ class MujocoWorld:
     def _place(self, x: float, y: float, dyaw: float) -> bool:
         k = self.held
         _, yaw = self._pose(k)
-        yaw = float(F.wrap(np.array(yaw + dyaw)))
-        hz = F.objects(self.template)[k, F.P3]
-        zb = float(F.base_z(np.array(x), np.array(y)))
+        yaw = float(wrap(np.array(yaw + dyaw)))
+        hz = objects(self.template)[k, P3]
+        zb = float(base_z(np.array(x), np.array(y)))
         saved_q, saved_v = self.d.qpos.copy(), self.d.qvel.copy()
         self._set_pose(k, (x, y, zb + hz + PLACE_CLEARANCE), yaw)
         if self._penetrates(k):
@@ -324,14 +332,14 @@ class MujocoWorld:
     # ---- the analytic view --------------------------------------------------------------------------
     def state(self) -> np.ndarray:
         s = self.template.copy()
-        O, G = F.objects(s), F.glob(s)
+        O, G = objects(s), global_fields(s)
         for k in range(self.n):
             if k == self.held or self.fallen[k]:
-                O[k, F.FALLEN] = float(self.fallen[k])
+                O[k, FALLEN] = float(self.fallen[k])
                 continue
             pos, yaw = self._pose(k)
-            O[k, F.X], O[k, F.Y], O[k, F.YAW] = pos[0], pos[1], yaw
-        O[:, F.FALLEN] = self.fallen.astype(float)
+            O[k, X], O[k, Y], O[k, YAW] = pos[0], pos[1], yaw
+        O[:, FALLEN] = self.fallen.astype(float)
         G[:] = (self.held, self.status, self.failure)
         return s
 
@@ -339,9 +347,9 @@ class MujocoWorld:
 # ---- the referee --------------------------------------------------------------------------------------
 def outcome_of(s: np.ndarray) -> tuple[bool, bool, bool]:
     """(feasible, fell, success) of a state after one action."""
-    G = F.glob(s)
+    G = global_fields(s)
     fail = int(G[2])
-    return fail != F.FAIL_INFEASIBLE, fail in (F.FAIL_FELL, F.FAIL_RASH), int(G[1]) == F.SUCCESS
+    return fail != FAIL_INFEASIBLE, fail in (FAIL_FELL, FAIL_RASH), int(G[1]) == SUCCESS
 
 
 def sample_pairs(domain: Any, pairs: int, seed: int) -> list[tuple[Any, np.ndarray, np.ndarray]]:
@@ -352,12 +360,12 @@ def sample_pairs(domain: Any, pairs: int, seed: int) -> list[tuple[Any, np.ndarr
     while len(out) < pairs:
         model, s = domain.sample_problem(rng)
         for _ in range(int(rng.integers(0, 4))):
-            a = F.policy_action(s, rng)
-            sp, _ = F.transition(s[None], a[None])
-            if F.glob(sp[0])[1] != F.RUNNING:
+            a = policy_action(s, rng)
+            sp, _ = transition(s[None], a[None])
+            if global_fields(sp[0])[1] != RUNNING:
                 break
             s = sp[0]
-        out.append((model, s, F.policy_action(s, rng)))
+        out.append((model, s, policy_action(s, rng)))
     return out
 
 
@@ -373,7 +381,7 @@ def check_agreement(domain: Any, pairs: int = 1000, seed: int = 0, progress=None
     per_field = dict.fromkeys(names, 0)
     samples = sample_pairs(domain, pairs, seed)
     for i, (model, s, a) in enumerate(samples):
-        sp, _ = F.transition(s[None], a[None])
+        sp, _ = transition(s[None], a[None])
         ana = outcome_of(sp[0])
         t0 = time.perf_counter()
         world = MujocoWorld(model, s)

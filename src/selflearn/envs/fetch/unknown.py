@@ -4,7 +4,7 @@ Per problem, each object's family (box, vertical cylinder or L-shape) and its di
 from wide ranges; the agent knows only these ranges, so the shapes are part of the belief (visible
 objects' shapes are sampled where the image allows it, hidden ones from the prior). The target is
 smaller than the non-targets (so that it can be hidden at all). Scene, actions, rewards, observation
-and likelihood: :mod:`selflearn.envs.fetch.model`.
+and likelihood: the modules of :mod:`selflearn.envs.fetch`.
 
 Ranges (metres; hz = half height; L-shape: arm lengths Lx, Ly and thickness w)
     target:     box half x, y U[0.02, 0.04], hz U[0.04, 0.07]; cylinder r U[0.02, 0.035];
@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from selflearn.envs.fetch.model import BOX, CYLINDER, LSHAPE, PIPELINE_MINUTES, POMCPOW_DEFAULTS, WORLDS, FetchDomain
-from selflearn.plan.registry import DOMAINS
+from selflearn.envs.fetch.domain import FetchDomain, fetch_domain
+from selflearn.envs.fetch.scene import BOX, CYLINDER, LSHAPE
 
 TARGET_RANGES = {"box": ((0.02, 0.04), (0.02, 0.04), (0.04, 0.07)), "cyl": (0.02, 0.035), "L": ((0.05, 0.08), (0.02, 0.03)),
                  "hz": (0.04, 0.07)}
@@ -58,13 +58,8 @@ def unknown_shapes(n_objects: int):
     return shapes
 
 
-# Declared like FetchKnownDomain on purpose (same shape, different name and shape sampler): the
-# shared behaviour is FetchDomain in fetch_common.
-@DOMAINS.register("fetch-unknown", description="fetch a hidden target; box, cylinder and L-shape objects of unknown size",
-                  pomcpow_defaults=POMCPOW_DEFAULTS, worlds=WORLDS,
-                  pipeline_minutes=PIPELINE_MINUTES, compare_at_top=True, policy_phase=True)
+@fetch_domain("fetch-unknown", "fetch a hidden target; box, cylinder and L-shape objects of unknown size")
 class FetchUnknownDomain(FetchDomain):
     """Samples fetch-unknown problems: per problem each object's family and size from the ranges above."""
 
-    name = "fetch-unknown"
     shapes = staticmethod(unknown_shapes)

@@ -5,8 +5,9 @@ the interfaces to the environment are unknown at design time". Three steps:
 
 1. **Characterise** the env (``characterise.py``): action space, state space, reward kind, goal input.
 2. **Look up** its cell of the lookup table (paper Table 1): ``measured`` (computed from the grid's results
-   store by ``partA.report``'s rule, the default) or ``paper`` (the paper's own table). The cell's
-   ranking gives the recommended (method, memory, exploration, batch size), its score and the runner-up.
+   store by ``partA.lookup``'s rule and shipped as package data, the default) or ``paper`` (the paper's own
+   table). The cell's ranking gives the recommended (method, memory, exploration, batch size), its score
+   and the runner-up.
 3. **Race** (``--race K --budget STEPS``): the cell's top K combinations, each with H hyperparameter sets
    (gamma, tau, learning rate, network width; H as large as the budget allows, at most 4), on >= 2
    seeds, by successive halving: every arm trains r0 env steps, is judged by its greedy evaluation (success
@@ -110,7 +111,7 @@ def measured_source() -> tuple[str, Callable[[], dict[tuple[str, str, str], list
     data = _package_data()
     if data is None:
         return None
-    try:  # the format ``lookup_stats.write_lookup_json`` writes
+    try:  # the format ``partA.lookup.write_lookup_json`` writes
         raw = json.loads(data.read_text())
         table = {tuple(cell.split("/")): [Candidate(**{k: v for k, v in c.items() if k != "label"}) for c in ranked]
                  for cell, ranked in raw["cells"].items()}
@@ -122,7 +123,7 @@ def measured_source() -> tuple[str, Callable[[], dict[tuple[str, str, str], list
 def paper_rankings() -> dict[tuple[str, str, str], list[Candidate]]:
     """The paper's Table 1 as one-entry rankings (its exploration: EG for DQN/DDQN; for DDPG EGC on
     discrete states, the paper's bit-flip choice, OU on continuous ones; batch 64)."""
-    from selflearn.partA.report import PAPER_TABLE
+    from selflearn.partA.lookup import PAPER_TABLE
 
     out = {}
     for (a, s, r), (method, memory_label) in PAPER_TABLE.items():

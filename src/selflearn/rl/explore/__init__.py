@@ -1,5 +1,5 @@
 """Exploration functions (paper sections 2 and 4), one file each: ``eg.py``, ``egc.py``, ``ou.py``,
-``oua.py``; shared pieces in ``base.py``; the registry in ``core/registry.py`` (a new file here that registers
+``oua.py``; shared pieces in ``base.py``; the registry in ``registry.py`` (a new file here that registers
 itself is found by name). Which exploration goes with which method is decided in ``selflearn.rl.rules``.
 
 Validity (paper): EG needs discrete actions, so it goes with DQN and DDQN; EGC, OU and OUA perturb a

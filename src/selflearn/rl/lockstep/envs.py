@@ -1,7 +1,8 @@
 """One env step for K agents at once (``selflearn.rl.lockstep.group``).
 
 * ``VecBitFlip``: the bit-flip env of ``envs/bitflip.py`` (paper 5.1.1) as arrays: K bit vectors, one
-  ``xor`` flips every agent's chosen bit; rewards, success, termination and truncation as ``BitFlipEnv.step``.
+  ``xor`` flips every agent's chosen bit; the rewards are ``envs.bitflip.bitflip_reward`` over the K rows,
+  success, termination and truncation as ``BitFlipEnv.step``.
 * ``VecPendulum``: the paper pendulum of ``envs/pendulum.py`` as arrays. The physics is Gymnasium's
   ``PendulumEnv.step`` equations, written over arrays term by term in the same order and dtypes
   (the torque a float32, the state float64), so each slot follows the Gymnasium env bitwise:
@@ -28,11 +29,11 @@ import numpy as np
 from gymnasium.envs.classic_control.pendulum import angle_normalize
 from gymnasium.utils import seeding
 
-from selflearn.envs.bitflip import BitFlipEnv, table_target
+from selflearn.envs.bitflip import BitFlipEnv, bitflip_reward, table_target
 from selflearn.envs.pendulum import UPRIGHT, PaperPendulumEnv
 from selflearn.rl.build import ActionAdapter, torque_values
 from selflearn.rl.memory.base import flatten_obs
-from selflearn.rl.memory.hindsight import is_goal_env
+from selflearn.rl.memory.hindsight import is_goal_space
 
 
 def unwrap_chain(env: gym.Env) -> tuple[gym.Env, str | None, int | None]:
@@ -94,18 +95,13 @@ class VecBitFlip(_Slots):
         self.state = np.zeros((k, self.n), dtype=np.int8)
         self.goal = np.tile(table_target(self.n), (k, 1))
         self.steps = np.zeros(k, dtype=np.int64)
-        self.has_success = True
-        self._settings_changed()
-
-    def _settings_changed(self) -> None:
-        self.rows = np.arange(len(self.state))
-        self.reward_kind = "shaped" if self.shaped.all() else "non-shaped" if not self.shaped.any() else "mixed"
+        self.rows = np.arange(k)
 
     def keep(self, positions: list[int]) -> None:
         for name in ("random_target", "shaped", "max_steps", "end_on_success", "state", "goal", "steps"):
             setattr(self, name, getattr(self, name)[positions])
         self.rngs = [self.rngs[i] for i in positions]
-        self._settings_changed()
+        self.rows = np.arange(len(positions))
 
     def reset(self, slot: int, seed: int | None = None) -> None:
         rng = self._rng(slot, seed)
@@ -140,15 +136,8 @@ class VecBitFlip(_Slots):
         a = self.to_env_action(action)
         self.state[self.rows, a] ^= 1
         self.steps += 1
-        equal = self.state == self.goal
-        success = equal.all(axis=1)
-        # shaped: bits equal to the target / (n - 1); non-shaped: +1 at the target, else -1
-        if self.reward_kind == "shaped":
-            reward = equal.sum(axis=1) / self.divisor
-        elif self.reward_kind == "non-shaped":
-            reward = np.where(success, 1.0, -1.0)
-        else:
-            reward = np.where(self.shaped, equal.sum(axis=1) / self.divisor, np.where(success, 1.0, -1.0))
+        success = (self.state == self.goal).all(axis=1)
+        reward = bitflip_reward(self.state, self.goal, self.shaped, self.divisor)   # each agent's reward mode
         terminated = success & self.end_on_success
         truncated = (self.steps >= self.max_steps) & ~terminated
         return reward, terminated, truncated, success
@@ -173,8 +162,6 @@ class VecPendulum(_Slots):
         k = len(envs)
         self.state = np.zeros((k, 2), dtype=np.float64)
         self.steps = np.zeros(k, dtype=np.int64)
-        self.goal_conditioned = False
-        self.has_success = True
 
     def keep(self, positions: list[int]) -> None:
         for name in ("shaped", "limit", "state", "steps"):
@@ -221,11 +208,10 @@ class LoopEnv:
     def __init__(self, envs: list[gym.Env]):
         self.envs = list(envs)
         space = envs[0].observation_space
-        self.goal_conditioned = is_goal_env(space)
+        self.goal_conditioned = is_goal_space(space)
         self.space = space
         self._obs: list[Any] = [space.sample() for _ in envs]  # placeholders until a slot is reset (never acted on)
         self._info: list[dict] = [{} for _ in envs]
-        self.has_success = None  # known after the first reset
 
     def keep(self, positions: list[int]) -> None:
         self.envs = [self.envs[i] for i in positions]
@@ -249,14 +235,14 @@ class LoopEnv:
     def obs(self):
         return self._flat(self._obs)
 
-    def step(self, action: np.ndarray, active=None):
-        """Step every env (or only the slots ``active``)."""
+    def step(self, action: np.ndarray, active: np.ndarray | None = None):
+        """Step every env, or only the slots where the mask ``active`` is True (the vector envs step all)."""
         k = len(self.envs)
         reward = np.zeros(k)
         terminated = np.zeros(k, dtype=bool)
         truncated = np.zeros(k, dtype=bool)
         success: list[Any] = [None] * k
-        for i in (range(k) if active is None else active):
+        for i in (range(k) if active is None else np.flatnonzero(active).tolist()):
             env = self.envs[i]
             a = action[i]
             a = int(a) if np.ndim(a) == 0 and np.issubdtype(np.asarray(a).dtype, np.integer) else a

@@ -19,9 +19,10 @@ the prioritized-replay exponents and the training budget. Every env step of the 
         memory.update_priorities(batch, td)       one compiled call over the K sum-trees
 
 An agent whose episode ends gets its metrics, its greedy tests (all due agents tested together, each
-on its own eval env and seed, one vectorised env step and one greedy pass per step) and its callback,
-exactly as in ``trainer.Trainer.run``; an agent that finishes (its budget spent, or its callback returned
-True, e.g. a solved curriculum attempt) leaves the group, which shrinks. Each agent's random generators
+on its own eval env seeded by ``trainer.eval_seed``, one env step and one greedy pass per step for the
+group, each agent's figures by ``trainer.greedy_summary``) and its callback, exactly as in
+``trainer.Trainer.run``; an agent that finishes (its budget spent, or its callback returned True, e.g. a
+solved curriculum attempt) leaves the group, which shrinks. Each agent's random generators
 (env, memory, exploration) are those it has alone, drawn with the same calls in the same order, so an
 agent's draws do not depend on the group it is in: with K = 1 its result equals ``trainer.train`` of its
 config number for number, except the wall-clock fields; with K > 1 the batched kernels may round its
@@ -32,8 +33,9 @@ gives the same numbers.
 Time: the group's wall time is shared equally among the agents active at each moment (``seconds``
 of each agent and of its metrics), so that training times of combinations stay comparable.
 
-``train_group(configs, callback)`` returns one result per config, as ``trainer.train`` would.
-``group_key(config)`` says which configs can share a group; ``partition(configs)`` splits a list.
+``train_group(configs, callback)`` returns one result per config, as ``trainer.train`` would (both are
+built by ``trainer.run_result``). ``group_key(config)`` says which configs can share a group;
+``partition(configs)`` splits a list.
 """
 
 from __future__ import annotations
@@ -49,14 +51,11 @@ import torch
 from selflearn.core.errors import NonFiniteError, UserError
 from selflearn.rl.build import build, episode_limit
 from selflearn.rl.config import RunConfig
-from selflearn.rl.trainer import greedy_summary
-from selflearn.rl.lockstep.envs import LoopEnv, make_vec_env
+from selflearn.rl.lockstep.envs import make_vec_env
 from selflearn.rl.lockstep.explore import StackedExploration
 from selflearn.rl.lockstep.memory import StackedMemory
 from selflearn.rl.lockstep.nets import stack_methods
-from selflearn.rl import trainer as _trainer
-
-EVAL_SEED_STRIDE = getattr(_trainer, "EVAL_SEED_STRIDE", None) or getattr(_trainer, "EVAL_SEED_OFFSET")
+from selflearn.rl.trainer import curve_row, episode_row, eval_seed, greedy_summary, run_result
 
 # fields agents of one group may differ in (everything else must be equal)
 FREE_FIELDS = ("seed", "reward", "target", "explore", "epsilon_start", "epsilon_end", "epsilon_decay_steps",
@@ -64,18 +63,9 @@ FREE_FIELDS = ("seed", "reward", "target", "explore", "epsilon_start", "epsilon_
                "episodes", "steps", "end_on_success")
 
 
-def _flat(config: RunConfig) -> dict[str, Any]:
-    return config.to_flat() if hasattr(config, "to_flat") else config.to_dict()
-
-
-def _name(component: Any) -> str:
-    return str(getattr(component, "name", component))
-
-
 def group_key(config: RunConfig) -> tuple:
     """Configs with equal keys can train in one lockstep group."""
-    d = _flat(config)
-    return tuple(sorted((k, str(v)) for k, v in d.items() if k not in FREE_FIELDS))
+    return tuple(sorted((k, str(v)) for k, v in config.to_flat().items() if k not in FREE_FIELDS))
 
 
 def partition(configs: Sequence[RunConfig]) -> list[list[int]]:
@@ -90,7 +80,7 @@ def _budget_steps(config: RunConfig) -> int | None:
     """The most env steps a run can take, when known without building its env (bit-flip, pendulum)."""
     if config.steps is not None:
         return int(config.steps)
-    env = _name(config.env)
+    env = config.env.name
     limit = config.max_episode_steps or {"bitflip": 200, "pendulum": 300}.get(env)
     if env in ("bitflip", "pendulum") and config.episodes is not None:
         return int(config.episodes) * int(limit)
@@ -105,7 +95,8 @@ def _small_memory(config: RunConfig) -> RunConfig:
 
 
 class _Agent:
-    """The per-agent bookkeeping of ``Trainer``: counters, episode sums, metrics, curve."""
+    """The per-agent bookkeeping of ``Trainer``: counters, metrics, evaluation curve (the running episode's
+    sums are the group's arrays, ``_EpisodeSums``)."""
 
     def __init__(self, index: int, config: RunConfig, parts):
         self.index, self.config, self.parts = index, config, parts
@@ -118,7 +109,45 @@ class _Agent:
         self.max_episodes = config.episodes if config.episodes is not None else math.inf
         self.max_steps = config.steps if config.steps is not None else math.inf
         self.stopped_early = False
-        self.success: bool | None = None  # what the env's reset said (``info["is_success"]``)
+
+
+class _EpisodeSums:
+    """The running episode of every slot of a vector env: its return (float64 sums, as the trainer's
+    Python floats), its length, and its success by ``evaluate_greedy``'s rule: True once the reset or a
+    step reported success, False when one reported the flag and none was true, None when the env never
+    reported it (``info["is_success"]`` may be absent from a Gymnasium env)."""
+
+    def __init__(self, k: int):
+        self.total = np.zeros(k)
+        self.length = np.zeros(k, dtype=np.int64)
+        self.success = np.zeros(k, dtype=bool)      # a flag of the episode (the reset's included) was true
+        self.flagged = np.zeros(k, dtype=bool)      # the env reported the flag at all
+
+    def start(self, slot: int, reset_flag: Any) -> None:
+        """A new episode in ``slot``; ``reset_flag`` is the reset's ``is_success`` (None: not reported)."""
+        self.total[slot], self.length[slot] = 0.0, 0
+        self.success[slot], self.flagged[slot] = bool(reset_flag), reset_flag is not None
+
+    def step(self, reward: np.ndarray, flags: Any) -> None:
+        """One env step of every slot: ``flags`` an array (the vector envs report it always) or a list
+        with None where an env did not report it."""
+        self.total += reward
+        self.length += 1
+        if isinstance(flags, np.ndarray):
+            self.success |= flags
+            self.flagged[:] = True
+            return
+        for i, flag in enumerate(flags):
+            if flag is not None:
+                self.flagged[i] = True
+                self.success[i] |= bool(flag)
+
+    def outcome(self, slot: int) -> bool | None:
+        return bool(self.success[slot]) if self.flagged[slot] else None
+
+    def keep(self, positions: list[int]) -> None:
+        for name in ("total", "length", "success", "flagged"):
+            setattr(self, name, getattr(self, name)[positions])
 
 
 class LockstepGroup:
@@ -153,103 +182,55 @@ class LockstepGroup:
                                           None if self.method.discrete else self.method.action_dim)
         self.env = make_vec_env([p.env for p in parts])
         self.eval_env = make_vec_env([p.eval_env for p in parts])
-        self.discrete = self.method.discrete
         self.t = 0
         self.results: list[dict[str, Any] | None] = [None] * len(self.configs)
         self.group_size = len(self.configs)
 
     # -- acting --------------------------------------------------------------------------------------
     def _greedy(self, env) -> np.ndarray:
+        """Every agent's greedy action for the current observation of ``env`` (one stacked forward pass)."""
         state, _, desired = env.obs()
-        x = self.memory.policy_input(state, desired)
-        return x, self.method.act(x[:, None, :])[:, 0]
+        return self.method.act(self.memory.policy_input(state, desired)[:, None, :])[:, 0]
 
     # -- greedy tests --------------------------------------------------------------------------------
     def _evaluate(self, positions: list[int], tags: list[int]) -> dict[int, dict[str, Any]]:
-        """``trainer.evaluate_greedy`` for the agents at ``positions``, all at once on their eval envs: one
-        greedy forward pass and one env step per step for the whole group, the per-agent sums as arrays
-        (float64, as the trainer's Python floats); only an episode's end is handled agent by agent."""
+        """``trainer.evaluate_greedy`` for the agents at ``positions``, each on its eval env seeded by
+        ``trainer.eval_seed(seed, tag)``, all at once: one greedy forward pass and one env step per step for
+        the whole group (a ``LoopEnv`` steps only the slots still testing), the episode sums as arrays
+        (``_EpisodeSums``); only an episode's end is handled agent by agent, and each agent's figures are
+        ``trainer.greedy_summary``'s."""
         env, episodes = self.eval_env, self.eval_episodes
-        if isinstance(env, LoopEnv):
-            return self._evaluate_loop(positions, tags)
-        k = len(self.agents)
-        total, length = np.zeros(k), np.zeros(k, dtype=np.int64)
-        success = np.zeros(k, dtype=bool)       # the vector envs report a success flag at every step
-        finished = np.zeros(k, dtype=np.int64)
-        active = np.zeros(k, dtype=bool)
+        sums = _EpisodeSums(len(self.agents))
+        testing = np.zeros(len(self.agents), dtype=bool)
         runs: dict[int, tuple[list, list, list]] = {p: ([], [], []) for p in positions}  # returns, lengths, successes
         for p, tag in zip(positions, tags):
-            env.reset(p, seed=(self.agents[p].config.seed * EVAL_SEED_STRIDE + tag) % (2**31))
-            success[p] = bool(env.reset_success(p))
-            active[p] = True
-        while active.any():
-            _, greedy = self._greedy(env)
-            reward, terminated, truncated, flag = env.step(greedy)
-            total += reward
-            length += 1
-            success |= flag
-            for p in np.flatnonzero(active & (terminated | truncated)).tolist():
+            env.reset(p, seed=eval_seed(self.agents[p].config.seed, tag))
+            sums.start(p, env.reset_success(p))
+            testing[p] = True
+        while testing.any():
+            greedy = self._greedy(env)
+            reward, terminated, truncated, flags = env.step(greedy, testing)
+            sums.step(reward, flags)
+            for p in np.flatnonzero(testing & (terminated | truncated)).tolist():
                 returns, lengths, successes = runs[p]
-                returns.append(float(total[p]))
-                lengths.append(int(length[p]))
-                successes.append(bool(success[p]))
-                finished[p] += 1
-                if finished[p] < episodes:
+                returns.append(float(sums.total[p]))
+                lengths.append(int(sums.length[p]))
+                successes.append(sums.outcome(p))
+                if len(returns) < episodes:
                     env.reset(p, seed=None)
-                    total[p], length[p], success[p] = 0.0, 0, bool(env.reset_success(p))
+                    sums.start(p, env.reset_success(p))
                 else:
-                    active[p] = False
-        return {p: self._summary(episodes, *runs[p]) for p in positions}
-
-    @staticmethod
-    def _summary(episodes: int, returns: list, lengths: list, successes: list) -> dict[str, Any]:
-        return greedy_summary(episodes, returns, lengths, successes)
-
-    def _evaluate_loop(self, positions: list[int], tags: list[int]) -> dict[int, dict[str, Any]]:
-        """``_evaluate`` on Gymnasium envs stepped one by one (only the active slots; the success flag may be
-        absent)."""
-        env, episodes = self.eval_env, self.eval_episodes
-        acc = {p: dict(returns=[], lengths=[], successes=[], total=0.0, n=0, success=None, done=0) for p in positions}
-        for p, tag in zip(positions, tags):
-            seed = (self.agents[p].config.seed * EVAL_SEED_STRIDE + tag) % (2**31)
-            env.reset(p, seed=seed)
-            acc[p]["success"] = env.reset_success(p)
-        active = list(positions)
-        while active:
-            _, greedy = self._greedy(env)
-            reward, terminated, truncated, success = env.step(greedy, active)
-            still = []
-            for p in active:
-                a = acc[p]
-                a["total"] += float(reward[p])
-                a["n"] += 1
-                flag = success[p]
-                if flag is not None:
-                    a["success"] = bool(a["success"]) or bool(flag)
-                if terminated[p] or truncated[p]:
-                    a["returns"].append(a["total"])
-                    a["lengths"].append(a["n"])
-                    a["successes"].append(a["success"])
-                    a["done"] += 1
-                    if a["done"] < episodes:
-                        env.reset(p, seed=None)
-                        a["total"], a["n"] = 0.0, 0
-                        a["success"] = env.reset_success(p)
-                        still.append(p)
-                else:
-                    still.append(p)
-            active = still
-        return {p: self._summary(episodes, acc[p]["returns"], acc[p]["lengths"], acc[p]["successes"])
-                for p in positions}
+                    testing[p] = False
+        return {p: greedy_summary(episodes, *runs[p]) for p in positions}
 
     # -- the loop ------------------------------------------------------------------------------------
     def run(self, callback: Callable[[dict[str, Any]], Any] | None = None) -> list[dict[str, Any]]:
         env, memory, method = self.env, self.memory, self.method
+        self._init_arrays()
         for p, a in enumerate(self.agents):
             env.reset(p, seed=a.config.seed)
             a.exploration.reset()
-            a.success = env.reset_success(p)
-        self._init_arrays()
+            self.episodes.start(p, env.reset_success(p))
         clock = time.perf_counter()
         obs = None
         while self.agents:
@@ -274,14 +255,7 @@ class LockstepGroup:
             memory.add(state, action, reward, next_state, terminated, desired, next_achieved)  # done stored as 0./1.
             self.t += 1
             t = self.t
-            self.ep_return += reward                        # float64 sums, as the trainer's python floats
-            self.ep_len += 1
-            if isinstance(success, np.ndarray):
-                self.any_success |= success
-                self.any_flag[:] = True
-            else:                                           # Gymnasium envs: info["is_success"] may be absent
-                self.any_success |= np.array([bool(f) for f in success])
-                self.any_flag |= np.array([f is not None for f in success])
+            self.episodes.step(reward, success)
             if t >= self.learning_starts and t % self.train_freq == 0 and len(memory) >= self.batch_size:
                 for _ in range(self.gradient_steps):
                     b = memory.sample(self.batch_size)
@@ -309,35 +283,22 @@ class LockstepGroup:
         trainer's per-step checks, for the whole group in one array test)."""
         p = int(np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))[0])
         a, c = self.agents[p], self.agents[p].config
-        raise NonFiniteError(message.format(method=_name(c.method), env=repr(_name(c.env)), seed=c.seed, episode=a.episode,
-                                            step=int(self.ep_len[p])))
+        raise NonFiniteError(message.format(method=c.method.name, env=repr(c.env.name), seed=c.seed, episode=a.episode,
+                                            step=int(self.episodes.length[p])))
 
     # -- per-agent episode sums, one array entry per active agent --------------------------------------
     def _init_arrays(self) -> None:
         k = len(self.agents)
-        self.ep_return = np.zeros(k)
-        self.ep_len = np.zeros(k, dtype=np.int64)
+        self.episodes = _EpisodeSums(k)
         self.td_sum = np.zeros(k)
         self.td_count = np.zeros(k, dtype=np.int64)
-        self.any_success = np.zeros(k, dtype=bool)
-        self.any_flag = np.zeros(k, dtype=bool)
         self.max_steps = np.array([a.max_steps for a in self.agents], dtype=np.float64)
         self.first_budget_end = self.max_steps.min()
         self._reset_since_obs = True
 
-    def _episode_success(self, p: int) -> bool | None:
-        """``Trainer``'s rule: True once a step reported success, False once any flag (or the reset's) was seen."""
-        a = self.agents[p]
-        if a.success or self.any_success[p]:
-            return True
-        return False if (a.success is not None or self.any_flag[p]) else None
-
-    def _new_episode(self, p: int) -> None:
-        for arr in (self.ep_return, self.ep_len, self.td_sum, self.td_count, self.any_success, self.any_flag):
-            arr[p] = 0
-
     def _keep_arrays(self, keep: list[int]) -> None:
-        for name in ("ep_return", "ep_len", "td_sum", "td_count", "any_success", "any_flag", "max_steps"):
+        self.episodes.keep(keep)
+        for name in ("td_sum", "td_count", "max_steps"):
             setattr(self, name, getattr(self, name)[keep])
         self.first_budget_end = self.max_steps.min() if keep else math.inf
 
@@ -349,14 +310,13 @@ class LockstepGroup:
         for p in ended:
             a = self.agents[p]
             c = a.config
-            td_sum, td_count, ep_return = float(self.td_sum[p]), int(self.td_count[p]), float(self.ep_return[p])
+            td_sum, td_count, ep_return = float(self.td_sum[p]), int(self.td_count[p]), float(self.episodes.total[p])
             a.updates += td_count // self.batch_size
             if not math.isfinite(td_sum) or not math.isfinite(ep_return):
                 raise NonFiniteError(f"non-finite TD error or return in episode {a.episode} ({c.method} on {c.env}, "
                                      f"seed {c.seed}); try a smaller lr")
-            a.metrics.append({"episode": a.episode, "return": ep_return, "length": int(self.ep_len[p]), "env_steps": t,
-                              "success": self._episode_success(p), "explore": a.exploration.level(t),
-                              "td_abs_mean": td_sum / td_count if td_count else None, "seconds": a.seconds})
+            a.metrics.append(episode_row(a.episode, ep_return, self.episodes.length[p], t, self.episodes.outcome(p),
+                                         a.exploration.level(t), td_sum, td_count, a.seconds))
             a.episode += 1
             if c.eval_every and a.episode % c.eval_every == 0:
                 due.append(p)
@@ -372,7 +332,7 @@ class LockstepGroup:
             a = self.agents[p]
             ev = evals.get(p)
             if ev is not None:
-                a.eval_curve.append({"episode": a.episode, "env_steps": t, **{k: v for k, v in ev.items() if k != "returns"}})
+                a.eval_curve.append(curve_row(a.episode, t, ev))
             if callback is not None:
                 event = {**a.metrics[-1], "eval": ev, "index": a.index, "config": a.config}
                 if callback(event) is True:
@@ -383,8 +343,8 @@ class LockstepGroup:
                 self.env.reset(p, seed=None)
                 self._reset_since_obs = True
                 a.exploration.reset()
-                self._new_episode(p)
-                a.success = self.env.reset_success(p)
+                self.td_sum[p], self.td_count[p] = 0.0, 0
+                self.episodes.start(p, self.env.reset_success(p))
         if finished:
             self._finish(finished)
 
@@ -410,25 +370,11 @@ class LockstepGroup:
             self.eval_env.keep(keep)
 
     def _result(self, a: _Agent, final: dict[str, Any]) -> dict[str, Any]:
-        c = a.config
-        return {
-            "config": c.to_dict(),
-            "env": _name(c.env), "method": _name(c.method), "memory": _name(c.memory), "explore": _name(c.explore),
-            "success_rate": final["success_rate"],
-            "mean_return": final["mean_return"],
-            "std_return": final["std_return"],
-            "final_eval": final,
-            "episodes": a.episode,
-            "env_steps": self.t,
-            "updates": a.updates,
-            "seconds": a.seconds,
-            "steps_per_second": self.t / a.seconds if a.seconds > 0 else None,
-            "stopped_early": a.stopped_early,
-            "episode_limit": episode_limit(a.parts.env),
-            "metrics": a.metrics,
-            "eval_curve": a.eval_curve,
-            "lockstep_group": self.group_size,
-        }
+        """``trainer.run_result`` of the agent (the group's env steps are its own) plus the group size."""
+        return {**run_result(a.config, final, episodes=a.episode, env_steps=self.t, updates=a.updates,
+                             seconds=a.seconds, stopped_early=a.stopped_early, episode_limit=episode_limit(a.parts.env),
+                             metrics=a.metrics, eval_curve=a.eval_curve),
+                "lockstep_group": self.group_size}
 
 
 def train_group(configs: Sequence[RunConfig], callback: Callable[[dict[str, Any]], Any] | None = None

@@ -15,9 +15,9 @@ the random generator (each agent draws its own batch with the same calls as alon
 * PRANK: the single-agent rank samplers, one per agent (their heaps are called agent by agent).
 * HER, HERGD: the same relabelling as ``hindsight.py`` over the stacked storage, vectorised over
   agents ("future" strategy and the others; HERGD goal discovery per agent). HER's rewards of the
-  relabelled samples: on bit-flip one array expression for all agents (``BitFlipEnv.compute_reward``
-  written over (K, B) goals, each agent's own reward mode), for any other goal env each agent's own
-  ``compute_reward`` on its samples.
+  relabelled samples: on bit-flip one call for all agents (``envs.bitflip.bitflip_reward``, the function
+  behind ``BitFlipEnv.compute_reward``, over (K, B) goals, each agent's own reward mode), for any other
+  goal env each agent's own ``compute_reward`` on its samples.
 
 What stays a Python loop over the agents is each agent's own generator: every agent draws its batch
 (and HER's relabel mask and virtual-goal times) with exactly the calls its memory makes alone, written
@@ -34,6 +34,7 @@ import numpy as np
 from numba import njit
 
 from selflearn.core.errors import NonFiniteError
+from selflearn.envs.bitflip import BitFlipEnv, bitflip_reward
 from selflearn.rl.memory.base import ReplayMemory, UniformSampler
 from selflearn.rl.memory.hindsight import GoalDiscoveryMemory, HindsightMemory
 from selflearn.rl.memory.prioritized import ProportionalSampler, RankSampler
@@ -230,8 +231,6 @@ def _sampler_k(samplers: list, capacity: int):
 def _bitflip_rewards(memories: list) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """(shaped, divisor, terminate on success) per agent when every HER memory rewards with
     ``BitFlipEnv.compute_reward`` on MultiBinary goals, else None."""
-    from selflearn.envs.bitflip import BitFlipEnv
-
     envs = [getattr(m.compute_reward, "__self__", None) for m in memories]
     if not all(type(e) is BitFlipEnv and getattr(m.compute_reward, "__func__", None) is BitFlipEnv.compute_reward
                and m.goal_space.shape == (e.n_bits,) for e, m in zip(envs, memories)):
@@ -287,7 +286,6 @@ class StackedMemory:
             self.threshold, self.tolerance = first.discovery_threshold, first.goal_tolerance
             self.goal = np.zeros((k, self.goal_dim), dtype=np.float32)
             self.known = np.zeros(k, dtype=bool)
-            self.discovered_at = np.full(k, -1, dtype=np.int64)
 
     def __len__(self) -> int:
         return min(self.total_added, self.capacity)
@@ -323,7 +321,6 @@ class StackedMemory:
                     hit = self.rows[new]
                     self.goal[hit] = next_state[new]
                     self.known[hit] = True
-                    self.discovered_at[hit] = self.total_added
             d["obs"][r, index] = state
             d["next_obs"][r, index] = next_state
             if self.kind is HindsightMemory:
@@ -406,7 +403,7 @@ class StackedMemory:
     def _sample_her(self, batch_size: int) -> dict[str, np.ndarray]:
         indices, weights, relabel, source = self._draw(batch_size)
         r = self.rows[:, None]
-        d, sd = self.data, self.state_dim
+        d = self.data
         goal = d["desired_goal"][r, indices]
         reward = d["reward"][r, indices]
         done = d["done"][r, indices]
@@ -417,30 +414,33 @@ class StackedMemory:
             reward, done = self._bitflip_relabel(relabel, achieved, goal, reward, done)
         else:
             self._relabel_one_by_one(relabel, achieved, goal, reward, done)
-        k = indices.shape[0]
-        obs = np.empty((k, batch_size, self.input_dim), dtype=np.float32)  # network input [state, goal]
-        next_obs = np.empty_like(obs)
-        obs[:, :, :sd] = d["obs"][r, indices]
-        next_obs[:, :, :sd] = d["next_obs"][r, indices]
-        obs[:, :, sd:] = goal
-        next_obs[:, :, sd:] = goal
+        obs, next_obs = self._inputs(indices, d["next_obs"][r, indices], goal)  # network input [state, goal]
         return dict(obs=obs, action=d["action"][r, indices], reward=reward, next_obs=next_obs, done=done,
                     weights=weights, indices=indices)
 
+    def _inputs(self, indices: np.ndarray, next_state: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``_Hindsight._inputs`` for every agent: the network inputs of the samples and of their next states,
+        ``[state, goal, ...]`` with the same goal in both (what follows the goal, HERGD's flag, is the
+        caller's to fill)."""
+        sd, gd = self.state_dim, goal.shape[2]
+        obs = np.empty((*indices.shape, self.input_dim), dtype=np.float32)
+        next_obs = np.empty_like(obs)
+        obs[:, :, :sd] = self.data["obs"][self.rows[:, None], indices]
+        next_obs[:, :, :sd] = next_state
+        obs[:, :, sd:sd + gd] = goal
+        next_obs[:, :, sd:sd + gd] = goal
+        return obs, next_obs
+
     def _bitflip_relabel(self, relabel, achieved, goal, reward, done):
         """HER's r = compute_reward(achieved goal of s', virtual goal) for every agent at once, when every
-        agent's ``compute_reward`` is ``BitFlipEnv.compute_reward`` (paper 5.1.1: shaped, the bits equal to
-        the goal / (n - 1); non-shaped, +1 at the goal, else -1), with its float32 result; a relabelled
-        sample of an env that ends on success terminates when its reward is the goal's reward."""
-        shaped, divisor, terminate = (a[self.rows] for a in self._bitflip)
-        equal = achieved == goal                                  # goals are 0/1 vectors
-        new = np.where(shaped[:, None], equal.sum(axis=2) / divisor[:, None],
-                       np.where(equal.all(axis=2), 1.0, -1.0)).astype(np.float32)
-        reward = np.where(relabel, new, reward)
+        agent's ``compute_reward`` is ``BitFlipEnv.compute_reward``: ``envs.bitflip.bitflip_reward`` over the
+        (K, B) goals in each agent's reward mode, as float32; a relabelled sample of an env that ends on
+        success terminates when its reward is the goal's reward, compute_reward(achieved, achieved)."""
+        shaped, divisor, terminate = (a[self.rows][:, None] for a in self._bitflip)
+        reward = np.where(relabel, bitflip_reward(achieved, goal, shaped, divisor).astype(np.float32), reward)
         if terminate.any():
-            n = achieved.shape[2]
-            at_goal = np.where(shaped, n / divisor, 1.0).astype(np.float32)   # compute_reward(g, g)
-            done = np.where(relabel & terminate[:, None], (reward >= at_goal[:, None]).astype(np.float32), done)
+            at_goal = bitflip_reward(achieved, achieved, shaped, divisor).astype(np.float32)
+            done = np.where(relabel & terminate, (reward >= at_goal).astype(np.float32), done)
         return reward, done
 
     def _relabel_one_by_one(self, relabel, achieved, goal, reward, done) -> None:
@@ -461,7 +461,7 @@ class StackedMemory:
     def _sample_hergd(self, batch_size: int) -> dict[str, np.ndarray]:
         indices, weights, relabel, source = self._draw(batch_size)
         r = self.rows[:, None]
-        d, sd = self.data, self.state_dim
+        d = self.data
         next_state = d["next_obs"][r, indices]
         reward = d["reward"][r, indices]
         main = np.broadcast_to(self.goal[self.rows][:, None, :], next_state.shape)   # the main goal, or zeros
@@ -470,13 +470,7 @@ class StackedMemory:
         # virtual goals are rewarded with zero: r' = max(r, 0) where s' reaches g, else the env's r
         reached = np.all(np.abs(next_state - goal) <= self.tolerance, axis=2)
         reward = np.where(relabel & reached, np.maximum(reward, np.float32(0.0)), reward)
-        k = indices.shape[0]
-        obs = np.empty((k, batch_size, self.input_dim), dtype=np.float32)  # [state, goal or zeros, known flag]
-        next_obs = np.empty_like(obs)
-        obs[:, :, :sd] = d["obs"][r, indices]
-        next_obs[:, :, :sd] = next_state
-        obs[:, :, sd:2 * sd] = goal
-        next_obs[:, :, sd:2 * sd] = goal
+        obs, next_obs = self._inputs(indices, next_state, goal)  # [state, goal or zeros, known flag]
         obs[:, :, -1] = np.where(relabel, 1.0, self.known[self.rows].astype(np.float32)[:, None])
         next_obs[:, :, -1] = obs[:, :, -1]
         return dict(obs=obs, action=d["action"][r, indices], reward=reward, next_obs=next_obs,

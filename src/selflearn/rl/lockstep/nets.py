@@ -79,19 +79,22 @@ class StackedParams:
     # is deterministic (a rerun of a group gives the same bits). Handing the fused kernel the K rows as a
     # tensor list would give every agent the tail of its run alone, at the price of changing stored cells.
     def _to_stack(self, single: torch.Tensor) -> torch.Tensor:
-        out = single.clone()
-        if not self.transposed:
-            return out
-        for w_off, _, n_out, n_in in self.layout:
-            out[w_off:w_off + n_out * n_in] = single[w_off:w_off + n_out * n_in].view(n_out, n_in).t().reshape(-1)
-        return out
+        """A copy of a single agent's flat buffer (parameters or Adam moments) in the stacked layout."""
+        return self._relayout(single, to_stack=True)
 
     def _from_stack(self, row: torch.Tensor) -> torch.Tensor:
-        out = row.clone()
+        """A copy of an agent's stacked row in the single agent's layout."""
+        return self._relayout(row, to_stack=False)
+
+    def _relayout(self, flat: torch.Tensor, to_stack: bool) -> torch.Tensor:
+        """A copy of ``flat`` with every weight block transposed, W (out, in) -> W^T (in, out) (``to_stack``)
+        or back; an unchanged copy where the group keeps the single agent's layout."""
+        out = flat.clone()
         if not self.transposed:
             return out
         for w_off, _, n_out, n_in in self.layout:
-            out[w_off:w_off + n_out * n_in] = row[w_off:w_off + n_out * n_in].view(n_in, n_out).t().reshape(-1)
+            block = slice(w_off, w_off + n_out * n_in)
+            out[block] = flat[block].view((n_out, n_in) if to_stack else (n_in, n_out)).t().reshape(-1)
         return out
 
     def _views(self) -> None:
@@ -259,10 +262,36 @@ def _t(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x))
 
 
-class StackedQ:
+class _StackedMethod:
+    """What the stacked methods share: the single-agent methods (``singles``) and ``parts``, each stacked
+    buffer (a ``StackedParams`` or ``StackedAdam`` attribute, None where a method has none) named with the
+    attribute of the single-agent method it stacks."""
+
+    parts: tuple[tuple[str, str], ...] = ()
+    singles: list
+
+    def _parts(self) -> list[tuple[StackedParams | StackedAdam, str]]:
+        return [(getattr(self, mine), theirs) for mine, theirs in self.parts if getattr(self, mine) is not None]
+
+    def keep(self, rows: list[int]) -> None:
+        """Keep only the agents ``rows`` (an agent that finished leaves the group)."""
+        idx = torch.as_tensor(rows, dtype=torch.long)
+        for part, _ in self._parts():
+            part.keep(idx)
+        self.singles = [self.singles[i] for i in rows]
+
+    def write_back(self, row: int) -> None:
+        """Copy agent ``row``'s weights and optimizer state into its single-agent method object."""
+        single = self.singles[row]
+        for part, theirs in self._parts():
+            part.write_back(row, getattr(single, theirs))
+
+
+class StackedQ(_StackedMethod):
     """K DQN agents, or K DDQN agents (``double``), trained in lockstep (see ``methods/dqn.py``, ``ddqn.py``)."""
 
     discrete = True
+    parts = (("q", "q_flat"), ("optimizer", "optimizer"), ("q_target", "q_target_flat"))
 
     def __init__(self, methods: list[DQN]):
         kinds = {type(m) for m in methods}
@@ -271,7 +300,7 @@ class StackedQ:
         first = methods[0]
         if any((m.gamma, m.tau, m.n_actions) != (first.gamma, first.tau, first.n_actions) for m in methods):
             raise ValueError("lockstep agents must share gamma, tau and the action count")
-        self.name, self.gamma, self.tau, self.n_actions = first.name, first.gamma, first.tau, first.n_actions
+        self.gamma, self.tau, self.n_actions = first.gamma, first.tau, first.n_actions
         self.double = isinstance(first, DDQN)
         self.singles = list(methods)
         self.q = StackedParams([(m.q, m.q_flat) for m in methods])
@@ -307,27 +336,14 @@ class StackedQ:
             self.q_target.flat.lerp_(self.q.flat, self.tau)    # theta' <- tau theta + (1-tau) theta'
         return td.abs_().numpy()
 
-    def keep(self, rows: list[int]) -> None:
-        idx = torch.as_tensor(rows, dtype=torch.long)
-        self.q.keep(idx)
-        self.optimizer.keep(idx)
-        if self.double:
-            self.q_target.keep(idx)
-        self.singles = [self.singles[i] for i in rows]
 
-    def write_back(self, row: int) -> None:
-        """Copy agent ``row``'s weights and optimizer state into its single-agent method object."""
-        m = self.singles[row]
-        self.q.write_back(row, m.q_flat)
-        self.optimizer.write_back(row, m.optimizer)
-        if self.double:
-            self.q_target.write_back(row, m.q_target_flat)
-
-
-class StackedDDPG:
+class StackedDDPG(_StackedMethod):
     """K DDPG agents trained in lockstep (see ``methods/ddpg.py``)."""
 
     discrete = False
+    parts = (("actor", "actor_flat"), ("critic", "critic_flat"), ("actor_target", "actor_target_flat"),
+             ("critic_target", "critic_target_flat"), ("actor_optimizer", "actor_optimizer"),
+             ("critic_optimizer", "critic_optimizer"))
 
     def __init__(self, methods: list[DDPG]):
         if any(type(m) is not DDPG for m in methods):
@@ -336,7 +352,7 @@ class StackedDDPG:
         if any((m.gamma, m.tau, m.action_dim, m.input_dim) != (first.gamma, first.tau, first.action_dim, first.input_dim)
                for m in methods):
             raise ValueError("lockstep agents must share gamma, tau and the action and input sizes")
-        self.name, self.gamma, self.tau = first.name, first.gamma, first.tau
+        self.gamma, self.tau = first.gamma, first.tau
         self.input_dim, self.action_dim = first.input_dim, first.action_dim
         self.singles = list(methods)
         self.actor = StackedParams([(m.actor, m.actor_flat) for m in methods])
@@ -380,23 +396,6 @@ class StackedDDPG:
         self.actor_target.flat.lerp_(self.actor.flat, self.tau)
         self.critic_target.flat.lerp_(self.critic.flat, self.tau)
         return td.abs_().numpy()
-
-    def keep(self, rows: list[int]) -> None:
-        idx = torch.as_tensor(rows, dtype=torch.long)
-        for p in (self.actor, self.critic, self.actor_target, self.critic_target):
-            p.keep(idx)
-        self.actor_optimizer.keep(idx)
-        self.critic_optimizer.keep(idx)
-        self.singles = [self.singles[i] for i in rows]
-
-    def write_back(self, row: int) -> None:
-        m = self.singles[row]
-        self.actor.write_back(row, m.actor_flat)
-        self.critic.write_back(row, m.critic_flat)
-        self.actor_target.write_back(row, m.actor_target_flat)
-        self.critic_target.write_back(row, m.critic_target_flat)
-        self.actor_optimizer.write_back(row, m.actor_optimizer)
-        self.critic_optimizer.write_back(row, m.critic_optimizer)
 
 
 def stack_methods(methods: list) -> StackedQ | StackedDDPG:

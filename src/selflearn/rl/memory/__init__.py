@@ -1,4 +1,4 @@
-"""Replay memories by name (``core/registry.py``): base samplers ``expr`` (uniform), ``prank``, ``pprop``
+"""Replay memories by name (``registry.py``): base samplers ``expr`` (uniform), ``prank``, ``pprop``
 (prioritized), and relabelling transforms ``her``, ``hergd`` over any base; a new file here that
 registers itself is found by name.
 
@@ -21,7 +21,6 @@ from collections.abc import Mapping
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 
 from selflearn.core.registry import ComponentParams
 from selflearn.rl.memory.base import Batch, ReplayMemory, Storage, UniformSampler

@@ -73,7 +73,8 @@ class HindsightBatch(Batch):
     goal: np.ndarray  # (B, goal_dim) float32: the goal in each sample's network input
 
 
-def is_goal_env(observation_space: spaces.Space) -> bool:
+def is_goal_space(observation_space: spaces.Space) -> bool:
+    """A goal-conditioned observation space: a Dict holding observation, achieved_goal and desired_goal."""
     return isinstance(observation_space, spaces.Dict) and all(k in observation_space.spaces for k in GOAL_KEYS)
 
 
@@ -294,7 +295,7 @@ class GoalDiscoveryMemory(_Hindsight):
         self.discovered_at = int(state["meta"][1])
 
 
-__all__ = ["HindsightMemory", "GoalDiscoveryMemory", "HindsightBatch", "STRATEGIES", "is_goal_env"]
+__all__ = ["HindsightMemory", "GoalDiscoveryMemory", "HindsightBatch", "STRATEGIES", "is_goal_space"]
 
 
 # -- the registry entries: HER and HERGD as relabelling transforms over any base sampler ------------------

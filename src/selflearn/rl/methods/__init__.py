@@ -2,7 +2,7 @@
 
 Every method has ``act(x)`` (greedy, no autograd), ``update(batch) -> |TD errors|`` (per-sample loss
 multiplied by ``batch.weights``), and ``state_dict()`` / ``load_state_dict()`` as tensors + JSON. Each
-registers itself in ``METHODS`` (``core/registry.py``); a new file in this package is found by name.
+registers itself in ``METHODS`` (``registry.py``); a new file in this package is found by name.
 """
 
 from __future__ import annotations
