@@ -1,4 +1,4 @@
-"""The paper's bit-flip curriculum (SPEC A.5): control flow against a scripted trainer, then real runs."""
+"""The paper's bit-flip curriculum (paper section 5.3.1): control flow against a scripted trainer, then real runs."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 
 import selflearn.rl.trainer as trainer_module
 from selflearn.core.errors import UserError
-from selflearn.partA.protocols import attempt_seed, bitflip_curriculum, curriculum_config
+from selflearn.partA.protocols import attempt_seed, bitflip_curricula, bitflip_curriculum, curriculum_config
 from selflearn.rl.config import RunConfig
 
 torch.set_num_threads(1)
@@ -85,3 +85,34 @@ def test_curriculum_end_to_end_is_reproducible(memory, base):
     assert a["per_n"] == b["per_n"] and a["largest_n"] == b["largest_n"]
     assert a["train_seconds"] > 0 and a["attempts"] == 2 * len(a["per_n"])
     assert a["success_rate"] == a["successes"] / a["attempts"]
+
+
+def test_several_cells_at_once_are_each_the_curriculum_alone(monkeypatch):
+    """``bitflip_curricula`` over cells of different scripts and budgets gives each cell what
+    ``bitflip_curriculum`` gives it alone (the scripted trainer counts attempts per n across all cells, so
+    each cell runs against its own fake), and tells on_attempt which cell an attempt belongs to."""
+    scripts = [{1: [1, 1], 2: [None, 3], 3: [None, None]}, {1: [2, None, 1], 2: [None, None, None]}]
+    budgets = [dict(attempts=2, max_n=4), dict(attempts=3, max_n=2)]
+
+    def maker(i):
+        template = RunConfig(env="bitflip", seed=i)
+        return lambda n, attempt: curriculum_config(template, n, attempt, episodes=4, flips=10)
+
+    alone = []
+    for i, script in enumerate(scripts):
+        monkeypatch.setattr(trainer_module, "train", ScriptedTrain(script))
+        alone.append(bitflip_curriculum(maker(i), **budgets[i]))
+
+    fakes = [ScriptedTrain(s) for s in scripts]
+
+    def by_cell(config, callback=None, **kw):  # each attempt to its own cell's scripted trainer (cell i: seed i)
+        cell = next(i for i in range(2) for n in range(1, 5) for k in range(3) if config.seed == attempt_seed(i, n, k))
+        return fakes[cell](config, callback, **kw)
+
+    monkeypatch.setattr(trainer_module, "train", by_cell)
+    heard = []
+    together = bitflip_curricula([maker(0), maker(1)], attempts=[2, 3], max_n=[4, 2], on_attempt=heard.append)
+    for a, b in zip(alone, together):
+        assert {k: v for k, v in a.items() if k != "wall_seconds"} == {k: v for k, v in b.items() if k != "wall_seconds"}
+    assert {h["cell"] for h in heard} == {0, 1}
+    assert [h for h in heard if h["cell"] == 1 and h["n"] == 2] and not [h for h in heard if h["cell"] == 1 and h["n"] > 2]

@@ -78,9 +78,13 @@ def _bitflip_cell(c: dict[str, Any]) -> dict[str, Any]:
     def count_steps(attempt: dict[str, Any]) -> None:
         steps[0] += attempt["env_steps"]
 
-    out = bitflip_curriculum(lambda n, attempt: run_config(c, n_bits=n, seed=attempt_seed(c["seed"], n, attempt)),
-                             attempts=c["attempts"], max_n=c["max_n"], on_attempt=count_steps)
+    out = bitflip_curriculum(_attempt_configs(c), attempts=c["attempts"], max_n=c["max_n"], on_attempt=count_steps)
     return {**out, "env_steps": steps[0]}
+
+
+def _attempt_configs(c: dict[str, Any]):
+    """A bit-flip cell's attempts: attempt ``attempt`` at length n is a fresh agent with its own seed."""
+    return lambda n, attempt: run_config(c, n_bits=n, seed=attempt_seed(c["seed"], n, attempt))
 
 
 def timing_cell(c: dict[str, Any]) -> dict[str, Any]:
@@ -102,57 +106,23 @@ def timing_cell(c: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------------
 # lockstep groups
 def curriculum_lockstep(cells: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The paper's bit-flip curriculum (``protocols.bitflip_curriculum``) for several cells at once: at
-    every n, the attempts of every cell still going train as one lockstep group; an attempt stops at its
-    first passed greedy test (the table target within n flips after an episode), a cell goes on to n + 1
-    when at least one of its attempts succeeded. Per cell the same result keys as the single-agent
-    protocol, with ``train_seconds`` the cell's share of the group's wall time."""
-    from selflearn.rl.lockstep.group import train_group
+    """The paper's bit-flip curriculum for several cells at once (``protocols.bitflip_curricula`` with
+    ``lockstep=True``): at every n, the attempts of every cell still going train as one lockstep group. Per
+    cell the keys of the single-agent result, with ``train_seconds`` the cell's share of the group's wall
+    time, plus ``group_wall_seconds``, ``env_steps`` and ``lockstep_cells``."""
+    from selflearn.partA.protocols import bitflip_curricula
 
-    state = [dict(largest=0, total=0, successes=0, seconds=0.0, steps=0, per_n=[], alive=True) for _ in cells]
-    wall = time.perf_counter()
-    max_n = max(int(c["max_n"]) for c in cells)
-    for n in range(1, max_n + 1):
-        members = [i for i, s in enumerate(state) if s["alive"] and n <= int(cells[i]["max_n"])]
-        if not members:
-            break
-        configs, owner = [], []
-        for i in members:
-            c = cells[i]
-            for attempt in range(int(c["attempts"])):
-                configs.append(run_config(c, n_bits=n, seed=attempt_seed(c["seed"], n, attempt))
-                               .replace(eval_every=1, eval_episodes=1, eval_max_steps=n))
-                owner.append(i)
-        hit: dict[int, int] = {}
+    steps = [0] * len(cells)
 
-        def stop_when_solved(event: dict[str, Any]) -> bool:
-            if event["eval"] is not None and event["eval"]["success_rate"] == 1.0:
-                hit[event["index"]] = event["episode"] + 1
-                return True
-            return False
+    def count_steps(attempt: dict[str, Any]) -> None:
+        steps[attempt["cell"]] += attempt["env_steps"]
 
-        out = train_group(configs, callback=stop_when_solved)
-        solved: dict[int, list[int | None]] = {i: [] for i in members}
-        for j, (i, r) in enumerate(zip(owner, out)):
-            s = state[i]
-            s["seconds"] += float(r["seconds"])
-            s["steps"] += int(r["env_steps"])
-            solved[i].append(hit.get(j))
-        for i in members:
-            s = state[i]
-            ok = sum(e is not None for e in solved[i])
-            s["total"] += len(solved[i])
-            s["successes"] += ok
-            s["per_n"].append(dict(n=n, successes=ok, episodes_to_solve=solved[i]))
-            if ok == 0:
-                s["alive"] = False
-            else:
-                s["largest"] = n
-    wall = time.perf_counter() - wall
-    return [dict(largest_n=s["largest"], success_rate=s["successes"] / s["total"], attempts=s["total"],
-                 successes=s["successes"], train_seconds=s["seconds"], wall_seconds=wall, group_wall_seconds=wall,
-                 capped=s["largest"] == int(c["max_n"]), stopped_by_time=False, per_n=s["per_n"],
-                 env_steps=s["steps"], lockstep_cells=len(cells)) for s, c in zip(state, cells)]
+    outs = bitflip_curricula([_attempt_configs(c) for c in cells], attempts=[int(c["attempts"]) for c in cells],
+                             max_n=[int(c["max_n"]) for c in cells], on_attempt=count_steps, lockstep=True)
+    return [dict(largest_n=o["largest_n"], success_rate=o["success_rate"], attempts=o["attempts"],
+                 successes=o["successes"], train_seconds=o["train_seconds"], wall_seconds=o["wall_seconds"],
+                 group_wall_seconds=o["wall_seconds"], capped=o["capped"], stopped_by_time=False, per_n=o["per_n"],
+                 env_steps=n_steps, lockstep_cells=len(cells)) for o, n_steps in zip(outs, steps)]
 
 
 def pendulum_lockstep(cells: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

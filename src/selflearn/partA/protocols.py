@@ -15,7 +15,7 @@ learning curve and its shaded band.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from selflearn.core.errors import UserError
@@ -54,7 +54,7 @@ def curriculum_config(template: Any, n: int, attempt: int, episodes: int = EPISO
 def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: int = ATTEMPTS, max_n: int = MAX_N,
                        start_n: int = 1, time_limit_s: float | None = None,
                        on_attempt: Callable[[dict[str, Any]], None] | None = None, lockstep: bool = False) -> dict[str, Any]:
-    """Run the paper's bit-flip curriculum (see the module docstring).
+    """Run the paper's bit-flip curriculum (see the module docstring) for one cell.
 
     ``make_config(n, attempt)`` gives each attempt's ``RunConfig`` (its ``episodes`` and
     ``max_episode_steps`` are the attempt's budget); a ``RunConfig`` instead is used as a template via
@@ -70,31 +70,55 @@ def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: i
     failure), ``stopped_by_time`` and ``per_n`` (per n: successes and episodes-to-solve per attempt,
     None for a failed attempt).
     """
-    from selflearn.rl.trainer import train
-
-    if attempts < 1 or max_n < 1 or not 1 <= start_n <= max_n:
-        raise UserError(f"need attempts >= 1 and 1 <= start_n <= max_n, got attempts={attempts}, start_n={start_n}, "
-                        f"max_n={max_n}")
     if not callable(make_config):
         template = make_config
         make_config = lambda n, attempt: curriculum_config(template, n, attempt)  # noqa: E731
-    largest, total, successes, seconds, per_n = start_n - 1, 0, 0, 0.0, []
+    return bitflip_curricula([make_config], [attempts], [max_n], start_n=start_n, time_limit_s=time_limit_s,
+                             on_attempt=on_attempt, lockstep=lockstep)[0]
+
+
+def bitflip_curricula(make_configs: Sequence[Callable[[int, int], Any]], attempts: Sequence[int],
+                      max_n: Sequence[int], start_n: int = 1, time_limit_s: float | None = None,
+                      on_attempt: Callable[[dict[str, Any]], None] | None = None,
+                      lockstep: bool = False) -> list[dict[str, Any]]:
+    """The bit-flip curriculum of several cells at once, each as ``bitflip_curriculum`` runs it alone.
+
+    Cell i makes its attempts with ``make_configs[i](n, attempt)``, ``attempts[i]`` of them per n, up to
+    ``max_n[i]``. At every n the attempts of every cell still going are trained: one after another with
+    the single-agent trainer, or with ``lockstep=True`` as one lockstep group (the attempts in cell order,
+    then attempt order); an attempt stops at its first passed greedy test, a cell goes on to n + 1 when at
+    least one of its attempts succeeded. ``on_attempt`` hears every finished attempt (``cell``, ``n``,
+    ``attempt``, ``solved_after``, ``seconds``, ``env_steps``); ``time_limit_s`` stops every cell after the
+    n during which the limit passed. One result per cell, with ``bitflip_curriculum``'s keys.
+    """
+    from selflearn.rl.trainer import train
+
+    cells = range(len(make_configs))
+    if (not make_configs or any(a < 1 for a in attempts) or any(m < 1 for m in max_n)
+            or not all(1 <= start_n <= m for m in max_n)):
+        raise UserError(f"need attempts >= 1 and 1 <= start_n <= max_n, got attempts={', '.join(map(str, attempts))}, "
+                        f"start_n={start_n}, max_n={', '.join(map(str, max_n))}")
+    state = [dict(largest=start_n - 1, total=0, successes=0, seconds=0.0, per_n=[], going=True) for _ in cells]
     stopped_by_time = False
     wall_start = time.perf_counter()
-    for n in range(start_n, max_n + 1):
-        solved: list[int | None] = []
-        configs = []
-        for attempt in range(attempts):
-            config = make_config(n, attempt)
-            if config.env != "bitflip" or config.n_bits != n or config.target != "table":
-                raise UserError("the bit-flip curriculum needs env='bitflip', target='table' and n_bits = n")
-            configs.append(config.replace(eval_every=1, eval_episodes=1, eval_max_steps=n))
+    for n in range(start_n, max(max_n) + 1):
+        members = [i for i in cells if state[i]["going"] and n <= max_n[i]]
+        if not members:
+            break
+        configs, owners = [], []
+        for i in members:
+            for attempt in range(attempts[i]):
+                config = make_configs[i](n, attempt)
+                if config.env != "bitflip" or config.n_bits != n or config.target != "table":
+                    raise UserError("the bit-flip curriculum needs env='bitflip', target='table' and n_bits = n")
+                configs.append(config.replace(eval_every=1, eval_episodes=1, eval_max_steps=n))
+                owners.append((i, attempt))
         hits: dict[int, int] = {}
 
-        def stop_when_solved(event: dict[str, Any], attempt: int | None = None) -> bool:
+        def stop_when_solved(event: dict[str, Any], index: int | None = None) -> bool:
             # the greedy test after this episode: the table target within n flips
             if event["eval"] is not None and event["eval"]["success_rate"] == 1.0:
-                hits[event["index"] if attempt is None else attempt] = event["episode"] + 1
+                hits[event["index"] if index is None else index] = event["episode"] + 1
                 return True
             return False
 
@@ -103,26 +127,34 @@ def bitflip_curriculum(make_config: Callable[[int, int], Any] | Any, attempts: i
 
             outs = train_group(configs, callback=stop_when_solved)
         else:
-            outs = [train(c, callback=lambda e, a=a: stop_when_solved(e, a)) for a, c in enumerate(configs)]
-        for attempt, out in enumerate(outs):
-            seconds += float(out["seconds"])
-            solved.append(hits.get(attempt))
+            outs = [train(c, callback=lambda e, j=j: stop_when_solved(e, j)) for j, c in enumerate(configs)]
+        solved: dict[int, list[int | None]] = {i: [] for i in members}
+        for j, ((i, attempt), out) in enumerate(zip(owners, outs)):
+            state[i]["seconds"] += float(out["seconds"])
+            solved[i].append(hits.get(j))
             if on_attempt is not None:
-                on_attempt(dict(n=n, attempt=attempt, solved_after=solved[-1], seconds=float(out["seconds"]),
+                on_attempt(dict(cell=i, n=n, attempt=attempt, solved_after=solved[i][-1], seconds=float(out["seconds"]),
                                 env_steps=int(out["env_steps"])))
-        ok = sum(e is not None for e in solved)
-        total += attempts
-        successes += ok
-        per_n.append(dict(n=n, successes=ok, episodes_to_solve=solved))
-        if ok == 0:
-            break
-        largest = n
-        if time_limit_s is not None and time.perf_counter() - wall_start >= time_limit_s and n < max_n:
-            stopped_by_time = True
-            break
-    return dict(largest_n=largest, success_rate=successes / total, attempts=total, successes=successes,
-                train_seconds=seconds, wall_seconds=time.perf_counter() - wall_start, capped=largest == max_n,
-                stopped_by_time=stopped_by_time, per_n=per_n)
+        for i in members:
+            s = state[i]
+            ok = sum(e is not None for e in solved[i])
+            s["total"] += attempts[i]
+            s["successes"] += ok
+            s["per_n"].append(dict(n=n, successes=ok, episodes_to_solve=solved[i]))
+            if ok == 0:
+                s["going"] = False
+            else:
+                s["largest"] = n
+        if time_limit_s is not None and time.perf_counter() - wall_start >= time_limit_s:
+            going = [i for i in members if state[i]["going"] and n < max_n[i]]
+            if going:
+                stopped_by_time = True
+                break
+    wall = time.perf_counter() - wall_start
+    return [dict(largest_n=s["largest"], success_rate=s["successes"] / s["total"], attempts=s["total"],
+                 successes=s["successes"], train_seconds=s["seconds"], wall_seconds=wall, capped=s["largest"] == max_n[i],
+                 stopped_by_time=stopped_by_time and s["going"] and s["largest"] < max_n[i], per_n=s["per_n"])
+            for i, s in zip(cells, state)]
 
 
 # --------------------------------------------------------------------------------------------------------
@@ -152,5 +184,5 @@ def pendulum_protocol(config: Any, episodes: int = PENDULUM_EPISODES, test_every
                 env_steps=int(out["env_steps"]), steps_per_second=out["steps_per_second"], episodes=int(out["episodes"]))
 
 
-__all__ = ["bitflip_curriculum", "curriculum_config", "attempt_seed", "ATTEMPTS", "EPISODES", "FLIPS", "MAX_N",
+__all__ = ["bitflip_curriculum", "bitflip_curricula", "curriculum_config", "attempt_seed", "ATTEMPTS", "EPISODES", "FLIPS", "MAX_N",
            "PENDULUM_EPISODES", "PENDULUM_STEPS", "TEST_EVERY", "TEST_EPISODES", "pendulum_protocol"]

@@ -144,8 +144,8 @@ class TrainConfig:
         for name in ("steps", "batch_pairs", "value_batch", "policy_batch", "vae_histories", "vae_actions", "eval_every"):
             if getattr(self, name) < 1:
                 raise UserError(f"{_setting(name)} must be >= 1, got {getattr(self, name)}")
-        # every float finite and in its range, NaN and infinities refused by name (--lr inf used to be
-        # accepted and train until the loss became NaN)
+        # every float finite and in its range, NaN and infinities refused by name (--lr inf would train
+        # until the loss became NaN)
         for name, low, high, low_open, high_open in (("lr", 0, None, True, False), ("tau", 0, None, True, False),
                                                      ("beta", 0, None, False, False),
                                                      ("weight_decay", 0, None, False, False),
