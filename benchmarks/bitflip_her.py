@@ -16,7 +16,7 @@ Three parts (``--part``), each prints its figures:
 * ``sweep``: n = 10, 20, 30, 40, 50 (``--n``): train until the greedy success over 100 test episodes
   reaches ``--target`` (0.9) or the per-n time limit passes; printed: best success, env steps and wall
   seconds to reach the target (wall time includes the periodic 100-episode tests).
-* ``curriculum``: the paper's curriculum (SPEC A.5) on non-shaped, look-up-table bit-flip (the goal is
+* ``curriculum``: the paper's curriculum (paper section 5.3.1) on non-shaped, look-up-table bit-flip (the goal is
   *not* given to the agent) for DDQN + EXPR and DDQN + HERGD(PPROP) (the paper's best discrete entry):
   the largest n each solves, the success rate and the training time.
 

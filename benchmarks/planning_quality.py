@@ -1,4 +1,4 @@
-"""Planning quality: unguided POMCPOW on light-dark over the simulation sweep (issue 5, SPEC B.9).
+"""Planning quality: unguided POMCPOW on light-dark over the simulation sweep (issue 5, PGP slides 17-22).
 
     python benchmarks/planning_quality.py [--episodes 100] [--sims 1,10,20,40,60,80,100,1000]
                                           [--hint both|on|off] [--workers 2] [--store results/partB.sqlite]

@@ -10,7 +10,7 @@ seeds (0..episodes-1, ``selflearn.plan.episode.episode_rngs``):
 
 * ``base``: ours as it is (k_a = 0.5, UCB with log N(h), our particle filter).
 * ``ka2``: action widening with k_a = 2 (alpha_a = 1/2), the default of the reference's
-  ``_ActionProgWiden`` (SPEC B.2 gives k_a = 0.5): about 4x more actions per node.
+  ``_ActionProgWiden`` (the reference's light-dark settings give k_a = 0.5): about 4x more actions per node.
 * ``ucb1``: UCB with log(N(h) + 1) instead of log N(h), as the reference's ``_ucb``.
 * ``reffilter``: the reference's bootstrap filter (the true state's noise for every particle,
   multinomial resampling at every step, weights not in log space, no recovery, b0 not conditioned on

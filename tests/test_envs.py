@@ -1,4 +1,4 @@
-"""Bit-flip and the paper's pendulum (SPEC A.1): spaces, rewards, targets, goal form, check_env."""
+"""Bit-flip and the paper's pendulum (paper section 5.1): spaces, rewards, targets, goal form, check_env."""
 
 import gymnasium as gym
 import numpy as np

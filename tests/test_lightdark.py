@@ -1,4 +1,4 @@
-"""Light-dark room (SPEC B.1): dynamics, quartic noise, reward, success test, sampler, rollout, Gym view."""
+"""Light-dark room (docs/planning.md): dynamics, quartic noise, reward, success test, sampler, rollout, Gym view."""
 
 import json
 import math

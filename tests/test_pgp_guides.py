@@ -1,4 +1,4 @@
-"""Learned guides in POMCPOW (SPEC B.7, B.8), the CLI, and a tiny end-to-end pipeline run."""
+"""Learned guides in POMCPOW (PGP slides 13-22), the CLI, and a tiny end-to-end pipeline run."""
 
 import json
 

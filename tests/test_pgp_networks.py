@@ -1,4 +1,4 @@
-"""The PGP networks (SPEC B.5, B.6): causal backbone with incremental encoding, Bradley-Terry loss, the
+"""The PGP networks (PGP slides 12-16): causal backbone with incremental encoding, Bradley-Terry loss, the
 Q-weighted VAE loss, and the numpy inference copy used inside the search."""
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""PGP preference rules (SPEC B.4) on hand-built histories, the on-the-fly pair sampler, and the dataset."""
+"""PGP preference rules (PGP slide 11) on hand-built histories, the on-the-fly pair sampler, and the dataset."""
 
 import numpy as np
 import pytest

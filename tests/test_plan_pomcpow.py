@@ -1,4 +1,4 @@
-"""POMCPOW (SPEC B.2): widening, UCB, node beliefs, final action, guidance, recording, determinism."""
+"""POMCPOW (POMCPOW.jl's order; docs/planning.md): widening, UCB, node beliefs, final action, guidance, recording, determinism."""
 
 
 import numpy as np
