@@ -16,9 +16,14 @@ def test_a_study_size_above_the_episodes_extends_the_histories_by_the_next_seeds
     cfg = PipelineConfig(out=str(tmp_path), episodes=2, collect_sims=6, data_sizes=(1, 3), workers=1, progress=False)
     cfg.check()
     assert cfg.data_episodes == 3
-    ds = collect_step(cfg, data, log=lambda *_: None)
+    # the file records no wall-clock time (a resumed collection writes the same bytes): the pipeline passes
+    # the earlier part's time, kept in its timings.json
+    ds = collect_step(cfg, data, log=lambda *_: None, seconds_before=first.meta["collect_seconds"])
     assert ds.n_episodes == 3 and list(ds.episode_ids()) == [COLLECT_SEED, COLLECT_SEED + 1, COLLECT_SEED + 2]
     assert ds.meta["episodes"] == 3 and ds.meta["collect_seconds"] > first.meta["collect_seconds"]
+    from selflearn.plan.history import HistoryBatch
+
+    assert "collect_seconds" not in HistoryBatch.load(data).meta
     # the first two episodes are the file's, unchanged; the main models read exactly them
     head = ds.subset_episodes(2)
     assert len(head) == len(first) and np.array_equal(head.success, first.success)

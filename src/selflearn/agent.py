@@ -23,8 +23,6 @@ Importing this module is light (numpy only): torch and the trainer load on first
 
 from __future__ import annotations
 
-import json
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -57,27 +55,37 @@ class Agent:
         --save``: load it, continue it with ``selflearn train --resume``, or give another folder."""
         from selflearn.rl.trainer import Trainer
 
+        from selflearn.core.fileio import PART_A, as_path, check_output, claim_output
+        from selflearn.rl.checkpoint import is_checkpoint
+
         run_config = make_config(config, **kwargs)
-        if save is not None:
-            _check_save_folder(Path(save), "save folder", own={})
+        if save is None:
+            trainer = Trainer(run_config)
+            return cls(trainer, trainer.run(progress=progress))
+        save = as_path(save, "save folder")
+        check_output(save, "save folder", PART_A, fix=_another_run(save))   # before the env is built
         trainer = Trainer(run_config)
-        result = trainer.run(save_dir=save, progress=progress)
+        # held alone while it trains; a run that fails before its first checkpoint leaves no folder behind
+        with claim_output(save, "save folder", PART_A, fix=_another_run(save), keep_if=is_checkpoint):
+            result = trainer.run(save_dir=save, progress=progress)
         agent = cls(trainer, result)
-        if save is not None:
-            agent._remember_checkpoint(Path(save))
+        agent._remember_checkpoint(save)
         return agent
 
     @classmethod
     def load(cls, directory: str | Path) -> "Agent":
-        """Load an agent saved by ``Agent.save``, ``selflearn train --save`` or ``selflearn auto --save``."""
-        from selflearn.core.fileio import check_input
-        from selflearn.rl.checkpoint import read_config
+        """Load an agent saved by ``Agent.save``, ``selflearn train --save`` or ``selflearn auto --save``.
+        ``directory`` is a folder path (str or pathlib.Path); anything else, a missing folder or a folder
+        of another kind (a PGP model) is one UserError saying so."""
+        from selflearn.core.fileio import check_input, shown
+        from selflearn.rl.checkpoint import read_config, refuse_other_outputs
         from selflearn.rl.trainer import Trainer
 
         directory = check_input(directory, "agent folder", "pass a folder written by Agent.save or selflearn "
                                                            "train/auto --save", want="folder")
+        refuse_other_outputs(directory, "agent folder")
         if not (directory / "config.json").is_file():
-            raise UserError(f"{str(directory)!r} is not a saved agent (no config.json); pass a folder written by "
+            raise UserError(f"{shown(directory)} is not a saved agent (no config.json); pass a folder written by "
                             f"Agent.save or selflearn train/auto --save")
         trainer = Trainer(read_config(directory))
         trainer.load(directory)
@@ -87,13 +95,24 @@ class Agent:
 
     def save(self, directory: str | Path) -> Path:
         """Write the agent (safetensors + JSON, the same checkpoint ``selflearn train --resume`` continues)
-        into the folder ``directory`` (created if missing). A saved run is never overwritten by another:
-        a folder that already holds a checkpoint is refused (UserError) unless it still holds the very
+        into the folder ``directory`` (a str or pathlib.Path; created if missing), following the rule of
+        every selflearn output (``core.fileio.claim_output``): a saved run is never overwritten by another,
+        so a folder that already holds a checkpoint is refused (UserError) unless it still holds the very
         checkpoint this agent was loaded from or saved there itself, which is then rewritten in place (the
-        same run, so nothing is lost). A path that is a file is refused too."""
-        directory = Path(directory)
-        _check_save_folder(directory, "agent folder", own=self._own_checkpoints)
-        self._trainer.save(directory)
+        same run, so nothing is lost); a folder of another kind (a PGP model), a path that is a file, or
+        a folder another process is writing is refused too. A symbolic link is written through."""
+        from selflearn.core.fileio import PART_A, as_path, claim_output
+        from selflearn.rl.checkpoint import is_checkpoint
+
+        directory = as_path(directory, "agent folder")
+
+        def own() -> bool:
+            cid = _checkpoint_id(directory)
+            return cid is not None and self._own_checkpoints.get(_folder_key(directory)) == cid
+
+        with claim_output(directory, "agent folder", PART_A, own=own, fix=_another_run(directory),
+                          keep_if=is_checkpoint):
+            self._trainer.save(directory)
         self._remember_checkpoint(directory)
         return directory
 
@@ -154,13 +173,17 @@ class Agent:
         ``"pendulum"``; or an env instance with the agent's spaces): mean/std return, mean length,
         success rate (None when the env reports no ``is_success``), per-episode returns. ``episodes`` is a
         whole number >= 1, ``seed`` one in 0..2**32-1 (None: an unseeded first reset), ``max_steps`` a
-        whole number >= 1 or None (the env ends the episodes); anything else is a UserError."""
+        whole number >= 1 or None (the env ends the episodes, after at most ``DEFAULT_EVAL_MAX_STEPS`` =
+        10000 steps); anything else is a UserError. An env that is not one of selflearn's own is held to the
+        Gymnasium protocol at every reset and step (``selflearn.rl.checked_env``): a broken rule is one
+        UserError naming the env, the rule and the step."""
+        from selflearn.rl.checked_env import checked
         from selflearn.rl.trainer import check_greedy_args, evaluate_greedy
 
         episodes, max_steps, seed = check_greedy_args(episodes, max_steps, seed)
         env = self.make_env(env) if env is None or isinstance(env, str) else env
         self.check_env(env)
-        return evaluate_greedy(self, env, episodes, max_steps, seed=seed)
+        return evaluate_greedy(self, checked(env, role="evaluation"), episodes, max_steps, seed=seed)
 
     # -- envs ----------------------------------------------------------------------------------------
     def make_env(self, env_id: str | None = None, render_mode: str | None = None):
@@ -254,34 +277,16 @@ def _folder_key(directory: Path) -> str:
 
 def _checkpoint_id(directory: Path) -> str | None:
     """The id of the checkpoint in ``directory`` (from its state.json), None when there is none readable."""
-    try:
-        cid = json.loads((Path(directory) / "state.json").read_text()).get("checkpoint_id")
-    except (OSError, ValueError, AttributeError):
-        return None
-    return cid if isinstance(cid, str) else None
+    from selflearn.rl.checkpoint import checkpoint_id
+
+    return checkpoint_id(directory)
 
 
-def _check_save_folder(directory: Path, what: str, own: Mapping[str, str]) -> None:
-    """Refuse a save path that is a file or cannot be created, and a folder holding a checkpoint other than
-    one of ``own`` (folder -> checkpoint id this agent wrote or loaded): a saved run is never replaced by
-    another. The same rule as ``selflearn train --save`` (``cli.rl._refuse_to_overwrite_a_checkpoint``)."""
-    from selflearn.core.fileio import check_output_dir
-    from selflearn.rl.checkpoint import saved_checkpoint
-
-    if directory.exists() and not directory.is_dir():
-        raise UserError(f"{what} {str(directory)!r} is a file, not a folder; give a folder path (it is created if "
-                        f"missing)")
-    check_output_dir(directory, what)
-    held = saved_checkpoint(directory)
-    if held is None:
-        return
-    cid = _checkpoint_id(directory)
-    if cid is not None and own.get(_folder_key(directory)) == cid:
-        return  # this agent's own checkpoint: rewriting it loses nothing
-    raise UserError(f"{what} {str(directory)!r} already holds {held} of another run, which saving "
-                    f"here would replace; give another folder (or delete this one to start again), or use that "
-                    f"run with Agent.load({str(directory)!r}) / continue it with 'selflearn train --resume "
-                    f"{directory}'")
+def _another_run(directory: Path) -> str:
+    """What follows "save folder 'd' already holds a checkpoint at episode N" (``core.fileio.check_output``)."""
+    return (f" of another run, which saving here would replace; give another folder (or delete this one to start "
+            f"again), or use that run with Agent.load({str(directory)!r}) / continue it with 'selflearn train "
+            f"--resume {directory}'")
 
 
 def _same_space(a: Any, b: Any) -> bool:

@@ -51,21 +51,29 @@ def _frame(env: Any, action: Any) -> np.ndarray | str | None:
                         f"{str(exc).splitlines()[0]}; --render works for the pendulums and envs that render rgb_array") from None
 
 
-def write_frames(frames: list[Any], out: Path) -> list[Path]:
-    """Text frames -> frames.txt; RGB frames -> episode.gif (pillow) plus the first frame as PNG."""
+def write_frames(frames: list[Any], out: Path, overwrite: bool = False) -> list[Path]:
+    """Text frames -> frames.txt; RGB frames -> episode.gif (pillow) plus the first frame as PNG, each
+    written atomically, in a folder that follows the rule of every output (``core.fileio.claim_output``):
+    frames of an earlier play there are replaced only with ``overwrite``."""
     from PIL import Image
 
-    from selflearn.core.fileio import atomic_write_text, check_output_dir
+    from selflearn.core.fileio import FRAMES, atomic_path, atomic_write_text, claim_output
 
-    out = check_output_dir(out, "--render folder")
-    out.mkdir(parents=True, exist_ok=True)
-    if frames and isinstance(frames[0], str):
-        return [atomic_write_text(out / "frames.txt", "\n".join(frames) + "\n")]
-    images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
-    gif, png = out / "episode.gif", out / "frame_000.png"
-    images[0].save(gif, save_all=True, append_images=images[1:], duration=GIF_MS_PER_FRAME, loop=0)
-    images[0].save(png)
-    return [gif, png]
+    with claim_output(out, "--render folder", FRAMES, overwrite=overwrite, fix=_OVERWRITE_FIX):
+        out.mkdir(parents=True, exist_ok=True)
+        if frames and isinstance(frames[0], str):
+            return [atomic_write_text(out / "frames.txt", "\n".join(frames) + "\n")]
+        images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
+        gif, png = out / "episode.gif", out / "frame_000.png"
+        with atomic_path(gif) as tmp:
+            images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=GIF_MS_PER_FRAME,
+                           loop=0)
+        with atomic_path(png) as tmp:
+            images[0].save(tmp, format="PNG")
+        return [gif, png]
+
+
+_OVERWRITE_FIX = "; choose another path, or pass --overwrite to replace it"
 
 
 @app.command()
@@ -76,14 +84,18 @@ def play(
     seed: int = typer.Option(0, help="seed of the first episode's reset"),
     render: Optional[Path] = typer.Option(None, help="folder for the first episode's frames (episode.gif and frame_000.png, or frames.txt for bit-flip)"),
     json_out: bool = typer.Option(False, "--json", help="print the statistics as one JSON object"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace the frames of an earlier play in --render"),
 ) -> None:
     """Run a saved agent greedily and print its return / success statistics."""
     from selflearn.agent import Agent
+    from selflearn.core.fileio import FRAMES, check_output
     from selflearn.core.limits import check_seed
 
     if episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {episodes}")
     check_seed(seed)
+    if render is not None:
+        check_output(render, "--render folder", FRAMES, overwrite=overwrite, fix=_OVERWRITE_FIX)
     agent = Agent.load(load)
     written: list[Path] = []
     if render is not None:
@@ -98,7 +110,7 @@ def play(
             if terminated or truncated:
                 frames.append(_frame(play_env, action))
                 break
-        written = write_frames(frames, render)
+        written = write_frames(frames, render, overwrite)
     stats = agent.evaluate(env, episodes=episodes, seed=seed)
     stats["agent"] = repr(agent)
     if written:
@@ -121,15 +133,19 @@ def export(
     check: int = typer.Option(1000, help="random observations on which onnxruntime must give agent.predict's actions "
                                          "(0: no check)"),
     json_out: bool = typer.Option(False, "--json", help="print size, latency and check as one JSON object"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing --out file (never a file of a "
+                                                              "saved agent or model folder)"),
 ) -> None:
     """Export a saved agent's greedy policy (goal input, network, action conversion) as an ONNX graph."""
     from selflearn.agent import Agent
+    from selflearn.core.fileio import ONNX_FILE, check_output
     from selflearn.rl.export import export_onnx, measure_latency, onnx_inputs, random_observations, session
 
     if check < 0:
         raise UserError(f"--check must be >= 0 random observations (0 skips the check), got {check}")
+    check_output(out, "--out", ONNX_FILE, want="file", overwrite=overwrite, fix=_OVERWRITE_FIX)  # before the load
     agent = Agent.load(load)
-    path = export_onnx(agent, out)
+    path = export_onnx(agent, out, overwrite=overwrite, what="--out")
     observations = random_observations(agent, max(check, 1), seed=0)
     info: dict[str, Any] = {"file": str(path), "bytes": path.stat().st_size}
     if check > 0:

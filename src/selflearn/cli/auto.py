@@ -43,7 +43,8 @@ def auto(
     n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),
     table: str = typer.Option("measured", help="lookup table: measured (from the grid's store) or paper (Table 1)"),
     race: Optional[int] = typer.Option(None, help="race the cell's top K combinations (with --budget; default 3)"),
-    budget: Optional[int] = typer.Option(None, help="total env steps for the race and the winner's training"),
+    budget: Optional[str] = typer.Option(None, metavar="STEPS", help="total env steps for the race and the winner's "
+                                         "training (5e4 is 50000; at most 10**12)"),
     seeds: Optional[int] = typer.Option(None, help="seeds per arm of the race (with --budget; >= 2, default 2)"),
     out: Optional[Path] = typer.Option(None, help="folder for the store, checkpoints and report (results/auto/ENV)"),
     save: Optional[Path] = typer.Option(None, help="copy the trained winner (an agent folder) here"),
@@ -58,6 +59,10 @@ def auto(
     from selflearn.partA.auto.race import base_config, run_auto
 
     torch.set_num_threads(1)
+    if budget is not None:  # a whole number of env steps, none beyond any machine (core.limits), before any work
+        from selflearn.core.limits import parse_budget
+
+        budget = parse_budget(budget, "--budget")  # type: ignore[assignment]
     env_keys = base_config(env, reward, n_bits)
     out_given = out
     if out is None:

@@ -13,12 +13,14 @@ either such a folder of folders or one model's folder. The work is done by
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from selflearn.cli.app import app
+from selflearn.cli.plan import count
 from selflearn.core.errors import UserError
 
 pgp_app = typer.Typer(help="PGP: learn to guide POMCPOW from its own search trees (collect, train, run).",
@@ -62,10 +64,14 @@ def _ints(text: str, name: str) -> tuple[int, ...]:
 
 @pgp_app.command("collect")
 def collect_cmd(
-    episodes: int = typer.Option(100, "--episodes", help="planning episodes (the reference used 10, 100 and 1000)"),
+    episodes: int = typer.Option(100, "--episodes", parser=count, metavar="INTEGER",
+                                 help="planning episodes (the reference used 10, 100 and 1000; at most 10^6)"),
     out: Path = typer.Option(Path("results/pgp/data/histories.npz"), "--out",
                              help="dataset file (.npz) to create; an existing file is never replaced"),
-    sims: int = typer.Option(100, "--sims", help="simulations per step of the unguided POMCPOW"),
+    sims: int = typer.Option(100, "--sims", parser=count, metavar="INTEGER",
+                             help="simulations per step of the unguided POMCPOW (at most 10^7)"),
+    particles: int = typer.Option(100, "--particles", parser=count, metavar="INTEGER",
+                                  help="particles of the belief (the filter must fit in memory)"),
     seed: int = typer.Option(100_000, "--seed", help="first episode seed (evaluation uses 0..; keep them apart)"),
     workers: int = typer.Option(1, "--workers", help="worker processes"),
     ray_address: str = typer.Option(None, "--ray-address", help="collect on a Ray cluster"),
@@ -75,13 +81,15 @@ def collect_cmd(
     keep_failures: float = typer.Option(1.0, "--keep-failures", help="share of failure histories kept (bounds large files)"),
 ) -> None:
     """Run unguided POMCPOW episodes and save every simulated history and executed episode."""
-    from selflearn.partB.pipeline import collect
-    from selflearn.core.fileio import check_output_file
+    from selflearn.partB.pipeline import PARTS, collect
+    from selflearn.core.fileio import DATASET, check_output
 
-    check_output_file(out, "--out dataset", overwrite=False)   # hours of search are not written over a file
+    # hours of search are not written over a file; the collection's own OUT.parts/ is resumed
+    check_output(out, "--out dataset", DATASET, want="file", beside=PARTS)
 
-    ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), keep_failures=keep_failures,
-                 ray_address=ray_address, progress=True)
+    ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), n_particles=particles,
+                 keep_failures=keep_failures,
+                 ray_address=ray_address, progress=True, overwrite=False, what="--out dataset")
     typer.echo(f"wrote {out}: {json.dumps(ds.summary())}")
 
 
@@ -98,11 +106,12 @@ def train_cmd(
     policy_phase: Optional[bool] = typer.Option(None, "--policy-phase/--no-policy-phase",
                                                 help="train each VAE alone after model selection (default: the "
                                                      "data's domain's choice: on for fetching, off for light-dark)"),
+    overwrite: bool = typer.Option(False, "--overwrite", help="replace the models of an earlier training in --out "
+                                                              "(never another kind of output)"),
 ) -> None:
     """Train PGP, SF-PGP and/or IGP on a dataset; writes safetensors checkpoints and training-curve PNGs."""
     from selflearn.partB.pipeline import LEARNED, train, train_config
     from selflearn.core.limits import check_whole
-    from selflearn.core.fileio import check_output_dir
     from selflearn.plan.history import HistoryBatch
 
     methods = LEARNED if method == "all" else (method,)
@@ -113,15 +122,48 @@ def train_cmd(
         train_config(m, over, reference, seed)
     if episodes is not None:
         check_whole(episodes, "--episodes")
-    check_output_dir(out, "--out")
+    claim = _claim_models(out, methods, method == "all", overwrite)   # the rule of every output, before the data
     ds = HistoryBatch.load(data)
     if episodes is not None:
         ds = ds.subset_episodes(episodes)
-    for m in methods:
-        target = out / m if method == "all" else out
-        res = train(ds, m, target, over, reference, seed, progress=True, dataset_path=str(data))
-        acc = ", ".join(f"{k} {v:.3f}" for k, v in res.heldout.items() if k.startswith("acc"))
-        typer.echo(f"{m}: {target} ({res.seconds:.0f} s, best step {res.best_step}; held-out {acc})")
+    with claim():
+        for m in methods:
+            target = out / m if method == "all" else out
+            res = train(ds, m, target, over, reference, seed, progress=True, dataset_path=str(data))
+            acc = ", ".join(f"{k} {v:.3f}" for k, v in res.heldout.items() if k.startswith("acc"))
+            typer.echo(f"{m}: {target} ({res.seconds:.0f} s, best step {res.best_step}; held-out {acc})")
+
+
+def _claim_models(out: Path, methods: tuple[str, ...], each: bool, overwrite: bool):
+    """Check ``pgp train --out`` by the rule of every output (``core.fileio.check_output``): a folder of
+    another kind (a Part A checkpoint, a single model where ``--method all`` puts one folder per method,
+    or the other way round) is refused; a finished model of an earlier training is replaced only with
+    ``--overwrite`` (an unfinished one, which nothing can load, is trained again). Returns the claim to hold
+    while training: the folder locked, the check repeated under the lock."""
+    from selflearn.core.fileio import PGP_MODEL, PGP_MODELS, check_output, claim_output
+    from selflearn.pgp.checkpoint import is_complete
+
+    fix = "; give another --out folder, or pass --overwrite to replace it"
+    kind = PGP_MODELS if each else PGP_MODEL
+
+    def own() -> bool:  # only unfinished saves there: nothing is lost by training again
+        return not any(is_complete(out / m if each else out) for m in methods)
+
+    def check() -> None:
+        check_output(out, "--out", kind, own=own, overwrite=overwrite, fix=fix)
+        for m in methods if each else ():
+            check_output(out / m, "--out", PGP_MODEL, own=lambda: not is_complete(out / m), overwrite=overwrite,
+                         fix=fix)
+
+    check()
+
+    @contextmanager
+    def claim():
+        with claim_output(out, "--out", kind, own=own, overwrite=overwrite, fix=fix):
+            check()
+            yield
+
+    return claim
 
 
 @pgp_app.command("run")

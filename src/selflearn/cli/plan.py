@@ -10,6 +10,10 @@
 (1,10,20,40,60,80,100,1000).
 ``--world`` chooses where the executed actions run: on the fetching domains in the MuJoCo scene
 (``mujoco``, the default) or in the analytic model (``analytic``); light-dark has only ``analytic``.
+Budgets beyond any machine are refused before any work, with the limit and why (docs/planning.md,
+'Budgets'): at most 10^7 simulations per step, 10^6 episodes per budget, a search tree and a particle
+filter that fit in memory; counts may be written ``1e6``. A domain that breaks the model protocol is one
+line naming the member (exit 2) and leaves no row in the store.
 Episodes are stored in the results store (one row per episode), so a rerun skips finished episodes.
 With ``--json`` the last stdout line is one JSON object (success_rate, mean_steps, mean_return,
 sims_per_second, episodes, ...; for several budgets those of the largest, and ``points`` for all).
@@ -27,20 +31,46 @@ from selflearn.cli.app import app
 from selflearn.core.errors import UserError
 
 
+def whole_number(text: object) -> int | None:
+    """A count written as ``100``, ``1_000`` or ``1e6`` as an int; None when it is no whole number."""
+    if isinstance(text, int) and not isinstance(text, bool):
+        return text
+    s = str(text).strip().replace("_", "")
+    try:
+        return int(s)
+    except ValueError:
+        pass
+    try:
+        x = float(s)
+    except ValueError:
+        return None
+    return int(x) if math.isfinite(x) and x.is_integer() else None
+
+
+def count(text: object) -> int:
+    """Typer parser of a count flag (``--episodes``, ``--particles``): a whole number, also written ``1e6``,
+    so that an impossible budget such as ``1e20`` reaches its limit check (and its message) instead of a
+    type error; the limits themselves are checked where the run is built (``selflearn.plan.budget``)."""
+    n = whole_number(text)
+    if n is None:
+        raise typer.BadParameter(f"{text!r} is not a whole number (write e.g. 100 or 1e3)")
+    return n
+
+
 def parse_sims(text: str) -> list[int]:
     from selflearn.partB.evaluator import SWEEP_SIMS
+    from selflearn.plan.budget import check_sims
 
     if text.strip().lower() == "sweep":
         return list(SWEEP_SIMS)
     out = []
     for part in text.split(","):
-        try:
-            n = int(part)
-        except ValueError:
-            raise UserError(f"--sims {text!r}: expected positive integers like 100 or 10,100, or 'sweep'") from None
+        n = whole_number(part)
+        if n is None:
+            raise UserError(f"--sims {text!r}: expected positive integers like 100 or 10,100, or 'sweep'")
         if n < 1:
             raise UserError(f"--sims must be positive, got {n}")
-        out.append(n)
+        out.append(check_sims(n))
     return sorted(set(out))
 
 
@@ -54,8 +84,10 @@ def plan(
     domain: str = typer.Option("lightdark", "--domain", help="POMDP domain: a registered name or module:Class"),
     planner: str = typer.Option("pomcpow", "--planner",
                                 help="pomcpow, a learned planner (igp, sf-pgp, pgp) with --model, or module:factory"),
-    sims: str = typer.Option("100", "--sims", help="simulations per step: N, a list N1,N2,... or 'sweep'"),
-    episodes: int = typer.Option(100, "--episodes", help="episodes per budget (paired seeds seed..seed+E-1)"),
+    sims: str = typer.Option("100", "--sims",
+                             help="simulations per step: N, a list N1,N2,... or 'sweep' (at most 10^7 each)"),
+    episodes: int = typer.Option(100, "--episodes", parser=count, metavar="INTEGER",
+                                 help="episodes per budget (paired seeds seed..seed+E-1; at most 10^6)"),
     seed: int = typer.Option(0, "--seed", help="first episode seed"),
     workers: int = typer.Option(1, "--workers", help="worker processes"),
     ray_address: str = typer.Option(None, "--ray-address", help="run the episodes on a Ray cluster"),
@@ -64,7 +96,8 @@ def plan(
     model: Path = typer.Option(None, "--model", help="model directory of a learned planner"),
     param: list[str] = typer.Option([], "--param", "-p", help="POMCPOW parameter NAME=VALUE (c, k_a, alpha_a, k_o, alpha_o, max_depth, time_budget, first_step_hint)"),
     hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint (towards the light)"),
-    particles: int = typer.Option(100, "--particles", help="particles of the belief"),
+    particles: int = typer.Option(100, "--particles", parser=count, metavar="INTEGER",
+                                  help="particles of the belief (the filter must fit in memory)"),
     store: Path = typer.Option(None, "--store", help="SQLite results store (default results/partB.sqlite)"),
     world: str = typer.Option(None, "--world", help="where executed actions run: mujoco (fetch domains' default) "
                                                     "or analytic (the model itself; light-dark's only world)"),

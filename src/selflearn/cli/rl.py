@@ -74,6 +74,14 @@ def _table(title: str, *columns: str) -> Table:
     return t
 
 
+def _count(text: Optional[str], flag: str, unit: str = "env steps") -> Optional[int]:
+    """A count flag (``--steps 2e4``) as a whole number from 1 to ``core.limits.MAX_ENV_STEPS``: a fraction,
+    NaN or a budget beyond any machine (``1e20``) is one line naming the flag and the limit."""
+    from selflearn.core.limits import parse_budget
+
+    return None if text is None else parse_budget(text, flag, unit=unit)
+
+
 def _split_budget(episodes: Optional[int], steps: Optional[int]) -> dict[str, Any]:
     if episodes is not None and steps is not None:
         raise UserError("give either --episodes or --steps, not both")
@@ -146,8 +154,10 @@ def train(
     reward: Optional[str] = typer.Option(None, help="shaped or non-shaped (bitflip, pendulum)"),
     n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),
     target: Optional[str] = typer.Option(None, help="bit-flip target: table (paper) or random (HER paper)"),
-    episodes: Optional[int] = typer.Option(None, help="training episodes (default 50)"),
-    steps: Optional[int] = typer.Option(None, help="training env steps (instead of --episodes)"),
+    episodes: Optional[str] = typer.Option(None, metavar="N", help="training episodes (default 50; 2e3 is 2000; at "
+                                           "most 10**12)"),
+    steps: Optional[str] = typer.Option(None, metavar="N", help="training env steps (instead of --episodes; 2e4 is "
+                                        "20000; at most 10**12)"),
     batch_size: Optional[int] = typer.Option(None, help="mini-batch size (64)"),
     hidden: Optional[str] = typer.Option(None, help="hidden layer widths, e.g. 64,64"),
     lr: Optional[float] = typer.Option(None, help="Adam learning rate (0.001)"),
@@ -157,7 +167,13 @@ def train(
     capacity: Optional[int] = typer.Option(None, help="replay memory capacity (100000)"),
     learning_starts: Optional[int] = typer.Option(None, help="env steps before the first update (200)"),
     eval_every: Optional[int] = typer.Option(None, help="greedy evaluation every N episodes (0: at the end only)"),
-    eval_episodes: Optional[int] = typer.Option(None, help="episodes per greedy evaluation (10)"),
+    eval_episodes: Optional[str] = typer.Option(None, metavar="N", help="episodes per greedy evaluation (10)"),
+    eval_max_steps: Optional[str] = typer.Option(None, metavar="N", help="steps per greedy-evaluation episode at most "
+                                                 "(default: the env's own limit, or 10000 for an env with none, so "
+                                                 "that episodes that never end cannot hang the evaluation)"),
+    max_episode_steps: Optional[str] = typer.Option(None, metavar="N", help="steps per training episode at most "
+                                                    "(default: the env's own limit; an env with none runs each "
+                                                    "episode until it ends it)"),
     seed: Optional[int] = typer.Option(None, help="seed (0)"),
     set_: list[str] = typer.Option([], "--set", help="any run key as key=value, e.g. --set ou_sigma=0.2 (repeatable; "
                                    "selflearn list shows every component's keys)"),
@@ -190,10 +206,9 @@ def train(
         raise UserError("--checkpoint-every applies only with --save DIR (or --resume DIR): there is nowhere to save")
     if seed is not None:
         check_seed(seed)
+    continues = save is None or (resume is not None and Path(resume).resolve() == Path(save).resolve())
     if save is not None:
-        check_output_dir(save, "--save folder")
-        if resume is None or Path(resume).resolve() != Path(save).resolve():
-            _refuse_to_overwrite_a_checkpoint(save)
+        _refuse_to_overwrite_a_checkpoint(save, own=continues)
     elif resume is not None:
         check_output_dir(resume, "--resume folder")
     if resume is not None:
@@ -205,34 +220,54 @@ def train(
     flags = dict(env=env, method=method, memory=memory, memory_base=memory_base, explore=explore, reward=reward,
                  n_bits=n_bits, target=target, batch_size=batch_size, hidden=hidden, lr=lr, gamma=gamma, tau=tau,
                  backward=backward, capacity=capacity, learning_starts=learning_starts, eval_every=eval_every,
-                 eval_episodes=eval_episodes, seed=seed)
+                 eval_episodes=_count(eval_episodes, "--eval-episodes", "episodes"),
+                 eval_max_steps=_count(eval_max_steps, "--eval-max-steps"),
+                 max_episode_steps=_count(max_episode_steps, "--max-episode-steps"), seed=seed)
     given = {**_parse_sets(set_), **{k: v for k, v in flags.items() if v is not None}}
     _check_env_options(given, given.get("env", base.get("env", "bitflip")))
     _check_base_option(given, str(given.get("memory", base.get("memory", "expr"))))
     if "method" in given and "explore" not in given and base.get("method") != given["method"]:
         base.pop("explore", None)  # let the new method get its default exploration
-    run_config = RunConfig.from_dict({**base, **given, **_split_budget(episodes, steps)})
+    run_config = RunConfig.from_dict({**base, **given, **_split_budget(_count(episodes, "--episodes", "episodes"),
+                                                                        _count(steps, "--steps"))})
     check_keys_in_use(run_config, _parse_sets(set_), "--set")
     if config is not None:
         check_keys_in_use(run_config, _top_level_keys(config), f"config file {str(config)!r}: key")
     save_dir = save if save is not None else resume
-    result = run_training(run_config, save_dir=save_dir, resume_dir=resume, checkpoint_every=checkpoint_every,
-                          progress=not quiet, handle_signals=True, require_updates=True, log_metrics=True)
+    with _claim_save_folder(save_dir, own=continues, what="--save folder" if save is not None else "--resume folder"):
+        result = run_training(run_config, save_dir=save_dir, resume_dir=resume, checkpoint_every=checkpoint_every,
+                              progress=not quiet, handle_signals=True, require_updates=True, log_metrics=True)
     if json_out:
         sys.stdout.write(json.dumps(result, default=float) + "\n")
         return
     _print_summary(result)
 
 
-def _refuse_to_overwrite_a_checkpoint(save: Path) -> None:
-    """A new run never writes over a saved one: rerunning an interrupted ``train --save DIR`` would otherwise
-    start again from episode 0 and replace the checkpoint it could have resumed."""
-    from selflearn.rl.checkpoint import saved_checkpoint
+def _refuse_to_overwrite_a_checkpoint(save: Path, own: bool = False) -> None:
+    """A new run never writes over a saved one (``core.fileio.check_output``, the rule of every output):
+    rerunning an interrupted ``train --save DIR`` would otherwise start again from episode 0 and replace the
+    checkpoint it could have resumed. ``own``: the run continues the checkpoint there (``--resume DIR``)."""
+    from selflearn.core.fileio import PART_A, check_output
 
-    held = saved_checkpoint(save)
-    if held is not None:
-        raise UserError(f"--save folder {str(save)!r} already holds {held}; continue it with --resume {save}, or "
-                        f"give another --save folder (or delete this one to start again)")
+    check_output(save, "--save folder", PART_A, own=own, fix=_continue_it(save))
+
+
+def _continue_it(save: Path) -> str:
+    return f"; continue it with --resume {save}, or give another --save folder (or delete this one to start again)"
+
+
+def _claim_save_folder(save_dir: Optional[Path], own: bool, what: str):
+    """The run's checkpoint folder, held alone while it trains (a second ``train`` on it is refused, naming
+    this one's pid); a run that fails before its first checkpoint (a diverged one, exit 3) leaves no folder,
+    or the folder as it was, rather than a metrics.csv without a checkpoint."""
+    from contextlib import nullcontext
+
+    from selflearn.core.fileio import PART_A, claim_output
+    from selflearn.rl.checkpoint import is_checkpoint
+
+    if save_dir is None:
+        return nullcontext()
+    return claim_output(save_dir, what, PART_A, own=own, fix=_continue_it(save_dir), keep_if=is_checkpoint)
 
 
 def _print_summary(result: dict[str, Any]) -> None:

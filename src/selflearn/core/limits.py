@@ -9,6 +9,11 @@
 * :func:`check_memory`: an estimate of the bytes a run will allocate, compared with the memory this
   machine has available (``MemAvailable``, and a cgroup limit when there is one) before anything is
   allocated; a run that cannot fit is one line naming what to make smaller.
+* :func:`check_budget`: a budget of work (env steps, episodes) that must be a whole number from 1 to
+  :data:`MAX_ENV_STEPS` (10**12: about 12 days at a million env steps a second, far beyond any run here),
+  so that ``--steps 100000000000000000000`` is refused before any work instead of running for ever or
+  planning with float rounding; :func:`parse_budget` reads such a number from the command line (``20000``,
+  ``20_000``, ``2e4``), refusing a fraction, NaN, an infinity and anything beyond the limit.
 
 Each refusal is one :class:`~selflearn.core.errors.UserError` saying what is wrong and what would be right.
 """
@@ -25,6 +30,8 @@ from selflearn.core.errors import UserError
 
 MAX_SEED = 2**32 - 1
 MEMORY_SHARE = 0.8  # a run may plan to use at most this share of the available memory
+MAX_ENV_STEPS = 10**12  # a budget of env steps (or episodes, each at least one step) beyond any machine
+STEPS_PER_SECOND = 1e6  # a generous speed, to say how long the limit would take
 
 
 def check_seed(seed: object, what: str = "--seed", count: int = 1) -> int:
@@ -63,6 +70,64 @@ def check_number(value: object, what: str, *, low: float | None = None, high: fl
     if below or above:
         raise UserError(f"{what} must be{interval}, got {value!r}")
     return x
+
+
+def limit_text(limit: int = MAX_ENV_STEPS, unit: str = "env steps") -> str:
+    """``at most 10**12 = 1000000000000 env steps (about 12 days at a million env steps a second)``."""
+    days = limit / STEPS_PER_SECOND / 86400
+    power = f"10**{round(math.log10(limit))} = " if limit >= 1000 and 10 ** round(math.log10(limit)) == limit else ""
+    each = "" if unit == "env steps" else ", each at least one env step"
+    return f"at most {power}{limit} {unit}{each} (about {days:.0f} days at a million env steps a second)"
+
+
+def _beyond(what: str, shown: object, limit: int, unit: str) -> UserError:
+    return UserError(f"{what} {shown} is more than any machine can run: a run may take {limit_text(limit, unit)}; "
+                     f"give a smaller number")
+
+
+def check_budget(value: object, what: str, unit: str = "env steps", limit: int = MAX_ENV_STEPS,
+                 minimum: int = 1, shown: str | None = None) -> int:
+    """``value`` as an int in ``minimum .. limit`` (Python or numpy integers; bools, floats and strings
+    refused); one UserError naming ``what``, the limit and why otherwise (``shown``: the value as the user
+    wrote it). Used for every budget of work: ``train --steps/--episodes/--eval-episodes``, ``auto
+    --budget``, ``RunConfig`` and the greedy tests."""
+    whole = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if not whole:
+        raise UserError(f"{what} must be a whole number of {unit} from {minimum} to {limit}, got {value!r}")
+    if value < minimum:  # type: ignore[operator]
+        raise UserError(f"{what} must be a whole number of {unit} >= {minimum}, got {shown or value}")
+    if value > limit:  # type: ignore[operator]
+        raise _beyond(what, shown or value, limit, unit)
+    return int(value)  # type: ignore[arg-type]
+
+
+_EXACT = 2**53  # floats are whole numbers exactly up to here
+
+
+def parse_budget(text: object, what: str, unit: str = "env steps", limit: int = MAX_ENV_STEPS,
+                 minimum: int = 1) -> int:
+    """A budget written on the command line (``20000``, ``20_000``, ``2e4``) as an int checked by
+    :func:`check_budget`. A fraction (``1.5``), NaN, an infinity or text is refused by name, and so is a
+    float notation too large to be exact (``1e20`` is beyond the limit anyway): nothing is rounded."""
+    if isinstance(text, (int, np.integer)) and not isinstance(text, (bool, np.bool_)):
+        return check_budget(text, what, unit, limit, minimum)
+    raw = str(text).strip()
+    digits = raw.replace("_", "")
+    if digits.lstrip("+-").isdigit():
+        return check_budget(int(digits), what, unit, limit, minimum, shown=raw)
+    try:
+        x = float(digits)
+    except ValueError:
+        raise UserError(f"{what} must be a whole number of {unit} such as 20000 or 2e4, got {raw!r}") from None
+    if math.isinf(x) and "inf" not in digits.lower():  # 1e400: a finite number too large for a float
+        raise _beyond(what, raw, limit, unit)
+    if not math.isfinite(x):
+        raise UserError(f"{what} must be a finite whole number of {unit} (at most {limit}), got {raw!r}")
+    if x != math.floor(x):
+        raise UserError(f"{what} must be a whole number of {unit}, got {raw!r}, which has a fraction")
+    if abs(x) > _EXACT:
+        raise _beyond(what, raw, limit, unit)
+    return check_budget(int(x), what, unit, limit, minimum, shown=raw)
 
 
 def _interval(low: float | None, high: float | None, low_open: bool, high_open: bool) -> str:
@@ -119,5 +184,5 @@ def check_memory(need_bytes: float, what: str, fix: str, available: int | None =
                         f"{format_bytes(available)} available; {fix}")
 
 
-__all__ = ["MAX_SEED", "available_memory_bytes", "check_memory", "check_number", "check_seed", "check_whole",
-           "format_bytes"]
+__all__ = ["MAX_ENV_STEPS", "MAX_SEED", "available_memory_bytes", "check_budget", "check_memory", "check_number",
+           "check_seed", "check_whole", "format_bytes", "limit_text", "parse_budget"]

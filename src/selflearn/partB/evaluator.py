@@ -22,12 +22,24 @@ process (a worker unpickles a job function of this module, which runs the two ``
   ``trajectory_episode`` gives the episode to draw, from its stored row when the row holds the picture.
 
 Episode seeds are ``seed + i`` for i < episodes, the same for every planner and budget (paired).
+
+Bad input is refused, never stored. ``plan_configs`` checks a run before any episode starts (in the
+driver, before a store is opened): the budgets (``selflearn.plan.budget``: at most 10^6 episodes, 10^7
+simulations per step, a search tree and a particle filter that fit in memory), and the first episode's
+problem against the model protocol (``check_run``: ``sample_problem``'s model and start state and one
+probe call of each generative member, ``selflearn.plan.contract``) and its planner (the factory must
+return a guide). A UserError an episode job raises later (a domain that breaks the protocol only at
+some step: a NaN reward, an observation of the wrong shape) is bad input as well: the job hands it back
+as a :class:`JobRefused` error, and the evaluator's executor stops the run with that one line instead of
+storing a failed row (``refusal``), so the store holds no row of it and a fixed domain runs the episode
+afresh. Only an episode that *fails* (the domain's or guide's own exception) is stored as failed.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+from contextlib import contextmanager
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -40,7 +52,9 @@ from selflearn.runs.store import ResultsStore, config_key
 from selflearn.core.figures import new_figure, save_figure
 from selflearn.core.limits import check_number, check_seed, check_whole
 from selflearn.plan import get_domain
-from selflearn.plan.episode import EpisodeResult, run_episode
+from selflearn.plan.budget import check_budgets, check_episodes
+from selflearn.plan.contract import check_guide
+from selflearn.plan.episode import EpisodeResult, checked_problem, run_episode
 from selflearn.plan.history import HistoryBatch
 from selflearn.plan.pomcpow import POMCPOWParams
 from selflearn.plan.registry import DOMAINS, PLANNERS
@@ -109,7 +123,61 @@ def make_guide(config: dict[str, Any], domain: Any, params: POMCPOWParams) -> An
         model_dir = _MODEL_DIRS.get(config["model"])
         if model_dir is None:
             raise UserError(f"no model folder known for model {config['model']!r}; build the configs with plan_configs")
-    return check_planner(config["planner"], model_dir).obj(domain, params, model_dir)
+    return check_guide(check_planner(config["planner"], model_dir).obj(domain, params, model_dir), config["planner"])
+
+
+class JobRefused(UserError):
+    """A UserError inside an episode job (bad input: a domain that breaks the model protocol, a planner
+    factory that returns no guide), handed back by the job so that the run stops instead of storing it."""
+
+
+REFUSED = JobRefused.__name__ + ": "  # how an executor's error string of a refused job begins
+
+
+@contextmanager
+def _refusing():
+    """Inside a job: a UserError comes out as a JobRefused with the same one line."""
+    try:
+        yield
+    except JobRefused:
+        raise
+    except UserError as exc:
+        raise JobRefused(str(exc).splitlines()[0] if str(exc) else type(exc).__name__) from None
+
+
+def refusal(error: str | None) -> JobRefused | None:
+    """The JobRefused of a job's error string (``JobOutcome.error``), or None when the job failed otherwise."""
+    if error is None or not error.startswith(REFUSED):
+        return None
+    return JobRefused(error[len(REFUSED):].splitlines()[0])
+
+
+def check_run(domain: str, planner: str, model_dir: str | Path | None, params: POMCPOWParams,
+              sims: Sequence[int | None], seed: int, n_particles: int, problem_options: dict[str, Any] | None = None,
+              keeps_beliefs: bool | None = None) -> None:
+    """Refuse a run before any episode starts: the first episode's problem (seed ``seed``) against the
+    model protocol, the memory its budgets need (each of ``sims`` per step, ``n_particles``, the kept
+    beliefs of a domain that draws them), and what the planner's factory returns (a guide). UserError
+    (a ContractError for the protocol) naming the first that is wrong. An exception the user's code
+    raises itself is not bad input but a failing episode: it is left to the episode jobs, which store it
+    as a failed row with its traceback, as without this check."""
+    dom = get_domain(domain)
+    try:
+        model, _ = checked_problem(dom, seed, problem_options)
+    except UserError:
+        raise
+    except Exception:  # noqa: BLE001 - the domain's own error: its episodes fail as they did, stored with it
+        return
+    if keeps_beliefs is None:  # as plan_episode_job: a domain that draws episodes from their rows keeps them
+        keeps_beliefs = getattr(dom, "drawing_record", None) is not None
+    check_budgets(model, list(sims), n_particles, kept_beliefs=int(model.horizon) + 1 if keeps_beliefs else 0)
+    try:
+        guide = check_planner(planner, model_dir).obj(dom, params, None if model_dir is None else str(model_dir))
+    except UserError:
+        raise
+    except Exception:  # noqa: BLE001 - the factory's own error: the episodes fail with it, as before
+        return
+    check_guide(guide, planner)
 
 
 def parse_params(pairs: Sequence[str] | dict[str, Any] | None, sims: int | None = None) -> POMCPOWParams:
@@ -182,7 +250,7 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
     entry = check_planner(planner, model_dir, validate=True)
     if model_dir is not None and entry.info.get("check_domain") is not None:
         entry.info["check_domain"](planner, str(model_dir), domain)   # a model of another domain: one UserError
-    check_whole(episodes, "--episodes")
+    check_episodes(check_whole(episodes, "--episodes"))
     check_whole(n_particles, "--particles")
     check_seed(seed, "--seed", count=episodes)
     model = None
@@ -197,14 +265,31 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
             if earlier != model:
                 _EARLIER_HASHES[model] = earlier
     base = (params or POMCPOWParams()).to_dict()
+    budgets = [POMCPOWParams.from_dict({**base, "sims": n}) for n in sims]   # each budget at most MAX_SIMS
+    if budgets:
+        check_run(domain, planner, model_dir, budgets[0], [b.sims for b in budgets], seed, n_particles, problem)
     out = []
-    for n in sims:
-        p = POMCPOWParams.from_dict({**base, "sims": n}).to_dict()
+    for b in budgets:
+        p = b.to_dict()
         for i in range(episodes):
             out.append({"domain": domain, "planner": planner, "params": p, "model": model,
                         "n_particles": int(n_particles), "seed": int(seed) + i}
                        | ({"problem_options": problem} if problem else {}))
     return out
+
+
+def check_collection(domain: str, episodes: int, sims: int, seed: int, n_particles: int = DEFAULT_PARTICLES,
+                     params: dict[str, Any] | None = None) -> POMCPOWParams:
+    """Refuse a collection (``selflearn pgp collect``: unguided POMCPOW, every history recorded) before it
+    starts: its budgets (at most 10^6 episodes, 10^7 simulations per step, a search tree and a particle
+    filter that fit in memory) and the first episode's problem against the model protocol (``check_run``).
+    Returns the collection's POMCPOW parameters."""
+    check_episodes(check_whole(episodes, "--episodes"))
+    check_whole(n_particles, "--particles")
+    check_seed(seed, "--seed", count=episodes)
+    p = domain_params(domain, params, check_whole(sims, "--sims"))
+    check_run(domain, "pomcpow", None, p, [p.sims], seed, n_particles, keeps_beliefs=False)
+    return p
 
 
 def _episode_from_config(config: dict[str, Any], record: bool = False, keep_beliefs: bool = False,
@@ -220,10 +305,11 @@ def plan_episode_job(config: dict[str, Any]) -> dict[str, Any]:
     """Executor job: one evaluation episode -> its metrics with the true path, and, for a domain that
     draws its episodes from their stored rows (``drawing_record``: light-dark), what its picture needs
     beyond them (the beliefs it shows), so that a report draws the episode without planning it again."""
-    domain = get_domain(config["domain"])
-    record = getattr(domain, "drawing_record", None)
-    episode = _episode_from_config(config, keep_beliefs=record is not None, domain=domain)
-    return episode.metrics() | (record(episode) if record is not None else {})
+    with _refusing():
+        domain = get_domain(config["domain"])
+        record = getattr(domain, "drawing_record", None)
+        episode = _episode_from_config(config, keep_beliefs=record is not None, domain=domain)
+        return episode.metrics() | (record(episode) if record is not None else {})
 
 
 def collect_job(config: dict[str, Any]) -> dict[str, Any]:
@@ -237,8 +323,9 @@ def collect_job(config: dict[str, Any]) -> dict[str, Any]:
     """
     config = {"planner": "pomcpow", "params": POMCPOWParams().to_dict(), "model": None,
               "n_particles": DEFAULT_PARTICLES, "keep_failures": 1.0, **config}
-    keep_failures = check_keep_failures(config["keep_failures"])
-    ep = _episode_from_config(config, record=True)
+    with _refusing():
+        keep_failures = check_keep_failures(config["keep_failures"])
+        ep = _episode_from_config(config, record=True)
     histories = HistoryBatch.concat([ep.executed_batch(), ep.simulated])
     if keep_failures < 1.0:
         rng = np.random.default_rng(int(config["seed"]))
@@ -259,9 +346,20 @@ class _WithModelDirs:
         return getattr(self.executor, name)
 
     def map_unordered(self, fn: Any, configs: Iterable[dict[str, Any]]) -> Iterator[Any]:
+        """The outcomes; a refused job (``refusal``: bad input, e.g. a domain that breaks the model protocol)
+        stops the run with its one line, before the grid stores anything of it."""
         jobs = [dict(c, model_dir=_MODEL_DIRS.get(c["model"])) if c.get("model") else c for c in configs]
-        for outcome in self.executor.map_unordered(fn, jobs):
-            yield replace(outcome, config={k: v for k, v in outcome.config.items() if k != "model_dir"})
+        outcomes = self.executor.map_unordered(fn, jobs)
+        try:
+            for outcome in outcomes:
+                refused = refusal(outcome.error)
+                if refused is not None:
+                    raise refused
+                yield replace(outcome, config={k: v for k, v in outcome.config.items() if k != "model_dir"})
+        finally:
+            close = getattr(outcomes, "close", None)
+            if close is not None:
+                close()  # the other workers stop now (their jobs stay unstored, as after Ctrl-C)
 
 
 def adopt_earlier_keys(store: ResultsStore, configs: Sequence[dict[str, Any]]) -> int:

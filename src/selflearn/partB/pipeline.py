@@ -38,14 +38,14 @@ from typing import Any
 import numpy as np
 
 from selflearn.core.errors import UserError
-from selflearn.core.fileio import atomic_write_text, check_output_dir, check_output_file
+from selflearn.core.fileio import DATASET, atomic_write_text, check_output, check_output_dir, claim_output
 from selflearn.core.limits import MAX_SEED, check_seed, check_whole
 from selflearn.core.progress import progress as progress_bar
 from selflearn.partB import evaluator as planning
 from selflearn.partB import report as pgp_report
 from selflearn.partB.report import LEARNED
 from selflearn.partB.verdicts import MIN_COMPARED_SIMS
-from selflearn.plan import DOMAINS, get_domain
+from selflearn.plan import DOMAINS, budget, get_domain
 from selflearn.plan.history import HistoryBatch
 from selflearn.runs.executor import make_executor
 from selflearn.runs.store import ResultsStore
@@ -59,52 +59,75 @@ Log = Callable[[str], None]
 
 
 # ---- data collection --------------------------------------------------------------------------------
+#: the folder ``collect`` keeps beside its output (``OUT.parts``), for ``core.fileio.check_output``'s ``beside``
+PARTS = {".parts": "the finished episodes of an interrupted collection"}
+
+
 def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = COLLECT_SEED, workers: int = 1,
             domain: str = "lightdark", params: dict[str, Any] | None = None,
             n_particles: int = planning.DEFAULT_PARTICLES, keep_failures: float = 1.0,
-            ray_address: str | None = None, progress: bool = True) -> HistoryBatch:
+            ray_address: str | None = None, progress: bool = True, overwrite: bool = True,
+            what: str = "dataset file") -> HistoryBatch:
     """Run ``episodes`` unguided POMCPOW episodes (seeds ``seed + i``) on the executor and save their
     histories (executed and simulated) as one file. Results come back in any order and are joined in
     seed order, so the file does not depend on the number of workers.
 
     Every finished episode is kept at once in ``OUT.parts/`` (one file per seed, beside the output): an
     interrupted collection loses nothing, and the same call again collects only the missing seeds, then
-    writes the same file an uninterrupted one would have (its ``collect_seconds`` adds up every attempt's
-    wall time) and removes the folder."""
+    writes the same file an uninterrupted one would have, byte for byte, and removes the folder. The file
+    records no wall-clock time (``core.fileio.write_npz``); the collection's seconds, every attempt's
+    added up, are in the returned batch's ``meta["collect_seconds"]`` only.
+
+    The output follows the rule of every selflearn output (``core.fileio.claim_output``): it is held alone
+    while the episodes run (a second collection into it is refused, naming this one's pid), an existing
+    file is replaced only with ``overwrite`` (``selflearn pgp collect`` never does), and ``OUT.parts``
+    must be a folder or absent."""
     for flag, n in (("--episodes", episodes), ("--sims", sims), ("--particles", n_particles), ("--workers", workers)):
         check_whole(n, flag)
+    planning.check_collection(domain, episodes, sims, seed, n_particles, params)  # budgets, the domain's protocol
     check_seed(seed, "--seed", count=episodes)
     planning.check_keep_failures(keep_failures)
-    check_output_file(out_path, "dataset file")
+    fix = "; choose another path or remove it"
+    check_output(out_path, what, DATASET, want="file", overwrite=overwrite, fix=fix, beside=PARTS)
     p = planning.domain_params(domain, params, sims)
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
     settings = dict(domain=domain, planner="pomcpow", params=p.to_dict(), n_particles=n_particles,
                     keep_failures=keep_failures)
-    parts = CollectionParts(Path(out_path), settings)
-    batches, successes, before = parts.finished(range(seed, seed + episodes))
-    configs = [dict(settings, seed=seed + i, model=None) for i in range(episodes) if seed + i not in batches]
-    start = time.perf_counter()
-    with progress_bar("collect", total=episodes, enabled=progress) as bar:
-        bar.advance(len(batches), info=f"success {successes}/{len(batches)} (kept from an interrupted run)"
-                    if batches else None)
-        for outcome in make_executor(workers, ray_address).map_unordered(planning.collect_job, configs):
-            if outcome.error is not None:
-                raise RuntimeError(f"collection episode seed {outcome.config['seed']} failed: {outcome.error}")
-            success = bool(outcome.result["metrics"]["success"])
-            batches[outcome.config["seed"]] = outcome.result["histories"]
-            parts.keep(outcome.config["seed"], outcome.result["histories"], success,
-                       before + time.perf_counter() - start)
-            successes += success
-            bar.advance(1, info=f"success {successes}/{len(batches)}")
-    meta = dict(settings, first_seed=seed, episodes=episodes, horizon=int(model.horizon),
-                obs_image=list(getattr(model, "observation_image", ()) or ()),
-                action_low=np.asarray(model.action_low, float).tolist(),
-                action_high=np.asarray(model.action_high, float).tolist(),
-                collect_seconds=before + time.perf_counter() - start, executed_success_rate=successes / episodes)
-    histories = HistoryBatch.concat([batches[s] for s in sorted(batches)], meta=meta)
-    histories.save(out_path)
-    parts.remove()
+    with claim_output(out_path, what, DATASET, want="file", overwrite=overwrite, fix=fix, beside=PARTS):
+        parts = CollectionParts(Path(out_path), settings)
+        batches, successes, before = parts.finished(range(seed, seed + episodes))
+        configs = [dict(settings, seed=seed + i, model=None) for i in range(episodes) if seed + i not in batches]
+        start = time.perf_counter()
+        with progress_bar("collect", total=episodes, enabled=progress) as bar:
+            bar.advance(len(batches), info=f"success {successes}/{len(batches)} (kept from an interrupted run)"
+                        if batches else None)
+            for outcome in make_executor(workers, ray_address).map_unordered(planning.collect_job, configs):
+                if outcome.error is not None:
+                    refused = planning.refusal(outcome.error)  # bad input (a domain that breaks the protocol)
+                    if refused is not None:
+                        raise refused
+                    raise RuntimeError(f"collection episode seed {outcome.config['seed']} failed: {outcome.error}")
+                success = bool(outcome.result["metrics"]["success"])
+                batches[outcome.config["seed"]] = outcome.result["histories"]
+                parts.keep(outcome.config["seed"], outcome.result["histories"], success,
+                           before + time.perf_counter() - start)
+                successes += success
+                bar.advance(1, info=f"success {successes}/{len(batches)}")
+        meta = dict(settings, first_seed=seed, episodes=episodes, horizon=int(model.horizon),
+                    obs_image=list(getattr(model, "observation_image", ()) or ()),
+                    action_low=np.asarray(model.action_low, float).tolist(),
+                    action_high=np.asarray(model.action_high, float).tolist(),
+                    executed_success_rate=successes / episodes)
+        histories = HistoryBatch.concat([batches[s] for s in sorted(batches)], meta=meta)
+        histories.save(out_path)
+        parts.remove()
+    histories.meta["collect_seconds"] = before + time.perf_counter() - start   # not in the file: see above
     return histories
+
+
+def save_histories(histories: HistoryBatch, path: str | Path) -> Path:
+    """Save a dataset without the in-memory ``collect_seconds`` (a file records no wall-clock time)."""
+    return replace(histories, meta={k: v for k, v in histories.meta.items() if k != "collect_seconds"}).save(path)
 
 
 class CollectionParts:
@@ -292,6 +315,16 @@ class PipelineConfig:
             raise UserError(f"--eval-episodes {self.eval_episodes} needs that many paired seeds from {self.eval_seed}, "
                             f"more than the seed range 0..{MAX_SEED} holds; give fewer episodes")
         check_seed(self.eval_seed, "the evaluation's first seed", count=self.eval_episodes)
+        # budgets beyond any machine, refused before the collection rather than at the evaluation
+        budget.check_episodes(self.episodes, "--episodes")
+        for n in self.data_sizes:
+            budget.check_episodes(n, "--data-sizes")
+        budget.check_episodes(self.eval_episodes, "--eval-episodes")
+        for flag, sims in (("the collection's sims", [self.collect_sims]), ("--sims", self.eval_sims),
+                           ("--study-sims", self.study_sims), ("the trajectories' sims", [self.trajectory_sims])):
+            for n in sims:
+                check_whole(n, flag)
+                budget.check_sims(n, flag)
         for n in self.data_sizes:
             if n < 1:
                 raise UserError(f"--data-sizes {n} must be >= 1 (planning episodes of data)")
@@ -305,9 +338,11 @@ class PipelineConfig:
         check_output_dir(self.out, "--out")
 
 
-def collect_step(cfg: PipelineConfig, data_path: Path, log: Log) -> HistoryBatch:
+def collect_step(cfg: PipelineConfig, data_path: Path, log: Log, seconds_before: float = 0.0) -> HistoryBatch:
     """1. The data: reuse the file when it holds enough episodes, extend it by the next seeds when it
-    holds fewer (the same collection settings; the collection time of both parts is kept), else collect it."""
+    holds fewer (the same collection settings), else collect it. The batch's ``meta["collect_seconds"]``
+    is the collection time when this call collected (``seconds_before``, the time of the file's earlier
+    part, added when it extended one), absent when it reused the file (which records no time)."""
     need = cfg.data_episodes
     if data_path.exists() and not cfg.fresh:
         ds = HistoryBatch.load(data_path)
@@ -321,10 +356,10 @@ def collect_step(cfg: PipelineConfig, data_path: Path, log: Log) -> HistoryBatch
                        cfg.workers, cfg.domain, cfg.params, keep_failures=cfg.keep_failures, ray_address=cfg.ray_address,
                        progress=cfg.progress)
         full = HistoryBatch.concat([ds, more])
-        full.meta.update(episodes=need, collect_seconds=float(ds.meta.get("collect_seconds", 0.0))
+        full.meta.update(episodes=need, collect_seconds=float(ds.meta.get("collect_seconds", seconds_before))
                          + float(more.meta["collect_seconds"]),
                          executed_success_rate=float(full.success[full.executed].mean()))
-        full.save(data_path)
+        save_histories(full, data_path)
         data_path.with_name(f"more-{have}-{need}.npz").unlink()
         log(f"data: {full.summary()}")
         return full
@@ -461,9 +496,11 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, command: str | None = No
     stored = json.loads((out / TIMINGS_FILE).read_text()) if (out / TIMINGS_FILE).exists() and not cfg.fresh else {}
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    ds = collect_step(cfg, data_path, log)
-    # the file records the wall time of its collection (both parts of an extended one), reused or not
-    timings["collect"], t0 = float(ds.meta.get("collect_seconds", time.perf_counter() - t0)), time.perf_counter()
+    earlier = float(stored.get("collect", 0.0)) if data_path.exists() and not cfg.fresh else 0.0
+    ds = collect_step(cfg, data_path, log, seconds_before=earlier)
+    # the collection's wall time (both parts of an extended one) is kept here: the file records none
+    timings["collect"] = float(ds.meta.get("collect_seconds", stored.get("collect", time.perf_counter() - t0)))
+    t0 = time.perf_counter()
     n_models = sum(1 for _ in models.glob("**/model.safetensors")) if models.exists() else 0
     train_info = train_step(cfg, models, data_path, log)
     trained = sum(1 for _ in models.glob("**/model.safetensors")) > n_models or (cfg.fresh and bool(train_info))

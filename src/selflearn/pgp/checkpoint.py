@@ -18,7 +18,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +25,7 @@ from typing import Any
 import torch
 
 from selflearn.core.errors import UserError
+from selflearn.core.fileio import atomic_files
 from selflearn.pgp.networks import GuideModel, NetConfig
 
 FORMAT = "selflearn.pgp.checkpoint/1"
@@ -57,16 +57,15 @@ def save_checkpoint(ck: Checkpoint, directory: str | Path) -> Path:
     config = dict(format=FORMAT, method=ck.method, net=ck.model.cfg.to_dict(), train=ck.train, dataset=ck.dataset,
                   calibration=ck.calibration, action_low=list(map(float, ck.action_low)),
                   action_high=list(map(float, ck.action_high)), extra=ck.extra)
-    tmp_w, tmp_c = directory / (WEIGHTS + ".tmp"), directory / (CONFIG + ".tmp")
-    # one metadata entry: safetensors writes a metadata table in an order that changes from process to
-    # process, so two entries would make the same weights two different files
-    save_file(state, str(tmp_w), metadata={"checkpoint": json.dumps({"format": FORMAT, "method": ck.method})})
-    config["weights_sha256"] = _sha256(tmp_w)  # ties the two files together: see load_checkpoint
-    tmp_c.write_text(json.dumps(config, indent=2, default=str))
-    # the weights last: a folder whose weights match its config is a finished save (``is_complete``), so
-    # a stop between the two renames leaves an unfinished one, never an old config beside new weights
-    os.replace(tmp_c, directory / CONFIG)
-    os.replace(tmp_w, directory / WEIGHTS)
+    # both files under temporary names first, with the user's umask, renamed in this order: the weights
+    # last: a folder whose weights match its config is a finished save (``is_complete``), so a stop between
+    # the two renames leaves an unfinished one, never an old config beside new weights
+    with atomic_files(directory, (CONFIG, WEIGHTS)) as tmp:
+        # one metadata entry: safetensors writes a metadata table in an order that changes from process to
+        # process, so two entries would make the same weights two different files
+        save_file(state, str(tmp[WEIGHTS]), metadata={"checkpoint": json.dumps({"format": FORMAT, "method": ck.method})})
+        config["weights_sha256"] = _sha256(tmp[WEIGHTS])  # ties the two files together: see load_checkpoint
+        tmp[CONFIG].write_text(json.dumps(config, indent=2, default=str))
     return directory
 
 

@@ -7,6 +7,8 @@
 * :mod:`selflearn.plan.history`: histories as padded numpy arrays, from recording to the learning data
 * :mod:`selflearn.plan.episode`: one seeded episode (plan, execute, filter, record)
 * :mod:`selflearn.plan.registry`: the DOMAINS and PLANNERS registries
+* :mod:`selflearn.plan.contract`: the model protocol checked at an episode's boundaries (ContractError)
+* :mod:`selflearn.plan.budget`: the planning budgets no machine can meet (simulations, particles, episodes)
 
 Nothing here imports torch. Domains are looked up with :func:`get_domain` (a registered name or a
 ``module:Class`` reference); the package root (``selflearn/__init__.py``, which may name every layer)

@@ -22,6 +22,10 @@ crashes) is handled in two documented steps, so the filter never collapses to no
    passes the test and the proposal (the costly part of an update on image domains) is skipped; the
    result is the same as drawing it. A model without a proposal keeps step 1 only (and, if even that fails because
    every likelihood is exactly zero, keeps the predicted particles with uniform weights and counts it).
+
+The model's arrays are checked as they enter the filter (``selflearn.plan.contract``): particles of shape
+(n, state_dim) with finite entries, log-likelihoods of shape (n,) without NaN or +inf (-inf is a zero
+likelihood); a wrong one is a ContractError naming the member. One update checks each array once.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from selflearn.plan.contract import ContractError, check_loglik, check_particles, shown
 
 
 @dataclass
@@ -107,16 +113,23 @@ class BootstrapFilter:
 
     def initial(self, o0: np.ndarray | None, rng: np.random.Generator) -> ParticleBelief:
         """b0 from the model, conditioned on o_0 when there is one (weights Z(o_0 | s))."""
-        belief = ParticleBelief.uniform(self.model.initial_belief(self.n, rng))
+        sdim = self.model.state_dim
+        belief = ParticleBelief.uniform(check_particles(self.model.initial_belief(self.n, rng), self.n, sdim,
+                                                        "initial_belief"))
         if o0 is None:
             return belief
         P = belief.particles
-        return self._correct(belief, P, self.model.obs_loglik(o0, P, None, P), o0, rng)
+        return self._correct(belief, P, check_loglik(self.model.obs_loglik(o0, P, None, P), self.n), o0, rng)
 
     def update(self, belief: ParticleBelief, a: np.ndarray, o: np.ndarray, rng: np.random.Generator) -> ParticleBelief:
         P = belief.particles
-        SP, _, _, _ = self.model.step_batch(P, np.asarray(a, dtype=float), rng)   # s'_i ~ T(. | s_i, a)
-        loglik = self.model.obs_loglik(o, P, a, SP)                               # log Z(o | s_i, a, s'_i)
+        out = self.model.step_batch(P, np.asarray(a, dtype=float), rng)         # s'_i ~ T(. | s_i, a)
+        n = len(P)
+        if not isinstance(out, (tuple, list)) or len(out) != 4:
+            raise ContractError(f"step_batch(S, A, rng) returned {shown(out)}; it must return the four arrays "
+                                f"(S', O, R, terminal) for the {n} particles of S")
+        SP = check_particles(out[0], n, self.model.state_dim, "step_batch", "the next states S'")  # per executed step
+        loglik = check_loglik(self.model.obs_loglik(o, P, a, SP), n)              # log Z(o | s_i, a, s'_i)
         prior = ParticleBelief(SP, belief.weights, belief.recoveries)
         return self._correct(prior, SP, loglik, o, rng)
 
@@ -129,8 +142,9 @@ class BootstrapFilter:
         bound = getattr(self.model, "max_loglik", None)
         surely_explained = bound is not None and np.isfinite(log_pred) and log_pred >= bound + self.log_ratio
         if self.recover and not surely_explained:
-            Q = self.model.observation_proposal(o, self.n, rng)
-            logq = self.model.obs_loglik(o, Q, None, Q)
+            Q = check_particles(self.model.observation_proposal(o, self.n, rng), self.n, self.model.state_dim,
+                                "observation_proposal", "the proposed states")
+            logq = check_loglik(self.model.obs_loglik(o, Q, None, Q), self.n)
             log_pred_q = _logsumexp(logq) - np.log(self.n)                        # log p(o | proposal)
             if not np.isfinite(log_pred) or log_pred < log_pred_q + self.log_ratio:
                 union = np.concatenate([SP, Q])

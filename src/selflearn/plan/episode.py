@@ -11,6 +11,13 @@
 Seeds: ``SeedSequence(seed).spawn(3)`` gives the problem, environment and planning streams, so episodes
 with the same seed are *paired* across planners and budgets (same start, goal and observation noise
 sequence) and the same seed, config and guide give the same episode.
+
+The domain's values are checked where they enter the episode (:mod:`selflearn.plan.contract`): once per
+problem what ``sample_problem`` returned, the model's attributes, the start state and one probe call of
+each generative member (with a fourth stream of its own, ``probe_rng``, so the episode is the same with
+or without it); then every executed step's action and transition and the filter's arrays. Nothing is
+checked inside POMCPOW's simulations. A value that breaks the protocol is one
+:class:`~selflearn.plan.contract.ContractError` naming the domain, the seed, the step and the member.
 """
 
 from __future__ import annotations
@@ -25,6 +32,9 @@ import numpy as np
 from selflearn.core.errors import UserError
 from selflearn.core.limits import check_seed, check_whole
 from selflearn.plan.belief import BootstrapFilter, ParticleBelief
+from selflearn.plan.budget import check_particles_memory
+from selflearn.plan.contract import (ContractError, check_action, check_model, check_observation, check_problem,
+                                     check_transition, probe_model)
 from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory
 from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
@@ -73,6 +83,40 @@ def episode_rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator, n
     return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(3))  # type: ignore[return-value]
 
 
+def probe_rng(seed: int) -> np.random.Generator:
+    """The generator of an episode's protocol probe (``contract.probe_model``): the fourth child of the
+    episode seed, so the problem, environment and planning streams never see it."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
+
+
+def domain_label(domain: Any) -> str:
+    """How messages name a domain: its ``name`` and its class as ``module:Class``."""
+    cls = type(domain)
+    ref = f"{cls.__module__}:{cls.__qualname__}"
+    name = getattr(domain, "name", None)
+    return f"{name!r} ({ref})" if isinstance(name, str) and name else ref
+
+
+def _sample_checked(domain: Any, seed: int, rng_problem: np.random.Generator,
+                    problem_options: Mapping[str, Any]) -> tuple[Any, np.ndarray]:
+    """(model, start state) of ``sample_problem``, checked once per problem: the pair, the model's
+    attributes, the start state, and one probe call of each generative member (its own stream)."""
+    model, s = check_problem(domain.sample_problem(rng_problem, **problem_options))
+    s = check_model(model, s)
+    probe_model(model, s, probe_rng(seed))
+    return model, s
+
+
+def checked_problem(domain: Any, seed: int, problem_options: Mapping[str, Any] | None = None) -> tuple[Any, np.ndarray]:
+    """The problem of episode ``seed`` on ``domain`` (an instance), checked against the model protocol as
+    ``run_episode`` checks it before planning; a ContractError names the domain, the seed and the member.
+    The evaluator calls it in the driver, so that a broken domain is refused before any episode starts."""
+    try:
+        return _sample_checked(domain, seed, episode_rngs(seed)[0], problem_options or {})
+    except ContractError as exc:
+        raise ContractError(f"domain {domain_label(domain)}, episode seed {seed}: {exc}") from None
+
+
 def _checked_arguments(domain, seed, params, guide, n_particles, problem_options, filter_options):
     """run_episode's arguments, checked once before the episode (bad input: one UserError each).
 
@@ -96,6 +140,9 @@ def _checked_arguments(domain, seed, params, guide, n_particles, problem_options
     elif not isinstance(params, POMCPOWParams):
         raise UserError(f"run_episode's params must be a POMCPOWParams (or a dict such as {{'sims': 100}}), "
                         f"got {type(params).__name__} {params!r}")
+    if isinstance(guide, type):
+        raise UserError(f"run_episode's guide must be a guide object, got the class {guide.__qualname__}; "
+                        f"pass an instance ({guide.__qualname__}(...)), or None for unguided POMCPOW")
     if guide is not None:
         missing = [m for m in ("propose_action", "value") if not callable(getattr(guide, m, None))]
         begin = getattr(guide, "begin_step", None)
@@ -125,40 +172,58 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
     """
     domain, seed, params, n_particles = _checked_arguments(domain, seed, params, guide, n_particles,
                                                            problem_options, filter_options)
+    try:
+        return _run(domain, seed, params, guide, n_particles, record, keep_beliefs, problem_options or {},
+                    filter_options or {}, keep_trees)
+    except ContractError as exc:
+        raise ContractError(f"domain {domain_label(domain)}, episode seed {seed}: {exc}") from None
+
+
+def _run(domain, seed, params, guide, n_particles, record, keep_beliefs, problem_options, filter_options,
+         keep_trees) -> EpisodeResult:
+    """run_episode's loop on checked arguments (a ContractError comes out naming the step, if any)."""
     rng_problem, rng_env, rng_plan = episode_rngs(seed)
-    model, s = domain.sample_problem(rng_problem, **(problem_options or {}))
+    model, s = _sample_checked(domain, seed, rng_problem, problem_options)
+    check_particles_memory(n_particles, model.state_dim, model.obs_dim, "n_particles (--particles)",
+                           kept_beliefs=model.horizon + 1 if keep_beliefs else 0)
     planner = POMCPOW(params, guide)
-    pf = BootstrapFilter(model, n_particles, **(filter_options or {}))
+    pf = BootstrapFilter(model, n_particles, **filter_options)
     world = model.world(s) if hasattr(model, "world") else None   # a simulator that executes, if the model has one
     o = model.initial_observation(s, rng_env) if world is None else world.observe(rng_env)
+    o = check_observation(model, o, "initial_observation" if world is None else "world.observe")
     belief = pf.initial(o, rng_plan)
     executed = ExecutedHistory(goal=np.asarray(model.goal, dtype=float), action_dim=model.action_dim,
                                obs_dim=model.obs_dim, observations=[o])
     states, beliefs = [np.asarray(s, dtype=float)], ([belief] if keep_beliefs else None)
     plan_seconds, sims, simulated, trees = [], [], [], []
     success = False
-    for _ in range(model.horizon):
-        t0 = time.perf_counter()
-        res = planner.plan(model, belief, executed, rng_plan, record=record, keep_tree=keep_trees)
-        plan_seconds.append(time.perf_counter() - t0)
-        if keep_trees:
-            trees.append(res.tree)
-        sims.append(res.sims)
-        if record:
-            simulated.append(res.simulations)
-        a = res.action
-        if world is None:
-            s, o, r, done = model.step(s, a, rng_env)             # execute on the true state
-        else:
-            s, o, r, done = world.execute(a, rng_env)             # execute in the model's world (e.g. MuJoCo)
-        executed.actions.append(a)
-        executed.observations.append(o)
-        executed.rewards.append(float(r))
-        states.append(np.asarray(s, dtype=float))
-        success = bool(done and model.is_success(s))
-        if done:
-            break
-        belief = pf.update(belief, a, o, rng_plan)
+    member = "step" if world is None else "world.execute"
+    for t in range(model.horizon):
+        try:
+            t0 = time.perf_counter()
+            res = planner.plan(model, belief, executed, rng_plan, record=record, keep_tree=keep_trees)
+            plan_seconds.append(time.perf_counter() - t0)
+            if keep_trees:
+                trees.append(res.tree)
+            sims.append(res.sims)
+            if record:
+                simulated.append(res.simulations)
+            a = check_action(model, res.action)
+            if world is None:
+                out = model.step(s, a, rng_env)                    # execute on the true state
+            else:
+                out = world.execute(a, rng_env)                    # execute in the model's world (e.g. MuJoCo)
+            s, o, r, done = check_transition(model, out, member)   # once per executed step
+            executed.actions.append(a)
+            executed.observations.append(o)
+            executed.rewards.append(r)
+            states.append(s)
+            success = bool(done and model.is_success(s))
+            if done:
+                break
+            belief = pf.update(belief, a, o, rng_plan)
+        except ContractError as exc:
+            raise ContractError(f"step {t + 1}: {exc}") from None
         if keep_beliefs:
             beliefs.append(belief)
     A, O, R = executed.arrays()

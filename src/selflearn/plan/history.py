@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.core.errors import UserError
-from selflearn.core.fileio import atomic_path
+from selflearn.core.fileio import write_npz
 
 FORMAT = "selflearn.histories/1"
 _DTYPES = {"actions": np.float32, "observations": np.float32, "rewards": np.float32, "lengths": np.int32,
@@ -256,13 +256,11 @@ class HistoryBatch:
 
     # ---- files -----------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write one compressed ``.npz`` (atomically); ``meta`` is stored as JSON with the format tag."""
+        """Write one compressed ``.npz`` (atomically); ``meta`` is stored as JSON with the format tag. The same
+        histories give the same file byte for byte (``core.fileio.write_npz``: no timestamps in it)."""
         path = Path(path)
         meta = dict(self.meta, format=FORMAT, summary=self.summary())
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, meta=np.asarray(json.dumps(meta, default=str)),
-                                    **{k: getattr(self, k) for k in ARRAYS})
+        write_npz(path, {"meta": np.asarray(json.dumps(meta, default=str)), **{k: getattr(self, k) for k in ARRAYS}})
         return path
 
     @classmethod

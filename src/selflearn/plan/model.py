@@ -36,6 +36,10 @@ Optional, used when present:
 A new domain is one small file: subclass nothing, implement the methods, and register a
 ``Domain`` (an object with ``name`` and ``sample_problem(rng, **options) -> (model, true_start_state)``)
 in :data:`selflearn.plan.DOMAINS`. ``docs/planning.md`` walks through one.
+
+The episode runner holds a domain to this protocol at an episode's boundaries (once per problem, then
+per executed step; never inside the search): :mod:`selflearn.plan.contract`. A value that breaks it (a
+wrong shape, a NaN, None) is one ContractError naming the member and what it returned.
 """
 
 from __future__ import annotations

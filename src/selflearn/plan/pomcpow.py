@@ -40,6 +40,8 @@ from typing import Any
 import numpy as np
 
 from selflearn.core.errors import UserError
+from selflearn.plan.budget import check_sims
+from selflearn.plan.contract import ContractError
 from selflearn.plan.guide import RandomGuide
 from selflearn.plan.history import HistoryBatch, pack
 from selflearn.plan.model import ExecutedHistory, Rollout
@@ -78,6 +80,7 @@ class POMCPOWParams:
         if self.sims is not None:
             _check_whole("sims", self.sims, "a positive whole number of simulations per step, e.g. sims=100 "
                                             "(None with a time_budget: until the time is up)")
+            check_sims(self.sims, "POMCPOW parameter sims (--sims)")   # at most MAX_SIMS per step
         if self.max_depth is not None:
             _check_whole("max_depth", self.max_depth, "a whole number of steps >= 1, or None for the steps left "
                                                       "in the episode")
@@ -327,6 +330,7 @@ class POMCPOW:
                     break
         seconds = time.perf_counter() - start
         if tree.root.children:
+            _check_root_values(tree.root, done)
             action = best_action(tree.root)
         else:  # every sampled state was terminal (the belief thinks the goal is reached): the guide's action
             action = np.asarray(self.guide.propose_action(tree.root, rng), dtype=float)
@@ -388,7 +392,11 @@ class POMCPOW:
                             self._rollout = est
                             self._success = est.reached
                         est = est.value
-                    R = r + gamma * float(est)            # R = r + gamma * estimate
+                    try:                                  # (no cost unless it fails)
+                        est = float(est)
+                    except (TypeError, ValueError):
+                        raise _bad_value(est) from None
+                    R = r + gamma * est                   # R = r + gamma * estimate
                 _backup(h, ha, R)
                 break
             gen = ha.generated                            # existing child, by generation frequency
@@ -419,6 +427,28 @@ class POMCPOW:
         if extra:
             acts[k:], obs[k:], rews[k:] = ro.actions, ro.observations, ro.rewards
         self._records.append((acts, obs, rews, k, bool(self._success)))  # a continuation of plan.history.pack
+
+
+def _bad_value(est: Any) -> ContractError:
+    from selflearn.plan.contract import shown
+
+    return ContractError(f"the guide's value(node, state, rng) returned {shown(est)}; it must return a number "
+                         f"(an estimate of the return from the node) or a selflearn.plan.model.Rollout")
+
+
+def _check_root_values(root: ObsNode, sims: int) -> None:
+    """Once per executed step (not per simulation): the root's action values must be finite. A NaN or an
+    infinity there came from a reward the model's ``step`` returned inside the search or from an estimate
+    of the guide's ``value``; best_action would otherwise pick an action by comparing NaNs."""
+    bad = [ha.q for ha in root.children if not math.isfinite(ha.q)]
+    if bad:
+        raise _non_finite_values(len(bad), len(root.children), bad[0], f"after {sims} simulations the root's")
+
+
+def _non_finite_values(bad: int, of: int, q: float, whose: str) -> ContractError:
+    return ContractError(f"{whose} action values are not finite ({bad} of {of}, e.g. {q!r}): inside the search "
+                         f"the model's step(s, a, rng) returned a non-finite reward, or the guide's value(node, "
+                         f"state, rng) a non-finite estimate")
 
 
 def _backup(h: ObsNode, ha: ActionNode, R: float) -> None:
@@ -452,6 +482,8 @@ def _ucb_choice(children: list[ActionNode], total_n: int, c: float, rng: np.rand
                 tied.append(ha)
     if tied is not None:
         return tied[int(rng.integers(len(tied)))]
+    if best is None:  # every value NaN (no comparison is true): a non-finite reward or estimate came in
+        raise _non_finite_values(len(children), len(children), children[0].q, "a search node's")
     return best
 
 

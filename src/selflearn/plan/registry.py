@@ -6,6 +6,8 @@
   ``module:Class`` (the class is instantiated without arguments).
 * :data:`PLANNERS`: name -> a guide factory ``factory(domain, params, model_dir) -> guide`` (``params``
   is the :class:`~selflearn.plan.pomcpow.POMCPOWParams`, ``model_dir`` the ``--model`` folder or None).
+  What it returns must be a guide (``selflearn.plan.contract.check_guide``: an instance with
+  ``propose_action`` and ``value``); None or anything else is refused, never run as unguided POMCPOW.
   ``info`` keys, all optional:
 
   ``needs_model``   True for a learned planner: it needs ``--model DIR`` (default False)

@@ -15,7 +15,9 @@ memory and the method see only the *method's* action space (the method's ``actio
 
 from __future__ import annotations
 
+import traceback
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -27,6 +29,8 @@ from gymnasium.wrappers import TimeLimit
 from selflearn.envs.bitflip import BitFlipEnv
 from selflearn.envs.registry import ENVS
 from selflearn.core.errors import UserError
+from selflearn.core.limits import MAX_ENV_STEPS, limit_text
+from selflearn.rl.checked_env import CheckedEnv, EnvContractError
 from selflearn.rl.config import RunConfig, is_alias
 from selflearn.rl.footprint import check_run_fits
 from selflearn.rl.explore import EXPLORATIONS, Exploration
@@ -95,7 +99,40 @@ def adapt_actions(env: gym.Env, method: str) -> gym.Env:
     raise UserError(f"action space {space} is not supported; use an env with a Discrete or Box action space")
 
 
-def _gym_make(env_id: str, **kwargs: Any) -> gym.Env:
+def _import_env_module(env_id: str) -> None:
+    """Import the module of a ``module:Id`` env id first, so that a module that is missing, has a syntax
+    error or raises while it is imported is one line naming it (Gymnasium would let these escape as a
+    traceback, or call a missing dependency of the module an unknown env)."""
+    module = env_id.split(":", 1)[0].strip()
+    if not module or env_id.count(":") != 1:
+        raise UserError(f"environment {env_id!r} must look like module:Id-v0 (one ':' between the module to import "
+                        f"and the id it registers)")
+    import importlib
+
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and (exc.name == module or module.startswith(exc.name + ".")):
+            return  # the module itself is not there: _gym_make says "unknown environment"
+        raise UserError(f"module {module!r} of environment {env_id!r} needs the package {exc.name!r}, which is not "
+                        f"installed; pip install {exc.name}, or remove that import") from None
+    except SyntaxError as exc:
+        where = f"{Path(exc.filename).name if exc.filename else module} line {exc.lineno}"
+        raise UserError(f"module {module!r} of environment {env_id!r} has a syntax error at {where} ({exc.msg}); fix "
+                        f"that line of the module") from None
+    except Exception as exc:  # noqa: BLE001 - whatever a user's module raises at import is named, in one line
+        first = str(exc).splitlines()[0][:200] if str(exc) else ""
+        frames = traceback.extract_tb(exc.__traceback__)
+        at = f" (at {Path(frames[-1].filename).name} line {frames[-1].lineno})" if frames else ""
+        raise UserError(f"importing module {module!r} of environment {env_id!r} raised {type(exc).__name__}"
+                        f"{': ' + first if first else ''}{at}; fix the module so that it imports") from None
+
+
+def _gym_make(env_id: str, user: bool = False, **kwargs: Any) -> gym.Env:
+    """``gym.make`` with its failures as one line. ``user``: an env selflearn did not write (any id that
+    is not an alias), whose own exceptions while it is built are named, not shown as a traceback."""
+    if user and ":" in env_id:
+        _import_env_module(env_id)
     try:
         return gym.make(env_id, **kwargs)
     except (gym.error.DependencyNotInstalled, ModuleNotFoundError) as exc:
@@ -110,16 +147,35 @@ def _gym_make(env_id: str, **kwargs: Any) -> gym.Env:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise UserError(f"unknown environment {env_id!r} ({first}); use {', '.join(ENVS.names())} or a Gymnasium id "
                         f"such as CartPole-v1 or Pendulum-v1 (module:Id-v0 imports the module first)") from None
+    except UserError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the user's env constructor failed
+        if not user:
+            raise
+        first = str(exc).splitlines()[0][:200] if str(exc) else ""
+        frames = traceback.extract_tb(exc.__traceback__)
+        at = f" (at {Path(frames[-1].filename).name} line {frames[-1].lineno})" if frames else ""
+        raise EnvContractError(f"the env {env_id!r} raised {type(exc).__name__}{': ' + first if first else ''}{at} "
+                               f"while it was made; the env, not the learning, needs fixing: its constructor must "
+                               f"not raise") from None
 
 
-def make_base_env(config: RunConfig, evaluation: bool = False, **extra: Any) -> gym.Env:
+def make_base_env(config: RunConfig, evaluation: bool = False, role: str | None = None, **extra: Any) -> gym.Env:
     """The env itself (no action conversion), from its alias or its Gymnasium id. ``evaluation=True`` gives
     the greedy-test version (for bit-flip: the target within ``eval_max_steps``, default n, flips, ending
     on success). An alias that can be goal-conditioned is, when the memory needs it (HER); HERGD
-    discovers its goal and gets the plain observation. ``extra`` goes to ``gym.make`` (``render_mode``)."""
+    discovers its goal and gets the plain observation. ``extra`` goes to ``gym.make`` (``render_mode``).
+
+    An env that is not an alias (a Gymnasium id, a user's ``module:Id``) is wrapped in a ``CheckedEnv``,
+    which holds every reset and step to the Gymnasium protocol (``selflearn.rl.checked_env``; Gymnasium's
+    own passive checker, which warns, is replaced by it); ``role`` names its episodes in messages
+    ("evaluation" by default for ``evaluation=True``, "probe" for ``auto``'s)."""
     if not is_alias(config.env.name):
         limit = (config.eval_max_steps if evaluation else None) or config.max_episode_steps
-        return _gym_make(config.env.name, **({"max_episode_steps": limit} if limit is not None else {}), **extra)
+        env = _gym_make(config.env.name, user=True, disable_env_checker=True,
+                        **({"max_episode_steps": limit} if limit is not None else {}), **extra)
+        return CheckedEnv(env, config.env.name, seed=config.seed,
+                          role=role if role is not None else ("evaluation" if evaluation else ""))
     entry = ENVS.get(config.env.name)
     goal = bool(entry.info.get("goal_option")) and needs_goal_env(config.memory.name)
     spec = entry.obj(config.env.params, max_episode_steps=config.max_episode_steps,
@@ -173,6 +229,11 @@ def build(config: RunConfig) -> Parts:
     eval_env = make_env(config, evaluation=True)
     limit = episode_limit(env) or 1000
     total_steps = config.steps if config.steps is not None else int(config.episodes or 1) * limit
+    if total_steps > MAX_ENV_STEPS:  # episodes x their limit: refused before the memory plans with it
+        known = "" if episode_limit(env) else " (assumed: the env has no time limit)"
+        raise UserError(f"{config.episodes} episodes of up to {limit} steps{known} plan {total_steps} env steps, more "
+                        f"than any machine can run: a run may take {limit_text()}; give fewer episodes, or a budget "
+                        f"of env steps")
     memory = config.memory
     base = memory.base
     hidden = getattr(config.method.params, "hidden", None) or (64, 64)

@@ -34,12 +34,12 @@ from safetensors.torch import load_file as load_torch
 from safetensors.torch import save_file as save_torch
 
 from selflearn.core.errors import UserError
-from selflearn.core.fileio import atomic_files
+from selflearn.core.fileio import AUTO_RUN, PART_A, PART_A_FILES, PGP_MODEL, PGP_MODELS, atomic_files, found, shown
 from selflearn.core.keys import config_key
 from selflearn.rl.config import RunConfig
 
 FORMAT = 1
-FILES = ("config.json", "state.json", "weights.safetensors", "memory.safetensors")
+FILES = PART_A_FILES  # config.json, state.json, weights.safetensors, memory.safetensors
 
 
 @dataclass
@@ -76,16 +76,48 @@ def save_checkpoint(directory: str | Path, config: RunConfig, state: dict[str, A
 
 
 def saved_checkpoint(directory: str | Path) -> str | None:
-    """What a folder holds that a new save would replace: "a checkpoint" (with its episode when state.json
-    says it) if any checkpoint file is there, else None. The one test of "a saved run is never replaced"
-    (``selflearn train --save``, ``Agent.save``)."""
-    directory = Path(directory)
-    if not directory.is_dir() or not any((directory / name).exists() for name in FILES):
-        return None
+    """What a folder holds that a new save would replace, in words: "a checkpoint" (with its episode when
+    state.json says it) if any checkpoint file is there, another selflearn output ("a PGP model (pgp)"),
+    else None. ``core.fileio.check_output`` applies the rule "a saved run is never replaced" with it."""
+    there = found(directory)
+    return None if there is None else there.words
+
+
+def checkpoint_id(directory: str | Path) -> str | None:
+    """The id of the checkpoint in ``directory`` (from its state.json), None when there is none readable:
+    two folders with the same id hold the same save (a copy of it)."""
     try:
-        return f"a checkpoint at episode {int(json.loads((directory / 'state.json').read_text())['episode'])}"
-    except (OSError, ValueError, KeyError, TypeError):
-        return "a checkpoint"
+        cid = json.loads((Path(directory) / "state.json").read_text()).get("checkpoint_id")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return cid if isinstance(cid, str) else None
+
+
+def is_checkpoint(directory: str | Path) -> bool:
+    """Whether ``directory`` holds a whole checkpoint (its four files, state.json with its id): what a run
+    that failed may leave behind (``core.fileio.claim_output``'s ``keep_if``)."""
+    directory = Path(directory)
+    return all((directory / name).is_file() for name in FILES) and checkpoint_id(directory) is not None
+
+
+def refuse_other_outputs(directory: str | Path, what: str = "agent folder") -> None:
+    """A folder that holds another kind of selflearn output (a PGP model, a folder of them, an auto run's
+    folder) where a Part A agent is wanted: one UserError saying what it is, not "corrupt checkpoint"."""
+    there = found(directory)
+    if there is None or there.kind is PART_A:
+        return
+    if there.kind is PGP_MODEL:
+        method = there.words.removeprefix("a PGP model").strip(" ()")
+        is_what = "is a PGP model, not a Part A agent" + (f" (a {method!r} guide)" if method else "")
+        use = f"; use it with 'selflearn plan --planner {method or 'pgp'} --model {directory}'"
+    elif there.kind is PGP_MODELS:
+        is_what = f"holds {there.words}, not a Part A agent"
+        use = f"; use them with 'selflearn plan --planner pgp --model {directory}'"
+    else:
+        is_what = f"is {there.kind.name}, not a Part A agent"
+        use = f"; its trained agent is in {str(Path(directory) / 'final')!r}" if there.kind is AUTO_RUN else ""
+    raise UserError(f"{what} {shown(directory)} {is_what}{use}, or pass a folder written by Agent.save or selflearn "
+                    f"train/auto --save")
 
 
 def read_config(directory: str | Path) -> RunConfig:
@@ -95,6 +127,7 @@ def read_config(directory: str | Path) -> RunConfig:
     path = Path(directory) / "config.json"
     if not Path(directory).is_dir():
         raise UserError(f"checkpoint folder {str(directory)!r} does not exist; pass a folder written by --save")
+    refuse_other_outputs(directory, "checkpoint folder")
     if not path.is_file():
         raise UserError(f"no checkpoint in {str(directory)!r}: config.json is missing; pass a folder written by --save")
     try:

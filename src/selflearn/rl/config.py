@@ -41,6 +41,9 @@ from selflearn.rl.methods.registry import METHODS
 from selflearn.rl.rules import check_method_explore, memory_entries
 
 DEFAULT_EPISODES = 50
+#: the most steps of one greedy-evaluation episode when ``eval_max_steps`` is None and the env has no limit of
+#: its own that ends it sooner: an env whose episodes never end cannot hang an evaluation
+DEFAULT_EVAL_MAX_STEPS = 10_000
 DEFAULTS = {"env": "bitflip", "method": "ddqn", "memory": "expr"}
 KINDS = ("env", "method", "memory", "explore")
 REGISTRIES: dict[str, Registry] = {"method": METHODS, "memory": MEMORIES, "explore": EXPLORATIONS, "env": ENVS}
@@ -103,7 +106,10 @@ class RunConfig(BaseModel):
     steps: int | None = Field(None, ge=1)
     eval_every: int = Field(0, ge=0, description="greedy evaluation every N episodes (0: only at the end)")
     eval_episodes: int = Field(10, ge=1)
-    eval_max_steps: int | None = Field(None, ge=1, description="None: n flips (bit-flip), else the episode limit")
+    eval_max_steps: int | None = Field(None, ge=1, description="steps per greedy-evaluation episode at most; None: n "
+                                       "flips (bit-flip), else the episode limit, or "
+                                       f"{DEFAULT_EVAL_MAX_STEPS} for an env with none (its episodes may never "
+                                       "end)")
     seed: int = Field(0, ge=0, le=2**32 - 1, description="every generator of the run is seeded from it")
 
     def __init__(self, **data: Any):
@@ -117,6 +123,18 @@ class RunConfig(BaseModel):
     def _booleans_stay_booleans(cls, value: Any, info: ValidationInfo) -> Any:
         return booleans_stay_booleans(cls, value, info)
 
+    @field_validator("steps", "episodes", "eval_episodes", "eval_max_steps", "max_episode_steps", mode="before")
+    @classmethod
+    def _whole_budgets(cls, value: Any, info: ValidationInfo) -> Any:
+        """A float budget (``steps = 2e4`` in TOML) is taken when it is a whole number, exactly; a fraction,
+        NaN, an infinity or one beyond any machine (``1e20``) is refused with the limit (``core.limits``)."""
+        if isinstance(value, float):
+            from selflearn.core.limits import parse_budget
+
+            unit = "episodes" if "episodes" in str(info.field_name) and info.field_name != "max_episode_steps" else "env steps"
+            return parse_budget(repr(value), str(info.field_name), unit=unit)
+        return value
+
     @model_validator(mode="before")
     @classmethod
     def _components(cls, data: Any) -> Any:
@@ -126,9 +144,26 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _check(self) -> "RunConfig":
+        from selflearn.core.limits import MAX_ENV_STEPS, check_budget, limit_text
+
         check_method_explore(self.method.name, self.explore.name)
         if self.episodes is not None and self.steps is not None:
             raise UserError("give either episodes or steps, not both")
+        # budgets of work beyond any machine are refused here, before anything is built (core.limits)
+        if self.steps is not None:
+            check_budget(self.steps, "steps")
+        if self.episodes is not None:
+            check_budget(self.episodes, "episodes", unit="episodes")
+        check_budget(self.eval_episodes, "eval_episodes", unit="episodes")
+        for key in ("eval_max_steps", "max_episode_steps"):
+            if getattr(self, key) is not None:
+                check_budget(getattr(self, key), key)
+        per_episode = self.eval_max_steps or self.max_episode_steps or DEFAULT_EVAL_MAX_STEPS
+        if self.eval_episodes * per_episode > MAX_ENV_STEPS:  # each greedy test may take this many env steps
+            raise UserError(f"eval_episodes {self.eval_episodes} of up to {per_episode} steps plan "
+                            f"{self.eval_episodes * per_episode} env steps per greedy evaluation, more than any "
+                            f"machine can run: a run may take {limit_text()}; give fewer eval_episodes or a smaller "
+                            f"eval_max_steps")
         return self
 
     # -- flat reading: config.n_bits, config.memory_base, config.ou_sigma ... -------------------------
@@ -353,5 +388,5 @@ def describe_validation_error(exc: ValidationError) -> str:
     return f"bad value for {loc}: {msg} (got {err.get('input')!r})"
 
 
-__all__ = ["ComponentSpec", "DEFAULT_EPISODES", "MemorySpec", "RunConfig", "TRAINER_KEYS", "default_exploration",
+__all__ = ["ComponentSpec", "DEFAULT_EPISODES", "DEFAULT_EVAL_MAX_STEPS", "MemorySpec", "RunConfig", "TRAINER_KEYS", "default_exploration",
            "is_alias"]

@@ -198,14 +198,18 @@ def build_graph(agent: Any):
     return model
 
 
-def export_onnx(agent: Any, path: str | Path) -> Path:
-    """Write ``agent``'s greedy policy to ``path`` (atomically); returns the path."""
-    from selflearn.core.fileio import atomic_write_bytes, check_output_file
+def export_onnx(agent: Any, path: str | Path, overwrite: bool = False, what: str = "ONNX output file") -> Path:
+    """Write ``agent``'s greedy policy to ``path`` (atomically); returns the path. ``path`` follows the rule
+    of every selflearn output (``core.fileio.claim_output``): an existing file is refused unless
+    ``overwrite``, a file of a saved agent's or model's folder (``DIR/weights.safetensors``) always, and a
+    path another process is writing too; a symbolic link is written through."""
+    from selflearn.core.fileio import ONNX_FILE, atomic_write_bytes, claim_output
 
     _check_agent(agent, "export_onnx")
-    path = check_output_file(path, "ONNX output file")
-    model = build_graph(agent)
-    return atomic_write_bytes(path, model.SerializeToString())
+    fix = "; choose another path, or pass overwrite=True (--overwrite) to replace it"
+    with claim_output(path, what, ONNX_FILE, want="file", overwrite=overwrite, fix=fix) as path:
+        model = build_graph(agent)
+        return atomic_write_bytes(path, model.SerializeToString())
 
 
 def onnx_inputs(agent: Any, obs_batch: list[Any]) -> dict[str, np.ndarray]:

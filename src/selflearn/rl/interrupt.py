@@ -8,17 +8,26 @@ prints it and exits with 130 (SIGINT) or 143 (SIGTERM), the shell's codes for th
 signal while the episode is finishing stops at once (the default behaviour is restored), and so does
 anything outside the ``with`` block. Handlers are installed only from the main thread; elsewhere (a
 worker thread) nothing changes.
+
+An episode that never ends (an env with no time limit) cannot hold a signal back: the trainer and the
+greedy evaluation also look at ``stop.overdue()`` after every env step, which turns true once
+:data:`STOP_GRACE_SECONDS` have passed since the signal; the training episode is then cut at that step
+(and saved as the last one), an evaluation in progress is dropped. An episode that ends within the grace
+(every env with a time limit of a normal length) is finished, so the resumed run is exactly the one that
+was not stopped.
 """
 
 from __future__ import annotations
 
 import signal
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 EXIT_CODES = {signal.SIGINT: 130, signal.SIGTERM: 143}
 SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
+STOP_GRACE_SECONDS = 3.0  # after a signal, an episode still running this long is cut (it may never end)
 
 
 class TrainingInterrupted(KeyboardInterrupt):
@@ -42,6 +51,16 @@ def last_interruption() -> TrainingInterrupted | None:
 class StopRequest:
     def __init__(self) -> None:
         self.requested: int | None = None
+        self.at: float | None = None  # time.monotonic() of the signal
+
+    def ask(self, signum: int) -> None:
+        self.requested, self.at = signum, time.monotonic()
+
+    def overdue(self, grace: float | None = None) -> bool:
+        """A stop was asked for more than ``grace`` (default :data:`STOP_GRACE_SECONDS`) seconds ago."""
+        if self.at is None:
+            return False
+        return time.monotonic() - self.at >= (STOP_GRACE_SECONDS if grace is None else grace)
 
     def describe(self) -> str:
         return SIGNAL_NAMES.get(self.requested, f"signal {self.requested}") if self.requested else ""
@@ -63,7 +82,7 @@ def stop_signals(enabled: bool = True) -> Iterator[StopRequest]:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             raise KeyboardInterrupt
-        stop.requested = signum
+        stop.ask(signum)
 
     for sig in EXIT_CODES:
         signal.signal(sig, ask_to_stop)
@@ -74,4 +93,4 @@ def stop_signals(enabled: bool = True) -> Iterator[StopRequest]:
             signal.signal(sig, handler)
 
 
-__all__ = ["StopRequest", "TrainingInterrupted", "last_interruption", "stop_signals"]
+__all__ = ["STOP_GRACE_SECONDS", "StopRequest", "TrainingInterrupted", "last_interruption", "stop_signals"]

@@ -36,8 +36,9 @@ from selflearn.core.errors import NonFiniteError, UserError
 from selflearn.core.progress import progress as progress_bar
 from selflearn.rl.build import Parts, build, episode_limit
 from selflearn.rl.checkpoint import check_arrays, load_checkpoint, save_checkpoint
-from selflearn.rl.config import RunConfig
-from selflearn.rl.interrupt import TrainingInterrupted, stop_signals
+from selflearn.rl.checked_env import EnvContractError, find_checked
+from selflearn.rl.config import DEFAULT_EVAL_MAX_STEPS, RunConfig
+from selflearn.rl.interrupt import STOP_GRACE_SECONDS, TrainingInterrupted, stop_signals
 from selflearn.rl.metrics_log import MetricsLog
 
 BUDGET_KEYS = ("episodes", "steps")
@@ -62,16 +63,23 @@ class GreedyPolicy:
         return self.method.act(self.memory.policy_input(obs))
 
 
+class EvaluationStopped(Exception):
+    """A greedy evaluation dropped because a stop (Ctrl-C, SIGTERM) was asked for and is overdue."""
+
+
 def evaluate_greedy(agent: Any, env: gym.Env, episodes: int, max_steps: int | None = None,
-                    seed: int | None = None) -> dict[str, Any]:
+                    seed: int | None = None, stop: Any = None) -> dict[str, Any]:
     """Run the greedy policy ``agent.act`` (a ``GreedyPolicy``, a ``selflearn.Agent``) for ``episodes``
-    episodes (at most ``max_steps`` steps each, else until the env ends them). Returns mean/std of the
-    summed rewards, mean length, and the success rate when the env reports ``info["is_success"]``
-    (success = the flag was set at some step of the episode, e.g. bit-flip's target reached within
-    ``max_steps`` = n flips; the bit-flip test env also ends the episode there).
+    episodes (at most ``max_steps`` steps each, else until the env ends them but never more than
+    ``DEFAULT_EVAL_MAX_STEPS``, so that an env whose episodes never end cannot hang it). Returns
+    mean/std of the summed rewards, mean length, and the success rate when the env reports
+    ``info["is_success"]`` (success = the flag was set at some step of the episode, e.g. bit-flip's target
+    reached within ``max_steps`` = n flips; the bit-flip test env also ends the episode there).
     ``seed`` seeds the first reset, so an evaluation is reproducible on its own (None: unseeded). Bad
-    arguments are a UserError (``check_greedy_args``)."""
+    arguments are a UserError (``check_greedy_args``). ``stop``: a ``StopRequest``; once it is overdue
+    (a signal that an endless episode would hold back) the evaluation raises ``EvaluationStopped``."""
     episodes, max_steps, seed = check_greedy_args(episodes, max_steps, seed)
+    cap = max_steps if max_steps is not None else DEFAULT_EVAL_MAX_STEPS
     returns, lengths, successes = [], [], []
     for i in range(episodes):
         obs, info = env.reset(seed=seed if i == 0 else None)
@@ -83,8 +91,10 @@ def evaluate_greedy(agent: Any, env: gym.Env, episodes: int, max_steps: int | No
             flag = info.get("is_success")
             if flag is not None:
                 success = bool(success) or bool(flag)
-            if terminated or truncated or (max_steps is not None and n >= max_steps):
+            if terminated or truncated or n >= cap:
                 break
+            if stop is not None and stop.requested is not None and stop.overdue():
+                raise EvaluationStopped
         returns.append(total)
         lengths.append(n)
         successes.append(success)
@@ -93,13 +103,19 @@ def evaluate_greedy(agent: Any, env: gym.Env, episodes: int, max_steps: int | No
 
 def check_greedy_args(episodes: Any, max_steps: Any = None, seed: Any = None) -> tuple[int, int | None, int | None]:
     """``(episodes, max_steps, seed)`` of a greedy evaluation as ints: episodes a whole number >= 1, max_steps
-    one >= 1 or None, seed one in 0..2**32-1 or None; a UserError naming the argument otherwise."""
-    from selflearn.core.limits import check_seed, check_whole
+    one >= 1 or None, seed one in 0..2**32-1 or None; a UserError naming the argument otherwise. Episodes
+    and steps beyond any machine (``core.limits.MAX_ENV_STEPS``) are refused too."""
+    from selflearn.core.limits import MAX_ENV_STEPS, check_seed, check_whole, limit_text
 
     episodes = check_whole(episodes, "episodes")
     if max_steps is not None:
         max_steps = check_whole(max_steps, "max_steps", hint=" (the most steps per episode) or None (until the env "
-                                                             "ends the episode)")
+                                                             f"ends the episode, at most {DEFAULT_EVAL_MAX_STEPS})")
+    per_episode = max_steps if max_steps is not None else DEFAULT_EVAL_MAX_STEPS
+    if episodes * per_episode > MAX_ENV_STEPS:
+        raise UserError(f"{episodes} greedy episodes of up to {per_episode} steps plan {episodes * per_episode} env "
+                        f"steps, more than any machine can run: a test may take {limit_text()}; give fewer episodes"
+                        f"{' or a smaller max_steps' if max_steps is not None else ''}")
     if seed is not None:
         seed = check_seed(int(seed) if isinstance(seed, np.integer) else seed, "seed")
     return episodes, max_steps, seed
@@ -155,6 +171,8 @@ class Trainer:
         self.metrics: list[dict[str, Any]] = []
         self.eval_curve: list[dict[str, Any]] = []
         self.checkpoint: tuple[str, int] | None = None  # (folder, episode) of the last checkpoint saved or loaded
+        self._cut_episode: tuple[int, int] | None = None  # (episode, steps) of one cut by an overdue stop
+        self._dropped_evaluation: int | None = None  # the episode whose evaluation an overdue stop dropped
 
     # -- checkpoints ---------------------------------------------------------------------------------
     def save(self, directory: str | Path) -> None:
@@ -193,13 +211,20 @@ class Trainer:
             raise UserError(f"corrupt checkpoint {str(directory)!r}: it does not match its config "
                             f"({type(exc).__name__}: {str(exc).splitlines()[0][:120]})") from None
         self.checkpoint = (str(directory), self.episode)
+        checked = find_checked(self.env)
+        if checked is not None:  # a broken rule is named at the run's own episode number
+            checked.episodes_before = self.episode
 
     # -- evaluation ----------------------------------------------------------------------------------
-    def evaluate(self, episodes: int | None = None, tag: int | None = None) -> dict[str, Any]:
+    def evaluate(self, episodes: int | None = None, tag: int | None = None, stop: Any = None) -> dict[str, Any]:
         """Greedy test seeded by ``eval_seed(seed, tag)`` (tag: the episodes done), so that it does not depend
-        on earlier evaluations."""
+        on earlier evaluations; each episode at most ``eval_max_steps`` steps (None: the eval env's own limit,
+        and ``DEFAULT_EVAL_MAX_STEPS`` for an env with none, whose episodes may never end). ``stop``: see
+        ``evaluate_greedy``."""
         seed = eval_seed(self.config.seed, self.episode if tag is None else tag)
-        return evaluate_greedy(self.agent, self.eval_env, episodes or self.config.eval_episodes, None, seed=seed)
+        cap = self.config.eval_max_steps or episode_limit(self.eval_env)
+        return evaluate_greedy(self.agent, self.eval_env, episodes or self.config.eval_episodes, cap, seed=seed,
+                               stop=stop)
 
     # -- the loop ------------------------------------------------------------------------------------
     def run(self, callback: Callable[[dict[str, Any]], Any] | None = None, save_dir: str | Path | None = None,
@@ -234,12 +259,18 @@ class Trainer:
                           completed=self.env_steps if by_steps else self.episode, enabled=progress) as bar, \
                 stop_signals(handle_signals) as stop, (log if log is not None else nullcontext()):
             while self.episode < max_episodes and self.env_steps < max_steps and not stopped_early:
-                m = self._episode(max_steps)
+                try:
+                    m = self._episode(max_steps, stop)
+                except EnvContractError as exc:  # the env broke the protocol: say what the run keeps
+                    raise type(exc)(f"{exc}; {self._kept()}") from None
                 self.seconds = seconds_before + time.perf_counter() - start
                 m["seconds"] = self.seconds
                 self.metrics.append(m)
                 self.episode += 1
-                ev = self._periodic_evaluation()
+                try:
+                    ev = self._periodic_evaluation(stop)
+                except EvaluationStopped:  # a signal the evaluation's endless episode held back: dropped
+                    ev, self._dropped_evaluation = None, self.episode
                 bar.update(self.env_steps if by_steps else self.episode, info=_progress_info(m, ev))
                 if callback is not None and callback({**m, "eval": ev, "agent": self.agent, "trainer": self}) is True:
                     stopped_early = True
@@ -258,13 +289,23 @@ class Trainer:
         return self.result(final, stopped_early)
 
     def _stop(self, stop: Any, save_dir: str | Path | None) -> None:
-        """A signal arrived: keep the last finished episode and stop with a one-line message."""
+        """A signal arrived: keep the last finished episode and stop with a one-line message (saying so when
+        an episode that did not end within the grace was cut, or an evaluation dropped)."""
+        held = ""
+        if self._cut_episode is not None:
+            episode, length = self._cut_episode
+            held = (f" during episode {episode}, which had not ended {STOP_GRACE_SECONDS:g} s later (an env with no "
+                    f"time limit? --max-episode-steps sets one) and was cut at step {length}")
+        if self._dropped_evaluation is not None:
+            held += (f"{',' if held else ''} during the greedy evaluation after episode {self._dropped_evaluation}, "
+                     f"which had not ended {STOP_GRACE_SECONDS:g} s later and was dropped (--eval-max-steps caps its "
+                     f"episodes)")
         if save_dir is None:
-            raise TrainingInterrupted(f"interrupted by {stop.describe()} after episode {self.episode}; nothing was "
-                                      f"saved (train with --save DIR to keep a run)", stop.exit_code())
+            raise TrainingInterrupted(f"interrupted by {stop.describe()} after episode {self.episode}{held}; nothing "
+                                      f"was saved (train with --save DIR to keep a run)", stop.exit_code())
         self.save(save_dir)
-        raise TrainingInterrupted(f"interrupted by {stop.describe()}: checkpoint of episode {self.episode} saved in "
-                                  f"{str(save_dir)!r}; continue with 'selflearn train --resume {save_dir}'",
+        raise TrainingInterrupted(f"interrupted by {stop.describe()}{held}: checkpoint of episode {self.episode} saved "
+                                  f"in {str(save_dir)!r}; continue with 'selflearn train --resume {save_dir}'",
                                   stop.exit_code())
 
     def _check_can_update(self) -> None:
@@ -286,14 +327,17 @@ class Trainer:
             raise UserError(f"--learning-starts {c.learning_starts} is not below the run's at most "
                             f"{self.parts.total_steps} env steps: no update would happen; lower it or train longer")
 
-    def _episode(self, max_steps: float) -> dict[str, Any]:
-        """One training episode (the loop of the module docstring); returns its metrics."""
+    def _episode(self, max_steps: float, stop: Any = None) -> dict[str, Any]:
+        """One training episode (the loop of the module docstring); returns its metrics. ``stop``: a
+        ``StopRequest``; once it is overdue (a signal that the episode, which may never end, held back for
+        ``STOP_GRACE_SECONDS``) the episode is cut at that step."""
         c = self.config
         env, memory, exploration = self.env, self.memory, self.exploration
         act, policy_input, add, sample = self.method.act, memory.policy_input, memory.add, memory.sample
         update, update_priorities = self.method.update, memory.update_priorities
         batch_size, learning_starts, train_freq, gradient_steps = c.batch_size, c.learning_starts, c.train_freq, c.gradient_steps
         t = self.env_steps
+        own_checks = find_checked(env) is None  # a CheckedEnv has checked every reward and observation already
         obs, info = env.reset(seed=c.seed if self.episode == 0 else None)
         self._check_observation(obs, "after reset")  # once per episode: a few shape comparisons
         exploration.reset()
@@ -307,7 +351,7 @@ class Trainer:
                                      f"step {ep_len} of episode {self.episode} on {c.env.name!r}; {self._lower_lr()}; "
                                      f"{self._kept()}")
             next_obs, reward, terminated, truncated, info = env.step(action)
-            if not (math.isfinite(reward) and _finite(next_obs)):
+            if own_checks and not (math.isfinite(reward) and _finite(next_obs)):
                 what = "reward" if not math.isfinite(reward) else "observation"
                 raise NonFiniteError(f"the env {c.env.name!r} returned a non-finite {what} at step {ep_len} of episode "
                                      f"{self.episode}; the env, not the learning, needs fixing; {self._kept()}")
@@ -338,6 +382,9 @@ class Trainer:
                     td_count += td.shape[0]
             if terminated or truncated or t >= max_steps:
                 break
+            if stop is not None and stop.requested is not None and stop.overdue():
+                self._cut_episode = (self.episode, ep_len)
+                break
         memory.end_episode()
         self.updates += td_count // batch_size
         if not math.isfinite(td_sum) or not math.isfinite(ep_return):
@@ -367,12 +414,12 @@ class Trainer:
         folder, episode = self.checkpoint
         return f"the last checkpoint, saved in {folder!r} after {episode} episode{'s' * (episode != 1)}, is kept"
 
-    def _periodic_evaluation(self) -> dict[str, Any] | None:
+    def _periodic_evaluation(self, stop: Any = None) -> dict[str, Any] | None:
         """The greedy evaluation every ``eval_every`` episodes (None when none is due), added to the curve."""
         every = self.config.eval_every
         if not every or self.episode % every:
             return None
-        ev = self.evaluate()
+        ev = self.evaluate(stop=stop)
         self.eval_curve.append(curve_row(self.episode, self.env_steps, ev))
         return ev
 

@@ -115,7 +115,7 @@ def probe(env: Any, seed: int = 0, episodes: int = PROBE_EPISODES, max_steps: in
     env.action_space.seed(seed)
     rewards: list[np.ndarray] = []
     observations: list[np.ndarray] = []
-    lengths, successes, ends_rewarded = [], 0, 0
+    lengths, successes, ends_rewarded, unended = [], 0, 0, 0
     total = 0
     goal = isinstance(env.observation_space, spaces.Dict) and "observation" in env.observation_space.spaces
     for i in range(episodes):
@@ -129,6 +129,7 @@ def probe(env: Any, seed: int = 0, episodes: int = PROBE_EPISODES, max_steps: in
             if info.get("is_success"):
                 successes += 1
             if terminated or truncated or len(ep) >= episode_steps or total >= max_steps:
+                unended += not (terminated or truncated)
                 break
         observations.append(np.asarray(obs["observation"] if goal else obs, dtype=np.float64).ravel())
         rewards.append(np.asarray(ep))
@@ -150,6 +151,7 @@ def probe(env: Any, seed: int = 0, episodes: int = PROBE_EPISODES, max_steps: in
         "change_rate": float(changes / pairs) if pairs else 0.0,
         "reward_min": float(r.min()), "reward_max": float(r.max()), "reward_mean": float(r.mean()),
         "success_steps": successes,
+        "unended_episodes": unended,   # probe episodes the env had not ended when the probe stopped them
         "integer_observations": bool(finite.size and np.all(finite == np.round(finite))),
         "observations": int(len(observations)),
     }
@@ -200,6 +202,13 @@ def characterise(env: Any, seed: int = 0, episode_limit: int | None = None, **pr
                     f"range [{found['reward_min']:g}, {found['reward_max']:g}]")
     if episode_limit is not None:
         evidence.append(f"episode limit {episode_limit} steps")
+    elif found["unended_episodes"] == found["episodes"]:
+        evidence.append(f"no episode limit, and no probe episode ended by itself (the probe stops each at "
+                        f"{PROBE_EPISODE_STEPS} steps): its episodes may never end; a greedy evaluation stops each at "
+                        f"eval_max_steps (default 10000), and selflearn train --max-episode-steps N sets a limit")
+    else:
+        evidence.append(f"no episode limit: the env ends its episodes itself (probe mean length "
+                        f"{found['mean_length']:.0f} steps)")
     return Characterisation(action_space=kind, state_space=state_kind, reward=reward, goal_conditioned=goal,
                             action_dim=size, episode_limit=episode_limit, probe=found, evidence=evidence)
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from selflearn.core.errors import UserError
+from selflearn.core.errors import NonFiniteError, UserError
 from selflearn.partA.auto.characterise import Characterisation, characterise
 
 TABLES = ("measured", "paper")
@@ -162,13 +161,15 @@ def base_config(env: str, reward: str | None = None, n_bits: int | None = None) 
     return data
 
 
-def make_probe_env(env_keys: dict[str, Any]):
-    """The env as ``train`` builds it (no action conversion), and its episode limit."""
+def make_probe_env(env_keys: dict[str, Any], seed: int = 0):
+    """The env as ``train`` builds it (no action conversion), and its episode limit: an env that is not
+    one of selflearn's own is held to the Gymnasium protocol by the same ``CheckedEnv`` as in ``train``
+    (every probe reset and step), so ``auto`` refuses what ``train`` refuses before it recommends anything."""
     from selflearn.rl.build import episode_limit, make_base_env
     from selflearn.rl.config import RunConfig
 
-    config = RunConfig(**env_keys)
-    env = make_base_env(config)
+    config = RunConfig(**env_keys, seed=seed)
+    env = make_base_env(config, role="probe")
     return env, episode_limit(env)
 
 
@@ -248,7 +249,7 @@ def decide_env(env_keys: dict[str, Any], table: str = "measured", seed: int = 0)
     from selflearn.core.limits import check_seed
 
     check_seed(seed)
-    env, limit = make_probe_env(env_keys)
+    env, limit = make_probe_env(env_keys, seed)
     try:
         ch = characterise(env, seed=seed, episode_limit=limit)
     finally:
@@ -463,22 +464,53 @@ def check_race_request(budget: int, race: int, seeds: int, workers: int, out: st
                        save: str | Path | None = None) -> Path:
     """The race's settings that do not depend on the env, checked before the env is probed (UserError
     with the fix); returns the checked output folder. ``plan_race`` checks the budget against the env."""
-    from selflearn.core.fileio import check_output_dir
-    from selflearn.core.limits import check_seed
+    from selflearn.core.fileio import AUTO_RUN, PART_A, check_output
+    from selflearn.core.limits import check_budget, check_seed
 
     check_seed(seed, "--seed", count=seeds)   # the arms' runs take seeds seed .. seed + seeds - 1
 
-    if budget < 1:
+    if isinstance(budget, (int, np.integer)) and not isinstance(budget, bool) and budget < 1:
         raise UserError(f"--budget must be a positive number of env steps, got {budget}")
+    check_budget(budget, "--budget")   # a whole number of env steps, and none beyond any machine
     if race < 1:
         raise UserError(f"--race must be >= 1, got {race}")
     if seeds < MIN_SEEDS:
         raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
-    if save is not None:
-        check_output_dir(save, "--save folder")   # the winner is copied there at the end: fail now, not then
-    return check_output_dir(out, "auto output folder")
+    out = check_output(out, "auto output folder", AUTO_RUN, own=lambda: (Path(out) / "auto.sqlite").is_file())
+    if save is not None:   # the winner is copied there at the end: fail now, not then
+        check_output(save, "--save folder", PART_A, own=lambda: _holds_the_winner(save, out), fix=_NOT_THE_WINNER)
+    return out
+
+
+#: what follows "--save folder 'd' already holds a checkpoint at episode N" for ``auto --save``
+_NOT_THE_WINNER = (" of another run, which the race's winner would replace; give another --save folder (or delete this "
+                   "one to start again)")
+
+
+def _holds_the_winner(save: str | Path, out: str | Path) -> bool:
+    """Whether ``save`` is ``out/final`` or holds a copy of its checkpoint (an earlier run of the same race
+    copied its winner there): the race's own output, which a rerun rewrites with the same agent."""
+    from selflearn.rl.checkpoint import checkpoint_id
+
+    final = Path(out) / "final"
+    if Path(save).resolve() == final.resolve():
+        return True
+    cid = checkpoint_id(save)
+    return cid is not None and cid == checkpoint_id(final)
+
+
+def _save_claim(save: str | Path | None, out: Path) -> Any:
+    """``--save`` held alone for the whole race (a second ``auto --save`` into it is refused, naming this
+    one's pid), by the rule of every output (``core.fileio.claim_output``)."""
+    from contextlib import nullcontext
+
+    from selflearn.core.fileio import PART_A, claim_output
+
+    if save is None:
+        return nullcontext()
+    return claim_output(save, "--save folder", PART_A, own=lambda: _holds_the_winner(save, out), fix=_NOT_THE_WINNER)
 
 
 def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = None, race: int = 3,
@@ -494,87 +526,96 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
     summary: dict[str, Any] = {"env": env_keys, "characterisation": ch.to_dict(), "decision": decision.to_dict()}
     if budget is None:
         return summary
+    from selflearn.core.fileio import replace_folder
     from selflearn.runs.executor import make_executor
     from selflearn.runs.grid import run_grid
     from selflearn.runs.store import ResultsStore, config_key
 
     k = min(race, len(decision.ranking))
     plan = plan_race(budget, k, seeds, ch.episode_limit)
-    out.mkdir(parents=True, exist_ok=True)
-    store_path = out / "auto.sqlite"
-    gamma0 = adapted_gamma(ch.episode_limit)
-    race_id = "auto-" + config_key({"env": env_keys, "budget": budget, "race": k, "seeds": seeds, "seed": seed,
-                                    "ranking": [c.label for c in decision.ranking[:k]], "version": 1})[:16]
-    summary["plan"] = {"combinations": k, "sets_per_combination": plan.sets, "arms": plan.arms, "seeds": plan.seeds,
-                       "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
-                       "final_steps": plan.final_steps, "adapted_gamma": gamma0, "race_id": race_id}
-    log(f"race: {k} combinations x {plan.sets} hyperparameter sets = {plan.arms} arms, {plan.seeds} seeds, "
-        f"rungs {plan.rungs} from {plan.r0} steps (doubling), {plan.race_steps} race steps, "
-        f"{plan.final_steps} for the winner")
-    executor = make_executor(workers, ray_address)
-    seed_list = [seed + i for i in range(plan.seeds)]
-    storage = None
-    try:
-        with ResultsStore(store_path) as store:
-            arms, study, storage = _make_arms(store_path, race_id, decision, plan, gamma0, seed, store)
-            alive = list(arms)
-            import optuna
+    with _save_claim(save, out):   # held alone until the winner is copied there
+        out.mkdir(parents=True, exist_ok=True)
+        store_path = out / "auto.sqlite"
+        gamma0 = adapted_gamma(ch.episode_limit)
+        race_id = "auto-" + config_key({"env": env_keys, "budget": budget, "race": k, "seeds": seeds, "seed": seed,
+                                        "ranking": [c.label for c in decision.ranking[:k]], "version": 1})[:16]
+        summary["plan"] = {"combinations": k, "sets_per_combination": plan.sets, "arms": plan.arms, "seeds": plan.seeds,
+                           "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
+                           "final_steps": plan.final_steps, "adapted_gamma": gamma0, "race_id": race_id}
+        log(f"race: {k} combinations x {plan.sets} hyperparameter sets = {plan.arms} arms, {plan.seeds} seeds, "
+            f"rungs {plan.rungs} from {plan.r0} steps (doubling), {plan.race_steps} race steps, "
+            f"{plan.final_steps} for the winner")
+        executor = make_executor(workers, ray_address)
+        seed_list = [seed + i for i in range(plan.seeds)]
+        storage = None
+        try:
+            with ResultsStore(store_path) as store:
+                arms, study, storage = _make_arms(store_path, race_id, decision, plan, gamma0, seed, store)
+                alive = list(arms)
+                import optuna
 
-            for rung, _ in enumerate(plan.rungs):
-                steps = plan.r0 * 2 ** rung
-                jobs = {(a.index, s): {"race": race_id, "run": arm_run_config(env_keys, a.candidate, a.params, s, steps, budget),
-                                       "checkpoint": str(out / "runs" / _arm_name(a, s))} for a in alive for s in seed_list}
-                log(f"rung {rung}: {len(alive)} arms x {len(seed_list)} seeds to {steps} steps")
-                run_grid(store, "auto-run", list(jobs.values()), race_job, executor, description=f"auto rung {rung}")
-                results = {r["key"]: r for r in store.rows("auto-run")}
-                failed = []
-                for a in alive:
-                    rows = [results.get(config_key(jobs[(a.index, s)])) for s in seed_list]
-                    if any(r is None for r in rows):
-                        failed.append(a)
-                        continue
-                    a.seed_scores[rung] = [r["result"]["score"] for r in rows]
-                    a.scores[rung] = float(np.mean(a.seed_scores[rung]))
-                    _report(study, a, a.scores[rung], steps)
-                if failed:
-                    raise UserError(f"{len(failed)} run(s) of rung {rung} failed (see the store {store_path}); "
-                                    f"rerun the same command to retry them")
-                keep = max(1, len(alive) // 2)
-                ranked = sorted(alive, key=lambda a: (-a.scores[rung], a.index))
-                for a in ranked[keep:]:
-                    a.status = f"dropped at rung {rung}"
-                    _tell(study, a, optuna.trial.TrialState.PRUNED)
-                alive = ranked[:keep]
-            winner = alive[0]
-            winner.status = "winner"
-            last = len(plan.rungs) - 1
-            if last >= 0:
-                best_seed = seed_list[int(np.argmax(winner.seed_scores[last]))]
-                start_steps = plan.r0 * 2 ** last
-            else:
-                best_seed, start_steps = seed_list[0], 0
-            final_steps = start_steps + plan.final_steps
-            final_job = {"race": race_id, "final": True,
-                         "run": arm_run_config(env_keys, winner.candidate, winner.params, best_seed, final_steps, budget),
-                         "test_episodes": FINAL_TEST_EPISODES, "keep_best": FINAL_TESTS,
-                         "checkpoint": str(out / "final"),
-                         "start_from": str(out / "runs" / _arm_name(winner, best_seed)) if last >= 0 else None}
-            log(f"winner: arm {winner.index} {winner.candidate.label} {_params_text(winner.params)}; "
-                f"training it to {final_steps} steps")
-            run_grid(store, "auto-final", [final_job], race_job, executor, description="auto winner")
-            row = next((r for r in store.rows("auto-final") if r["key"] == config_key(final_job)), None)
-            if row is None:
-                raise UserError(f"training the winner failed (see the store {store_path}); rerun the same command to retry")
-            final = row["result"]
-            _tell(study, winner, optuna.trial.TrialState.COMPLETE, score_of(final))
-    finally:
-        executor.close()
-        if storage is not None:  # Optuna's connections to the store closed now, not at interpreter exit
-            storage.engine.dispose()
-    if save is not None:
-        save = Path(save)
-        if save.resolve() != (out / "final").resolve():
-            shutil.copytree(out / "final", save, dirs_exist_ok=True)
+                for rung, _ in enumerate(plan.rungs):
+                    steps = plan.r0 * 2 ** rung
+                    jobs = {(a.index, s): {"race": race_id, "run": arm_run_config(env_keys, a.candidate, a.params, s, steps, budget),
+                                           "checkpoint": str(out / "runs" / _arm_name(a, s))} for a in alive for s in seed_list}
+                    log(f"rung {rung}: {len(alive)} arms x {len(seed_list)} seeds to {steps} steps")
+                    run_grid(store, "auto-run", list(jobs.values()), race_job, executor, description=f"auto rung {rung}")
+                    results = {r["key"]: r for r in store.rows("auto-run")}
+                    failed = []
+                    for a in alive:
+                        rows = [results.get(config_key(jobs[(a.index, s)])) for s in seed_list]
+                        if any(r is None for r in rows):
+                            failed.append(a)
+                            continue
+                        a.seed_scores[rung] = [r["result"]["score"] for r in rows]
+                        a.scores[rung] = float(np.mean(a.seed_scores[rung]))
+                        _report(study, a, a.scores[rung], steps)
+                    if failed:
+                        raise UserError(f"{len(failed)} run(s) of rung {rung} failed (see the store {store_path}); "
+                                        f"rerun the same command to retry them")
+                    keep = max(1, len(alive) // 2)
+                    ranked = sorted(alive, key=lambda a: (-a.scores[rung], a.index))
+                    for a in ranked[keep:]:
+                        a.status = f"dropped at rung {rung}"
+                        _tell(study, a, optuna.trial.TrialState.PRUNED)
+                    alive = ranked[:keep]
+                winner = alive[0]
+                winner.status = "winner"
+                last = len(plan.rungs) - 1
+                if last >= 0:
+                    best_seed = seed_list[int(np.argmax(winner.seed_scores[last]))]
+                    start_steps = plan.r0 * 2 ** last
+                else:
+                    best_seed, start_steps = seed_list[0], 0
+                final_steps = start_steps + plan.final_steps
+                final_job = {"race": race_id, "final": True,
+                             "run": arm_run_config(env_keys, winner.candidate, winner.params, best_seed, final_steps, budget),
+                             "test_episodes": FINAL_TEST_EPISODES, "keep_best": FINAL_TESTS,
+                             "checkpoint": str(out / "final"),
+                             "start_from": str(out / "runs" / _arm_name(winner, best_seed)) if last >= 0 else None}
+                diverged = _diverged(store, final_job)   # an earlier run's final training diverged: not again
+                if diverged is not None:
+                    final_job = _kept_as_raced(final_job, diverged, winner, start_steps, log)
+                else:
+                    log(f"winner: arm {winner.index} {winner.candidate.label} {_params_text(winner.params)}; "
+                        f"training it to {final_steps} steps")
+                run_grid(store, "auto-final", [final_job], race_job, executor, description="auto winner")
+                row = next((r for r in store.rows("auto-final") if r["key"] == config_key(final_job)), None)
+                if row is None:
+                    _winner_failed(store, final_job, winner, start_steps, store_path)
+                final = row["result"]
+                if diverged is not None:
+                    final = {**final, "kept": f"the race's checkpoint at {start_steps} env steps (the final training "
+                                              f"diverged: {diverged})"}
+                _tell(study, winner, optuna.trial.TrialState.COMPLETE, score_of(final))
+        finally:
+            executor.close()
+            if storage is not None:  # Optuna's connections to the store closed now, not at interpreter exit
+                storage.engine.dispose()
+        if save is not None:   # the winner copied whole: no file of what the folder held before stays
+            save = Path(save)
+            if save.resolve() != (out / "final").resolve():
+                replace_folder(out / "final", save)
     summary["race"] = [a.to_dict() for a in arms]
     summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"]}
     summary["final"] = {k: v for k, v in final.items() if k != "curve"}
@@ -583,6 +624,51 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
     write_auto_report(out, summary, arms, store_path, final)
     summary["report"] = str(out / "report.md")
     return summary
+
+
+def _failure(store: Any, job: dict[str, Any]) -> str | None:
+    """The first line of the stored error of ``job`` (a failed row), None when it has none."""
+    from selflearn.runs.store import config_key
+
+    key = config_key(job)
+    row = next((r for r in store.rows("auto-final", status="failed") if r["key"] == key), None)
+    return None if row is None or not row.get("error") else str(row["error"]).splitlines()[0]
+
+
+def _diverged(store: Any, final_job: dict[str, Any]) -> str | None:
+    """Why the winner's final training diverged in an earlier run (its stored NonFiniteError), else None."""
+    error = _failure(store, final_job)
+    prefix = "NonFiniteError: "
+    return error[len(prefix):] if error is not None and error.startswith(prefix) else None
+
+
+def _kept_as_raced(final_job: dict[str, Any], why: str, winner: Arm, start_steps: int,
+                   log: Callable[[str], Any]) -> dict[str, Any]:
+    """The winner's final job once its final training diverged: the same seeds would diverge the same way,
+    so the rerun keeps the winner as the race left it (its checkpoint, tested and saved as the result)."""
+    if final_job["start_from"] is None:   # one arm: no race, so no checkpoint of it before the final training
+        raise NonFiniteError(f"training the winner {winner.candidate.label} diverged in an earlier run ({why}); the "
+                             f"same seeds would diverge again and there was no race to keep a checkpoint from: give "
+                             f"another --seed or --budget, or a fresh --out")
+    log(f"winner: arm {winner.index} {winner.candidate.label}: its final training diverged in an earlier run "
+        f"({why}); keeping it as the race left it, at {start_steps} env steps")
+    run = {**final_job["run"], "steps": int(start_steps)}   # nothing more to train: saved and tested as it is
+    return {"race": final_job["race"], "final": True, "after_divergence": True, "run": run,
+            "test_episodes": final_job["test_episodes"], "checkpoint": final_job["checkpoint"],
+            "start_from": final_job["start_from"]}
+
+
+def _winner_failed(store: Any, job: dict[str, Any], winner: Arm, start_steps: int, store_path: Path) -> None:
+    """The winner's final job stored no result: say why, in one line. A diverged training is exit 3 and
+    says what the rerun does (keeps the winner as the race left it); anything else can be retried."""
+    why = _failure(store, job) or "no result was stored"
+    if why.startswith("NonFiniteError: ") and not job.get("after_divergence"):
+        keep = (f"rerun the same command to save the winner as the race left it ({start_steps} env steps)"
+                if job["start_from"] is not None else "give another --seed or --budget")
+        raise NonFiniteError(f"training the winner {winner.candidate.label} stopped: "
+                             f"{why.removeprefix('NonFiniteError: ')}; {keep}")
+    raise UserError(f"training the winner {winner.candidate.label} failed ({why}; see the store {store_path}); "
+                    f"rerun the same command to retry")
 
 
 def _params_text(p: dict[str, Any]) -> str:
