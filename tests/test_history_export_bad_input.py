@@ -83,7 +83,7 @@ def test_counts_outside_int32_are_refused(saved, tmp_path):
         HistoryBatch.load(_rewrite(path, tmp_path / "bad.npz", lengths=lengths))
 
 
-@pytest.mark.parametrize("name", ["actions", "observations", "rewards", "goal"])
+@pytest.mark.parametrize("name", ["actions", "obs_pool", "rewards", "goal"])
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_non_finite_floats_are_refused(saved, tmp_path, name, value):
     b, path = saved

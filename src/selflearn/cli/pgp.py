@@ -90,7 +90,7 @@ def collect_cmd(
     ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), n_particles=particles,
                  keep_failures=keep_failures,
                  ray_address=ray_address, progress=True, overwrite=False, what="--out dataset")
-    typer.echo(f"wrote {out}: {json.dumps(ds.summary())}")
+    typer.echo(f"wrote {out}: {json.dumps(ds.summary())}, {ds.memory()}")
 
 
 @pgp_app.command("train")

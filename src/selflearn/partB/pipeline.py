@@ -31,7 +31,7 @@ import json
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +127,7 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
 
 def save_histories(histories: HistoryBatch, path: str | Path) -> Path:
     """Save a dataset without the in-memory ``collect_seconds`` (a file records no wall-clock time)."""
-    return replace(histories, meta={k: v for k, v in histories.meta.items() if k != "collect_seconds"}).save(path)
+    return histories.with_meta({k: v for k, v in histories.meta.items() if k != "collect_seconds"}).save(path)
 
 
 class CollectionParts:
@@ -167,7 +167,7 @@ class CollectionParts:
         if not self.dir.is_dir():
             self.dir.mkdir(parents=True)
             atomic_write_text(self.dir / "settings.json", json.dumps(self.settings, sort_keys=True) + "\n")
-        replace(histories, meta={"success": success}).save(self.dir / f"{seed}.npz")
+        histories.with_meta({"success": success}).save(self.dir / f"{seed}.npz")
         atomic_write_text(self._clock, json.dumps({"seconds": seconds}) + "\n")
 
     def remove(self) -> None:
@@ -347,7 +347,7 @@ def collect_step(cfg: PipelineConfig, data_path: Path, log: Log, seconds_before:
     if data_path.exists() and not cfg.fresh:
         ds = HistoryBatch.load(data_path)
         if ds.n_episodes >= need:
-            log(f"data: reusing {data_path} ({ds.summary()})")
+            log(f"data: reusing {data_path} ({ds.summary()}, {ds.memory()})")
             return ds
         have = ds.n_episodes
         first = int(ds.meta.get("first_seed", COLLECT_SEED))
@@ -361,12 +361,12 @@ def collect_step(cfg: PipelineConfig, data_path: Path, log: Log, seconds_before:
                          executed_success_rate=float(full.success[full.executed].mean()))
         save_histories(full, data_path)
         data_path.with_name(f"more-{have}-{need}.npz").unlink()
-        log(f"data: {full.summary()}")
+        log(f"data: {full.summary()}, {full.memory()}")
         return full
     log(f"data: collecting {need} unguided POMCPOW episodes at {cfg.collect_sims} simulations per step")
     ds = collect(data_path, need, cfg.collect_sims, COLLECT_SEED, cfg.workers, cfg.domain, cfg.params,
                  keep_failures=cfg.keep_failures, ray_address=cfg.ray_address, progress=cfg.progress)
-    log(f"data: {ds.summary()}")
+    log(f"data: {ds.summary()}, {ds.memory()}")
     return ds
 
 
