@@ -26,3 +26,12 @@ def bitflip_checkpoint(bitflip_checkpoint_template, tmp_path) -> Path:
     copy = tmp_path / "s1"
     shutil.copytree(bitflip_checkpoint_template, copy)
     return copy
+
+
+def copy_as_cwd(made: Path, tmp_path: Path, monkeypatch) -> Path:
+    """A fresh copy of the folder ``made`` (a module's prepared outputs) as the current folder, so that a
+    test may change or add files there and default output paths (results/...) land inside it."""
+    root = tmp_path / "w"
+    shutil.copytree(made, root)
+    monkeypatch.chdir(root)
+    return root

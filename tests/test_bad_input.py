@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from clirun import run_cli
+from conftest import copy_as_cwd
 
 # a registered env whose module is not installed (as Reacher-v5 is without imageio)
 if "test_bad_input/NeedsMissing-v0" not in gym.registry:
@@ -115,12 +116,7 @@ def _rename_method(cfg: dict, name: str) -> None:
 @pytest.fixture
 def work(inputs, tmp_path, monkeypatch) -> Path:
     """A fresh copy of the inputs as the current folder (defaults like results/ land here and are seen)."""
-    import shutil
-
-    root = tmp_path / "w"
-    shutil.copytree(inputs, root)
-    monkeypatch.chdir(root)
-    return root
+    return copy_as_cwd(inputs, tmp_path, monkeypatch)
 
 
 # ---- the cases: (argv, what the one line must mention) ---------------------------------------------------

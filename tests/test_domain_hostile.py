@@ -33,47 +33,11 @@ from selflearn.runs.store import ResultsStore
 
 HERE = Path(__file__).resolve().parent
 MODULE = Path(__file__).stem
-GOAL = 5.0
-
 
 # ---- the user's code ------------------------------------------------------------------------------------
-class Line:
-    """A robot on a line starting at 0 must reach GOAL (within 0.5), observing its position exactly."""
-
-    state_dim = action_dim = obs_dim = 1
-    discount, horizon = 1.0, 12
-    action_low, action_high = np.array([-1.0]), np.array([1.0])
-    goal = np.array([GOAL])
-
-    def initial_belief(self, n, rng):
-        return np.zeros((n, 1))
-
-    def initial_observation(self, s, rng):
-        return s.copy()
-
-    def step(self, s, a, rng):
-        sp = s + np.clip(a, -1.0, 1.0)
-        done = bool(abs(sp[0] - GOAL) <= 0.5)
-        return sp, sp.copy(), (10.0 if done else -1.0), done
-
-    def step_batch(self, S, A, rng):
-        SP = S + np.clip(A, -1.0, 1.0)
-        done = np.abs(SP[:, 0] - GOAL) <= 0.5
-        return SP, SP.copy(), np.where(done, 10.0, -1.0), done
-
-    def obs_loglik(self, o, S, a, SP):
-        return -0.5 * ((o[0] - SP[:, 0]) / 0.1) ** 2
-
-    def obs_lik(self, o, s, a, sp):
-        return float(np.exp(-0.5 * ((o[0] - sp[0]) / 0.1) ** 2))
-
-    def sample_action(self, rng, hint=False):
-        return rng.uniform(-1.0, 1.0, 1)
-
-    def is_success(self, s):
-        return bool(abs(s[0] - GOAL) <= 0.5)
-
-    is_terminal = is_success
+# the model is the 1-D line of tests/test_plan_extension.py (docs/planning.md's example); the broken domains below
+# replace one member of it each
+from test_plan_extension import GOAL, Line  # noqa: E402
 
 
 class GoodDomain:

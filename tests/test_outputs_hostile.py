@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from clirun import run_cli
+from conftest import copy_as_cwd
 
 from selflearn import Agent
 from selflearn.core.errors import NonFiniteError, UserError
@@ -119,12 +120,7 @@ def made(tmp_path_factory) -> Path:
 @pytest.fixture
 def work(made, tmp_path, monkeypatch) -> Path:
     """A fresh copy of the made outputs as the current folder."""
-    import shutil
-
-    root = tmp_path / "w"
-    shutil.copytree(made, root)
-    monkeypatch.chdir(root)
-    return root
+    return copy_as_cwd(made, tmp_path, monkeypatch)
 
 
 # ---- 1. an output that lands on another run's files ---------------------------------------------------------
