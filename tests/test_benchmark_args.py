@@ -30,6 +30,7 @@ def _run(script: str, *args: str) -> tuple[int, str]:
     ("lockstep.py", ["--ks", "0,8"], "whole numbers >= 1"),
     ("lockstep.py", ["--combos", "DQN+EXPR bit-flip,nope"], "unknown combination 'nope'; choose from:"),
     ("lockstep.py", ["--repeats", "0"], "0 must be >= 1"),
+    ("checks_cost.py", ["--rounds", "0"], "0 must be >= 1"),
 ])
 def test_a_malformed_argument_is_one_argparse_line(script, args, words):
     code, err = _run(script, *args)
@@ -396,3 +397,11 @@ def test_a_benchmark_stopped_with_ctrl_c_says_so_in_one_line(monkeypatch, capsys
     assert stop.value.code == 130
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "interrupted" in err, err
+
+
+def test_checks_cost_prints_both_figures():
+    """benchmarks/checks_cost.py at a toy size: the planning time and the env step cost, one line each."""
+    proc = subprocess.run([sys.executable, str(BENCH / "checks_cost.py"), "--episodes", "1", "--sims", "2",
+                           "--rounds", "1", "--steps", "50"], capture_output=True, text=True, cwd=BENCH, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "planning: 1 light-dark episodes at 2 sims" in proc.stdout and "through CheckedEnv" in proc.stdout
