@@ -25,7 +25,7 @@ EYE = np.array([0.2, 0.0, 0.67])
 FOV_DEG = 87.0
 IMAGE = 32
 MAX_DEPTH = 3.0
-DEPTH_NOISE = 1e-3
+DEPTH_NOISE = 1e-4   # metres, the reference's (SPEC B.10)
 
 
 # ---- rays ----------------------------------------------------------------------------------------

@@ -21,7 +21,7 @@ from selflearn.plan.model import Rollout
 
 def sample_place(rng: np.random.Generator) -> np.ndarray:
     """PLACE as the reference: 80 % uniform on the shelf (x 0.55 +- 0.15, y +- 0.25), 20 % in the goal
-    square; delta yaw uniform in +-pi/2."""
+    square; delta yaw uniform in +-pi (the reference)."""
     if rng.random() < PLACE_GOAL_SHARE:
         x, y = GOAL_C[0] + GOAL_HALF * rng.uniform(-1, 1), GOAL_C[1] + GOAL_HALF * rng.uniform(-1, 1)
     else:

@@ -6,7 +6,7 @@ every object is a free body (box, vertical cylinder, or an L-shape of two boxes)
 centre of mass. The analytic model is *not* consulted while executing:
 
 * ``observe(rng)``: the camera's depth and segmentation from ``mj_multiRay`` (one call for all rays from
-  the eye; the geom hit gives the object id, an occluded object gets no pixel) plus N(0, 1 mm) depth
+  the eye; the geom hit gives the object id, an occluded object gets no pixel) plus N(0, 0.1 mm) depth
   noise, and the grasp flag; the same layout as the analytic observation.
 * ``execute(a, rng)``: PICK casts a ray straight down at (x, y); the action is feasible when the first
   geom hit belongs to an object and faces up (normal z > 0.9). The object is then driven kinematically

@@ -46,7 +46,7 @@ YAW_HALF = math.pi / 2
 MIN_GAP = 0.01
 PLACE_SHELF = ((0.55, 0.15), (0.0, 0.25))     # PLACE samples: 80 % here, 20 % in the goal square
 PLACE_GOAL_SHARE = 0.2
-DYAW_HALF = math.pi / 2
+DYAW_HALF = math.pi   # PLACE turns the held object by at most this (reference: +-pi)
 
 # ---- layouts -------------------------------------------------------------------------------------
 BOX, CYLINDER, LSHAPE = 0, 1, 2
