@@ -14,6 +14,11 @@ every episode that did not end in success (the 8 actions used up included), prin
 ("2 / 4 = 50 %"; "-" when nothing failed). The four planners come first in the order
 pomcpow, igp, sf-pgp, pgp; ``outcomes_section`` gives the same table for the episodes of a list of
 configs (``selflearn pgp run`` puts it into its report on the fetching domains).
+
+``--sweep`` writes ``OUT/unguided.md`` and ``OUT/unguided.png``: unguided POMCPOW against simulations per step
+(success with its 95 % Wilson interval, steps, planning seconds per step, simulations per second), the
+endings table, and the checks of the targets at 100 simulations (success, infeasible endings, rash
+fetches), each computed from the stored episodes, so that the committed store regenerates the page.
 """
 
 from __future__ import annotations
@@ -31,6 +36,11 @@ from selflearn.envs.fetch.scene import FAILURE_NAMES, RUNNING, SUCCESS
 ENDINGS = ("success", "infeasible", "fell", "rash fetch", "non-target in goal", "out of actions")
 PLANNER_ORDER = ("pomcpow", "igp", "sf-pgp", "pgp")
 FETCH_DOMAINS = ("fetch-known", "fetch-unknown")
+#: the budgets of the unguided sweep (simulations per step) and its targets at ``TARGET_SIMS``
+SWEEP_BUDGETS = (1, 10, 20, 40, 60, 80, 100, 200, 400)
+TARGET_SIMS = 100
+SUCCESS_TARGET = {"fetch-known": 0.55, "fetch-unknown": 0.45}
+INFEASIBLE_TARGET = 0.10
 
 
 def ending(result: dict[str, Any]) -> str:
@@ -139,6 +149,120 @@ def paired_claims(rows: list[dict[str, Any]], domain: str, sims: int) -> list[st
     return [f"{c['claim']} ({c['measured']}): {c['verdict']}" for c in top_budget_claims(at)]
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a proportion k / n ((nan, nan) when n = 0)."""
+    if n == 0:
+        return float("nan"), float("nan")
+    p = k / n
+    mid = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, mid - half), min(1.0, mid + half)
+
+
+def _sims_per_second(results: list[dict[str, Any]]) -> float:
+    secs = sum(r["plan_seconds_per_step"] * r["steps"] for r in results)
+    return sum(r["sims_total"] for r in results) / secs if secs > 0 else 0.0
+
+
+def sweep_checks(stored: list[dict[str, Any]], domain: str, planner: str = "pomcpow") -> list[str]:
+    """The sweep's targets, judged on the stored episodes of ``planner`` on ``domain``: success at
+    ``TARGET_SIMS`` against the domain's target (point estimate and Wilson interval), the share of episodes
+    ended by an infeasible action there against ``INFEASIBLE_TARGET``, whether rash fetches occur, and
+    the paired effect of the largest budget over ``TARGET_SIMS`` (McNemar on the seeds both ran)."""
+    from selflearn.runs.stats import mcnemar_exact
+
+    rows = {r["sims"]: r for r in outcome_rows(stored, domain) if r["planner"] == planner}
+    out = []
+    at = rows.get(TARGET_SIMS)
+    if at is None:
+        return [f"no {planner} episodes at {TARGET_SIMS} simulations per step in the store yet"]
+    n, k = at["episodes"], round(at["success"] * at["episodes"])
+    lo, hi = wilson(k, n)
+    goal = SUCCESS_TARGET.get(domain)
+    if goal is not None:
+        gap = 100 * (at["success"] - goal)
+        word = "met" if at["success"] >= goal else f"missed by {-gap:.0f} points"
+        sure = (" (the whole interval is above it)" if lo >= goal else " (the whole interval is below it)"
+                if hi < goal else " (the interval contains it)")
+        out.append(f"success at {TARGET_SIMS} simulations >= {100 * goal:.0f} %: **{word}**, {k} / {n} = "
+                   f"{100 * at['success']:.0f} % [95 % Wilson {100 * lo:.0f}, {100 * hi:.0f}]{sure}")
+    inf = at["endings"]["infeasible"]
+    share = inf / n
+    ilo, ihi = wilson(inf, n)
+    word = "met" if share <= INFEASIBLE_TARGET else f"missed by {100 * (share - INFEASIBLE_TARGET):.0f} points"
+    out.append(f"episodes ended by an infeasible action at {TARGET_SIMS} simulations <= "
+               f"{100 * INFEASIBLE_TARGET:.0f} %: **{word}**, {inf} / {n} = {100 * share:.0f} % "
+               f"[95 % Wilson {100 * ilo:.0f}, {100 * ihi:.0f}]")
+    rash = {s: r["rash"] for s, r in sorted(rows.items()) if r["rash"]}
+    out.append("rash fetches (an object fell while the target was dragged out): "
+               + (f"**present**, {sum(rash.values())} in all ("
+                  + ", ".join(f"{v} at {s}" for s, v in rash.items()) + " simulations per step)"
+                  if rash else "**none** in any budget"))
+    top = max(rows)
+    if top > TARGET_SIMS:
+        table = sweep_table(stored, domain)
+        a, b = table.get((planner, top), {}), table.get((planner, TARGET_SIMS), {})
+        seeds = sorted(set(a) & set(b))
+        if seeds:
+            m = mcnemar_exact([a[s]["success"] > 0.5 for s in seeds], [b[s]["success"] > 0.5 for s in seeds])
+            diff = 100 * (np.mean([a[s]["success"] for s in seeds]) - np.mean([b[s]["success"] for s in seeds]))
+            out.append(f"{top} against {TARGET_SIMS} simulations per step on {len(seeds)} paired seeds: "
+                       f"{diff:+.0f} points, {m.text()}")
+    return out
+
+
+def sweep_markdown(stored: list[dict[str, Any]], domain: str, note: str = "", planner: str = "pomcpow") -> str:
+    """The page ``--sweep`` writes: the budget table, the endings table and the checks, from the store."""
+    rows = [r for r in outcome_rows(stored, domain) if r["planner"] == planner]
+    by_budget: dict[int, list[dict[str, Any]]] = defaultdict(list)
+    for r in stored:
+        c = r["config"]
+        if c.get("domain") == domain and c["planner"] == planner:
+            by_budget[int(c["params"]["sims"])].append(r["result"])
+    lines = [f"# {domain}: unguided POMCPOW against simulations per step", ""]
+    if note:
+        lines += [note, ""]
+    lines += ["| sims | episodes | success % [95 % Wilson] | steps of successes (±se) | s / step (±se) | sims / s |",
+              "|---|---|---|---|---|---|"]
+    for r in rows:
+        k = round(r["success"] * r["episodes"])
+        lo, hi = wilson(k, r["episodes"])
+        lines.append(f"| {r['sims']} | {r['episodes']} | {100 * r['success']:.0f} [{100 * lo:.0f}, {100 * hi:.0f}] "
+                     f"| {r['steps']:.2f} ± {r['steps_se']:.2f} | {r['plan_seconds']:.3f} ± {r['plan_seconds_se']:.3f} "
+                     f"| {_sims_per_second(by_budget[r['sims']]):.0f} |")
+    lines += ["", "## How the episodes ended", "",
+              "*rash fetch*: an object fell while the target was dragged out; *out of actions*: 8 actions "
+              "without success or failure.", "", format_outcomes(rows), "", "## The targets", ""]
+    lines += [f"- {c}" for c in sweep_checks(stored, domain, planner)]
+    lines += ["", "![sweep](unguided.png)", ""]
+    return "\n".join(lines)
+
+
+def plot_sweep_page(stored: list[dict[str, Any]], domain: str, path: str | Path, planner: str = "pomcpow") -> Path:
+    """Success (with Wilson intervals) and planning seconds per step against simulations per step."""
+    from selflearn.core.figures import new_figure, save_figure
+
+    rows = [r for r in outcome_rows(stored, domain) if r["planner"] == planner]
+    fig, (ax1, ax2) = new_figure(1, 2, size=(10, 4))
+    x = [r["sims"] for r in rows]
+    ci = [wilson(round(r["success"] * r["episodes"]), r["episodes"]) for r in rows]
+    y = [100 * r["success"] for r in rows]
+    ax1.errorbar(x, y, yerr=[[v - 100 * c[0] for v, c in zip(y, ci)], [100 * c[1] - v for v, c in zip(y, ci)]],
+                 marker="o", capsize=3)
+    if domain in SUCCESS_TARGET:
+        ax1.axhline(100 * SUCCESS_TARGET[domain], ls="--", color="grey", label=f"target at {TARGET_SIMS} sims")
+        ax1.legend()
+    ax2.errorbar(x, [r["plan_seconds"] for r in rows], yerr=[r["plan_seconds_se"] for r in rows], marker="o", capsize=3)
+    for ax, ylabel in ((ax1, "success rate (%), 95 % Wilson"), (ax2, "planning seconds per step")):
+        ax.set_xscale("log")
+        ax.set_xlabel("simulations per step")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    ax1.set_ylim(0, 100)
+    fig.suptitle(f"{domain}: unguided POMCPOW, executed in MuJoCo")
+    return save_figure(fig, path)
+
+
 def main() -> None:
     from selflearn.runs.store import ResultsStore
 
@@ -147,9 +271,20 @@ def main() -> None:
     ap.add_argument("--domain", default="fetch-known")
     ap.add_argument("--out", default=None, help="folder to write outcomes.md into")
     ap.add_argument("--claims", default="", help="budgets (comma list) at which to print the paired claims")
+    ap.add_argument("--sweep", action="store_true", help="write OUT/unguided.md and OUT/unguided.png (unguided POMCPOW)")
+    ap.add_argument("--note", default="", help="a line under the sweep page's title (machine, date, command)")
     args = ap.parse_args()
     with ResultsStore(args.store, readonly=True) as st:
         stored = st.rows("plan_episode")
+    if args.sweep:
+        from selflearn.core.fileio import atomic_write_text
+
+        page = sweep_markdown(stored, args.domain, args.note)
+        print(page)
+        if args.out:
+            atomic_write_text(Path(args.out) / "unguided.md", page)
+            plot_sweep_page(stored, args.domain, Path(args.out) / "unguided.png")
+        return
     rows = outcome_rows(stored, args.domain)
     text = format_outcomes(rows)
     for sims in [int(x) for x in args.claims.split(",") if x.strip()]:
