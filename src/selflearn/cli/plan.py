@@ -2,14 +2,17 @@
 
     selflearn plan --domain lightdark --planner pomcpow --sims 100 --episodes 100 [--seed S] [--workers W]
                    [--json] [--plot DIR] [--model DIR] [--param c=10 --param k_o=2] [--hint] [--store PATH]
-                   [--world analytic|mujoco]
+                   [--world analytic|mujoco|module:Class]
 
 ``--domain`` and ``--planner`` take a registered name (``selflearn.plan.registry``) or a user's
 ``module:Class`` domain / ``module:factory`` planner (the module must be importable: installed, or on
 ``PYTHONPATH``). ``--sims`` takes one budget, a comma list (``1,10,100``) or ``sweep``
 (1,10,20,40,60,80,100,1000).
 ``--world`` chooses where the executed actions run: on the fetching domains in the MuJoCo scene
-(``mujoco``, the default) or in the analytic model (``analytic``); light-dark has only ``analytic``.
+(``mujoco``, the default), in the analytic model (``analytic``), or in a world of the user's named
+``module:Class`` (a real robot's perception and controller, ``selflearn.plan.world``; docs/fetching.md,
+'A world of your own (a real robot)'); light-dark has only ``analytic``. The store keys an episode by its
+world's name (``mujoco``, the default, keeps the keys of runs without the flag).
 Budgets beyond any machine are refused before any work, with the limit and why (docs/planning.md,
 'Budgets'): at most 10^7 simulations per step, 10^6 episodes per budget, a search tree and a particle
 filter that fit in memory; counts may be written ``1e6``. A domain that breaks the model protocol is one
@@ -74,6 +77,20 @@ def parse_sims(text: str) -> list[int]:
     return sorted(set(out))
 
 
+def _no_trajectory(world: str | None) -> str | None:
+    """Why ``--plot`` draws no trajectory for ``world`` (the picture plans the episode again, with its
+    beliefs): a world of the user's that is not set to the start state (a real robot: its episode cannot
+    be repeated), else None."""
+    if world is None or ":" not in world:
+        return None
+    from selflearn.plan.world import load_world_class, sets_state
+
+    if not sets_state(load_world_class(world)):
+        return (f"world {world} is not set to the start state (sets_state = False), so its episode cannot be "
+                f"run again to be drawn")
+    return None
+
+
 def _file_part(name: str) -> str:
     """A registered name as it is, a ``module:Name`` reference as ``Name`` (file names stay plain)."""
     return name.rpartition(":")[2]
@@ -99,8 +116,9 @@ def plan(
     particles: int = typer.Option(100, "--particles", parser=count, metavar="INTEGER",
                                   help="particles of the belief (the filter must fit in memory)"),
     store: Path = typer.Option(None, "--store", help="SQLite results store (default results/partB.sqlite)"),
-    world: str = typer.Option(None, "--world", help="where executed actions run: mujoco (fetch domains' default) "
-                                                    "or analytic (the model itself; light-dark's only world)"),
+    world: str = typer.Option(None, "--world", help="where executed actions run: mujoco (fetch domains' default), "
+                                                    "analytic (the model itself; light-dark's only world), or "
+                                                    "module:Class, a world of your own (a real robot)"),
 ) -> None:
     """Evaluate a planner: success rate, steps, return, planning time (paired seeds, results stored)."""
     from rich.console import Console
@@ -141,10 +159,18 @@ def plan(
         name = f"{_file_part(domain)}_{_file_part(planner)}{tag}"
         P.plot_sweep(rows, plot / f"plan_{name}.png",
                      title=f"{domain}: {planner}, first-step hint {'on' if params.first_step_hint else 'off'}")
-        ep = P.trajectory_episode(traj_config, traj_stored)   # from its stored row where the row holds the picture
-        P.plot_trajectory(ep, plot / f"trajectory_{name}_{budgets[-1]}sims_seed{ep.seed}.png",
-                          title=f"{planner}, {budgets[-1]} sims/step, seed {ep.seed}: "
-                                f"{'success' if ep.success else 'failure'} in {ep.steps} steps", domain=domain)
+        import numpy as np
+
+        skip = _no_trajectory(world)
+        ep = None if skip else P.trajectory_episode(traj_config, traj_stored)   # from its stored row where it can
+        if ep is not None and not np.isfinite(np.asarray(ep.states, dtype=float)).all():
+            skip = f"world {world} did not report the whole state, which the picture draws"
+        if skip:
+            console.print(f"no trajectory picture: {skip}", markup=False, highlight=False)
+        else:
+            P.plot_trajectory(ep, plot / f"trajectory_{name}_{budgets[-1]}sims_seed{ep.seed}.png",
+                              title=f"{planner}, {budgets[-1]} sims/step, seed {ep.seed}: "
+                                    f"{'success' if ep.success else 'failure'} in {ep.steps} steps", domain=domain)
         console.print(f"plots written to {plot}")
     if as_json:
         clean = lambda v: None if isinstance(v, float) and not math.isfinite(v) else v  # noqa: E731

@@ -58,6 +58,7 @@ from selflearn.plan.episode import EpisodeResult, checked_problem, run_episode
 from selflearn.plan.history import HistoryBatch
 from selflearn.plan.pomcpow import POMCPOWParams
 from selflearn.plan.registry import DOMAINS, PLANNERS
+from selflearn.plan.world import load_world_class
 from selflearn.core.registry import Entry
 
 DOMAINS.discover("selflearn.envs")
@@ -219,16 +220,27 @@ def domain_defaults(domain: str) -> list[str]:
 def world_options(domain: str, world: str | None) -> dict[str, Any]:
     """The problem options that make ``domain``'s executed episodes run in ``world``: {} for its default
     (the first of the registry info ``worlds``; a domain without that info runs only in its
-    ``analytic`` model), ``{"world": world}`` otherwise. Another world is one UserError naming the
-    domains that offer it."""
-    worlds = tuple(DOMAINS.get(domain).info.get("worlds") or ("analytic",))
+    ``analytic`` model), ``{"world": world}`` otherwise, so the store keys an episode by the world's name
+    (a ``module:Class`` world of the user's, on a domain whose registry info has ``own_worlds``, by that
+    reference; the class is loaded and checked here, ``selflearn.plan.world``). Another world is one
+    UserError naming the domains that offer it."""
+    info = DOMAINS.get(domain).info
+    worlds = tuple(info.get("worlds") or ("analytic",))
     if world is None or world == worlds[0]:
         return {}
+    if ":" in world:
+        if not info.get("own_worlds"):
+            offer = [n for n in DOMAINS.names() if DOMAINS.get(n).info.get("own_worlds")]
+            raise UserError(f"--world {world}: domain {domain!r} executes its episodes in {' or '.join(worlds)} only; "
+                            f"a world of your own (module:Class) applies to {', '.join(offer)}")
+        load_world_class(world)
+        return {"world": world}
     if world not in worlds:
         offer = [n for n in DOMAINS.names() if world in (DOMAINS.get(n).info.get("worlds") or ("analytic",))]
         if not offer:
+            own = ", or a world of your own named module:Class" if info.get("own_worlds") else ""
             raise UserError(f"--world {world}: unknown world; domain {domain!r} executes its episodes in "
-                            f"{' or '.join(worlds)}")
+                            f"{' or '.join(worlds)}{own}")
         raise UserError(f"--world {world}: domain {domain!r} executes its episodes in {' or '.join(worlds)} only; "
                         f"--world {world} applies to {', '.join(offer)}")
     return {"world": world}

@@ -18,6 +18,12 @@ each generative member (with a fourth stream of its own, ``probe_rng``, so the e
 or without it); then every executed step's action and transition and the filter's arrays. Nothing is
 checked inside POMCPOW's simulations. A value that breaks the protocol is one
 :class:`~selflearn.plan.contract.ContractError` naming the domain, the seed, the step and the member.
+
+A model with a world (``model.world(s)``, :mod:`selflearn.plan.world`: MuJoCo, or a world of the user's
+such as a real robot) executes the actions there instead of in ``model.step``: the first observation is
+``world.observe``'s, each step ``world.execute``'s. Where the world does not know the state (it says
+``sets_state = False``, or reports no state and has no ``state()``), the recorded state is NaN where
+unknown and ``success`` is what the world reported (see :mod:`selflearn.plan.world`).
 """
 
 from __future__ import annotations
@@ -38,13 +44,14 @@ from selflearn.plan.contract import (ContractError, check_action, check_model, c
 from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory
 from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
+from selflearn.plan.world import check_world_step, sets_state, unknown_state, world_state
 
 
 @dataclass
 class EpisodeResult:
     seed: int
     goal: np.ndarray
-    states: np.ndarray        # (T+1, sdim) true states s_0 .. s_T
+    states: np.ndarray        # (T+1, sdim) true states s_0 .. s_T (NaN where an executing world did not know them)
     actions: np.ndarray       # (T, adim)
     observations: np.ndarray  # (T+1, odim) o_0 .. o_T
     rewards: np.ndarray       # (T,)
@@ -179,6 +186,19 @@ def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=No
         raise ContractError(f"domain {domain_label(domain)}, episode seed {seed}: {exc}") from None
 
 
+def _world_step(model, world, out, member: str) -> tuple[np.ndarray, np.ndarray, float, bool, bool]:
+    """(s', o, r, terminal, success) of what ``world.execute`` returned (``selflearn.plan.world``): s' is
+    the reported state, else ``world.state()``, else unknown (NaN); success is the world's report, else the
+    model's ``is_success`` of a fully known terminal state, else False."""
+    step = check_world_step(model, out, member)                    # once per executed step
+    s = step.state if step.state is not None else world_state(world, model)
+    s = unknown_state(model) if s is None else s
+    if step.success is not None:
+        return s, step.observation, step.reward, step.done, bool(step.success and step.done)
+    known = bool(np.isfinite(s).all())
+    return s, step.observation, step.reward, step.done, bool(step.done and known and model.is_success(s))
+
+
 def _run(domain, seed, params, guide, n_particles, record, keep_beliefs, problem_options, filter_options,
          keep_trees) -> EpisodeResult:
     """run_episode's loop on checked arguments (a ContractError comes out naming the step, if any)."""
@@ -188,9 +208,12 @@ def _run(domain, seed, params, guide, n_particles, record, keep_beliefs, problem
                            kept_beliefs=model.horizon + 1 if keep_beliefs else 0)
     planner = POMCPOW(params, guide)
     pf = BootstrapFilter(model, n_particles, **filter_options)
-    world = model.world(s) if hasattr(model, "world") else None   # a simulator that executes, if the model has one
+    world = model.world(s) if hasattr(model, "world") else None   # a world that executes, if the model has one
     o = model.initial_observation(s, rng_env) if world is None else world.observe(rng_env)
     o = check_observation(model, o, "initial_observation" if world is None else "world.observe")
+    if world is not None and not sets_state(world):                # a real robot: its own scene, not s
+        s = world_state(world, model)
+        s = unknown_state(model) if s is None else s
     belief = pf.initial(o, rng_plan)
     executed = ExecutedHistory(goal=np.asarray(model.goal, dtype=float), action_dim=model.action_dim,
                                obs_dim=model.obs_dim, observations=[o])
@@ -211,14 +234,14 @@ def _run(domain, seed, params, guide, n_particles, record, keep_beliefs, problem
             a = check_action(model, res.action)
             if world is None:
                 out = model.step(s, a, rng_env)                    # execute on the true state
-            else:
-                out = world.execute(a, rng_env)                    # execute in the model's world (e.g. MuJoCo)
-            s, o, r, done = check_transition(model, out, member)   # once per executed step
+                s, o, r, done = check_transition(model, out, member)   # once per executed step
+                success = bool(done and model.is_success(s))
+            else:                                                  # execute in the model's world (e.g. MuJoCo)
+                s, o, r, done, success = _world_step(model, world, world.execute(a, rng_env), member)
             executed.actions.append(a)
             executed.observations.append(o)
             executed.rewards.append(r)
             states.append(s)
-            success = bool(done and model.is_success(s))
             if done:
                 break
             belief = pf.update(belief, a, o, rng_plan)
