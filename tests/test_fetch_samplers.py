@@ -1,0 +1,242 @@
+"""The fetching domains' action samplers and the executed-action rule (docs/fetching.md, issue 27).
+
+PICK from a particle of the node's belief (any present object's top face, the hidden target included),
+PLACE retried until feasible in the particle, goal placements at the goal centre, and ``best_action``
+dropping the root children that failed at once in every simulation (light-dark unchanged).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from selflearn.envs.fetch import guide as G
+from selflearn.envs.fetch.geometry import point_on_top, world_parts
+from selflearn.envs.fetch.known import FetchKnownDomain
+from selflearn.envs.fetch.scene import (FAIL_INFEASIBLE, GOAL_C, GOAL_HALF, PICK, PLACE, RUNNING, global_fields,
+                                        in_goal, objects)
+from selflearn.envs.fetch.transition import transition
+from selflearn.envs.fetch.unknown import FetchUnknownDomain
+from selflearn.plan import pomcpow
+from selflearn.plan.belief import ParticleBelief
+from selflearn.plan.episode import run_episode
+from selflearn.plan.model import ExecutedHistory
+from selflearn.plan.pomcpow import ActionNode, ObsNode, POMCPOWParams, SearchTree, best_action
+
+
+def _problem(seed=0, domain=FetchKnownDomain):
+    return domain().sample_problem(np.random.default_rng(seed), world="analytic")
+
+
+def _holding(s, k=0):
+    """s with object k in the hand (what a PICK of k that knocks nothing leaves)."""
+    h = s.copy()
+    global_fields(h)[0] = k
+    return h
+
+
+class RecordingBelief:
+    """A root belief that remembers the particle it handed out last."""
+
+    def __init__(self, particles):
+        self.b = ParticleBelief.uniform(particles)
+        self.last = None
+
+    def sample_many(self, k, rng):
+        self.last = self.b.sample_many(k, rng)
+        return self.last
+
+
+def _root(model, o, belief):
+    tree = SearchTree(model, ExecutedHistory(goal=model.goal, action_dim=4, obs_dim=model.obs_dim, observations=[o]),
+                      model.horizon, False)
+    tree.belief = belief
+    return tree.root
+
+
+def _on_top(s, a):
+    """(n,) which objects of s hold the point of PICK a on their top face."""
+    return point_on_top(world_parts(objects(s)[None]), a[1:2][None], a[2:3][None])[0]
+
+
+@pytest.mark.parametrize("domain", [FetchKnownDomain, FetchUnknownDomain])
+def test_root_pick_lies_on_a_top_face_of_the_drawn_particle_hidden_target_included(domain):
+    model, s = _problem(1, domain)
+    rng = np.random.default_rng(0)
+    o = model.initial_observation(s, rng)
+    seg = o[model.image ** 2:2 * model.image ** 2]
+    assert not (seg == 1).any()                                    # the target is hidden
+    particles = model.initial_belief(30, rng)
+    belief = RecordingBelief(particles)
+    root = _root(model, o, belief)
+    guide = G.FetchGuide()
+    picked = []
+    for _ in range(60):
+        a = guide.propose_action(root, rng)
+        p = belief.last[0]
+        assert a[0] == PICK
+        hit = _on_top(p, a)
+        assert hit.sum() == 1                                      # on exactly one top face, none above it
+        picked.append(int(np.flatnonzero(hit)[0]))
+        sp, _ = transition(p[None], a[None])
+        assert global_fields(sp[0])[2] != FAIL_INFEASIBLE and global_fields(sp[0])[0] == picked[-1]  # (may knock)
+    assert 0 in picked and len(set(picked)) == model.n_objects       # the hidden target among them
+
+
+def test_pick_below_the_root_draws_from_the_node_belief():
+    model, s = _problem(2)
+    rng = np.random.default_rng(1)
+    o = model.initial_observation(s, rng)
+    root = _root(model, o, None)
+    node = ObsNode(root.tree, ActionNode(root, np.array([PICK, 0.0, 0.0, 0.0])), o, 1, 5)
+    node.states.append(s), node.rewards.append(-1.0), node.cum.append(1.0)
+    for _ in range(20):
+        a = G.FetchGuide().propose_action(node, rng)
+        assert a[0] == PICK and _on_top(s, a).sum() == 1
+
+
+def test_pick_avoids_a_point_covered_from_above():
+    model, s = _problem(3)
+    s = s.copy()
+    O = objects(s)
+    O[1, 0:3] = O[0, 0:3]                  # an occluder (20 cm tall) standing over the target (12 cm)
+    assert G.covered(s, 0, float(O[0, 0]), float(O[0, 1]))
+    assert not G.covered(s, 1, float(O[0, 0]), float(O[0, 1]))
+
+
+def test_place_is_feasible_in_the_particle_when_one_of_ten_is():
+    found = infeasible_first = none = 0
+    for seed in range(40):
+        model, s = _problem(seed, FetchUnknownDomain if seed % 2 else FetchKnownDomain)
+        h = _holding(s, seed % model.n_objects)
+        A = G.place_candidates(np.random.default_rng(seed), G.PLACE_TRIES)
+        SP, _ = transition(np.repeat(h[None], len(A), 0), A)
+        ok = global_fields(SP)[:, 2] != FAIL_INFEASIBLE
+        assert np.array_equal(G.place_feasible(h, A), ok)         # the cheaper test is transition's rule
+        a = G.sample_feasible_place(h, np.random.default_rng(seed))
+        if ok.any():
+            assert np.array_equal(a, A[np.flatnonzero(ok)[0]])
+            sp, _ = transition(h[None], a[None])
+            assert global_fields(sp[0])[2] != FAIL_INFEASIBLE
+            found += 1
+            infeasible_first += not ok[0]
+        else:
+            assert np.array_equal(a, A[-1])
+            none += 1
+    assert found >= 30 and infeasible_first >= 1
+
+
+def test_place_feasibility_matches_transition_on_many_states():
+    rng = np.random.default_rng(5)
+    for seed in range(12):
+        model, s = _problem(seed, FetchUnknownDomain)
+        h = _holding(s, int(rng.integers(model.n_objects)))
+        A = G.place_candidates(rng, 200, goal_uniform=True)
+        A[:100, 1] = rng.uniform(0.4, 0.8, 100)                   # crowd the objects and the back plate
+        A[:100, 2] = rng.uniform(-0.2, 0.2, 100)
+        SP, _ = transition(np.repeat(h[None], len(A), 0), A)
+        assert np.array_equal(G.place_feasible(h, A), global_fields(SP)[:, 2] != FAIL_INFEASIBLE)
+
+
+def test_root_place_is_feasible_in_the_drawn_particle():
+    model, s = _problem(4)
+    rng = np.random.default_rng(2)
+    h = _holding(s, 1)
+    o = model.initial_observation(h, rng)
+    belief = RecordingBelief(np.stack([_holding(p, 1) for p in [s] * 3]))
+    root = _root(model, o, belief)
+    for _ in range(20):
+        a = G.FetchGuide().propose_action(root, rng)
+        assert a[0] == PLACE
+        sp, _ = transition(belief.last[0][None], a[None])
+        assert global_fields(sp[0])[2] != FAIL_INFEASIBLE
+
+
+def test_goal_placements_are_at_the_goal_centre_by_default():
+    A = G.place_candidates(np.random.default_rng(0), 4000)
+    goal = in_goal(A[:, 1], A[:, 2])
+    assert 0.17 < goal.mean() < 0.23
+    assert np.all(A[goal, 1] == GOAL_C[0]) and np.all(A[goal, 2] == GOAL_C[1])
+    assert np.all(A[:, 0] == PLACE) and np.abs(A[:, 3]).max() <= np.pi
+    U = G.place_candidates(np.random.default_rng(0), 4000, goal_uniform=True)
+    ug = in_goal(U[:, 1], U[:, 2])
+    assert np.unique(U[ug, 1]).size > 100 and np.abs(U[ug, 1] - GOAL_C[0]).max() <= GOAL_HALF
+    model, _ = _problem(0)
+    P = model.sample_policy_actions(500, np.random.default_rng(1))
+    pg = in_goal(P[:, 1], P[:, 2])
+    assert pg.any() and np.all(P[pg, 1] == GOAL_C[0])
+
+
+def test_rollout_policy_uses_the_samplers():
+    model, s = _problem(6)
+    rng = np.random.default_rng(3)
+    picks = [G.policy_action(s, rng) for _ in range(40)]
+    assert all(a[0] == PICK and _on_top(s, a).sum() == 1 for a in picks)
+    assert any(_on_top(s, a)[0] for a in picks)                    # the (hidden) target too
+    h = _holding(s, 2)
+    for _ in range(20):
+        a = G.policy_action(h, rng)
+        assert a[0] == PLACE
+        ok = G.place_feasible(h, G.place_candidates(np.random.default_rng(0), 50)).any()
+        assert not ok or G.place_feasible(h, a[None])[0]
+
+
+# ---- the executed action ----------------------------------------------------------------------------
+def _tree_with(children, model, s):
+    """A root with action children given as (action, q, next states): each next state one simulation."""
+    root = _root(model, model.initial_observation(s, np.random.default_rng(0)), None)
+    for a, q, nexts in children:
+        ha = ActionNode(root, np.asarray(a, dtype=float))
+        child = ObsNode(root.tree, ha, np.zeros(model.obs_dim), 1, 7)
+        for sp in nexts:
+            child.states.append(sp), child.rewards.append(0.0), child.cum.append(float(len(child.cum) + 1))
+        ha.children.append(child), ha.generated.append(child)
+        ha.n, ha.q = len(nexts), q
+        root.children.append(ha)
+        root.total_n += ha.n
+    return root
+
+
+def test_best_action_drops_a_certain_failure_scoring_minus_100_over_minus_101():
+    model, s = _problem(0)
+    O = objects(s)
+    bad = np.array([PICK, 0.2, 0.4, 0.0])                          # on no object: infeasible
+    good = np.array([PICK, O[1, 0], O[1, 1], 0.0])
+    fail, _ = transition(np.repeat(s[None], 3, 0), np.repeat(bad[None], 3, 0))
+    ok, _ = transition(np.repeat(s[None], 3, 0), np.repeat(good[None], 3, 0))
+    assert (global_fields(fail)[:, 2] == FAIL_INFEASIBLE).all() and (global_fields(ok)[:, 1] == RUNNING).all()
+    # the infeasible child first and with the higher Q: before the rule it was executed
+    root = _tree_with([(bad, -100.0, list(fail)), (good, -101.0, list(ok))], model, s)
+    assert max(root.children, key=lambda ha: ha.q) is root.children[0]
+    assert pomcpow.always_failed(root.children[0], model) and not pomcpow.always_failed(root.children[1], model)
+    assert np.array_equal(best_action(root), good)
+    # a child that failed only sometimes keeps its Q and competes
+    root = _tree_with([(bad, -100.0, list(fail)), (good, -60.0, [fail[0], ok[1]]), (good + 0.01, -101.0, list(ok))],
+                      model, s)
+    assert np.array_equal(best_action(root), good)
+    # every child failed at once in every simulation: the highest Q, first of equals
+    root = _tree_with([(bad, -100.0, list(fail)), (bad + 0.01, -100.0, list(fail[:1]))], model, s)
+    assert np.array_equal(best_action(root), bad)
+
+
+def test_best_action_keeps_an_immediate_success():
+    model, s = _problem(0)
+    h = _holding(s, 0)
+    win = np.array([PLACE, GOAL_C[0], GOAL_C[1], 0.0])
+    won, R = transition(h[None], win[None])
+    assert global_fields(won[0])[1] != RUNNING and model.is_success(won[0]) and R[0] == 100.0
+    root = _tree_with([(win, 100.0, [won[0]] * 2), (np.array([PLACE, 0.5, 0.3, 0.0]), -1.0, [h])], model, s)
+    assert np.array_equal(best_action(root), win)
+
+
+def _old_best_action(root):
+    visited = [ha for ha in root.children if ha.n > 0] or root.children
+    return max(visited, key=lambda ha: ha.q).a.copy()
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_light_dark_episodes_act_as_with_the_plain_highest_q(seed, monkeypatch):
+    new = run_episode("lightdark", seed, POMCPOWParams(sims=40))
+    monkeypatch.setattr(pomcpow, "best_action", _old_best_action)
+    old = run_episode("lightdark", seed, POMCPOWParams(sims=40))
+    assert np.array_equal(new.actions, old.actions) and np.array_equal(new.rewards, old.rewards)
