@@ -95,6 +95,7 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
                     keep_failures=keep_failures)
     with claim_output(out_path, what, DATASET, want="file", overwrite=overwrite, fix=fix, beside=PARTS):
         parts = CollectionParts(Path(out_path), settings)
+        image = tuple(getattr(model, "observation_image", ()) or ())
         batches, successes, before = parts.finished(range(seed, seed + episodes))
         configs = [dict(settings, seed=seed + i, model=None) for i in range(episodes) if seed + i not in batches]
         start = time.perf_counter()
@@ -108,8 +109,11 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
                         raise refused
                     raise RuntimeError(f"collection episode seed {outcome.config['seed']} failed: {outcome.error}")
                 success = bool(outcome.result["metrics"]["success"])
-                batches[outcome.config["seed"]] = outcome.result["histories"]
-                parts.keep(outcome.config["seed"], outcome.result["histories"], success,
+                kept = outcome.result["histories"]
+                if image:                        # image observations: held compact from arrival (plan/history.py)
+                    kept = kept.compact(image)
+                batches[outcome.config["seed"]] = kept
+                parts.keep(outcome.config["seed"], kept, success,
                            before + time.perf_counter() - start)
                 successes += success
                 bar.advance(1, info=f"success {successes}/{len(batches)}")
