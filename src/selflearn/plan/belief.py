@@ -23,6 +23,13 @@ crashes) is handled in two documented steps, so the filter never collapses to no
    result is the same as drawing it. A model without a proposal keeps step 1 only (and, if even that fails because
    every likelihood is exactly zero, keeps the predicted particles with uniform weights and counts it).
 
+Rejuvenation (optional model hook): resampling copies particles, and a deterministic transition keeps the
+copies equal. When the model offers ``rejuvenate(particles, a, o, rng)``, the filter calls it on the
+particles right after every resampling (the ESS one and the recovery's), so that each copy moves on: the
+*resample-move* algorithm (Gilks & Berzuini 2001), whose move must be a Markov kernel that leaves the
+model's posterior invariant (the model documents the density its kernel keeps). The moved particles keep
+the uniform weights of the resampled set. A model without the hook behaves exactly as before.
+
 The model's arrays are checked as they enter the filter (``selflearn.plan.contract``): particles of shape
 (n, state_dim) with finite entries, log-likelihoods of shape (n,) without NaN or +inf (-inf is a zero
 likelihood); a wrong one is a ContractError naming the member. One update checks each array once.
@@ -119,7 +126,7 @@ class BootstrapFilter:
         if o0 is None:
             return belief
         P = belief.particles
-        return self._correct(belief, P, check_loglik(self.model.obs_loglik(o0, P, None, P), self.n), o0, rng)
+        return self._correct(belief, P, check_loglik(self.model.obs_loglik(o0, P, None, P), self.n), o0, rng, None)
 
     def update(self, belief: ParticleBelief, a: np.ndarray, o: np.ndarray, rng: np.random.Generator) -> ParticleBelief:
         P = belief.particles
@@ -131,10 +138,10 @@ class BootstrapFilter:
         SP = check_particles(out[0], n, self.model.state_dim, "step_batch", "the next states S'")  # per executed step
         loglik = check_loglik(self.model.obs_loglik(o, P, a, SP), n)              # log Z(o | s_i, a, s'_i)
         prior = ParticleBelief(SP, belief.weights, belief.recoveries)
-        return self._correct(prior, SP, loglik, o, rng)
+        return self._correct(prior, SP, loglik, o, rng, a)
 
     def _correct(self, prior: ParticleBelief, SP: np.ndarray, loglik: np.ndarray, o: np.ndarray,
-                 rng: np.random.Generator) -> ParticleBelief:
+                 rng: np.random.Generator, a: np.ndarray | None = None) -> ParticleBelief:
         recoveries = prior.recoveries
         with np.errstate(divide="ignore"):
             logw = np.log(prior.weights) + loglik                                 # w'_i ∝ w_i Z_i
@@ -150,11 +157,21 @@ class BootstrapFilter:
                 union = np.concatenate([SP, Q])
                 union_logw = np.concatenate([logw, logq - np.log(self.n)])
                 idx = systematic_resample(_normalise(union_logw), self.n, rng)
-                return ParticleBelief(union[idx].copy(), np.full(self.n, 1.0 / self.n), recoveries + 1)
+                return ParticleBelief(self._moved(union[idx].copy(), a, o, rng), np.full(self.n, 1.0 / self.n),
+                                      recoveries + 1)
         if not np.isfinite(log_pred):  # every likelihood exactly zero and nothing to recover from
             return ParticleBelief(SP, np.full(len(SP), 1.0 / len(SP)), recoveries + 1)
         w = _normalise(logw)
         if 1.0 / np.sum(w ** 2) < self.resample_threshold * len(w):
             idx = systematic_resample(w, self.n, rng)
-            return ParticleBelief(SP[idx].copy(), np.full(self.n, 1.0 / self.n), recoveries)
+            return ParticleBelief(self._moved(SP[idx].copy(), a, o, rng), np.full(self.n, 1.0 / self.n), recoveries)
         return ParticleBelief(SP, w, recoveries)
+
+    def _moved(self, particles: np.ndarray, a, o: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Resampled particles after the model's ``rejuvenate`` hook (resample-move), or as they are."""
+        move = getattr(self.model, "rejuvenate", None)
+        if move is None:
+            return particles
+        # s_i <- s'_i ~ K(s_i, .), a kernel with  integral pi(s) K(s, s') ds = pi(s')  (resample-move)
+        return check_particles(move(particles, a, o, rng), self.n, self.model.state_dim, "rejuvenate",
+                               "the rejuvenated particles")

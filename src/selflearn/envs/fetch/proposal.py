@@ -3,8 +3,8 @@
 ``observation_proposal(o, n, rng, shapes_fn, n_objects, image)`` gives n states that could have
 produced the observation o, from the prior over shapes and o only (never the true state): the particle
 filter draws from it to recover from deprivation (``FetchModel.observation_proposal``). Visible objects
-are fitted to their observed points (``FIT_CHAINS`` fits the particles share); unseen ones are placed
-where the image allows them.
+are fitted to their observed points, one independent fit per particle; unseen ones are placed where
+the image allows them, each particle's on its own draw.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from selflearn.envs.fetch.scene import (FALLEN, FAM, FIELDS_PER_OBJECT, P1, P2, 
 
 FIT_SIGMA = 0.006          # fit residual scale of the pose proposal (metres)
 FIT_CANDIDATES = 16        # candidates per fit and round
-FIT_CHAINS = 24            # independent fits per object (particles share them)
+FIT_POINTS = 32            # observed points of the object a fit is scored on (evenly spaced ranks)
 
 
 def observation_proposal(o: np.ndarray, n: int, rng: np.random.Generator, shapes_fn, n_objects: int,
@@ -38,8 +38,6 @@ def observation_proposal(o: np.ndarray, n: int, rng: np.random.Generator, shapes
     is at least as far as the observed depth there) and it does not overlap the fitted objects.
     """
     depth, seg, flag = split_observation(o, image)
-    pts = points(depth, image)
-    dirs = ray_directions(image)
     S = np.zeros((n, state_dim(n_objects)))
     O, G = objects(S), global_fields(S)
     O[:, :, FAM:P4 + 1] = shapes_fn(rng, n)
@@ -51,16 +49,8 @@ def observation_proposal(o: np.ndarray, n: int, rng: np.random.Generator, shapes
         pool = unseen if unseen else list(range(n_objects))
         held = np.asarray(pool)[rng.integers(len(pool), size=n)]
         G[:, 0] = held
-    img_seg = seg.reshape(image, image)
-    img_depth = depth.reshape(image, image)
     for k in visible:
-        mask = seg == k + 1
-        here = img_seg == k + 1
-        nearest = np.where(here, img_depth, np.inf).min(0)             # per column, the object's depth
-        other = (img_seg > 0) & ~here
-        front = np.where(other, img_depth, np.inf).min(0)
-        cols = here.any(0) | (front < nearest.min() + 0.05)            # columns that allow object k
-        _fit_visible(O, k, thin(pts[mask], 32), thin(dirs[mask], 32), cols, rng, shapes_fn, image)
+        O[:, k] = fit_object(o, k, n, rng, shapes_fn, image)
     for k in unseen:
         free = held != k
         if free.any():
@@ -68,12 +58,30 @@ def observation_proposal(o: np.ndarray, n: int, rng: np.random.Generator, shapes
     return S
 
 
+def fit_object(o: np.ndarray, k: int, n: int, rng: np.random.Generator, shapes_fn, image: int = IMAGE) -> np.ndarray:
+    """n independent fits (n, FIELDS_PER_OBJECT) of object k, which o shows, to its observed points (one
+    fit per row: ``_fit_visible``), from the image and the shape prior only."""
+    depth, seg, _ = split_observation(o, image)
+    mask = seg == k + 1
+    img_seg = seg.reshape(image, image)
+    img_depth = depth.reshape(image, image)
+    here = img_seg == k + 1
+    nearest = np.where(here, img_depth, np.inf).min(0)             # per column, the object's depth
+    other = (img_seg > 0) & ~here
+    front = np.where(other, img_depth, np.inf).min(0)
+    cols = here.any(0) | (front < nearest.min() + 0.05)            # columns that allow object k
+    O = np.zeros((n, k + 1, FIELDS_PER_OBJECT))
+    p, d = thin(points(depth, image)[mask], FIT_POINTS), thin(ray_directions(image)[mask], FIT_POINTS)
+    _fit_visible(O, k, p, d, cols, rng, shapes_fn, image)
+    return O[:, k]
+
+
 def _fit_visible(O: np.ndarray, k: int, p: np.ndarray, d: np.ndarray, cols: np.ndarray, rng: np.random.Generator,
                  shapes_fn, image: int) -> None:
     """Per particle, a pose (and shape) of object k whose surface holds the observed points p (rays d)
     and whose silhouette stays within the image columns ``cols`` that allow it (see ``_select``).
-    ``FIT_CHAINS`` independent fits, each refined three times by jittering; particles share them."""
-    n, M = min(len(O), FIT_CHAINS), FIT_CANDIDATES
+    One independent fit per particle (its own candidates), refined three times by jittering."""
+    n, M = len(O), FIT_CANDIDATES
     shapes = shapes_fn(rng, 4 * n * M, k).reshape(4, n * M, -1)     # from the prior, all rounds at once
     C = np.zeros((n * M, FIELDS_PER_OBJECT))
     C[:, FAM:P4 + 1] = shapes[0]
@@ -94,16 +102,16 @@ def _fit_visible(O: np.ndarray, k: int, p: np.ndarray, d: np.ndarray, cols: np.n
         mix = jit & (rng.random(n * M) < 0.3 * scale)  # some fresh shapes (for unknown classes)
         C[mix, FAM:P4 + 1] = fresh[mix]
         best = _select(C, p, d, cols, n, M, rng, image)
-    chain = rng.integers(n, size=len(O))
-    O[:, k, :FALLEN] = best[chain, :FALLEN]
+    O[:, k, :FALLEN] = best[:, :FALLEN]
     O[:, k, FALLEN] = 0.0
 
 
 def _select(C: np.ndarray, p: np.ndarray, d: np.ndarray, cols: np.ndarray, n: int, M: int,
             rng: np.random.Generator, image: int) -> np.ndarray:
-    """One candidate per chain, drawn by exp(-r^2 / 2 FIT_SIGMA^2) with r^2 the mean of: squared
+    """One candidate per chain, drawn by exp(-r^2 / 2 FIT_SIGMA^2) with r^2 the largest (the likelihood's
+    Hausdorff distance takes the worst point too), over the observed points, of the squared
     distance of the observed points to the candidate's surface, squared depth by which the ray just
-    in front of each point is inside the candidate, and (pixel spacing)^2 per image column the
+    in front of the point is inside the candidate; plus (pixel spacing)^2 per image column the
     candidate's silhouette covers although that column shows neither the object nor anything nearer."""
     P = world_parts(C[:, None, :])
     P = {key: v[:, 0] for key, v in P.items()}
@@ -111,7 +119,7 @@ def _select(C: np.ndarray, p: np.ndarray, d: np.ndarray, cols: np.ndarray, n: in
     both = solid_sdf(P, z0, C[:, P3], np.concatenate([p, p - 0.015 * d]))
     on, front = both[:, :len(p)], both[:, len(p):]                    # points on the surface; the ray
                                                                        # just before each hit is free
-    r2 = np.mean(on ** 2 + np.minimum(front, 0.0) ** 2, axis=1)
+    r2 = np.max(on ** 2 + np.minimum(front, 0.0) ** 2, axis=1)              # the worst point, as H
     # silhouette columns: slopes (y - eye_y) / (x - eye_x) of the footprint's extreme points
     yy, _, _ = camera_grid(image)
     dx = np.maximum(P["cx"] - EYE[0], 1e-3)

@@ -55,7 +55,51 @@ def unknown_shapes(n_objects: int):
             out[:, k] = _draw(rng, m, OCCLUDER_RANGES)
         return out
 
+    def ranges_of(k: int) -> dict:
+        return TARGET_RANGES if k == 0 else OCCLUDER_RANGES
+
+    def in_support(values: np.ndarray, k: int) -> np.ndarray:
+        """(m,) whether shapes (m, 5) (family, p1..p4) of object k lie where the prior has density."""
+        return _in_ranges(values, ranges_of(k))
+
+    def size_steps(fam: np.ndarray, k: int) -> np.ndarray:
+        """(m, 4) the prior range width of each size parameter p1..p4 of the family, 0 where the family
+        does not use it (a cylinder's p2 follows p1: ``tie``)."""
+        return _widths(ranges_of(k))[np.round(fam).astype(int)]
+
+    shapes.in_support, shapes.size_steps, shapes.tie = in_support, size_steps, tie
     return shapes
+
+
+def _spans(ranges: dict) -> np.ndarray:
+    """(3 families, 4 parameters, lo/hi) of the prior's uniform ranges (NaN where a family has no parameter)."""
+    nan = (np.nan, np.nan)
+    (bx, by, bz), (ll, lw) = ranges["box"], ranges["L"]
+    return np.array([[bx, by, bz, nan], [ranges["cyl"], nan, ranges["hz"], nan], [ll, ll, ranges["hz"], lw]])
+
+
+def _widths(ranges: dict) -> np.ndarray:
+    w = np.diff(_spans(ranges), axis=-1)[..., 0]
+    return np.nan_to_num(w)
+
+
+def tie(values: np.ndarray) -> None:
+    """In place: a cylinder's p2 is its radius p1 and its p4 is 0 (as the prior draws them)."""
+    cyl = np.round(values[:, 0]) == CYLINDER
+    values[cyl, 2] = values[cyl, 1]
+    values[cyl, 4] = 0.0
+    box = np.round(values[:, 0]) == BOX
+    values[box, 4] = 0.0
+
+
+def _in_ranges(values: np.ndarray, ranges: dict) -> np.ndarray:
+    fam = np.round(values[:, 0]).astype(int)
+    ok = (fam >= 0) & (fam <= 2)
+    span = _spans(ranges)[np.clip(fam, 0, 2)]                       # (m, 4, 2)
+    p = values[:, 1:5]
+    used = ~np.isnan(span[..., 0])
+    inside = (p >= np.nan_to_num(span[..., 0])) & (p <= np.nan_to_num(span[..., 1]))
+    return ok & (inside | ~used).all(1)
 
 
 @fetch_domain("fetch-unknown", "fetch a hidden target; box, cylinder and L-shape objects of unknown size")
