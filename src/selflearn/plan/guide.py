@@ -13,7 +13,9 @@ A guide answers POMCPOW's two questions (POMCPOW.jl's order; docs/planning.md)::
   tree path). ``node.o`` / ``node.a`` are its last observation / the action that led to it (``a`` is None
   at the root), ``node.parent_obs`` the observation node above (None at the root), ``node.step`` = t.
 * ``node.tree.goal`` (the task the agent knows), ``node.tree.model``, ``node.steps_left`` (search depth
-  left below the node), ``node.tree.executed`` (the :class:`~selflearn.plan.model.ExecutedHistory`).
+  left below the node), ``node.tree.executed`` (the :class:`~selflearn.plan.model.ExecutedHistory`),
+  ``node.tree.belief`` (the executed steps' :class:`~selflearn.plan.belief.ParticleBelief` the search
+  starts from; the fetch guide draws its root PICK and PLACE particles from it).
 * ``node.cache``: a dict owned by the guide, empty on creation. Use it to keep a node's history encoding
   so a child is encoded incrementally from ``node.parent_obs.cache`` plus one step, instead of the whole
   history again.

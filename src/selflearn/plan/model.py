@@ -28,6 +28,9 @@ Optional, used when present:
   over time). Without it, :func:`selflearn.plan.guide.random_rollout` loops over ``step``.
 * ``observation_proposal(o, n, rng) -> (n, state_dim)``: states that could have produced ``o``; the
   particle filter draws from it to recover from particle deprivation (see ``belief.py``).
+* ``rejuvenate(particles, a, o, rng) -> (n, state_dim)``: a move of resampled particles that keeps the
+  posterior of ``o`` (resample-move, Gilks & Berzuini 2001); the filter calls it after every resampling
+  so that copies of one particle spread out again (the fetch domains: ``envs/fetch/rejuvenation.py``).
 * ``max_loglik``: an upper bound of ``obs_loglik`` over all states (0 when the likelihood is a
   probability); the filter then skips the proposal when it could not trigger a recovery.
 * ``observation_image = (channels, height, width)``: the observation starts with an image of that
