@@ -16,11 +16,17 @@ centre of mass. The analytic model is *not* consulted while executing:
   centre; it is infeasible when it then penetrates another object or the back plate by more than
   2 mm, else the scene settles for 0.6 s. An object whose centre of mass ends below z = 0.2 has fallen.
 * ``state()``: the analytic state read back from MuJoCo (poses, fallen flags, held object, status and
-  failure kind by the reference's rules), so the episode continues from what physics did.
+  failure kind by the reference's rules), so the episode continues from what physics did. A held
+  object is reported at the pose it had when picked (its last placement, if any) and a fallen one at
+  its pose before the action that knocked it, as the analytic state keeps them.
 
-``check_agreement(domain, pairs, seed)`` samples (state, action) pairs (states reached by the domain's
-random policy from sampled problems, actions from that policy) and compares the analytic outcome
-(feasible, fell, success) with MuJoCo's on each, counting every kind of disagreement.
+``check_agreement(domain, pairs, seed)`` is the referee: ``sample_pairs`` draws (state, action) pairs
+(states reached by the domain's random policy from sampled problems; actions of ``PAIR_KINDS``: the
+random policy's, PICKs on the target's top face, PICKs near a top face's edge, PLACEs next to another
+object), each is stepped by the analytic model and by MuJoCo, and the model is scored per outcome
+class (``CLASSES``, ``classes_of``: precision, recall and false-positive rate, ``confusion_scores``),
+on the agreement of all classes and of (feasible, fell, success), and on the share of MuJoCo images
+that the model's predicted state explains with a likelihood below ``UNEXPLAINED``.
 ``mj_multiRay`` takes a ``normal`` argument in mujoco 4 and none in 3.x: :func:`multi_ray` wraps the call.
 """
 
@@ -34,11 +40,11 @@ import numpy as np
 
 from selflearn.core.errors import UserError
 from selflearn.envs.fetch.camera import DEPTH_NOISE, EYE, MAX_DEPTH, ray_directions
-from selflearn.envs.fetch.geometry import local_parts
+from selflearn.envs.fetch.geometry import half_width, local_parts, world_parts
 from selflearn.envs.fetch.guide import policy_action
-from selflearn.envs.fetch.scene import (BACK_THICK, BACK_TOP, FAILURE, FAIL_FELL, FAIL_INFEASIBLE,
+from selflearn.envs.fetch.scene import (BACK_THICK, BACK_TOP, DYAW_HALF, FAILURE, FAIL_FELL, FAIL_INFEASIBLE,
                                         FAIL_NONTARGET_GOAL, FAIL_RASH, FALLEN, FALL_Z, GOAL_C, GOAL_HALF, GOAL_TOP,
-                                        LIFT, P3, RUNNING, R_FAILURE, R_STEP, R_SUCCESS, SHELF_TOP, SHELF_X0,
+                                        LIFT, P3, PICK, PLACE, RUNNING, R_FAILURE, R_STEP, R_SUCCESS, SHELF_TOP, SHELF_X0,
                                         SHELF_X1, SHELF_Y, SUCCESS, X, Y, YAW, base_z, global_fields, in_goal,
                                         objects, support_of, wrap)
 from selflearn.envs.fetch.transition import transition
@@ -173,6 +179,9 @@ class MujocoWorld:
         self.held = int(global_fields(s)[0])
         self.status, self.failure = int(global_fields(s)[1]), int(global_fields(s)[2])
         self.fallen = objects(s)[:, FALLEN] > 0.5
+        # (x, y, yaw) of every object as the analytic state keeps it for one not on a support: a held
+        # object's pose when picked (or last placed), a fallen one's when last on a support
+        self.last = objects(s)[:, [X, Y, YAW]].copy()
         self.rays = ray_directions(model.image)
 
     # ---- sensing ------------------------------------------------------------------------------------
@@ -243,6 +252,10 @@ class MujocoWorld:
         if self.status != RUNNING:
             return self.state(), self.observe(rng), 0.0, True
         before = self.fallen.copy()
+        for k in range(self.n):
+            if k != self.held and not self.fallen[k]:
+                pos, yaw = self._pose(k)
+                self.last[k] = (pos[0], pos[1], yaw)
         self._support = [int(support_of(np.array(self._pose(k)[0][0]), np.array(self._pose(k)[0][1])))
                          if k != self.held else -2 for k in range(self.n)]
         placed = self.held if a[0] >= 0.5 else None
@@ -326,6 +339,7 @@ class MujocoWorld:
             _mujoco().mj_forward(self.m, self.d)
             return False
         self.held = -1
+        self.last[k] = (x, y, yaw)
         self._settle(SETTLE_SECONDS)
         return True
 
@@ -335,7 +349,7 @@ class MujocoWorld:
         O, G = objects(s), global_fields(s)
         for k in range(self.n):
             if k == self.held or self.fallen[k]:
-                O[k, FALLEN] = float(self.fallen[k])
+                O[k, X], O[k, Y], O[k, YAW] = self.last[k]
                 continue
             pos, yaw = self._pose(k)
             O[k, X], O[k, Y], O[k, YAW] = pos[0], pos[1], yaw
@@ -345,6 +359,17 @@ class MujocoWorld:
 
 
 # ---- the referee --------------------------------------------------------------------------------------
+#: the outcome classes the referee scores the model on (one yes/no each per (state, action) pair)
+CLASSES = ("feasible", "fell", "rash fetch", "success", "non-target in goal", "bystander moved")
+#: what counts as a moved bystander (metres of centre displacement)
+MOVED = 0.01
+#: the kinds of sampled pairs and their shares: the random policy's (as the planner's rollouts), PICKs
+#: on the target's top face, PICKs near a top face's edge, PLACEs with the held object next to another
+PAIR_KINDS = {"policy": 0.4, "target pick": 0.2, "edge pick": 0.2, "place next to": 0.2}
+#: the likelihood below which an image counts as unexplained by the model's prediction
+UNEXPLAINED = 1e-5
+
+
 def outcome_of(s: np.ndarray) -> tuple[bool, bool, bool]:
     """(feasible, fell, success) of a state after one action."""
     G = global_fields(s)
@@ -352,44 +377,188 @@ def outcome_of(s: np.ndarray) -> tuple[bool, bool, bool]:
     return fail != FAIL_INFEASIBLE, fail in (FAIL_FELL, FAIL_RASH), int(G[1]) == SUCCESS
 
 
-def sample_pairs(domain: Any, pairs: int, seed: int) -> list[tuple[Any, np.ndarray, np.ndarray]]:
-    """``pairs`` (model, state, action): states reached by 0-3 random policy steps from sampled problems
-    (running ones only), actions from the domain's random policy."""
-    rng = np.random.default_rng(seed)
-    out: list[tuple[Any, np.ndarray, np.ndarray]] = []
-    while len(out) < pairs:
-        model, s = domain.sample_problem(rng)
-        for _ in range(int(rng.integers(0, 4))):
+def classes_of(s: np.ndarray, a: np.ndarray, sp: np.ndarray) -> dict[str, bool]:
+    """The outcome classes (``CLASSES``) of one step s -a-> sp. A bystander is an object other than the
+    one picked or placed that is on a support before and after; it moved when its centre did by more
+    than ``MOVED``."""
+    G, Gp = global_fields(s), global_fields(sp)
+    O, Op = objects(s), objects(sp)
+    fail = int(Gp[2]) if int(Gp[1]) == FAILURE else 0
+    actor = int(Gp[0]) if a[0] < 0.5 else int(G[0])
+    idx = np.arange(len(O))
+    by = (idx != actor) & (idx != int(G[0])) & (idx != int(Gp[0])) & (O[:, FALLEN] < 0.5) & (Op[:, FALLEN] < 0.5)
+    d = np.hypot(Op[:, X] - O[:, X], Op[:, Y] - O[:, Y])
+    feasible = fail != FAIL_INFEASIBLE
+    return {"feasible": feasible, "fell": fail in (FAIL_FELL, FAIL_RASH), "rash fetch": fail == FAIL_RASH,
+            "success": int(Gp[1]) == SUCCESS, "non-target in goal": fail == FAIL_NONTARGET_GOAL,
+            "bystander moved": bool(feasible and (by & (d > MOVED)).any())}
+
+
+def confusion_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, Any]:
+    """Counts and scores of yes/no predictions against the referee's answers: tp, fp, fn, tn, precision
+    tp / (tp + fp), recall tp / (tp + fn), false-positive rate fp / (fp + tn) (None where undefined)."""
+    pred, true = np.asarray(pred, dtype=bool), np.asarray(true, dtype=bool)
+    tp, fp = int((pred & true).sum()), int((pred & ~true).sum())
+    fn, tn = int((~pred & true).sum()), int((~pred & ~true).sum())
+    div = lambda a, b: a / b if b else None  # noqa: E731
+    return {"tp": tp, "fp": fp, "fn": fn, "tn": tn, "precision": div(tp, tp + fp), "recall": div(tp, tp + fn),
+            "false_positive_rate": div(fp, fp + tn)}
+
+
+def _support(P: dict[str, np.ndarray], nx: float, ny: float) -> float:
+    """Support function of one object's parts (arrays (2,)) about its centre of mass along (nx, ny)."""
+    hw = half_width(P, np.array([nx]), np.array([ny]))[..., 0]
+    return float(np.where(P["valid"], P["cx"] * nx + P["cy"] * ny + hw, -np.inf).max())
+
+
+def _face_pick(s: np.ndarray, k: int, rng: np.random.Generator, edge: bool = False) -> np.ndarray:
+    """PICK at a uniform point of object k's top face (by area), or (``edge``) at a point within a few
+    millimetres of an edge of it (from 8 mm inside to 4 mm outside)."""
+    P = world_parts(objects(s)[k][None, None])
+    parts = [j for j in range(2) if P["valid"][0, 0, j]]
+    area = np.array([(math.pi if P["cyl"][0, 0, j] else 4.0) * P["hx"][0, 0, j] * P["hy"][0, 0, j] for j in parts])
+    j = parts[int(rng.choice(len(parts), p=area / area.sum()))]
+    hx, hy = P["hx"][0, 0, j], P["hy"][0, 0, j]
+    d = rng.uniform(-0.008, 0.004)
+    if P["cyl"][0, 0, j]:
+        th = rng.uniform(-math.pi, math.pi)
+        r = hx + d if edge else hx * math.sqrt(rng.random())
+        lx, ly = r * math.cos(th), r * math.sin(th)
+    elif not edge:
+        lx, ly = hx * rng.uniform(-1, 1), hy * rng.uniform(-1, 1)
+    elif rng.random() < 0.5:
+        lx, ly = rng.choice((-1, 1)) * (hx + d), hy * rng.uniform(-1, 1)
+    else:
+        lx, ly = hx * rng.uniform(-1, 1), rng.choice((-1, 1)) * (hy + d)
+    c, sn = P["c"][0, 0, j], P["s"][0, 0, j]
+    return np.array([PICK, P["cx"][0, 0, j] + c * lx - sn * ly, P["cy"][0, 0, j] + sn * lx + c * ly, 0.0])
+
+
+def _place_next_to(s: np.ndarray, b: int, rng: np.random.Generator) -> np.ndarray:
+    """PLACE of the held object with a random turn so that its footprint comes within -5 .. +20 mm
+    (along a random direction) of object b's."""
+    O = objects(s)
+    h = int(global_fields(s)[0])
+    dyaw = rng.uniform(-DYAW_HALF, DYAW_HALF)
+    zero = np.zeros((1, 1))
+    Pb = {key: v[0, 0] for key, v in world_parts(O[b][None, None], zero, zero).items()}
+    Ph = {key: v[0, 0] for key, v in world_parts(O[h][None, None], zero, zero,
+                                                  np.array([[O[h, YAW] + dyaw]])).items()}
+    th = rng.uniform(-math.pi, math.pi)
+    nx, ny = math.cos(th), math.sin(th)
+    dist = _support(Pb, nx, ny) + _support(Ph, -nx, -ny) + rng.uniform(-0.005, 0.02)
+    return np.array([PLACE, O[b, X] + dist * nx, O[b, Y] + dist * ny, dyaw])
+
+
+def _walk(domain: Any, rng: np.random.Generator) -> tuple[Any, np.ndarray]:
+    """A sampled problem and a running state 0-3 random policy steps from it."""
+    model, s = domain.sample_problem(rng)
+    for _ in range(int(rng.integers(0, 4))):
+        a = policy_action(s, rng)
+        sp, _ = transition(s[None], a[None])
+        if global_fields(sp[0])[1] != RUNNING:
+            break
+        s = sp[0]
+    return model, s
+
+
+def _hand(s: np.ndarray, want_held: bool, rng: np.random.Generator) -> np.ndarray | None:
+    """s with the hand emptied (a random PLACE) or filled (a random PICK of a non-target), by the
+    analytic model, if that keeps the episode running; else None."""
+    for _ in range(20):
+        if (global_fields(s)[0] >= 0) == want_held:
+            return s
+        if want_held:
+            O = objects(s)
+            choices = np.flatnonzero(O[:, FALLEN] < 0.5)
+            choices = choices[choices != 0]
+            if not len(choices):
+                return None
+            a = _face_pick(s, int(choices[int(rng.integers(len(choices)))]), rng)
+        else:
             a = policy_action(s, rng)
-            sp, _ = transition(s[None], a[None])
-            if global_fields(sp[0])[1] != RUNNING:
-                break
-            s = sp[0]
-        out.append((model, s, policy_action(s, rng)))
+        sp, _ = transition(s[None], a[None])
+        if global_fields(sp[0])[1] == RUNNING:
+            return sp[0]
+    return None
+
+
+def sample_pairs(domain: Any, pairs: int, seed: int, kinds: dict[str, float] | None = None
+                 ) -> list[tuple[Any, np.ndarray, np.ndarray, str]]:
+    """``pairs`` (model, state, action, kind): states reached by 0-3 random policy steps from sampled
+    problems (running ones only); the action by ``kind``, drawn with the shares of ``kinds`` (default
+    ``PAIR_KINDS``): "policy" the domain's random policy, "target pick" a PICK at a uniform point of the
+    target's top face (hand emptied first), "edge pick" a PICK near an edge of a present object's top
+    face, "place next to" a PLACE of the held object (a non-target picked first) next to another one."""
+    kinds = dict(PAIR_KINDS if kinds is None else kinds)
+    names, shares = list(kinds), np.array(list(kinds.values()), dtype=float)
+    rng = np.random.default_rng(seed)
+    out: list[tuple[Any, np.ndarray, np.ndarray, str]] = []
+    while len(out) < pairs:
+        kind = names[int(rng.choice(len(names), p=shares / shares.sum()))]
+        model, s = _walk(domain, rng)
+        if kind == "policy":
+            out.append((model, s, policy_action(s, rng), kind))
+            continue
+        s = _hand(s, kind == "place next to", rng)
+        if s is None:
+            continue
+        O = objects(s)
+        present = np.flatnonzero((O[:, FALLEN] < 0.5) & (np.arange(len(O)) != int(global_fields(s)[0])))
+        if kind == "target pick":
+            if O[0, FALLEN] > 0.5:
+                continue
+            a = _face_pick(s, 0, rng)
+        elif kind == "edge pick":
+            if not len(present):
+                continue
+            a = _face_pick(s, int(present[int(rng.integers(len(present)))]), rng, edge=True)
+        else:
+            if not len(present):
+                continue
+            a = _place_next_to(s, int(present[int(rng.integers(len(present)))]), rng)
+        out.append((model, s, a, kind))
     return out
 
 
-def check_agreement(domain: Any, pairs: int = 1000, seed: int = 0, progress=None) -> dict[str, Any]:
-    """Analytic model vs MuJoCo on ``pairs`` (state, action) pairs: agreement on (feasible, fell, success)
-    and a count of each disagreement kind (``"feasible: analytic yes, mujoco no"``, ...)."""
+def check_agreement(domain: Any, pairs: int = 1000, seed: int = 0, progress=None,
+                    kinds: dict[str, float] | None = None) -> dict[str, Any]:
+    """Analytic model vs MuJoCo on ``pairs`` (state, action) pairs of ``sample_pairs``: per outcome class
+    (``CLASSES``) the model's confusion counts, precision and recall against MuJoCo (overall and per
+    pair kind), the agreement on all classes at once and on (feasible, fell, success), each
+    disagreement of that triple counted, and the share of MuJoCo images whose likelihood under the
+    model's predicted state is below ``UNEXPLAINED``."""
     import time
+
+    from selflearn.envs.fetch.likelihood import log_likelihood
 
     names = ("feasible", "fell", "success")
     counts: dict[str, int] = {}
-    agree = 0
+    triple = 0
     seconds = 0.0
     per_field = dict.fromkeys(names, 0)
-    samples = sample_pairs(domain, pairs, seed)
-    for i, (model, s, a) in enumerate(samples):
+    samples = sample_pairs(domain, pairs, seed, kinds)
+    obs_rng = np.random.default_rng([seed, 1])
+    pred = {c: [] for c in CLASSES}
+    true = {c: [] for c in CLASSES}
+    kind_of: list[str] = []
+    unexplained: list[bool] = []
+    for i, (model, s, a, kind) in enumerate(samples):
         sp, _ = transition(s[None], a[None])
         ana = outcome_of(sp[0])
         t0 = time.perf_counter()
         world = MujocoWorld(model, s)
-        sm, _, _, _ = world.execute(a, None)
+        sm, om, _, _ = world.execute(a, obs_rng)
         seconds += time.perf_counter() - t0
         muj = outcome_of(sm)
+        ca, cm = classes_of(s, a, sp[0]), classes_of(s, a, sm)
+        for c in CLASSES:
+            pred[c].append(ca[c])
+            true[c].append(cm[c])
+        kind_of.append(kind)
+        unexplained.append(bool(log_likelihood(om, sp, model.image)[0] < math.log(UNEXPLAINED)))
         if ana == muj:
-            agree += 1
+            triple += 1
         for name, x, y in zip(names, ana, muj):
             if x == y:
                 per_field[name] += 1
@@ -398,8 +567,21 @@ def check_agreement(domain: Any, pairs: int = 1000, seed: int = 0, progress=None
                 counts[key] = counts.get(key, 0) + 1
         if progress is not None:
             progress(i + 1)
-    return {"domain": domain.name, "pairs": pairs, "seed": seed, "agreement": agree / pairs,
+    P = {c: np.array(v) for c, v in pred.items()}
+    T = {c: np.array(v) for c, v in true.items()}
+    K = np.array(kind_of)
+    all_agree = np.all([P[c] == T[c] for c in CLASSES], axis=0)
+    by_kind = {}
+    for kind in dict.fromkeys(kind_of):
+        m = K == kind
+        by_kind[kind] = {"pairs": int(m.sum()), "agreement": float(all_agree[m].mean()),
+                         "unexplained_images": float(np.mean(np.array(unexplained)[m])),
+                         "classes": {c: confusion_scores(P[c][m], T[c][m]) for c in CLASSES}}
+    return {"domain": domain.name, "pairs": pairs, "seed": seed, "agreement": float(all_agree.mean()),
+            "agreement_feasible_fell_success": triple / pairs,
             "per_field": {k: v / pairs for k, v in per_field.items()},
+            "classes": {c: confusion_scores(P[c], T[c]) for c in CLASSES},
+            "unexplained_images": float(np.mean(unexplained)), "by_kind": by_kind,
             "disagreements": dict(sorted(counts.items())), "mujoco_seconds_per_pair": seconds / pairs}
 
 
