@@ -217,12 +217,12 @@ def test_step_batch_matches_step_and_guide_proposes_legal_kinds():
             self.tree = type("T", (), {"model": m})()
 
     o = m.initial_observation(s, rng)
-    visible = set(np.unique(o[1024:2048][o[1024:2048] > 0]).astype(int) - 1)
+    node = Node(o)                                             # no belief at hand: the root image's proposal
     for _ in range(10):
-        a = FetchGuide().propose_action(Node(o), rng)
-        assert a[0] == PICK
-        hit = point_on_top(world_parts(objects(s)[None]), a[1:2][None], a[2:3][None])[0]
-        assert not hit.any() or set(np.flatnonzero(hit)) <= visible  # never the hidden target
+        a = FetchGuide().propose_action(node, rng)
+        assert a[0] == PICK                                    # on a top face in a particle (the hidden target too)
+        hit = point_on_top(world_parts(objects(node.cache["proposal"])), a[1:2][None], a[2:3][None])
+        assert hit.any()
 
 
 def test_filter_skips_the_proposal_only_when_it_could_not_trigger_recovery():

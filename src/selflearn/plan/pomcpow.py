@@ -17,9 +17,10 @@ One simulation, in POMCPOW.jl's order (``simulate(h, s, d)``)::
     N(h) += 1;  N(ha) += 1;  Q(ha) += (R - Q(ha)) / N(ha)
     return R
 
-Each simulation starts from s ~ b (the particle belief of the executed steps). The executed action is
-the root's highest Q. Light-dark defaults are the reference's: c = 10, k_a = alpha_a = 0.5, k_o = 2,
-alpha_o = 0.5, depth = the steps left in the 30-step episode, 100 simulations per step.
+Each simulation starts from s ~ b (the particle belief of the executed steps; the tree keeps b as
+``tree.belief`` for guides). The executed action is the root's highest Q among the children that did not
+fail at once in every simulation (``best_action``). Light-dark defaults are the reference's: c = 10,
+k_a = alpha_a = 0.5, k_o = 2, alpha_o = 0.5, depth = the steps left in the 30-step episode, 100 simulations per step.
 
 Recording (``record=True``): every simulation's history (executed prefix + tree path + rollout, each
 step's reward, and whether it reached the goal) comes back in ``PlanResult.simulations`` as a
@@ -305,6 +306,7 @@ class POMCPOW:
         executed = ExecutedHistory(executed.goal, executed.action_dim, executed.obs_dim, list(executed.actions),
                                    list(executed.observations), list(executed.rewards))  # this step's snapshot
         tree = SearchTree(model, executed, depth, record)
+        tree.belief = belief          # the root's belief b: a guide may draw the root's states from it
         begin = getattr(self.guide, "begin_step", None)
         if begin is not None:
             begin(tree)
@@ -487,7 +489,25 @@ def _ucb_choice(children: list[ActionNode], total_n: int, c: float, rng: np.rand
     return best
 
 
+def always_failed(ha: ActionNode, model) -> bool:
+    """Whether every simulation through ha ended at once in a terminal failure: each one appended its
+    next state s' to B(hao) of one of ha's children, and every such s' is terminal and not a success
+    (the model's ``is_terminal`` / ``is_success``; domain-independent). Stops at the first other s'."""
+    if ha.n == 0 or not ha.children:
+        return False
+    is_terminal, is_success = model.is_terminal, model.is_success
+    return all(is_terminal(sp) and not is_success(sp) for hao in ha.children for sp in hao.states)
+
+
 def best_action(root: ObsNode) -> np.ndarray:
-    """The executed action: the root child with the highest Q (visited ones; the first of equals)."""
+    """The executed action: among the root's visited children, those whose every simulation ended at
+    once in a terminal failure (``always_failed``: in the fetching domains an action infeasible in every
+    simulated state) are dropped when a child exists that did not; then the highest Q, the first of
+    equals. (A feasible action followed by a failed rollout scores -101, below a certain failure's -100:
+    without the drop the certain failure would be executed. A child that sometimes fails keeps its Q.)"""
     visited = [ha for ha in root.children if ha.n > 0] or root.children
+    model = root.tree.model
+    ok = [ha for ha in visited if not always_failed(ha, model)]
+    if ok:
+        visited = ok
     return max(visited, key=lambda ha: ha.q).a.copy()

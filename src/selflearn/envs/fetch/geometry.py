@@ -75,8 +75,9 @@ def world_parts(O: np.ndarray, x=None, y=None, yaw=None) -> dict[str, np.ndarray
     yaw = O[..., YAW] if yaw is None else yaw
     c, s = np.cos(yaw)[..., None], np.sin(yaw)[..., None]
     lx, ly = L[..., 0], L[..., 1]
-    return {"cx": x[..., None] + c * lx - s * ly, "cy": y[..., None] + s * lx + c * ly,
-            "c": np.broadcast_to(c, lx.shape), "s": np.broadcast_to(s, lx.shape),
+    cc, ss = np.empty(lx.shape), np.empty(lx.shape)     # c, s spread over the parts (a fill: cheaper than
+    cc[...], ss[...] = c, s                              # np.broadcast_to's view on small arrays)
+    return {"cx": x[..., None] + c * lx - s * ly, "cy": y[..., None] + s * lx + c * ly, "c": cc, "s": ss,
             "hx": L[..., 2], "hy": L[..., 3], "cyl": L[..., 4] > 0.5, "valid": L[..., 5] > 0.5}
 
 
@@ -89,14 +90,15 @@ def half_width(P: dict[str, np.ndarray], nx: np.ndarray, ny: np.ndarray) -> np.n
     return np.where(P["cyl"][..., None], hx, box)
 
 
+_EVEN = np.arange(4) % 2 == 0
 _CYL_AXES = np.array([[1.0, 0.0], [math.sqrt(0.5), math.sqrt(0.5)], [0.0, 1.0], [-math.sqrt(0.5), math.sqrt(0.5)]])
 
 
 def _axes(P: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Candidate separating axes (..., 4): box (ex, ey, ex, ey), cylinder four fixed directions."""
     c, s, cyl = P["c"][..., None], P["s"][..., None], P["cyl"][..., None]
-    bx = np.where(np.arange(4) % 2 == 0, c, -s)
-    by = np.where(np.arange(4) % 2 == 0, s, c)
+    bx = np.where(_EVEN, c, -s)
+    by = np.where(_EVEN, s, c)
     return np.where(cyl, _CYL_AXES[:, 0], bx), np.where(cyl, _CYL_AXES[:, 1], by)
 
 
@@ -114,10 +116,9 @@ def parts_meet(P: dict[str, np.ndarray], Q: dict[str, np.ndarray], sweep: float 
     qax, qay = _axes(Q)
     dcx, dcy = Q["cx"] - P["cx"], Q["cy"] - P["cy"]
     dn = np.maximum(np.hypot(dcx, dcy), 1e-12)
-    nx = np.concatenate([np.broadcast_to(pax, shape + (4,)), np.broadcast_to(qax, shape + (4,)), np.zeros(shape + (1,)),
-                         np.broadcast_to((dcx / dn)[..., None], shape + (1,))], -1)
-    ny = np.concatenate([np.broadcast_to(pay, shape + (4,)), np.broadcast_to(qay, shape + (4,)), np.ones(shape + (1,)),
-                         np.broadcast_to((dcy / dn)[..., None], shape + (1,))], -1)
+    nx, ny = np.empty(shape + (10,)), np.empty(shape + (10,))       # the axes, filled in place (no broadcast views)
+    nx[..., :4], nx[..., 4:8], nx[..., 8], nx[..., 9] = pax, qax, 0.0, dcx / dn
+    ny[..., :4], ny[..., 4:8], ny[..., 8], ny[..., 9] = pay, qay, 1.0, dcy / dn
     d = dcx[..., None] * nx + dcy[..., None] * ny
     rp, rq = half_width(P, nx, ny), half_width(Q, nx, ny)
     shift = -sweep * nx

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from selflearn.envs.fetch import fast
 from selflearn.envs.fetch.geometry import half_width, objects_meet, point_on_top, world_parts
 from selflearn.envs.fetch.scene import (DYAW_HALF, FAIL_NONE, FALLEN, FIELDS_PER_OBJECT, GOAL_C, GOAL_HALF, P3, PICK,
                                         PLACE, PLACE_GOAL_SHARE, PLACE_SHELF, RUNNING, SHELF_X1, SHELF_Y, X, Y, YAW,
@@ -93,7 +94,7 @@ def sample_feasible_place(s: np.ndarray | None, rng: np.random.Generator, tries:
     A = place_candidates(rng, tries, goal_uniform)
     if s is None or global_fields(s)[0] < 0:
         return A[0]
-    ok = np.flatnonzero(place_feasible(s, A))
+    ok = np.flatnonzero(fast.place_feasible(s, A))      # place_feasible, compiled (the same answers)
     return A[ok[0]] if len(ok) else A[-1]
 
 
@@ -159,7 +160,7 @@ def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | N
     P = world_parts(objects(s))
     for _ in range(PICK_TRIES):
         x, y = _top_point(P, k, rng)
-        if not covered(s, k, x, y, P):
+        if not fast.covered(s, k, x, y):                  # covered, compiled (the same answers)
             break
     return np.array([PICK, x, y, 0.0])
 

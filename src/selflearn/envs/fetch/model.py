@@ -18,9 +18,12 @@ import numpy as np
 
 from selflearn.core.errors import UserError
 from selflearn.envs.fetch.camera import DEPTH_NOISE, IMAGE, MAX_DEPTH, render
-from selflearn.envs.fetch.guide import FetchGuide, policy_action, sample_place
-from selflearn.envs.fetch.likelihood import log_likelihood, object_clouds, split_observation
+from selflearn.envs.fetch.fast import (hausdorff1, hausdorff_batch, kernels_current, mirrors_transition,
+                                      noisy_observation, pack_clouds, pack_observation, render1, transition1)
+from selflearn.envs.fetch.guide import FetchGuide, place_candidates, policy_action, sample_place
+from selflearn.envs.fetch.likelihood import LIK_FLOOR, SIGMA_H, log_likelihood, object_clouds, split_observation
 from selflearn.envs.fetch.proposal import observation_proposal
+from selflearn.envs.fetch.rejuvenation import rejuvenate
 from selflearn.envs.fetch.scene import (DYAW_HALF, GOAL_C, GOAL_HALF, HORIZON, PICK, PLACE, RUNNING, SHELF_X1, SHELF_Y,
                                         SUCCESS, global_fields, state_dim, uniform_in)
 from selflearn.envs.fetch.start_scenes import sample_scenes
@@ -72,7 +75,14 @@ class FetchModel:
 
     # ---- generative model ------------------------------------------------------------------------
     def _observe(self, SP: np.ndarray, rng: np.random.Generator | None) -> np.ndarray:
-        depth, seg = render(SP, self.image)
+        if SP.shape == (1, self.state_dim) and SP.dtype == np.float64 and kernels_current():   # the compiled render
+            depth, seg = render1(np.ascontiguousarray(SP[0]), self.image)
+            self._cache = (SP, depth[None], seg[None])
+            if rng is not None:                            # the same draws and operations as below
+                return noisy_observation(rng.standard_normal((1, len(depth)))[0], depth, seg, SP[0, -3] >= 0)[None]
+            depth, seg = depth[None], seg[None]
+        else:
+            depth, seg = render(SP, self.image)
         self._cache = (SP, depth, seg)
         B, R = depth.shape
         out = np.empty((B, 2 * R + 1))
@@ -106,11 +116,16 @@ class FetchModel:
         return self._observe(s[None], rng)[0]
 
     def step(self, s, a, rng):
-        SP, R = transition(np.asarray(s, dtype=float)[None], np.asarray(a, dtype=float)[None])
+        s, a = np.asarray(s, dtype=float), np.asarray(a, dtype=float)
+        if s.shape == (self.state_dim,) and a.shape == (4,) and mirrors_transition():
+            sp, r = transition1(np.ascontiguousarray(s), np.ascontiguousarray(a))   # compiled, the same numbers
+            SP = sp[None]
+        else:
+            SP, R = transition(s[None], a[None])
+            sp, r = SP[0], R[0]
         o = self._observe(SP, rng)[0]
-        sp = SP[0]
         self._cache = (sp, self._cache[1][0], self._cache[2][0])
-        return sp, o, float(R[0]), bool(global_fields(sp)[1] != RUNNING)
+        return sp, o, float(r), bool(sp[-2] != RUNNING)
 
     def step_batch(self, S, A, rng):
         S = np.asarray(S, dtype=float)
@@ -125,25 +140,59 @@ class FetchModel:
             return (d[None], g[None]) if SP.ndim == 1 else (d, g)
         return None
 
-    def _clouds_of(self, o: np.ndarray):
+    def _clouds_of(self, o: np.ndarray, packed: bool = False):
+        """o's object clouds (``pack_clouds``' form when ``packed``), made once per observation object: a
+        search tree's nodes keep their labels, so each node's clouds are built once (at most 512 kept)."""
         c = self._clouds
-        if c is not None and c[0] is o:
-            return c[1]
-        clouds = object_clouds(self.check_obs(o), self.n_objects, self.image)
-        self._clouds = (o, clouds)
-        return clouds
+        if not isinstance(c, dict):
+            c = self._clouds = {}
+        e = c.get(id(o))
+        if e is None or e[0] is not o:
+            self.check_obs(o)
+            if len(c) >= 512:
+                c.clear()
+            e = c[id(o)] = [o, None, None]
+        if packed:
+            if e[2] is None:
+                e[2] = pack_clouds(e[1]) if e[1] is not None else pack_observation(np.asarray(o, dtype=float),
+                                                                                  self.n_objects, self.image)
+            return e[2]
+        if e[1] is None:
+            e[1] = object_clouds(self.check_obs(o), self.n_objects, self.image)
+        return e[1]
 
     def obs_loglik(self, o, S, a, SP) -> np.ndarray:
+        SP2 = np.atleast_2d(SP)
+        if SP2.ndim == 2 and SP2.shape[1] == self.state_dim and SP2.dtype == np.float64 and kernels_current():
+            rendered = self._rendered(SP)
+            depth, seg = rendered if rendered is not None else render(SP2, self.image)
+            H = hausdorff_batch(self._clouds_of(o, packed=True), SP2, depth, seg, self.image)
+            match = (global_fields(SP2)[:, 0] >= 0) == (float(o[-1]) > 0.5)    # log_likelihood's formula
+            z = (1 - LIK_FLOOR) * match * np.exp(-0.5 * (H / SIGMA_H) ** 2) + LIK_FLOOR
+            return np.log(z)
         clouds = self._clouds_of(o)
         return log_likelihood(o, SP, self.image, self._rendered(SP), clouds)
 
     def obs_lik(self, o, s, a, sp) -> float:
+        if (isinstance(sp, np.ndarray) and sp.shape == (self.state_dim,) and sp.dtype == np.float64
+                and kernels_current()):
+            c = self._cache                               # one state: the compiled Hausdorff distance
+            if c is not None and c[0] is sp:
+                depth, seg = c[1], c[2]
+            else:
+                depth, seg = render1(np.ascontiguousarray(sp), self.image)
+            H = hausdorff1(self._clouds_of(o, packed=True), np.ascontiguousarray(sp), depth, seg, self.image)
+            match = (sp[-3] >= 0) == (float(o[-1]) > 0.5)   # log_likelihood's formula, in the same operations
+            t = H / SIGMA_H
+            z = (1 - LIK_FLOOR) * match * math.exp(-0.5 * (t * t)) + LIK_FLOOR
+            return math.exp(math.log(z))
         clouds = self._clouds_of(o)
         return math.exp(float(log_likelihood(o, np.asarray(sp)[None], self.image, self._rendered(sp), clouds)[0]))
 
     def sample_action(self, rng: np.random.Generator, hint: bool = False) -> np.ndarray:
-        """A state-free uniform action (kind 50/50; PICK uniform over the objects' region, PLACE as the
-        reference). The domain's guide (``FetchGuide``) is what POMCPOW uses: it knows the hand state."""
+        """A state-free uniform action (kind 50/50; PICK uniform over the objects' region, PLACE of the
+        reference's distribution, ``guide.sample_place``: 80 % shelf, 20 % the goal centre). The domain's
+        guide (``FetchGuide``) is what POMCPOW uses: it draws against a particle of the node's belief."""
         if rng.random() < 0.5:
             x, y = uniform_in(rng, ((0.55, 0.2), (0.0, 0.2)), ())
             return np.array([PICK, x, y, 0.0])
@@ -155,20 +204,20 @@ class FetchModel:
         return np.asarray(actions)[..., 0] > 0.5
 
     def sample_policy_actions(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """n uniform actions of the kind the policy proposes (the reference's PLACE distribution), the
-        candidates the Q-weighted VAE is trained on."""
-        return np.stack([sample_place(rng) for _ in range(n)]) if n else np.zeros((0, 4))
+        """n uniform actions of the kind the policy proposes (the reference's PLACE distribution,
+        ``guide.place_candidates``: 80 % shelf, 20 % the goal centre; no state, so no feasibility retry),
+        the candidates the Q-weighted VAE is trained on."""
+        return place_candidates(rng, n) if n else np.zeros((0, 4))
 
     def node_action(self, node: Any, rng: np.random.Generator, proposal: np.ndarray | None = None) -> np.ndarray:
         """The action a learned guide adds at search node h (reference): with an empty hand a PICK from
-        the domain's random guide (uniform on a visible top face; the learned policy does not propose
-        picks), while holding a PLACE at the learned ``proposal``'s (x, y, delta yaw), or the reference's
-        uniform PLACE when there is no proposal."""
+        the domain's random guide (on the top face of an object present in a particle of h's belief, the
+        hidden target included; the learned policy does not propose picks), while holding a PLACE at the
+        learned ``proposal``'s (x, y, delta yaw), or, when there is no proposal, the random guide's PLACE
+        (the reference's distribution retried until feasible in a particle of h's belief)."""
         r = self.image ** 2
-        if node.o[2 * r] <= 0.5:
+        if node.o[2 * r] <= 0.5 or proposal is None:
             return FetchGuide().propose_action(node, rng)
-        if proposal is None:
-            return sample_place(rng)
         a = np.clip(np.asarray(proposal, dtype=float), self.action_low, self.action_high)
         a[0] = PLACE
         return a
@@ -185,17 +234,23 @@ class FetchModel:
         value, steps, reached = 0.0, 0, False
         acts, obs, rews = [], [], []
         s = np.asarray(s, dtype=float)
+        fast = s.shape == (self.state_dim,) and mirrors_transition()    # compiled transitions, the same numbers
+        if fast:
+            s = np.ascontiguousarray(s)
         for _ in range(depth):
-            if global_fields(s)[1] != RUNNING:
+            if s[-2] != RUNNING:
                 break
             a = policy_action(s, rng)
-            SP, R = transition(s[None], a[None])
-            s, r = SP[0], float(R[0])
+            if fast:
+                s, r = transition1(s, np.ascontiguousarray(a, dtype=float))
+            else:
+                SP, R = transition(s[None], a[None])
+                s, r = SP[0], float(R[0])
             value += r
             steps += 1
             if record:
-                acts.append(a), rews.append(r), obs.append(self._observe(SP, rng)[0])
-            if global_fields(s)[1] != RUNNING:
+                acts.append(a), rews.append(r), obs.append(self._observe(s[None], rng)[0])
+            if s[-2] != RUNNING:
                 reached = bool(global_fields(s)[1] == SUCCESS)
                 break
         if not record:
@@ -208,3 +263,10 @@ class FetchModel:
         """n states that could have produced o, from the prior and o only (never the true state):
         :func:`selflearn.envs.fetch.proposal.observation_proposal`."""
         return observation_proposal(self.check_obs(o), n, rng, self.shapes_fn, self.n_objects, self.image)
+
+    def rejuvenate(self, particles: np.ndarray, a: np.ndarray | None, o: np.ndarray,
+                   rng: np.random.Generator) -> np.ndarray:
+        """The particle filter's hook after resampling: each particle moved by Metropolis-Hastings steps
+        that leave pi(s) ∝ C(s) Z(o | s) invariant (resample-move, Gilks & Berzuini 2001; the prior's
+        constraints C and the current image only): :mod:`selflearn.envs.fetch.rejuvenation`."""
+        return rejuvenate(self, particles, self.check_obs(o), rng)
