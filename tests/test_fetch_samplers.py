@@ -240,3 +240,100 @@ def test_light_dark_episodes_act_as_with_the_plain_highest_q(seed, monkeypatch):
     monkeypatch.setattr(pomcpow, "best_action", _old_best_action)
     old = run_episode("lightdark", seed, POMCPOWParams(sims=40))
     assert np.array_equal(new.actions, old.actions) and np.array_equal(new.rewards, old.rewards)
+
+
+@pytest.mark.parametrize("domain", [FetchKnownDomain, FetchUnknownDomain])
+def test_pick_points_keep_the_margin_inside_every_edge(domain):
+    """Each PICK point lies on the object's top face shrunk by PICK_MARGIN (in the part's own frame), and
+    points spread over that shrunk face (not all at the centre)."""
+    rng = np.random.default_rng(7)
+    for seed in range(6):
+        model, s = _problem(seed, domain)
+        P = world_parts(objects(s))
+        for k in G.present_objects(s):
+            local = []
+            for _ in range(40):
+                x, y = G._top_point(P, int(k), rng)
+                inside = []
+                for j in range(2):
+                    if not P["valid"][k, j]:
+                        continue
+                    dx, dy = x - P["cx"][k, j], y - P["cy"][k, j]
+                    c, sn = P["c"][k, j], P["s"][k, j]
+                    lx, ly = c * dx + sn * dy, -sn * dx + c * dy
+                    hx, hy = P["hx"][k, j], P["hy"][k, j]
+                    if P["cyl"][k, j]:
+                        inside.append(np.hypot(lx, ly) <= max(hx - G.PICK_MARGIN, 0.0) + 1e-9)
+                    else:
+                        inside.append(abs(lx) <= max(hx - G.PICK_MARGIN, 0.0) + 1e-9
+                                      and abs(ly) <= max(hy - G.PICK_MARGIN, 0.0) + 1e-9)
+                        local.append((lx, ly))
+                assert any(inside), (seed, k, x, y)
+            if len(local) > 10:
+                assert np.ptp(np.asarray(local), axis=0).max() > 0.01    # spread, not the centre only
+
+
+class Gamble:
+    """One state s ~ U(0, 1) and one action, a gamble: a success (+100) when s > 0.9, else an immediate
+    failure (-100); every outcome ends the episode. Its true Q is -80."""
+
+    state_dim = action_dim = obs_dim = 1
+    discount, horizon = 1.0, 1
+
+    def step(self, s, a, rng):
+        won = s[0] > 0.9
+        return s.copy(), np.array([1.0 if won else 2.0]) + 0.01 * rng.standard_normal(1), (100.0 if won else -100.0), True
+
+    def obs_lik(self, o, s, a, sp):
+        """The observation says whether the gamble won (as the fetch grasp flag says whether a PICK held)."""
+        return 1.0 if (abs(o[0] - 1.0) < 0.5) == (sp[0] > 0.9) else 1e-12
+
+    def is_success(self, s):
+        return False
+
+    def is_terminal(self, s):
+        return False
+
+
+class OneAction:
+    def propose_action(self, node, rng):
+        return np.array([1.0])
+
+    def value(self, node, state, rng):
+        return 0.0
+
+
+@pytest.mark.parametrize("terminal_outcomes", [False, True])
+def test_terminal_outcomes_count_every_terminal_transition(terminal_outcomes):
+    """With terminal_outcomes each of the 1600 simulations backs up its own outcome, so Q estimates the true
+    -80 (standard error 1.5); POMCPOW.jl's draw of a state from an existing observation child, weighted by
+    that child's observation, instead repeats the outcomes of the few children made while the widening
+    allowed it (a Polya urn: here two), so Q is -100 whenever both were failures, near 0 when one won."""
+    errors = []
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        belief = ParticleBelief.uniform(rng.random((1600, 1)))
+        params = POMCPOWParams(c=1.0, k_a=0.0, alpha_a=0.0, k_o=1.0, alpha_o=0.1, sims=1600,
+                               terminal_outcomes=terminal_outcomes)
+        res = pomcpow.POMCPOW(params, OneAction()).plan(
+            Gamble(), belief, ExecutedHistory(goal=np.zeros(1), action_dim=1, obs_dim=1, observations=[np.zeros(1)]),
+            rng, keep_tree=True)
+        (gamble,) = res.tree.root.children
+        assert gamble.n == 1600
+        errors.append(abs(gamble.q - (-80.0)))
+    if terminal_outcomes:
+        assert max(errors) < 6.0
+    else:
+        assert sum(e >= 19.9 for e in errors) >= 9
+
+
+def test_terminal_outcomes_is_off_by_default_and_out_of_the_keys_when_off():
+    assert POMCPOWParams().terminal_outcomes is False
+    assert "terminal_outcomes" not in POMCPOWParams().to_dict()
+    assert POMCPOWParams(terminal_outcomes=True).to_dict()["terminal_outcomes"] is True
+    assert POMCPOWParams.from_dict({"terminal_outcomes": "on"}).terminal_outcomes is True
+    from selflearn.core.errors import UserError
+    with pytest.raises(UserError, match="terminal_outcomes must be True or False"):
+        POMCPOWParams(terminal_outcomes=1)
+    from selflearn.envs.fetch.domain import POMCPOW_DEFAULTS
+    assert POMCPOW_DEFAULTS["terminal_outcomes"] is True

@@ -74,6 +74,7 @@ class POMCPOWParams:
     sims: int | None = 100
     time_budget: float | None = None
     first_step_hint: bool = False
+    terminal_outcomes: bool = False
 
     def __post_init__(self) -> None:
         if self.sims is None and self.time_budget is None:
@@ -93,9 +94,9 @@ class POMCPOWParams:
             v = getattr(self, name)
             if not _is_real(v) or not math.isfinite(v) or v < 0:
                 raise UserError(f"POMCPOW parameter {name} must be a finite number >= 0, got {_shown(v)}")
-        if not isinstance(self.first_step_hint, (bool, np.bool_)):
-            raise UserError(f"POMCPOW parameter first_step_hint must be True or False, "
-                            f"got {_shown(self.first_step_hint)}")
+        for name in ("first_step_hint", "terminal_outcomes"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise UserError(f"POMCPOW parameter {name} must be True or False, got {_shown(getattr(self, name))}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "POMCPOWParams":
@@ -114,7 +115,12 @@ class POMCPOWParams:
         return cls(**out)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The parameters by name; ``terminal_outcomes`` only when on (so that the results stores' keys of
+        the runs made before it existed, all with it off, stay valid)."""
+        d = asdict(self)
+        if not d["terminal_outcomes"]:
+            del d["terminal_outcomes"]
+        return d
 
 
 def _is_real(v: Any) -> bool:
@@ -138,7 +144,8 @@ def _check_whole(name: str, v: Any, what: str) -> None:
 
 #: what a string value of each parameter may look like (for from_dict's errors)
 _EXPECTED = {"max_depth": "a whole number or none", "sims": "a whole number or none",
-             "time_budget": "a number of seconds or none", "first_step_hint": "true or false"}
+             "time_budget": "a number of seconds or none", "first_step_hint": "true or false",
+             "terminal_outcomes": "true or false"}
 
 
 def _parse_param(name: str, v: Any) -> Any:
@@ -148,7 +155,7 @@ def _parse_param(name: str, v: Any) -> Any:
     try:
         if name in ("max_depth", "sims", "time_budget") and s in ("none", "null", ""):
             return None
-        if name == "first_step_hint":
+        if name in ("first_step_hint", "terminal_outcomes"):
             if s in ("1", "true", "yes", "on"):
                 return True
             if s in ("0", "false", "no", "off"):
@@ -373,6 +380,13 @@ class POMCPOW:
                 ha = _ucb_choice(children, h.total_n, c, rng)  # argmax Q + c sqrt(log N(h) / N(ha))
             a = ha.a
             sp, o, r, terminal = step(s, a, rng)         # s', o, r ~ G(s, a)
+            if terminal and p.terminal_outcomes:          # a terminal transition is its own outcome (R = r),
+                if records:                               # not replaced by a draw from an observation child
+                    self._trace.append((a, o, r))
+                    self._success = bool(model.is_success(sp))
+                R = r
+                _backup(h, ha, R)
+                break
             obs_children = ha.children
             if len(obs_children) <= k_o * ha.n ** alpha_o:  # observation widening: new node hao
                 hao = ObsNode(h.tree, ha, o, h.depth + 1, d - 1)

@@ -39,7 +39,11 @@ from selflearn.plan.world import (WorldStep, as_world_step, check_world_step, lo
                                   unknown_state, world_class_problem, world_name, world_state)
 
 #: POMCPOW settings of the reference on object fetching (PGP slides 2, 17, 20-22; docs/fetching.md)
-POMCPOW_DEFAULTS = {"c": 100.0, "k_a": 2.5, "alpha_a": 0.15, "k_o": 2.5, "alpha_o": 0.15, "sims": 100}
+#: plus ``terminal_outcomes``: a terminal transition is its own outcome in the tree (POMCPOW.jl draws a
+#: state from an observation child instead, which after the widening stops counts an infeasible action's
+#: failures as rarely as the first few draws did); chosen on validation seeds 10000-10049 (docs/fetching.md)
+POMCPOW_DEFAULTS = {"c": 100.0, "k_a": 2.5, "alpha_a": 0.15, "k_o": 2.5, "alpha_o": 0.15, "sims": 100,
+                    "terminal_outcomes": True}
 #: the time target of the whole PGP pipeline on a fetch domain (collect, train, evaluate) on 2 CPU cores
 PIPELINE_MINUTES = 90
 #: where executed episodes run (the first is the default): the world factory the model receives

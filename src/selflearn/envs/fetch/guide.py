@@ -35,6 +35,11 @@ from selflearn.plan.model import Rollout
 PLACE_TRIES = 10
 #: PICK points tried per sampled pick until one is not covered from above by another object
 PICK_TRIES = 10
+#: PICK points keep this far (metres) inside the top face's edges (a face narrower than twice it: its
+#: centre line or centre). The belief knows a visible object's far edges, which the camera does not see,
+#: to a centimetre or so, and a point on the rim is then infeasible in the true scene although feasible in
+#: every particle; chosen on validation seeds 10000-10049 (docs/fetching.md)
+PICK_MARGIN = 0.015
 #: where a goal placement goes: False = the goal centre (the reference), True = uniform in the goal square
 PLACE_GOAL_UNIFORM = False
 
@@ -100,14 +105,15 @@ def sample_feasible_place(s: np.ndarray | None, rng: np.random.Generator, tries:
 
 # ---- PICK ------------------------------------------------------------------------------------------
 def _top_point(P: dict[str, np.ndarray], k: int, rng: np.random.Generator) -> tuple[float, float]:
-    """A uniform point (by area) on the top face of object k of world parts P (arrays (n, 2))."""
+    """A uniform point (by area) on the top face of object k of world parts P (arrays (n, 2)), at least
+    ``PICK_MARGIN`` inside its edges (each part's face shrunk by it)."""
     valid = P["valid"][k]
     if valid[1]:
         areas = 4 * P["hx"][k] * P["hy"][k]
         j = int(rng.choice(2, p=areas / areas.sum()))
     else:
         j = 0
-    hx, hy = P["hx"][k, j], P["hy"][k, j]
+    hx, hy = max(P["hx"][k, j] - PICK_MARGIN, 0.0), max(P["hy"][k, j] - PICK_MARGIN, 0.0)   # the face less its rim
     if P["cyl"][k, j]:
         r, th = hx * math.sqrt(rng.random()), rng.uniform(-math.pi, math.pi)
         lx, ly = r * math.cos(th), r * math.sin(th)
