@@ -192,6 +192,7 @@ def _tree_with(children, model, s):
             child.states.append(sp), child.rewards.append(0.0), child.cum.append(float(len(child.cum) + 1))
         ha.children.append(child), ha.generated.append(child)
         ha.n, ha.q = len(nexts), q
+        ha.failures = sum(bool(model.is_terminal(sp) and not model.is_success(sp)) for sp in nexts)
         root.children.append(ha)
         root.total_n += ha.n
     return root
@@ -337,3 +338,50 @@ def test_terminal_outcomes_is_off_by_default_and_out_of_the_keys_when_off():
         POMCPOWParams(terminal_outcomes=1)
     from selflearn.envs.fetch.domain import POMCPOW_DEFAULTS
     assert POMCPOW_DEFAULTS["terminal_outcomes"] is True
+
+
+class SureFailure:
+    """Action 1 fails at once (-100, terminal); action 0 costs -1 and leads to a state where every action
+    fails (and the guide values it -100): Q -101. A certain failure must not be executed over it."""
+
+    state_dim = action_dim = obs_dim = 1
+    discount, horizon = 1.0, 3
+
+    def step(self, s, a, rng):
+        if a[0] > 0.5 or s[0] > 0.0:                  # the gamble, or any action after the safe one
+            return s + 1.0, np.array([1.0]), -100.0, True
+        return s + 0.25, np.array([0.0]), -1.0, False
+
+    def obs_lik(self, o, s, a, sp):
+        return 1.0
+
+    def is_success(self, s):
+        return False
+
+    def is_terminal(self, s):
+        return bool(s[0] > 0.5)
+
+
+class BothActions(OneAction):
+    def __init__(self):
+        self.k = 0
+
+    def propose_action(self, node, rng):
+        self.k += 1
+        return np.array([1.0 if self.k % 2 else 0.0])
+
+    def value(self, node, state, rng):
+        return -100.0
+
+
+@pytest.mark.parametrize("terminal_outcomes", [False, True])
+def test_a_certain_failure_is_dropped_with_or_without_terminal_outcomes(terminal_outcomes):
+    rng = np.random.default_rng(0)
+    params = POMCPOWParams(c=100.0, k_a=1.0, alpha_a=0.0, k_o=1.0, alpha_o=0.0, sims=30, max_depth=2,
+                           terminal_outcomes=terminal_outcomes)
+    res = pomcpow.POMCPOW(params, BothActions()).plan(
+        SureFailure(), ParticleBelief.uniform(np.zeros((10, 1))),
+        ExecutedHistory(goal=np.zeros(1), action_dim=1, obs_dim=1, observations=[np.zeros(1)]), rng, keep_tree=True)
+    sure, safe = sorted(res.tree.root.children, key=lambda ha: -ha.a[0])
+    assert sure.q == -100.0 and safe.q == -101.0 and sure.failures == sure.n > 0 and safe.failures == 0
+    assert res.action[0] == 0.0

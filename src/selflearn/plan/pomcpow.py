@@ -60,6 +60,10 @@ class POMCPOWParams:
     ``max_depth`` None = the steps left in the episode (horizon - t). ``sims`` simulations per executed
     step; ``time_budget`` (seconds per step), when set, stops the search earlier (``sims`` None = until
     the time is up). ``first_step_hint`` is the (ref) first-step action hint of the default guide.
+    ``terminal_outcomes``: a generated terminal transition backs up its own reward R = r instead of going
+    on through an existing observation child (whose draw s', r ~ B(hao), weighted by that child's
+    observation, repeats the outcomes of the few children made while the widening allowed it); off by
+    default (POMCPOW.jl's rule), on in the fetch domains' defaults (docs/fetching.md).
     The discount gamma is the model's (``model.discount``; light-dark: 1), as in POMDPs.jl, so that the
     tree backups and the model's rollouts always agree.
     POMCPOW.jl's defaults, for reference: 1000 queries, c = 1, k = 10, alpha = 0.5.
@@ -172,7 +176,7 @@ def _parse_param(name: str, v: Any) -> Any:
 class ActionNode:
     """Node ha: action ``a``, visit count ``n``, value ``q``, observation children, generation list."""
 
-    __slots__ = ("parent", "a", "n", "q", "children", "generated")
+    __slots__ = ("parent", "a", "n", "q", "children", "generated", "failures")
 
     def __init__(self, parent: "ObsNode", a: np.ndarray):
         self.parent = parent
@@ -181,6 +185,7 @@ class ActionNode:
         self.q = 0.0
         self.children: list[ObsNode] = []
         self.generated: list[ObsNode] = []  # one entry per generation (a child may repeat)
+        self.failures = 0                   # simulations whose generated transition was a terminal failure
 
 
 class ObsNode:
@@ -380,6 +385,8 @@ class POMCPOW:
                 ha = _ucb_choice(children, h.total_n, c, rng)  # argmax Q + c sqrt(log N(h) / N(ha))
             a = ha.a
             sp, o, r, terminal = step(s, a, rng)         # s', o, r ~ G(s, a)
+            if terminal and not model.is_success(sp):
+                ha.failures += 1                          # (for best_action: failed at once)
             if terminal and p.terminal_outcomes:          # a terminal transition is its own outcome (R = r),
                 if records:                               # not replaced by a draw from an observation child
                     self._trace.append((a, o, r))
@@ -503,14 +510,11 @@ def _ucb_choice(children: list[ActionNode], total_n: int, c: float, rng: np.rand
     return best
 
 
-def always_failed(ha: ActionNode, model) -> bool:
-    """Whether every simulation through ha ended at once in a terminal failure: each one appended its
-    next state s' to B(hao) of one of ha's children, and every such s' is terminal and not a success
-    (the model's ``is_terminal`` / ``is_success``; domain-independent). Stops at the first other s'."""
-    if ha.n == 0 or not ha.children:
-        return False
-    is_terminal, is_success = model.is_terminal, model.is_success
-    return all(is_terminal(sp) and not is_success(sp) for hao in ha.children for sp in hao.states)
+def always_failed(ha: ActionNode, model=None) -> bool:
+    """Whether every simulation through ha ended at once in a terminal failure: its generated transition
+    s' was terminal and not a success (the model's ``is_terminal`` / ``is_success``, counted in
+    ``simulate`` as ``ha.failures``; domain-independent)."""
+    return ha.n > 0 and ha.failures >= ha.n
 
 
 def best_action(root: ObsNode) -> np.ndarray:
