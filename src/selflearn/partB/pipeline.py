@@ -54,6 +54,20 @@ EVAL_SIMS = (1, 10, 20, 40, 60, 80, 100)
 #: the planners of the paper's comparison
 PLANNERS = ("pomcpow", "igp", "sf-pgp", "pgp")
 COLLECT_SEED = 100_000
+#: POMCPOW settings of single planners over their domain's own (``pomcpow_defaults``), per domain: on the
+#: object-fetching domains PGP and SF-PGP search with c = 5, the reference's exploration constant for
+#: preference guidance (SPEC B.10: c = 100 with value guidance, 5 with preference guidance; issue 28 item
+#: 3), while unguided POMCPOW and IGP (a value regressed on 0/1 outcomes) keep the domain's c = 100. The
+#: user's ``--param`` pairs win over both. Light-dark has none: every planner searches with its c = 10.
+PLANNER_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    domain: {"pgp": {"c": 5.0}, "sf-pgp": {"c": 5.0}} for domain in ("fetch-known", "fetch-unknown")}
+
+
+def planner_params(domain: str, planner: str, params: dict[str, Any] | None = None) -> planning.POMCPOWParams:
+    """The POMCPOW parameters ``planner`` evaluates with on ``domain``: the domain's own settings, then the
+    planner's on that domain (``PLANNER_PARAMS``), then the user's ``params``."""
+    own = PLANNER_PARAMS.get(domain, {}).get(planner, {})
+    return planning.domain_params(domain, {**own, **(params or {})})
 
 Log = Callable[[str], None]
 
@@ -301,10 +315,11 @@ class PipelineConfig:
     def episode_configs(self, planner: str, sims: Sequence[int], models: Path,
                         episodes: int | None = None) -> list[dict[str, Any]]:
         """The evaluation episodes of ``planner`` at ``sims`` (``evaluator.plan_configs``): paired seeds from
-        ``eval_seed`` (``eval_episodes`` of them unless ``episodes``), the domain's POMCPOW settings under
-        ``params``, a learned planner's model from the folder of model folders ``models``."""
+        ``eval_seed`` (``eval_episodes`` of them unless ``episodes``), the domain's POMCPOW settings with the
+        planner's own on that domain (``planner_params``: c = 5 for PGP and SF-PGP on the fetching domains)
+        under ``params``, a learned planner's model from the folder of model folders ``models``."""
         return planning.plan_configs(self.domain, planner, sims, self.eval_episodes if episodes is None else episodes,
-                                     self.eval_seed, planning.domain_params(self.domain, self.params),
+                                     self.eval_seed, planner_params(self.domain, planner, self.params),
                                      models if planner in LEARNED else None)
 
     def check(self) -> None:

@@ -11,7 +11,9 @@
 * ``propose_action(node)``: new actions come from the VAE policy, one decoder pass ``a = dec(z_h, u)``,
   ``u ~ N(0, I)``; ``proposals`` (default 8) are decoded in one batched call the first time a node is
   widened and kept in ``node.cache``. Every ``uniform_every``-th new action (ref: every 4th) is the
-  model's uniform action instead. Decoded actions are clipped to the domain (``model.clip_action`` if
+  model's uniform action instead. The decoder works in the action box's normalised units and
+  ``FastEncoder.decode`` maps its output back to the domain's (``pgp.networks.ActionNorm``; identity for
+  checkpoints saved without the box). Decoded actions are clipped to the domain (``model.clip_action`` if
   it has one, else the action box).
 * ``begin_step(tree)``: encodes the executed prefix once per step (the root's cache), incrementally from
   the previous step's root when the episode grew by one executed step.

@@ -21,6 +21,12 @@ planes, row-major) and the rest plain features (the grasp flag); each observatio
 token's linear projection. The transformer and the heads are the same. ``obs_image`` is chosen
 automatically from the domain (``observation_image`` of its model, see ``pgp.train.net_config_for``).
 
+Actions (issue 28): every action the network reads (the step tokens, the Q head) and every action the
+VAE encodes or decodes is normalised per dimension to [-1, 1] over the domain's action box
+(``NetConfig.act_low`` / ``act_high``, set from the dataset's meta by ``pgp.train.net_config_for``;
+``ActionNorm``), and decoded actions are mapped back, so callers always see the domain's units. A config
+without the box (checkpoints saved before) is the identity map: such a model computes what it did.
+
 Reference (ref) light-dark settings: width 128, 3 layers, 1 head, feed-forward 512, dropout 0.1,
 history padded to 31 tokens (o_0 + 30 steps) plus the goal token. The CPU defaults in ``NetConfig`` are smaller (see ``pgp.train``).
 """
@@ -53,12 +59,29 @@ class NetConfig:
     head_hidden: int = 64
     latent_dim: int = 16  # VAE latent (pgp.vae)
     vae_hidden: int = 128
-    vae_sigma: float = 0.1  # decoder standard deviation (pgp.vae: 1.0 collapses to the mean action)
+    #: decoder standard deviation, in normalised action units (``act_low``/``act_high`` below: the box is
+    #: [-1, 1] per dimension); 0.05 there is light-dark's former 0.1 in its [-2, 2] units (pgp.vae: 1.0
+    #: collapses to the mean action)
+    vae_sigma: float = 0.05
     obs_image: tuple = ()  # (channels, height, width) of an image at the start of each observation; () = none
     cnn_dim: int = 64  # ImageEncoder output per observation token
+    #: the domain's action box: every action the network reads or the VAE decodes is normalised per
+    #: dimension to [-1, 1] over it (``ActionNorm``); () = identity (checkpoints saved before issue 28)
+    act_low: tuple = ()
+    act_high: tuple = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "obs_image", tuple(int(v) for v in self.obs_image))
+        object.__setattr__(self, "act_low", tuple(float(v) for v in self.act_low))
+        object.__setattr__(self, "act_high", tuple(float(v) for v in self.act_high))
+        if self.act_low or self.act_high:
+            low, high = np.asarray(self.act_low, float), np.asarray(self.act_high, float)
+            if low.shape != (self.act_dim,) or high.shape != (self.act_dim,):
+                raise ValueError(f"act_low and act_high need {self.act_dim} numbers each (the action dimension), "
+                                 f"got {list(self.act_low)} and {list(self.act_high)}")
+            if not (np.isfinite(low).all() and np.isfinite(high).all()) or np.any(low > high):
+                raise ValueError(f"act_low {list(self.act_low)} and act_high {list(self.act_high)} must be finite "
+                                 f"with low <= high")
         if self.obs_image:
             if len(self.obs_image) != 3 or min(self.obs_image) < 1:
                 raise ValueError(f"obs_image must be (channels, height, width), got {self.obs_image}")
@@ -69,13 +92,43 @@ class NetConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["obs_image"] = list(self.obs_image)
+        d["act_low"], d["act_high"] = list(self.act_low), list(self.act_high)
         return d
+
+    def action_center_half(self) -> tuple[np.ndarray, np.ndarray]:
+        """(centre, half width) per action dimension: a_norm = (a - centre) / half. Identity (0, 1) without
+        a box; a dimension whose box is a point keeps half width 1 (it is only shifted)."""
+        if not self.act_low:
+            return np.zeros(self.act_dim), np.ones(self.act_dim)
+        low, high = np.asarray(self.act_low, float), np.asarray(self.act_high, float)
+        half = (high - low) / 2.0
+        return (low + high) / 2.0, np.where(half > 0, half, 1.0)
 
     @classmethod
     def reference(cls, obs_dim: int = 2, act_dim: int = 2, goal_dim: int = 2, max_len: int = 32) -> "NetConfig":
         """The reference code's light-dark shapes (PGP slides 12-16)."""
         return cls(obs_dim=obs_dim, act_dim=act_dim, goal_dim=goal_dim, d_model=128, n_layers=3, n_heads=1,
                    d_ff=512, dropout=0.1, max_len=max_len, head_hidden=128, latent_dim=16, vae_hidden=256)
+
+
+class ActionNorm(nn.Module):
+    """Per-dimension affine map of actions to the box [-1, 1] (``NetConfig.act_low`` / ``act_high``):
+    ``forward(a) = (a - centre) / half``, ``inverse(u) = centre + half * u``. Its tensors are non-persistent
+    buffers (the box lives in the config), so the weights file is the same as without it and a checkpoint
+    saved before it loads as the identity map."""
+
+    def __init__(self, cfg: "NetConfig"):
+        super().__init__()
+        centre, half = cfg.action_center_half()
+        self.identity = not cfg.act_low
+        self.register_buffer("centre", torch.tensor(centre, dtype=torch.float32), persistent=False)
+        self.register_buffer("half_width", torch.tensor(half, dtype=torch.float32), persistent=False)
+
+    def forward(self, a: torch.Tensor) -> torch.Tensor:
+        return a if self.identity else (a - self.centre) / self.half_width
+
+    def inverse(self, u: torch.Tensor) -> torch.Tensor:
+        return u if self.identity else u * self.half_width + self.centre
 
 
 class CausalBlock(nn.Module):
@@ -166,6 +219,7 @@ class HistoryNet(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
         self.v_head = mlp(d, cfg.head_hidden, 1)
         self.q_head = mlp(d + cfg.act_dim, cfg.head_hidden, 1)
+        self.act_norm = ActionNorm(cfg)  # actions enter the tokens and the Q head normalised to the box
 
     # ---- encoding -------------------------------------------------------------------------------
     def obs_features(self, obs: torch.Tensor) -> torch.Tensor:
@@ -180,7 +234,7 @@ class HistoryNet(nn.Module):
         feat = self.obs_features(obs)
         if obs_index is not None:
             feat = feat[obs_index]
-        x = torch.cat([self.goal_in(goal)[:, None], self.step_in(torch.cat([act, feat], dim=-1))], dim=1)
+        x = torch.cat([self.goal_in(goal)[:, None], self.step_in(torch.cat([self.act_norm(act), feat], dim=-1))], dim=1)
         return x + self.pos[: x.shape[1]]
 
     def encode(self, goal: torch.Tensor, act: torch.Tensor, obs: torch.Tensor,
@@ -211,7 +265,7 @@ class HistoryNet(nn.Module):
         t = cache[0][0].shape[1]
         if t >= self.cfg.max_len:
             raise ValueError(f"history exceeds max_len {self.cfg.max_len} tokens")
-        x = (self.step_in(torch.cat([act, self.obs_features(obs)], dim=-1)) + self.pos[t])[:, None]
+        x = (self.step_in(torch.cat([self.act_norm(act), self.obs_features(obs)], dim=-1)) + self.pos[t])[:, None]
         new_cache = []
         for block, (k, v) in zip(self.blocks, cache):
             x, k, v = block.step(x, k, v)
@@ -224,8 +278,8 @@ class HistoryNet(nn.Module):
         return self.v_head(z).squeeze(-1)
 
     def q_value(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        """Q(h, a) from encodings z (..., d) and actions a (..., act_dim) -> (...)."""
-        return self.q_head(torch.cat([z, a], dim=-1)).squeeze(-1)
+        """Q(h, a) from encodings z (..., d) and actions a (..., act_dim, the domain's units) -> (...)."""
+        return self.q_head(torch.cat([z, self.act_norm(a)], dim=-1)).squeeze(-1)
 
 
 def bradley_terry_loss(f_i: torch.Tensor, f_j: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -249,7 +303,8 @@ class GuideModel(nn.Module):
 
         self.cfg = cfg
         self.net = HistoryNet(cfg)
-        self.vae = ActionVAE(cfg.d_model, cfg.act_dim, cfg.latent_dim, cfg.vae_hidden, cfg.vae_sigma)
+        self.vae = ActionVAE(cfg.d_model, cfg.act_dim, cfg.latent_dim, cfg.vae_hidden, cfg.vae_sigma,
+                             norm=ActionNorm(cfg))
 
 
 class FastEncoder:
@@ -294,6 +349,8 @@ class FastEncoder:
         self.q = [(sd[f"net.q_head.{j}.weight"].T.copy(), sd[f"net.q_head.{j}.bias"]) for j in (0, 2, 4)]
         self.dec = [(sd[f"vae.dec.{j}.weight"].T.copy(), sd[f"vae.dec.{j}.bias"]) for j in (0, 2, 4)]
         self.empty = [np.zeros((0, 2 * self.d), np.float32) for _ in self.layers]
+        centre, half = cfg.action_center_half()  # the action box's normalisation (identity without one)
+        self.norm = None if not cfg.act_low else (centre.astype(np.float32), half.astype(np.float32))
         self.obs_enc = model.net.obs_enc  # the CNN of image observations stays in torch (one image per new node)
 
     def _norm(self, x):
@@ -336,7 +393,7 @@ class FastEncoder:
         if self.obs_enc is not None:
             with torch.no_grad():
                 o = self.obs_enc(torch.from_numpy(o)[None])[0].numpy()
-        ao = np.concatenate([np.asarray(a, np.float32).ravel(), o])
+        ao = np.concatenate([self._normalise(np.asarray(a, np.float32).ravel()), o])
         return self._token(ao @ self.step_w + self.step_b + self.pos[t], state[1])
 
     def encode(self, goal: np.ndarray, acts: np.ndarray, obs: np.ndarray):
@@ -345,6 +402,10 @@ class FastEncoder:
         for a, o in zip(acts, obs[1:]):
             state = self.step(state, a, o)
         return state
+
+    def _normalise(self, a: np.ndarray) -> np.ndarray:
+        """Actions in the domain's units -> the network's [-1, 1] box units (``ActionNorm``)."""
+        return a if self.norm is None else ((a - self.norm[0]) / self.norm[1]).astype(np.float32)
 
     @staticmethod
     def _mlp(x, layers):
@@ -357,12 +418,14 @@ class FastEncoder:
         return float(self._mlp(z, self.v)[..., 0])
 
     def q_value(self, z: np.ndarray, A: np.ndarray) -> np.ndarray:
-        A = np.asarray(A, np.float32).reshape(-1, self.cfg.act_dim)
+        A = self._normalise(np.asarray(A, np.float32).reshape(-1, self.cfg.act_dim))
         return self._mlp(np.concatenate([np.broadcast_to(z, (len(A), self.d)), A], axis=1), self.q)[:, 0]
 
     def decode(self, z: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Decoded actions in the domain's units (the decoder's box units mapped back)."""
         U = np.asarray(U, np.float32)
-        return self._mlp(np.concatenate([np.broadcast_to(z, (len(U), self.d)), U], axis=1), self.dec)
+        out = self._mlp(np.concatenate([np.broadcast_to(z, (len(U), self.d)), U], axis=1), self.dec)
+        return out if self.norm is None else (out * self.norm[1] + self.norm[0]).astype(np.float32)
 
 
-__all__ = ["NetConfig", "ImageEncoder", "HistoryNet", "GuideModel", "FastEncoder", "CausalBlock", "bradley_terry_loss"]
+__all__ = ["NetConfig", "ActionNorm", "ImageEncoder", "HistoryNet", "GuideModel", "FastEncoder", "CausalBlock", "bradley_terry_loss"]

@@ -16,6 +16,12 @@ trees (a few success histories among many failures), so drawing j uniformly from
 rules 2-3 almost never fire; the mixing probability is the documented choice here (the slides leave the
 pair distribution open). Pairs never mix two failure nodes by construction, and every label is
 computed by ``preference_labels``, which refuses such pairs.
+
+Terminal nodes (issue 28): the last node of a history (t = its length) is where it entered the goal, failed,
+or met the depth limit; the search never asks V to value such a node (POMCPOW values a new node only when
+it is neither terminal nor at the depth limit). ``nonterminal=True`` (``NodePool``, ``PairSampler``) draws
+only nodes t < length, and ``nonterminal_mask`` tells which pairs of a batch have no terminal node: the
+pairs the learned V is trained and selected on.
 """
 
 from __future__ import annotations
@@ -61,11 +67,12 @@ class NodePool:
     a node index u ~ U[0, total) is mapped to its history by a search in the cumulative node counts, so
     memory is O(histories), not O(nodes)."""
 
-    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, action_filter=None):
+    def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, action_filter=None, nonterminal: bool = False):
         """``action_filter(actions) -> bool mask``: keep only the nodes whose action into them passes it
-        (listed then, O(nodes) memory)."""
+        (listed then, O(nodes) memory). ``nonterminal``: leave out each history's last node (module
+        docstring)."""
         ids = np.asarray(hist_ids, dtype=np.int64)
-        count = np.maximum(ds.lengths[ids] - ds.first_node[ids] + 1, 0)
+        count = np.maximum(ds.lengths[ids] - ds.first_node[ids] + (0 if nonterminal else 1), 0)
         keep = count > 0
         self.ids, self.count = ids[keep], count[keep]
         self.first = ds.first_node[self.ids]
@@ -75,6 +82,8 @@ class NodePool:
         if action_filter is not None:
             rows, t = ds.nodes(self.ids)
             m = np.asarray(action_filter(ds.actions[rows, t - 1]), dtype=bool)
+            if nonterminal:
+                m &= t < ds.lengths[rows]
             self.listed = (rows[m], t[m])
             self.total = int(m.sum())
 
@@ -101,12 +110,25 @@ class Pairs:
     def __len__(self) -> int:
         return len(self.y)
 
+    def take(self, idx: np.ndarray) -> "Pairs":
+        return Pairs(self.hist_i[idx], self.t_i[idx], self.hist_j[idx], self.t_j[idx], self.y[idx])
+
+    @staticmethod
+    def concat(parts: list["Pairs"]) -> "Pairs":
+        return Pairs(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("hist_i", "t_i", "hist_j", "t_j", "y")))
+
+
+def nonterminal_mask(ds: HistoryBatch, pairs: Pairs) -> np.ndarray:
+    """Which pairs have no terminal node (neither node is the last of its history: module docstring)."""
+    return (pairs.t_i < ds.lengths[pairs.hist_i]) & (pairs.t_j < ds.lengths[pairs.hist_j])
+
 
 class PairSampler:
     """Draws labelled node pairs from the histories ``hist_ids`` of a dataset with a numpy Generator."""
 
     def __init__(self, ds: HistoryBatch, hist_ids: np.ndarray, rule: str = "pgp", success_pair_prob: float = 0.5,
-                 rng: np.random.Generator | None = None):
+                 rng: np.random.Generator | None = None, nonterminal: bool = False):
+        """``nonterminal``: draw only nodes that are not the last of their history (module docstring)."""
         if rule not in RULES:
             raise UserError(f"unknown preference rule {rule!r}; choose one of: {', '.join(RULES)}")
         self.ds, self.rule = ds, rule
@@ -114,10 +136,11 @@ class PairSampler:
         self.rng = rng if rng is not None else np.random.default_rng(0)
         ids = np.asarray(hist_ids, dtype=np.int64)
         ok = ds.success[ids]
-        self.succ = NodePool(ds, ids[ok])
-        self.fail = NodePool(ds, ids[~ok])
+        self.succ = NodePool(ds, ids[ok], nonterminal=nonterminal)
+        self.fail = NodePool(ds, ids[~ok], nonterminal=nonterminal)
         if len(self.succ) == 0:
-            raise UserError("the dataset has no success history to learn preferences from; "
+            what = "non-terminal node on a success history" if nonterminal else "success history"
+            raise UserError(f"the dataset has no {what} to learn preferences from; "
                             "collect more planning episodes (or more simulations per step)")
         if len(self.fail) == 0:
             if rule == "sf-pgp":

@@ -14,28 +14,39 @@
               the lowest held-out *value* loss.
 
 One gradient step of PGP, top to bottom (``_pgp_step``):
-    pairs (h_i, h_j, y) ~ PairSampler                                   y = P(h_i preferred to h_j)
+    pairs (h_i, h_j, y) ~ MixedPairSampler                              y = P(h_i preferred to h_j)
     z = backbone(goal, history)                                         causal: z_t for every prefix
-    L_V = CE(softmax(V(h_i), V(h_j)), (y, 1 - y))                       Bradley-Terry on V (slide 12)
-    L_Q = CE(softmax(Q(h_i-1, a_i), Q(h_j-1, a_j)), (y, 1 - y))         and on Q of the action into the node
+    L_V = CE(softmax(V(h_i), V(h_j)), (y, 1 - y))  over non-terminal pairs   Bradley-Terry on V (slide 12)
+    L_Q = CE(softmax(Q(h_i-1, a_i), Q(h_j-1, a_j)), (y, 1 - y))  every pair  and on Q of the action into the node
     a_1..a_N ~ U(A);  w = softmax(Q(h, a_n) / tau)                      self-normalised weights (slide 15-16)
     L_pi = sum_n w_n [0.5 ||a_n - dec(h, u_n)||^2 + beta KL(q(u|h,a_n) || N(0,I))]
     minimise L_V + L_Q + L_pi with AdamW
 
+Non-terminal pairs (issue 28, ``TrainConfig.value_pairs``): V learns only from pairs where neither node is
+the last of its history (``preferences.nonterminal_mask``), the nodes the search asks V about; half of
+each batch (``nonterminal_share``) is drawn from such pairs, the other half from all pairs, on all of which
+Q learns (Q(h, a) of the action that reaches the goal is what the policy's weights need). Measured on 20
+fetch-known episodes before this, 67 % of the held-out success-vs-failure pairs held a terminal success
+node, which V separated at the first evaluation while its accuracy on the rest never rose.
+Actions enter the network normalised to the domain's action box (``NetConfig.act_low`` / ``act_high``
+from the dataset's meta, ``action_box_of``; ``pgp.vae``).
+
 The preference scores are unbounded logits with an arbitrary offset (Bradley-Terry is shift invariant),
 while POMCPOW adds values to rewards. After training, ``V`` is therefore mapped to a success
 probability by a monotone two-parameter logistic fit (Platt scaling, ``a > 0``) on the executed
-episodes' nodes, the same targets IGP regresses on; the guide values a node by ``value_scale * p``
+episodes' non-terminal nodes (all of them with value_pairs "all"), the same targets IGP regresses on; the guide values a node by ``value_scale * p``
 (default 100, the goal reward). The ranking the preferences learned is kept unchanged.
 
 Early stopping (ref): every ``eval_every`` steps a selection score on held-out data (whole planning
 episodes held out) is measured; the best weights are kept and training stops after ``patience``
 evaluations without improvement, or at the ``steps`` cap (recorded in the checkpoint with the best
-step). The score: PGP and SF-PGP, the preference accuracy of V on the held-out PGP pairs (all strict
-pairs; SF-PGP on its success-vs-failure pairs; training runs until it stops improving); IGP, its
-held-out value loss (the MSE it minimises).
-The method's own held-out loss and the held-out accuracy (all strict pairs, rule-1 pairs, rule-3 pairs)
-are recorded for every method, IGP included, as the common yard stick of the training curves.
+step). The score: PGP and SF-PGP, the preference accuracy of V on held-out PGP pairs without a terminal
+node (``acc_nt``; SF-PGP on its success-vs-failure pairs among them, ``acc_sf_nt``; the all-pairs
+accuracy where the held-out episodes have no such pair, and with value_pairs "all" as before issue 28;
+``selection_keys``); IGP, its held-out value loss (the MSE it minimises).
+The method's own held-out loss and the held-out accuracy (all strict pairs, rule-1 pairs, rule-3 pairs,
+and the same over non-terminal pairs, ``*_nt``) are recorded for every method, IGP included, as the
+common yard stick of the training curves.
 
 Policy phase (``fit_policy``, every method): the selection score can peak long before the VAE has
 learned its proposals (on the fetching domains PGP's best step was the first evaluation, and PGP then
@@ -56,8 +67,9 @@ steps (with caps of 1000 and then 2000 PGP's best step was at or next to the cap
 fired; at 10000 every light-dark model stops early, PGP after 2800-2900 steps: the cap is a safety
 bound, and the checkpoint records the cap, the steps run and whether early stopping ended the run);
 32 histories x 32 actions for the VAE instead of 64 x 64. Both presets use a VAE decoder standard
-deviation of 0.1 (``NetConfig.vae_sigma``; see ``pgp.vae`` for why not 1) and clip the gradients of the
-history network and of the VAE apart.
+deviation of 0.05 in normalised action units (``NetConfig.vae_sigma``, light-dark's former 0.1 in its
+own units; see ``pgp.vae`` for why not 1) and clip the gradients of the history network and of the VAE
+apart.
 """
 
 from __future__ import annotations
@@ -80,7 +92,7 @@ from selflearn.core.fileio import atomic_write_text
 from selflearn.core.limits import check_number
 from selflearn.pgp.checkpoint import METHODS, Checkpoint, discard, save_checkpoint
 from selflearn.pgp.networks import GuideModel, NetConfig, bradley_terry_loss
-from selflearn.pgp.preferences import NodePool, Pairs, PairSampler
+from selflearn.pgp.preferences import NodePool, Pairs, PairSampler, nonterminal_mask
 from selflearn.pgp.vae import elbo_loss, q_weights, weighted_elbo_loss
 from selflearn.plan.history import HistoryBatch
 from selflearn.core.progress import progress as progress_bar
@@ -103,6 +115,10 @@ ENCODE_CHUNK = 512
 #: calibration: at most this many executed-episode nodes, L2 penalty on log a, L-BFGS iterations
 CALIBRATION_MAX_NODES, CALIBRATION_L2, CALIBRATION_ITERS = 20_000, 1e-4, 200
 IDENTITY_CALIBRATION = {"a": 1.0, "b": 0.0}
+#: the pairs Preference-V may learn from (``TrainConfig.value_pairs``)
+VALUE_PAIRS = ("nonterminal", "all")
+#: the held-out non-terminal pairs of the accuracy curve come from seed + this (see EVAL_PAIRS_SEED)
+EVAL_NONTERMINAL_SEED = 4
 #: the TrainConfig fields that are flags of 'selflearn pgp train' and 'pgp run', named so in messages
 FLAGS = {"steps": "--steps", "lr": "--lr"}
 
@@ -135,12 +151,24 @@ class TrainConfig:
     #: the domain's choice (``policy_phase`` in its registration: on for the fetching domains, whose
     #: selected step comes before the VAE has learned; off on light-dark, where it measured worse)
     policy_phase: bool = False
+    #: the pairs Preference-V learns from and is selected on (issue 28): "nonterminal", the pairs where
+    #: neither node is the last of its history (the only nodes the search asks V about), or "all", every
+    #: strict pair as before issue 28 (then 67 % of the fetching domains' pairs hold a terminal success
+    #: node, which V separates at once and the search never asks about). Q always learns from every pair:
+    #: Q(h, a) of the action that enters the goal is what the policy's weights need most.
+    value_pairs: str = "nonterminal"
+    #: with value_pairs "nonterminal": the share of each batch of pairs (training and the held-out loss)
+    #: drawn from non-terminal pairs; the rest is drawn from all pairs, of which V uses the non-terminal ones
+    nonterminal_share: float = 0.5
     seed: int = 0
     net: dict[str, Any] = field(default_factory=dict)  # NetConfig overrides
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise UserError(f"unknown method {self.method!r}; choose one of: {', '.join(METHODS)}")
+        if self.value_pairs not in VALUE_PAIRS:
+            raise UserError(f"training setting value_pairs must be one of {', '.join(VALUE_PAIRS)}, "
+                            f"got {self.value_pairs!r}")
         for name in ("steps", "batch_pairs", "value_batch", "policy_batch", "vae_histories", "vae_actions", "eval_every"):
             if getattr(self, name) < 1:
                 raise UserError(f"{_setting(name)} must be >= 1, got {getattr(self, name)}")
@@ -150,6 +178,7 @@ class TrainConfig:
                                                      ("beta", 0, None, False, False),
                                                      ("weight_decay", 0, None, False, False),
                                                      ("success_pair_prob", 0, 1, False, False),
+                                                     ("nonterminal_share", 0, 1, False, False),
                                                      ("heldout_fraction", 0, 1, False, True)):
             check_number(getattr(self, name), _setting(name), low=low, high=high, low_open=low_open,
                          high_open=high_open)
@@ -187,12 +216,28 @@ def observation_image_of(meta: dict[str, Any], obs_dim: int) -> tuple:
     return image if image and int(np.prod(image)) <= obs_dim else ()
 
 
+def action_box_of(meta: dict[str, Any], act_dim: int) -> tuple[tuple, tuple]:
+    """(low, high) of the domain's action box as the collection recorded it (meta ``action_low`` /
+    ``action_high``), the box the network normalises actions to; ((), ()) (identity) when the dataset
+    records none, or none that fits (``act_dim`` finite numbers each, low <= high)."""
+    low, high = meta.get("action_low"), meta.get("action_high")
+    try:
+        lo, hi = np.asarray(low, float).reshape(-1), np.asarray(high, float).reshape(-1)
+    except (TypeError, ValueError):
+        return (), ()
+    if lo.shape != (act_dim,) or hi.shape != (act_dim,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()) \
+            or np.any(lo > hi):
+        return (), ()
+    return tuple(lo.tolist()), tuple(hi.tolist())
+
+
 def net_config_for(ds: HistoryBatch, overrides: dict[str, Any]) -> NetConfig:
     horizon = int(ds.meta.get("horizon", ds.max_length))
     max_len = max(horizon, ds.max_length) + 2  # goal + o_0 + steps
     image = observation_image_of(ds.meta, ds.obs_dim)  # image observations get the CNN token encoder
+    low, high = action_box_of(ds.meta, ds.action_dim)  # actions normalised to the domain's box (issue 28)
     return NetConfig(**{**dict(obs_dim=ds.obs_dim, act_dim=ds.action_dim, goal_dim=ds.goal_dim, max_len=max_len,
-                               obs_image=image), **overrides})
+                               obs_image=image, act_low=low, act_high=high), **overrides})
 
 
 # ---- batches ----------------------------------------------------------------------------------------
@@ -232,13 +277,33 @@ def _pgp_vae_loss(model: GuideModel, cond: torch.Tensor, cfg: TrainConfig, actio
     return weighted_elbo_loss(model.vae, cond_e, actions, eps, w, cfg.beta)
 
 
-def _pgp_step(model, ds, sampler: PairSampler, cfg: TrainConfig, action_sampler, rng, gen, pairs: Pairs | None = None,
+class MixedPairSampler:
+    """Pairs of which a share ``share`` is drawn from a non-terminal ``PairSampler`` and the rest from one
+    over all nodes (``TrainConfig.nonterminal_share``); without a non-terminal sampler, all pairs."""
+
+    def __init__(self, every: PairSampler, nonterminal: PairSampler | None, share: float):
+        self.every, self.nonterminal, self.share = every, nonterminal, float(share)
+
+    def sample(self, n: int) -> Pairs:
+        if self.nonterminal is None or self.share <= 0:
+            return self.every.sample(n)
+        k = int(round(self.share * n))
+        if k >= n:
+            return self.nonterminal.sample(n)
+        return Pairs.concat([self.nonterminal.sample(k), self.every.sample(n - k)])
+
+
+def _pgp_step(model, ds, sampler, cfg: TrainConfig, action_sampler, rng, gen, pairs: Pairs | None = None,
               policy_filter=None):
     pairs = pairs if pairs is not None else sampler.sample(cfg.batch_pairs)
     y = torch.from_numpy(pairs.y)
     v_i, v_j, q_i, q_j, z_prev, success, a_t = pair_scores(model, ds, pairs)
-    loss_v = bradley_terry_loss(v_i, v_j, y)  # P(h_i > h_j) = softmax(V(h_i), V(h_j))
-    loss_q = bradley_terry_loss(q_i, q_j, y)  # the same preference on Q(h_{t-1}, a_t)
+    if cfg.value_pairs == "nonterminal":  # V only where the search asks it: pairs without a terminal node
+        keep = torch.from_numpy(nonterminal_mask(ds, pairs))
+        loss_v = bradley_terry_loss(v_i[keep], v_j[keep], y[keep]) if bool(keep.any()) else v_i.sum() * 0.0
+    else:
+        loss_v = bradley_terry_loss(v_i, v_j, y)  # P(h_i > h_j) = softmax(V(h_i), V(h_j))
+    loss_q = bradley_terry_loss(q_i, q_j, y)  # the same preference on Q(h_{t-1}, a_t), every pair
     sel = np.flatnonzero(success)  # decision points on success histories ...
     if policy_filter is not None:  # ... where the action taken is of the kind the policy proposes (fetch: PLACE)
         sel = sel[np.asarray(policy_filter(a_t[torch.from_numpy(sel)].numpy()), dtype=bool)]
@@ -284,8 +349,20 @@ def _igp_step(model, ds, sampler: _IGPSampler, cfg: TrainConfig, gen, batch=None
 
 # ---- evaluation -------------------------------------------------------------------------------------
 @torch.no_grad()
-def pair_accuracy(model: GuideModel, ds: HistoryBatch, pairs: Pairs, chunk: int = ENCODE_CHUNK) -> dict[str, float]:
-    """Accuracy of V on strict pairs: all, success-vs-failure (rule 1), success-vs-success (rule 3)."""
+def pair_accuracy(model: GuideModel, ds: HistoryBatch, pairs: Pairs, chunk: int = ENCODE_CHUNK,
+                  nonterminal: Pairs | None = None) -> dict[str, float]:
+    """Accuracy of V on strict pairs: all, success-vs-failure (rule 1), success-vs-success (rule 3); with
+    ``nonterminal`` (pairs without a terminal node), the same on those as ``acc_nt``, ``acc_sf_nt``,
+    ``acc_steps_nt``."""
+    out = _pair_accuracy(model, ds, pairs, chunk)
+    if nonterminal is not None:
+        out.update({k + "_nt": v for k, v in _pair_accuracy(model, ds, nonterminal, chunk).items()})
+    return out
+
+
+def _pair_accuracy(model: GuideModel, ds: HistoryBatch, pairs: Pairs, chunk: int = ENCODE_CHUNK) -> dict[str, float]:
+    if len(pairs) == 0:
+        return {"acc": float("nan"), "acc_sf": float("nan"), "acc_steps": float("nan")}
     was = model.training
     model.eval()
     vi, vj = [], []
@@ -307,12 +384,16 @@ def pair_accuracy(model: GuideModel, ds: HistoryBatch, pairs: Pairs, chunk: int 
 
 @torch.no_grad()
 def calibrate(model: GuideModel, ds: HistoryBatch, rows: np.ndarray, method: str,
-              max_nodes: int = CALIBRATION_MAX_NODES, seed: int = 0) -> dict[str, float]:
-    """Monotone map p = sigmoid(a V + b), a > 0, fitted on executed-episode nodes (identity for IGP)."""
+              max_nodes: int = CALIBRATION_MAX_NODES, seed: int = 0, nonterminal: bool = False) -> dict[str, float]:
+    """Monotone map p = sigmoid(a V + b), a > 0, fitted on executed-episode nodes (identity for IGP): the
+    non-terminal ones (``nonterminal``, issue 28), the nodes the search asks V about, else all."""
     if method == "igp":
         return dict(IDENTITY_CALIBRATION)
     ids = np.asarray(rows, dtype=np.int64)
     h, t = ds.nodes(ids[ds.executed[ids]])
+    if nonterminal:
+        keep = t < ds.lengths[h]
+        h, t = h[keep], t[keep]
     if len(h) > max_nodes:
         pick = np.random.default_rng(seed).choice(len(h), max_nodes, replace=False)
         h, t = h[pick], t[pick]
@@ -382,7 +463,8 @@ class _Objective:
     step: Callable[..., tuple[torch.Tensor, dict[str, float]]]
     heldout_batch: Any
     #: the held-out score that selects the weights (lower is better): PGP / SF-PGP minus the held-out
-    #: preference accuracy, IGP its held-out value loss; from (held-out loss parts, accuracy dict)
+    #: preference accuracy over non-terminal pairs (``selection_key``), IGP its held-out value loss; from
+    #: (held-out loss parts, accuracy dict)
     selection: Callable[[dict[str, float], dict[str, float]], float] = lambda parts, acc: -acc["acc"]
 
 
@@ -394,15 +476,15 @@ def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split:
     kind the domain's policy proposes; None: every decision point)."""
     held_rng = np.random.default_rng(cfg.seed + HELDOUT_BATCH_SEED)
     if cfg.method in ("pgp", "sf-pgp"):
-        sampler = PairSampler(ds, split.train, cfg.method, cfg.success_pair_prob, rng)
-        held = PairSampler(ds, split.heldout, cfg.method, cfg.success_pair_prob, held_rng).sample(
+        sampler = _pair_sampler(ds, split.train, cfg, rng)
+        held = _pair_sampler(ds, split.heldout, cfg, held_rng).sample(
             min(cfg.heldout_pairs, HELDOUT_BATCHES * cfg.batch_pairs))
 
         def step(batch=None, g=gen, r=rng):
             return _pgp_step(model, ds, sampler, cfg, action_sampler, r, g, batch, policy_filter)
 
-        key = "acc" if cfg.method == "pgp" else "acc_sf"  # SF-PGP is judged on the pairs it learns (rule 1)
-        return _Objective(step, held, selection=lambda parts, acc: -(acc[key] if math.isfinite(acc[key]) else acc["acc"]))
+        keys = selection_keys(cfg)
+        return _Objective(step, held, selection=lambda parts, acc: -_first_finite(acc, keys))
     sampler = _IGPSampler(ds, split.train, rng, policy_filter)
     held = _IGPSampler(ds, split.heldout, held_rng, policy_filter).sample(HELDOUT_BATCHES * cfg.value_batch,
                                                           HELDOUT_BATCHES * cfg.policy_batch)
@@ -411,6 +493,38 @@ def make_objective(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, split:
         return _igp_step(model, ds, sampler, cfg, g, batch)
 
     return _Objective(igp_step, held, selection=lambda parts, acc: parts["loss_v"])
+
+
+def _pair_sampler(ds: HistoryBatch, rows: np.ndarray, cfg: TrainConfig, rng: np.random.Generator):
+    """The method's pairs over ``rows``: with value_pairs "nonterminal" a ``MixedPairSampler`` (a share
+    of the pairs without a terminal node), else a plain ``PairSampler`` (as before issue 28)."""
+    every = PairSampler(ds, rows, cfg.method, cfg.success_pair_prob, rng)
+    if cfg.value_pairs != "nonterminal":
+        return every
+    try:
+        nonterminal = PairSampler(ds, rows, cfg.method, cfg.success_pair_prob, rng, nonterminal=True)
+    except UserError:  # no non-terminal success node (or failure node, SF-PGP) there: all pairs
+        nonterminal = None
+    return MixedPairSampler(every, nonterminal, cfg.nonterminal_share)
+
+
+def selection_keys(cfg: TrainConfig) -> tuple[str, ...]:
+    """The held-out accuracies that select PGP's and SF-PGP's weights, the first finite one counting:
+    PGP the non-terminal strict pairs (``acc_nt``), SF-PGP their success-vs-failure ones (the pairs it
+    learns); then the same over all pairs where the held-out episodes hold no non-terminal pair. With
+    value_pairs "all", the all-pairs accuracy as before issue 28."""
+    own = ("acc",) if cfg.method == "pgp" else ("acc_sf", "acc")
+    if cfg.value_pairs != "nonterminal":
+        return own
+    return tuple(k + "_nt" for k in own) + own
+
+
+def _first_finite(acc: dict[str, float], keys: tuple[str, ...]) -> float:
+    for k in keys:
+        v = acc.get(k, float("nan"))
+        if isinstance(v, (int, float)) and math.isfinite(v):
+            return float(v)
+    return float("nan")
 
 
 def heldout_loss(model: GuideModel, objective: _Objective, cfg: TrainConfig) -> tuple[float, dict[str, float]]:
@@ -453,9 +567,11 @@ def _gradient_step(model: GuideModel, opt: torch.optim.Optimizer, loss: torch.Te
 
 
 def fit(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, objective: _Objective, eval_pairs: Pairs,
-        show_progress: bool, on_non_finite: Callable[[_Best, list], None]) -> tuple[_Best, list[dict[str, float]]]:
+        show_progress: bool, on_non_finite: Callable[[_Best, list], None],
+        eval_nonterminal: Pairs | None = None) -> tuple[_Best, list[dict[str, float]]]:
     """The gradient steps with periodic held-out evaluation and early stopping; returns the best weights
-    and the curve. A non-finite loss calls ``on_non_finite(best, curve)`` (which saves) and raises."""
+    and the curve. A non-finite loss calls ``on_non_finite(best, curve)`` (which saves) and raises.
+    ``eval_nonterminal``: the held-out non-terminal pairs of ``acc_nt`` (the selection's accuracy)."""
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     best, curve, running, start = _Best(model, cfg.patience), [], [], time.perf_counter()
     model.train()
@@ -472,12 +588,12 @@ def fit(model: GuideModel, ds: HistoryBatch, cfg: TrainConfig, objective: _Objec
             if step % cfg.eval_every and step != cfg.steps:
                 continue
             held, held_parts = heldout_loss(model, objective, cfg)
-            acc = pair_accuracy(model, ds, eval_pairs)
+            acc = pair_accuracy(model, ds, eval_pairs, nonterminal=eval_nonterminal)
             score = objective.selection(held_parts, acc)
             curve.append(dict(step=step, train_loss=float(np.mean(running)), heldout_loss=held, selection=score,
                               **acc, **parts, seconds=time.perf_counter() - start))
             running = []
-            bar.update(info=f"held-out loss {held:.3f} acc {acc['acc']:.3f}")
+            bar.update(info=f"held-out loss {held:.3f} acc {acc['acc']:.3f} non-terminal {acc.get('acc_nt', float('nan')):.3f}")
             if best.update(model, score, step):
                 break
     return best, curve
@@ -526,6 +642,16 @@ def fit_policy(model: GuideModel, cfg: TrainConfig, objective: _Objective, show_
                 policy_heldout_loss=best.loss, policy_curve=curve)
 
 
+def heldout_nonterminal_pairs(ds: HistoryBatch, rows: np.ndarray, cfg: TrainConfig) -> Pairs | None:
+    """The fixed held-out PGP pairs without a terminal node (``acc_nt``, every method's yard stick beside
+    ``acc``); None when the held-out episodes have no non-terminal success node."""
+    try:
+        return PairSampler(ds, rows, "pgp", 0.5, np.random.default_rng(cfg.seed + EVAL_NONTERMINAL_SEED),
+                           nonterminal=True).sample(cfg.heldout_pairs)
+    except UserError:
+        return None
+
+
 def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSampler, out_dir: str | Path | None = None,
                 progress: bool = False, action_low=None, action_high=None, dataset_path: str | None = None,
                 policy_filter=None) -> TrainResult:
@@ -541,6 +667,7 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
     # the common yard stick of every method: held-out PGP pairs (all rules)
     eval_pairs = PairSampler(ds, split.heldout, "pgp", 0.5, np.random.default_rng(cfg.seed + EVAL_PAIRS_SEED)).sample(
         cfg.heldout_pairs)
+    eval_nonterminal = heldout_nonterminal_pairs(ds, split.heldout, cfg)
     objective = make_objective(model, ds, cfg, split, action_sampler, rng, gen, policy_filter)
     start = time.perf_counter()
     policy: dict[str, Any] = {}
@@ -552,12 +679,13 @@ def train_model(ds: HistoryBatch, cfg: TrainConfig, action_sampler: ActionSample
         return _save(model, cfg, ds, split.train, out_dir, action_low, action_high, dataset_path, curve, best.step, final,
                      stop, start)
 
-    best, curve = fit(model, ds, cfg, objective, eval_pairs, progress, on_non_finite=lambda b, c: save(b, c))
+    best, curve = fit(model, ds, cfg, objective, eval_pairs, progress, on_non_finite=lambda b, c: save(b, c),
+                      eval_nonterminal=eval_nonterminal)
     model.load_state_dict(best.state)
     model.eval()
     policy.update(fit_policy(model, cfg, objective, progress) if cfg.policy_phase else {})
     best.state = {k: v.clone() for k, v in model.state_dict().items()}  # the selected backbone with its VAE
-    final = pair_accuracy(model, ds, eval_pairs)
+    final = pair_accuracy(model, ds, eval_pairs, nonterminal=eval_nonterminal)
     final["heldout_is_train"] = float(split.heldout_is_train)
     ck = save(best, curve, final)
     return TrainResult(checkpoint=ck, curve=curve, seconds=ck.extra["seconds"], best_step=best.step, heldout=final,
@@ -573,7 +701,8 @@ def _save(model, cfg, ds, train_ids, out_dir, action_low, action_high, dataset_p
     (``checkpoint.is_complete``; ``partB.pipeline`` reuses it), so an earlier model is discarded
     first and the curve is written before the checkpoint: a stop anywhere leaves either the
     new model with its curve or an unfinished folder, never a model beside another model's curve."""
-    calibration = calibrate(model, ds, train_ids, cfg.method, seed=cfg.seed)
+    calibration = calibrate(model, ds, train_ids, cfg.method, seed=cfg.seed,
+                            nonterminal=cfg.value_pairs == "nonterminal")
     seconds = {} if start is None else {"seconds": time.perf_counter() - start}
     dataset_info = dict(ds.meta, summary=ds.summary())
     if dataset_path is not None:
@@ -603,7 +732,8 @@ def plot_curve(curve: list[dict[str, float]], path: str | Path, title: str = "tr
     ax1.set_ylabel("loss")
     ax1.legend()
     ax1.set_title(title)
-    for key, label in (("acc", "all strict pairs"), ("acc_sf", "success vs failure"), ("acc_steps", "fewer steps to goal")):
+    for key, label in (("acc", "all strict pairs"), ("acc_sf", "success vs failure"), ("acc_steps", "fewer steps to goal"),
+                       ("acc_nt", "non-terminal pairs (selection)")):
         ax2.plot(steps, [c.get(key, float("nan")) for c in curve], label=label)
     ax2.axhline(0.5, color="grey", lw=0.8, ls=":")
     ax2.set_xlabel("gradient step")
