@@ -110,8 +110,7 @@ def test_transition1_is_transition_bitwise(domain):
             bystander = np.arange(len(objects(s))) != int(sp[-3])
             pushed = bool((bystander & (objects(sp)[:, X] != objects(s)[:, X]) & (objects(sp)[:, FALLEN] < 0.5)).any())
             kinds.add((int(sp[-3] >= 0), int(sp[-2]), int(sp[-1]), knocked, pushed and a[0] < 0.5))
-    if fast.transition_rule() != 0:                                     # the push rule moves objects aside
-        assert any(k[4] for k in kinds)
+    assert any(k[4] for k in kinds)                                     # the push rule moves objects aside
     statuses = {k[1] for k in kinds}
     assert {RUNNING, SUCCESS, FAILURE} <= statuses or {RUNNING, FAILURE} <= statuses
     assert any(k[3] for k in kinds) and any(k[0] for k in kinds)       # knocked objects, held objects

@@ -10,7 +10,7 @@ operation, so that the results are bitwise those of the reference numpy paths
   (the same separating-axis tests as :mod:`.geometry`, written out per part pair, each stopping at the
   first separating axis). It mirrors the versions of transition.py listed by the sha256 of their code
   (``code_hash``, blind to docstrings, comments and layout): ``TRANSITION_SOURCES``, mirrored whole (the
-  drag rule of commit e571f91), and ``TRANSITION_FUNCTIONS``, whose ``transition`` hands a drag's hits
+  push rule of commit 88b9d14), and ``TRANSITION_FUNCTIONS``, whose ``transition`` hands a drag's hits
   to ``transition._push``: there everything is compiled but a drag that hits an object, which this
   function hands to transition.py itself (so ``_push`` may change freely). ``mirrors_transition()`` says
   whether transition.py is one of them; the model uses this path only then (else the numpy one), so a
@@ -48,20 +48,19 @@ from selflearn.envs.fetch.scene import (FAILURE, FAIL_FELL, FAIL_INFEASIBLE, FAI
                                         FIELDS_PER_OBJECT, GOAL_C, GOAL_HALF, GOAL_TOP, R_FAILURE, R_STEP, R_SUCCESS,
                                         RUNNING, SHELF_TOP, SHELF_X0, SHELF_X1, SHELF_Y, SUCCESS)
 
-#: ``code_hash`` of each transition.py the kernel mirrors whole -> its rule number: 0 = the drag's knocked
-#: objects in the corridor narrowed by -PUSH_MARGIN fall (commit e571f91)
-TRANSITION_SOURCES = {"9764eca49f767587cd202b14384792403e7a1b8ea7ecd0c97ca4508dd2746123": 0,
-                      "e4ecd834d0361016a551642bf1152d285bbbf5792fd91f297ac803ee6cbc95cf": 2}
-#: 2 = ``transition._push`` of commit 88b9d14 compiled too (its first-contact normals by transition.py's own
-#: ``_normals_kernel``): hit objects fall by depth, shift and contact angle, else pushed back, aside, turned
+#: ``code_hash`` of each transition.py the kernel mirrors whole -> its rule number: 2 = ``transition._push``
+#: of commit 88b9d14 compiled too (its first-contact normals by transition.py's own ``_normals_kernel``):
+#: hit objects fall by depth, shift and contact angle, else are pushed back, aside and turned
+TRANSITION_SOURCES = {"e4ecd834d0361016a551642bf1152d285bbbf5792fd91f297ac803ee6cbc95cf": 2}
 #: ``transition_function_hash`` of each ``transition.transition`` whose drag hands its hits to
 #: ``transition._push`` -> rule 1 (``DELEGATE_HITS``): everything compiled except a drag that hits an
 #: object, which goes to transition.py itself (exact whatever ``_push`` does)
 TRANSITION_FUNCTIONS = {"250b1f3db65b9362f9c0c13bdeba5abdc22cf798b769e35ff7494b671bf04be0": 1}
 DELEGATE_HITS = 1
 
+# the scene's numbers by index (slot 8 unused: the corridor margin of a drag rule no longer mirrored)
 _SCENE = np.array([SHELF_X0, SHELF_X1, SHELF_Y, GOAL_C[0], GOAL_C[1], GOAL_HALF, GOAL_TOP, SHELF_TOP,
-                   getattr(_scene, "PUSH_MARGIN", math.nan), R_SUCCESS, R_FAILURE, R_STEP, RUNNING, SUCCESS, FAILURE,
+                   math.nan, R_SUCCESS, R_FAILURE, R_STEP, RUNNING, SUCCESS, FAILURE,
                    FAIL_INFEASIBLE, FAIL_RASH, FAIL_FELL, FAIL_NONTARGET_GOAL, FIELDS_PER_OBJECT]
                   + [getattr(_scene, name, math.nan) for name in ("PUSH_INSIDE", "PUSH_CLEAR", "PUSH_AWAY",
                                                                   "PUSH_REACH", "PUSH_ROUND", "PUSH_X", "PUSH_X0",
@@ -339,11 +338,6 @@ def _transition_kernel(s, a, C, rule, sp):  # pragma: no cover  (compiled)
                     else:
                         sp[9 * m], sp[9 * m + 1], sp[9 * m + 2] = nx, ny, _wrap(yaw - side * C[28] * clear)
                     continue
-                if not (ym >= ylo - C[8] and ym <= yhi + C[8]):  # rule 0: knocked in the corridor, falls
-                    continue
-                if _objects_meet(W[k], W[m], 2.0, 0.0):
-                    sp[9 * m + 8] = 1.0
-                    knocked = True
             fell = fell or knocked
             rash = rash or (knocked and k == 0)
         if got:

@@ -44,7 +44,6 @@ PUSH_ROUND = 0.06     # cylinder (it turns about its axis instead of being carri
 PUSH_X, PUSH_X0 = 1.15, 0.0075   # pushed along -x by PUSH_X x that shift - PUSH_X0 (at least 0),
 PUSH_Y = 0.65         # aside by PUSH_Y x it,
 PUSH_TURN = 6.0       # and turned away from the corridor by PUSH_TURN radians per metre of it
-PUSH_MARGIN = -0.02   # the earlier rule's corridor narrowing (kept for fast.py's mirror of that rule)
 
 # ---- task ----------------------------------------------------------------------------------------
 R_SUCCESS, R_FAILURE, R_STEP = 100.0, -100.0, -1.0
