@@ -385,3 +385,13 @@ def test_a_certain_failure_is_dropped_with_or_without_terminal_outcomes(terminal
     sure, safe = sorted(res.tree.root.children, key=lambda ha: -ha.a[0])
     assert sure.q == -100.0 and safe.q == -101.0 and sure.failures == sure.n > 0 and safe.failures == 0
     assert res.action[0] == 0.0
+
+
+def test_run_episode_without_a_guide_uses_the_domains_random_guide():
+    """run_episode(guide=None) on a fetch domain plans as the `pomcpow` planner does (FetchGuide), not with
+    the model's state-free sampler."""
+    params = POMCPOWParams(sims=5)
+    plain = run_episode("fetch-known", 2, params, n_particles=20, problem_options={"world": "analytic"})
+    guided = run_episode("fetch-known", 2, params, guide=FetchKnownDomain().random_guide(params), n_particles=20,
+                         problem_options={"world": "analytic"})
+    assert np.array_equal(plain.actions, guided.actions) and plain.success == guided.success

@@ -41,6 +41,7 @@ from selflearn.plan.belief import BootstrapFilter, ParticleBelief
 from selflearn.plan.budget import check_particles_memory
 from selflearn.plan.contract import (ContractError, check_action, check_model, check_observation, check_problem,
                                      check_transition, probe_model)
+from selflearn.plan.guide import random_guide
 from selflearn.plan.history import HistoryBatch, executed_episode
 from selflearn.plan.model import ExecutedHistory
 from selflearn.plan.pomcpow import POMCPOW, POMCPOWParams
@@ -171,7 +172,8 @@ def _checked_arguments(domain, seed, params, guide, n_particles, problem_options
 def run_episode(domain, seed: int, params: POMCPOWParams | None = None, guide=None, n_particles: int = 100,
                 record: bool = False, keep_beliefs: bool = False, problem_options: dict[str, Any] | None = None,
                 filter_options: dict[str, Any] | None = None, keep_trees: bool = False) -> EpisodeResult:
-    """One seeded episode on ``domain`` with POMCPOW(``params``, ``guide``; default: unguided).
+    """One seeded episode on ``domain`` with POMCPOW(``params``, ``guide``; default: unguided, with the
+    domain's own random guide where it offers one, as the ``pomcpow`` planner).
 
     ``record``: every simulated history in ``result.simulated``; ``keep_beliefs``: b_0 .. b_T in
     ``result.beliefs``; ``keep_trees``: each step's search tree in ``result.extra["trees"]``.
@@ -206,6 +208,8 @@ def _run(domain, seed, params, guide, n_particles, record, keep_beliefs, problem
     model, s = _sample_checked(domain, seed, rng_problem, problem_options)
     check_particles_memory(n_particles, model.state_dim, model.obs_dim, "n_particles (--particles)",
                            kept_beliefs=model.horizon + 1 if keep_beliefs else 0)
+    if guide is None:                 # unguided POMCPOW as the "pomcpow" planner is: the domain's own random
+        guide = random_guide(domain, params, None)   # guide where it has one (object fetching), else uniform
     planner = POMCPOW(params, guide)
     pf = BootstrapFilter(model, n_particles, **filter_options)
     world = model.world(s) if hasattr(model, "world") else None   # a world that executes, if the model has one
