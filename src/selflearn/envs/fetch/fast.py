@@ -252,6 +252,37 @@ def _wrap(a):  # pragma: no cover  (compiled)
 
 # ---- the transition ------------------------------------------------------------------------------
 @njit(cache=True)
+def _on_top(Wm, px, py):  # pragma: no cover  (compiled)
+    """Whether (px, py) lies on the top face of a valid part of one object's parts Wm (2, 8)."""
+    for j in range(2):
+        P = Wm[j]
+        dx, dy = px - P[0], py - P[1]
+        lx, ly = dx * P[2] + dy * P[3], -dx * P[3] + dy * P[2]
+        if P[6] > 0.5:
+            inside = lx * lx + ly * ly <= P[4] * P[4]
+        else:
+            inside = abs(lx) <= P[4] and abs(ly) <= P[5]
+        if inside and P[7] > 0.5:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _place_blocked(Ph, W, s, h, y, C):  # pragma: no cover  (compiled)
+    """Whether the held object h's footprint Ph (2, 8), placed at world y, meets a present object (parts W)
+    or the back plate: the PLACE rule of transition.py."""
+    n = W.shape[0]
+    for m in range(n):
+        if s[9 * m + 8] < 0.5 and m != h and _objects_meet(Ph, W[m], 0.0, 0.0):
+            return True
+    xmax = -np.inf
+    for j in range(2):
+        if Ph[j, 7] > 0.5:
+            xmax = max(xmax, Ph[j, 0] + _half_width(Ph[j], 1.0, 0.0))
+    return xmax > C[1] and abs(y) <= C[2]
+
+
+@njit(cache=True)
 def _transition_kernel(s, a, C, rule, sp):  # pragma: no cover  (compiled)
     """transition.transition of one state s and action a into sp, with the drag rule ``rule``
     (``TRANSITION_SOURCES``); returns the reward (the rules: transition.py), NaN when the rule hands
@@ -277,20 +308,7 @@ def _transition_kernel(s, a, C, rule, sp):  # pragma: no cover  (compiled)
         px, py = a[1], a[2]
         k = -1
         for m in range(n):
-            if not present[m]:
-                continue
-            on = False
-            for j in range(2):
-                P = W[m, j]
-                dx, dy = px - P[0], py - P[1]
-                lx, ly = dx * P[2] + dy * P[3], -dx * P[3] + dy * P[2]
-                if P[6] > 0.5:
-                    inside = lx * lx + ly * ly <= P[4] * P[4]
-                else:
-                    inside = abs(lx) <= P[4] and abs(ly) <= P[5]
-                if inside and P[7] > 0.5:
-                    on = True
-            if on:
+            if present[m] and _on_top(W[m], px, py):
                 k = m
                 break
         got = k >= 0
@@ -348,17 +366,7 @@ def _transition_kernel(s, a, C, rule, sp):  # pragma: no cover  (compiled)
         newyaw = _wrap(s[9 * h + 2] + a[3])
         Ph = np.empty((1, 2, 8))
         _parts(s, h, newx, newy, newyaw, Ph, 0)
-        overlap = False
-        for m in range(n):
-            if present[m] and _objects_meet(Ph[0], W[m], 0.0, 0.0):
-                overlap = True
-                break
-        xmax = -np.inf
-        for j in range(2):
-            if Ph[0, j, 7] > 0.5:
-                xmax = max(xmax, Ph[0, j, 0] + _half_width(Ph[0, j], 1.0, 0.0))
-        back = xmax > C[1] and abs(newy) <= C[2]
-        if overlap or back:
+        if _place_blocked(Ph[0], W, s, h, newy, C):
             infeasible = True
         else:
             sp[9 * h], sp[9 * h + 1], sp[9 * h + 2] = newx, newy, newyaw
@@ -417,19 +425,7 @@ def _place_ok_kernel(s, A, C, out):  # pragma: no cover  (compiled)
     for i in range(A.shape[0]):
         x, y = A[i, 1], A[i, 2]
         _parts(s, h, x, y, _wrap(s[9 * h + 2] + A[i, 3]), Ph, 0)
-        ok = True
-        for m in range(n):
-            if s[9 * m + 8] < 0.5 and m != h and _objects_meet(Ph[0], W[m], 0.0, 0.0):
-                ok = False
-                break
-        if ok:
-            xmax = -np.inf
-            for j in range(2):
-                if Ph[0, j, 7] > 0.5:
-                    xmax = max(xmax, Ph[0, j, 0] + _half_width(Ph[0, j], 1.0, 0.0))
-            if xmax > C[1] and abs(y) <= C[2]:
-                ok = False
-        out[i] = ok
+        out[i] = not _place_blocked(Ph[0], W, s, h, y, C)
 
 
 def place_feasible(s: np.ndarray, A: np.ndarray) -> np.ndarray:
@@ -451,18 +447,7 @@ def _covered_kernel(s, k, x, y, C):  # pragma: no cover  (compiled)
         if m == k or m == h or not s[9 * m + 8] < 0.5:
             continue
         _parts(s, m, s[9 * m], s[9 * m + 1], s[9 * m + 2], W, 0)
-        on = False
-        for j in range(2):
-            P = W[0, j]
-            dx, dy = x - P[0], y - P[1]
-            lx, ly = dx * P[2] + dy * P[3], -dx * P[3] + dy * P[2]
-            if P[6] > 0.5:
-                inside = lx * lx + ly * ly <= P[4] * P[4]
-            else:
-                inside = abs(lx) <= P[4] and abs(ly) <= P[5]
-            if inside and P[7] > 0.5:
-                on = True
-        if on:
+        if _on_top(W[0], x, y):
             tm = (C[6] if _support(s[9 * m], s[9 * m + 1], C) == 1 else C[7]) + 2 * s[9 * m + 6]
             if tm >= tk:
                 return True
