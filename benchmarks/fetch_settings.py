@@ -1,0 +1,70 @@
+"""The two fetch settings beyond the reference, measured on validation seeds (docs/fetching.md, deviations).
+
+    python benchmarks/fetch_settings.py [--domain fetch-known] [--episodes 50] [--first-seed 10000] [--sims 100]
+
+Unguided POMCPOW with the domain's defaults, executed in MuJoCo, on validation seeds (10000 onward: the
+committed sweep evaluates on 0-99, which nothing here touches), in four variants on the same paired seeds:
+the reference's rules, the PICK margin alone (``guide.PICK_MARGIN`` = 1.5 cm against 0), ``terminal_outcomes``
+alone, and both (the shipped defaults). Prints success, the infeasible endings and every ending per variant,
+and the paired success difference of each variant against the reference's rules (McNemar).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+
+VARIANTS = {"reference rules": (0.0, False), "PICK margin only": (None, False),
+            "terminal_outcomes only": (0.0, True), "both (the defaults)": (None, True)}
+
+
+def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None, terminal: bool) -> list[str]:
+    from selflearn.envs.fetch import guide
+    from selflearn.partB.evaluator import domain_params
+    from selflearn.partB.fetch_report import ending
+    from selflearn.plan import get_domain
+    from selflearn.plan.episode import run_episode
+
+    shipped = guide.PICK_MARGIN
+    guide.PICK_MARGIN = shipped if margin is None else margin
+    try:
+        domain = get_domain(domain_name)
+        params = domain_params(domain_name, {"terminal_outcomes": terminal}, sims)
+        return [ending({"path": run_episode(domain, s, params, domain.random_guide(params)).states.tolist()})
+                for s in seeds]
+    finally:
+        guide.PICK_MARGIN = shipped
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--domain", default="fetch-known", choices=["fetch-known", "fetch-unknown"])
+    ap.add_argument("--episodes", type=int, default=50)
+    ap.add_argument("--first-seed", type=int, default=10000)
+    ap.add_argument("--sims", type=int, default=100)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    from selflearn.runs.stats import mcnemar_exact
+
+    seeds = range(args.first_seed, args.first_seed + args.episodes)
+    ends = {name: run_variant(args.domain, seeds, args.sims, m, t) for name, (m, t) in VARIANTS.items()}
+    base = [e == "success" for e in ends["reference rules"]]
+    print(f"{args.domain}: unguided POMCPOW at {args.sims} simulations, seeds {seeds.start}-{seeds.stop - 1}, MuJoCo")
+    print("| variant | success | infeasible endings | endings | vs reference rules (paired) |")
+    print("|---|---|---|---|---|")
+    out = {}
+    for name, e in ends.items():
+        won = [x == "success" for x in e]
+        m = mcnemar_exact(won, base)
+        n = len(e)
+        print(f"| {name} | {100 * sum(won) / n:.0f} % | {100 * e.count('infeasible') / n:.0f} % | "
+              f"{dict(Counter(e))} | {100 * (sum(won) - sum(base)) / n:+.0f} points, {m.text()} |")
+        out[name] = dict(Counter(e))
+    if args.json:
+        print(json.dumps({"domain": args.domain, "seeds": [seeds.start, seeds.stop - 1], "sims": args.sims,
+                          "endings": out}))
+
+
+if __name__ == "__main__":
+    main()
