@@ -63,3 +63,14 @@ def test_page_lists_every_budget_and_only_its_domain(tmp_path):
     other = sweep_markdown(stored, "fetch-unknown")
     assert "| 100 | 1 | 100 [" in other and "| 400 |" not in other
     assert plot_sweep_page(stored, "fetch-known", tmp_path / "u.png").stat().st_size > 0
+
+
+def test_a_missing_store_is_one_error_line_and_status_2(tmp_path):
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "selflearn.partB.fetch_report", str(tmp_path / "none.sqlite"), "--sweep"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "does not exist" in lines[0] and "Traceback" not in out.stderr

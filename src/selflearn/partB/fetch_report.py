@@ -297,4 +297,12 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    from selflearn.core.errors import UserError
+
+    try:
+        main()
+    except UserError as exc:                  # bad input: one line and status 2, as the selflearn command
+        print(f"fetch_report: error: {exc}", file=sys.stderr)
+        sys.exit(2)
