@@ -287,3 +287,25 @@ def test_the_probe_runs_on_a_toy_fetch_model(tmp_path):
     assert r["hand_full_points"] == 0 or (math.isfinite(r["spread_cm"]) and 0 <= r["feasible_share"] <= 1)
     text = probe.report(r)
     assert "x/y spread" in text and "AUC of V" in text and "non-terminal" in text
+
+
+def test_selflearn_plan_gives_the_learned_planners_their_own_settings(monkeypatch):
+    """``selflearn plan --planner pgp`` on a fetching domain searches with c = 5 as the pipeline's evaluation
+    does (``evaluator.PLANNER_PARAMS``), unguided POMCPOW with the domain's c = 100, and ``--param`` wins."""
+    from typer.testing import CliRunner
+
+    from selflearn.cli.app import app
+    from selflearn.partB import evaluator as P
+
+    assert "c=5.0" in P.domain_defaults("fetch-known", "pgp") and "c=100.0" in P.domain_defaults("fetch-known")
+    seen = []
+
+    def stop(domain, planner, budgets, episodes, seed, params, *rest):
+        seen.append((planner, params.c))
+        raise SystemExit(0)
+
+    monkeypatch.setattr(P, "plan_configs", stop)
+    runner = CliRunner()
+    for planner, extra in (("pgp", []), ("sf-pgp", []), ("pomcpow", []), ("pgp", ["--param", "c=7"])):
+        runner.invoke(app, ["plan", "--domain", "fetch-unknown", "--planner", planner, "--sims", "10", *extra])
+    assert seen == [("pgp", 5.0), ("sf-pgp", 5.0), ("pomcpow", 100.0), ("pgp", 7.0)]

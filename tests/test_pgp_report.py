@@ -53,3 +53,22 @@ def test_the_report_draws_its_trajectories_from_the_stored_episodes(tmp_path, mo
         names = pgp_report._trajectory_figures(tmp_path, cfg, store, configs)
     assert names == ["trajectory_pomcpow_seed0.png", "trajectory_pomcpow_seed1.png"]
     assert all((tmp_path / n).stat().st_size > 10_000 for n in names)
+
+
+def test_the_training_paragraph_says_on_which_pairs_the_models_were_selected(tmp_path):
+    """The report describes the selection the models' training recorded: non-terminal pairs (issue 28),
+    all strict pairs for models trained before (no ``value_pairs`` recorded)."""
+    from selflearn.partB.report import _training_lines
+
+    def info(method, **kw):
+        return dict(method=method, episodes=10, seconds=1.0, heldout={"acc": 0.7}, **kw)
+
+    now = "\n".join(_training_lines(tmp_path, {"pgp": info("pgp", value_pairs="nonterminal"),
+                                               "sf-pgp": info("sf-pgp", value_pairs="nonterminal"),
+                                               "igp": info("igp", value_pairs="nonterminal")}))
+    assert "neither node ends its history" in now and "all strict pairs;" not in now
+    before = "\n".join(_training_lines(tmp_path, {"pgp": info("pgp"), "igp": info("igp")}))
+    assert "PGP: accuracy on all strict pairs; SF-PGP" in before and "neither node" not in before
+    mixed = "\n".join(_training_lines(tmp_path, {"pgp": info("pgp", value_pairs="all"),
+                                                 "sf-pgp": info("sf-pgp", value_pairs="nonterminal")}))
+    assert "selected on different pairs: pgp all, sf-pgp nonterminal" in mixed

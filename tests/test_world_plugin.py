@@ -284,3 +284,30 @@ def test_the_documented_example_runs(tmp_path, capsys, monkeypatch):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out["episodes"] == 1 and out["failed"] == 0
     sys.modules.pop("myrobot", None)
+
+
+def test_pgp_collect_runs_in_a_world_of_ones_own_and_records_it(toy, tmp_path, capsys):
+    """``selflearn pgp collect --world module:Class`` collects its histories from episodes executed in the
+    user's world; the dataset's meta records the world; a bad world is one line and exit 2 before anything."""
+    from selflearn.cli import main
+    from selflearn.plan.history import HistoryBatch
+
+    out = tmp_path / "h.npz"
+    main(["pgp", "collect", "--domain", "fetch-known", "--episodes", "1", "--sims", "3", "--particles", "20",
+          "--seed", "3", "--out", str(out), "--world", f"{MODULE}:AnalyticSim"])
+    ds = HistoryBatch.load(out)
+    assert ds.meta["problem_options"] == {"world": f"{MODULE}:AnalyticSim"}
+    assert ds.executed.sum() == 1 and len(ds) > 1
+    ref = _run_collected(tmp_path / "a.npz", "analytic")                 # the same episode as the analytic world
+    assert np.array_equal(ds.select(ds.executed).actions, ref.select(ref.executed).actions)
+    with pytest.raises(SystemExit) as bad:
+        main(["pgp", "collect", "--domain", "fetch-known", "--episodes", "1", "--out", str(tmp_path / "b.npz"),
+              "--world", f"{MODULE}:Nope"])
+    assert bad.value.code == 2 and f"module '{MODULE}' has no 'Nope'" in capsys.readouterr().err
+    assert not (tmp_path / "b.npz").exists()
+
+
+def _run_collected(path, world):
+    from selflearn.partB.pipeline import collect
+
+    return collect(path, 1, 3, 3, domain="fetch-known", n_particles=20, progress=False, world=world)

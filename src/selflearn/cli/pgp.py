@@ -1,6 +1,6 @@
 """``selflearn pgp ...``: Part B learning (PGP, SF-PGP, IGP), issue 6.
 
-    selflearn pgp collect --episodes 100 --out results/pgp/data/histories.npz [--sims 100] [--workers 2]
+    selflearn pgp collect --episodes 100 --out results/pgp/data/histories.npz [--sims 100] [--workers 2] [--world W]
     selflearn pgp train --data results/pgp/data/histories.npz --method all --out results/pgp/models [--steps N]
     selflearn pgp run [--out results/pgp] [--workers 2] [--quick]      # the whole pipeline with defaults
     selflearn plan --planner pgp --model results/pgp/models --sims 10 --episodes 100
@@ -79,6 +79,8 @@ def collect_cmd(
     param: list[str] = typer.Option([], "--param", "-p", help="POMCPOW parameter NAME=VALUE"),
     hint: bool = typer.Option(False, "--hint", help="the reference's first-step action hint"),
     keep_failures: float = typer.Option(1.0, "--keep-failures", help="share of failure histories kept (bounds large files)"),
+    world: str = typer.Option(None, "--world", help="where executed actions run: mujoco (fetch domains' default), "
+                                                    "analytic, or module:Class, a world of your own (a real robot)"),
 ) -> None:
     """Run unguided POMCPOW episodes and save every simulated history and executed episode."""
     from selflearn.partB.pipeline import PARTS, collect
@@ -88,8 +90,8 @@ def collect_cmd(
     check_output(out, "--out dataset", DATASET, want="file", beside=PARTS)
 
     ds = collect(out, episodes, sims, seed, workers, domain, _params(param, hint), n_particles=particles,
-                 keep_failures=keep_failures,
-                 ray_address=ray_address, progress=True, overwrite=False, what="--out dataset")
+                 keep_failures=keep_failures, ray_address=ray_address, progress=True, overwrite=False,
+                 what="--out dataset", world=world)
     typer.echo(f"wrote {out}: {json.dumps(ds.summary())}, {ds.memory()}")
 
 

@@ -133,7 +133,7 @@ def plan(
     budgets = parse_sims(sims)
     if plot is not None:
         check_output_dir(plot, "--plot")
-    params = P.parse_params(P.domain_defaults(domain) + list(param) + (["first_step_hint=1"] if hint else []))
+    params = P.parse_params(P.domain_defaults(domain, planner) + list(param) + (["first_step_hint=1"] if hint else []))
     configs = P.plan_configs(domain, planner, budgets, episodes, seed, params,
                              None if model is None else str(model), particles, world)
     executor = make_executor(workers, ray_address)

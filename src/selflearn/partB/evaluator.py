@@ -210,10 +210,21 @@ def domain_params(domain: str, params: dict[str, Any] | None = None, sims: int |
     return parse_params(with_domain_defaults(domain, params), sims)
 
 
-def domain_defaults(domain: str) -> list[str]:
-    """The domain's own POMCPOW settings (registry info ``pomcpow_defaults``) as NAME=VALUE pairs, to be
-    given before the user's ``--param`` pairs (which override them); [] for a domain without any."""
-    defaults = DOMAINS.get(domain).info.get("pomcpow_defaults") or {}
+#: POMCPOW settings of single planners over their domain's own (``pomcpow_defaults``), per domain: on the
+#: object-fetching domains PGP and SF-PGP search with c = 5, the reference's exploration constant for
+#: preference guidance (SPEC B.10: c = 100 with value guidance, 5 with preference guidance; issue 28 item
+#: 3), while unguided POMCPOW and IGP (a value regressed on 0/1 outcomes) keep the domain's c = 100. The
+#: user's ``--param`` pairs win over both. Light-dark has none: every planner searches with its c = 10.
+PLANNER_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
+    domain: {"pgp": {"c": 5.0}, "sf-pgp": {"c": 5.0}} for domain in ("fetch-known", "fetch-unknown")}
+
+
+def domain_defaults(domain: str, planner: str | None = None) -> list[str]:
+    """The domain's own POMCPOW settings (registry info ``pomcpow_defaults``), then ``planner``'s on that
+    domain (``PLANNER_PARAMS``), as NAME=VALUE pairs, to be given before the user's ``--param`` pairs
+    (which override them); [] for a domain and planner without any."""
+    defaults = {**(DOMAINS.get(domain).info.get("pomcpow_defaults") or {}),
+                **PLANNER_PARAMS.get(domain, {}).get(planner, {})}
     return [f"{k}={v}" for k, v in defaults.items()]
 
 
@@ -291,7 +302,8 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
 
 
 def check_collection(domain: str, episodes: int, sims: int, seed: int, n_particles: int = DEFAULT_PARTICLES,
-                     params: dict[str, Any] | None = None) -> POMCPOWParams:
+                     params: dict[str, Any] | None = None,
+                     problem_options: dict[str, Any] | None = None) -> POMCPOWParams:
     """Refuse a collection (``selflearn pgp collect``: unguided POMCPOW, every history recorded) before it
     starts: its budgets (at most 10^6 episodes, 10^7 simulations per step, a search tree and a particle
     filter that fit in memory) and the first episode's problem against the model protocol (``check_run``).
@@ -300,7 +312,7 @@ def check_collection(domain: str, episodes: int, sims: int, seed: int, n_particl
     check_whole(n_particles, "--particles")
     check_seed(seed, "--seed", count=episodes)
     p = domain_params(domain, params, check_whole(sims, "--sims"))
-    check_run(domain, "pomcpow", None, p, [p.sims], seed, n_particles, keeps_beliefs=False)
+    check_run(domain, "pomcpow", None, p, [p.sims], seed, n_particles, problem_options, keeps_beliefs=False)
     return p
 
 

@@ -54,13 +54,9 @@ EVAL_SIMS = (1, 10, 20, 40, 60, 80, 100)
 #: the planners of the paper's comparison
 PLANNERS = ("pomcpow", "igp", "sf-pgp", "pgp")
 COLLECT_SEED = 100_000
-#: POMCPOW settings of single planners over their domain's own (``pomcpow_defaults``), per domain: on the
-#: object-fetching domains PGP and SF-PGP search with c = 5, the reference's exploration constant for
-#: preference guidance (SPEC B.10: c = 100 with value guidance, 5 with preference guidance; issue 28 item
-#: 3), while unguided POMCPOW and IGP (a value regressed on 0/1 outcomes) keep the domain's c = 100. The
-#: user's ``--param`` pairs win over both. Light-dark has none: every planner searches with its c = 10.
-PLANNER_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
-    domain: {"pgp": {"c": 5.0}, "sf-pgp": {"c": 5.0}} for domain in ("fetch-known", "fetch-unknown")}
+#: the settings of single planners over their domain's own: c = 5 for PGP and SF-PGP on the fetching
+#: domains (``evaluator.PLANNER_PARAMS``, which ``selflearn plan`` uses too)
+PLANNER_PARAMS = planning.PLANNER_PARAMS
 
 
 def planner_params(domain: str, planner: str, params: dict[str, Any] | None = None) -> planning.POMCPOWParams:
@@ -81,10 +77,12 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
             domain: str = "lightdark", params: dict[str, Any] | None = None,
             n_particles: int = planning.DEFAULT_PARTICLES, keep_failures: float = 1.0,
             ray_address: str | None = None, progress: bool = True, overwrite: bool = True,
-            what: str = "dataset file") -> HistoryBatch:
+            what: str = "dataset file", world: str | None = None) -> HistoryBatch:
     """Run ``episodes`` unguided POMCPOW episodes (seeds ``seed + i``) on the executor and save their
     histories (executed and simulated) as one file. Results come back in any order and are joined in
-    seed order, so the file does not depend on the number of workers.
+    seed order, so the file does not depend on the number of workers. The executed actions run in
+    ``world`` (``evaluator.world_options``: the domain's default, ``analytic``, or a user's
+    ``module:Class``), which the dataset's meta records (``problem_options``) where it is not the default.
 
     Every finished episode is kept at once in ``OUT.parts/`` (one file per seed, beside the output): an
     interrupted collection loses nothing, and the same call again collects only the missing seeds, then
@@ -98,7 +96,8 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
     must be a folder or absent."""
     for flag, n in (("--episodes", episodes), ("--sims", sims), ("--particles", n_particles), ("--workers", workers)):
         check_whole(n, flag)
-    planning.check_collection(domain, episodes, sims, seed, n_particles, params)  # budgets, the domain's protocol
+    problem = planning.world_options(domain, world)
+    planning.check_collection(domain, episodes, sims, seed, n_particles, params, problem)  # budgets, protocol
     check_seed(seed, "--seed", count=episodes)
     planning.check_keep_failures(keep_failures)
     fix = "; choose another path or remove it"
@@ -106,7 +105,7 @@ def collect(out_path: str | Path, episodes: int, sims: int = 100, seed: int = CO
     p = planning.domain_params(domain, params, sims)
     model, _ = get_domain(domain).sample_problem(np.random.default_rng(0))
     settings = dict(domain=domain, planner="pomcpow", params=p.to_dict(), n_particles=n_particles,
-                    keep_failures=keep_failures)
+                    keep_failures=keep_failures) | ({"problem_options": problem} if problem else {})
     with claim_output(out_path, what, DATASET, want="file", overwrite=overwrite, fix=fix, beside=PARTS):
         parts = CollectionParts(Path(out_path), settings)
         image = tuple(getattr(model, "observation_image", ()) or ())
@@ -246,7 +245,7 @@ def train_job(config: dict[str, Any]) -> dict[str, Any]:
                 config.get("seed", 0), progress=False, dataset_path=config["data"])
     return dict(dir=config["out"], method=config["method"], episodes=config["episodes"], best_step=res.best_step,
                 heldout=res.heldout, seconds=res.seconds, steps_cap=res.checkpoint.train["steps"],
-                steps_run=res.steps_run, stopped_early=res.stopped_early, **res.policy)
+                value_pairs=res.checkpoint.train.get("value_pairs", "all"), steps_run=res.steps_run, stopped_early=res.stopped_early, **res.policy)
 
 
 def _train_parallel(configs: list[dict[str, Any]], workers: int, ray_address: str | None,

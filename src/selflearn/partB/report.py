@@ -193,6 +193,20 @@ def _stopping(info: dict[str, Any]) -> tuple[str, str, str]:
             "n/a" if fired is None else ("yes" if fired else "no (reached the cap)"))
 
 
+def _selection_text(train_info: dict[str, Any]) -> str:
+    """How PGP's and SF-PGP's weights were selected, as their training recorded (``value_pairs``; a model
+    trained before issue 28 records none and was selected on all pairs)."""
+    pairs = {info.get("value_pairs", "all") for info in train_info.values() if info.get("method") != "igp"}
+    if pairs == {"nonterminal"}:
+        return ("PGP: accuracy on the strict pairs in which neither node ends its history, the nodes the search "
+                "asks V about (`acc_nt`; all strict pairs where the held-out episodes hold none); SF-PGP: on its "
+                "success-vs-failure pairs, the non-terminal ones first likewise")
+    if pairs <= {"all"}:
+        return "PGP: accuracy on all strict pairs; SF-PGP: on its success-vs-failure pairs"
+    return ("PGP and SF-PGP models selected on different pairs: " + ", ".join(
+        f"{k} {info.get('value_pairs', 'all')}" for k, info in sorted(train_info.items()) if info.get("method") != "igp"))
+
+
 def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
     lines = ["## Training", "", "| model | data episodes | seconds | step cap | steps run | early stopping fired | best step "
              "| held-out acc (all) | success vs failure | fewer steps | policy phase: best step / run |",
@@ -209,8 +223,8 @@ def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
                         else " | off |"))
     lines += ["", "Held-out accuracy: share of held-out PGP preference pairs (whole planning episodes held out) that V "
               "orders correctly; IGP's regressed value is scored on the same pairs. Early stopping: every 100 steps "
-              "the selection score is measured on held-out episodes (PGP: accuracy on all strict pairs; SF-PGP: on "
-              "its success-vs-failure pairs; IGP: held-out value loss); training stops after 5 evaluations without "
+              f"the selection score is measured on held-out episodes ({_selection_text(train_info)}; IGP: held-out "
+              "value loss); training stops after 5 evaluations without "
               "improvement and keeps the best step's weights. Policy phase: then the VAE alone trains on the frozen "
               "selected backbone and heads, its held-out loss measured every 100 steps, until 5 evaluations "
               "without improvement; its best weights are kept (`selflearn.pgp.train.fit_policy`).", ""]
