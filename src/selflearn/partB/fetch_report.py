@@ -19,6 +19,8 @@ configs (``selflearn pgp run`` puts it into its report on the fetching domains).
 (success with its 95 % Wilson interval, steps, planning seconds per step, simulations per second), the
 endings table, and the checks of the targets at 100 simulations (success, infeasible endings, rash
 fetches), each computed from the stored episodes, so that the committed store regenerates the page.
+``--causes`` adds why the infeasible endings at 100 simulations happened (``selflearn.partB.fetch_causes``:
+the episodes replayed, each failed action classified against the true scene and the belief).
 """
 
 from __future__ import annotations
@@ -211,8 +213,10 @@ def sweep_checks(stored: list[dict[str, Any]], domain: str, planner: str = "pomc
     return out
 
 
-def sweep_markdown(stored: list[dict[str, Any]], domain: str, note: str = "", planner: str = "pomcpow") -> str:
-    """The page ``--sweep`` writes: the budget table, the endings table and the checks, from the store."""
+def sweep_markdown(stored: list[dict[str, Any]], domain: str, note: str = "", planner: str = "pomcpow",
+                   causes: dict[str, Any] | None = None) -> str:
+    """The page ``--sweep`` writes: the budget table, the endings table and the checks, from the store, and
+    with ``causes`` (``fetch_causes.analyse`` of the same rows) why the infeasible endings happened."""
     rows = [r for r in outcome_rows(stored, domain) if r["planner"] == planner]
     by_budget: dict[int, list[dict[str, Any]]] = defaultdict(list)
     for r in stored:
@@ -234,6 +238,14 @@ def sweep_markdown(stored: list[dict[str, Any]], domain: str, note: str = "", pl
               "*rash fetch*: an object fell while the target was dragged out; *out of actions*: 8 actions "
               "without success or failure.", "", format_outcomes(rows), "", "## The targets", ""]
     lines += [f"- {c}" for c in sweep_checks(stored, domain, planner)]
+    if causes is not None:
+        from selflearn.partB.fetch_causes import markdown as causes_markdown
+
+        lines += ["", f"## Why the infeasible endings, at {causes['sims']} simulations per step", "",
+                  "Each episode that ended in an infeasible action, replayed with its stored settings (the same "
+                  "episode), its failed action classified against the true scene and the belief the planner had "
+                  "(`python -m selflearn.partB.fetch_causes`, whose docstring defines the classes):", ""]
+        lines += causes_markdown(causes)
     lines += ["", "![sweep](unguided.png)", ""]
     return "\n".join(lines)
 
@@ -273,13 +285,20 @@ def main() -> None:
     ap.add_argument("--claims", default="", help="budgets (comma list) at which to print the paired claims")
     ap.add_argument("--sweep", action="store_true", help="write OUT/unguided.md and OUT/unguided.png (unguided POMCPOW)")
     ap.add_argument("--note", default="", help="a line under the sweep page's title (machine, date, command)")
+    ap.add_argument("--causes", action="store_true", help="with --sweep: replay the episodes that ended in an "
+                                                          "infeasible action at 100 simulations and classify why")
     args = ap.parse_args()
     with ResultsStore(args.store, readonly=True) as st:
         stored = st.rows("plan_episode")
     if args.sweep:
         from selflearn.core.fileio import atomic_write_text
 
-        page = sweep_markdown(stored, args.domain, args.note)
+        causes = None
+        if args.causes:
+            from selflearn.partB.fetch_causes import analyse
+
+            causes = analyse(stored, args.domain, TARGET_SIMS)
+        page = sweep_markdown(stored, args.domain, args.note, causes=causes)
         print(page)
         if args.out:
             atomic_write_text(Path(args.out) / "unguided.md", page)
