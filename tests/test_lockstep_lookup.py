@@ -66,15 +66,21 @@ def test_a_tie_at_the_cap_is_broken_by_episodes_to_solve_not_time():
     assert e["difference"]["criterion"] == "episodes_to_solve"
 
 
-def test_only_the_lookup_setting_competes():
-    """Batch-size study and exploration study cells never enter the table (no best-of-many draws)."""
+def test_each_candidate_competes_at_its_best_setting_chosen_on_the_selection_seeds():
+    """The paper's section 5.3.4 tunes batch size and exploration per problem: each (method, memory) enters
+    at its best measured setting on seeds 0-2; a setting that is best only on the other seeds is not chosen."""
     rows = [bit_row("dqn", "expr", "shaped", s, 6) for s in range(3)]
-    rows += [bit_row("dqn", "pprop", "shaped", s, 20, batch=128) for s in range(3)]   # batch study: ignored
+    rows += [bit_row("dqn", "pprop", "shaped", s, 20, batch=128) for s in range(3)]   # its best batch: it wins
+    rows += [bit_row("dqn", "pprop", "shaped", s, 3) for s in range(3)]
+    rows += [bit_row("dqn", "pprop", "shaped", s, 29, batch=32) for s in range(3, 6)]  # confirmation seeds only
     rows += [pend_row("ddpg", "expr", "shaped", s, -150.0, exploration="ou") for s in range(3)]
     rows += [pend_row("ddpg", "expr", "shaped", s, -400.0) for s in range(3)]
     doc = L.document(rows, "s", None, None)
-    assert cell(doc, "discrete", "discrete", "shaped")["winner"]["memory"] == "EXPR"
-    assert cell(doc, "continuous", "continuous", "shaped")["winner"]["exploration"] == "EGC"
+    w = cell(doc, "discrete", "discrete", "shaped")["winner"]
+    assert (w["memory"], w["batch_size"], w["setting_choices"]) == ("PPROP", 128, 2)
+    w = cell(doc, "continuous", "continuous", "shaped")["winner"]
+    assert (w["exploration"], w["batch_size"]) == ("OU", 64)
+    assert doc["cells"]["discrete/discrete/shaped"][0]["batch_size"] == 128          # what selflearn auto reads
 
 
 def test_claims_are_paired_over_seeds():
@@ -163,7 +169,7 @@ def test_timing_cell_trains_one_agent_alone():
     assert r["env_steps"] == 300 and r["train_seconds"] > 0 and np.isclose(r["ms_per_step"], 1000 * r["train_seconds"] / 300)
 
 
-def test_within_noise_is_the_shared_verdict_rule_not_the_interval_alone():
+def test_within_noise_until_the_confirmation_seeds_can_show_more():
     def doc_for(seeds):
         rows = []
         for s in range(seeds):
@@ -171,10 +177,13 @@ def test_within_noise_is_the_shared_verdict_rule_not_the_interval_alone():
             rows.append(bit_row("ddqn", "expr", "shaped", s, 8))
         return cell(L.document(rows, "t.sqlite", "paper-faithful", seeds), "discrete", "discrete", "shaped")
     three = doc_for(3)
-    assert three["difference"]["low"] > 0, "the bootstrap interval alone excludes 0 ..."
-    assert three["within_noise"], "... but with 3 seeds the sign-flip p is 0.25: within noise"
-    six = doc_for(6)
-    assert six["difference"]["low"] > 0 and six["difference"]["p_value"] < 0.05 and not six["within_noise"]
+    assert three["difference"]["low"] > 0 and three["difference"]["sample"] == "selection", "in sample ..."
+    assert three["within_noise"] and three["min_attainable_p"] == 0.25, "... and with 3 seeds p >= 0.25"
+    six = doc_for(6)  # 3 confirmation seeds: still p >= 0.25
+    assert six["difference"]["sample"] == "confirmation" and six["within_noise"]
+    ten = doc_for(10)  # 7 confirmation seeds: p = 2 / 128
+    d = ten["difference"]
+    assert d["seeds"] == 7 and d["low"] > 0 and d["p_value"] < 0.05 and not ten["within_noise"] and ten["lead_confirmed"]
 
 
 def test_the_time_target_is_judged_on_the_groups_wall_time_over_two_workers():

@@ -35,13 +35,13 @@ ROWS = [
     # not by the shorter training time (DDQN+PPROP's)
     bit("ddqn", "pprop", "shaped", 9, 0.8, 2.0, eps=8),
     bit("dqn", "expr", "shaped", 9, 0.8, 40.0, eps=5),
-    # ... and settings off the lookup setting never compete, however good (the batch-size study)
+    # ... and a candidate competes at its best setting (PRANK at batch 128, not 16), still behind both
     bit("dqn", "prank", "shaped", 2, 0.2, 1.0, batch=16),
-    bit("dqn", "prank", "shaped", 12, 0.9, 3.0, batch=128),
+    bit("dqn", "prank", "shaped", 4, 0.9, 3.0, batch=128),
     # cont. A x disc. S, non-shaped: DDPG only, HER(EXPR) beats EXPR; the paper's HERGD(PPROP) is not in the store
     bit("ddpg", "her", "non-shaped", 4, 0.6, 50.0, base="expr"),
     bit("ddpg", "expr", "non-shaped", 2, 0.6, 20.0),
-    bit("ddpg", "pprop", "non-shaped", 10, 0.9, 20.0, explore="ou"),  # the exploration study: never competes
+    bit("ddpg", "pprop", "non-shaped", 1, 0.9, 20.0, explore="ou"),  # PPROP at its only setting (OU): behind
     # pendulum, shaped: DDPG+EXPR has the best *final* tests although DDPG+PPROP peaked higher
     pend("ddpg", "expr", "shaped", [-900, -600, -300, -200, -150]),  # last 3 mean: -216.7
     pend("ddpg", "pprop", "shaped", [-900, -100, -250, -250, -250]),  # last 3 mean: -250
@@ -104,11 +104,13 @@ def test_lookup_table_follows_from_the_rows_by_the_one_rule(store_path):
     assert dd_s["ours"] == ("DQN", "EXPR"), "a tie on n and success rate goes to fewer episodes to solve"
     assert dd_s["decided_by"] == "episodes to solve", "never to the training time"
     assert dd_s["agreement"] == "within noise", "one seed each: the paper's pick cannot be told from ours"
-    assert dd_s["paper_rank"] == 2 and dd_s["candidates"] == 2, "PRANK at batch 16 and 128 does not compete"
-    assert dd_s["within_noise"] and dd_s["lead"][1].n == 1
+    assert dd_s["paper_rank"] == 2 and dd_s["candidates"] == 3, "PRANK competes at its best batch, 128"
+    prank = next(c for c in lookup.ranked(rows)[("discrete", "discrete", "shaped")] if c["memory"] == "PRANK")
+    assert prank["setting"] == ("eg", 128) and prank["settings"] == 2
+    assert dd_s["within_noise"] and dd_s["lead"][1]["seeds"] == 1 and dd_s["lead"][1]["sample"] == "selection"
     assert (dd_s["best"]["exploration"], dd_s["best"]["batch_size"]) == ("EG", 64)
     cd_ns = table[("continuous", "discrete", "non-shaped")]
-    assert cd_ns["ours"] == ("DDPG", "HER(EXPR)"), "DDPG+PPROP with OU is the exploration study: not a candidate"
+    assert cd_ns["ours"] == ("DDPG", "HER(EXPR)") and cd_ns["candidates"] == 3
     assert cd_ns["agreement"] == "paper's pick not measured" and cd_ns["paper_rank"] is None
     cc_s = table[("continuous", "continuous", "shaped")]
     assert cc_s["ours"] == ("DDPG", "EXPR") and cc_s["agreement"] == "agree", "final tests, not the peak, count"
@@ -134,23 +136,25 @@ def _seeds(method, memory, ns, reward="shaped"):
     return [dict(zip(("config", "result"), bit(method, memory, reward, n, 1.0, 5.0, seed=i))) for i, n in enumerate(ns)]
 
 
-def test_a_lead_on_every_one_of_six_seeds_is_a_disagreement_not_noise():
-    rows = _seeds("dqn", "expr", [9, 10, 9, 10, 9, 10]) + _seeds("ddqn", "pprop", [6, 7, 6, 7, 6, 7])
+def test_a_lead_on_every_confirmation_seed_is_a_disagreement_not_noise():
+    """Seeds 0-2 choose, seeds 3-12 confirm: a lead on all 10 confirmation seeds is measured."""
+    rows = _seeds("dqn", "expr", [9, 10] * 6 + [9]) + _seeds("ddqn", "pprop", [6, 7] * 6 + [6])
     cell = report.lookup_table(rows)[("discrete", "discrete", "shaped")]
     assert cell["ours"] == ("DQN", "EXPR") and cell["agreement"] == "disagree"
-    criterion, interval, verdict = cell["lead"]
-    assert criterion == "largest n" and interval.n == 6 and interval.estimate == pytest.approx(3.0)
-    assert verdict.label == "supported" and not cell["within_noise"]
-    rows = _seeds("ddqn", "expr", [9, 10, 9, 10, 9, 10]) + _seeds("ddqn", "pprop", [6, 7, 6, 7, 6, 7])
-    assert report.lookup_table(rows)[("discrete", "discrete", "shaped")]["agreement"] == "method only"
+    criterion, lead, label = cell["lead"]
+    assert criterion == "largest n" and lead["seeds"] == 10 and lead["sample"] == "confirmation"
+    assert lead["estimate"] == pytest.approx(3.0) and label == "supported" and not cell["within_noise"]
+    rows = _seeds("ddqn", "expr", [9, 10] * 6 + [9]) + _seeds("ddqn", "pprop", [6, 7] * 6 + [6])
+    assert report.lookup_table(rows)[("discrete", "discrete", "shaped")]["agreement"] == "disagree"
 
 
 def test_a_lead_that_flips_sign_across_seeds_is_within_noise():
-    rows = _seeds("dqn", "expr", [9, 5, 10, 6, 9, 7]) + _seeds("ddqn", "pprop", [6, 8, 7, 8, 6, 9])
+    rows = _seeds("dqn", "expr", [9, 9, 10, 6, 9, 7, 8, 9]) + _seeds("ddqn", "pprop", [6, 8, 7, 8, 6, 9, 8, 7])
     cell = report.lookup_table(rows)[("discrete", "discrete", "shaped")]
-    assert cell["ours"] == ("DQN", "EXPR"), "mean n 7.67 against 7.33"
+    assert cell["ours"] == ("DQN", "EXPR"), "chosen on seeds 0-2: mean n 9.33 against 7"
     assert cell["agreement"] == "within noise" and cell["within_noise"]
-    assert cell["lead"][2].label == "within noise" and cell["lead"][1].contains_zero()
+    lead = cell["lead"][1]
+    assert cell["lead"][2] == "within noise" and lead["low"] <= 0 <= lead["high"] and lead["seeds"] == 5
 
 
 def test_write_report_files(store_path, tmp_path):
@@ -160,8 +164,8 @@ def test_write_report_files(store_path, tmp_path):
     assert "Made by: `selflearn report --out report`" in text
     assert "**DDQN, HERGD(PPROP)** / DDQN, HERGD(PPROP): agree" in text
     assert "**DQN, EXPR** / DDQN, PPROP: within noise" in text
-    assert "3 of 6 measured cells agree with the paper (method and memory both); in 2 more" in text
-    assert "within noise: episodes to solve" in text and "[95% CI n/a, n/a" in text
+    assert "3 of 6 measured cells agree with the paper (method and memory both); 0 disagree" in text
+    assert "within noise: episodes_to_solve +3.00 [n/a, n/a], 1 selection seeds" in text
     assert lookup.RULE in text                             # the one rule is stated in the report
     assert "paper's pick not measured" in text
     assert "exploded" in text and "Failed cells" in text

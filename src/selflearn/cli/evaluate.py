@@ -20,8 +20,9 @@ MAX_GRID_SEEDS = 1000
 @app.command()
 def evaluate(
     grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~4 min on 2 idle cores), paper (the full grid), "
-                             "or paper-faithful / paper-extra (exactly the paper's combinations / the rest, trained "
-                             "in lockstep groups)"),
+                             "paper-faithful / paper-extra (exactly the paper's combinations / the rest, trained "
+                             "in lockstep groups), or paper-power (paper-faithful plus pendulum HER on seeds 0-2, then "
+                             "every lookup candidate at its chosen setting on seeds 3 .. --seeds - 1)"),
     seeds: int = typer.Option(1, "--seeds", help=f"seeds per setting (1..{MAX_GRID_SEEDS})"),
     workers: int = typer.Option(2, "--workers", help="local worker processes (one torch thread each)"),
     ray_address: Optional[str] = typer.Option(None, "--ray-address", help="run the cells as Ray tasks on this cluster "
@@ -30,6 +31,8 @@ def evaluate(
     limit: Optional[int] = typer.Option(None, "--limit", help="run only the first N cells of the grid (ordered so "
                                         "that a partial grid fills the lookup table first)"),
     report: Optional[Path] = typer.Option(None, "--report", help="also write the report to this folder afterwards"),
+    estimate: bool = typer.Option(False, "--estimate", help="run nothing: list the lockstep groups still to run and "
+                                  "their wall time estimated from the per-cell wall times recorded in the store"),
 ) -> None:
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
@@ -46,6 +49,9 @@ def evaluate(
     if grid not in PRESETS:
         raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
     check_limit(PRESETS[grid], limit)
+    if estimate:
+        _estimate(grid, seeds, store, workers)
+        return
     check_store(store)  # every output path refused before any work: the store, then the report folder
     if report is not None:
         check_output_dir(report, "--report folder")
@@ -56,6 +62,20 @@ def evaluate(
         print(f"failed cells are kept with their error; rerun the same command to retry them", file=sys.stderr)
     if report is not None:
         _write(store, report, "selflearn " + " ".join(shlex.quote(a) for a in sys.argv[1:]), grid=grid, seeds=seeds)
+
+
+def _estimate(grid: str, seeds: int, store: Path, workers: int) -> None:
+    from selflearn.partA.grid import estimate, estimate_text
+    from selflearn.partA.presets import KIND, LOCKSTEP, PRESETS
+    from selflearn.runs.store import ResultsStore, inspect_store
+
+    if PRESETS[grid].engine != LOCKSTEP:
+        raise UserError(f"--estimate is for the lockstep presets (paper-faithful, paper-extra, paper-power), not {grid}")
+    rows = []
+    if inspect_store(store):
+        with ResultsStore(store, readonly=True) as s:
+            rows = s.rows(KIND)
+    print(estimate_text(estimate(grid, seeds, rows, workers=max(1, workers))))
 
 
 @app.command("report")

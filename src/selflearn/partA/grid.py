@@ -7,16 +7,30 @@ one job per lockstep group (``cells.group_job``) whose cells are stored one row 
 command after a crash or Ctrl-C to finish the rest; a lockstep group that was cut off runs again whole.
 
 ``run_quick_grid_and_report(out_dir, workers)`` is the README's main job: the quick grid and its report.
+
+**Select, then confirm** (a preset with ``confirm``, ``paper-power``): ``evaluate`` runs the grid's cells on
+the selection seeds (0-2: the ``paper-faithful`` cells, the same rows, plus pendulum HER), then reads the
+store and runs ``confirmation_configs``: every lookup candidate at the setting (exploration, batch size)
+chosen on the selection seeds by the lookup rule (``partA.lookup.candidates``), on seeds 3 .. --seeds - 1,
+with the bit-flip curriculum going up to ``confirm_max_n`` (the compute bound, 60, instead of 30); plus
+the pendulum DDPG cells of every exploration on those seeds (for the claims EGC vs OU and OUA vs OU).
+The choice reads only rows of the selection seeds, which never change, so a rerun resumes the same cells.
+``estimate`` prints the runs left and their hours from the wall times recorded in the store.
 """
 
 from __future__ import annotations
 
 import shlex
+
+import numpy as np
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from selflearn.core.errors import UserError
 from selflearn.partA.cells import cell, group_job, group_members
-from selflearn.partA.presets import KIND, LOCKSTEP, Preset, grid_configs, grid_keys, groups, preset
+from selflearn.partA.presets import (KIND, LOCKSTEP, MAX_GROUP, SELECTION_SEEDS, Preset, grid_configs, grid_keys,
+                                     groups, preset)
 
 DEFAULT_STORE = Path("results") / "partA.sqlite"
 
@@ -36,9 +50,10 @@ def check_limit(p: Preset, limit: int | None) -> None:
 def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray_address: str | None = None,
              store_path: str | Path = DEFAULT_STORE, show_progress: bool | None = None, limit: int | None = None):
     """Run a preset's grid into the store (skipping finished cells); returns the ``GridSummary`` (counts
-    of cells). ``limit`` runs only the first cells of a grid whose cells run one by one."""
+    of cells). ``limit`` runs only the first cells of a grid whose cells run one by one. A ``confirm``
+    preset runs its selection cells, then its confirmation cells (module docstring)."""
     from selflearn.runs.executor import make_executor
-    from selflearn.runs.grid import run_grid
+    from selflearn.runs.grid import GridSummary, run_grid
     from selflearn.runs.store import ResultsStore
 
     p = preset(grid)
@@ -51,12 +66,92 @@ def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray
     executor = make_executor(workers, ray_address)
     try:
         with ResultsStore(store_path) as store:
-            return run_grid(store, KIND, jobs, fn, executor, description=f"part A {p.name} grid",
-                            show_progress=show_progress, members=members)
+            summary = run_grid(store, KIND, jobs, fn, executor, description=f"part A {p.name} grid",
+                               show_progress=show_progress, members=members)
+            if not p.confirm:
+                return summary
+            more, _ = confirmation_configs(p, seeds, store.rows(KIND))
+            second = run_grid(store, KIND, [{"cells": g} for g in confirmation_groups(more)], group_job, executor,
+                              description=f"part A {p.name} grid, confirmation seeds", show_progress=show_progress,
+                              members=group_members)
+            return GridSummary(summary.total + second.total, summary.skipped + second.skipped,
+                               summary.ran + second.ran, summary.failed + second.failed,
+                               summary.elsewhere + second.elsewhere)
     finally:
         close = getattr(executor, "close", None)
         if close:
             close()
+
+
+# ------------------------------------------------------------------------------------------------------
+# select, then confirm
+def _candidate(c: dict[str, Any]) -> tuple:
+    from selflearn.partA.lookup import action_space, state_space
+
+    return (action_space(c["method"]), state_space(c["protocol"]), c["reward"], c["method"], c["memory"], c.get("base"))
+
+
+def confirmation_configs(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]]
+                         ) -> tuple[list[dict[str, Any]], list[tuple]]:
+    """The confirmation cells of a ``confirm`` preset (module docstring) from the store's ``rows``, and the
+    candidates still pending (a selection cell of theirs is not finished, so their setting is not chosen
+    yet). A candidate's cell on seed s is its selection config at the chosen setting with ``seed`` s (and
+    bit-flip ``max_n`` = ``confirm_max_n``)."""
+    from selflearn.partA.lookup import candidates
+    from selflearn.runs.store import config_key
+
+    p = preset(p)
+    selection = [c for c in grid_configs(p, seeds) if c["protocol"] in ("bitflip", "pendulum")]
+    keys = {config_key(c) for c in selection}
+    done = {r["key"] for r in rows if r["key"] in keys}
+    by_candidate: dict[tuple, list[dict[str, Any]]] = {}
+    for c in selection:
+        by_candidate.setdefault(_candidate(c), []).append(c)
+    chosen = {}
+    for cell, cands in candidates([r for r in rows if r["key"] in keys]).items():
+        for cand in cands:
+            chosen[(*cell, *cand["candidate"])] = cand["setting"]
+    out, pending = [], []
+    for cand, configs in by_candidate.items():
+        if not all(config_key(c) in done for c in configs) or cand not in chosen:
+            pending.append(cand)
+            continue
+        exploration, batch = chosen[cand]
+        template = next(c for c in configs if (c["exploration"], int(c["batch_size"])) == (exploration, batch))
+        templates = [template]
+        if template["protocol"] == "pendulum" and template["method"] == "ddpg":  # the exploration claims
+            templates = sorted({(c["exploration"], int(c["batch_size"])): c for c in configs
+                                if int(c["batch_size"]) == batch and c["seed"] == template["seed"]}.values(),
+                               key=lambda c: c["exploration"] != exploration)
+        for t in templates:
+            for seed in range(SELECTION_SEEDS, seeds):
+                c = dict(t, seed=seed)
+                if c["protocol"] == "bitflip" and p.confirm_max_n is not None:
+                    c["max_n"] = p.confirm_max_n
+                out.append(c)
+    unique = {config_key(c): c for c in out}
+    return list(unique.values()), pending
+
+
+def confirmation_groups(configs: Sequence[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+    """The confirmation cells' lockstep groups (``presets.groups``), each cut into groups of at most
+    ``MAX_GROUP`` cells (a DDPG pendulum group holds 2 rewards x 3 explorations x 10 seeds)."""
+    out = []
+    for g in groups(configs):
+        out += [g[i:i + MAX_GROUP] for i in range(0, len(g), MAX_GROUP)]
+    return out
+
+
+def grid_rows_keys(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]]) -> set[str]:
+    """Every store key of a preset's grid: its cells and, for a ``confirm`` preset, the confirmation cells
+    that ``rows`` choose."""
+    from selflearn.runs.store import config_key
+
+    p = preset(p)
+    keys = grid_keys(p, seeds)
+    if p.confirm:
+        keys |= {config_key(c) for c in confirmation_configs(p, seeds, rows)[0]}
+    return keys
 
 
 def run_quick_grid_and_report(out_dir: str | Path, workers: int = 2, store_path: str | Path | None = None,
@@ -70,3 +165,140 @@ def run_quick_grid_and_report(out_dir: str | Path, workers: int = 2, store_path:
     command = (f"selflearn evaluate --grid quick --workers {workers} --store {shlex.quote(str(store_path))} "
                f"--report {shlex.quote(str(out))}")
     return write_report(store_path, out, command=command, keys=grid_keys("quick"), title="Part A, quick grid")
+
+
+# ------------------------------------------------------------------------------------------------------
+# the compute estimate of what a grid still has to run
+def _setting(c: dict[str, Any]) -> tuple:
+    if c.get("protocol") == "timing":
+        return ("timing", c["env"], c["method"], c["memory"])
+    if c.get("protocol") == "ou-study":
+        return ("ou-study",)
+    return (c["protocol"], c["method"], c["memory"], c.get("base"), c["exploration"], int(c["batch_size"]), c["reward"])
+
+
+def _cell_seconds(rows: Sequence[dict[str, Any]]) -> dict[tuple, list[float]]:
+    """Recorded wall seconds per cell, by setting: a lockstep cell's group wall time over its group's size
+    (what the group cost per cell), a single agent's stored seconds."""
+    out: dict[tuple, list[float]] = {}
+    for r in rows:
+        res, c = r.get("result") or {}, r["config"]
+        wall, k = res.get("group_wall_seconds"), res.get("lockstep_cells")
+        sec = float(wall) / int(k) if wall is not None and k else float(r.get("seconds") or 0.0)
+        out.setdefault(_setting(c), []).append(sec)
+    return out
+
+
+def extension_factor(result: dict[str, Any], max_n: int, attempts: int, episodes: int, flips: int) -> float:
+    """A bit-flip run that reached its curriculum's end: the env steps it would take with the curriculum
+    going on to ``max_n``, over its recorded steps. The mean episodes to solve of the last 8 lengths, fitted
+    by a line in n, extrapolated; a length whose fitted episodes reach ``episodes`` fails (every attempt runs
+    them all) and ends the run. 1 for a run that ended by a failure."""
+    if not result.get("capped") or not result.get("env_steps"):
+        return 1.0
+    pts = [(p["n"], float(np.mean([e for e in p["episodes_to_solve"] if e is not None])))
+           for p in result["per_n"][-8:] if any(e is not None for e in p["episodes_to_solve"])]
+    n0 = int(result["largest_n"])
+    if len(pts) >= 2:
+        slope, intercept = np.polyfit([x for x, _ in pts], [y for _, y in pts], 1)
+    else:
+        slope, intercept = 0.0, pts[-1][1] if pts else float(episodes)
+    extra = 0.0
+    for n in range(n0 + 1, max_n + 1):
+        e = max(1.0, intercept + slope * n)
+        if e >= episodes:
+            extra += attempts * episodes * flips
+            break
+        extra += attempts * e * flips
+    return 1.0 + extra / float(result["env_steps"])
+
+
+def _analogue(setting: tuple, known: dict[tuple, list[float]]) -> tuple[float, str]:
+    """Seconds per cell of a setting that has none recorded: pendulum HER(EXPR) as HERGD(PPROP) of the same
+    method, exploration and batch (the same network, one more relabelling pass); else the mean of the
+    protocol's recorded cells."""
+    if setting in known:
+        return float(np.mean(known[setting])), ""
+    if setting[0] == "pendulum" and setting[2] == "her":
+        twin = ("pendulum", setting[1], "hergd", "pprop", setting[4], setting[5], setting[6])
+        if twin in known:
+            return float(np.mean(known[twin])), "as HERGD(PPROP)"
+    same = [v for k, vs in known.items() if k[0] == setting[0] for v in vs]
+    return (float(np.mean(same)) if same else 60.0), "protocol mean"
+
+
+def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], workers: int = 2) -> dict[str, Any]:
+    """What ``evaluate`` still has to run for this grid and store, and its wall time estimated from the wall
+    times recorded in the store (``_cell_seconds``): per lockstep group its cells' seconds added up, the
+    bit-flip confirmation cells of settings whose selection runs reached max n 30 scaled by their
+    ``extension_factor`` (mean over the setting's recorded runs), a pending candidate's confirmation cells
+    at the costliest of its settings. Hours: the groups packed on ``workers`` workers, longest first
+    (a lockstep group runs on one worker). Recorded times are those of the loads the store ran under."""
+    from selflearn.runs.store import config_key
+
+    p = preset(p)
+    done = {r["key"] for r in rows}
+    known = _cell_seconds(rows)
+    factors: dict[tuple, list[float]] = {}
+    for r in rows:
+        c = r["config"]
+        if c.get("protocol") == "bitflip" and p.confirm_max_n:
+            factors.setdefault(_setting(c), []).append(
+                extension_factor(r["result"], p.confirm_max_n, int(c["attempts"]), int(c["episodes"]), int(c["flips"])))
+    first = grid_configs(p, seeds)
+    jobs = [("selection", g) for g in groups(first)]
+    pending: list[tuple] = []
+    if p.confirm:
+        more, pending = confirmation_configs(p, seeds, rows)
+        # a pending candidate (its selection cells not all run): its confirmation cells at its costliest setting
+        sel = [c for c in first if c["protocol"] in ("bitflip", "pendulum")]
+        for cand in pending:
+            configs = [c for c in sel if _candidate(c) == cand and c["seed"] == 0]
+            worst = max(configs, key=lambda c: _analogue(_setting(c), known)[0])
+            for seed in range(SELECTION_SEEDS, seeds):
+                c = dict(worst, seed=seed)
+                if c["protocol"] == "bitflip" and p.confirm_max_n is not None:
+                    c["max_n"] = p.confirm_max_n
+                more.append(c)
+        jobs += [("confirmation", g) for g in confirmation_groups(more)]
+    listed, notes = [], set()
+    for phase, g in jobs:
+        todo = [c for c in g if config_key(c) not in done]
+        if not todo:
+            continue
+        seconds = 0.0
+        for c in todo:
+            sec, how = _analogue(_setting(c), known)
+            if how:
+                notes.add(f"{_setting(c)[:5]}: {how}")
+            if phase == "confirmation" and c["protocol"] == "bitflip":
+                sec *= float(np.mean(factors.get(_setting(c), [1.0])))
+            seconds += sec
+        c = todo[0]
+        label = f"timing, seed {c['seed']}" if c["protocol"] == "timing" else (
+            f"{c['protocol']}, {c.get('method', c.get('name', ''))}, {c.get('memory', '')}"
+            f"{'(' + c['base'] + ')' if c.get('base') else ''}, b{c.get('batch_size', '')}"
+            + (f", {c['reward']}" if c["protocol"] == "bitflip" else ""))
+        listed.append(dict(phase=phase, group=label, cells=len(todo), seconds=seconds))
+    loads = [0.0] * max(1, workers)
+    for j in sorted(listed, key=lambda j: -j["seconds"]):
+        loads[loads.index(min(loads))] += j["seconds"]
+    total = sum(j["seconds"] for j in listed)
+    return dict(grid=p.name, seeds=seeds, workers=workers, groups=listed, cells=sum(j["cells"] for j in listed),
+                group_hours=total / 3600, hours=max(loads) / 3600, pending=pending, notes=sorted(notes))
+
+
+def estimate_text(e: dict[str, Any]) -> str:
+    """``estimate`` as the lines ``selflearn evaluate --estimate`` prints."""
+    lines = [f"{e['grid']} grid, --seeds {e['seeds']}: {e['cells']} cells to run in {len(e['groups'])} lockstep groups",
+             "", "phase         cells  est. s  group"]
+    for j in e["groups"]:
+        lines.append(f"{j['phase']:<13} {j['cells']:>5} {j['seconds']:>7.0f}  {j['group']}")
+    lines += ["", f"estimate: {e['group_hours']:.2f} group-hours; {e['hours']:.2f} h of wall time on {e['workers']} "
+              f"workers (the groups packed longest first), at the per-cell wall times recorded in the store"]
+    if e["pending"]:
+        lines.append(f"{len(e['pending'])} candidates not chosen yet (selection cells to run first), estimated at "
+                     f"their costliest setting: " + "; ".join("/".join(str(x) for x in c) for c in e["pending"]))
+    if e["notes"]:
+        lines.append("settings with no recorded time: " + "; ".join(e["notes"]))
+    return "\n".join(lines)

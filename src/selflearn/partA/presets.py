@@ -49,8 +49,16 @@ seed) cells train as one group. ``groups`` orders the groups so that a partly ru
 table first; every other preset's cells run one by one, in the order ``grid_configs`` gives (seed first,
 then the batch sizes nearest 64, then round-robin over the table's cells).
 
-Which cells decide the lookup table (``lookup_selection``): batch ``LOOKUP_BATCH`` and the paper's
-exploration per method (``PAPER_EXPLORE``), one setting per (method, memory) (``selflearn.partA.lookup``).
+* ``paper-power`` (issue 29): ``paper-faithful`` plus pendulum HER(EXPR), non-shaped, on the goal-conditioned
+  pendulum (``pendulum-goal``), as the paper's Figure 8 reports it, and the training-time study at 16 seeds,
+  all on the selection seeds 0-2; then (``partA.grid.confirmation_configs``, chosen from the store) every
+  lookup candidate at its chosen setting on seeds 3 .. --seeds - 1 (``--seeds 13``: 10 confirmation seeds),
+  bit-flip up to ``CONFIRM_MAX_N``. ``selflearn evaluate --grid paper-power --seeds 13 --estimate`` prints
+  what is left and its hours.
+
+Which setting of a (method, memory) enters the lookup table: the best of its measured ones on the selection
+seeds (``selflearn.partA.lookup``); ``lookup_selection`` (batch ``LOOKUP_BATCH`` and the paper's exploration,
+``PAPER_EXPLORE``) is the paper's setting, preferred on a tie, and orders the lockstep groups.
 """
 
 from __future__ import annotations
@@ -77,6 +85,11 @@ LOCKSTEP = "lockstep"  # the engine of presets whose cells train in lockstep gro
 TIMING_STEPS = 4000
 TIMING_BITS = 8
 TIMING_SEEDS = 8  # whatever --seeds says: with 3 seeds no paired verdict is possible (sign-flip p >= 0.25)
+SELECTION_SEEDS = 3  # seeds 0-2 choose each lookup candidate's setting and each cell's winner; the others confirm
+CONFIRM_SEEDS = 13  # paper-power: every lookup candidate at 13 seeds, 3 selection + 10 confirmation
+CONFIRM_MAX_N = 60  # paper-power: the bit-flip curriculum's end (a compute bound) on the confirmation seeds
+POWER_TIMING_SEEDS = 16  # paper-power: the training-time study at 16 seeds (0-7 are paper-faithful's)
+MAX_GROUP = 20  # paper-power: a confirmation lockstep group holds at most this many cells
 ENVS = ("bitflip", "pendulum")
 
 
@@ -97,6 +110,7 @@ class Combo:
     exploration: str
     rewards: tuple[str, ...]
     batch_sizes: tuple[int, ...]
+    env: str | None = None  # the env alias trained on, when it is not the protocol's own (``pendulum-goal`` for HER)
 
 
 @dataclass(frozen=True)
@@ -120,6 +134,12 @@ class Preset:
     engine: str | None = None  # LOCKSTEP: the cells train in lockstep groups (and their configs say so)
     ou_study: bool = True  # the four OU / OUA noise traces
     timing: bool = False  # the training-time study (``timing_configs``)
+    timing_seeds: int = 8  # its seeds, whatever --seeds is (TIMING_SEEDS)
+    # select, then confirm (``paper-power``): --seeds is then the lookup candidates' seeds in all; the grid's
+    # cells run on the selection seeds 0 .. SELECTION_SEEDS - 1, and ``confirmation_configs`` adds each lookup
+    # candidate at the setting chosen there on the other seeds (bit-flip curricula up to ``confirm_max_n``)
+    confirm: bool = False
+    confirm_max_n: int | None = None
     # bit-flip curriculum (paper: 5 attempts, 50 episodes of 200 flips, n up to 30)
     attempts: int = protocols.ATTEMPTS
     episodes: int = protocols.EPISODES
@@ -168,6 +188,14 @@ def _paper_combos() -> tuple[Combo, ...]:
     return tuple(out)
 
 
+def _pendulum_her_combos() -> tuple[Combo, ...]:
+    """Pendulum with HER(EXPR), non-shaped, as the paper's Figure 8 reports it: on the goal-conditioned
+    pendulum (``pendulum-goal``: upright is the goal), every method with its measured explorations."""
+    return tuple(Combo("pendulum", method, "her", "expr", e, ("non-shaped",), (LOOKUP_BATCH,), env="pendulum-goal")
+                 for method, explorations in (("dqn", ("eg",)), ("ddqn", ("eg",)), ("ddpg", ("egc", "ou", "oua")))
+                 for e in explorations)
+
+
 def _extra_combos() -> tuple[Combo, ...]:
     out = []
     for method in ("dqn", "ddqn", "ddpg"):
@@ -199,8 +227,10 @@ PAPER = Preset(name="paper", methods=shipped(METHODS), memories=ALL_MEMORIES, ba
                explorations=shipped(EXPLORATIONS))
 PAPER_FAITHFUL = Preset(name="paper-faithful", combos=_paper_combos(), engine=LOCKSTEP, timing=True)
 PAPER_EXTRA = Preset(name="paper-extra", combos=_extra_combos(), engine=LOCKSTEP, ou_study=False)
+PAPER_POWER = Preset(name="paper-power", combos=_paper_combos() + _pendulum_her_combos(), engine=LOCKSTEP, timing=True,
+                     timing_seeds=POWER_TIMING_SEEDS, confirm=True, confirm_max_n=CONFIRM_MAX_N)
 
-PRESETS = {p.name: p for p in (QUICK, PAPER, PAPER_FAITHFUL, PAPER_EXTRA)}
+PRESETS = {p.name: p for p in (QUICK, PAPER, PAPER_FAITHFUL, PAPER_EXTRA, PAPER_POWER)}
 
 
 def preset(name: str | Preset) -> Preset:
@@ -212,13 +242,13 @@ def preset(name: str | Preset) -> Preset:
     return PRESETS[name]
 
 
-def _valid(env: str, method: str, memory: str, base: str | None, exploration: str) -> bool:
+def _valid(env: str, method: str, memory: str, base: str | None, exploration: str, alias: str | None = None) -> bool:
     """Ask the run builder: a combination is valid when its config validates and its env can be made."""
     from selflearn.rl.build import build
     from selflearn.rl.config import RunConfig
 
     try:
-        config = RunConfig(env=env, method=method, memory=memory, memory_base=base or "expr", explore=exploration,
+        config = RunConfig(env=alias or env, method=method, memory=memory, memory_base=base or "expr", explore=exploration,
                            n_bits=2, capacity=16, hidden=(4,))
         parts = build(config)
     except UserError:
@@ -230,9 +260,10 @@ def _valid(env: str, method: str, memory: str, base: str | None, exploration: st
 
 def cell_config(p: Preset, combo: Combo, reward: str, batch: int, seed: int) -> dict[str, Any]:
     """One cell's JSON config (module docstring)."""
+    run = dict(p.run, **({"env": combo.env} if combo.env else {}))
     c: dict[str, Any] = dict(protocol=combo.protocol, method=combo.method, memory=combo.memory, base=combo.base,
                              exploration=combo.exploration, reward=reward, batch_size=batch, seed=seed,
-                             run=dict(sorted(p.run.items())))
+                             run=dict(sorted(run.items())))
     if p.engine is not None:
         c["engine"] = p.engine
     if combo.protocol == "bitflip":
@@ -251,10 +282,15 @@ def grid_configs(name: str | Preset = "quick", seeds: int = 1) -> list[dict[str,
     p = preset(name)
     if seeds < 1:
         raise UserError(f"--seeds must be >= 1, got {seeds}")
+    if p.confirm:  # --seeds counts the lookup candidates' seeds; the grid itself runs on the selection seeds
+        if seeds <= SELECTION_SEEDS:
+            raise UserError(f"grid {p.name} needs --seeds > {SELECTION_SEEDS}: seeds 0-{SELECTION_SEEDS - 1} select, "
+                            f"the others confirm (--seeds {CONFIRM_SEEDS}: 10 confirmation seeds)")
+        seeds = SELECTION_SEEDS
     valid: dict[tuple, bool] = {}
 
     def ok(combo: Combo) -> bool:
-        key = (combo.protocol, combo.method, combo.memory, combo.base, combo.exploration)
+        key = (combo.protocol, combo.method, combo.memory, combo.base, combo.exploration, combo.env)
         if key not in valid:
             valid[key] = _valid(*key)
         return valid[key]
@@ -274,7 +310,7 @@ def grid_configs(name: str | Preset = "quick", seeds: int = 1) -> list[dict[str,
     if p.ou_study:
         cells.extend(ou_configs(steps=p.ou_steps))
     if p.timing:
-        cells.extend(timing_configs())
+        cells.extend(timing_configs(p.timing_seeds))
     return cells
 
 

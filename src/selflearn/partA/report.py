@@ -5,14 +5,14 @@ configs, ``partA.cells`` their results); the only typed-in numbers are the paper
 beside ours.
 
 The lookup table follows Part A's one rule (``partA.lookup``, stated in the report itself): per (action
-space, state space, reward) cell the candidates are the (method, memory) combinations at their lookup
-setting (batch 64, the paper's exploration), scored per seed and compared in order (bit-flip: largest n,
-success rate, fewer episodes to solve; pendulum: final greedy return, mean over all tests), the winner the
-best mean score; its lead over the runner-up, and over the paper's pick, is a paired difference over seeds
-with a bootstrap interval and the sign-flip p (``runs.stats``), "within noise" unless ``stats.verdict``
-separates them. This report shows the same table as ``lookup.lookup_table``, laid out beside the paper's,
-with the winning setting's figures; every other setting (the batch-size and exploration studies) is listed
-with its own figures, never picked.
+space, state space, reward) cell the candidates are the (method, memory) combinations, each at the setting
+(exploration, batch size) with its best mean score on the selection seeds 0-2, scored per seed and compared
+in order (bit-flip: largest n, success rate, fewer episodes to solve; pendulum: final greedy return, mean
+over all tests), the winner the best mean score on those seeds; its lead over the runner-up, and over the
+paper's pick, is measured on the other seeds (the confirmation seeds) with an expanded BCa interval, the
+exact sign-flip p with Holm's correction and Hedges' g_z. This report shows the same table as
+``lookup.lookup_table``, laid out beside the paper's, with the winning setting's figures; every setting is
+listed with its own figures.
 
 Every setting is (env, reward, method, memory, exploration, batch size, protocol budget), its figures the
 means over its seeds (``settings``); the listings show them by largest n (bit-flip) or final return
@@ -161,12 +161,11 @@ def lookup_table(rows: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], d
         cell = (entry["action_space"], entry["state_space"], entry["reward"])
         candidates = by_cell.get(cell, [])
         win = candidates[0] if candidates else None
+        d = entry["difference"]
         runner_up = None
-        if len(candidates) > 1:
-            criterion = lookup.deciding(win, candidates[1])
-            interval = lookup.paired(win, candidates[1], criterion)
-            if interval is not None:
-                runner_up = (CRITERION_NAMES[criterion], interval, stats.verdict(interval, digits=2))
+        if d is not None:
+            label = stats.WITHIN_NOISE if entry["within_noise"] else stats.SUPPORTED
+            runner_up = (CRITERION_NAMES[d["criterion"]], d, label)
         best = None if win is None else by_setting.get((win["env"], entry["reward"], win["method"], win["memory"],
                                                         win["exploration"], win["batch_size"]))
         table[cell] = dict(ours=None if win is None else (win["method"], win["memory"]), best=best,
@@ -216,11 +215,11 @@ def lookup_markdown(table: dict[tuple[str, str, str], dict[str, Any]]) -> str:
         e = table[cell]
         if e["lead"] is None:
             return "only one candidate" if e["candidates"] == 1 else ""
-        criterion, _, v = e["lead"]
-        return f"{v.label}: {criterion} {v.text}"
+        criterion, d, label = e["lead"]
+        return f"{label}: {lookup._cmp_text(d)}"
 
     scores = _table(["action", "state", "reward", "ours", "its setting", "its score", "seeds", "decided by",
-                     "lead over the runner-up (paired over seeds)"],
+                     "lead over the runner-up (paired over seeds; confirmation seeds where the store has them)"],
                     ([a, s, r, ours((a, s, r)),
                       "" if table[(a, s, r)]["best"] is None else
                       f"{table[(a, s, r)]['best']['exploration']}, batch {table[(a, s, r)]['best']['batch_size']}",
@@ -230,15 +229,17 @@ def lookup_markdown(table: dict[tuple[str, str, str], dict[str, Any]]) -> str:
                      for a, s in CELLS for r in REWARDS))
     agree = sum(e["agreement"] == "agree" for e in table.values())
     noise = sum(e["agreement"] == "within noise" for e in table.values())
+    disagree = sum(e["agreement"] == "disagree" for e in table.values())
     measured = sum(e["ours"] is not None for e in table.values())
     return (f"### Ours (measured)\n\n{ours_table}\n\n### The paper's Table 1\n\n{paper_table}\n\n"
             f"### Side by side\n\n{both}\n\n{agree} of {measured} measured cells agree with the paper "
-            f"(method and memory both); in {noise} more the paper's pick is within noise of ours.\n\n### The winning settings\n\n{scores}\n")
+            f"(method and memory both); {disagree} disagree (our winner's lead over the paper's pick measured on the "
+            f"confirmation seeds); in {noise} the paper's pick is within noise of ours.\n\n### The winning settings\n\n{scores}\n")
 
 
 def write_report(store_path: str | Path, out_dir: str | Path, command: str | None = None,
                  figures: bool = True, keys: set[str] | None = None, title: str | None = None,
-                 note: str | None = None) -> Path:
+                 note: str | None = None, generated: str | None = None) -> Path:
     """Write ``report.md``, ``results.csv`` (the cells reported), ``settings.csv``, ``lookup.csv`` and the PNG
     figures to ``out_dir``; return the path of ``report.md``. ``keys`` limits the report to those cells
     (e.g. one preset's grid); None reports every cell of the store."""
@@ -256,7 +257,8 @@ def write_report(store_path: str | Path, out_dir: str | Path, command: str | Non
     figure_files = _figures(rows, sets, out) if figures else []
 
     parts = [f"# {title or 'Part A results'}: the lookup table of the best combinations", ""]
-    parts.append(f"Generated {_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')} from "
+    when = generated or _dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
+    parts.append(f"Generated {when} from "
                  f"`{Path(store_path).name}`: {len(rows)} finished cells, {len(failed)} failed.")
     if command:
         parts += ["", f"Made by: `{command}`"]
@@ -380,8 +382,8 @@ def _write_lookup_csv(path: Path, table: dict[tuple[str, str, str], dict[str, An
         for (a, s, r), e in table.items():
             lead_cols = ["", "", "", "", "", "", ""]
             if e["lead"] is not None:
-                criterion, iv, v = e["lead"]
-                lead_cols = [criterion, iv.estimate, iv.low, iv.high, iv.p_value, iv.n, v.label]
+                criterion, d, label = e["lead"]
+                lead_cols = [criterion, d["estimate"], d["low"], d["high"], d["holm_p"], d["seeds"], label]
             w.writerow([a, s, r, *(e["ours"] or ("", "")), *e["paper"], e["agreement"],
                         "" if e["paper_rank"] is None else e["paper_rank"], e["candidates"], e["decided_by"],
                         *lead_cols])

@@ -22,7 +22,9 @@ pairing, so shared luck cancels and the interval is the right width:
 
 Defaults: 10,000 resamples, 95 % level, resampling seed 0 (so a report regenerates the same numbers).
 
-Power and selection tools (issue 29; additive, used by no report yet): ``bca_interval`` (BCa bootstrap,
+Power and selection tools (issue 29; Part A's lookup report, ``partA.lookup``, uses ``bca_interval``
+with ``expand=True``, ``exact_permutation_p``, ``holm``, ``hedges_gz`` / ``cohens_dz`` and
+``min_attainable_p``): ``bca_interval`` (BCa bootstrap,
 Efron 1987), ``exact_permutation_p`` and ``min_attainable_p`` (what n seeds can ever show), ``holm``,
 ``cohens_dz`` / ``hedges_gz``, ``split_select_confirm`` / ``cross_fit`` (choose the winner on some seeds,
 score it on others) and ``three_way_verdict`` (agree / disagree / within noise against a paper's pick).
