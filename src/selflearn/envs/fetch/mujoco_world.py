@@ -10,7 +10,8 @@ centre of mass. The analytic model is *not* consulted while executing:
   noise, and the grasp flag; the same layout as the analytic observation.
 * ``execute(a, rng)``: PICK casts a ray straight down at (x, y); the action is feasible when the first
   geom hit belongs to an object and faces up (normal z > 0.9). The object is then driven kinematically
-  (its free joint set along the path at 0.5 m/s, the rest simulated) 1 cm up and out along -x until it
+  (its free joint set along the path at 0.5 m/s, its mass and inertia ``DRAG_HEAVY`` times its own so that
+  it pushes what it meets instead of sinking into it, the rest simulated) 1 cm up and out along -x until it
   clears the shelf front, then lifted away (parked out of the scene), and the scene settles for 0.6 s.
   PLACE puts the held object at (x, y) with its yaw turned by dyaw, 3 mm above the surface under its
   centre; it is infeasible when it then penetrates another object or the back plate by more than
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import inspect
 import math
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -56,6 +58,7 @@ PLACE_CLEARANCE = 0.003
 PENETRATION = 0.002
 FRICTION = 0.6
 PARK = (-2.0, 0.0, 0.2)
+DRAG_HEAVY = 1000.0   # a dragged object's mass and inertia are this many times its own while driven (_heavy)
 
 
 def _mujoco():
@@ -319,12 +322,32 @@ class MujocoWorld:
             n_pull = max(int((pos[0] - end_x) / step), 1)
             path += [np.array([pos[0] - (pos[0] - end_x) * (i + 1) / n_pull, pos[1], z]) for i in range(n_pull)]
             vel = (-DRAG_SPEED, 0.0, 0.0)
-            for p in path:
-                self._set_pose(k, p, yaw, vel)
-                mujoco.mj_step(self.m, self.d, 1)
+            with self._heavy(k):
+                for p in path:
+                    self._set_pose(k, p, yaw, vel)
+                    mujoco.mj_step(self.m, self.d, 1)
         self.held = k
         self._set_pose(k, (PARK[0], PARK[1] + 0.5 * k, PARK[2]), yaw)
         self._settle(SETTLE_SECONDS)
+
+    @contextmanager
+    def _heavy(self, k: int):
+        """Object k weighs ``DRAG_HEAVY`` times its mass and inertia while it is driven: the contact solver
+        moves a free body's pose as its inertia allows, so a dragged object of its own (small) mass pushed
+        with a force of a few newtons and sank up to 7 cm into a heavier one before it moved (a small
+        cylinder passed through a large one); driven, it must push whatever it meets (penetration then
+        stays within about 3 mm). The model's derived constants follow (``mj_setConst``, on scratch data)."""
+        mujoco = _mujoco()
+        b = self.body[k]
+        mass, inertia = float(self.m.body_mass[b]), self.m.body_inertia[b].copy()
+        scratch = mujoco.MjData(self.m)
+        self.m.body_mass[b], self.m.body_inertia[b] = mass * DRAG_HEAVY, inertia * DRAG_HEAVY
+        mujoco.mj_setConst(self.m, scratch)
+        try:
+            yield
+        finally:
+            self.m.body_mass[b], self.m.body_inertia[b] = mass, inertia
+            mujoco.mj_setConst(self.m, scratch)
 
     def _place(self, x: float, y: float, dyaw: float) -> bool:
         k = self.held

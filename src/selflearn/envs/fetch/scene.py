@@ -35,15 +35,15 @@ GOAL_HALF = 0.10
 GOAL_TOP = 0.40
 FALL_Z = 0.20
 LIFT = 0.01
-# the drag's pushes (transition._push), calibrated against MuJoCo (mujoco_world.check_agreement)
-PUSH_INSIDE = 1.6     # a hit object falls when its centre of mass is nearer the shelf front than
-PUSH_CLEAR = 1.15     # PUSH_INSIDE x its depth inside the dragged corridor + PUSH_CLEAR x the lateral
-PUSH_AWAY = 0.11      # shift that clears it - PUSH_AWAY x the angle (rad) by which the contact normal
-PUSH_REACH = 0.08     # turns it away from the corridor + PUSH_REACH (metres) - PUSH_ROUND for a
-PUSH_ROUND = 0.06     # cylinder (it turns about its axis instead of being carried); else it is turned aside:
-PUSH_X, PUSH_X0 = 1.15, 0.0075   # pushed along -x by PUSH_X x that shift - PUSH_X0 (at least 0),
-PUSH_Y = 0.65         # aside by PUSH_Y x it,
-PUSH_TURN = 6.0       # and turned away from the corridor by PUSH_TURN radians per metre of it
+# the drag's pushes (transition._push), fitted on MuJoCo's drag (benchmarks/fetch_push_fit.py, seeds 1-8)
+PUSH_INSIDE = 1.93    # a hit object falls when its centre of mass is nearer the shelf front than
+PUSH_CLEAR = 0.50     # PUSH_INSIDE x its depth inside the dragged corridor + PUSH_CLEAR x the lateral
+PUSH_AWAY = 0.114     # shift that clears it - PUSH_AWAY x the angle (rad) by which the contact normal
+PUSH_REACH = 0.157    # turns it away from the corridor + PUSH_REACH (metres) - PUSH_ROUND for a
+PUSH_ROUND = 0.020    # cylinder (it turns about its axis instead of being carried); else it is turned aside:
+PUSH_X, PUSH_X0 = 1.34, 0.0   # pushed along -x by PUSH_X x that shift - PUSH_X0 (at least 0),
+PUSH_Y = 0.81         # aside by PUSH_Y x it,
+PUSH_TURN = 8.0       # and turned away from the corridor by PUSH_TURN radians per metre of it
 
 # ---- task ----------------------------------------------------------------------------------------
 R_SUCCESS, R_FAILURE, R_STEP = 100.0, -100.0, -1.0

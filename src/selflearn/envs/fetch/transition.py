@@ -142,8 +142,9 @@ def _push(O: np.ndarray, parts: dict[str, np.ndarray], Pk: dict[str, np.ndarray]
     away + PUSH_REACH`` (``PUSH_ROUND`` less for a cylinder) reaches its centre's distance to the shelf
     front; else it moves along -x by ``PUSH_X clear - PUSH_X0`` (at least 0), aside by ``PUSH_Y
     clear``, turned away from the corridor by ``PUSH_TURN clear`` radians, and falls if that leaves its
-    centre of mass off the shelf. (The rule and its constants: fitted on MuJoCo pairs of seeds 1-3, see
-    docs/fetching.md; chains of pushes are not modelled: MuJoCo showed none among the disagreements.)"""
+    centre of mass off the shelf. (The rule and its constants: fitted on MuJoCo pairs of seeds 1-8 by
+    benchmarks/fetch_push_fit.py, see docs/fetching.md; an object that the swept footprint does not meet
+    stays where it is: chains of pushes are not modelled.)"""
     r, j = np.nonzero(hits)
     A = {key: v[r, 0] for key, v in Pk.items()}                                     # (H, 2): the dragged parts
     Q = {key: v[r, j] for key, v in parts.items()}                                  # (H, 2): the hit ones
