@@ -89,9 +89,17 @@ def test_outcome_classes_of_one_step():
     assert set(c) == set(CLASSES) and c["feasible"] and not any(c[k] for k in CLASSES if k != "feasible")
     moved = sp.copy()
     objects(moved)[1, X] -= 0.02                               # a bystander shifted by 2 cm
-    assert classes_of(s, a, moved)["bystander moved"]
+    assert classes_of(s, a, moved)["bystander moved"] and classes_of(s, a, moved)["bystander moved by a PICK"]
     objects(moved)[1, X] += 0.015                              # by 5 mm: not moved
     assert not classes_of(s, a, moved)["bystander moved"]
+    held = s.copy()                                            # a PLACE that shoves a neighbour: moved, not by a PICK
+    global_fields(held)[0] = 1
+    place = np.array([PLACE, 0.5, -0.2, 0.0])
+    after = held.copy()
+    global_fields(after)[0] = -1
+    objects(after)[2, X] += 0.02
+    c = classes_of(held, place, after)
+    assert c["bystander moved"] and not c["bystander moved by a PICK"]
 
 
 def test_the_pair_sampler_makes_each_kind():

@@ -6,7 +6,7 @@
 problems; actions: 40 % the random policy's, 20 % PICKs on the target's top face, 20 % PICKs near a top
 face's edge, 20 % PLACEs next to another object), steps each with the analytic model and with MuJoCo,
 and prints, per outcome class (feasible, fell, rash fetch, success, non-target in goal, bystander moved
-> 1 cm), the model's precision and recall against MuJoCo, the agreement on all classes (and on the
+> 1 cm, and the same on PICK pairs only), the model's precision and recall against MuJoCo, the agreement on all classes (and on the
 earlier triple feasible, fell, success), and the share of MuJoCo images whose likelihood under the
 model's predicted state is below 1e-5.
 """

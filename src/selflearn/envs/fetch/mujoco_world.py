@@ -383,7 +383,8 @@ class MujocoWorld:
 
 # ---- the referee --------------------------------------------------------------------------------------
 #: the outcome classes the referee scores the model on (one yes/no each per (state, action) pair)
-CLASSES = ("feasible", "fell", "rash fetch", "success", "non-target in goal", "bystander moved")
+CLASSES = ("feasible", "fell", "rash fetch", "success", "non-target in goal", "bystander moved",
+           "bystander moved by a PICK")
 #: what counts as a moved bystander (metres of centre displacement)
 MOVED = 0.01
 #: the kinds of sampled pairs and their shares: the random policy's (as the planner's rollouts), PICKs
@@ -403,7 +404,8 @@ def outcome_of(s: np.ndarray) -> tuple[bool, bool, bool]:
 def classes_of(s: np.ndarray, a: np.ndarray, sp: np.ndarray) -> dict[str, bool]:
     """The outcome classes (``CLASSES``) of one step s -a-> sp. A bystander is an object other than the
     one picked or placed that is on a support before and after; it moved when its centre did by more
-    than ``MOVED``."""
+    than ``MOVED``. "bystander moved by a PICK" is the same class on PICK pairs only (a dragged object
+    pushing what it meets, the displacement the issue scores), PLACE pairs counting as no."""
     G, Gp = global_fields(s), global_fields(sp)
     O, Op = objects(s), objects(sp)
     fail = int(Gp[2]) if int(Gp[1]) == FAILURE else 0
@@ -414,7 +416,8 @@ def classes_of(s: np.ndarray, a: np.ndarray, sp: np.ndarray) -> dict[str, bool]:
     feasible = fail != FAIL_INFEASIBLE
     return {"feasible": feasible, "fell": fail in (FAIL_FELL, FAIL_RASH), "rash fetch": fail == FAIL_RASH,
             "success": int(Gp[1]) == SUCCESS, "non-target in goal": fail == FAIL_NONTARGET_GOAL,
-            "bystander moved": bool(feasible and (by & (d > MOVED)).any())}
+            "bystander moved": bool(feasible and (by & (d > MOVED)).any()),
+            "bystander moved by a PICK": bool(a[0] < 0.5 and feasible and (by & (d > MOVED)).any())}
 
 
 def confusion_scores(pred: np.ndarray, true: np.ndarray) -> dict[str, Any]:
