@@ -104,16 +104,24 @@ def classify(s: np.ndarray, a: np.ndarray, o: np.ndarray, image: int, belief) ->
     return "PICK off the objects: a visible object in the belief" + (", another family" if shape_wrong else "")
 
 
+def ended_infeasible(result: dict) -> bool:
+    """Whether a stored episode (its metrics) ended in an infeasible action (the last true state's global
+    fields; the endings of ``fetch_report``, which imports this module)."""
+    from selflearn.envs.fetch.scene import FAIL_INFEASIBLE, FAILURE
+
+    _, status, failure = result["path"][-1][-3:]
+    return int(status) == FAILURE and int(failure) == FAIL_INFEASIBLE
+
+
 def analyse(stored: list[dict], domain: str, sims: int = 100) -> dict:
     """Replay the ``plan_episode`` rows ``stored`` of unguided POMCPOW on ``domain`` at ``sims`` simulations per
     step that ended in an infeasible action, and classify each failed action (``classify``)."""
-    from selflearn.partB.fetch_report import ending
     from selflearn.plan import get_domain
     from selflearn.plan.episode import run_episode
 
     rows = [r for r in stored if r["status"] == "ok" and r["config"]["domain"] == domain
             and r["config"]["planner"] == "pomcpow" and int(r["config"]["params"]["sims"]) == sims]
-    failed = sorted((r for r in rows if ending(r["result"]) == "infeasible"), key=lambda r: r["config"]["seed"])
+    failed = sorted((r for r in rows if ended_infeasible(r["result"])), key=lambda r: r["config"]["seed"])
     dom = get_domain(domain)
     shares: dict[str, list[float]] = defaultdict(list)
     seeds: dict[str, list[int]] = defaultdict(list)
@@ -122,7 +130,7 @@ def analyse(stored: list[dict], domain: str, sims: int = 100) -> dict:
         c = r["config"]
         ep = run_episode(dom, int(c["seed"]), c["params"], None, int(c.get("n_particles", 100)), keep_beliefs=True,
                          problem_options=c.get("problem_options"))
-        if ep.steps != r["result"]["steps"] or ep.success or ending(ep.metrics()) != "infeasible":
+        if ep.steps != r["result"]["steps"] or ep.success or not ended_infeasible(ep.metrics()):
             differ.append(int(c["seed"]))
             continue
         t = ep.steps - 1
