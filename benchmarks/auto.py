@@ -1,195 +1,268 @@
-"""Does racing pay? ``selflearn auto --race 3 --budget B`` against the single recommended combination with
-the paper's defaults (gamma 0.98, tau 0.001, lr 0.001, [64, 64], epsilon decay 5000 steps) trained on the
-same total budget B, on envs selflearn's defaults were not tuned on, paired seeds.
+"""Does ``selflearn auto`` pay for itself? The held-out suite (issue 30): on envs selflearn's defaults were
+not tuned on, ``selflearn auto --race 3`` against the recommended combination with the paper's defaults and
+against Stable-Baselines3 with the RL Zoo's published hyperparameters, all at the same budget, paired seeds.
 
-Envs: CartPole-v1, Gymnasium's Pendulum-v1 (torque [-2, 2], 200 steps) and the goal-conditioned point reach
-(``selflearn/PointReach-v0``, sparse reward, 50 steps). Both sides end with a greedy test of 20 episodes;
-the figure is the greedy success rate where the env reports one (point reach), else the mean return.
-The paired difference (auto - single) comes with a bootstrap interval and a sign-flip p-value
-(``selflearn.runs.stats``); "within noise" when the interval contains 0.
+Suite (env: budget in env steps): CartPole-v1 50k, Acrobot-v1 50k, MountainCar-v0 100k, Pendulum-v1 50k,
+MountainCarContinuous-v0 100k, PointReach (``selflearn/PointReach-v0``, goal-conditioned, sparse) 50k.
+Sides:
 
-Context (optional, ``--sb3``): Stable-Baselines3 with RL Zoo's tuned hyperparameters for the env, on the
-same seeds: DQN on CartPole-v1 (Zoo: 5e4 steps) and DDPG on Pendulum-v1 (Zoo: 2e4 steps); each at the Zoo's
-own budget, so it is context, not a like-for-like comparison.
+* ``auto``: ``run_auto(..., race=3, seeds=2)``: characterise, adapt, race, continue the winner (its
+  total env steps are the budget, race included);
+* ``paper``: the table's recommended combination with the paper's defaults (gamma 0.98, tau 0.001,
+  lr 0.001, [64, 64], epsilon decay 5000 steps), one run of the whole budget;
+* ``sb3-zoo``: SB3 with the Zoo's hyperparameters for the env (``benchmarks/peers/sb3_zoo.py``; the
+  ``bench`` extra), the whole budget;
+* ablations (``--sides``): ``adapted`` (the recommended combination with every adaptation, no race: what
+  the race adds), ``auto-no-discount`` / ``auto-no-reward`` / ``auto-no-observation`` /
+  ``auto-no-exploration`` (auto with one adaptation left at the paper's default: what each one adds).
 
-    python benchmarks/auto.py [--budget 50000] [--seeds 3] [--envs cartpole,pendulum,reach] [--sb3] [--out DIR]
-        [--sides auto,single,adapted]
+Every side ends with a greedy test of 20 episodes; the figure is the greedy success rate where the env
+reports one (PointReach), else the mean return. Per env: the paired difference auto - paper and
+auto - SB3 with a bootstrap interval and sign-flip p (``selflearn.runs.stats``), and each side's wall time
+per seed. The issue's target: auto >= SB3 + Zoo on at least 4 of the 6 envs by its mean, none worse by a
+paired interval, and auto > paper defaults on every env; the last lines say which hold.
 
-Side ``adapted`` is an ablation: the single recommended combination with only auto's adapted discount and
-tau (no race, no kept checkpoint), to show where a difference comes from.
+Every finished run is a row of the results store ``OUT/bench.sqlite`` (kind ``bench-auto``, keyed by
+env, side, seed, budget, race); rerunning the same command skips them, so an interrupted run loses only
+the runs in flight and ``--workers N`` runs N at once. The table is printed from whatever is stored.
 
-Every finished run is appended to ``OUT/runs.jsonl`` at once; rerunning skips what is there, so a
-bounded run (``timeout``) loses nothing and the summary covers what finished.
+    python benchmarks/auto.py --quick                 # a few minutes: every env and side at 2000 steps, 2 seeds,
+                                                      # race 1; checks the plumbing and prints the full run's hours
+    python benchmarks/auto.py --seeds 5 --workers 4   # the full suite (the hours --quick printed)
+    python benchmarks/auto.py --table-only            # the table from the store, nothing run
+    python benchmarks/auto.py --sides auto --race-fraction 0.5 --seeds 5   # the race's share, measured against 0.3
+
+``--quick`` writes to its own store (``results/bench-auto-quick``) and estimates the full run from the
+seconds per env step it measured for every (env, side), times 1.3 for the race's greedy tests (rung
+judgements and the winner's 20 kept-best tests, which the quick run's race 1 does not make).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
-import torch
 
-ENVS = {"cartpole": "CartPole-v1", "pendulum": "Pendulum-v1", "reach": "selflearn.envs.reach:selflearn/PointReach-v0"}
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # benchmarks/peers
+
+REACH = "selflearn.envs.reach:selflearn/PointReach-v0"
+SUITE: dict[str, tuple[str, int]] = {
+    "cartpole": ("CartPole-v1", 50_000),
+    "acrobot": ("Acrobot-v1", 50_000),
+    "mountaincar": ("MountainCar-v0", 100_000),
+    "pendulum": ("Pendulum-v1", 50_000),
+    "mcc": ("MountainCarContinuous-v0", 100_000),
+    "reach": (REACH, 50_000),
+}
+MAIN_SIDES = ("auto", "paper", "sb3-zoo")
+ABLATIONS = ("adapted", "auto-no-discount", "auto-no-reward", "auto-no-observation", "auto-no-exploration")
+QUICK_BUDGET = 2000
+RACE_OVERHEAD = 1.3          # the full race's greedy tests, beyond the quick run's seconds per step
+KIND = "bench-auto"
+TEST_EPISODES = 20
 
 
-def figure(result: dict) -> float:
+def figure(result: dict[str, Any]) -> float:
     return float(result["success_rate"]) if result.get("success_rate") is not None else float(result["mean_return"])
 
 
-def run_auto_side(env_id: str, budget: int, seed: int, out: Path) -> dict:
-    from selflearn.partA.auto.race import run_auto
-
-    t = time.perf_counter()
-    s = run_auto({"env": env_id}, out / f"auto-{env_id.split('/')[-1]}-s{seed}", budget=budget, race=3, seeds=2,
-                 seed=seed, log=lambda m: print("   ", m, flush=True))
-    return {"side": "auto", "winner": s["winner"]["combination"], "params": s["winner"]["params"],
-            "recommended": s["decision"]["recommended"]["label"], "plan": s["plan"],
-            "final": s["final"], "figure": figure(s["final"]), "total_env_steps": s["final"]["total_env_steps"],
-            "wall_s": time.perf_counter() - t}
-
-
-def run_single_side(env_id: str, budget: int, seed: int) -> dict:
+def _single(env_id: str, budget: int, seed: int, adapted: bool) -> dict[str, Any]:
+    """The recommended combination, one run of the whole budget: the paper's defaults, or (``adapted``)
+    every adaptation of ``partA.auto.adapt`` (no race)."""
+    from selflearn.partA.auto.adapt import adapt
     from selflearn.partA.auto.race import decide_env
-    from selflearn.rl.config import RunConfig
-    from selflearn.rl.trainer import Trainer
-
-    rec = decide_env({"env": env_id}, seed=seed).recommended
-    t = time.perf_counter()
-    trainer = Trainer(RunConfig(env=env_id, method=rec.method, memory=rec.memory, memory_base=rec.base,
-                                explore=rec.explore, batch_size=rec.batch_size, steps=budget, seed=seed))
-    trainer.run()
-    test = trainer.evaluate(episodes=20, tag=-2)
-    return {"side": "single", "combination": rec.label, "final": {k: test[k] for k in ("mean_return", "std_return",
-                                                                                       "success_rate")},
-            "figure": figure(test), "total_env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t}
-
-
-def run_adapted_side(env_id: str, budget: int, seed: int) -> dict:
-    """Ablation: the single recommended combination with auto's adapted defaults (the discount against the
-    episode length, tau 0.005; everything else the paper's), no race, no kept best checkpoint."""
-    from selflearn.partA.auto.race import adapted_gamma, decide_env
     from selflearn.rl.config import RunConfig
     from selflearn.rl.trainer import Trainer
 
     decision = decide_env({"env": env_id}, seed=seed)
     rec = decision.recommended
-    gamma = adapted_gamma(decision.characterisation.episode_limit)
-    t = time.perf_counter()
-    trainer = Trainer(RunConfig(env=env_id, method=rec.method, memory=rec.memory, memory_base=rec.base,
-                                explore=rec.explore, batch_size=rec.batch_size, steps=budget, seed=seed,
-                                gamma=gamma, tau=0.005))
+    keys: dict[str, Any] = {"env": env_id}
+    if adapted:
+        a = adapt(decision.characterisation, {"env": env_id}, budget)
+        keys = {**a.env_keys, "gamma": a.gamma, "tau": 0.005, **a.run_keys}
+    trainer = Trainer(RunConfig(**keys, method=rec.method, memory=rec.memory, memory_base=rec.base, explore=rec.explore,
+                                batch_size=rec.batch_size, steps=budget, seed=seed))
     trainer.run()
-    test = trainer.evaluate(episodes=20, tag=-2)
-    return {"side": "adapted", "combination": rec.label, "params": {"gamma": gamma, "tau": 0.005},
-            "final": {k: test[k] for k in ("mean_return", "std_return", "success_rate")},
-            "figure": figure(test), "total_env_steps": trainer.env_steps, "wall_s": time.perf_counter() - t}
+    test = trainer.evaluate(episodes=TEST_EPISODES, tag=-2)
+    return {"combination": rec.label, "keys": keys, "env_steps": trainer.env_steps,
+            **{k: test[k] for k in ("mean_return", "std_return", "success_rate")}}
 
 
-def run_sb3_side(env_key: str, seed: int) -> dict | None:
-    """RL Zoo's tuned hyperparameters (rl-baselines3-zoo hyperparams/dqn.yml, ddpg.yml)."""
-    import gymnasium as gym
-    from stable_baselines3 import DDPG, DQN
-    from stable_baselines3.common.evaluation import evaluate_policy
-    from stable_baselines3.common.noise import NormalActionNoise
+def bench_job(job: dict[str, Any]) -> dict[str, Any]:
+    """One (env, side, seed) of the suite: trains, tests, returns the figure and the wall time."""
+    import torch
 
+    torch.set_num_threads(1)
+    env_id, side, seed, budget = SUITE[job["env"]][0], job["side"], int(job["seed"]), int(job["budget"])
     t = time.perf_counter()
-    if env_key == "cartpole":
-        env, steps = gym.make("CartPole-v1"), 50_000
-        model = DQN("MlpPolicy", env, learning_rate=2.3e-3, batch_size=64, buffer_size=100_000, learning_starts=1000,
-                    gamma=0.99, target_update_interval=10, train_freq=256, gradient_steps=128, exploration_fraction=0.16,
-                    exploration_final_eps=0.04, policy_kwargs=dict(net_arch=[256, 256]), seed=seed, device="cpu")
-    elif env_key == "pendulum":
-        env, steps = gym.make("Pendulum-v1"), 20_000
-        model = DDPG("MlpPolicy", env, gamma=0.98, buffer_size=200_000, learning_starts=10_000,
-                     action_noise=NormalActionNoise(np.zeros(1), 0.1 * np.ones(1)), gradient_steps=1, train_freq=1,
-                     learning_rate=1e-3, policy_kwargs=dict(net_arch=[400, 300]), seed=seed, device="cpu")
+    if side == "auto" or side.startswith("auto-no-"):
+        from selflearn.partA.auto.race import run_auto
+
+        disabled = (side.removeprefix("auto-no-"),) if side != "auto" else ()
+        from selflearn.partA.auto.race import RACE_FRACTION
+
+        fraction = float(job.get("race_fraction", RACE_FRACTION))
+        folder = Path(job["out"]) / "runs" / f"{job['env']}-{side}-s{seed}-b{budget}-r{job['race']}-f{fraction:g}"
+        s = run_auto({"env": env_id}, folder, budget=budget, race=int(job["race"]), seeds=2, seed=seed,
+                     disabled=disabled, log=lambda m: None, race_fraction=fraction)
+        final = s["final"]
+        out = {"winner": s["winner"]["combination"], "params": s["winner"]["params"],
+               "adaptations": [a["evidence"] for a in s["adaptations"]["items"] if a["applied"]],
+               "plan": {k: s["plan"][k] for k in ("arms", "rungs", "rung0_steps", "race_steps", "winner_steps")},
+               "env_steps": final["total_env_steps"],
+               **{k: final[k] for k in ("mean_return", "std_return", "success_rate")}}
+    elif side in ("paper", "adapted"):
+        out = _single(env_id, budget, seed, adapted=side == "adapted")
+    elif side == "sb3-zoo":
+        from peers.sb3_zoo import train_and_test
+
+        out = train_and_test(env_id, budget, seed, TEST_EPISODES)
     else:
-        return None
-    model.learn(steps)
-    mean, std = evaluate_policy(model, gym.make(ENVS[env_key]), n_eval_episodes=20, deterministic=True)
-    return {"side": "sb3-zoo", "final": {"mean_return": float(mean), "std_return": float(std), "success_rate": None},
-            "figure": float(mean), "total_env_steps": steps, "wall_s": time.perf_counter() - t}
+        raise ValueError(f"unknown side {side!r}")
+    return {**out, "figure": figure(out), "wall_s": time.perf_counter() - t}
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--budget", type=int, default=50_000)
-    p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--envs", default="cartpole,pendulum,reach")
-    p.add_argument("--sb3", action="store_true", help="also run SB3 with RL Zoo's tuned hyperparameters (context)")
-    p.add_argument("--sides", default="auto,single",
-                   help="auto, single (paper defaults), adapted (single with auto's adapted gamma and tau)")
-    p.add_argument("--out", type=Path, default=Path("results/bench-auto"))
+    p.add_argument("--envs", default=",".join(SUITE), help=f"comma-separated, of {', '.join(SUITE)}")
+    p.add_argument("--sides", default=",".join(MAIN_SIDES), help=f"of {', '.join(MAIN_SIDES + ABLATIONS)}")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--race", type=int, default=3)
+    p.add_argument("--race-fraction", type=float, default=None,
+                   help="the race's share of the budget (default: selflearn's, 0.3): to measure that choice")
+    p.add_argument("--budget", type=int, default=None, help="one budget for every env (default: the suite's)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--quick", action="store_true", help=f"every env and side at {QUICK_BUDGET} steps, 2 seeds, race 1")
+    p.add_argument("--table-only", action="store_true", help="print the table from the store, run nothing")
     args = p.parse_args()
-    torch.set_num_threads(1)
-    args.out.mkdir(parents=True, exist_ok=True)
-    log = args.out / "runs.jsonl"
-    done = {}
-    if log.is_file():
-        for line in log.read_text().splitlines():
-            r = json.loads(line)
-            done[(r["env"], r["side"], r["seed"], r["budget"])] = r
+    if args.quick:
+        args.budget = args.budget or QUICK_BUDGET
+        args.seeds = 2 if args.seeds == 5 else args.seeds
+        args.race = 1 if args.race == 3 else args.race
+    out = args.out or Path("results") / ("bench-auto-quick" if args.quick else "bench-auto")
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
-    seeds = [100 * i for i in range(args.seeds)]  # the race uses seed and seed + 1 for its two seeds per arm
-    sides = [x.strip() for x in args.sides.split(",") if x.strip()] + (["sb3-zoo"] if args.sb3 else [])
-    for side in sides:
-        for seed in seeds:
-            for env in envs:
-                key = (env, side, seed, args.budget)
-                if key in done:
-                    continue
-                print(f"{env} {side} seed {seed}", flush=True)
-                if side == "auto":
-                    r = run_auto_side(ENVS[env], args.budget, seed, args.out)
-                elif side == "single":
-                    r = run_single_side(ENVS[env], args.budget, seed)
-                elif side == "adapted":
-                    r = run_adapted_side(ENVS[env], args.budget, seed)
-                else:
-                    r = run_sb3_side(env, seed)
-                    if r is None:
-                        continue
-                r.update(env=env, seed=seed, budget=args.budget)
-                done[key] = r
-                with log.open("a") as f:
-                    f.write(json.dumps(r, default=float) + "\n")
-                print(f"  -> {r['figure']:.3f} in {r['wall_s']:.0f}s", flush=True)
-    summarise(done, envs, seeds, args.budget)
+    sides = [s.strip() for s in args.sides.split(",") if s.strip()]
+    bad = [e for e in envs if e not in SUITE] + [s for s in sides if s not in MAIN_SIDES + ABLATIONS]
+    if bad:
+        p.error(f"unknown env or side: {', '.join(bad)}")
+    from peers.sb3_zoo import available
+
+    if "sb3-zoo" in sides and not available():
+        print("sb3-zoo: stable-baselines3 is not installed (pip install 'selflearn[bench]'); that side is skipped",
+              flush=True)
+        sides.remove("sb3-zoo")
+    seeds = [100 * i for i in range(args.seeds)]   # the race uses seed and seed + 1 for its two seeds per arm
+    budget_of = {e: args.budget or SUITE[e][1] for e in envs}
+    fraction = {} if args.race_fraction is None else {"race_fraction": args.race_fraction}   # in the key only if given
+    jobs = [{"env": e, "side": s, "seed": seed, "budget": budget_of[e], "race": args.race, "out": str(out), **fraction}
+            for s in sides for seed in seeds for e in envs]
+    out.mkdir(parents=True, exist_ok=True)
+    import torch
+
+    from selflearn.runs.executor import make_executor
+    from selflearn.runs.grid import run_grid
+    from selflearn.runs.store import ResultsStore
+
+    torch.set_num_threads(1)
+    with ResultsStore(out / "bench.sqlite") as store:
+        if not args.table_only:
+            executor = make_executor(args.workers)
+            try:
+                run_grid(store, KIND, jobs, bench_job, executor, description="auto suite")
+            finally:
+                executor.close()
+        rows = {(r["config"]["env"], r["config"]["side"], r["config"]["seed"], r["config"]["budget"],
+                 r["config"]["race"]): r["result"] for r in store.rows(KIND)
+                if r["config"].get("race_fraction") == args.race_fraction}
+    for line in summarise(rows, envs, sides, seeds, budget_of, args.race):
+        print(line)
+    if args.quick:
+        for line in estimate(rows, envs, sides, seeds, budget_of, args.race):
+            print(line)
 
 
-def summarise(done: dict, envs: list[str], seeds: list[int], budget: int) -> None:
+def summarise(rows: dict, envs: list[str], sides: list[str], seeds: list[int], budget_of: dict[str, int],
+              race: int) -> list[str]:
+    """The suite's table (markdown) and the issue's target, from the stored rows."""
     from selflearn.runs.stats import paired_bootstrap, verdict
 
-    print(f"\n| env | figure | auto (race 3, budget {budget}) | single recommended, paper defaults | auto - single "
-          f"[95% CI], p | verdict | SB3 + RL Zoo hyperparameters (context) | auto winners |")
-    print("|---|---|---|---|---|---|---|---|")
+    def figures(env: str, side: str) -> dict[int, dict]:
+        return {s: rows[(env, side, s, budget_of[env], race)] for s in seeds if (env, side, s, budget_of[env], race) in rows}
+
+    others = [s for s in sides if s != "auto"]
+    lines = ["", "| env (budget) | figure | " + " | ".join(f"{s} (seeds)" for s in sides) + " | "
+             + " | ".join(f"auto - {o} [95% paired bootstrap CI, sign-flip p], verdict" for o in others)
+             + " | wall s per seed ("
+             + ", ".join(sides) + ") | auto's winners |",
+             "|" + "---|" * (3 + len(sides) + len(others) + 1)]
+    target = {"vs sb3": [], "worse than sb3": [], "vs paper": []}
     for env in envs:
-        pairs = [(done[(env, "auto", s, budget)], done[(env, "single", s, budget)]) for s in seeds
-                 if (env, "auto", s, budget) in done and (env, "single", s, budget) in done]
-        sb3 = [done[(env, "sb3-zoo", s, budget)]["figure"] for s in seeds if (env, "sb3-zoo", s, budget) in done]
-        if not pairs:
+        per = {side: figures(env, side) for side in sides}
+        if not any(per.values()):
             continue
-        a = np.array([x["figure"] for x, _ in pairs])
-        b = np.array([y["figure"] for _, y in pairs])
-        what = "success rate" if pairs[0][0]["final"].get("success_rate") is not None else "mean return"
-        interval = paired_bootstrap(a, b)
-        v = verdict(interval)
-        winners = "; ".join(f"{x['winner']} (g {x['params']['gamma']:.3f}, tau {x['params']['tau']:.3g}, "
-                            f"lr {x['params']['lr']:.2g}, w {x['params']['width']})" for x, _ in pairs)
-        print(f"| {env} ({len(pairs)} seeds) | greedy {what}, 20 episodes | {a.mean():.2f} ({', '.join(f'{x:.2f}' for x in a)}) "
-              f"| {b.mean():.2f} ({', '.join(f'{x:.2f}' for x in b)}) | {_interval_text(interval)} | {_verdict_text(v)} "
-              f"| {'-' if not sb3 else f'{np.mean(sb3):.2f} ({len(sb3)} seeds)'} | {winners} |")
+        first = next(r for d in per.values() for r in d.values())
+        what = "greedy success rate" if first.get("success_rate") is not None else "greedy mean return"
+        cells = []
+        for side in sides:
+            v = [r["figure"] for r in per[side].values()]
+            cells.append(f"{np.mean(v):.2f} ({len(v)})" if v else "-")
+        diffs = []
+        for o in others:
+            common = [s for s in seeds if s in per.get("auto", {}) and s in per[o]]
+            if len(common) < 2:
+                diffs.append("-")
+                continue
+            a = np.array([per["auto"][s]["figure"] for s in common])
+            b = np.array([per[o][s]["figure"] for s in common])
+            iv = paired_bootstrap(a, b)
+            v = verdict(iv, digits=2)
+            p = f", p {iv.p_value:.2g}" if np.isfinite(iv.p_value) else ""
+            diffs.append(f"{iv.estimate:+.2f} [{iv.low:+.2f}, {iv.high:+.2f}{p}], {v.label}")
+            if o == "sb3-zoo":
+                target["vs sb3"].append((env, a.mean() >= b.mean()))
+                target["worse than sb3"].append((env, v.label == "contradicted"))
+            if o == "paper":
+                target["vs paper"].append((env, a.mean() > b.mean(), v.label))
+        walls = ", ".join(f"{np.mean([r['wall_s'] for r in per[s].values()]):.0f}" if per[s] else "-" for s in sides)
+        winners = "; ".join(sorted({r.get("winner", "") for r in per.get("auto", {}).values()})) or "-"
+        lines.append(f"| {env} ({budget_of[env]}) | {what} | " + " | ".join(cells) + " | " + " | ".join(diffs)
+                     + f" | {walls} | {winners} |")
+    if target["vs sb3"]:
+        ahead = [e for e, ok in target["vs sb3"] if ok]
+        worse = [e for e, bad in target["worse than sb3"] if bad]
+        lines.append(f"\ntarget 1 (auto >= SB3 + Zoo by its mean on >= 4 of 6 envs): {len(ahead)} of "
+                     f"{len(target['vs sb3'])} ({', '.join(ahead) or 'none'})")
+        lines.append(f"target 2 (none worse than SB3 + Zoo by a paired interval): "
+                     f"{'holds' if not worse else 'fails on ' + ', '.join(worse)}")
+    if target["vs paper"]:
+        behind = [e for e, ok, _ in target["vs paper"] if not ok]
+        lines.append(f"target 3 (auto > paper defaults on every env, by its mean): "
+                     f"{'holds' if not behind else 'fails on ' + ', '.join(behind)}; supported by a paired interval on "
+                     f"{', '.join(e for e, _, v in target['vs paper'] if v == 'supported') or 'none'}")
+    return lines
 
 
-def _interval_text(interval) -> str:
-    return interval.text(digits=2)
-
-
-def _verdict_text(v) -> str:
-    return v.label
+def estimate(rows: dict, envs: list[str], sides: list[str], seeds: list[int], budget_of: dict[str, int],
+             race: int) -> list[str]:
+    """The full run's hours from the quick run's seconds per env step of every (env, side)."""
+    total, parts = 0.0, []
+    for env in envs:
+        for side in sides:
+            done = [rows[(env, side, s, budget_of[env], race)] for s in seeds if (env, side, s, budget_of[env], race) in rows]
+            if not done:
+                continue
+            per_step = float(np.mean([r["wall_s"] / max(1, r.get("env_steps") or budget_of[env]) for r in done]))
+            factor = RACE_OVERHEAD if side.startswith("auto") else 1.0
+            secs = per_step * SUITE[env][1] * 5 * factor
+            total += secs
+            parts.append(f"{env}/{side} {secs / 3600:.2f} h")
+    return ["", f"estimated full run (--seeds 5 at the suite's budgets, race 3): {total / 3600:.1f} CPU-hours "
+                f"(about {total / 3600 / 4:.1f} h with --workers 4 on 4 free cores); " + "; ".join(parts)]
 
 
 if __name__ == "__main__":

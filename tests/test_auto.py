@@ -112,7 +112,14 @@ def test_goal_conditioned_env_gets_her():
 def test_plan_race_halves_and_fits_the_budget():
     plan = auto.plan_race(50_000, 3, 2, episode_limit=500)
     assert plan.rungs[0] == plan.arms and all(b == max(1, a // 2) for a, b in zip(plan.rungs, plan.rungs[1:]))
-    assert plan.race_steps <= 25_000 and plan.r0 >= 1000 and plan.race_steps + plan.final_steps == 50_000
+    assert plan.race_steps <= 15_000 and plan.r0 >= 1000 and plan.race_steps + plan.final_steps == 50_000
+    # the saved agent's own run (its race rungs, continued) gets most of the budget
+    assert plan.winner_steps == plan.last_rung_steps + plan.final_steps and plan.winner_steps >= 0.7 * 50_000
+    assert (plan.arms, plan.r0, plan.rungs, plan.race_steps, plan.winner_steps) == (3, 2500, [3], 15_000, 37_500)
+    big = auto.plan_race(100_000, 3, 2, episode_limit=200)   # room for one wave of TPE proposals
+    assert (big.sets, big.rungs, big.r0) == (2, [6, 3], 1666) and big.winner_steps >= 0.7 * 100_000
+    small = auto.plan_race(8000, 2, 2, episode_limit=200)    # the smallest budgets: the race may take up to half
+    assert small.sets == 1 and small.r0 == 1000 and small.race_steps == 4000
     with pytest.raises(UserError, match="too small"):
         auto.plan_race(3000, 3, 2, episode_limit=200)
 
@@ -153,11 +160,7 @@ def test_race_end_to_end_resumes_after_interruption(tmp_path, monkeypatch):
     assert resumed["final"]["mean_return"] == fresh["final"]["mean_return"]
     assert resumed["final"]["total_env_steps"] == 8000
     assert (tmp_path / "a" / "report.md").is_file() and (tmp_path / "a" / "learning_curves.png").is_file()
-    import optuna
-
-    study = optuna.load_study(study_name=resumed["plan"]["race_id"], storage=f"sqlite:///{tmp_path / 'a' / 'auto.sqlite'}")
-    states = sorted(t.state.name for t in study.trials)
-    assert states == ["COMPLETE", "PRUNED"]
+    assert sorted(a["status"] for a in resumed["race"]) == ["dropped at rung 0", "winner"]
     from selflearn import Agent
 
     agent = Agent.load(tmp_path / "agent")

@@ -1,5 +1,8 @@
-"""``selflearn auto``: characterise an env, look its cell up in the lookup table, and (with ``--budget``)
-race the cell's best combinations with tuned hyperparameters, then train and save the winner.
+"""``selflearn auto``: characterise an env, look its cell up in the lookup table, adapt the paper's defaults to
+it (``--no-adapt`` names the adaptations to leave out), and (with ``--budget``) race the cell's best
+combinations with tuned hyperparameters, then continue and save the winner. The terminal shows the
+evidence of every decision and adaptation, a line per rung, and at the end one table of what the race
+tried and why the winner won; Ctrl-C keeps every finished run and the same command resumes.
 
 See ``selflearn.partA.auto.race`` for the method. Bad input is one line and exit status 2.
 """
@@ -34,6 +37,10 @@ def _print_decision(summary: dict[str, Any]) -> None:
         print(f"runner-up:   {ru['label']}; evidence: {ru['score']}")
     for s in d["skipped"]:
         print(f"  skipped {s}")
+    if summary.get("adaptations"):
+        print("adaptations (partA.auto.adapt):")
+        for a in summary["adaptations"]["items"]:
+            print(f"  - {a['name']}: {a['evidence']}")
 
 
 @app.command()
@@ -51,6 +58,8 @@ def auto(
     workers: Optional[int] = typer.Option(None, help="worker processes of the race (with --budget; default 1)"),
     ray_address: Optional[str] = typer.Option(None, help="run the race's jobs on this Ray cluster"),
     seed: int = typer.Option(0, help="seed of the probe, the Optuna sampler and the first run"),
+    no_adapt: Optional[str] = typer.Option(None, metavar="NAMES", help="adaptations to leave at the paper's defaults, "
+                                           "comma-separated: discount, reward, observation, exploration"),
     json_out: bool = typer.Option(False, "--json", help="print the decision and the final result as one JSON object"),
 ) -> None:
     """Pick (and with --budget race, tune and train) the right combination for an environment."""
@@ -64,6 +73,12 @@ def auto(
 
         budget = parse_budget(budget, "--budget")  # type: ignore[assignment]
     env_keys = base_config(env, reward, n_bits)
+    from selflearn.partA.auto.adapt import ADAPTATIONS
+
+    disabled = tuple(x.strip() for x in (no_adapt or "").split(",") if x.strip())
+    if set(disabled) - set(ADAPTATIONS):
+        raise UserError(f"--no-adapt: unknown adaptation {', '.join(sorted(set(disabled) - set(ADAPTATIONS)))}; choose "
+                        f"from {', '.join(ADAPTATIONS)}")
     out_given = out
     if out is None:
         out = Path("results") / "auto" / env.replace("/", "_").replace(":", "_")
@@ -76,7 +91,7 @@ def auto(
             one = len(race_flags) == 1
             raise UserError(f"{', '.join(race_flags)} {'applies' if one else 'apply'} only to a race: add --budget STEPS, "
                             f"or drop {'it' if one else 'them'}")
-        summary = run_auto(env_keys, out, table=table, seed=seed, log=log)
+        summary = run_auto(env_keys, out, table=table, seed=seed, log=log, disabled=disabled)
     else:
         from selflearn.partA.auto.race import MIN_SEEDS, check_race_request, decide_env, plan_race
 
@@ -89,7 +104,7 @@ def auto(
         if not json_out:
             _print_decision({"env": env_keys, **_decision_only(decision)})
         summary = run_auto(env_keys, out, budget=budget, race=race, seeds=seeds, table=table, workers=workers,
-                           ray_address=ray_address, save=save, seed=seed, log=log, decision=decision)
+                           ray_address=ray_address, save=save, seed=seed, log=log, decision=decision, disabled=disabled)
     if json_out:
         sys.stdout.write(json.dumps(summary, default=float) + "\n")
         return
@@ -103,6 +118,8 @@ def auto(
           f"greedy return {f['mean_return']:.3f} +- {f['std_return']:.3f}"
           + ("" if f.get("success_rate") is None else f", success rate {100 * f['success_rate']:.0f}%"))
     print(f"saved agent: {summary['saved']}; report: {summary['report']}")
+    print(f"watch it: selflearn play --load {summary['saved']}; deploy it: selflearn export --load {summary['saved']} "
+          f"--out policy.onnx")
 
 
 def _decision_only(decision: Any) -> dict[str, Any]:

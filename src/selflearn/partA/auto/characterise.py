@@ -142,6 +142,13 @@ def probe(env: Any, seed: int = 0, episodes: int = PROBE_EPISODES, max_steps: in
     pairs = sum(max(len(e) - 1, 0) for e in rewards)
     obs_all = np.concatenate(observations)
     finite = obs_all[np.isfinite(obs_all)]
+    per_dim: dict[str, Any] = {}
+    if len({o.size for o in observations}) == 1:   # per-dimension statistics (what ``adapt`` scales by)
+        rows = np.stack(observations)
+        with np.errstate(invalid="ignore", over="ignore"):
+            per_dim = {name: [float(v) if np.isfinite(v) else None for v in values] for name, values in
+                       (("obs_mean", rows.mean(axis=0)), ("obs_std", rows.std(axis=0)), ("obs_min", rows.min(axis=0)),
+                        ("obs_max", rows.max(axis=0)))}
     return {
         "episodes": len(rewards), "steps": int(r.size), "mean_length": float(np.mean(lengths)),
         "distinct_rewards": int(values.size),
@@ -150,10 +157,12 @@ def probe(env: Any, seed: int = 0, episodes: int = PROBE_EPISODES, max_steps: in
         "most_common_share": float(counts.max() / r.size),
         "change_rate": float(changes / pairs) if pairs else 0.0,
         "reward_min": float(r.min()), "reward_max": float(r.max()), "reward_mean": float(r.mean()),
+        "reward_rms": float(np.sqrt(np.mean(r * r))),
         "success_steps": successes,
         "unended_episodes": unended,   # probe episodes the env had not ended when the probe stopped them
         "integer_observations": bool(finite.size and np.all(finite == np.round(finite))),
         "observations": int(len(observations)),
+        **per_dim,
     }
 
 
@@ -173,6 +182,10 @@ def characterise(env: Any, seed: int = 0, episode_limit: int | None = None, **pr
                         "is for envs that do not give the goal)")
     state = _state_space(env, goal)
     found = probe(env, seed=seed, **probe_kwargs)
+    if isinstance(state, spaces.Box) and not goal and state.shape is not None and len(state.shape) == 1:
+        # the Box's bounds per dimension, None where unbounded (the summary stays strict JSON)
+        found["obs_low"] = [float(v) if np.isfinite(v) else None for v in np.asarray(state.low, np.float64)]
+        found["obs_high"] = [float(v) if np.isfinite(v) else None for v in np.asarray(state.high, np.float64)]
     where = "its observation part " if goal else ""
     if isinstance(state, (spaces.Discrete, spaces.MultiBinary, spaces.MultiDiscrete)):
         state_kind = "discrete"

@@ -1,40 +1,65 @@
 """``selflearn auto``: pick, tune and train the right combination for an environment nobody configured.
 
 The ICAART 2020 paper's purpose (its introduction): "one software that can adapt to an application where
-the interfaces to the environment are unknown at design time". Three steps:
+the interfaces to the environment are unknown at design time". Four steps:
 
 1. **Characterise** the env (``characterise.py``): action space, state space, reward kind, goal input.
 2. **Look up** its cell of the lookup table (paper Table 1): ``measured`` (computed from the grid's results
    store by ``partA.lookup``'s rule and shipped as package data, the default) or ``paper`` (the paper's own
    table). The cell's ranking gives the recommended (method, memory, exploration, batch size), its score
    and the runner-up.
-3. **Race** (``--race K --budget STEPS``): the cell's top K combinations, each with H hyperparameter sets
-   (gamma, tau, learning rate, network width; H as large as the budget allows, at most 4), on >= 2
-   seeds, by successive halving: every arm trains r0 env steps, is judged by its greedy evaluation (success
-   rate where the env reports one, else mean return; mean over seeds), the better half goes on to twice the
-   steps (continuing its checkpoints), and so on until one arm is left. The winner's best seed then trains
-   on the remaining budget and is saved.
+3. **Adapt** the paper's defaults to the env (``adapt.py``): the discount from the episode limit, the
+   reward scale from the probe's rewards, observation scaling of off-scale dimensions, the exploration
+   schedule from the winner's run; each printed with its evidence, each can be left out (``--no-adapt``).
+4. **Race** (``--race K --budget STEPS``): the cell's top K combinations, each with H hyperparameter sets
+   (gamma, tau, learning rate, network width), on >= 2 seeds, by synchronous successive halving: every
+   arm trains r0 env steps, is judged by its greedy evaluation (success rate where the env reports one,
+   else mean return; mean over seeds), the better half goes on to twice the steps (continuing its
+   checkpoints), and so on until one arm is left. The winner's best seed then **continues from its race
+   checkpoint** to the end of the budget and is saved: its race steps are not thrown away.
 
-Hyperparameters: the first set of each combination is the paper's defaults *adapted to the env*: the
-discount set against the episode length T (``adapted_gamma``: an effective horizon 1/(1 - gamma) of T/5,
-clipped to [0.9, 0.995]; 0.99 on CartPole's 500 steps), tau 0.005 and lr 0.001, width 64. The other
-sets are proposed by Optuna (the library RL Zoo tunes with): its study lives in the same SQLite file as
-the results store, one trial per arm, the halving's judgements reported as intermediate values and
-pruned arms marked PRUNED. The halving itself is synchronous and ours: Optuna's SuccessiveHalvingPruner is
-asynchronous (ASHA: a trial is judged against the trials that reported before it, so its verdict depends
-on finishing order), while a race that must resume to the same verdict needs every arm of a rung judged
-together.
+How the budget is spent (``plan_race``): the race gets ``RACE_FRACTION`` = 30% of the budget (at the
+smallest budgets, where one set per combination needs more, up to ``MAX_RACE_FRACTION`` = 50%), and H
+is the largest (at most 4) whose rung-0 runs still get ``MIN_RUNG_STEPS`` = 1000 steps and two
+episodes. The saved agent's own run is its last rung plus the rest of the budget: with ``--budget 50000
+--race 3`` on a 500-step env, 3 arms x 2 seeds x 2500 steps (15000 race steps), then the winner's seed
+on from 2500 to 37500 steps (75% of the budget on the saved agent; the race of before, with half the
+budget and 6 arms of 1388 steps, left it 27792 steps, 56%). At 100000 steps there is room for H = 2
+(6 arms, rungs [6, 3] from 1666 steps, 73% on the winner). A rung of a few thousand steps is a noisy
+judge; fewer, longer rungs and a long continued winner were chosen over many short arms. Which share is
+best is a measurement still to make: ``run_auto(race_fraction=...)`` takes another share, and
+``benchmarks/auto.py``'s ablation side ``adapted`` (the same adaptations, no race) measures what the race
+adds.
+
+Proposals that learn (``propose``): the first set of each combination is the adapted defaults (the
+adapted discount, tau 0.005, lr 0.001, width 64); rung 0 runs in H waves, and the sets of wave w > 0 are
+proposed by Optuna's TPE (multivariate; the library RL Zoo tunes with) **told the rung-0 scores of every
+earlier wave**, one per combination. Its study is rebuilt in memory from the stored scores for each wave,
+with a sampler seeded by (seed, wave), so the proposals are a function of the store: a resumed race
+proposes exactly what the interrupted one did (and each wave's sets are stored, kind ``auto-plan``,
+before they run). Later rungs add no arms (an arm entering at rung i would need r0 * 2^i steps of its
+own; Hyperband's extra brackets do not fit these budgets). Optuna's own SuccessiveHalvingPruner is
+asynchronous (a trial is judged against those that reported before it, so its verdict depends on
+finishing order); a race that must resume to the same verdict judges every arm of a rung together.
+
+Lockstep training (``rl.lockstep``) is not used: a lockstep group's agents may differ only in its
+``FREE_FIELDS`` (seed, exploration settings, budget), not in gamma, tau, lr or width, so only the two
+seeds of one arm could share a group, and a group neither starts from nor saves per-agent checkpoints,
+which the rungs' continuation needs.
 
 Resuming: each run of a rung is one job of the existing executor (local processes or Ray), stored in the
 results store when it finishes (kind ``auto-run``, keyed by its config) with its checkpoint in the output
-folder; the race's plan (its arms and their Optuna trials) is stored too (kind ``auto-plan``). Rerunning
-the same command skips every finished job and continues from the checkpoints.
+folder; the race's plan (each wave's arms) is stored too (kind ``auto-plan``). Rerunning the same command
+(after Ctrl-C, which keeps every finished run) skips every finished job and continues from the
+checkpoints; the race's id is a key of everything that decides it (env, budget, race, seeds, seed, the
+ranking, the adaptations), so a changed setting starts a new race in the same folder.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +73,8 @@ from selflearn.partA.auto.characterise import Characterisation, characterise
 TABLES = ("measured", "paper")
 MAX_SETS_PER_COMBINATION = 4
 MIN_SEEDS = 2
-RACE_FRACTION = 0.5           # share of the budget the race may spend; the rest trains the winner
+RACE_FRACTION = 0.3           # share of the budget the race may spend; the rest continues the winner
+MAX_RACE_FRACTION = 0.5       # ... at the smallest budgets, where one set per combination needs more
 MIN_RUNG_STEPS = 1000         # a rung-0 run gets at least this many env steps (and two episodes)
 RACE_EVAL_EPISODES = 10
 FINAL_TEST_EPISODES = 20
@@ -174,10 +200,10 @@ def make_probe_env(env_keys: dict[str, Any], seed: int = 0):
 
 
 def adapted_gamma(episode_limit: int | None) -> float:
-    """Discount set against the episode length T: effective horizon 1/(1 - gamma) = T / 5, in [0.9, 0.995]."""
-    if not episode_limit:
-        return 0.99
-    return float(round(min(max(1.0 - 5.0 / episode_limit, 0.9), 0.995), 4))
+    """Discount set against the episode length T (``adapt.discount``): 1/(1 - gamma) = T / 5, in [0.9, 0.995]."""
+    from selflearn.partA.auto.adapt import discount
+
+    return float(discount(Characterisation("discrete", "continuous", "shaped", False, 1, episode_limit)).value)
 
 
 def fit_candidate(c: Candidate, ch: Characterisation, env_name: str) -> Candidate | None:
@@ -262,7 +288,7 @@ def decide_env(env_keys: dict[str, Any], table: str = "measured", seed: int = 0)
 @dataclass
 class RacePlan:
     combinations: int
-    sets: int                 # hyperparameter sets per combination
+    sets: int                 # hyperparameter sets per combination = proposal waves of rung 0
     seeds: int
     r0: int                   # env steps of a rung-0 run; rung i trains to r0 * 2^i
     rungs: list[int]          # arms trained in each rung (halved after each)
@@ -276,6 +302,16 @@ class RacePlan:
     @property
     def final_steps(self) -> int:
         return self.budget - self.race_steps
+
+    @property
+    def last_rung_steps(self) -> int:
+        """Env steps of the winner's race run (0 without a race): where its final training starts."""
+        return self.r0 * 2 ** (len(self.rungs) - 1) if self.rungs else 0
+
+    @property
+    def winner_steps(self) -> int:
+        """Env steps of the saved agent's own run: its race rungs, continued by the final training."""
+        return self.last_rung_steps + self.final_steps
 
 
 def _rungs(arms: int) -> list[int]:
@@ -295,11 +331,14 @@ def _race_cost(arms: int, seeds: int, r0: int) -> int:
 def plan_race(budget: int, combinations: int, seeds: int = MIN_SEEDS, episode_limit: int | None = None,
               max_sets: int = MAX_SETS_PER_COMBINATION, race_fraction: float = RACE_FRACTION) -> RacePlan:
     """The largest number of hyperparameter sets per combination whose rung-0 runs still get
-    ``MIN_RUNG_STEPS`` (and two episodes); UserError when even one set per combination does not fit."""
+    ``MIN_RUNG_STEPS`` (and two episodes) within ``race_fraction`` of the budget; UserError when even one
+    set per combination does not fit."""
     if seeds < MIN_SEEDS:
         raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
     if combinations < 1:
         raise UserError(f"--race must be >= 1, got {combinations}")
+    if not 0.0 < race_fraction < 1.0:
+        raise UserError(f"the race's share of the budget must be in (0, 1), got {race_fraction}")
     r_min = max(MIN_RUNG_STEPS, 2 * (episode_limit or 0))
     for sets in range(max_sets, 0, -1):
         arms = combinations * sets
@@ -309,12 +348,39 @@ def plan_race(budget: int, combinations: int, seeds: int = MIN_SEEDS, episode_li
         r0 = int(budget * race_fraction // unit)
         if r0 >= r_min:
             return RacePlan(combinations, sets, seeds, r0, _rungs(arms), _race_cost(arms, seeds, r0), budget)
-    need = math.ceil(_race_cost(combinations, seeds, r_min) / race_fraction)
+    smallest = _race_cost(combinations, seeds, r_min)   # one set per combination, rung-0 runs of r_min steps
+    if smallest <= MAX_RACE_FRACTION * budget:   # a small budget: the race takes more than race_fraction, not more than half
+        return RacePlan(combinations, 1, seeds, r_min, _rungs(combinations), smallest, budget)
+    need = math.ceil(smallest / max(race_fraction, MAX_RACE_FRACTION))
     raise UserError(f"budget {budget} steps is too small for a race of {combinations} combinations x {seeds} seeds "
                     f"(each run needs at least {r_min} steps): give --budget {need} or more, or a smaller --race")
 
 
-def trial_params(trial: Any, gamma0: float) -> dict[str, Any]:
+def plan_text(plan: RacePlan) -> str:
+    """The plan in one line: arms, rungs, the race's steps and the winner's share."""
+    if not plan.rungs:
+        return f"one arm, no race: it trains all {plan.budget} steps"
+    waves = (f"; rung 0 in {plan.sets} waves (the adapted defaults, then {plan.sets - 1} x {plan.combinations} "
+             f"TPE proposals, each wave told the rung-0 scores before it)" if plan.sets > 1 else "")
+    return (f"{plan.combinations} combinations x {plan.sets} hyperparameter sets = {plan.arms} arms, {plan.seeds} seeds; "
+            f"rungs {plan.rungs} from {plan.r0} steps (doubling){waves}; {plan.race_steps} race steps "
+            f"({100 * plan.race_steps / plan.budget:.0f}% of the budget); the winner's best seed continues from its "
+            f"{plan.last_rung_steps}-step checkpoint to {plan.winner_steps} steps "
+            f"({100 * plan.winner_steps / plan.budget:.0f}% of the budget on the saved agent's own run)")
+
+
+def _distributions(labels: list[str]) -> dict[str, Any]:
+    import optuna
+
+    d = optuna.distributions
+    return {"combination": d.CategoricalDistribution(labels),
+            "gamma": d.FloatDistribution(*SEARCH_SPACE["gamma"]),
+            "tau": d.FloatDistribution(*SEARCH_SPACE["tau"], log=True),
+            "lr": d.FloatDistribution(*SEARCH_SPACE["lr"], log=True),
+            "width": d.CategoricalDistribution(list(SEARCH_SPACE["width"]))}
+
+
+def trial_params(trial: Any, gamma0: float | None = None) -> dict[str, Any]:
     lo, hi = SEARCH_SPACE["gamma"]
     return {"gamma": trial.suggest_float("gamma", lo, hi),
             "tau": trial.suggest_float("tau", *SEARCH_SPACE["tau"], log=True),
@@ -322,15 +388,44 @@ def trial_params(trial: Any, gamma0: float) -> dict[str, Any]:
             "width": trial.suggest_categorical("width", list(SEARCH_SPACE["width"]))}
 
 
+def propose(history: list[tuple[str, dict[str, Any], float]], labels: list[str], seed: int, wave: int) -> list[dict[str, Any]]:
+    """One hyperparameter set per combination of ``labels``, proposed by Optuna's TPE told ``history``
+    ((combination, params, rung-0 score) of every arm judged so far). Deterministic: an in-memory study
+    rebuilt from ``history`` and a sampler seeded by (seed, wave) each time, so a resumed race proposes
+    what the interrupted one did (or would have)."""
+    import warnings
+
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    dists = _distributions(labels)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")   # multivariate TPE is marked experimental
+        sampler = optuna.samplers.TPESampler(seed=(int(seed) + 7919 * int(wave)) % 2**32, n_startup_trials=1,
+                                             multivariate=True)
+        study = optuna.create_study(direction="maximize", sampler=sampler)
+        for label, params, value in history:
+            study.add_trial(optuna.trial.create_trial(params={"combination": label, **params}, distributions=dists,
+                                                      value=float(value)))
+        out = []
+        for label in labels:
+            study.enqueue_trial({"combination": label})
+            trial = study.ask()
+            trial.suggest_categorical("combination", labels)
+            p = trial_params(trial)
+            out.append({k: (int(v) if k == "width" else float(v)) for k, v in p.items()})
+    return out
+
+
 def arm_run_config(env_keys: dict[str, Any], c: Candidate, params: dict[str, Any], seed: int, steps: int,
-                   budget: int) -> dict[str, Any]:
-    """The RunConfig keys of one arm's run. Only ``steps`` changes from rung to rung (so a run resumes)."""
+                   run_keys: dict[str, Any]) -> dict[str, Any]:
+    """The RunConfig keys of one arm's run. Only ``steps`` changes from rung to rung (so a run resumes);
+    ``env_keys`` and ``run_keys`` are the adaptations' (``adapt.Adapted``)."""
     width = int(params["width"])
     return {**env_keys, "method": c.method, "memory": c.memory, "memory_base": c.base, "explore": c.explore,
             "batch_size": c.batch_size, "gamma": float(params["gamma"]), "tau": float(params["tau"]),
             "lr": float(params["lr"]), "hidden": [width, width], "steps": int(steps), "episodes": None,
-            "epsilon_decay_steps": max(1000, min(5000, budget // 10)), "oua_decay_steps": max(1000, min(10_000, budget // 5)),
-            "eval_episodes": RACE_EVAL_EPISODES, "seed": int(seed)}
+            **run_keys, "eval_episodes": RACE_EVAL_EPISODES, "seed": int(seed)}
 
 
 def score_of(result: dict[str, Any]) -> float:
@@ -386,7 +481,8 @@ def race_job(job: dict[str, Any]) -> dict[str, Any]:
     if job.get("test_episodes"):  # the final agent's own greedy test, longer than the race's
         test = trainer.evaluate(episodes=int(job["test_episodes"]), tag=-2)
         result = {**result, **{k: test[k] for k in ("mean_return", "std_return", "success_rate")}}
-    curve = [(m["env_steps"], m["return"]) for m in result["metrics"]]
+    scale = float(job["run"].get("reward_scale", 1.0))   # training returns back in the env's units
+    curve = [(m["env_steps"], m["return"] / scale) for m in result["metrics"]]
     return {"mean_return": result["mean_return"], "std_return": result["std_return"],
             "success_rate": result["success_rate"], "env_steps": result["env_steps"], "episodes": result["episodes"],
             "seconds": result["seconds"], "score": score_of(result), "curve": curve, "kept": kept,
@@ -399,14 +495,14 @@ class Arm:
     index: int
     candidate: Candidate
     params: dict[str, Any]
-    trial: int
-    source: str               # "adapted defaults" | "optuna"
+    source: str               # "adapted defaults" | "TPE wave w, told n scores"
+    wave: int = 0
     scores: dict[int, float] = field(default_factory=dict)      # rung -> mean score over seeds
     seed_scores: dict[int, list[float]] = field(default_factory=dict)
     status: str = "racing"    # racing | dropped at rung i | winner
 
     def to_dict(self) -> dict[str, Any]:
-        return {"arm": self.index, "combination": self.candidate.label, "params": self.params, "trial": self.trial,
+        return {"arm": self.index, "combination": self.candidate.label, "params": self.params, "wave": self.wave,
                 "source": self.source, "scores": {str(k): v for k, v in self.scores.items()},
                 "seed_scores": {str(k): v for k, v in self.seed_scores.items()}, "status": self.status}
 
@@ -415,49 +511,28 @@ def _arm_name(arm: Arm, seed: int) -> str:
     return f"arm{arm.index:02d}-s{seed}"
 
 
-def _make_arms(store_path: Path, race_id: str, decision: Decision, plan: RacePlan, gamma0: float, seed: int,
-               store: Any) -> tuple[list[Arm], Any, Any]:
-    """The race's arms and their Optuna trials: created once, stored (kind ``auto-plan``), reloaded on resume.
-    Returns (arms, the study, its storage)."""
-    import optuna
+DEFAULT_PARAMS = {"tau": 0.005, "lr": 1e-3, "width": 64}   # with the adapted discount: the first arm of each combination
 
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    # the storage object itself (not its URL), so that run_auto can close its connections when it ends
-    storage = optuna.storages.RDBStorage(f"sqlite:///{store_path.resolve()}")
-    plan_key_config = {"race": race_id}
-    stored = [r for r in store.rows("auto-plan") if r["config"] == plan_key_config]
+
+def _wave_arms(store: Any, race_id: str, wave: int, combos: list[Candidate], gamma0: float, seed: int,
+               history: list[tuple[str, dict[str, Any], float]]) -> list[Arm]:
+    """The arms of one wave of rung 0: wave 0 the adapted defaults of every combination, wave w > 0 one TPE
+    proposal per combination told ``history``. Stored (kind ``auto-plan``) once made, reloaded on resume."""
+    key = {"race": race_id, "wave": wave}
+    stored = [r for r in store.rows("auto-plan") if r["config"] == key]
     if stored:
-        study = optuna.load_study(study_name=race_id, storage=storage)
-        arms = []
-        for a in stored[0]["result"]["arms"]:
-            c = a["candidate"]
-            arms.append(Arm(a["index"], Candidate(**{k: v for k, v in c.items() if k != "label"}), a["params"],
-                            a["trial"], a["source"]))
-        return arms, study, storage
-    try:  # a plan that was never stored (interrupted while it was made): start its study again
-        optuna.delete_study(study_name=race_id, storage=storage)
-    except KeyError:
-        pass
-    study = optuna.create_study(study_name=race_id, storage=storage, direction="maximize",
-                                sampler=optuna.samplers.TPESampler(seed=seed))
-    combos = decision.ranking[:plan.combinations]
-    arms: list[Arm] = []
-    for c in combos:
-        study.enqueue_trial({"combination": c.label, "gamma": gamma0, "tau": 0.005, "lr": 1e-3, "width": 64})
-    for c in combos:
-        for _ in range(plan.sets - 1):
-            study.enqueue_trial({"combination": c.label})
-    labels = [c.label for c in combos]
-    for i in range(plan.arms):
-        trial = study.ask()
-        label = trial.suggest_categorical("combination", labels)
-        params = trial_params(trial, gamma0)
-        arms.append(Arm(i, combos[labels.index(label)], params, trial.number,
-                        "adapted defaults" if i < len(combos) else "optuna"))
-    store.put("auto-plan", plan_key_config, {"arms": [{"index": a.index, "candidate": a.candidate.to_dict(),
-                                                        "params": a.params, "trial": a.trial, "source": a.source}
-                                                       for a in arms]})
-    return arms, study, storage
+        return [Arm(a["index"], Candidate(**{k: v for k, v in a["candidate"].items() if k != "label"}), a["params"],
+                    a["source"], wave) for a in stored[0]["result"]["arms"]]
+    if wave == 0:
+        sets = [{"gamma": gamma0, **DEFAULT_PARAMS} for _ in combos]
+        source = "adapted defaults"
+    else:
+        sets = propose(history, [c.label for c in combos], seed, wave)
+        source = f"TPE wave {wave}, told {len(history)} scores"
+    arms = [Arm(wave * len(combos) + j, c, p, source, wave) for j, (c, p) in enumerate(zip(combos, sets))]
+    store.put("auto-plan", key, {"arms": [{"index": a.index, "candidate": a.candidate.to_dict(), "params": a.params,
+                                           "source": a.source} for a in arms]})
+    return arms
 
 
 def check_race_request(budget: int, race: int, seeds: int, workers: int, out: str | Path, seed: int = 0,
@@ -516,15 +591,20 @@ def _save_claim(save: str | Path | None, out: Path) -> Any:
 def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = None, race: int = 3,
              seeds: int = MIN_SEEDS, table: str = "measured", workers: int = 1, ray_address: str | None = None,
              save: str | Path | None = None, seed: int = 0, log: Callable[[str], Any] = print,
-             decision: Decision | None = None) -> dict[str, Any]:
+             decision: Decision | None = None, disabled: tuple[str, ...] = (),
+             race_fraction: float = RACE_FRACTION) -> dict[str, Any]:
     """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary.
-    ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already."""
+    ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already;
+    ``disabled``: adaptations (``adapt.ADAPTATIONS``) left at the paper's defaults."""
+    from selflearn.partA.auto.adapt import adapt
+
     if budget is not None:
         out = check_race_request(budget, race, seeds, workers, out, seed, save)
     decision = decision or decide_env(env_keys, table, seed=seed)
     ch = decision.characterisation
     summary: dict[str, Any] = {"env": env_keys, "characterisation": ch.to_dict(), "decision": decision.to_dict()}
     if budget is None:
+        summary["adaptations"] = adapt(ch, env_keys, None, tuple(disabled)).to_dict()
         return summary
     from selflearn.core.fileio import replace_folder
     from selflearn.runs.executor import make_executor
@@ -532,64 +612,88 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
     from selflearn.runs.store import ResultsStore, config_key
 
     k = min(race, len(decision.ranking))
-    plan = plan_race(budget, k, seeds, ch.episode_limit)
+    plan = plan_race(budget, k, seeds, ch.episode_limit, race_fraction=race_fraction)
+    adapted = adapt(ch, env_keys, plan.winner_steps, tuple(disabled))
+    summary["adaptations"] = adapted.to_dict()
+    run_env, run_keys, gamma0 = adapted.env_keys, adapted.run_keys, adapted.gamma
+    for line in adapted.lines():
+        log(f"adaptation {line}")
     with _save_claim(save, out):   # held alone until the winner is copied there
         out.mkdir(parents=True, exist_ok=True)
         store_path = out / "auto.sqlite"
-        gamma0 = adapted_gamma(ch.episode_limit)
         race_id = "auto-" + config_key({"env": env_keys, "budget": budget, "race": k, "seeds": seeds, "seed": seed,
-                                        "ranking": [c.label for c in decision.ranking[:k]], "version": 1})[:16]
+                                        "ranking": [c.label for c in decision.ranking[:k]], "version": 2,
+                                        "race_fraction": race_fraction, "adapted": adapted.to_dict()})[:16]
         summary["plan"] = {"combinations": k, "sets_per_combination": plan.sets, "arms": plan.arms, "seeds": plan.seeds,
                            "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
-                           "final_steps": plan.final_steps, "adapted_gamma": gamma0, "race_id": race_id}
-        log(f"race: {k} combinations x {plan.sets} hyperparameter sets = {plan.arms} arms, {plan.seeds} seeds, "
-            f"rungs {plan.rungs} from {plan.r0} steps (doubling), {plan.race_steps} race steps, "
-            f"{plan.final_steps} for the winner")
+                           "final_steps": plan.final_steps, "winner_steps": plan.winner_steps,
+                           "race_fraction": race_fraction, "adapted_gamma": gamma0, "race_id": race_id}
+        log(f"race: {plan_text(plan)}")
         executor = make_executor(workers, ray_address)
         seed_list = [seed + i for i in range(plan.seeds)]
-        storage = None
+        combos = decision.ranking[:k]
+        arms: list[Arm] = []
+        started, spent = time.perf_counter(), 0
         try:
             with ResultsStore(store_path) as store:
-                arms, study, storage = _make_arms(store_path, race_id, decision, plan, gamma0, seed, store)
-                alive = list(arms)
-                import optuna
 
-                for rung, _ in enumerate(plan.rungs):
+                def run_rung(batch: list[Arm], rung: int, what: str) -> None:
+                    """Train ``batch`` to rung ``rung``'s steps on every seed (finished runs are skipped) and
+                    score each arm by the mean of its seeds' greedy tests."""
+                    nonlocal spent
                     steps = plan.r0 * 2 ** rung
-                    jobs = {(a.index, s): {"race": race_id, "run": arm_run_config(env_keys, a.candidate, a.params, s, steps, budget),
-                                           "checkpoint": str(out / "runs" / _arm_name(a, s))} for a in alive for s in seed_list}
-                    log(f"rung {rung}: {len(alive)} arms x {len(seed_list)} seeds to {steps} steps")
-                    run_grid(store, "auto-run", list(jobs.values()), race_job, executor, description=f"auto rung {rung}")
+                    jobs = {(a.index, s): {"race": race_id, "run": arm_run_config(run_env, a.candidate, a.params, s, steps,
+                                                                                  run_keys),
+                                           "checkpoint": str(out / "runs" / _arm_name(a, s))} for a in batch for s in seed_list}
+                    run_grid(store, "auto-run", list(jobs.values()), race_job, executor, description=f"auto {what}")
                     results = {r["key"]: r for r in store.rows("auto-run")}
                     failed = []
-                    for a in alive:
+                    for a in batch:
                         rows = [results.get(config_key(jobs[(a.index, s)])) for s in seed_list]
                         if any(r is None for r in rows):
                             failed.append(a)
                             continue
                         a.seed_scores[rung] = [r["result"]["score"] for r in rows]
                         a.scores[rung] = float(np.mean(a.seed_scores[rung]))
-                        _report(study, a, a.scores[rung], steps)
                     if failed:
                         raise UserError(f"{len(failed)} run(s) of rung {rung} failed (see the store {store_path}); "
                                         f"rerun the same command to retry them")
+                    spent += len(batch) * len(seed_list) * (steps if rung == 0 else steps // 2)
+                    best = max(batch, key=lambda a: (a.scores[rung], -a.index))
+                    log(f"{what} done: {len(batch)} arms x {len(seed_list)} seeds to {steps} steps; best arm {best.index} "
+                        f"{best.candidate.label} ({_params_text(best.params)}) score {best.scores[rung]:.3f}; race "
+                        f"{spent}/{plan.race_steps} steps, {time.perf_counter() - started:.0f}s")
+
+                history: list[tuple[str, dict[str, Any], float]] = []
+                for wave in range(plan.sets):
+                    batch = _wave_arms(store, race_id, wave, combos, gamma0, seed, history)
+                    arms += batch
+                    if plan.rungs:
+                        run_rung(batch, 0, "rung 0" + (f" wave {wave} ({batch[0].source})" if plan.sets > 1 else ""))
+                        history += [(a.candidate.label, a.params, a.scores[0]) for a in batch]
+                alive = list(arms)
+                for rung in range(len(plan.rungs)):
+                    if rung > 0:
+                        run_rung(alive, rung, f"rung {rung}")
                     keep = max(1, len(alive) // 2)
                     ranked = sorted(alive, key=lambda a: (-a.scores[rung], a.index))
                     for a in ranked[keep:]:
                         a.status = f"dropped at rung {rung}"
-                        _tell(study, a, optuna.trial.TrialState.PRUNED)
                     alive = ranked[:keep]
+                    log(f"rung {rung}: kept {', '.join(f'arm {a.index} ({a.scores[rung]:.3f})' for a in alive)}; dropped "
+                        f"{', '.join(f'arm {a.index} ({a.scores[rung]:.3f})' for a in ranked[keep:]) or 'none'}")
                 winner = alive[0]
                 winner.status = "winner"
                 last = len(plan.rungs) - 1
                 if last >= 0:
                     best_seed = seed_list[int(np.argmax(winner.seed_scores[last]))]
-                    start_steps = plan.r0 * 2 ** last
+                    start_steps = plan.last_rung_steps
                 else:
                     best_seed, start_steps = seed_list[0], 0
                 final_steps = start_steps + plan.final_steps
                 final_job = {"race": race_id, "final": True,
-                             "run": arm_run_config(env_keys, winner.candidate, winner.params, best_seed, final_steps, budget),
+                             "run": arm_run_config(run_env, winner.candidate, winner.params, best_seed, final_steps,
+                                                   run_keys),
                              "test_episodes": FINAL_TEST_EPISODES, "keep_best": FINAL_TESTS,
                              "checkpoint": str(out / "final"),
                              "start_from": str(out / "runs" / _arm_name(winner, best_seed)) if last >= 0 else None}
@@ -597,8 +701,8 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                 if diverged is not None:
                     final_job = _kept_as_raced(final_job, diverged, winner, start_steps, log)
                 else:
-                    log(f"winner: arm {winner.index} {winner.candidate.label} {_params_text(winner.params)}; "
-                        f"training it to {final_steps} steps")
+                    log(f"winner: arm {winner.index} {winner.candidate.label} {_params_text(winner.params)}; its seed "
+                        f"{best_seed} continues from {start_steps} to {final_steps} steps")
                 run_grid(store, "auto-final", [final_job], race_job, executor, description="auto winner")
                 row = next((r for r in store.rows("auto-final") if r["key"] == config_key(final_job)), None)
                 if row is None:
@@ -607,23 +711,59 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                 if diverged is not None:
                     final = {**final, "kept": f"the race's checkpoint at {start_steps} env steps (the final training "
                                               f"diverged: {diverged})"}
-                _tell(study, winner, optuna.trial.TrialState.COMPLETE, score_of(final))
+        except KeyboardInterrupt:
+            log(f"interrupted: every finished run is kept in {store_path}; the same command resumes from them")
+            raise
         finally:
             executor.close()
-            if storage is not None:  # Optuna's connections to the store closed now, not at interpreter exit
-                storage.engine.dispose()
         if save is not None:   # the winner copied whole: no file of what the folder held before stays
             save = Path(save)
             if save.resolve() != (out / "final").resolve():
                 replace_folder(out / "final", save)
     summary["race"] = [a.to_dict() for a in arms]
-    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"]}
+    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"], "why": _why(winner, arms, plan)}
     summary["final"] = {k: v for k, v in final.items() if k != "curve"}
     summary["final"]["total_env_steps"] = plan.race_steps + plan.final_steps
     summary["saved"] = str(save) if save is not None else str(out / "final")
+    for line in race_table(summary):
+        log(line)
     write_auto_report(out, summary, arms, store_path, final)
     summary["report"] = str(out / "report.md")
     return summary
+
+
+def _why(winner: Arm, arms: list[Arm], plan: RacePlan) -> str:
+    """Why the winner won, in one sentence: its score in the last rung against the runner-up's."""
+    if not plan.rungs:
+        return "the only arm (the budget leaves no room for a race): trained on the whole budget"
+    last = len(plan.rungs) - 1
+    rivals = sorted((a for a in arms if last in a.scores and a is not winner), key=lambda a: (-a.scores[last], a.index))
+    seeds = ", ".join(f"{s:.3f}" for s in winner.seed_scores[last])
+    text = (f"best mean greedy score in rung {last} ({plan.r0 * 2 ** last} steps): {winner.scores[last]:.3f} "
+            f"(seeds {seeds})")
+    if rivals:
+        r = rivals[0]
+        text += f" against arm {r.index} {r.candidate.label}'s {r.scores[last]:.3f}"
+    return text
+
+
+def race_table(summary: dict[str, Any]) -> list[str]:
+    """What the race tried and why it chose the winner: one row per arm, then the winner's line."""
+    plan, race = summary["plan"], summary["race"]
+    n = len(plan["rungs"])
+    head = (f"{'arm':>3}  {'combination':<26} {'from':<26} {'gamma':>6} {'tau':>7} {'lr':>8} {'width':>5}  "
+            + "  ".join(f"{'rung ' + str(i):>8}" for i in range(n)) + "  status")
+    out = ["what the race tried:", head]
+    for a in race:
+        p = a["params"]
+        cells = "  ".join(f"{a['scores'][str(i)]:>8.3f}" if str(i) in a["scores"] else f"{'':>8}" for i in range(n))
+        out.append(f"{a['arm']:>3}  {a['combination']:<26} {a['source'][:26]:<26} {p['gamma']:>6.4f} {p['tau']:>7.4f} "
+                   f"{p['lr']:>8.2e} {p['width']:>5}  {cells}  {a['status']}")
+    w, f = summary["winner"], summary["final"]
+    out.append(f"why arm {w['arm']} won: {w['why']}; its seed {w['seed']} trained on to {f['env_steps']} env steps, "
+               f"greedy test {f['mean_return']:.3f} +- {f['std_return']:.3f}"
+               + ("" if f.get("success_rate") is None else f", success rate {100 * f['success_rate']:.0f}%"))
+    return out
 
 
 def _failure(store: Any, job: dict[str, Any]) -> str | None:
@@ -675,29 +815,6 @@ def _params_text(p: dict[str, Any]) -> str:
     return f"gamma {p['gamma']:.4g}, tau {p['tau']:.3g}, lr {p['lr']:.3g}, width {p['width']}"
 
 
-def _trial(study: Any, arm: Arm) -> Any:
-    import optuna
-
-    frozen = study.trials[arm.trial]
-    return frozen, optuna.trial.Trial(study, frozen._trial_id)
-
-
-def _report(study: Any, arm: Arm, value: float, step: int) -> None:
-    import optuna
-
-    frozen, trial = _trial(study, arm)
-    if frozen.state == optuna.trial.TrialState.RUNNING and step not in frozen.intermediate_values:
-        trial.report(value, step)
-
-
-def _tell(study: Any, arm: Arm, state: Any, value: float | None = None) -> None:
-    import optuna
-
-    frozen, _ = _trial(study, arm)
-    if frozen.state == optuna.trial.TrialState.RUNNING:
-        study.tell(arm.trial, value if state == optuna.trial.TrialState.COMPLETE else None, state=state)
-
-
 # ----------------------------------------------------------------------------------------------------------
 # report
 def write_auto_report(out: Path, summary: dict[str, Any], arms: list[Arm], store_path: Path,
@@ -738,23 +855,28 @@ def write_auto_report(out: Path, summary: dict[str, Any], arms: list[Arm], store
     lines = [f"# selflearn auto on {summary['env']['env']}", "", "## The environment", ""]
     lines += [f"- {e}" for e in ch["evidence"]]
     lines += ["", f"Cell: **{' / '.join(ch['cell'])}** (action space / state space / reward).", "",
+              "## The adaptations", ""]
+    lines += [f"- **{a['name']}**: {a['evidence']}" for a in summary["adaptations"]["items"]]
+    lines += ["", f"Env of every run: `{json.dumps(summary['adaptations']['env_keys'])}`.", "",
               "## The decision", "", f"Table: {d['table']} ({d['source']}).", "",
               "| rank | combination | grid evidence | note |", "|---|---|---|---|"]
     lines += [f"| {i + 1} | {c['label']} | {c['score']} | {c['note']} |" for i, c in enumerate(d["ranking"])]
     lines += ["", "## The race", "",
               f"{plan['combinations']} combinations x {plan['sets_per_combination']} hyperparameter sets = {plan['arms']} arms, "
               f"{plan['seeds']} seeds each; successive halving over rungs {plan['rungs']} from {plan['rung0_steps']} steps "
-              f"(doubling); judged by greedy evaluation ({RACE_EVAL_EPISODES} episodes: success rate if the env reports it, "
-              f"else mean return); adapted discount {plan['adapted_gamma']}. Race: {plan['race_steps']} env steps; the "
-              f"winner's best seed then trains {plan['final_steps']} more.", "",
-              "| arm | combination | gamma | tau | lr | width | from | " +
+              f"(doubling); rung 0 in {plan['sets_per_combination']} wave(s), each after the first proposed by TPE told "
+              f"the rung-0 scores before it; judged by greedy evaluation ({RACE_EVAL_EPISODES} episodes: success rate if "
+              f"the env reports it, else mean return). Race: {plan['race_steps']} env steps; the winner's best seed "
+              f"continues from its race checkpoint to {plan['winner_steps']} steps.", "",
+              "| arm | combination | from | gamma | tau | lr | width | " +
               " | ".join(f"rung {i} score" for i in range(len(plan["rungs"]))) + " | status |",
               "|" + "---|" * (8 + len(plan["rungs"]))]
     for a in arms:
         p = a.params
         cells = [f"{a.scores[i]:.3f}" if i in a.scores else "" for i in range(len(plan["rungs"]))]
-        lines.append(f"| {a.index} | {a.candidate.label} | {p['gamma']:.4f} | {p['tau']:.4f} | {p['lr']:.2e} | {p['width']} | "
-                     f"{a.source} | " + " | ".join(cells) + f" | {a.status} |")
+        lines.append(f"| {a.index} | {a.candidate.label} | {a.source} | {p['gamma']:.4f} | {p['tau']:.4f} | {p['lr']:.2e} | "
+                     f"{p['width']} | " + " | ".join(cells) + f" | {a.status} |")
+    lines += ["", f"Why the winner: {summary['winner']['why']}."]
     lines += ["", "## The result", "",
               f"Winner: {summary['winner']['combination']} ({_params_text(summary['winner']['params'])}), seed "
               f"{summary['winner']['seed']}, trained to {final['env_steps']} env steps (kept: {final.get('kept', 'last')}); greedy test over {FINAL_TEST_EPISODES} episodes: "

@@ -1,0 +1,96 @@
+"""``selflearn auto``'s race: TPE proposals that learn from the finished rung-0 waves and are the same on
+resume, the winner continued from its race checkpoint, the per-rung progress lines and the closing table,
+and a race interrupted in its second wave that resumes to the numbers of an uninterrupted one."""
+
+from __future__ import annotations
+
+import pytest
+
+from clirun import run_cli
+from selflearn.partA.auto import race as auto
+
+KEYS = {"env": "bitflip", "n_bits": 3, "reward": "shaped"}   # greedy tests of 3 flips: cheap
+LABELS = ["DDQN+EXPR+EG/b64", "DDQN+PPROP+EG/b64"]
+HISTORY = [(LABELS[0], {"gamma": 0.99, "tau": 0.005, "lr": 1e-3, "width": 64}, -3.0),
+           (LABELS[1], {"gamma": 0.95, "tau": 0.01, "lr": 3e-4, "width": 128}, -1.0)]
+
+
+def test_proposals_are_deterministic_and_depend_on_what_they_were_told():
+    first = auto.propose(HISTORY, LABELS, seed=0, wave=1)
+    assert first == auto.propose(HISTORY, LABELS, seed=0, wave=1)   # a resumed race proposes the same
+    assert len(first) == 2 and all(set(p) == {"gamma", "tau", "lr", "width"} for p in first)
+    lo, hi = auto.SEARCH_SPACE["gamma"]
+    assert all(lo <= p["gamma"] <= hi and p["width"] in auto.SEARCH_SPACE["width"] for p in first)
+    told_otherwise = [(c, p, -v) for c, p, v in HISTORY]
+    assert auto.propose(told_otherwise, LABELS, seed=0, wave=1) != first   # the scores steer the proposals
+    assert auto.propose(HISTORY, LABELS, seed=0, wave=2) != first
+
+
+def two_wave_plan(budget, combinations, seeds, episode_limit=None, race_fraction=auto.RACE_FRACTION, **_):
+    """2 combinations x 2 sets: rung 0 in two waves (the second proposed by TPE told the first), 4 -> 2 -> 1."""
+    r0 = 300
+    race = seeds * r0 * (4 + 2)
+    return auto.RacePlan(combinations, 2, seeds, r0, [4, 2], race, budget)
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (not an Exception, so the executor does not store it as a failed job)."""
+
+
+def test_two_wave_race_resumes_to_the_uninterrupted_numbers(tmp_path, monkeypatch):
+    monkeypatch.setattr(auto, "plan_race", two_wave_plan)
+    calls, real, armed = [], auto.race_job, [True]
+
+    def interrupted(job):
+        calls.append(job)
+        if armed[0] and len(calls) == 6:   # in the second wave of rung 0
+            raise Interrupted
+        return real(job)
+
+    monkeypatch.setattr(auto, "race_job", interrupted)
+    lines: list[str] = []
+    with pytest.raises(Interrupted):
+        auto.run_auto(KEYS, tmp_path / "a", budget=6000, race=2, log=lines.append)
+    assert any(line.startswith("interrupted: every finished run is kept") for line in lines)
+    calls.clear()
+    armed[0] = False
+    lines.clear()
+    resumed = auto.run_auto(KEYS, tmp_path / "a", budget=6000, race=2, log=lines.append)
+    # wave 1's two unfinished runs (plus the one cut off), rung 1 (2 arms x 2 seeds) and the winner, nothing twice
+    assert len(calls) == 3 + 4 + 1
+    monkeypatch.setattr(auto, "race_job", real)
+    fresh = auto.run_auto(KEYS, tmp_path / "b", budget=6000, race=2, log=lambda m: None)
+    assert [a["params"] for a in resumed["race"]] == [a["params"] for a in fresh["race"]]
+    assert [a["scores"] for a in resumed["race"]] == [a["scores"] for a in fresh["race"]]
+    assert resumed["winner"]["arm"] == fresh["winner"]["arm"]
+    assert resumed["final"]["mean_return"] == fresh["final"]["mean_return"]
+    sources = [a["source"] for a in resumed["race"]]
+    assert sources[:2] == ["adapted defaults"] * 2 and sources[2:] == ["TPE wave 1, told 2 scores"] * 2
+    # the proposals are those TPE makes when told wave 0's rung-0 scores
+    told = [(a["combination"], a["params"], a["scores"]["0"]) for a in resumed["race"][:2]]
+    labels = [c for c, _, _ in told]
+    assert auto.propose(told, labels, seed=0, wave=1) == [a["params"] for a in resumed["race"][2:]]
+    # the winner continued its race checkpoint: its final run starts where its last rung ended
+    winner = resumed["winner"]
+    assert winner["run"]["steps"] == 600 + (6000 - 2 * 300 * 6) and resumed["final"]["env_steps"] == winner["run"]["steps"]
+    # a progress line per rung (wave) and the closing table
+    done = [line for line in lines if " done: " in line]
+    assert [line.split(" done:")[0] for line in done] == ["rung 0 wave 0 (adapted defaults)",
+                                                         "rung 0 wave 1 (TPE wave 1, told 2 scores)", "rung 1"]
+    assert "what the race tried:" in lines and any(line.startswith(f"why arm {winner['arm']} won: best mean greedy")
+                                                   for line in lines)
+    assert all(a["status"] in ("winner", "dropped at rung 0", "dropped at rung 1") for a in resumed["race"])
+
+
+def test_cli_prints_adaptations_progress_and_the_table_and_saves_a_playable_agent(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run_cli(["auto", "--env", "bitflip", "--n-bits", "3", "--reward", "shaped", "--budget", "8000",
+                              "--race", "2", "--out", "au", "--save", "agent", "--no-adapt", "exploration"])
+    assert code == 0, err
+    assert "adaptation discount: gamma" in out and "adaptation exploration schedule: off (--no-adapt)" in out
+    assert "rung 0 done: 2 arms x 2 seeds" in out and "what the race tried:" in out and "why arm" in out
+    assert "watch it: selflearn play --load agent" in out
+    code, _, err = run_cli(["play", "--load", "agent", "--episodes", "1"])
+    assert code == 0, err
+    code, _, err = run_cli(["auto", "--env", "bitflip", "--no-adapt", "gamma"])
+    assert code == 2 and "unknown adaptation gamma" in err
