@@ -15,8 +15,11 @@ step and unguided POMCPOW at ``--pomcpow-sims`` on the same ``--eval-episodes`` 
         [--episodes 100] [--eval-episodes 300] [--workers 2] [--json]
 
 The data are the pipeline's (``partB.pipeline.collect``: unguided POMCPOW at 100 simulations, seeds from
-100000, so no evaluation seed is in the data), the models the pipeline's defaults with ``seed`` set; a
-rerun reuses the data, the models and every stored episode under ``--out``.
+100000, so no evaluation seed is in the data), the models the pipeline's defaults with ``seed`` set, in the
+pipeline's layout (``OUT/models/seed-K/pgp``, ``partB.pipeline.model_roots``; a folder of an earlier run of
+this benchmark, ``OUT/models/pgp-seedK``, is reused as it is); the training is ``pipeline.train_step`` and the
+pooling ``partB.verdicts.pool``, the code ``selflearn pgp run --train-seeds`` uses. A rerun reuses the data,
+the models and every stored episode under ``--out``.
 """
 
 from __future__ import annotations
@@ -50,8 +53,8 @@ def main() -> None:
     torch.set_num_threads(1)
     from selflearn.partB import evaluator as planning
     from selflearn.partB import pipeline as P
-    from selflearn.runs import stats
     from selflearn.partB import verdicts as V
+    from selflearn.pgp.checkpoint import is_complete
     from selflearn.runs.executor import make_executor
     from selflearn.runs.store import ResultsStore
     from selflearn.plan.history import HistoryBatch
@@ -66,16 +69,16 @@ def main() -> None:
     collect_s = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    models = {s: out / "models" / f"pgp-seed{s}" for s in seeds}
-    todo = [dict(data=str(data), episodes=args.episodes, method="pgp", out=str(m), seed=s, train={})
-            for s, m in models.items() if not (m / "model.safetensors").exists()]
-    for info in P._train_parallel(todo, args.workers, None, progress=True):
-        print(f"trained {info['dir']}: best step {info['best_step']} of {info['steps_run']}, "
-              f"early stopping {'fired' if info['stopped_early'] else 'did not fire'}, {info['seconds']:.0f} s")
+    cfg = P.PipelineConfig(out=str(out), domain=args.domain, episodes=args.episodes, planners=("pgp",), study_methods=(),
+                           data_sizes=(), train_seeds=tuple(seeds), workers=args.workers)
+    models = {s: (out / "models" / f"pgp-seed{s}" if is_complete(out / "models" / f"pgp-seed{s}") else root / "pgp")
+              for s, root in P.model_roots(out / "models", seeds).items()}
+    P.train_step(cfg, out / "models", data, print, [P.ModelJob("pgp", args.episodes, m, s, cfg.default_phase)
+                                                    for s, m in models.items()])
     train_s = time.perf_counter() - t0
     training = {}
     for s, m in models.items():
-        extra = json.loads((m / "config.json").read_text()).get("extra", {})
+        extra = P.model_summary(m)
         training[s] = dict(best_step=extra.get("best_step"), steps_run=extra.get("steps_run"),
                            stopped_early=extra.get("stopped_early"), heldout_acc=extra.get("heldout", {}).get("acc"))
 
@@ -87,23 +90,28 @@ def main() -> None:
     with ResultsStore(out / "results.sqlite") as store:
         planning.evaluate(store, base + [c for cs in learned.values() for c in cs], make_executor(args.workers),
                           show_progress=True, description="episodes")
-        base_t = V.outcomes(store, base)[("pomcpow", args.pomcpow_sims)]
-        tables = {s: V.outcomes(store, cs)[("pgp", args.pgp_sims)] for s, cs in learned.items()}
+        tables = {s: V.outcomes(store, base + cs) for s, cs in learned.items()}
     eval_s = time.perf_counter() - t0
 
-    ep = sorted(base_t)
-    b = np.array([float(base_t[i]["success"]) for i in ep])
+    a_key, b_key = ("pgp", args.pgp_sims), ("pomcpow", args.pomcpow_sims)
+    claim = f"PGP@{args.pgp_sims} at least as successful as POMCPOW@{args.pomcpow_sims}"
     rows = []
     for s in seeds:
-        a = np.array([float(tables[s][i]["success"]) for i in ep])
-        _, _, v = stats.compare_success(a, b)
-        rows.append(dict(train_seed=s, pgp=100 * a.mean(), pomcpow=100 * b.mean(), verdict=str(v), **training[s]))
-    A = np.array([[float(tables[s][i]["success"]) for s in seeds] for i in ep])
-    pooled_iv = stats.paired_bootstrap(A, np.repeat(b[:, None], len(seeds), axis=1))
-    pooled = stats.verdict(pooled_iv, True, 100.0, "points")
-    per_seed = [100 * A[:, k].mean() for k in range(len(seeds))]
+        c = V.success_claim(tables[s], a_key, b_key, claim)
+        t = tables[s]
+        ep = sorted(t[b_key])
+        rows.append(dict(train_seed=s, pgp=100 * np.mean([float(t[a_key][i]["success"]) for i in ep]),
+                         pomcpow=100 * np.mean([float(t[b_key][i]["success"]) for i in ep]), verdict=c["verdict"],
+                         **training[s]))
+    pooled_table = V.pool([tables[s] for s in seeds])
+    ep = sorted(pooled_table[b_key])
+    pooled_claim = V.success_claim(pooled_table, a_key, b_key, claim)
+    pooled = pooled_claim["verdict"]
+    per_seed = [100 * r for r in (V.per_seed_rates(pooled_table, a_key, ep) or [np.mean(
+        [float(pooled_table[a_key][i]["success"]) for i in ep])])]
+    pooled_label = pooled.split(" (")[0]
     result = dict(domain=args.domain, episodes=args.episodes, eval_episodes=E, pgp_sims=args.pgp_sims,
-                  pomcpow_sims=args.pomcpow_sims, rows=rows, pooled=str(pooled), pooled_label=pooled.label,
+                  pomcpow_sims=args.pomcpow_sims, rows=rows, pooled=pooled, pooled_label=pooled_label,
                   pgp_by_training_seed=per_seed, seconds=dict(collect=collect_s, train=train_s, evaluate=eval_s))
     if args.json:
         print(json.dumps(result, indent=1, default=str))

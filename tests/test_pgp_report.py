@@ -72,3 +72,23 @@ def test_the_training_paragraph_says_on_which_pairs_the_models_were_selected(tmp
     mixed = "\n".join(_training_lines(tmp_path, {"pgp": info("pgp", value_pairs="all"),
                                                  "sf-pgp": info("sf-pgp", value_pairs="nonterminal")}))
     assert "selected on different pairs: pgp all, sf-pgp nonterminal" in mixed
+
+
+def test_the_selection_paragraph_says_what_was_chosen_and_on_which_seeds(tmp_path):
+    """Without --choose nothing is chosen on episodes and the page says so (with the settings used); with it,
+    every candidate's validation figures and the chosen one."""
+    from selflearn.partB.pipeline import PipelineConfig
+    from selflearn.partB.report import _selection_lines
+
+    import selflearn.envs  # noqa: F401  (registers the domains)
+
+    cfg = PipelineConfig(out=str(tmp_path), domain="fetch-known")
+    text = "\n".join(_selection_lines(cfg, {}))
+    assert "No setting was chosen on episodes" in text and "policy phase on" in text
+    assert "pgp c = 5" in text and "pomcpow c = 100" in text and "seeds 0..99 are used for this report only" in text
+    choices = dict(seeds=[10000, 10049], sims=[10, 100], episodes=50, train_seeds=[0, 1, 2], c={"pgp": 100.0},
+                   candidates={"pgp c": [dict(value=5.0, success=0.2, per_seed={"0": 0.2}),
+                                         dict(value=100.0, success=0.3, per_seed={"0": 0.3})]})
+    text = "\n".join(_selection_lines(cfg, choices))
+    assert "seeds 10000..10049" in text and "| pgp c | 100 | 30.0 | 0: 30.0 | yes |" in text
+    assert "| pgp c | 5 | 20.0 | 0: 20.0 |  |" in text

@@ -3,6 +3,8 @@
     selflearn pgp collect --episodes 100 --out results/pgp/data/histories.npz [--sims 100] [--workers 2] [--world W]
     selflearn pgp train --data results/pgp/data/histories.npz --method all --out results/pgp/models [--steps N]
     selflearn pgp run [--out results/pgp] [--workers 2] [--quick]      # the whole pipeline with defaults
+        [--train-seeds 0,1,2] [--choose policy-phase,c --validation-seed 10000 --validation-episodes 50]
+    selflearn pgp report --out results/pgp                             # report.md again from the run's files
     selflearn plan --planner pgp --model results/pgp/models --sims 10 --episodes 100
 
 ``train --method all`` writes ``OUT/pgp``, ``OUT/sf-pgp`` and ``OUT/igp``; ``selflearn plan --model`` accepts
@@ -59,6 +61,17 @@ def _ints(text: str, name: str) -> tuple[int, ...]:
         raise UserError(f"{name} {text!r}: expected positive integers like 10,100") from None
     if not vals or min(vals) < 1:
         raise UserError(f"{name} {text!r}: expected positive integers like 10,100")
+    return vals
+
+
+def _floats(text: str, name: str) -> tuple[float, ...]:
+    """'5,10,100' -> (5.0, 10.0, 100.0); '' -> (); anything else: one UserError."""
+    try:
+        vals = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise UserError(f"{name} {text!r}: expected positive numbers like 5,10,100") from None
+    if any(not (v > 0 and v < float("inf")) for v in vals):
+        raise UserError(f"{name} {text!r}: expected positive numbers like 5,10,100")
     return vals
 
 
@@ -191,14 +204,33 @@ def run_cmd(
     policy_phase: Optional[bool] = typer.Option(None, "--policy-phase/--no-policy-phase",
                                                 help="train each VAE alone after model selection (default: the "
                                                      "domain's choice: on for fetching, off for light-dark)"),
+    train_seeds: str = typer.Option("0,1,2", "--train-seeds",
+                                    help="training seeds: each learned method is trained once per seed on the same "
+                                         "data, every model evaluated on the same paired seeds; the verdicts pool "
+                                         "them (--quick: 0)"),
+    choose: str = typer.Option("", "--choose",
+                               help="settings to choose on validation seeds, comma-separated: policy-phase, c "
+                                    "(default: none; the evaluation seeds are never used for a choice)"),
+    validation_seed: int = typer.Option(10_000, "--validation-seed", help="first validation episode seed (--choose)"),
+    validation_episodes: int = typer.Option(50, "--validation-episodes", parser=count, metavar="INTEGER",
+                                            help="paired validation episodes per candidate and budget (--choose)"),
+    validation_sims: str = typer.Option("10,100", "--validation-sims",
+                                        help="budgets the choices are measured at (--choose)"),
+    c_values: str = typer.Option("", "--c-values", help="candidates of --choose c (default: 5, the domain's c and "
+                                                        "each planner's own)"),
 ) -> None:
-    """The whole pipeline: collect, train PGP/SF-PGP/IGP, evaluate the four planners, data-size study, report."""
+    """The whole pipeline: collect, train PGP/SF-PGP/IGP (once per training seed), choose what --choose names on
+    validation seeds, evaluate the four planners, data-size study, report."""
     import sys
 
-    from selflearn.partB.pipeline import PipelineConfig, run_pipeline
+    from selflearn.partB.pipeline import PipelineConfig, parse_choices, parse_train_seeds, run_pipeline
 
     common = dict(out=str(out), workers=workers, ray_address=ray_address, params=_params(param, hint), fresh=fresh,
-                  reference=reference, domain=domain)
+                  reference=reference, domain=domain, choose=parse_choices(choose), validation_seed=validation_seed,
+                  validation_episodes=validation_episodes, validation_sims=_ints(validation_sims, "--validation-sims"),
+                  c_values=_floats(c_values, "--c-values"))
+    if not quick or _given_flags(ctx, ("train_seeds",)):
+        common["train_seeds"] = parse_train_seeds(train_seeds)
     sizes, budgets = _ints(data_sizes, "--data-sizes"), _ints(eval_sims, "--sims")
     study = _ints(study_sims, "--study-sims") if study_sims.strip() else ()
     cfg = PipelineConfig(episodes=episodes, data_sizes=sizes, eval_sims=budgets, eval_episodes=eval_episodes,
@@ -215,6 +247,20 @@ def run_cmd(
         cfg.train = {**cfg.train, "steps": steps}
     if policy_phase is not None:
         cfg.train = {**cfg.train, "policy_phase": policy_phase}
+    cfg.check()  # the flags added after --quick (--policy-phase beside --choose policy-phase) too
     result = run_pipeline(cfg, log=typer.echo, command=" ".join(["selflearn"] + sys.argv[1:]))
+    for c in result["claims"]:
+        typer.echo(f"- {c['claim']}: {c['measured']} -> {c['verdict']}")
+
+
+@pgp_app.command("report")
+def report_cmd(
+    out: Path = typer.Option(Path("results/pgp"), "--out", help="the folder of a 'selflearn pgp run'"),
+) -> None:
+    """Write report.md, summary.json and the figures of a pipeline run again from its files (run.json,
+    results.sqlite, timings.json, guided_cost.json), training and evaluating nothing."""
+    from selflearn.partB.report import regenerate
+
+    result = regenerate(out, log=typer.echo)
     for c in result["claims"]:
         typer.echo(f"- {c['claim']}: {c['measured']} -> {c['verdict']}")

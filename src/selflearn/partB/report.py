@@ -1,13 +1,20 @@
 """The PGP report (PGP slides 17-22): tables and PNG figures computed from the results store, never typed in.
 
-``write_report`` writes ``report.md`` with: the command and machine, the dataset, the training runs
+``regenerate(out)`` writes ``report.md`` from what a run left in its folder (``run.json``, the results store,
+``timings.json``, ``guided_cost.json``; ``selflearn pgp report --out RUN``), training and evaluating nothing;
+``selflearn pgp run`` writes its report through it, so the two pages are the same bytes. ``write_report``
+writes ``report.md`` with: the command and machine, the dataset, how every setting was decided (nothing on
+the evaluation seeds; what ``--choose`` chose on validation seeds, with each candidate's figures), the training runs
 (time, held-out preference accuracy, curves), the sweep (success rate and mean steps of successful
 episodes with standard errors, planning time per step, simulations per second, for every planner and
 budget), the cost of a guided simulation against an unguided one, the data-size study (preference
 against regression), trajectory plots per planner, and a check of the targets and the slides' three
 claims (:func:`claims`): comparisons between planners from paired episodes with the interval printed
 beside each verdict (``selflearn.partB.verdicts``), the cost and time targets from the summaries (the
-time target is the one the domain declares, ``pipeline_minutes`` in its registration). The trajectory
+time target is the one the domain declares, ``pipeline_minutes`` in its registration). With several
+training seeds the comparisons read the pooled table (``verdicts.pool``: per evaluation seed, the success
+averaged over the training seeds) and print each training seed's success rate beside the pooled one; a
+table gives every learned planner's success per training seed and budget. The trajectory
 plots are drawn from the stored episodes (``evaluator.trajectory_episode``); an episode whose row lacks
 what its picture needs (a row without the ``beliefs`` field, or a fetching episode, whose camera images
 are not stored) is planned again with the same seed.
@@ -17,11 +24,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import platform
 import shutil
-import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +88,9 @@ def pipeline_time(timings: dict, minutes: float | None) -> list[Claim]:
     return [dict(claim=f"target: the pipeline (collect, train, evaluate) finishes within {minutes:g} minutes "
                        "on 2 cores",
                  measured=f"{mins:.1f} min (collect {timings.get('collect', 0) / 60:.1f}, train "
-                          f"{timings.get('train', 0) / 60:.1f}, evaluate {timings.get('evaluate', 0) / 60:.1f})",
+                          f"{timings.get('train', 0) / 60:.1f}"
+                          + (f", validate {timings['validate'] / 60:.1f}" if "validate" in timings else "")
+                          + f", evaluate {timings.get('evaluate', 0) / 60:.1f})",
                  verdict="met" if mins <= minutes else "not met")]
 
 
@@ -139,9 +144,15 @@ def _plot_study(study_rows: dict[int, Rows], train_info: dict[str, Any], path: P
     return save_figure(fig, path)
 
 
-def _trajectory_figures(out: Path, cfg: Any, store: Any, sweep: list[dict]) -> list[str]:
+def _trajectory_figures(out: Path, cfg: Any, store: Any, sweep: list[dict], replan: bool = True,
+                        log=print) -> list[str]:
     """One trajectory PNG per planner and trajectory seed, drawn from the stored episode
-    (``evaluator.trajectory_episode``: planned again only where the row lacks the picture's data)."""
+    (``evaluator.trajectory_episode``: planned again only where the row lacks the picture's data, and only
+    with ``replan``; without it such a figure already on disk is kept as it is). ``sweep``: the configs of
+    one model per planner (the pipeline passes the first training seed's). The names do not depend on what
+    could be drawn, so the report's text does not either."""
+    from selflearn.runs.store import config_key
+
     picks = [c for c in sweep if c["params"]["sims"] == cfg.trajectory_sims and c["seed"] in cfg.trajectory_seeds]
     stored = planning.stored_results(store, picks)
     names = []
@@ -150,40 +161,88 @@ def _trajectory_figures(out: Path, cfg: Any, store: Any, sweep: list[dict]) -> l
             c = next((c for c in picks if c["planner"] == planner and c["seed"] == seed), None)
             if c is None:
                 continue
-            ep = planning.trajectory_episode(c, stored)
             name = f"trajectory_{planner}_seed{seed}.png"
+            names.append(name)
+            if not replan and "beliefs" not in (stored.get(config_key(c)) or {}):
+                if not (out / name).exists():
+                    log(f"report: {name} not drawn (its episode would be planned again; `selflearn pgp run` draws it)")
+                continue
+            ep = planning.trajectory_episode(c, stored)
             outcome = f"success in {ep.steps} steps" if ep.success else f"failure after {ep.steps} steps"
             planning.plot_trajectory(ep, out / name, title=f"{planner}, {cfg.trajectory_sims} sims, seed {seed}: {outcome}",
                                      domain=cfg.domain)
-            names.append(name)
     return names
 
 
 # ---- the report -------------------------------------------------------------------------------------
-def _setup_lines(cfg: Any, ds: Any, timings: dict[str, float], command: str) -> list[str]:
-    params = ds.meta.get("params", {})
+def _setup_lines(cfg: Any, data: dict[str, Any], timings: dict[str, float], command: str,
+                 host: dict[str, Any]) -> list[str]:
+    params = data.get("params", {})
     own = planning.with_domain_defaults(cfg.domain, cfg.params)  # the domain's own settings under the user's
     pomcpow = json.dumps(own) if own else "default (c=10, k_a=alpha_a=0.5, k_o=2, alpha_o=0.5, hint off)"
     title = {"lightdark": "light-dark"}.get(cfg.domain, cfg.domain)
-    executed_success = float(ds.success[ds.executed].mean()) if ds.n_episodes else float("nan")
+    executed_success = data.get("executed_success", float("nan"))
+    seeds = list(cfg.train_seeds)
+    validate = f", validate {timings['validate'] / 60:.1f} min" if "validate" in timings else ""
     return [
         f"# PGP on {title}: measured results", "",
-        f"Generated by `{command}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}; "
-        f"machine: {platform.machine()}, {os.cpu_count()} CPU cores, Python {platform.python_version()}, no GPU used; "
-        f"{cfg.workers} worker process(es). Every number below is read from `results.sqlite` and the checkpoints.", "",
+        f"Generated by `{command}` on {host.get('generated')}; "
+        f"machine: {host.get('machine')}, {host.get('cpus')} CPU cores, Python {host.get('python')}, no GPU used; "
+        f"{cfg.workers} worker process(es). Every number below is read from `results.sqlite` and the run's record "
+        "(`run.json`: the models' training summaries among it); `selflearn pgp report --out RUN` writes this page "
+        "again from them.", "",
         "## Setup", "",
-        f"- Data: {ds.n_episodes} unguided POMCPOW planning episodes ({params.get('sims')} simulations per "
-        f"step, seeds from {ds.meta.get('first_seed')}, first-step hint {params.get('first_step_hint')}); "
-        f"summary: {json.dumps(ds.summary())}; executed success rate {100 * executed_success:.0f} %"
+        f"- Data: {data.get('n_episodes')} unguided POMCPOW planning episodes ({params.get('sims')} simulations per "
+        f"step, seeds from {data.get('first_seed')}, first-step hint {params.get('first_step_hint')}); "
+        f"summary: {json.dumps(data.get('summary'))}; executed success rate {100 * executed_success:.0f} %"
         + (f"; the main models (the sweep) train on the first {cfg.episodes} episodes, the data-size study's on the "
-           "first N." if ds.n_episodes > cfg.episodes else "."),
+           "first N." if (data.get("n_episodes") or 0) > cfg.episodes else "."),
         f"- Evaluation: {cfg.eval_episodes} paired-seed episodes per point (seeds {cfg.eval_seed}.."
-        f"{cfg.eval_seed + cfg.eval_episodes - 1}), POMCPOW parameters {pomcpow}, 100 particles.",
+        f"{cfg.eval_seed + cfg.eval_episodes - 1}), POMCPOW parameters {pomcpow}, 100 particles"
+        + (f"; every learned planner once per training seed ({', '.join(map(str, seeds))}), each model on the same "
+           "paired seeds." if len(seeds) > 1 else f"; one training seed ({seeds[0]})."),
         f"- Training: {'reference' if cfg.reference else 'CPU'} settings"
         + (f", overrides {json.dumps(cfg.train)}" if cfg.train else "")
         + " (see `selflearn.pgp.train` for each deviation from the reference's settings).",
-        f"- Time: collect {timings.get('collect', 0) / 60:.1f} min, train {timings.get('train', 0) / 60:.1f} min, "
-        f"evaluate {timings.get('evaluate', 0) / 60:.1f} min, total {timings.get('pipeline', 0) / 60:.1f} min.", ""]
+        f"- Time: collect {timings.get('collect', 0) / 60:.1f} min, train {timings.get('train', 0) / 60:.1f} min"
+        f"{validate}, evaluate {timings.get('evaluate', 0) / 60:.1f} min, total {timings.get('pipeline', 0) / 60:.1f} min.",
+        ""]
+
+
+def _selection_lines(cfg: Any, choices: dict[str, Any]) -> list[str]:
+    """How every setting was decided: nothing on the evaluation seeds; what ``--choose`` chose on the
+    validation seeds, with each candidate's figures."""
+    from selflearn.partB.pipeline import planner_params
+
+    default = "on" if cfg.default_phase else "off"
+    c_own = ", ".join(f"{p} c = {planner_params(cfg.domain, p, cfg.params).c:g}" for p in cfg.planners)
+    lines = ["## Selection apart from evaluation", "",
+             "Early stopping and the weights kept are decided on held-out training episodes (whole planning episodes "
+             "of the collection held out, `selflearn.pgp.train`); the evaluation seeds "
+             f"{cfg.eval_seed}..{cfg.eval_seed + cfg.eval_episodes - 1} are used for this report only."]
+    if not choices:
+        lines += ["No setting was chosen on episodes in this run (`selflearn pgp run --choose policy-phase,c` "
+                  f"chooses them on validation seeds): policy phase {default} for every learned method "
+                  f"({'the flag given' if 'policy_phase' in cfg.train else 'the domain' + chr(39) + 's choice'}); "
+                  f"{c_own}.", ""]
+        return lines
+    first, last = choices["seeds"]
+    lines += [f"Chosen on {choices['episodes']} validation episodes (seeds {first}..{last}) at "
+              f"{', '.join(map(str, choices['sims']))} simulations per step, every training seed's model "
+              f"({', '.join(map(str, choices['train_seeds']))}); the candidate with the highest mean success wins, "
+              "a tie keeps the setting used without the choice. The policy phase is chosen first (at each planner's "
+              "own c), then c with the chosen models.", "",
+              "| setting | candidate | validation success % (mean) | per training seed % | chosen |", "|---|---|---|---|---|"]
+    chosen = {**{f"{m} policy phase": ("on" if v else "off") for m, v in (choices.get("policy_phase") or {}).items()},
+              **{f"{p} c": v for p, v in (choices.get("c") or {}).items()}}
+    for name, cands in choices.get("candidates", {}).items():
+        for cand in cands:
+            value = cand["value"]
+            per = ", ".join(f"{k}: {100 * v:.1f}" for k, v in cand["per_seed"].items())
+            mark = "yes" if value == chosen.get(name) else ""
+            shown = f"{value:g}" if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+            lines.append(f"| {name} | {shown} | {100 * cand['success']:.1f} | {per} | {mark} |")
+    return lines + [""]
 
 
 def _stopping(info: dict[str, Any]) -> tuple[str, str, str]:
@@ -208,16 +267,21 @@ def _selection_text(train_info: dict[str, Any]) -> str:
 
 
 def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
-    lines = ["## Training", "", "| model | data episodes | seconds | step cap | steps run | early stopping fired | best step "
+    seeds = len({info.get("seed", 0) for info in train_info.values()}) > 1
+    lines = ["## Training", "", "| model | data episodes | " + ("training seed | " if seeds else "")
+             + "seconds | step cap | steps run | early stopping fired | best step "
              "| held-out acc (all) | success vs failure | fewer steps | policy phase: best step / run |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for _, info in sorted(train_info.items()):
+             "|---|---|---|---|---|---|---|---|---|---|---|" + ("---|" if seeds else "")]
+    order = sorted(train_info.items(), key=lambda kv: (kv[1]["method"], kv[1].get("episodes") or 0,
+                                                       kv[1].get("seed", 0), kv[0]))
+    for _, info in order:
         h = info.get("heldout", {}) or {}
         acc = [f"{h[k]:.3f}" if isinstance(h.get(k), (int, float)) and math.isfinite(h[k]) else "n/a"
                for k in ("acc", "acc_sf", "acc_steps")]
         secs = info.get("seconds")
         secs = f"{secs:.0f}" if isinstance(secs, (int, float)) else "n/a"
-        lines.append(f"| {info['method']} | {info['episodes']} | {secs} | " + " | ".join(_stopping(info))
+        lines.append(f"| {info['method']} | {info['episodes']} | " + (f"{info.get('seed', 0)} | " if seeds else "")
+                     + f"{secs} | " + " | ".join(_stopping(info))
                      + f" | {info.get('best_step', 'n/a')} | " + " | ".join(acc)
                      + (f" | {info['policy_best_step']} / {info['policy_steps_run']} |" if "policy_best_step" in info
                         else " | off |"))
@@ -232,6 +296,33 @@ def _training_lines(out: Path, train_info: dict[str, Any]) -> list[str]:
     if notes.exists():
         lines = ["## What changed since the previous run", "", notes.read_text().strip(), ""] + lines
     return lines + [f"![training {m}](training_{m}.png)" for m in LEARNED if (out / f"training_{m}.png").exists()]
+
+
+def _seed_lines(store: Any, sweep: list[tuple], seeds: list[int]) -> list[str]:
+    """Each learned planner's success rate per training seed at every budget, beside their mean (what the
+    pooled verdicts read: per evaluation seed, the mean over the training seeds)."""
+    if len(seeds) < 2:
+        return []
+    per: dict[tuple[str, int], dict[int, float]] = {}
+    for seed, _, configs in sweep:
+        if seed is None:
+            continue
+        for r in planning.summarise(store, configs):
+            per.setdefault((r["planner"], r["sims"]), {})[seed] = r["success_rate"]
+    if not per:
+        return []
+    lines = ["## Success rate per training seed", "",
+             "Each learned planner is trained once per training seed on the same data and every model is evaluated "
+             "on the same paired seeds; the checks pool them (per evaluation seed, the success averaged over the "
+             "training seeds, then the paired bootstrap over evaluation seeds, `selflearn.partB.verdicts.pool`).", "",
+             "| planner | sims | " + " | ".join(f"seed {s} %" for s in seeds) + " | mean % |",
+             "|---|---|" + "---|" * (len(seeds) + 1)]
+    for (planner, sims), by in sorted(per.items()):
+        vals = [by.get(s) for s in seeds]
+        shown = [f"{100 * v:.0f}" if v is not None else "n/a" for v in vals]
+        got = [v for v in vals if v is not None]
+        lines.append(f"| {planner} | {sims} | " + " | ".join(shown) + f" | {100 * sum(got) / len(got):.1f} |")
+    return lines + [""]
 
 
 def _cost_lines(cost: dict | None) -> list[str]:
@@ -250,10 +341,11 @@ def _cost_lines(cost: dict | None) -> list[str]:
 
 
 def _results_lines(rows: Rows, verdicts: list[Claim], study_rows: dict[int, Rows], traj: list[str],
-                   cost: dict | None = None) -> list[str]:
+                   cost: dict | None = None, per_seed: list[str] | None = None) -> list[str]:
     lines = ["", "## Success rate and steps against simulations per step", "", planning.format_table(rows), "",
-             "![sweep](sweep.png)", ""] + _cost_lines(cost) + ["## Checks", "", "| claim | measured | verdict |",
-                                                                "|---|---|---|"]
+             "![sweep](sweep.png)", ""] + (per_seed or []) + _cost_lines(cost) + ["## Checks", "",
+                                                                                 "| claim | measured | verdict |",
+                                                                                 "|---|---|---|"]
     lines += [f"| {v['claim']} | {v['measured']} | {v['verdict']} |" for v in verdicts]
     if study_rows:
         lines += ["", "## Data-size study (preference against regression)", ""]
@@ -265,36 +357,99 @@ def _results_lines(rows: Rows, verdicts: list[Claim], study_rows: dict[int, Rows
     return lines
 
 
-def write_report(out: Path, cfg: Any, store: Any, sweep: list[dict], study: dict[int, list[dict]],
-                 train_info: dict[str, Any], ds: Any, timings: dict[str, float], log=print,
-                 command: str | None = None, cost: dict | None = None) -> dict[str, Any]:
-    """report.md, its figures and summary.json under ``out``, all read from the store and the checkpoints."""
+def _tables(store: Any, groups: list[tuple], seeds: list[int]) -> paired.Table:
+    """The pooled paired table of ``groups`` (``verdicts.pool``): one ``outcomes`` table per training seed,
+    each with the unlearned planners' episodes and that seed's models'."""
+    tables = [paired.outcomes(store, [c for s, _, cs in groups if s is None or s == seed for c in cs])
+              for seed in seeds]
+    return paired.pool(tables, LEARNED)
+
+
+def write_report(out: Path, cfg: Any, store: Any, sweep: list[tuple], study: dict[int, list[tuple]],
+                 train_info: dict[str, Any], data: dict[str, Any], timings: dict[str, float], log=print,
+                 command: str = "", cost: dict | None = None, host: dict[str, Any] | None = None,
+                 choices: dict[str, Any] | None = None, replan: bool = True) -> dict[str, Any]:
+    """report.md, its figures and summary.json under ``out``, all read from the store and the run's record
+    (``regenerate`` gathers them). ``sweep`` and ``study`` hold groups ``(training seed or None, model
+    folder or None, configs)`` (``pipeline.evaluation_groups``)."""
     out = Path(out)
-    rows = planning.summarise(store, sweep)
+    seeds = list(cfg.train_seeds)
+    configs = [c for _, _, cs in sweep for c in cs]
+    rows = planning.summarise(store, configs)
     planning.plot_sweep(rows, out / "sweep.png", title=f"{cfg.domain}: success and steps against simulations per step")
-    study_rows = {n: planning.summarise(store, cs) for n, cs in study.items()} if study else {}
+    study_rows = {n: planning.summarise(store, [c for _, _, cs in gs for c in cs]) for n, gs in study.items()}
     figures = ["sweep.png"]
+    evaluated = {}  # "method@episodes" -> the mean held-out accuracy of the evaluated models (the study's figure)
+    for n, gs in study.items():
+        for _, mdir, _ in gs:
+            info = next((i for d, i in train_info.items() if mdir is not None and out / d == mdir), None)
+            if info is not None and isinstance((info.get("heldout") or {}).get("acc"), (int, float)):
+                evaluated.setdefault(f"{info['method']}@{n}", []).append(info["heldout"]["acc"])
     if study_rows:
-        _plot_study(study_rows, train_info, out / "data_size.png")
+        _plot_study(study_rows, {k: {"heldout": {"acc": sum(v) / len(v)}} for k, v in evaluated.items()},
+                    out / "data_size.png")
         figures.append("data_size.png")
-    for m in LEARNED:
-        src = out / "models" / m / "training_curve.png"
-        if src.exists():
+    first = [c for s, _, cs in sweep if s is None or s == seeds[0] for c in cs]
+    for m in LEARNED:  # the first training seed's evaluated model's curve, where the model folder is on disk
+        mdir = next((d for s, d, _ in sweep if s == seeds[0] and d is not None and d.name == m), None)
+        src = None if mdir is None else mdir / "training_curve.png"
+        if src is not None and src.exists():
             shutil.copyfile(src, out / f"training_{m}.png")
-    traj = _trajectory_figures(out, cfg, store, sweep)
-    verdicts = claims(rows, timings, paired.outcomes(store, sweep),
-                      {n: paired.outcomes(store, cs) for n, cs in study.items()} if study else None, cost,
+    traj = _trajectory_figures(out, cfg, store, first, replan=replan, log=log)
+    verdicts = claims(rows, timings, _tables(store, sweep, seeds),
+                      {n: _tables(store, gs, seeds) for n, gs in study.items()} if study else None, cost,
                       cfg.domain, cfg.minutes_target)
-    cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
-    lines = _setup_lines(cfg, ds, timings, cmd) + _training_lines(out, train_info)
-    lines += _results_lines(rows, verdicts, study_rows, traj, cost)
+    lines = _setup_lines(cfg, data, timings, command, host or {}) + _selection_lines(cfg, choices or {})
+    lines += _training_lines(out, train_info)
+    lines += _results_lines(rows, verdicts, study_rows, traj, cost, _seed_lines(store, sweep, seeds))
     from selflearn.partB.fetch_report import outcomes_section  # fetching domains: endings, rash share
 
-    lines += outcomes_section(store, sweep, cfg.domain)
+    lines += outcomes_section(store, configs, cfg.domain)
     atomic_write_text(out / "report.md", "\n".join(lines) + "\n")
     result = dict(rows=rows, study={str(k): v for k, v in study_rows.items()}, claims=verdicts, timings=timings,
-                  guided_cost=cost,
+                  guided_cost=cost, choices=choices or {},
                   train={k: dict(v) for k, v in train_info.items()}, figures=figures + traj)
     atomic_write_text(out / "summary.json", json.dumps(result, indent=1, default=str))
     log(f"report: {out / 'report.md'}")
     return result
+
+
+#: what ``regenerate`` reads under a run's folder (beside ``NOTES.md`` and the figures it keeps)
+REPORT_INPUTS = ("run.json", "results.sqlite", "timings.json", "guided_cost.json")
+
+
+def regenerate(out: str | Path, log=print, store: Any = None, replan: bool = False) -> dict[str, Any]:
+    """Write ``report.md``, ``summary.json`` and the figures of the run in ``out`` from what is on disk: its
+    record (``run.json``, ``pipeline.write_record``), its results store, ``timings.json`` and
+    ``guided_cost.json``; nothing is trained or evaluated. The page is byte for byte the run's own (the
+    run writes it through this function). Figures are drawn again from the store; a trajectory whose stored
+    row lacks its picture (fetching) is planned again only with ``replan``, else the figure on disk is kept;
+    a training curve is copied from its model folder where that is on disk, else the copy on disk is kept.
+    A folder without ``run.json`` or ``results.sqlite`` is one UserError naming what is missing."""
+    from selflearn.core.errors import UserError
+    from selflearn.partB.pipeline import RUN_FILE, COST_FILE, TIMINGS_FILE, PipelineConfig, groups_from_record
+    from selflearn.runs.store import ResultsStore
+
+    out = Path(out)
+    missing = [n for n in (RUN_FILE, "results.sqlite") if not (out / n).is_file()]
+    if missing:
+        raise UserError(f"--out {str(out)!r} holds no {' and no '.join(missing)}: not the folder of a `selflearn pgp "
+                        f"run` (a run made before its record existed is reported by running it again, which reuses "
+                        f"every model and episode)")
+    try:
+        record = json.loads((out / RUN_FILE).read_text())
+        cfg = PipelineConfig.from_record(record["config"], out)
+        sweep = groups_from_record(record["sweep"], out)
+        study = {int(n): groups_from_record(r, out) for n, r in record["study"].items()}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"{str(out / RUN_FILE)!r} is not a run record of `selflearn pgp run` ({exc}); run the "
+                        f"pipeline again to write it") from None
+    timings = json.loads((out / TIMINGS_FILE).read_text()) if (out / TIMINGS_FILE).exists() else {}
+    cost = json.loads((out / COST_FILE).read_text()) if (out / COST_FILE).exists() else None
+    train_info = {m["dir"]: dict(m["summary"]) for m in record["models"]}
+    args = dict(log=log, command=record.get("command", ""), cost=cost, host=record.get("host"),
+                choices=record.get("choices"), replan=replan)
+    if store is not None:
+        return write_report(out, cfg, store, sweep, study, train_info, record["data"], timings, **args)
+    with ResultsStore(out / "results.sqlite") as opened:
+        return write_report(out, cfg, opened, sweep, study, train_info, record["data"], timings, **args)

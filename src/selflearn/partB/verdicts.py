@@ -12,6 +12,19 @@ planner with seed i of the other (same problem, start and noise streams):
 
 ``outcomes(store, configs)`` reads the stored episodes per (planner, budget) and seed;
 ``paired_claims(sweep, study)`` returns the claims as ``{"claim", "measured", "verdict"}`` rows.
+
+Several training seeds (issue 28 item 6): a learned planner is trained once per training seed on the same
+data, and every model is evaluated on the same paired episode seeds. ``pool(tables)`` joins the tables of
+the training seeds (one ``outcomes`` table each, the unlearned baseline's episodes shared) into one table
+whose entry for (learned planner, budget, episode seed) is the mean over the training seeds: ``success``
+the share of the training seeds' models that succeeded there, ``steps`` the mean steps of those that
+succeeded (NaN where none did; the steps comparisons count an episode seed as a success where any did),
+``return`` the mean return; the per-training-seed successes are kept beside it (``per_seed``). Every
+comparison then runs on the pooled table as on a single seed's: the paired bootstrap over episode seeds
+(the training seeds are too few to resample: the interval speaks for these models); McNemar's test needs
+0/1 outcomes, so a pooled comparison gives the bootstrap with its sign-flip p alone, and the measured
+text prints each training seed's success rate beside the pooled one. One training seed: ``pool`` returns
+its table as it is, so a single-seed report reads as before.
 """
 
 from __future__ import annotations
@@ -43,6 +56,62 @@ def outcomes(store: Any, configs: Sequence[dict[str, Any]]) -> Table:
     return table
 
 
+def pool(tables: Sequence[Table], learned: Sequence[str] = ("pgp", "sf-pgp", "igp")) -> Table:
+    """One table from the tables of several training seeds (see the module's text): the entries of the
+    planners in ``learned`` averaged per episode seed over the tables (on the seeds every table holds),
+    the others (the baseline, the same episodes in every table) taken from the first table."""
+    tables = [t for t in tables]
+    if len(tables) == 1:
+        return tables[0]
+    if not tables:
+        return {}
+    out: Table = {}
+    keys = sorted({k for t in tables for k in t}, key=lambda k: (k[0], k[1]))
+    for key in keys:
+        if key[0] not in learned:
+            first = next(t for t in tables if key in t)
+            out[key] = first[key]
+            continue
+        if not all(key in t for t in tables):
+            continue
+        seeds = sorted(set.intersection(*(set(t[key]) for t in tables)))
+        out[key] = {s: pooled_entry([t[key][s] for t in tables]) for s in seeds}
+    return out
+
+
+def pooled_entry(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The mean over training seeds of one episode seed's results (``pool``)."""
+    success = [float(r["success"]) for r in results]
+    won = [float(r["steps"]) for r in results if r["success"]]
+    return dict(success=float(np.mean(success)), steps=float(np.mean(won)) if won else float("nan"),
+                **{"return": float(np.mean([float(r["return"]) for r in results]))},
+                per_seed=success, pooled=len(results))
+
+
+def is_pooled(table: Table, key: tuple[str, int]) -> bool:
+    """Whether ``table``'s entries of ``key`` are means over several training seeds (``pool``)."""
+    entries = table.get(key) or {}
+    return any(int(e.get("pooled", 1)) > 1 for e in entries.values())
+
+
+def per_seed_rates(table: Table, key: tuple[str, int], seeds: Sequence[int] | None = None) -> list[float] | None:
+    """Each training seed's success rate (a fraction) of a pooled entry over ``seeds`` (default: all); None
+    for an entry of one training seed."""
+    if not is_pooled(table, key):
+        return None
+    entries = table[key]
+    seeds = sorted(entries) if seeds is None else seeds
+    per = np.array([entries[s]["per_seed"] for s in seeds], dtype=float)
+    return [float(x) for x in per.mean(axis=0)]
+
+
+def _seed_text(table: Table, key: tuple[str, int], seeds: Sequence[int]) -> str:
+    rates = per_seed_rates(table, key, seeds)
+    if rates is None:
+        return ""
+    return f"; {key[0]}@{key[1]} per training seed: " + ", ".join(f"{100 * r:.0f}" for r in rates) + " %"
+
+
 def _matrix(table: Table, planner: str, budgets: Sequence[int], seeds: Sequence[int], field: str) -> np.ndarray:
     return np.array([[float(table[(planner, b)][s][field]) for b in budgets] for s in seeds])
 
@@ -61,9 +130,16 @@ def success_claim(table: Table, a: tuple[str, int], b: tuple[str, int], claim: s
         return None
     sa = _matrix(table, a[0], [a[1]], seeds, "success")[:, 0]
     sb = _matrix(table, b[0], [b[1]], seeds, "success")[:, 0]
-    _, _, v = stats.compare_success(sa, sb)
-    return dict(claim=claim, measured=f"{a[0]}@{a[1]} {100 * sa.mean():.0f} %, {b[0]}@{b[1]} {100 * sb.mean():.0f} % "
-                                      f"({len(seeds)} paired seeds)", verdict=str(v))
+    pooled = max((int(e.get("pooled", 1)) for k in (a, b) for e in table[k].values()), default=1)
+    if pooled > 1:  # means over training seeds: the bootstrap and its sign-flip p (McNemar needs 0/1)
+        v = stats.verdict(stats.success_difference(sa, sb), True, scale=100.0, unit="points")
+        seeds_text = f" ({len(seeds)} paired seeds, each learned planner's success the mean over {pooled} training seeds"
+        seeds_text += _seed_text(table, a, seeds) + _seed_text(table, b, seeds) + ")"
+    else:
+        _, _, v = stats.compare_success(sa, sb)
+        seeds_text = f" ({len(seeds)} paired seeds)"
+    return dict(claim=claim, measured=f"{a[0]}@{a[1]} {100 * sa.mean():.0f} %, {b[0]}@{b[1]} {100 * sb.mean():.0f} %"
+                                      + seeds_text, verdict=str(v))
 
 
 def over_budgets(table: Table, a: str, b: str, budgets: Sequence[int], field: str) -> stats.Interval | None:
