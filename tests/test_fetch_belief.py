@@ -120,7 +120,7 @@ def _toy(model, log_pi):
     """A Rejuvenator whose target density is the toy ``log_pi`` (the moves and their ratios are real)."""
     o = model.initial_observation(model.initial_belief(1, np.random.default_rng(0))[0], np.random.default_rng(0))
     R = Rejuvenator(model, o, np.random.default_rng(11))
-    R.log_target = lambda S, only=None: log_pi(S)
+    R.log_target = lambda S, only=None, where=None: np.where(True if where is None else where, log_pi(S), -np.inf)
     return R
 
 
@@ -152,8 +152,9 @@ def test_pose_and_fit_moves_leave_a_known_posterior_invariant():
 
 
 def test_family_switch_keeps_a_flat_posterior_flat():
-    """Toy target: object 1 uniform in a square of x, y, family and sizes from the prior. The family
-    switch moves the centre along the view ray; with its Jacobian rho' / rho the square stays uniform."""
+    """Toy target: object 1 uniform in a square of x, y and in yaw, family and sizes from the prior. The
+    family switch moves the centre along the view ray; with its Jacobian rho' / rho the square stays
+    uniform (also with the yaw redrawn from the image's faces, q_o in the ratio)."""
     m, s = FetchUnknownDomain().sample_problem(np.random.default_rng(3), world="analytic")
     lo, hi = np.array([0.45, -0.05]), np.array([0.55, 0.05])
 
@@ -167,6 +168,7 @@ def test_family_switch_keeps_a_flat_posterior_flat():
     S = np.repeat(s[None], n, 0)
     objects(S)[:, 1, X:Y + 1] = lo + (hi - lo) * rng.random((n, 2))
     objects(S)[:, 1, FAM:P4 + 1] = unknown_shapes(3)(rng, n, 1)
+    objects(S)[:, 1, YAW] = rng.uniform(-math.pi, math.pi, n)  # yaw flat too (half the switches redraw it)
     objects(S)[:, 0, X] = 0.7                                  # the others out of the way
     logp = R.log_target(S)
     moved = np.zeros(n, dtype=bool)
@@ -254,3 +256,181 @@ def test_weighted_quantiles_and_yaw_symmetry():
     o[0, FAM], o[0, P1], o[0, P1 + 1], o[0, YAW] = 0, 0.08, 0.04, 0.1
     c = bench.canonical(o)[0]
     assert c[P1] == 0.04 and c[P1 + 1] == 0.08 and abs(c[YAW] - (0.1 + math.pi / 2)) < 1e-12
+
+
+# ---- the shape moves of fetch-unknown (issue 27: the under-dispersed shape belief) --------------------
+def _shape_toy(fam, n=20000, seed=1):
+    """Object 1 of a fetch-unknown scene with toy target: x, y ~ N((0.5, 0), 2 cm^2), yaw ~ N(0.4, 0.5^2)
+    (wrapped), family ``fam``, sizes uniform over the prior's ranges; n exact draws of it and a fresh
+    independent reference sample."""
+    from selflearn.envs.fetch.scene import wrap
+    m, s = FetchUnknownDomain().sample_problem(np.random.default_rng(3), world="analytic")
+    fn = unknown_shapes(3)
+    mu, sd = np.array([0.5, 0.0]), 0.02
+
+    def log_pi(S):
+        O = objects(S)[:, 1]
+        z = (O[:, X:Y + 1] - mu) / sd
+        ok = fn.in_support(O[:, FAM:P4 + 1], 1) & (np.round(O[:, FAM]) == fam)
+        return np.where(ok, -0.5 * (z ** 2).sum(1) - 0.5 * (wrap(O[:, YAW] - 0.4) / 0.5) ** 2, -np.inf)
+
+    R = _toy(m, log_pi)
+    R.seen_xy[1] = np.array([[0.45, 0.02], [0.47, -0.03], [0.52, 0.0]])   # pivots (any fixed points)
+    R.faces[1] = np.array([0.1, 0.15, 0.5, 1.2])                           # face directions (any)
+
+    def draw(rng):
+        S = np.repeat(s[None], n, 0)
+        d = fn(rng, 20 * n, 1)
+        objects(S)[:, 1, FAM:P4 + 1] = d[d[:, 0] == fam][:n]
+        objects(S)[:, 1, X:Y + 1] = mu + sd * rng.standard_normal((n, 2))
+        objects(S)[:, 1, YAW] = wrap(0.4 + 0.5 * rng.standard_normal(n))
+        objects(S)[:, 0, X] = 0.7                                           # the others out of the way
+        return S
+
+    return R, draw(np.random.default_rng(seed)), objects(draw(np.random.default_rng(seed + 100)))[:, 1]
+
+
+@pytest.mark.parametrize("fam", [0, 1, 2])
+def test_pivot_turns_anchored_sizes_mirrors_and_face_turns_keep_a_known_posterior(fam, monkeypatch):
+    """Toy target per family (``_shape_toy``), started from exact draws: pivot turns, anchored size moves
+    (random walk and prior draws, large steps), face turns and, for L-shapes, mirrors keep it: means
+    within 5 standard errors of an independent sample, standard deviations within 3 %."""
+    from selflearn.envs.fetch import rejuvenation as rj
+    monkeypatch.setattr(rj, "ANCHOR_STEP", 0.5)
+    monkeypatch.setattr(rj, "ANCHOR_PRIOR", 0.5)
+    monkeypatch.setattr(rj, "TURN_STEP", 0.5)
+    R, S, ref = _shape_toy(fam)
+    logp = R.log_target(S)
+    start = S.copy()
+    moves = ["pivot_turn", "anchored_size"] + (["face_turn"] if fam != 1 else []) + (["l_mirror"] if fam == 2 else [])
+    for _ in range(3):
+        for move in moves:
+            getattr(R, move)(S, logp, 1)
+    got = objects(S)[:, 1]
+    assert (got != objects(start)[:, 1]).any(1).mean() > 0.5                  # they move
+    n = len(got)
+    fields = [X, Y, YAW, P1, P1 + 1, P1 + 2] + ([P4] if fam == 2 else [])
+    for f in fields:
+        se = ref[:, f].std() * math.sqrt(2.0 / n)
+        assert abs(got[:, f].mean() - ref[:, f].mean()) < 5 * se, f
+        assert abs(got[:, f].std() / ref[:, f].std() - 1) < 0.03, f
+
+
+def test_l_mirror_maps_the_footprint_to_its_mirror_image():
+    """The three mirrors of an L: across arm A's or arm B's perpendicular bisector, or its diagonal (arms
+    swapped): the new L covers exactly the mirror image of the old footprint."""
+    from selflearn.envs.fetch.geometry import solid_sdf, world_parts
+    from selflearn.envs.fetch.scene import P3
+
+    m, s = FetchUnknownDomain().sample_problem(np.random.default_rng(3), world="analytic")
+    R = _toy(m, lambda S: np.zeros(len(S)))
+    S = s[None].copy()
+    O = objects(S)[:, 1]
+    O[:, FAM], O[:, P1], O[:, P1 + 1], O[:, P3], O[:, P4] = 2, 0.14, 0.11, 0.09, 0.04
+    O[:, X], O[:, Y], O[:, YAW] = 0.5, 0.02, 0.3
+    objects(S)[:, 0, X] = 0.7
+
+    def inside(obj, pts):
+        P = {k: v[:, 0] for k, v in world_parts(obj[:, None, :]).items()}
+        return solid_sdf(P, np.full(len(obj), 0.6), obj[:, P3], pts)[0] < 0
+
+    g = np.stack(np.meshgrid(np.linspace(0.3, 0.7, 121), np.linspace(-0.2, 0.24, 121)), -1).reshape(-1, 2)
+    pts = np.concatenate([g, np.full((len(g), 1), 0.65)], 1)
+    old = objects(S)[:, 1].copy()
+    cx, cy, _, _ = R._corner_frame(old)
+    c, sn = math.cos(0.3), math.sin(0.3)
+    a = c * (pts[:, 0] - cx[0]) + sn * (pts[:, 1] - cy[0])                   # the old corner frame
+    b = -sn * (pts[:, 0] - cx[0]) + c * (pts[:, 1] - cy[0])
+
+    class Fixed:                                                               # picks the mirror, accepts
+        def __init__(self, kind):
+            self.kind = kind
+
+        def integers(self, hi, size=None):
+            return np.full(size, self.kind)
+
+        def random(self, size):
+            return np.full(size, 1e-12)
+
+    for kind, (ma, mb) in enumerate([(0.14 - a, b), (a, 0.11 - b), (b, a)]):
+        R.rng = Fixed(kind)
+        S2 = S.copy()
+        R.l_mirror(S2, np.zeros(1), 1)
+        new = objects(S2)[:, 1]
+        assert new[0, P1] == 0.11 and new[0, P1 + 1] == 0.14
+        mirrored = np.stack([cx[0] + c * ma - sn * mb, cy[0] + sn * ma + c * mb, pts[:, 2]], 1)
+        assert inside(old, pts).sum() > 500
+        assert np.array_equal(inside(new, pts), inside(old, mirrored))
+
+
+def test_anchored_size_keeps_the_faces_towards_the_camera():
+    """A box seen face-on: its depth (the size along the view) changed by ``anchored_size`` moves the far
+    face only; the near face, whose points the image holds, stays on the surface."""
+    from selflearn.envs.fetch.geometry import solid_sdf, world_parts
+    from selflearn.envs.fetch.scene import P3
+
+    m, s = FetchUnknownDomain().sample_problem(np.random.default_rng(3), world="analytic")
+    R = _toy(m, lambda S: np.zeros(len(S)))
+    n = 200
+    S = np.repeat(s[None], n, 0)
+    O = objects(S)[:, 1]
+    O[:, FAM], O[:, P1], O[:, P1 + 1], O[:, P3], O[:, YAW] = 0, 0.04, 0.08, 0.09, 0.0   # depth hx along x
+    O[:, X], O[:, Y] = 0.5, 0.0
+    objects(S)[:, 0, X] = 0.7
+    R.rng = np.random.default_rng(0)
+    R.anchored_size(S, np.zeros(n), 1)
+    O = objects(S)[:, 1]
+    changed = O[:, P1] != 0.04
+    assert changed.sum() > 20
+    near = np.array([[0.46, y, 0.65] for y in np.linspace(-0.07, 0.07, 8)])        # the face x = 0.46
+    P = {k: v[:, 0] for k, v in world_parts(O[changed][:, None, :]).items()}
+    d = solid_sdf(P, np.full(changed.sum(), 0.6), O[changed, P3], near)
+    assert np.abs(d).max() < 1e-9
+    assert np.allclose(O[changed, X] - O[changed, P1], 0.46)
+
+
+def test_face_directions_of_the_image_and_their_density():
+    """``face_angles`` of a rendered box recover its yaw modulo pi/2; ``sample_face_yaw`` draws from the
+    density ``log_face_yaw`` gives (a histogram against it)."""
+    from selflearn.envs.fetch import rejuvenation as rj
+    from selflearn.envs.fetch.camera import render
+    from selflearn.envs.fetch.scene import P3, state_dim, global_fields
+
+    s = np.zeros(state_dim(1))
+    O = objects(s[None])[0]
+    O[0, X], O[0, Y], O[0, YAW], O[0, FAM], O[0, P1], O[0, P1 + 1], O[0, P3] = 0.5, 0.05, 0.5, 0, 0.04, 0.08, 0.09
+    global_fields(s[None])[0, 0] = -1
+    depth, seg = render(s[None])
+    a = rj.face_angles(depth[0], seg[0], 0, 32)
+    assert len(a) > 20
+    err = np.abs((a - 0.5 + math.pi / 4) % (math.pi / 2) - math.pi / 4)
+    assert np.median(err) < 0.02
+    faces = np.array([0.1, 0.12, 1.5, 0.8])
+    y = rj.sample_face_yaw(faces, 400000, np.random.default_rng(0))
+    h, e = np.histogram(y, bins=100, range=(-math.pi, math.pi), density=True)
+    q = np.exp(rj.log_face_yaw(faces, 0.5 * (e[1:] + e[:-1])))
+    assert np.abs(h - q).max() < 0.1 * q.max()
+    assert abs(q.sum() * (e[1] - e[0]) - 1) < 1e-6
+
+
+def test_l_shape_yaw_is_explored_on_a_real_image():
+    """fetch-unknown, a problem with a seen L-shaped occluder: from 60 copies of one state (the true one,
+    only to have a start the image supports; the moves never look at it) one rejuvenation spreads the
+    L's yaw and arm lengths and keeps the particles consistent with the image."""
+    from selflearn.envs.fetch.scene import LSHAPE
+    for seed in range(40):
+        m, s, o = _problem(FetchUnknownDomain, seed)
+        seg = o[m.image ** 2:2 * m.image ** 2]
+        ks = [k for k in range(1, m.n_objects) if objects(s)[k, FAM] == LSHAPE and (seg == k + 1).sum() > 30]
+        if ks:
+            break
+    k = ks[0]
+    P = np.repeat(s[None], 60, 0)
+    out = Rejuvenator(m, o, np.random.default_rng(1)).run(P)
+    L = np.round(objects(out)[:, k, FAM]) == LSHAPE
+    assert L.sum() >= 5 and _distinct(out) > 40
+    yaw = objects(out)[L, k, YAW]
+    assert np.abs(np.angle(np.exp(1j * (yaw - objects(s)[k, YAW])))).max() > 0.1
+    assert objects(out)[L, k, P1].std() > 0.003
+    ll = m.obs_loglik(o, out, None, out)
+    assert np.median(ll) > -8.0
