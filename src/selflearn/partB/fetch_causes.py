@@ -14,9 +14,10 @@ The last executed action (the one that failed) is classified:
 * ``PICK of the visible target`` / ``PICK of a non-target``: the point lies on that object's top face in the
   true state (the pick failed there: an edge, a blocked corridor);
 * ``PICK off the objects``: no object's top face holds the point in the true state; split by the object
-  that most of the belief's weight puts under the point: the hidden target (a pick where the belief
-  guessed the target to be), a visible object (the belief misplaced its edge; "another family" where less
-  than half the belief's weight gives that object its true shape family), or none;
+  that the most belief weight puts under the point (among the particles that put one there): the hidden
+  target (a pick where the belief guessed the target to be), a visible object (the belief misplaced its
+  edge; "another family" where less than half the belief's weight gives that object its true shape
+  family), or none (no particle has an object there);
 * ``PLACE``: a placement blocked in the true state.
 
 Beside each class: how many, and the weighted share of the belief b_t in which the same action was
@@ -89,8 +90,8 @@ def classify(s: np.ndarray, a: np.ndarray, o: np.ndarray, image: int, belief) ->
         return "PICK of the visible target" if target_seen else "PICK of the hidden target"
     w = np.asarray(belief.weights, dtype=float)
     under = np.array([picked_object(p, a[1], a[2]) for p in np.asarray(belief.particles, dtype=float)])
-    mass = {j: float(w[under == j].sum()) for j in np.unique(under)}
-    j = max(mass, key=mass.get)
+    mass = {j: float(w[under == j].sum()) for j in np.unique(under) if j >= 0}
+    j = max(mass, key=mass.get) if mass else -1            # the object the belief most often puts there
     if j >= 0:
         fams = objects(np.asarray(belief.particles, dtype=float))[:, j, FAM]
         true_fam = objects(s)[j, FAM]
