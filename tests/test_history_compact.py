@@ -79,7 +79,8 @@ def lightdark():
 def fetch(tmp_path_factory):
     from selflearn.partB.pipeline import collect
 
-    return collect(tmp_path_factory.mktemp("fetch") / "h.npz", 2, 5, 0, 1, "fetch-known", progress=False)
+    # two episodes at 5 simulations from seed 2: small, and holding success histories (training needs them)
+    return collect(tmp_path_factory.mktemp("fetch") / "h.npz", 2, 5, 2, 1, "fetch-known", progress=False)
 
 
 def test_training_inputs_equal_the_padded_form_lightdark(lightdark):

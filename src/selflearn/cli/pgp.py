@@ -259,7 +259,7 @@ def report_cmd(
 ) -> None:
     """Write report.md, summary.json and the figures of a pipeline run again from its files (run.json,
     results.sqlite, timings.json, guided_cost.json), training and evaluating nothing."""
-    from selflearn.partB.report import regenerate
+    from selflearn.partB.pipeline import regenerate
 
     result = regenerate(out, log=typer.echo)
     for c in result["claims"]:

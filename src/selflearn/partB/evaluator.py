@@ -219,6 +219,13 @@ PLANNER_PARAMS: dict[str, dict[str, dict[str, Any]]] = {
     domain: {"pgp": {"c": 5.0}, "sf-pgp": {"c": 5.0}} for domain in ("fetch-known", "fetch-unknown")}
 
 
+def planner_params(domain: str, planner: str, params: dict[str, Any] | None = None) -> POMCPOWParams:
+    """The POMCPOW parameters ``planner`` evaluates with on ``domain``: the domain's own settings, then the
+    planner's on that domain (``PLANNER_PARAMS``), then the user's ``params``."""
+    own = PLANNER_PARAMS.get(domain, {}).get(planner, {})
+    return domain_params(domain, {**own, **(params or {})})
+
+
 def domain_defaults(domain: str, planner: str | None = None) -> list[str]:
     """The domain's own POMCPOW settings (registry info ``pomcpow_defaults``), then ``planner``'s on that
     domain (``PLANNER_PARAMS``), as NAME=VALUE pairs, to be given before the user's ``--param`` pairs

@@ -11,7 +11,7 @@ evaluate all four planners against the number of simulations, run the data-size 
     run.json                           the run's record: configuration, command, data summary, every model's
                                        training summary, the evaluation's configs, the choices
     timings.json, guided_cost.json     the phases' wall times, the guided-simulation cost measurement
-    report.md, *.png, summary.json     the report (``partB.report.regenerate``, from the files above)
+    report.md, *.png, summary.json     the report (``regenerate``, from the files above)
 
 A run folder made before training seeds existed (``models/{pgp,sf-pgp,igp}``) keeps those models as the
 models of the training seed they were trained with (``model_roots``), so its models and episodes are reused.
@@ -34,7 +34,7 @@ Each step skips what is already on disk (pass ``fresh=True`` to redo); a model r
 is a new model to the store (results are keyed by the hash of the model's settings and weights,
 ``evaluator.model_hash``). The steps read top to bottom: ``run_pipeline`` calls ``collect_step``,
 ``train_step``, ``choose_step``, ``evaluate_step``, ``measure_guided_cost``, ``write_record`` and
-``report.regenerate`` in turn; the job configs and the jobs come from :mod:`selflearn.partB.evaluator`,
+``regenerate`` in turn; the job configs and the jobs come from :mod:`selflearn.partB.evaluator`,
 which imports nothing of this module or of the report, and the value checks from
 :mod:`selflearn.core.limits`.
 
@@ -80,11 +80,7 @@ COLLECT_SEED = 100_000
 PLANNER_PARAMS = planning.PLANNER_PARAMS
 
 
-def planner_params(domain: str, planner: str, params: dict[str, Any] | None = None) -> planning.POMCPOWParams:
-    """The POMCPOW parameters ``planner`` evaluates with on ``domain``: the domain's own settings, then the
-    planner's on that domain (``PLANNER_PARAMS``), then the user's ``params``."""
-    own = PLANNER_PARAMS.get(domain, {}).get(planner, {})
-    return planning.domain_params(domain, {**own, **(params or {})})
+planner_params = planning.planner_params
 
 Log = Callable[[str], None]
 
@@ -852,7 +848,7 @@ def machine_record() -> dict[str, Any]:
 
 def write_record(out: Path, cfg: PipelineConfig, command: str, ds: HistoryBatch, models: Sequence[ModelJob],
                  sweep: Sequence[Group], study: dict[int, Sequence[Group]], choices: dict[str, Any]) -> dict[str, Any]:
-    """``run.json``: what ``report.regenerate`` needs besides the store, ``timings.json`` and
+    """``run.json``: what ``regenerate`` needs besides the store, ``timings.json`` and
     ``guided_cost.json``: the configuration, the command, the machine and time of the run, the data's summary,
     every trained model's training summary (``model_summary``), the evaluation's configs (as templates with
     their seed ranges, ``_group_record``) and the choices made on validation seeds. Paths are relative to
@@ -932,7 +928,7 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, command: str | None = No
     Phase times are kept in ``timings.json`` under ``out``, so that a resumed run (or one that only
     regenerates the report) reports the time each phase took when it ran, not the seconds of reuse; the
     collection time is the one the histories file recorded. The report is written by
-    ``report.regenerate`` from what this run left on disk (``run.json``, the store, the models' config
+    ``regenerate`` from what this run left on disk (``run.json``, the store, the models' config
     files), as ``selflearn pgp report`` writes it later."""
     import sys
 
@@ -991,7 +987,46 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, command: str | None = No
         cmd = command or " ".join([Path(sys.argv[0]).name] + sys.argv[1:])
         write_record(out, cfg, cmd, ds, jobs, sweep, study, choices)
         t0 = time.perf_counter()
-        result = pgp_report.regenerate(out, log=log, store=store, replan=True)
+        result = regenerate(out, log=log, store=store, replan=True)
     result["timings"] = {**result["timings"], "report": time.perf_counter() - t0}
     return result
 
+
+#: what ``regenerate`` reads under a run's folder (beside ``NOTES.md`` and the figures it keeps)
+REPORT_INPUTS = ("run.json", "results.sqlite", "timings.json", "guided_cost.json")
+
+
+def regenerate(out: str | Path, log=print, store: Any = None, replan: bool = False) -> dict[str, Any]:
+    """Write ``report.md``, ``summary.json`` and the figures of the run in ``out`` from what is on disk: its
+    record (``run.json``, ``pipeline.write_record``), its results store, ``timings.json`` and
+    ``guided_cost.json``; nothing is trained or evaluated. The page is byte for byte the run's own (the
+    run writes it through this function). Figures are drawn again from the store; a trajectory whose stored
+    row lacks its picture (fetching) is planned again only with ``replan``, else the figure on disk is kept;
+    a training curve is copied from its model folder where that is on disk, else the copy on disk is kept.
+    A folder without ``run.json`` or ``results.sqlite`` is one UserError naming what is missing."""
+    from selflearn.core.errors import UserError
+    from selflearn.runs.store import ResultsStore
+
+    out = Path(out)
+    missing = [n for n in (RUN_FILE, "results.sqlite") if not (out / n).is_file()]
+    if missing:
+        raise UserError(f"--out {str(out)!r} holds no {' and no '.join(missing)}: not the folder of a `selflearn pgp "
+                        f"run` (a run made before its record existed is reported by running it again, which reuses "
+                        f"every model and episode)")
+    try:
+        record = json.loads((out / RUN_FILE).read_text())
+        cfg = PipelineConfig.from_record(record["config"], out)
+        sweep = groups_from_record(record["sweep"], out)
+        study = {int(n): groups_from_record(r, out) for n, r in record["study"].items()}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"{str(out / RUN_FILE)!r} is not a run record of `selflearn pgp run` ({exc}); run the "
+                        f"pipeline again to write it") from None
+    timings = json.loads((out / TIMINGS_FILE).read_text()) if (out / TIMINGS_FILE).exists() else {}
+    cost = json.loads((out / COST_FILE).read_text()) if (out / COST_FILE).exists() else None
+    train_info = {m["dir"]: dict(m["summary"]) for m in record["models"]}
+    args = dict(log=log, command=record.get("command", ""), cost=cost, host=record.get("host"),
+                choices=record.get("choices"), replan=replan)
+    if store is not None:
+        return pgp_report.write_report(out, cfg, store, sweep, study, train_info, record["data"], timings, **args)
+    with ResultsStore(out / "results.sqlite") as opened:
+        return pgp_report.write_report(out, cfg, opened, sweep, study, train_info, record["data"], timings, **args)

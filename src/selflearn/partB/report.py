@@ -1,8 +1,8 @@
 """The PGP report (PGP slides 17-22): tables and PNG figures computed from the results store, never typed in.
 
-``regenerate(out)`` writes ``report.md`` from what a run left in its folder (``run.json``, the results store,
-``timings.json``, ``guided_cost.json``; ``selflearn pgp report --out RUN``), training and evaluating nothing;
-``selflearn pgp run`` writes its report through it, so the two pages are the same bytes. ``write_report``
+``pipeline.regenerate(out)`` calls ``write_report`` with what a run left in its folder (``run.json``, the
+results store, ``timings.json``, ``guided_cost.json``; ``selflearn pgp report --out RUN``), training and
+evaluating nothing; ``selflearn pgp run`` writes its report through it, so the two pages are the same bytes. ``write_report``
 writes ``report.md`` with: the command and machine, the dataset, how every setting was decided (nothing on
 the evaluation seeds; what ``--choose`` chose on validation seeds, with each candidate's figures), the training runs
 (time, held-out preference accuracy, curves), the sweep (success rate and mean steps of successful
@@ -212,7 +212,7 @@ def _setup_lines(cfg: Any, data: dict[str, Any], timings: dict[str, float], comm
 def _selection_lines(cfg: Any, choices: dict[str, Any]) -> list[str]:
     """How every setting was decided: nothing on the evaluation seeds; what ``--choose`` chose on the
     validation seeds, with each candidate's figures."""
-    from selflearn.partB.pipeline import planner_params
+    planner_params = planning.planner_params
 
     default = "on" if cfg.default_phase else "off"
     c_own = ", ".join(f"{p} c = {planner_params(cfg.domain, p, cfg.params).c:g}" for p in cfg.planners)
@@ -412,44 +412,3 @@ def write_report(out: Path, cfg: Any, store: Any, sweep: list[tuple], study: dic
     atomic_write_text(out / "summary.json", json.dumps(result, indent=1, default=str))
     log(f"report: {out / 'report.md'}")
     return result
-
-
-#: what ``regenerate`` reads under a run's folder (beside ``NOTES.md`` and the figures it keeps)
-REPORT_INPUTS = ("run.json", "results.sqlite", "timings.json", "guided_cost.json")
-
-
-def regenerate(out: str | Path, log=print, store: Any = None, replan: bool = False) -> dict[str, Any]:
-    """Write ``report.md``, ``summary.json`` and the figures of the run in ``out`` from what is on disk: its
-    record (``run.json``, ``pipeline.write_record``), its results store, ``timings.json`` and
-    ``guided_cost.json``; nothing is trained or evaluated. The page is byte for byte the run's own (the
-    run writes it through this function). Figures are drawn again from the store; a trajectory whose stored
-    row lacks its picture (fetching) is planned again only with ``replan``, else the figure on disk is kept;
-    a training curve is copied from its model folder where that is on disk, else the copy on disk is kept.
-    A folder without ``run.json`` or ``results.sqlite`` is one UserError naming what is missing."""
-    from selflearn.core.errors import UserError
-    from selflearn.partB.pipeline import RUN_FILE, COST_FILE, TIMINGS_FILE, PipelineConfig, groups_from_record
-    from selflearn.runs.store import ResultsStore
-
-    out = Path(out)
-    missing = [n for n in (RUN_FILE, "results.sqlite") if not (out / n).is_file()]
-    if missing:
-        raise UserError(f"--out {str(out)!r} holds no {' and no '.join(missing)}: not the folder of a `selflearn pgp "
-                        f"run` (a run made before its record existed is reported by running it again, which reuses "
-                        f"every model and episode)")
-    try:
-        record = json.loads((out / RUN_FILE).read_text())
-        cfg = PipelineConfig.from_record(record["config"], out)
-        sweep = groups_from_record(record["sweep"], out)
-        study = {int(n): groups_from_record(r, out) for n, r in record["study"].items()}
-    except (ValueError, KeyError, TypeError) as exc:
-        raise UserError(f"{str(out / RUN_FILE)!r} is not a run record of `selflearn pgp run` ({exc}); run the "
-                        f"pipeline again to write it") from None
-    timings = json.loads((out / TIMINGS_FILE).read_text()) if (out / TIMINGS_FILE).exists() else {}
-    cost = json.loads((out / COST_FILE).read_text()) if (out / COST_FILE).exists() else None
-    train_info = {m["dir"]: dict(m["summary"]) for m in record["models"]}
-    args = dict(log=log, command=record.get("command", ""), cost=cost, host=record.get("host"),
-                choices=record.get("choices"), replan=replan)
-    if store is not None:
-        return write_report(out, cfg, store, sweep, study, train_info, record["data"], timings, **args)
-    with ResultsStore(out / "results.sqlite") as opened:
-        return write_report(out, cfg, opened, sweep, study, train_info, record["data"], timings, **args)
