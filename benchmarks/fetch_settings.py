@@ -7,6 +7,8 @@ committed sweep evaluates on 0-99, which nothing here touches), in four variants
 the reference's rules, the PICK margin alone (``guide.PICK_MARGIN`` = 1.5 cm against 0), ``terminal_outcomes``
 alone, and both (the shipped defaults). Prints success, the infeasible endings and every ending per variant,
 and the paired success difference of each variant against the reference's rules (McNemar).
+``--pick-support N`` instead compares the defaults with and without ``guide.PICK_SUPPORT = N`` (PICK points
+that lie on the object in N further particles too).
 """
 
 from __future__ import annotations
@@ -19,22 +21,24 @@ VARIANTS = {"reference rules": (0.0, False), "PICK margin only": (None, False),
             "terminal_outcomes only": (0.0, True), "both (the defaults)": (None, True)}
 
 
-def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None, terminal: bool) -> list[str]:
+def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None, terminal: bool,
+                support: int = 0) -> list[str]:
     from selflearn.envs.fetch import guide
     from selflearn.partB.evaluator import domain_params
     from selflearn.partB.fetch_report import ending
     from selflearn.plan import get_domain
     from selflearn.plan.episode import run_episode
 
-    shipped = guide.PICK_MARGIN
+    shipped, shipped_support = guide.PICK_MARGIN, guide.PICK_SUPPORT
     guide.PICK_MARGIN = shipped if margin is None else margin
+    guide.PICK_SUPPORT = support
     try:
         domain = get_domain(domain_name)
         params = domain_params(domain_name, {"terminal_outcomes": terminal}, sims)
         return [ending({"path": run_episode(domain, s, params, domain.random_guide(params)).states.tolist()})
                 for s in seeds]
     finally:
-        guide.PICK_MARGIN = shipped
+        guide.PICK_MARGIN, guide.PICK_SUPPORT = shipped, shipped_support
 
 
 def main() -> None:
@@ -44,14 +48,24 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=10000)
     ap.add_argument("--sims", type=int, default=100)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--pick-support", type=int, default=0,
+                    help="compare the defaults against the defaults with guide.PICK_SUPPORT = N (instead of the "
+                         "four variants above)")
     args = ap.parse_args()
     from selflearn.runs.stats import mcnemar_exact
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    ends = {name: run_variant(args.domain, seeds, args.sims, m, t) for name, (m, t) in VARIANTS.items()}
-    base = [e == "success" for e in ends["reference rules"]]
+    if args.pick_support:
+        variants = {"both (the defaults)": (None, True, 0),
+                    f"defaults + PICK_SUPPORT = {args.pick_support}": (None, True, args.pick_support)}
+        reference = "both (the defaults)"
+    else:
+        variants = {name: (m, t, 0) for name, (m, t) in VARIANTS.items()}
+        reference = "reference rules"
+    ends = {name: run_variant(args.domain, seeds, args.sims, m, t, k) for name, (m, t, k) in variants.items()}
+    base = [e == "success" for e in ends[reference]]
     print(f"{args.domain}: unguided POMCPOW at {args.sims} simulations, seeds {seeds.start}-{seeds.stop - 1}, MuJoCo")
-    print("| variant | success | infeasible endings | endings | vs reference rules (paired) |")
+    print(f"| variant | success | infeasible endings | endings | vs {reference} (paired) |")
     print("|---|---|---|---|---|")
     out = {}
     for name, e in ends.items():

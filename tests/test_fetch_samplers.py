@@ -395,3 +395,35 @@ def test_run_episode_without_a_guide_uses_the_domains_random_guide():
     guided = run_episode("fetch-known", 2, params, guide=FetchKnownDomain().random_guide(params), n_particles=20,
                          problem_options={"world": "analytic"})
     assert np.array_equal(plain.actions, guided.actions) and plain.success == guided.success
+
+
+def test_pick_support_keeps_points_on_the_object_in_the_other_particles_too(monkeypatch):
+    """``PICK_SUPPORT`` (off by default): a PICK point drawn on object k of one particle is kept only where
+    k's top face holds it uncovered in the further particles too; with it off, the guide draws as before."""
+    model, s = _problem(0, FetchUnknownDomain)
+    O = objects(s)
+    other = s.copy()
+    objects(other)[1, 0] += 0.03                            # object 1 three centimetres further back there
+    rng = np.random.default_rng(0)
+    both = 0
+    for _ in range(40):
+        a = G.sample_pick(s, rng, choices=np.array([1]), support=[other])
+        on_s, on_other = _on_top(s, a)[1], _on_top(other, a)[1]
+        assert on_s
+        both += bool(on_other)
+    assert both >= 36, "retried until the point is on object 1 in the other particle too"
+    assert not G._on_uncovered_top(other, 1, float(O[1, 0]) - 0.2, float(O[1, 1]))
+    # off: the same draws as without the argument, and the guide asks for no further particle
+    a = G.sample_pick(s, np.random.default_rng(5), support=())
+    b = G.sample_pick(s, np.random.default_rng(5))
+    assert np.array_equal(a, b) and G.PICK_SUPPORT == 0
+    o = model.initial_observation(s, np.random.default_rng(1))
+    belief = RecordingBelief(np.stack([s, other]))
+    root = _root(model, o, belief)
+    monkeypatch.setattr(G, "PICK_SUPPORT", 2)
+    calls = []
+    guide = G.FetchGuide()
+    real = guide.particle
+    monkeypatch.setattr(guide, "particle", lambda node, rng: calls.append(1) or real(node, rng))
+    guide.propose_action(root, np.random.default_rng(2))
+    assert len(calls) == 3                                  # the drawn particle and two of support

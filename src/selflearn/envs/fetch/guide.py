@@ -42,6 +42,11 @@ PICK_TRIES = 10
 PICK_MARGIN = 0.015
 #: where a goal placement goes: False = the goal centre (the reference), True = uniform in the goal square
 PLACE_GOAL_UNIFORM = False
+#: PICK points robust to the shape belief (off: 0, the reference's one-particle rule): a point drawn on
+#: object k of one particle is retried (``PICK_TRIES``) until it also lies, uncovered, on object k's top
+#: face in this many further particles of the node's belief. An experiment measured on validation seeds
+#: (benchmarks/fetch_settings.py --pick-support), not a default
+PICK_SUPPORT = 0
 
 
 # ---- PLACE -----------------------------------------------------------------------------------------
@@ -155,10 +160,20 @@ def covered(s: np.ndarray, k: int, x: float, y: float, P: dict[str, np.ndarray] 
     return bool((on & (top >= top[k])).any())
 
 
-def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | None = None) -> np.ndarray:
+def _on_uncovered_top(o: np.ndarray, k: int, x: float, y: float) -> bool:
+    """Whether (x, y) lies on object k's top face in state o, k present there and not covered from above."""
+    if k not in present_objects(o):
+        return False
+    P = world_parts(objects(o)[k:k + 1])
+    return bool(point_on_top(P, np.array([x]), np.array([y]))[0]) and not fast.covered(o, k, x, y)
+
+
+def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | None = None,
+                support: tuple[np.ndarray, ...] | list[np.ndarray] = ()) -> np.ndarray:
     """PICK at a uniform point of the top face of an object drawn uniformly from ``choices`` (default:
     every object present in s, the hidden target included), the point retried (at most ``PICK_TRIES``)
-    until no other object covers it from above."""
+    until no other object covers it from above (and, with ``support`` states, until it lies uncovered
+    on the same object's top face in each of them: ``PICK_SUPPORT``)."""
     choices = present_objects(s) if choices is None else np.asarray(choices, dtype=int)
     if len(choices) == 0:
         return np.array([PICK, 0.5, 0.0, 0.0])
@@ -166,8 +181,8 @@ def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | N
     P = world_parts(objects(s))
     for _ in range(PICK_TRIES):
         x, y = _top_point(P, k, rng)
-        if not fast.covered(s, k, x, y):                  # covered, compiled (the same answers)
-            break
+        if not fast.covered(s, k, x, y) and all(_on_uncovered_top(o, k, x, y) for o in support):
+            break                                          # covered: compiled (the same answers)
     return np.array([PICK, x, y, 0.0])
 
 
@@ -235,7 +250,8 @@ class FetchGuide:
         s = _running(self.particle(node, rng), holding)
         if holding:
             return sample_feasible_place(s, rng)
-        return sample_pick(s, rng)
+        support = [self.particle(node, rng) for _ in range(PICK_SUPPORT)]
+        return sample_pick(s, rng, support=support)
 
     def value(self, node: Any, state: np.ndarray, rng: np.random.Generator) -> Rollout:
         return node.tree.model.rollout(state, node.steps_left, rng, node.tree.recording)
