@@ -98,3 +98,17 @@ def test_no_infeasible_ending_says_so():
     res = F.analyse([], "fetch-known", sims=100)
     assert res["infeasible"] == 0 and F.markdown(res) == [
         "No episode ended in an infeasible action at 100 simulations per step."]
+
+
+def test_bad_input_is_one_line_and_status_2(tmp_path):
+    import subprocess
+    import sys
+
+    missing = subprocess.run([sys.executable, "-m", "selflearn.partB.fetch_causes", str(tmp_path / "none.sqlite")],
+                             capture_output=True, text=True)
+    assert missing.returncode == 2 and "Traceback" not in missing.stderr
+    assert missing.stderr.strip().splitlines() == [
+        f"fetch_causes: error: results store {str(tmp_path / 'none.sqlite')!r} does not exist; give the store a run wrote"]
+    domain = subprocess.run([sys.executable, "-m", "selflearn.partB.fetch_causes", "x.sqlite", "--domain", "lightdark"],
+                            capture_output=True, text=True)
+    assert domain.returncode == 2 and "invalid choice: 'lightdark'" in domain.stderr

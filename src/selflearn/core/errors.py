@@ -20,3 +20,15 @@ class NonFiniteError(RuntimeError):
 def unknown(kind: str, name: object, choices: Iterable[str]) -> UserError:
     """``unknown('method', 'dqm', ['dqn', 'ddqn'])`` -> "unknown method 'dqm'; choose one of: dqn, ddqn"."""
     return UserError(f"unknown {kind} {name!r}; choose one of: {', '.join(sorted(choices))}")
+
+
+def run_module(main, prog: str) -> None:
+    """Run a ``python -m`` entry point as the selflearn command runs its own: bad input (a UserError) is one
+    line naming ``prog`` and exit status 2."""
+    import sys
+
+    try:
+        main()
+    except UserError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        sys.exit(2)

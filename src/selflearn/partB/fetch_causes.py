@@ -184,7 +184,7 @@ def markdown(res: dict) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("store")
-    ap.add_argument("--domain", default="fetch-known")
+    ap.add_argument("--domain", default="fetch-known", choices=["fetch-known", "fetch-unknown"])
     ap.add_argument("--sims", type=int, default=100)
     args = ap.parse_args()
     import torch
@@ -204,4 +204,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from selflearn.core.errors import run_module
+
+    run_module(main, "fetch_causes")

@@ -316,12 +316,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    import sys
+    from selflearn.core.errors import run_module
 
-    from selflearn.core.errors import UserError
-
-    try:
-        main()
-    except UserError as exc:                  # bad input: one line and status 2, as the selflearn command
-        print(f"fetch_report: error: {exc}", file=sys.stderr)
-        sys.exit(2)
+    run_module(main, "fetch_report")

@@ -992,10 +992,6 @@ def run_pipeline(cfg: PipelineConfig, log: Log = print, command: str | None = No
     return result
 
 
-#: what ``regenerate`` reads under a run's folder (beside ``NOTES.md`` and the figures it keeps)
-REPORT_INPUTS = ("run.json", "results.sqlite", "timings.json", "guided_cost.json")
-
-
 def regenerate(out: str | Path, log=print, store: Any = None, replan: bool = False) -> dict[str, Any]:
     """Write ``report.md``, ``summary.json`` and the figures of the run in ``out`` from what is on disk: its
     record (``run.json``, ``pipeline.write_record``), its results store, ``timings.json`` and

@@ -191,9 +191,7 @@ class Rejuvenator:
     def pose_walk(self, S: np.ndarray, logp: np.ndarray, k: int) -> None:
         """Random walk of object k's (x, y, yaw): s' = s + scale * N(0, diag(POSE_STEP^2)), and with
         unknown shapes of its sizes too (SIZE_STEP times the prior range of each size the family uses)."""
-        rows = np.flatnonzero(present(S)[:, k])
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
+        rows, prop, Ok, _ = self._proposal(S, k)
         scale = np.asarray(SCALES)[self.rng.integers(len(SCALES), size=len(rows))]
         for f, step in zip((X, Y, YAW), POSE_STEP):
             Ok[:, f] += scale * step * self.rng.standard_normal(len(rows))
@@ -223,10 +221,8 @@ class Rejuvenator:
         (``proposal.fit_object``, drawn from o and the prior only, so q does not depend on the state):
         q(x) = (1/n) sum_j [fam(x) = fam_j] prod_d N(x_d; F_jd, h_d^2) over x, y, yaw (wrapped) and the
         sizes the family uses; ratio pi(s') q(x_k) / (pi(s) q(x'_k))."""
-        rows = np.flatnonzero(present(S)[:, k])
+        rows, prop, Ok, _ = self._proposal(S, k)
         m = len(rows)
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
         Ok[:, :FALLEN] = F[self.rng.integers(len(F), size=m), :FALLEN]
         h = self._bandwidths(Ok[:, FAM], k)
         Ok[:, X:YAW + 1] += h[:, :3] * self.rng.standard_normal((m, 3))
@@ -237,6 +233,16 @@ class Rejuvenator:
         log_q = lambda x: self._log_kde(x, F, k)  # noqa: E731
         self.mh(S, logp, k, rows, prop, log_q(objects(S[rows])[:, k]) - log_q(Ok),   # r = pi' q(x) / (pi q(x'))
                 keep=self.region_kept(S, rows, prop) if k == 0 else None)
+
+    @staticmethod
+    def _proposal(S: np.ndarray, k: int, keep: np.ndarray | None = None):
+        """What every move of object k starts from: the rows of S where k is present (and ``keep``), their
+        copies to propose on, k's fields in those copies (a view to write the proposal into) and k's fields
+        as they were."""
+        mask = present(S)[:, k] if keep is None else present(S)[:, k] & keep
+        rows = np.flatnonzero(mask)
+        prop = S[rows].copy()
+        return rows, prop, objects(prop)[:, k], objects(S[rows])[:, k]
 
     def _bandwidths(self, fam: np.ndarray, k: int) -> np.ndarray:
         """(m, 7) kernel widths of x, y, yaw, p1..p4 (0 for the sizes a family does not use)."""
@@ -265,10 +271,7 @@ class Rejuvenator:
     def family_switch(self, S: np.ndarray, logp: np.ndarray, k: int) -> None:
         """(family, sizes) of object k from the prior, its centre moved along the view ray so that its
         extent towards the camera stays: rho' = rho + w(new) - w(old), ratio x rho' / rho."""
-        rows = np.flatnonzero(present(S)[:, k])
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
-        old = objects(S[rows])[:, k]
+        rows, prop, Ok, old = self._proposal(S, k)
         vx, vy = old[:, X] - EYE[0], old[:, Y] - EYE[1]
         rho = np.hypot(vx, vy)
         ux, uy = vx / rho, vy / rho
@@ -302,11 +305,9 @@ class Rejuvenator:
         The point of the object at p stays where the image saw it, so turns the image allows little
         about the centre (a long object's far end swings) are proposed about the visible surface. For
         each (p, delta) the map is a rigid motion whose inverse is (p, -delta), as likely: r = pi(s') / pi(s)."""
-        rows = np.flatnonzero(present(S)[:, k])
+        rows, prop, Ok, _ = self._proposal(S, k)
         if len(rows) == 0:
             return
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
         m = len(rows)
         pts = self.seen_xy[k]
         p = pts[self.rng.integers(len(pts), size=m)]
@@ -324,11 +325,9 @@ class Rejuvenator:
         (``sample_face_yaw``, from o only), about a pivot p among its observed points (as ``pivot_turn``):
         c' = p + R(yaw' - yaw) (c - p). An independence proposal in yaw; for given (p, yaw') the map of the
         centre is a rotation: r = pi(s') q_o(yaw) / (pi(s) q_o(yaw'))."""
-        rows = np.flatnonzero(present(S)[:, k] & (np.round(objects(S)[:, k, FAM]) != CYLINDER))
+        rows, prop, Ok, _ = self._proposal(S, k, np.round(objects(S)[:, k, FAM]) != CYLINDER)
         if len(rows) == 0 or k not in self.faces:
             return
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
         m = len(rows)
         old_yaw = Ok[:, YAW].copy()
         Ok[:, YAW] = sample_face_yaw(self.faces[k], m, self.rng)
@@ -361,12 +360,9 @@ class Rejuvenator:
         by a function of the sizes, its inverse the same choice with -eps; a proposal whose rule would
         choose otherwise in s' is refused (so each accepted pair has the same choice both ways):
         r = pi(s') / pi(s), times rho' / rho for the cylinder."""
-        rows = np.flatnonzero(present(S)[:, k])
+        rows, prop, Ok, old = self._proposal(S, k)
         if len(rows) == 0:
             return
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
-        old = objects(S[rows])[:, k]
         m = len(rows)
         fam = np.round(old[:, FAM]).astype(int)
         widths = self.model.shapes_fn.size_steps(old[:, FAM], k)              # (m, 4), 0 where unused
@@ -481,12 +477,9 @@ class Rejuvenator:
         other arm goes to its other end, which the camera often cannot tell apart. The A-mirror's inverse
         is the B-mirror of the image state (and the diagonal its own), as likely; the maps keep volume
         (a shift of the centre by a function of yaw and sizes, a turn, a swap): r = pi(s') / pi(s)."""
-        rows = np.flatnonzero(present(S)[:, k] & (np.round(objects(S)[:, k, FAM]) == LSHAPE))
+        rows, prop, Ok, old = self._proposal(S, k, np.round(objects(S)[:, k, FAM]) == LSHAPE)
         if len(rows) == 0:
             return
-        prop = S[rows].copy()
-        Ok = objects(prop)[:, k]
-        old = objects(S[rows])[:, k]
         m = len(rows)
         kind = self.rng.integers(3, size=m)                                 # 0: A, 1: B, 2: diagonal
         cx, cy, _, _ = self._corner_frame(old)
