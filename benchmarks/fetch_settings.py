@@ -7,8 +7,10 @@ committed sweep evaluates on 0-99, which nothing here touches), in four variants
 the reference's rules, the PICK margin alone (``guide.PICK_MARGIN`` = 1.5 cm against 0), ``terminal_outcomes``
 alone, and both (the shipped defaults). Prints success, the infeasible endings and every ending per variant,
 and the paired success difference of each variant against the reference's rules (McNemar).
-``--pick-support N`` instead compares the defaults with and without ``guide.PICK_SUPPORT = N`` (PICK points
-that lie on the object in N further particles too).
+``--pick-support N[,N...]`` instead compares the defaults with and without ``guide.PICK_SUPPORT = N`` (PICK points
+that lie on the object in N further particles too); ``--belief-check`` the defaults with and without
+POMCPOW's ``belief_check`` (the root children's failure share taken over the whole belief at execution);
+both flags together: the four combinations.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ VARIANTS = {"reference rules": (0.0, False), "PICK margin only": (None, False),
 
 
 def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None, terminal: bool,
-                support: int = 0) -> list[str]:
+                support: int = 0, check: bool | None = None) -> list[str]:
     from selflearn.envs.fetch import guide
     from selflearn.partB.evaluator import domain_params
     from selflearn.partB.fetch_report import ending
@@ -34,7 +36,8 @@ def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None,
     guide.PICK_SUPPORT = support
     try:
         domain = get_domain(domain_name)
-        params = domain_params(domain_name, {"terminal_outcomes": terminal}, sims)
+        over = {"terminal_outcomes": terminal} | ({} if check is None else {"belief_check": check})
+        params = domain_params(domain_name, over, sims)
         return [ending({"path": run_episode(domain, s, params, domain.random_guide(params)).states.tolist()})
                 for s in seeds]
     finally:
@@ -48,21 +51,28 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=10000)
     ap.add_argument("--sims", type=int, default=100)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--pick-support", type=int, default=0,
-                    help="compare the defaults against the defaults with guide.PICK_SUPPORT = N (instead of the "
-                         "four variants above)")
+    ap.add_argument("--pick-support", type=lambda v: [int(x) for x in v.split(",")], default=[],
+                    help="compare the defaults against the defaults with guide.PICK_SUPPORT = N, for each N of a "
+                         "comma-separated list (instead of the four variants above)")
+    ap.add_argument("--belief-check", action="store_true",
+                    help="compare the defaults with belief_check off and on (with --pick-support: all four)")
     args = ap.parse_args()
     from selflearn.runs.stats import mcnemar_exact
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    if args.pick_support:
-        variants = {"both (the defaults)": (None, True, 0),
-                    f"defaults + PICK_SUPPORT = {args.pick_support}": (None, True, args.pick_support)}
-        reference = "both (the defaults)"
+    if args.pick_support or args.belief_check:
+        reference = "the defaults, belief_check off" if args.belief_check else "the defaults"
+        variants = {reference: (None, True, 0, False if args.belief_check else None)}
+        for n in args.pick_support:
+            variants[f"PICK_SUPPORT = {n}"] = (None, True, n, False if args.belief_check else None)
+        if args.belief_check:
+            variants["belief_check on"] = (None, True, 0, True)
+            for n in args.pick_support:
+                variants[f"belief_check on, PICK_SUPPORT = {n}"] = (None, True, n, True)
     else:
-        variants = {name: (m, t, 0) for name, (m, t) in VARIANTS.items()}
+        variants = {name: (m, t, 0, None) for name, (m, t) in VARIANTS.items()}
         reference = "reference rules"
-    ends = {name: run_variant(args.domain, seeds, args.sims, m, t, k) for name, (m, t, k) in variants.items()}
+    ends = {name: run_variant(args.domain, seeds, args.sims, m, t, k, c) for name, (m, t, k, c) in variants.items()}
     base = [e == "success" for e in ends[reference]]
     print(f"{args.domain}: unguided POMCPOW at {args.sims} simulations, seeds {seeds.start}-{seeds.stop - 1}, MuJoCo")
     print(f"| variant | success | infeasible endings | endings | vs {reference} (paired) |")

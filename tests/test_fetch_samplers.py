@@ -41,9 +41,11 @@ class RecordingBelief:
     def __init__(self, particles):
         self.b = ParticleBelief.uniform(particles)
         self.last = None
+        self.draws = []                    # every draw since the caller last emptied it
 
     def sample_many(self, k, rng):
         self.last = self.b.sample_many(k, rng)
+        self.draws.append(self.last)
         return self.last
 
 
@@ -72,8 +74,9 @@ def test_root_pick_lies_on_a_top_face_of_the_drawn_particle_hidden_target_includ
     guide = G.FetchGuide()
     picked = []
     for _ in range(60):
+        belief.draws.clear()
         a = guide.propose_action(root, rng)
-        p = belief.last[0]
+        p = belief.draws[0][0]                                     # the particle drawn first (then support)
         assert a[0] == PICK
         hit = _on_top(p, a)
         assert hit.sum() == 1                                      # on exactly one top face, none above it
@@ -230,9 +233,90 @@ def test_best_action_keeps_an_immediate_success():
     assert np.array_equal(best_action(root), win)
 
 
-def _old_best_action(root):
+def _old_best_action(root, values=None):
     visited = [ha for ha in root.children if ha.n > 0] or root.children
     return max(visited, key=lambda ha: ha.q).a.copy()
+
+
+# ---- belief_check: the failure share over the whole root belief --------------------------------------
+def _two_picks(seed=0):
+    """A scene s, a copy where object 1 moved 30 cm along the shelf (its old pick point then lies on no
+    object), and PICKs at the centres of objects 1 and 2 of s."""
+    model, s = _problem(seed)
+    moved = s.copy()
+    objects(moved)[1, 1] += 0.3
+    O = objects(s)
+    a1, a2 = np.array([PICK, O[1, 0], O[1, 1], 0.0]), np.array([PICK, O[2, 0], O[2, 1], 0.0])
+    return model, s, moved, a1, a2
+
+
+def test_belief_check_prefers_the_child_feasible_in_the_whole_belief():
+    model, s, moved, a1, a2 = _two_picks()
+    R, failed = model.outcomes(np.stack([s, moved]), a1)
+    assert list(failed) == [False, True] and R[1] == -100.0
+    assert not model.outcomes(np.stack([s, moved]), a2)[1].any()
+    belief = ParticleBelief.uniform(np.stack([s] * 4 + [moved] * 6))   # a1 fails in 60 % of the belief
+    root = _tree_with([(a1, 50.0, [s, s]), (a2, 20.0, [s, s])], model, s)   # a1's two draws: both feasible
+    root.tree.belief = belief
+    assert np.array_equal(best_action(root), a1)                       # the plain rule: the highest Q
+    values = pomcpow.checked_values(root, model, belief, np.random.default_rng(0))
+    c1, c2 = root.children
+    assert values[id(c1)] == pytest.approx(0.4 * 50.0 + 0.6 * -100.0)     # (1 - p) Q+ + p r_f
+    assert values[id(c2)] == pytest.approx(20.0)                           # never fails: Q
+    assert np.array_equal(best_action(root, values), a2)
+
+
+def test_belief_check_takes_the_tree_failures_out_of_q_and_reads_the_particle_weights():
+    model, s, moved, a1, a2 = _two_picks()
+    # 4 simulations through a1: 1 failed at once (return -100), 3 returned 60 on average: Q = 20
+    root = _tree_with([(a1, 20.0, [s, s, s, s])], model, s)
+    c1 = root.children[0]
+    c1.failures, c1.fail_return = 1, -100.0
+    weighted = ParticleBelief(np.stack([s, moved]), np.array([0.9, 0.1]))   # a1 fails in 10 % by weight
+    values = pomcpow.checked_values(root, model, weighted, np.random.default_rng(0))
+    assert values[id(c1)] == pytest.approx(0.9 * 60.0 + 0.1 * -100.0)
+    # a model without outcomes(): the same values through step_batch (observations rendered and unused)
+    class NoOutcomes:
+        def __init__(self, m):
+            self.m = m
+
+        def __getattr__(self, name):
+            if name == "outcomes":
+                raise AttributeError(name)
+            return getattr(self.m, name)
+
+    again = pomcpow.checked_values(root, NoOutcomes(model), weighted, np.random.default_rng(0))
+    assert again[id(c1)] == pytest.approx(values[id(c1)])
+    # a child that failed in every simulation gets no checked value (best_action drops it or keeps its Q)
+    c1.failures = c1.n
+    assert pomcpow.checked_values(root, model, weighted, np.random.default_rng(0)) == {}
+
+
+def test_belief_check_is_a_validated_parameter_kept_out_of_old_keys():
+    from selflearn.core.errors import UserError
+
+    with pytest.raises(UserError, match="needs terminal_outcomes=true"):
+        POMCPOWParams(belief_check=True)
+    with pytest.raises(UserError, match="belief_check must be True or False"):
+        POMCPOWParams(belief_check=1, terminal_outcomes=True)
+    p = POMCPOWParams.from_dict({"belief_check": "on", "terminal_outcomes": "true"})
+    assert p.belief_check and p.to_dict()["belief_check"] is True
+    assert "belief_check" not in POMCPOWParams().to_dict()
+
+
+@pytest.mark.parametrize("domain", ["fetch-known", "fetch-unknown"])
+def test_a_fetch_episode_plans_with_belief_check(domain):
+    from selflearn.partB.evaluator import domain_params
+
+    from selflearn.envs.fetch.scene import R_FAILURE
+
+    params = domain_params(domain, {"belief_check": True}, 30)
+    res = run_episode(domain, 3, params, problem_options={"world": "analytic"}, keep_trees=True)
+    assert len(res.actions) >= 1 and np.isfinite(res.rewards).all()
+    children = [ha for tree in res.extra["trees"] for ha in tree.root.children]
+    assert sum(ha.failures for ha in children) > 0                  # some simulations failed at once
+    for ha in children:                                             # each backed up its own reward
+        assert ha.fail_return == pytest.approx(R_FAILURE * ha.failures)
 
 
 @pytest.mark.parametrize("seed", [0, 3])
@@ -412,18 +496,29 @@ def test_pick_support_keeps_points_on_the_object_in_the_other_particles_too(monk
         assert on_s
         both += bool(on_other)
     assert both >= 36, "retried until the point is on object 1 in the other particle too"
+    # no point can lie on object 1 in every support particle (in one it moved 30 cm away): the point on it
+    # in the most of them is kept, not the last one tried
+    far = s.copy()
+    objects(far)[1, 1] += 0.3
+    both = 0
+    for _ in range(40):
+        a = G.sample_pick(s, rng, choices=np.array([1]), support=[far, other])
+        assert _on_top(s, a)[1] and not _on_top(far, a)[1]
+        both += bool(_on_top(other, a)[1])
+    assert both >= 36, "the point that lies on object 1 in the most support particles"
     assert not G._on_uncovered_top(other, 1, float(O[1, 0]) - 0.2, float(O[1, 1]))
-    # off: the same draws as without the argument, and the guide asks for no further particle
+    # no support: the same draws as without the argument (the reference's rule)
     a = G.sample_pick(s, np.random.default_rng(5), support=())
     b = G.sample_pick(s, np.random.default_rng(5))
-    assert np.array_equal(a, b) and G.PICK_SUPPORT == 0
+    assert np.array_equal(a, b) and G.PICK_SUPPORT == 3                  # the fetch default
     o = model.initial_observation(s, np.random.default_rng(1))
     belief = RecordingBelief(np.stack([s, other]))
     root = _root(model, o, belief)
-    monkeypatch.setattr(G, "PICK_SUPPORT", 2)
-    calls = []
-    guide = G.FetchGuide()
-    real = guide.particle
-    monkeypatch.setattr(guide, "particle", lambda node, rng: calls.append(1) or real(node, rng))
-    guide.propose_action(root, np.random.default_rng(2))
-    assert len(calls) == 3                                  # the drawn particle and two of support
+    for support in (2, 0):                                 # the guide draws 1 + PICK_SUPPORT particles
+        monkeypatch.setattr(G, "PICK_SUPPORT", support)
+        calls = []
+        guide = G.FetchGuide()
+        real = guide.particle
+        monkeypatch.setattr(guide, "particle", lambda node, rng: calls.append(1) or real(node, rng))
+        guide.propose_action(root, np.random.default_rng(2))
+        assert len(calls) == 1 + support

@@ -163,8 +163,10 @@ def test_paper_power_builds_on_the_faithful_cells_and_confirms_at_the_chosen_set
 
 
 def test_the_estimate_of_paper_power_on_the_committed_store_fits_six_hours():
+    """From the selection seeds' cells of the committed store (what the power run starts from, however
+    far the committed store has gone since): the whole confirmation fits six hours on two workers."""
     with ResultsStore(STORE, readonly=True) as store:
-        rows = store.rows(P.KIND)
+        rows = [r for r in store.rows(P.KIND) if int(r["config"].get("seed", 0)) < P.SELECTION_SEEDS]
     e = G.estimate("paper-power", P.CONFIRM_SEEDS, rows, workers=2)
     assert e["cells"] > 500 and 3.0 < e["hours"] <= 6.0, e["hours"]
     assert {j["phase"] for j in e["groups"]} == {"selection", "confirmation"}

@@ -66,6 +66,10 @@ class POMCPOWParams:
     default (POMCPOW.jl's rule), on in the fetch domains' defaults (docs/fetching.md).
     The discount gamma is the model's (``model.discount``; light-dark: 1), as in POMDPs.jl, so that the
     tree backups and the model's rollouts always agree.
+    ``belief_check``: the executed action is chosen by each root child's value with its immediate
+    failure share taken over the whole root belief instead of over the few simulations that visited it
+    (``checked_values``; needs ``terminal_outcomes``); off by default (POMCPOW.jl's rule), on in the
+    fetch domains' defaults (docs/fetching.md).
     POMCPOW.jl's defaults, for reference: 1000 queries, c = 1, k = 10, alpha = 0.5.
     """
 
@@ -79,6 +83,7 @@ class POMCPOWParams:
     time_budget: float | None = None
     first_step_hint: bool = False
     terminal_outcomes: bool = False
+    belief_check: bool = False
 
     def __post_init__(self) -> None:
         if self.sims is None and self.time_budget is None:
@@ -98,9 +103,13 @@ class POMCPOWParams:
             v = getattr(self, name)
             if not _is_real(v) or not math.isfinite(v) or v < 0:
                 raise UserError(f"POMCPOW parameter {name} must be a finite number >= 0, got {_shown(v)}")
-        for name in ("first_step_hint", "terminal_outcomes"):
+        for name in ("first_step_hint", "terminal_outcomes", "belief_check"):
             if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise UserError(f"POMCPOW parameter {name} must be True or False, got {_shown(getattr(self, name))}")
+        if self.belief_check and not self.terminal_outcomes:
+            raise UserError("POMCPOW parameter belief_check=true needs terminal_outcomes=true (it separates the "
+                            "returns of the simulations that failed at once, which only that rule backs up as "
+                            "they are); give both, or belief_check=false")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "POMCPOWParams":
@@ -119,11 +128,12 @@ class POMCPOWParams:
         return cls(**out)
 
     def to_dict(self) -> dict[str, Any]:
-        """The parameters by name; ``terminal_outcomes`` only when on (so that the results stores' keys of
-        the runs made before it existed, all with it off, stay valid)."""
+        """The parameters by name; ``terminal_outcomes`` and ``belief_check`` only when on (so that the
+        results stores' keys of the runs made before they existed, all with them off, stay valid)."""
         d = asdict(self)
-        if not d["terminal_outcomes"]:
-            del d["terminal_outcomes"]
+        for name in ("terminal_outcomes", "belief_check"):
+            if not d[name]:
+                del d[name]
         return d
 
 
@@ -149,7 +159,7 @@ def _check_whole(name: str, v: Any, what: str) -> None:
 #: what a string value of each parameter may look like (for from_dict's errors)
 _EXPECTED = {"max_depth": "a whole number or none", "sims": "a whole number or none",
              "time_budget": "a number of seconds or none", "first_step_hint": "true or false",
-             "terminal_outcomes": "true or false"}
+             "terminal_outcomes": "true or false", "belief_check": "true or false"}
 
 
 def _parse_param(name: str, v: Any) -> Any:
@@ -159,7 +169,7 @@ def _parse_param(name: str, v: Any) -> Any:
     try:
         if name in ("max_depth", "sims", "time_budget") and s in ("none", "null", ""):
             return None
-        if name in ("first_step_hint", "terminal_outcomes"):
+        if name in ("first_step_hint", "terminal_outcomes", "belief_check"):
             if s in ("1", "true", "yes", "on"):
                 return True
             if s in ("0", "false", "no", "off"):
@@ -176,7 +186,7 @@ def _parse_param(name: str, v: Any) -> Any:
 class ActionNode:
     """Node ha: action ``a``, visit count ``n``, value ``q``, observation children, generation list."""
 
-    __slots__ = ("parent", "a", "n", "q", "children", "generated", "failures")
+    __slots__ = ("parent", "a", "n", "q", "children", "generated", "failures", "fail_return")
 
     def __init__(self, parent: "ObsNode", a: np.ndarray):
         self.parent = parent
@@ -186,6 +196,7 @@ class ActionNode:
         self.children: list[ObsNode] = []
         self.generated: list[ObsNode] = []  # one entry per generation (a child may repeat)
         self.failures = 0                   # simulations whose generated transition was a terminal failure
+        self.fail_return = 0.0              # the sum of their returns (with terminal_outcomes: their rewards r)
 
 
 class ObsNode:
@@ -345,7 +356,8 @@ class POMCPOW:
         seconds = time.perf_counter() - start
         if tree.root.children:
             _check_root_values(tree.root, done)
-            action = best_action(tree.root)
+            values = checked_values(tree.root, model, belief, rng) if p.belief_check else None
+            action = best_action(tree.root, values)
         else:  # every sampled state was terminal (the belief thinks the goal is reached): the guide's action
             action = np.asarray(self.guide.propose_action(tree.root, rng), dtype=float)
         simulations = None
@@ -385,13 +397,16 @@ class POMCPOW:
                 ha = _ucb_choice(children, h.total_n, c, rng)  # argmax Q + c sqrt(log N(h) / N(ha))
             a = ha.a
             sp, o, r, terminal = step(s, a, rng)         # s', o, r ~ G(s, a)
-            if terminal and not model.is_success(sp):
+            failed = terminal and not model.is_success(sp)
+            if failed:
                 ha.failures += 1                          # (for best_action: failed at once)
             if terminal and p.terminal_outcomes:          # a terminal transition is its own outcome (R = r),
                 if records:                               # not replaced by a draw from an observation child
                     self._trace.append((a, o, r))
-                    self._success = bool(model.is_success(sp))
+                    self._success = not failed
                 R = r
+                if failed:
+                    ha.fail_return += r                   # (for checked_values: Q without the failures)
                 _backup(h, ha, R)
                 break
             obs_children = ha.children
@@ -517,15 +532,71 @@ def always_failed(ha: ActionNode, model=None) -> bool:
     return ha.n > 0 and ha.failures >= ha.n
 
 
-def best_action(root: ObsNode) -> np.ndarray:
+def best_action(root: ObsNode, values: dict[int, float] | None = None) -> np.ndarray:
     """The executed action: among the root's visited children, those whose every simulation ended at
     once in a terminal failure (``always_failed``: in the fetching domains an action infeasible in every
     simulated state) are dropped when a child exists that did not; then the highest Q, the first of
     equals. (A feasible action followed by a failed rollout scores -101, below a certain failure's -100:
-    without the drop the certain failure would be executed. A child that sometimes fails keeps its Q.)"""
+    without the drop the certain failure would be executed. A child that sometimes fails keeps its Q.)
+    ``values``: the children's values to compare instead of Q, by ``id`` (``checked_values``)."""
     visited = [ha for ha in root.children if ha.n > 0] or root.children
     model = root.tree.model
     ok = [ha for ha in visited if not always_failed(ha, model)]
     if ok:
         visited = ok
-    return max(visited, key=lambda ha: ha.q).a.copy()
+    if values is None:
+        return max(visited, key=lambda ha: ha.q).a.copy()
+    return max(visited, key=lambda ha: values.get(id(ha), ha.q)).a.copy()
+
+
+#: root states ``checked_values`` draws when the belief has no particle array of its own
+CHECK_DRAWS = 100
+
+
+def checked_values(root: ObsNode, model, belief, rng: np.random.Generator) -> dict[int, float]:
+    """Each visited root child's value with its immediate failure share taken over the whole root belief
+    b (``belief_check``), by ``id`` of the child::
+
+        p(ha)  = sum_i w_i [G(s_i, a) fails at once]          (every particle s_i of b, weights w_i)
+        r_f    = the mean reward of those failing transitions
+        Q+(ha) = (N Q - F_ret) / (N - F)                       (the mean return of ha's simulations that
+                                                                did not fail at once: F of N failed, with
+                                                                returns summing to F_ret)
+        V(ha)  = (1 - p) Q+(ha) + p r_f
+
+    The search estimates p from the few simulations through ha, and the executed action is the maximum
+    over many children: a child whose few draws all happened to be feasible wins with p under-counted.
+    Its failure share over the belief is cheap to compute exactly (one transition per particle, no
+    observation) and replaces that estimate (a Rao-Blackwellised first step). A child that failed in
+    every simulation keeps Q (``best_action`` drops it when another did not). The transitions come from
+    the model's ``outcomes(S, a) -> (rewards, failed)`` when it has one (no observation rendered), else
+    from ``step_batch``."""
+    S, w = _belief_states(belief, rng)
+    outcomes = getattr(model, "outcomes", None)
+    values: dict[int, float] = {}
+    for ha in root.children:
+        if ha.n == 0 or ha.failures >= ha.n:
+            continue
+        if outcomes is not None:
+            R, failed = outcomes(S, ha.a)
+        else:
+            SP, _, R, terminal = model.step_batch(S, ha.a, rng)
+            failed = np.asarray(terminal, dtype=bool) & ~np.array([model.is_success(sp) for sp in SP], dtype=bool)
+        failed = np.asarray(failed, dtype=bool)
+        p = float(w[failed].sum())
+        r_f = float(np.dot(w[failed], np.asarray(R, dtype=float)[failed]) / p) if p > 0 else 0.0
+        q_ok = (ha.n * ha.q - ha.fail_return) / (ha.n - ha.failures)
+        values[id(ha)] = (1.0 - p) * q_ok + p * r_f
+    return values
+
+
+def _belief_states(belief, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(states, normalised weights) of the root belief: its particles when it has them, else
+    ``CHECK_DRAWS`` equal-weight draws."""
+    particles = getattr(belief, "particles", None)
+    weights = getattr(belief, "weights", None)
+    if particles is not None and weights is not None:
+        w = np.asarray(weights, dtype=float)
+        return np.asarray(particles, dtype=float), w / w.sum()
+    S = np.asarray(belief.sample_many(CHECK_DRAWS, rng), dtype=float)
+    return S, np.full(len(S), 1.0 / len(S))

@@ -5,7 +5,9 @@ the rollout's own state):
 
 * ``sample_pick(s, rng)``: PICK at a uniform point of the top face of an object drawn uniformly among
   the objects present in s (on a support, not fallen, not held; the hidden target included, where s
-  puts it), the point retried until no other object covers it from above;
+  puts it), the point retried until no other object covers it from above (and, drawn by
+  ``FetchGuide``, until it lies on the same object in ``PICK_SUPPORT`` further particles: beyond the
+  reference);
 * ``sample_feasible_place(s, rng)``: the reference's PLACE distribution (``place_candidates``: 80 %
   uniform on the shelf, 20 % at the goal centre; delta yaw uniform in +-pi) retried until the placement
   is feasible in s (at most ``PLACE_TRIES``, as the reference retries its motion planner), by the
@@ -42,11 +44,13 @@ PICK_TRIES = 10
 PICK_MARGIN = 0.015
 #: where a goal placement goes: False = the goal centre (the reference), True = uniform in the goal square
 PLACE_GOAL_UNIFORM = False
-#: PICK points robust to the shape belief (off: 0, the reference's one-particle rule): a point drawn on
+#: PICK points robust to the shape belief (0: the reference's one-particle rule): a point drawn on
 #: object k of one particle is retried (``PICK_TRIES``) until it also lies, uncovered, on object k's top
-#: face in this many further particles of the node's belief. An experiment measured on validation seeds
-#: (benchmarks/fetch_settings.py --pick-support), not a default
-PICK_SUPPORT = 0
+#: face in this many further particles of the node's belief (else the point on it in the most of them).
+#: Chosen on validation seeds 10000-10099 among 0, 3, 6 and 10 (benchmarks/fetch_settings.py
+#: --pick-support 3,6,10; docs/fetching.md): 3, 6 and 10 within noise of each other and ahead of 0, 3
+#: the cheapest
+PICK_SUPPORT = 3
 
 
 # ---- PLACE -----------------------------------------------------------------------------------------
@@ -173,16 +177,27 @@ def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | N
     """PICK at a uniform point of the top face of an object drawn uniformly from ``choices`` (default:
     every object present in s, the hidden target included), the point retried (at most ``PICK_TRIES``)
     until no other object covers it from above (and, with ``support`` states, until it lies uncovered
-    on the same object's top face in each of them: ``PICK_SUPPORT``)."""
+    on the same object's top face in each of them: ``PICK_SUPPORT``; when no point is, the uncovered
+    point on it in the most of them, the first of equals). When every point is covered: the last one."""
     choices = present_objects(s) if choices is None else np.asarray(choices, dtype=int)
     if len(choices) == 0:
         return np.array([PICK, 0.5, 0.0, 0.0])
     k = int(choices[int(rng.integers(len(choices)))])
     P = world_parts(objects(s))
+    best, best_count = None, -1
     for _ in range(PICK_TRIES):
         x, y = _top_point(P, k, rng)
-        if not fast.covered(s, k, x, y) and all(_on_uncovered_top(o, k, x, y) for o in support):
-            break                                          # covered: compiled (the same answers)
+        if fast.covered(s, k, x, y):                       # covered: compiled (the same answers)
+            continue
+        count = sum(_on_uncovered_top(o, k, x, y) for o in support)
+        if count > best_count:
+            best, best_count = (x, y), count
+        if count == len(support):
+            break
+    else:
+        if best_count < 0:
+            best = (x, y)                                  # every point covered: the last, as before
+    x, y = best
     return np.array([PICK, x, y, 0.0])
 
 

@@ -133,6 +133,21 @@ class FetchModel:
         O = self._observe(SP, rng)
         return SP, O, R, global_fields(SP)[:, 1] != RUNNING
 
+    def outcomes(self, S, a) -> tuple[np.ndarray, np.ndarray]:
+        """(rewards (m,), failed (m,)) of one action a in each state of S (m, D), without observations:
+        the analytic transition only (compiled, row by row; ``transition`` when the mirror is stale).
+        ``failed``: the transition ended the episode in a failure. For POMCPOW's ``belief_check``."""
+        S, a = np.asarray(S, dtype=float), np.ascontiguousarray(np.asarray(a, dtype=float))
+        if mirrors_transition():
+            R, status = np.empty(len(S)), np.empty(len(S))
+            for i, s in enumerate(S):
+                sp, R[i] = transition1(np.ascontiguousarray(s), a)
+                status[i] = sp[-2]
+        else:
+            SP, R = transition(S, np.broadcast_to(a, (len(S), 4)))
+            status = global_fields(SP)[:, 1]
+        return R, (status != RUNNING) & (status != SUCCESS)
+
     def _rendered(self, SP: np.ndarray):
         c = self._cache
         if c is not None and c[0] is SP:
