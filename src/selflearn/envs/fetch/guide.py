@@ -194,10 +194,7 @@ def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | N
             best, best_count = (x, y), count
         if count == len(support):
             break
-    else:
-        if best_count < 0:
-            best = (x, y)                                  # every point covered: the last, as before
-    x, y = best
+    x, y = best if best is not None else (x, y)           # every point covered: the last, as before
     return np.array([PICK, x, y, 0.0])
 
 

@@ -142,7 +142,7 @@ class FetchModel:
             R, status = np.empty(len(S)), np.empty(len(S))
             for i, s in enumerate(S):
                 sp, R[i] = transition1(np.ascontiguousarray(s), a)
-                status[i] = sp[-2]
+                status[i] = global_fields(sp)[1]
         else:
             SP, R = transition(S, np.broadcast_to(a, (len(S), 4)))
             status = global_fields(SP)[:, 1]
