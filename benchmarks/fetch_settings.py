@@ -10,7 +10,12 @@ and the paired success difference of each variant against the reference's rules 
 ``--pick-support N[,N...]`` instead compares the defaults with and without ``guide.PICK_SUPPORT = N`` (PICK points
 that lie on the object in N further particles too); ``--belief-check`` the defaults with and without
 POMCPOW's ``belief_check`` (the root children's failure share taken over the whole belief at execution);
-both flags together: the four combinations.
+both flags together: the four combinations. ``--pick-front D[,D...]`` compares the defaults (``PICK_SUPPORT``
+as shipped) with and without ``guide.PICK_FRONT = D`` (PICK points at most D metres behind the object's front
+as the camera sees it); ``--pick-family-share S[,S...]`` with ``guide.PICK_FAMILY_SHARE = S`` (PICK points on
+the object in a particle of every shape family with at least that share of the belief too);
+``--pick-belief-share S[,S...]`` with ``guide.PICK_BELIEF_SHARE = S`` (PICK points on the object in particles
+holding at least that share of the node's whole belief, else the best of the tries).
 """
 
 from __future__ import annotations
@@ -24,16 +29,20 @@ VARIANTS = {"reference rules": (0.0, False), "PICK margin only": (None, False),
 
 
 def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None, terminal: bool,
-                support: int = 0, check: bool | None = None) -> list[str]:
+                support: int = 0, check: bool | None = None, guide_settings: dict | None = None) -> list[str]:
+    """The endings of unguided POMCPOW's episodes on ``seeds``; ``margin`` None keeps ``PICK_MARGIN``,
+    ``guide_settings`` sets further constants of ``envs.fetch.guide`` (by name) for the run."""
     from selflearn.envs.fetch import guide
     from selflearn.partB.evaluator import domain_params
     from selflearn.partB.fetch_report import ending
     from selflearn.plan import get_domain
     from selflearn.plan.episode import run_episode
 
-    shipped, shipped_support = guide.PICK_MARGIN, guide.PICK_SUPPORT
-    guide.PICK_MARGIN = shipped if margin is None else margin
-    guide.PICK_SUPPORT = support
+    settings = {"PICK_MARGIN": guide.PICK_MARGIN if margin is None else margin, "PICK_SUPPORT": support,
+                **(guide_settings or {})}
+    shipped = {name: getattr(guide, name) for name in settings}
+    for name, value in settings.items():
+        setattr(guide, name, value)
     try:
         domain = get_domain(domain_name)
         over = {"terminal_outcomes": terminal} | ({} if check is None else {"belief_check": check})
@@ -41,7 +50,8 @@ def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None,
         return [ending({"path": run_episode(domain, s, params, domain.random_guide(params)).states.tolist()})
                 for s in seeds]
     finally:
-        guide.PICK_MARGIN, guide.PICK_SUPPORT = shipped, shipped_support
+        for name, value in shipped.items():
+            setattr(guide, name, value)
 
 
 def main() -> None:
@@ -56,11 +66,31 @@ def main() -> None:
                          "comma-separated list (instead of the four variants above)")
     ap.add_argument("--belief-check", action="store_true",
                     help="compare the defaults with belief_check off and on (with --pick-support: all four)")
+    ap.add_argument("--pick-front", type=lambda v: [float(x) for x in v.split(",")], default=[],
+                    help="compare the defaults against the defaults with guide.PICK_FRONT = D (metres), for each D of a "
+                         "comma-separated list")
+    ap.add_argument("--pick-family-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
+                    help="compare the defaults against the defaults with guide.PICK_FAMILY_SHARE = S, for each S of a "
+                         "comma-separated list")
+    ap.add_argument("--pick-belief-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
+                    help="compare the defaults against the defaults with guide.PICK_BELIEF_SHARE = S, for each S of a "
+                         "comma-separated list")
     args = ap.parse_args()
     from selflearn.runs.stats import mcnemar_exact
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    if args.pick_support or args.belief_check:
+    if args.pick_front or args.pick_family_share or args.pick_belief_share:
+        from selflearn.envs.fetch.guide import PICK_SUPPORT
+        reference = "the defaults"
+        variants = {reference: (None, True, PICK_SUPPORT, None, {"PICK_FRONT": 0.0, "PICK_FAMILY_SHARE": None,
+                                                                       "PICK_BELIEF_SHARE": None})}
+        for d in args.pick_front:
+            variants[f"PICK_FRONT = {d:g}"] = (None, True, PICK_SUPPORT, None, {"PICK_FRONT": d})
+        for share in args.pick_family_share:
+            variants[f"PICK_FAMILY_SHARE = {share:g}"] = (None, True, PICK_SUPPORT, None, {"PICK_FAMILY_SHARE": share})
+        for share in args.pick_belief_share:
+            variants[f"PICK_BELIEF_SHARE = {share:g}"] = (None, True, PICK_SUPPORT, None, {"PICK_BELIEF_SHARE": share})
+    elif args.pick_support or args.belief_check:
         reference = "the defaults, belief_check off" if args.belief_check else "the defaults"
         variants = {reference: (None, True, 0, False if args.belief_check else None)}
         for n in args.pick_support:
@@ -72,7 +102,7 @@ def main() -> None:
     else:
         variants = {name: (m, t, 0, None) for name, (m, t) in VARIANTS.items()}
         reference = "reference rules"
-    ends = {name: run_variant(args.domain, seeds, args.sims, m, t, k, c) for name, (m, t, k, c) in variants.items()}
+    ends = {name: run_variant(args.domain, seeds, args.sims, *v) for name, v in variants.items()}
     base = [e == "success" for e in ends[reference]]
     print(f"{args.domain}: unguided POMCPOW at {args.sims} simulations, seeds {seeds.start}-{seeds.stop - 1}, MuJoCo")
     print(f"| variant | success | infeasible endings | endings | vs {reference} (paired) |")

@@ -522,3 +522,187 @@ def test_pick_support_keeps_points_on_the_object_in_the_other_particles_too(monk
         monkeypatch.setattr(guide, "particle", lambda node, rng: calls.append(1) or real(node, rng))
         guide.propose_action(root, np.random.default_rng(2))
         assert len(calls) == 1 + support
+
+
+def test_pick_front_keeps_points_just_behind_the_front_the_camera_sees(monkeypatch):
+    """``PICK_FRONT`` = D: PICK points moved to at most D behind the object's front along the camera's line
+    of sight (the part the image fixes); 0 (off) or a D beyond every object draws exactly as without it."""
+    model, s = _problem(0, FetchUnknownDomain)
+    P = world_parts(objects(s))
+    O = objects(s)
+    x, y = float(O[1, 0]), float(O[1, 1])
+    ux, uy = x - G.EYE[0], y - G.EYE[1]
+    u = np.array([ux, uy]) / np.hypot(ux, uy)
+    # walk from the centre towards the camera to the front, then test points just behind it and far behind it
+    t = 0.0
+    while point_on_top({k: v[1:2] for k, v in P.items()}, np.array([x - (t + 1e-3) * u[0]]),
+                       np.array([y - (t + 1e-3) * u[1]]))[0]:
+        t += 1e-3
+    fx, fy = x - t * u[0], y - t * u[1]                     # the front point on the line through the centre
+    assert G.near_front(P, 1, fx + 0.01 * u[0], fy + 0.01 * u[1], 0.02)
+    assert not G.near_front(P, 1, fx + 0.03 * u[0], fy + 0.03 * u[1], 0.02)
+    monkeypatch.setattr(G, "PICK_FRONT", 0.03)
+    rng = np.random.default_rng(0)
+    near = 0
+    for _ in range(40):
+        a = G.sample_pick(s, rng, choices=np.array([1]))
+        assert _on_top(s, a)[1]
+        near += G.near_front(P, 1, float(a[1]), float(a[2]), 0.03)
+    assert near == 40, "each point moved to within 3 cm of the front"
+    draws = {}
+    for front in (0.0, 5.0):                                 # off, and a depth no point is behind: the same
+        monkeypatch.setattr(G, "PICK_FRONT", front)
+        draws[front] = [G.sample_pick(s, np.random.default_rng(3), support=[s]) for _ in range(5)]
+    assert all(np.array_equal(a, b) for a, b in zip(draws[0.0], draws[5.0]))
+
+
+def test_the_sampler_rules_are_part_of_every_fetch_episode_key(monkeypatch):
+    """A store made under other sampler settings is run again, not resumed: ``guide.rules()`` is in each
+    fetch episode's config (and so in its key); light-dark's configs carry no rules."""
+    from selflearn.partB.evaluator import plan_configs
+    from selflearn.runs.store import config_key
+
+    c = plan_configs("fetch-known", "pomcpow", [10], 1)[0]
+    assert c["rules"] == G.rules() and c["rules"]["pick_support"] == G.PICK_SUPPORT
+    monkeypatch.setattr(G, "PICK_SUPPORT", G.PICK_SUPPORT + 1)
+    c2 = plan_configs("fetch-known", "pomcpow", [10], 1)[0]
+    assert c2["rules"]["pick_support"] == c["rules"]["pick_support"] + 1 and config_key(c2) != config_key(c)
+    assert "rules" not in plan_configs("lightdark", "pomcpow", [10], 1)[0]
+
+
+@pytest.mark.parametrize("domain", ["fetch-known", "fetch-unknown"])
+def test_the_committed_sweep_stores_hold_every_episode_under_todays_rules(domain):
+    """docs/results/<domain>/unguided.sqlite resumes as finished under the shipped sampler rules: every
+    episode of the page's sweep command (9 budgets x 100 seeds) is in the store under its key, so a change
+    of a default sampler setting without filling the sweep again fails here instead of silently leaving
+    pages made under other rules."""
+    import sqlite3
+    from pathlib import Path
+
+    from selflearn.partB.evaluator import domain_params, plan_configs
+    from selflearn.runs.store import config_key
+
+    store = Path(__file__).resolve().parents[1] / "docs" / "results" / domain / "unguided.sqlite"
+    con = sqlite3.connect(f"file:{store}?mode=ro", uri=True)
+    try:
+        keys = {k for k, in con.execute("select key from runs where status = 'ok'")}
+    finally:
+        con.close()
+    sims = [1, 10, 20, 40, 60, 80, 100, 200, 400]
+    configs = [c for n in sims for c in plan_configs(domain, "pomcpow", [n], 100, params=domain_params(domain, {}, n))]
+    missing = [c["seed"] for c in configs if config_key(c) not in keys]
+    assert len(configs) == 900 and not missing, f"{len(missing)} of 900 episodes not in {store.name}"
+
+
+@pytest.mark.parametrize("domain", [FetchKnownDomain, FetchUnknownDomain])
+def test_the_chord_along_the_line_of_sight_matches_a_fine_walk(domain):
+    """``_chord``'s slabs and quadratics (boxes, cylinders, the L's two parts joined) against walking the
+    line of sight in 0.2 mm steps with ``point_on_top``."""
+    walk = np.arange(0.0, 0.4, 0.0002)
+    rng = np.random.default_rng(4)
+    worst = 0.0
+    for seed in range(60):
+        _, s = _problem(seed, domain)
+        P = world_parts(objects(s))
+        for k in range(len(objects(s))):
+            x, y = G._top_point(P, k, rng)
+            f, b, ux, uy = G._chord(P, k, x, y)
+            Pk = {key: v[k:k + 1] for key, v in P.items()}
+            ends = []
+            for sign in (-1, 1):
+                on = point_on_top(Pk, (x + sign * walk * ux)[:, None], (y + sign * walk * uy)[:, None])[:, 0]
+                ends.append(walk[np.flatnonzero(~on)[0]])
+            worst = max(worst, abs(f - ends[0]), abs(b - ends[1]))
+    assert worst <= 2e-4
+
+
+def _box_and_l(seed=0):
+    """A fetch-unknown state whose object 1 is a box, and the same state with object 1 an L-shape of the
+    same height at the same pose (its arms cover part of the box's face only)."""
+    from selflearn.envs.fetch.scene import FAM, P1, P2, P4
+
+    _, s = _problem(seed, FetchUnknownDomain)
+    box, ell = s.copy(), s.copy()
+    objects(box)[1, FAM], objects(box)[1, P1], objects(box)[1, P2], objects(box)[1, P4] = 0, 0.05, 0.06, 0.0
+    objects(ell)[1, FAM], objects(ell)[1, P1], objects(ell)[1, P2], objects(ell)[1, P4] = 2, 0.10, 0.12, 0.03
+    return box, ell
+
+
+def test_family_support_draws_one_particle_of_each_other_family_with_enough_weight():
+    box, ell = _box_and_l()
+    states = np.stack([box] * 9 + [ell])
+    w = np.full(10, 0.1)
+    rng = np.random.default_rng(0)
+    got = G.family_support(states, w, box, 1, 0.05, rng)
+    assert len(got) == 1 and np.array_equal(got[0], ell)            # the L (weight 0.1 >= 0.05), never a box
+    assert G.family_support(states, w, box, 1, 0.2, rng) == []      # the L holds too little weight
+    assert G.family_support(states, w, ell, 1, 0.05, rng)[0][0] == box[0]   # from the L's side: the box
+    assert G.family_support(states, w, box, 2, 0.0, rng) == []      # object 2 has one family in every state
+
+
+def test_pick_family_share_keeps_points_on_every_family_the_belief_holds(monkeypatch):
+    """With ``PICK_FAMILY_SHARE``, a point on a box that the belief also thinks may be an L lies on the L's
+    arms too (not in its notch); with the share above every family's weight the guide draws as without it."""
+    box, ell = _box_and_l()
+    model, _ = _problem(0, FetchUnknownDomain)
+    o = model.initial_observation(box, np.random.default_rng(1))
+    root = _root(model, o, ParticleBelief(np.stack([box] * 9 + [ell]), np.full(10, 0.1)))
+    monkeypatch.setattr(G, "PICK_SUPPORT", 0)
+    monkeypatch.setattr(G, "PICK_FAMILY_SHARE", 0.05)
+    guide, rng = G.FetchGuide(), np.random.default_rng(0)
+    on_l = notch = 0
+    for _ in range(60):
+        a = guide.propose_action(root, rng)
+        if _on_top(box, a)[1]:
+            on_l += bool(_on_top(ell, a)[1])
+            notch += 1
+    assert notch >= 10 and on_l >= 0.9 * notch, "points on object 1 lie on its L arms too"
+    monkeypatch.setattr(G, "PICK_FAMILY_SHARE", None)
+    free = [guide.propose_action(root, rng) for _ in range(60)]
+    assert sum(bool(_on_top(box, a)[1]) and not _on_top(ell, a)[1] for a in free) >= 3, "without it, the notch too"
+    draws = {}
+    for share in (None, 2.0):
+        monkeypatch.setattr(G, "PICK_FAMILY_SHARE", share)
+        draws[share] = [guide.propose_action(root, np.random.default_rng(7)) for _ in range(5)]
+    assert all(np.array_equal(a, b) for a, b in zip(draws[None], draws[2.0]))
+
+
+def test_belief_share_weighs_the_particles_that_hold_the_point_on_the_object():
+    """``belief_share``: the weight of the particles in which the point lies on k's uncovered top face, k
+    present (a held or fallen k holds nothing), checked against each particle on its own."""
+    box, ell = _box_and_l()
+    held = _holding(box, 1)
+    states = np.stack([box] * 6 + [ell] * 3 + [held])
+    w = np.array([0.05] * 6 + [0.2] * 3 + [0.1])
+    rng = np.random.default_rng(3)
+    shares = set()
+    for _ in range(40):
+        x, y = G.sample_top_point(objects(box)[1], rng)
+        want = sum(wi for o, wi in zip(states, w) if G._on_uncovered_top(o, 1, x, y)) / w.sum()
+        got = G.belief_share((states, w), 1, x, y)
+        assert got == pytest.approx(want)
+        shares.add(round(got, 6))
+    assert {0.3, 0.9} <= shares                             # the L's notch (boxes only) and its arms (all but held)
+
+
+def test_pick_belief_share_keeps_points_on_the_object_in_the_whole_belief(monkeypatch):
+    """With ``PICK_BELIEF_SHARE`` = 1 the guide's PICK points on object 1 lie on it in every particle of a
+    belief that is 90 % box and 10 % L (so never in the L's notch); off, the notch is offered too."""
+    box, ell = _box_and_l()
+    model, _ = _problem(0, FetchUnknownDomain)
+    o = model.initial_observation(box, np.random.default_rng(1))
+    root = _root(model, o, ParticleBelief(np.stack([box] * 9 + [ell]), np.full(10, 0.1)))
+    monkeypatch.setattr(G, "PICK_BELIEF_SHARE", 1.0)
+    guide, rng = G.FetchGuide(), np.random.default_rng(0)
+    on_box = on_both = 0
+    for _ in range(60):
+        a = guide.propose_action(root, rng)
+        if _on_top(box, a)[1]:
+            on_box += 1
+            on_both += bool(_on_top(ell, a)[1])
+    assert on_box >= 10 and on_both == on_box
+    assert G.rules()["pick_belief_share"] == 1.0
+    monkeypatch.setattr(G, "PICK_BELIEF_SHARE", None)
+    monkeypatch.setattr(G, "PICK_SUPPORT", 0)
+    free = [guide.propose_action(root, rng) for _ in range(60)]
+    assert sum(bool(_on_top(box, a)[1]) and not _on_top(ell, a)[1] for a in free) >= 3

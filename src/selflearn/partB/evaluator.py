@@ -274,8 +274,11 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
                  params: POMCPOWParams | None = None, model_dir: str | Path | None = None,
                  n_particles: int = DEFAULT_PARTICLES, world: str | None = None) -> list[dict[str, Any]]:
     """One job per (budget, episode): keyed by domain, planner, params (sims included), model hash, seed,
-    and the executed world when it is not the domain's default (``world_options``)."""
+    the executed world when it is not the domain's default (``world_options``) and the domain's rules
+    where it has them (fetching's sampler settings, ``Domain.rules``)."""
     DOMAINS.get(domain)
+    rules_of = getattr(get_domain(domain), "rules", None)
+    rules = rules_of() if rules_of is not None else {}
     problem = world_options(domain, world)
     entry = check_planner(planner, model_dir, validate=True)
     if model_dir is not None and entry.info.get("check_domain") is not None:
@@ -304,7 +307,7 @@ def plan_configs(domain: str, planner: str, sims: Sequence[int], episodes: int, 
         for i in range(episodes):
             out.append({"domain": domain, "planner": planner, "params": p, "model": model,
                         "n_particles": int(n_particles), "seed": int(seed) + i}
-                       | ({"problem_options": problem} if problem else {}))
+                       | ({"problem_options": problem} if problem else {}) | ({"rules": rules} if rules else {}))
     return out
 
 

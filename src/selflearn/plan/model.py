@@ -101,7 +101,11 @@ class POMDPModel(Protocol):
 
 
 class Domain(Protocol):
-    """A family of problems: ``sample_problem(rng, **options)`` gives ``(model, true start state)``."""
+    """A family of problems: ``sample_problem(rng, **options)`` gives ``(model, true start state)``.
+
+    Optional: ``rules() -> dict``, the domain's settings that change its episodes but are not planner
+    parameters (fetching: the action samplers' constants); the results store keys every episode by them,
+    so that a store made under other rules is run again rather than resumed."""
 
     name: str
 

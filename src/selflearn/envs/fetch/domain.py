@@ -28,6 +28,7 @@ from selflearn.core.errors import UserError
 from selflearn.envs.fetch.camera import IMAGE, MAX_DEPTH
 from selflearn.envs.fetch.draw import plot_episode
 from selflearn.envs.fetch.guide import FetchGuide
+from selflearn.envs.fetch.guide import rules as guide_rules
 from selflearn.envs.fetch.model import FetchModel
 from selflearn.envs.fetch.mujoco_world import MujocoWorld
 from selflearn.envs.fetch.scene import (FAILURE, FAILURE_NAMES, FAIL_NONE, HORIZON, RUNNING, R_FAILURE, R_STEP,
@@ -196,6 +197,10 @@ class FetchDomain:
     def random_guide(self, params=None) -> FetchGuide:
         """Unguided POMCPOW's guide on this domain (PICK on visible top faces, PLACE as the reference)."""
         return FetchGuide()
+
+    def rules(self) -> dict:
+        """The action samplers' settings (``guide.rules``): part of each episode's store key."""
+        return guide_rules()
 
     def plot_episode(self, episode, path, title: str | None = None):
         """The scene from the camera and from above at every step of an episode."""

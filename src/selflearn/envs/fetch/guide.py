@@ -21,13 +21,15 @@ root: the belief the planner hands the tree, ``tree.belief``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from selflearn.envs.fetch import fast
+from selflearn.envs.fetch.camera import EYE
 from selflearn.envs.fetch.geometry import half_width, objects_meet, point_on_top, world_parts
-from selflearn.envs.fetch.scene import (DYAW_HALF, FAIL_NONE, FALLEN, FIELDS_PER_OBJECT, GOAL_C, GOAL_HALF, P3, PICK,
+from selflearn.envs.fetch.scene import (DYAW_HALF, FAIL_NONE, FAM, FALLEN, FIELDS_PER_OBJECT, GOAL_C, GOAL_HALF, P3, PICK,
                                         PLACE, PLACE_GOAL_SHARE, PLACE_SHELF, RUNNING, SHELF_X1, SHELF_Y, X, Y, YAW,
                                         base_z, global_fields, objects, wrap)
 from selflearn.plan.model import Rollout
@@ -51,6 +53,32 @@ PLACE_GOAL_UNIFORM = False
 #: --pick-support 3,6,10; docs/fetching.md): 3, 6 and 10 within noise of each other and ahead of 0, 3
 #: the cheapest
 PICK_SUPPORT = 3
+#: PICK points near the object's front as the camera sees it (0: anywhere on the top face): a point drawn
+#: on object k is moved along the horizontal line from the camera through it to at most this far (metres)
+#: behind k's front there (``toward_front``). The camera looks at the objects' sides from below
+#: their tops, so the image fixes an object's front and silhouette while its depth behind them (and,
+#: with unknown shapes, its family) is inferred: a point just behind the seen front lies on the object
+#: under every shape the image allows
+PICK_FRONT = 0.0
+#: PICK points robust to every shape family the belief holds (None: off): besides the ``PICK_SUPPORT``
+#: particles drawn by weight, a point on object k must also lie on k in one particle of each other family
+#: that holds at least this share of the belief's weight for k (drawn by weight among that family's
+#: particles). With unknown shapes an L-shape seen from its outer corner looks like a box or a cylinder,
+#: and a point in its hidden notch is then feasible in most particles and infeasible in the world
+PICK_FAMILY_SHARE: float | None = None
+#: PICK points weighed against the whole belief (None: off): instead of ``PICK_SUPPORT``'s particles, a
+#: tried point on object k is kept at once where the particles of the node's belief that hold it on k's
+#: top face carry at least this share of the weight; otherwise the tried point with the largest such share
+#: (``belief_share``). A point feasible in 90 % of the belief is then one the sampler knows to be
+PICK_BELIEF_SHARE: float | None = None
+
+
+def rules() -> dict[str, Any]:
+    """The samplers' settings as they are now (the constants above): part of every fetch episode's store
+    key (``FetchDomain.rules``), so that changing one makes a store's episodes run again."""
+    return {"pick_margin": PICK_MARGIN, "pick_support": PICK_SUPPORT, "pick_front": PICK_FRONT,
+            "pick_family_share": PICK_FAMILY_SHARE, "pick_belief_share": PICK_BELIEF_SHARE,
+            "pick_tries": PICK_TRIES, "place_tries": PLACE_TRIES, "place_goal_uniform": PLACE_GOAL_UNIFORM}
 
 
 # ---- PLACE -----------------------------------------------------------------------------------------
@@ -172,22 +200,138 @@ def _on_uncovered_top(o: np.ndarray, k: int, x: float, y: float) -> bool:
     return bool(point_on_top(P, np.array([x]), np.array([y]))[0]) and not fast.covered(o, k, x, y)
 
 
+def _part_interval(P: dict[str, np.ndarray], k: int, j: int, x: float, y: float, ux: float,
+                   uy: float) -> tuple[float, float] | None:
+    """The interval of t on which (x, y) + t (ux, uy) lies on part j of object k's top face (world parts P,
+    arrays (n, 2)), or None where the line misses it: slabs for a box, a quadratic for a cylinder."""
+    c, s = P["c"][k, j], P["s"][k, j]
+    dx, dy = x - P["cx"][k, j], y - P["cy"][k, j]
+    qx, qy = dx * c + dy * s, -dx * s + dy * c              # the point and the direction in the part's frame
+    vx, vy = ux * c + uy * s, -ux * s + uy * c
+    hx, hy = P["hx"][k, j], P["hy"][k, j]
+    if P["cyl"][k, j]:
+        b, cc = qx * vx + qy * vy, qx * qx + qy * qy - hx * hx       # |q + t v|^2 = r^2, |v| = 1
+        disc = b * b - cc
+        if disc < 0:
+            return None
+        r = math.sqrt(disc)
+        return -b - r, -b + r
+    lo, hi = -math.inf, math.inf
+    for q, v, h in ((qx, vx, hx), (qy, vy, hy)):
+        if abs(v) < 1e-12:
+            if abs(q) > h:
+                return None
+            continue
+        a, b = (-h - q) / v, (h - q) / v
+        lo, hi = max(lo, min(a, b)), min(hi, max(a, b))
+    return (lo, hi) if lo <= hi else None
+
+
+def _chord(P: dict[str, np.ndarray], k: int, x: float, y: float) -> tuple[float, float, float, float]:
+    """(f, b, ux, uy): for a point (x, y) on object k's top face (world parts P, arrays (n, 2)), how far the
+    face reaches from it towards the camera (f: to the object's front along the horizontal line from the
+    camera's eye through the point) and away from it (b), across parts that meet along the line, and the
+    line's unit vector."""
+    ux, uy = x - EYE[0], y - EYE[1]
+    norm = math.hypot(ux, uy)
+    ux, uy = ux / norm, uy / norm
+    spans = [iv for j in range(P["valid"].shape[1]) if P["valid"][k, j]
+             and (iv := _part_interval(P, k, j, x, y, ux, uy)) is not None]
+    lo, hi = 0.0, 0.0
+    grown = True
+    while grown:                                            # the union of the spans that reach t = 0
+        grown = False
+        for a, b in spans:
+            if a <= hi + 1e-12 and b >= lo - 1e-12 and (a < lo or b > hi):
+                lo, hi, grown = min(lo, a), max(hi, b), True
+    return -lo, hi, ux, uy
+
+
+def near_front(P: dict[str, np.ndarray], k: int, x: float, y: float, depth: float) -> bool:
+    """Whether (x, y), a point on object k's top face (world parts P), lies at most ``depth`` behind k's
+    front along the camera's line of sight through it (``_chord``)."""
+    return _chord(P, k, x, y)[0] <= depth + 1e-9
+
+
+def toward_front(P: dict[str, np.ndarray], k: int, x: float, y: float, depth: float) -> tuple[float, float]:
+    """The point (x, y) on object k's top face moved along the camera's line of sight into the band from
+    ``PICK_MARGIN`` to ``depth`` behind k's front: its place between the rims of the face's chord along
+    that line (each ``PICK_MARGIN`` wide) scaled into the band, so a uniform point stays uniform along the
+    line. A chord whose inner part fits the band is left as it is."""
+    f, b, ux, uy = _chord(P, k, x, y)
+    m = PICK_MARGIN
+    inner, band = f + b - 2 * m, depth - m
+    if inner <= band or band <= 0:
+        return x, y
+    f_new = m + band * min(max(f - m, 0.0), inner) / inner
+    return x - (f - f_new) * ux, y - (f - f_new) * uy
+
+
+def family_support(states: np.ndarray, weights: np.ndarray, s: np.ndarray, k: int, share: float,
+                   rng: np.random.Generator) -> list[np.ndarray]:
+    """For object k: one state of each shape family other than k's family in s that holds at least
+    ``share`` of the weight of ``states`` (m, sdim) / ``weights`` (m,), drawn by weight among that
+    family's states (``PICK_FAMILY_SHARE``)."""
+    fams = np.rint(objects(states)[:, k, FAM]).astype(int)
+    own = int(round(objects(s)[k, FAM]))
+    out = []
+    for f in np.unique(fams):
+        if f == own:
+            continue
+        w = np.where(fams == f, weights, 0.0)
+        total = w.sum()
+        if total >= share and total > 0:
+            out.append(states[int(rng.choice(len(w), p=w / total))])
+    return out
+
+
+def belief_share(belief: tuple[np.ndarray, np.ndarray], k: int, x: float, y: float) -> float:
+    """The share of the weight of ``belief`` (states (m, sdim), weights (m,)) in which (x, y) lies on
+    object k's top face, k present there (on a support, not held) and not covered from above."""
+    states, weights = belief
+    O = objects(states)
+    on = point_on_top(world_parts(O[:, k:k + 1]), np.full((len(O), 1), x), np.full((len(O), 1), y))[:, 0]
+    on &= (O[:, k, FALLEN] < 0.5) & (np.rint(global_fields(states)[:, 0]).astype(int) != k)
+    idx = np.flatnonzero(on)
+    share = float(weights[idx].sum())
+    for i in idx:                                           # covered from above: rare (footprints do not overlap)
+        if fast.covered(states[i], k, x, y):
+            share -= float(weights[i])
+    return share / float(weights.sum())
+
+
 def sample_pick(s: np.ndarray, rng: np.random.Generator, choices: np.ndarray | None = None,
-                support: tuple[np.ndarray, ...] | list[np.ndarray] = ()) -> np.ndarray:
+                support: Sequence[np.ndarray] | Callable[[int], Sequence[np.ndarray]] = (),
+                belief: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """PICK at a uniform point of the top face of an object drawn uniformly from ``choices`` (default:
     every object present in s, the hidden target included), the point retried (at most ``PICK_TRIES``)
     until no other object covers it from above (and, with ``support`` states, until it lies uncovered
-    on the same object's top face in each of them: ``PICK_SUPPORT``; when no point is, the uncovered
-    point on it in the most of them, the first of equals). When every point is covered: the last one."""
+    on the same object's top face in each of them: ``PICK_SUPPORT``, or ``support(k)`` of the drawn
+    object k when it is a function: ``PICK_FAMILY_SHARE``; when no point is, the uncovered
+    point on it in the most of them, the first of equals; with ``PICK_FRONT``, each point first moved
+    along the camera's line of sight to near k's front: ``toward_front``; with ``belief`` (states, weights)
+    instead, until the point holds ``PICK_BELIEF_SHARE`` of its weight, else the one with the largest
+    share: ``belief_share``). When every point is covered: the last one."""
     choices = present_objects(s) if choices is None else np.asarray(choices, dtype=int)
     if len(choices) == 0:
         return np.array([PICK, 0.5, 0.0, 0.0])
     k = int(choices[int(rng.integers(len(choices)))])
+    if callable(support):
+        support = support(k)
     P = world_parts(objects(s))
     best, best_count = None, -1
     for _ in range(PICK_TRIES):
         x, y = _top_point(P, k, rng)
+        if PICK_FRONT > 0:
+            x, y = toward_front(P, k, x, y, PICK_FRONT)
         if fast.covered(s, k, x, y):                       # covered: compiled (the same answers)
+            continue
+        if belief is not None:                             # PICK_BELIEF_SHARE: the share reached counts
+            share = belief_share(belief, k, x, y)
+            if share > best_count:
+                best, best_count = (x, y), share
+            if share >= PICK_BELIEF_SHARE - 1e-12:
+                break
             continue
         count = sum(_on_uncovered_top(o, k, x, y) for o in support)
         if count > best_count:
@@ -262,8 +406,26 @@ class FetchGuide:
         s = _running(self.particle(node, rng), holding)
         if holding:
             return sample_feasible_place(s, rng)
+        if PICK_BELIEF_SHARE is not None:
+            return sample_pick(s, rng, belief=self.belief_arrays(node, rng))
         support = [self.particle(node, rng) for _ in range(PICK_SUPPORT)]
-        return sample_pick(s, rng, support=support)
+        if PICK_FAMILY_SHARE is None:
+            return sample_pick(s, rng, support=support)
+        states, weights = self.belief_arrays(node, rng)
+        return sample_pick(s, rng, support=lambda k: support + family_support(states, weights, s, k,
+                                                                               PICK_FAMILY_SHARE, rng))
+
+    def belief_arrays(self, node: Any, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(states (m, sdim), weights (m,)) of node h's belief, as ``particle`` draws from it."""
+        if node.states:
+            return node.belief_weights()
+        belief = getattr(node.tree, "belief", None)
+        if belief is not None:
+            return np.asarray(belief.particles, dtype=float), np.asarray(belief.weights, dtype=float)
+        if "proposal" not in node.cache:
+            node.cache["proposal"] = node.tree.model.observation_proposal(node.o, self.k, rng)
+        P = np.asarray(node.cache["proposal"], dtype=float)
+        return P, np.full(len(P), 1.0 / len(P))
 
     def value(self, node: Any, state: np.ndarray, rng: np.random.Generator) -> Rollout:
         return node.tree.model.rollout(state, node.steps_left, rng, node.tree.recording)
