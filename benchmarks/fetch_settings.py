@@ -1,21 +1,26 @@
-"""The two fetch settings beyond the reference, measured on validation seeds (docs/fetching.md, deviations).
+"""The fetch settings beyond the reference, measured on validation seeds (docs/fetching.md, deviations).
 
     python benchmarks/fetch_settings.py [--domain fetch-known] [--episodes 50] [--first-seed 10000] [--sims 100]
 
-Unguided POMCPOW with the domain's defaults, executed in MuJoCo, on validation seeds (10000 onward: the
-committed sweep evaluates on 0-99, which nothing here touches), in four variants on the same paired seeds:
-the reference's rules, the PICK margin alone (``guide.PICK_MARGIN`` = 1.5 cm against 0), ``terminal_outcomes``
-alone, and both (the shipped defaults). Prints success, the infeasible endings and every ending per variant,
-and the paired success difference of each variant against the reference's rules (McNemar).
-``--pick-support N[,N...]`` instead compares the defaults with and without ``guide.PICK_SUPPORT = N`` (PICK points
-that lie on the object in N further particles too); ``--belief-check`` the defaults with and without
-POMCPOW's ``belief_check`` (the root children's failure share taken over the whole belief at execution);
-both flags together: the four combinations. ``--pick-front D[,D...]`` compares the defaults (``PICK_SUPPORT``
-as shipped) with and without ``guide.PICK_FRONT = D`` (PICK points at most D metres behind the object's front
-as the camera sees it); ``--pick-family-share S[,S...]`` with ``guide.PICK_FAMILY_SHARE = S`` (PICK points on
-the object in a particle of every shape family with at least that share of the belief too);
-``--pick-belief-share S[,S...]`` with ``guide.PICK_BELIEF_SHARE = S`` (PICK points on the object in particles
-holding at least that share of the node's whole belief, else the best of the tries).
+Unguided POMCPOW with the domain's settings, executed in MuJoCo, on validation seeds (10000 onward: the
+committed sweep evaluates on 0-99, which nothing here touches), in variants on the same paired seeds. Prints
+success, the infeasible endings and every ending per variant, and the paired differences of success and of
+the infeasible endings of each variant against the first variant (McNemar). Each comparison is the one the
+settings were chosen on, in the order they were made (docs/benchmarks.md), so ``PICK_BELIEF_SHARE`` is off
+unless a variant sets it:
+
+* no flag (round one): the reference's rules, the PICK margin alone (``guide.PICK_MARGIN`` = 1.5 cm against
+  0), ``terminal_outcomes`` alone, and both;
+* ``--pick-support N[,N...]`` (round two): margin and ``terminal_outcomes`` with and without
+  ``guide.PICK_SUPPORT = N`` (PICK points that lie on the object in N further particles too);
+  ``--belief-check``: with POMCPOW's ``belief_check`` off and on (the root children's failure share taken
+  over the whole belief at execution); both flags together: the four combinations;
+* round three, against the rules with ``PICK_SUPPORT`` as shipped: ``--pick-front D[,D...]``
+  (``guide.PICK_FRONT = D``: PICK points at most D metres behind the object's front as the camera sees it),
+  ``--pick-family-share S[,S...]`` (``guide.PICK_FAMILY_SHARE = S``: PICK points on the object in a particle
+  of every shape family with at least that share of the belief too), ``--pick-belief-share S[,S...]``
+  (``guide.PICK_BELIEF_SHARE = S``: PICK points on the object in particles holding at least that share of
+  the node's whole belief, else the best of the tries; 1 is the shipped default since round three).
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ VARIANTS = {"reference rules": (0.0, False), "PICK margin only": (None, False),
 def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None, terminal: bool,
                 support: int = 0, check: bool | None = None, guide_settings: dict | None = None) -> list[str]:
     """The endings of unguided POMCPOW's episodes on ``seeds``; ``margin`` None keeps ``PICK_MARGIN``,
-    ``guide_settings`` sets further constants of ``envs.fetch.guide`` (by name) for the run."""
+    ``guide_settings`` sets further constants of ``envs.fetch.guide`` (by name) for the run;
+    ``PICK_BELIEF_SHARE`` is off unless it sets it (every comparison here was first made without it)."""
     from selflearn.envs.fetch import guide
     from selflearn.partB.evaluator import domain_params
     from selflearn.partB.fetch_report import ending
@@ -39,7 +45,7 @@ def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None,
     from selflearn.plan.episode import run_episode
 
     settings = {"PICK_MARGIN": guide.PICK_MARGIN if margin is None else margin, "PICK_SUPPORT": support,
-                **(guide_settings or {})}
+                "PICK_BELIEF_SHARE": None, **(guide_settings or {})}
     shipped = {name: getattr(guide, name) for name in settings}
     for name, value in settings.items():
         setattr(guide, name, value)
@@ -81,7 +87,7 @@ def main() -> None:
     seeds = range(args.first_seed, args.first_seed + args.episodes)
     if args.pick_front or args.pick_family_share or args.pick_belief_share:
         from selflearn.envs.fetch.guide import PICK_SUPPORT
-        reference = "the defaults"
+        reference = f"PICK_SUPPORT = {PICK_SUPPORT}"
         variants = {reference: (None, True, PICK_SUPPORT, None, {"PICK_FRONT": 0.0, "PICK_FAMILY_SHARE": None,
                                                                        "PICK_BELIEF_SHARE": None})}
         for d in args.pick_front:
@@ -104,20 +110,23 @@ def main() -> None:
         reference = "reference rules"
     ends = {name: run_variant(args.domain, seeds, args.sims, *v) for name, v in variants.items()}
     base = [e == "success" for e in ends[reference]]
+    base_infeasible = [e == "infeasible" for e in ends[reference]]
     print(f"{args.domain}: unguided POMCPOW at {args.sims} simulations, seeds {seeds.start}-{seeds.stop - 1}, MuJoCo")
-    print(f"| variant | success | infeasible endings | endings | vs {reference} (paired) |")
-    print("|---|---|---|---|---|")
+    print(f"| variant | success | infeasible endings | endings | success vs {reference} (paired) "
+          f"| infeasible endings vs {reference} (paired) |")
+    print("|---|---|---|---|---|---|")
     out = {}
     for name, e in ends.items():
-        won = [x == "success" for x in e]
-        m = mcnemar_exact(won, base)
+        won, infeasible = [x == "success" for x in e], [x == "infeasible" for x in e]
         n = len(e)
-        print(f"| {name} | {100 * sum(won) / n:.0f} % | {100 * e.count('infeasible') / n:.0f} % | "
-              f"{dict(Counter(e))} | {100 * (sum(won) - sum(base)) / n:+.0f} points, {m.text()} |")
+        print(f"| {name} | {100 * sum(won) / n:.0f} % | {100 * sum(infeasible) / n:.0f} % | {dict(Counter(e))} "
+              f"| {100 * (sum(won) - sum(base)) / n:+.0f} points, {mcnemar_exact(won, base).text()} "
+              f"| {100 * (sum(infeasible) - sum(base_infeasible)) / n:+.0f} points, "
+              f"{mcnemar_exact(infeasible, base_infeasible).text()} |")
         out[name] = dict(Counter(e))
     if args.json:
         print(json.dumps({"domain": args.domain, "seeds": [seeds.start, seeds.stop - 1], "sims": args.sims,
-                          "endings": out}))
+                          "endings": out, "per_seed": ends}))
 
 
 if __name__ == "__main__":

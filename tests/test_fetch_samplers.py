@@ -482,8 +482,9 @@ def test_run_episode_without_a_guide_uses_the_domains_random_guide():
 
 
 def test_pick_support_keeps_points_on_the_object_in_the_other_particles_too(monkeypatch):
-    """``PICK_SUPPORT`` (off by default): a PICK point drawn on object k of one particle is kept only where
-    k's top face holds it uncovered in the further particles too; with it off, the guide draws as before."""
+    """``PICK_SUPPORT`` (used where ``PICK_BELIEF_SHARE`` is off): a PICK point drawn on object k of one
+    particle is kept only where k's top face holds it uncovered in the further particles too; with it 0,
+    the guide draws as the reference."""
     model, s = _problem(0, FetchUnknownDomain)
     O = objects(s)
     other = s.copy()
@@ -510,7 +511,8 @@ def test_pick_support_keeps_points_on_the_object_in_the_other_particles_too(monk
     # no support: the same draws as without the argument (the reference's rule)
     a = G.sample_pick(s, np.random.default_rng(5), support=())
     b = G.sample_pick(s, np.random.default_rng(5))
-    assert np.array_equal(a, b) and G.PICK_SUPPORT == 3                  # the fetch default
+    assert np.array_equal(a, b) and G.PICK_SUPPORT == 3
+    monkeypatch.setattr(G, "PICK_BELIEF_SHARE", None)
     o = model.initial_observation(s, np.random.default_rng(1))
     belief = RecordingBelief(np.stack([s, other]))
     root = _root(model, o, belief)
@@ -628,6 +630,26 @@ def _box_and_l(seed=0):
     return box, ell
 
 
+def _box_and_l_root():
+    """(box, ell, root): ``_box_and_l``'s two states and a search root whose belief is 90 % box, 10 % L."""
+    box, ell = _box_and_l()
+    model, _ = _problem(0, FetchUnknownDomain)
+    o = model.initial_observation(box, np.random.default_rng(1))
+    return box, ell, _root(model, o, ParticleBelief(np.stack([box] * 9 + [ell]), np.full(10, 0.1)))
+
+
+def _picks_on_object_1(guide, root, rng, box, ell, n=60):
+    """Of n PICKs the guide proposes at root: how many lie on object 1 of box, and of those on the L too."""
+    on_box = on_both = 0
+    for _ in range(n):
+        a = guide.propose_action(root, rng)
+        if _on_top(box, a)[1]:
+            on_box += 1
+            on_both += bool(_on_top(ell, a)[1])
+    return on_box, on_both
+
+
+
 def test_family_support_draws_one_particle_of_each_other_family_with_enough_weight():
     box, ell = _box_and_l()
     states = np.stack([box] * 9 + [ell])
@@ -643,20 +665,13 @@ def test_family_support_draws_one_particle_of_each_other_family_with_enough_weig
 def test_pick_family_share_keeps_points_on_every_family_the_belief_holds(monkeypatch):
     """With ``PICK_FAMILY_SHARE``, a point on a box that the belief also thinks may be an L lies on the L's
     arms too (not in its notch); with the share above every family's weight the guide draws as without it."""
-    box, ell = _box_and_l()
-    model, _ = _problem(0, FetchUnknownDomain)
-    o = model.initial_observation(box, np.random.default_rng(1))
-    root = _root(model, o, ParticleBelief(np.stack([box] * 9 + [ell]), np.full(10, 0.1)))
+    box, ell, root = _box_and_l_root()
+    monkeypatch.setattr(G, "PICK_BELIEF_SHARE", None)
     monkeypatch.setattr(G, "PICK_SUPPORT", 0)
     monkeypatch.setattr(G, "PICK_FAMILY_SHARE", 0.05)
     guide, rng = G.FetchGuide(), np.random.default_rng(0)
-    on_l = notch = 0
-    for _ in range(60):
-        a = guide.propose_action(root, rng)
-        if _on_top(box, a)[1]:
-            on_l += bool(_on_top(ell, a)[1])
-            notch += 1
-    assert notch >= 10 and on_l >= 0.9 * notch, "points on object 1 lie on its L arms too"
+    on_box, on_l = _picks_on_object_1(guide, root, rng, box, ell)
+    assert on_box >= 10 and on_l >= 0.9 * on_box, "points on object 1 lie on its L arms too"
     monkeypatch.setattr(G, "PICK_FAMILY_SHARE", None)
     free = [guide.propose_action(root, rng) for _ in range(60)]
     assert sum(bool(_on_top(box, a)[1]) and not _on_top(ell, a)[1] for a in free) >= 3, "without it, the notch too"
@@ -686,20 +701,13 @@ def test_belief_share_weighs_the_particles_that_hold_the_point_on_the_object():
 
 
 def test_pick_belief_share_keeps_points_on_the_object_in_the_whole_belief(monkeypatch):
-    """With ``PICK_BELIEF_SHARE`` = 1 the guide's PICK points on object 1 lie on it in every particle of a
-    belief that is 90 % box and 10 % L (so never in the L's notch); off, the notch is offered too."""
-    box, ell = _box_and_l()
-    model, _ = _problem(0, FetchUnknownDomain)
-    o = model.initial_observation(box, np.random.default_rng(1))
-    root = _root(model, o, ParticleBelief(np.stack([box] * 9 + [ell]), np.full(10, 0.1)))
-    monkeypatch.setattr(G, "PICK_BELIEF_SHARE", 1.0)
+    """With ``PICK_BELIEF_SHARE`` = 1 (the fetch default) the guide's PICK points on object 1 lie on it in
+    every particle of a belief that is 90 % box and 10 % L (so never in the L's notch); off, the notch is
+    offered too."""
+    assert G.PICK_BELIEF_SHARE == 1.0 and G.rules()["pick_belief_share"] == 1.0
+    box, ell, root = _box_and_l_root()
     guide, rng = G.FetchGuide(), np.random.default_rng(0)
-    on_box = on_both = 0
-    for _ in range(60):
-        a = guide.propose_action(root, rng)
-        if _on_top(box, a)[1]:
-            on_box += 1
-            on_both += bool(_on_top(ell, a)[1])
+    on_box, on_both = _picks_on_object_1(guide, root, rng, box, ell)
     assert on_box >= 10 and on_both == on_box
     assert G.rules()["pick_belief_share"] == 1.0
     monkeypatch.setattr(G, "PICK_BELIEF_SHARE", None)

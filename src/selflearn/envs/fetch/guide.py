@@ -6,8 +6,8 @@ the rollout's own state):
 * ``sample_pick(s, rng)``: PICK at a uniform point of the top face of an object drawn uniformly among
   the objects present in s (on a support, not fallen, not held; the hidden target included, where s
   puts it), the point retried until no other object covers it from above (and, drawn by
-  ``FetchGuide``, until it lies on the same object in ``PICK_SUPPORT`` further particles: beyond the
-  reference);
+  ``FetchGuide``, until it lies on the same object in every particle of the node's belief,
+  ``PICK_BELIEF_SHARE``, else the point on it in the largest share of the belief: beyond the reference);
 * ``sample_feasible_place(s, rng)``: the reference's PLACE distribution (``place_candidates``: 80 %
   uniform on the shelf, 20 % at the goal centre; delta yaw uniform in +-pi) retried until the placement
   is feasible in s (at most ``PLACE_TRIES``, as the reference retries its motion planner), by the
@@ -51,7 +51,7 @@ PLACE_GOAL_UNIFORM = False
 #: face in this many further particles of the node's belief (else the point on it in the most of them).
 #: Chosen on validation seeds 10000-10099 among 0, 3, 6 and 10 (benchmarks/fetch_settings.py
 #: --pick-support 3,6,10; docs/fetching.md): 3, 6 and 10 within noise of each other and ahead of 0, 3
-#: the cheapest
+#: the cheapest. Used where ``PICK_BELIEF_SHARE`` is None (since round three it is not, by default)
 PICK_SUPPORT = 3
 #: PICK points near the object's front as the camera sees it (0: anywhere on the top face): a point drawn
 #: on object k is moved along the horizontal line from the camera through it to at most this far (metres)
@@ -66,11 +66,16 @@ PICK_FRONT = 0.0
 #: particles). With unknown shapes an L-shape seen from its outer corner looks like a box or a cylinder,
 #: and a point in its hidden notch is then feasible in most particles and infeasible in the world
 PICK_FAMILY_SHARE: float | None = None
-#: PICK points weighed against the whole belief (None: off): instead of ``PICK_SUPPORT``'s particles, a
-#: tried point on object k is kept at once where the particles of the node's belief that hold it on k's
-#: top face carry at least this share of the weight; otherwise the tried point with the largest such share
-#: (``belief_share``). A point feasible in 90 % of the belief is then one the sampler knows to be
-PICK_BELIEF_SHARE: float | None = None
+#: PICK points weighed against the whole belief (None: off, ``PICK_SUPPORT`` instead): a tried point on
+#: object k is kept at once where the particles of the node's belief that hold it on k's top face carry at
+#: least this share of the weight; otherwise the tried point with the largest such share
+#: (``belief_share``). Where ``PICK_SUPPORT``'s few particles agree by chance, the whole belief still
+#: weighs the shape families and poses it holds against each other. 1 (a point on the object in every
+#: particle, else the most-supported of ``PICK_TRIES``): chosen on validation seeds 10000-10099 against
+#: ``PICK_SUPPORT = 3`` and 0.9 (``benchmarks/fetch_settings.py --pick-belief-share 0.9,1``, docs/fetching.md)
+PICK_BELIEF_SHARE: float | None = 1.0
+#: how many states ``FetchGuide.belief_arrays`` draws from a root belief that offers only ``sample_many``
+BELIEF_DRAWS = 100
 
 
 def rules() -> dict[str, Any]:
@@ -416,12 +421,16 @@ class FetchGuide:
                                                                                PICK_FAMILY_SHARE, rng))
 
     def belief_arrays(self, node: Any, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        """(states (m, sdim), weights (m,)) of node h's belief, as ``particle`` draws from it."""
+        """(states (m, sdim), weights (m,)) of node h's belief, as ``particle`` draws from it (a root
+        belief without particles and weights, only ``sample_many``: ``BELIEF_DRAWS`` equal-weight draws)."""
         if node.states:
             return node.belief_weights()
         belief = getattr(node.tree, "belief", None)
         if belief is not None:
-            return np.asarray(belief.particles, dtype=float), np.asarray(belief.weights, dtype=float)
+            if hasattr(belief, "particles") and hasattr(belief, "weights"):
+                return np.asarray(belief.particles, dtype=float), np.asarray(belief.weights, dtype=float)
+            drawn = np.asarray(belief.sample_many(BELIEF_DRAWS, rng), dtype=float)
+            return drawn, np.full(len(drawn), 1.0 / len(drawn))
         if "proposal" not in node.cache:
             node.cache["proposal"] = node.tree.model.observation_proposal(node.o, self.k, rng)
         P = np.asarray(node.cache["proposal"], dtype=float)
