@@ -20,7 +20,10 @@ unless a variant sets it:
   ``--pick-family-share S[,S...]`` (``guide.PICK_FAMILY_SHARE = S``: PICK points on the object in a particle
   of every shape family with at least that share of the belief too), ``--pick-belief-share S[,S...]``
   (``guide.PICK_BELIEF_SHARE = S``: PICK points on the object in particles holding at least that share of
-  the node's whole belief, else the best of the tries; 1 is the shipped default since round three).
+  the node's whole belief, else the best of the tries; 1 is the shipped default since round three);
+* ``--place-belief-share S[,S...]`` (round four), against the shipped defaults:
+  ``guide.PLACE_BELIEF_SHARE = S`` (of the 10 PLACE candidates, the first feasible in that share of the
+  node's whole belief, else the one feasible in the largest share).
 """
 
 from __future__ import annotations
@@ -81,11 +84,22 @@ def main() -> None:
     ap.add_argument("--pick-belief-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
                     help="compare the defaults against the defaults with guide.PICK_BELIEF_SHARE = S, for each S of a "
                          "comma-separated list")
+    ap.add_argument("--place-belief-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
+                    help="compare the shipped defaults against them with guide.PLACE_BELIEF_SHARE = S, for each S of "
+                         "a comma-separated list")
     args = ap.parse_args()
     from selflearn.runs.stats import mcnemar_exact
 
     seeds = range(args.first_seed, args.first_seed + args.episodes)
-    if args.pick_front or args.pick_family_share or args.pick_belief_share:
+    if args.place_belief_share:
+        from selflearn.envs.fetch import guide
+        reference = "the defaults"
+        shipped = {"PICK_BELIEF_SHARE": guide.PICK_BELIEF_SHARE}
+        variants = {reference: (None, True, guide.PICK_SUPPORT, None, shipped)}
+        for share in args.place_belief_share:
+            variants[f"PLACE_BELIEF_SHARE = {share:g}"] = (None, True, guide.PICK_SUPPORT, None,
+                                                          {**shipped, "PLACE_BELIEF_SHARE": share})
+    elif args.pick_front or args.pick_family_share or args.pick_belief_share:
         from selflearn.envs.fetch.guide import PICK_SUPPORT
         reference = f"PICK_SUPPORT = {PICK_SUPPORT}"
         variants = {reference: (None, True, PICK_SUPPORT, None, {"PICK_FRONT": 0.0, "PICK_FAMILY_SHARE": None,

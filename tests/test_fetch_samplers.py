@@ -714,3 +714,38 @@ def test_pick_belief_share_keeps_points_on_the_object_in_the_whole_belief(monkey
     monkeypatch.setattr(G, "PICK_SUPPORT", 0)
     free = [guide.propose_action(root, rng) for _ in range(60)]
     assert sum(bool(_on_top(box, a)[1]) and not _on_top(ell, a)[1] for a in free) >= 3
+
+
+def test_place_belief_share_keeps_candidates_feasible_in_the_whole_belief(monkeypatch):
+    """``PLACE_BELIEF_SHARE`` (off by default): of the 10 PLACE candidates the first feasible in that share
+    of the belief's weight, else the one feasible in the largest share; ``place_shares`` checked against
+    each particle on its own; the guide passes the node's belief when it is set."""
+    assert G.PLACE_BELIEF_SHARE is None and G.rules()["place_belief_share"] is None
+    states = np.stack([_holding(_problem(seed)[1], 1) for seed in range(6)])   # six scenes, one object held
+    w = np.array([0.3, 0.2, 0.2, 0.1, 0.1, 0.1])
+    rng = np.random.default_rng(0)
+    A = G.place_candidates(rng, 200)
+    want = sum(wi * G.place_feasible(st, A) for st, wi in zip(states, w))
+    assert np.allclose(G.place_shares((states, w), A), want)
+    assert (want > 0).any() and (want < 1).any()
+    monkeypatch.setattr(G, "PLACE_BELIEF_SHARE", 1.0)
+    everywhere = 0
+    for seed in range(30):
+        a = G.sample_feasible_place(states[0], np.random.default_rng(seed), belief=(states, w))
+        cand = G.place_candidates(np.random.default_rng(seed), G.PLACE_TRIES)
+        share = G.place_shares((states, w), cand)
+        i = next(j for j in range(len(cand)) if np.array_equal(cand[j], a))
+        if share.max() >= 1 - 1e-12:
+            assert share[i] >= 1 - 1e-12 and not (share[:i] >= 1 - 1e-12).any()   # the first one feasible everywhere
+            everywhere += 1
+        else:
+            assert share[i] == share.max() and not (share[:i] == share.max()).any()
+    assert everywhere >= 5
+    model, s = _problem(4)
+    o = model.initial_observation(states[0], np.random.default_rng(1))
+    root = _root(model, o, ParticleBelief(states, w))
+    guide = G.FetchGuide()
+    real = guide.belief_arrays
+    calls = []
+    monkeypatch.setattr(guide, "belief_arrays", lambda node, rng: calls.append(1) or real(node, rng))
+    assert guide.propose_action(root, np.random.default_rng(2))[0] == PLACE and calls

@@ -74,6 +74,10 @@ PICK_FAMILY_SHARE: float | None = None
 #: particle, else the most-supported of ``PICK_TRIES``): chosen on validation seeds 10000-10099 against
 #: ``PICK_SUPPORT = 3`` and 0.9 (``benchmarks/fetch_settings.py --pick-belief-share 0.9,1``, docs/fetching.md)
 PICK_BELIEF_SHARE: float | None = 1.0
+#: PLACE candidates weighed against the whole belief (None: off, the reference's retry against one
+#: particle): of the ``PLACE_TRIES`` candidates, the first feasible in particles holding at least this
+#: share of the node's belief, else the one feasible in the largest share (``place_shares``)
+PLACE_BELIEF_SHARE: float | None = None
 #: how many states ``FetchGuide.belief_arrays`` draws from a root belief that offers only ``sample_many``
 BELIEF_DRAWS = 100
 
@@ -83,7 +87,8 @@ def rules() -> dict[str, Any]:
     key (``FetchDomain.rules``), so that changing one makes a store's episodes run again."""
     return {"pick_margin": PICK_MARGIN, "pick_support": PICK_SUPPORT, "pick_front": PICK_FRONT,
             "pick_family_share": PICK_FAMILY_SHARE, "pick_belief_share": PICK_BELIEF_SHARE,
-            "pick_tries": PICK_TRIES, "place_tries": PLACE_TRIES, "place_goal_uniform": PLACE_GOAL_UNIFORM}
+            "pick_tries": PICK_TRIES, "place_tries": PLACE_TRIES, "place_goal_uniform": PLACE_GOAL_UNIFORM,
+            "place_belief_share": PLACE_BELIEF_SHARE}
 
 
 # ---- PLACE -----------------------------------------------------------------------------------------
@@ -133,14 +138,32 @@ def place_feasible(s: np.ndarray, A: np.ndarray) -> np.ndarray:
     return ~(overlap | back)
 
 
+def place_shares(belief: tuple[np.ndarray, np.ndarray], A: np.ndarray) -> np.ndarray:
+    """(m,) the share of the weight of ``belief`` (states (m', sdim), weights (m',)) in which each PLACE
+    of A (m, 4) is feasible (``place_feasible``; a state whose hand is empty holds none)."""
+    states, weights = belief
+    share = np.zeros(len(A))
+    for state, w in zip(states, weights):
+        if global_fields(state)[0] >= 0:
+            share += w * fast.place_feasible(state, A)
+    return share / float(np.sum(weights))
+
+
 def sample_feasible_place(s: np.ndarray | None, rng: np.random.Generator, tries: int = PLACE_TRIES,
-                          goal_uniform: bool = PLACE_GOAL_UNIFORM) -> np.ndarray:
+                          goal_uniform: bool = PLACE_GOAL_UNIFORM,
+                          belief: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The reference's PLACE retried until feasible in s (``place_feasible``), at most ``tries``
     candidates (drawn in one batch and tested in one call; the first feasible one is returned, else the
-    last). Without a state that holds an object (s None, or its hand empty), the first candidate."""
+    last). With ``belief`` (states, weights) and ``PLACE_BELIEF_SHARE`` set: the first candidate feasible
+    in that share of the belief, else the one feasible in the largest share (the first of equals).
+    Without a state that holds an object (s None, or its hand empty), the first candidate."""
     A = place_candidates(rng, tries, goal_uniform)
     if s is None or global_fields(s)[0] < 0:
         return A[0]
+    if belief is not None and PLACE_BELIEF_SHARE is not None:
+        share = place_shares(belief, A)
+        reached = np.flatnonzero(share >= PLACE_BELIEF_SHARE - 1e-12)
+        return A[reached[0]] if len(reached) else A[int(np.argmax(share))]
     ok = np.flatnonzero(fast.place_feasible(s, A))      # place_feasible, compiled (the same answers)
     return A[ok[0]] if len(ok) else A[-1]
 
@@ -410,6 +433,8 @@ class FetchGuide:
         holding = bool(node.o[2 * r] > 0.5)
         s = _running(self.particle(node, rng), holding)
         if holding:
+            if PLACE_BELIEF_SHARE is not None:
+                return sample_feasible_place(s, rng, belief=self.belief_arrays(node, rng))
             return sample_feasible_place(s, rng)
         if PICK_BELIEF_SHARE is not None:
             return sample_pick(s, rng, belief=self.belief_arrays(node, rng))
