@@ -63,6 +63,11 @@ def run_variant(domain_name: str, seeds: range, sims: int, margin: float | None,
             setattr(guide, name, value)
 
 
+def _floats(text: str) -> list[float]:
+    """A comma-separated list of numbers."""
+    return [float(x) for x in text.split(",")]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--domain", default="fetch-known", choices=["fetch-known", "fetch-unknown"])
@@ -75,18 +80,13 @@ def main() -> None:
                          "comma-separated list (instead of the four variants above)")
     ap.add_argument("--belief-check", action="store_true",
                     help="compare the defaults with belief_check off and on (with --pick-support: all four)")
-    ap.add_argument("--pick-front", type=lambda v: [float(x) for x in v.split(",")], default=[],
-                    help="compare the defaults against the defaults with guide.PICK_FRONT = D (metres), for each D of a "
-                         "comma-separated list")
-    ap.add_argument("--pick-family-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
-                    help="compare the defaults against the defaults with guide.PICK_FAMILY_SHARE = S, for each S of a "
-                         "comma-separated list")
-    ap.add_argument("--pick-belief-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
-                    help="compare the defaults against the defaults with guide.PICK_BELIEF_SHARE = S, for each S of a "
-                         "comma-separated list")
-    ap.add_argument("--place-belief-share", type=lambda v: [float(x) for x in v.split(",")], default=[],
-                    help="compare the shipped defaults against them with guide.PLACE_BELIEF_SHARE = S, for each S of "
-                         "a comma-separated list")
+    for flag, constant, against in (("--pick-front", "PICK_FRONT", "the round-two rules"),
+                                    ("--pick-family-share", "PICK_FAMILY_SHARE", "the round-two rules"),
+                                    ("--pick-belief-share", "PICK_BELIEF_SHARE", "the round-two rules"),
+                                    ("--place-belief-share", "PLACE_BELIEF_SHARE", "the shipped defaults")):
+        ap.add_argument(flag, type=_floats, default=[],
+                        help=f"compare {against} against them with guide.{constant} = V, for each V of a "
+                             "comma-separated list")
     args = ap.parse_args()
     from selflearn.runs.stats import mcnemar_exact
 
