@@ -38,6 +38,23 @@ def _click_exceptions() -> tuple[tuple[type[BaseException], ...], ...]:
 
 _USAGE_ERRORS, _EXITS, _ABORTS = _click_exceptions()
 
+
+def _one_line_summaries(group: typer.Typer) -> None:
+    """Each command's line in its group's ``--help`` list: the first paragraph of its docstring with the
+    source's line breaks joined (typer's command panel keeps them, so a wrapped docstring showed as
+    ragged lines), unless the command sets ``short_help`` itself."""
+    import inspect
+
+    for command in group.registered_commands:
+        if command.short_help is None and command.callback is not None:
+            first = (inspect.getdoc(command.callback) or "").split("\n\n")[0]
+            command.short_help = " ".join(first.split()) or None
+    for sub in group.registered_groups:
+        _one_line_summaries(sub.typer_instance)
+
+
+_one_line_summaries(app)
+
 EXIT_USAGE = 2
 EXIT_NONFINITE = 3
 
