@@ -261,3 +261,72 @@ def test_a_job_whose_member_another_driver_leased_waits_then_runs_whole(tmp_path
     assert {r["config"]["x"]: r["result"]["y"] for r in me.rows("g")} == {0: 0, 1: 1, 2: 4}
     assert me.leases() == []
     me.close(), other.close()
+
+
+def test_a_deadline_starts_only_jobs_that_fit_and_lets_the_running_ones_finish(tmp_path):
+    """``deadline``: a job starts only if, by its expected seconds, it ends by then; one already running when
+    the deadline passes finishes and is stored; the held-back jobs run on the next call (no deadline)."""
+    log = tmp_path / "log.txt"
+    configs = [{"x": i, "sleep": 0.4, "log": str(log)} for i in range(4)] + [{"x": 9, "sleep": 0.0, "log": str(log),
+                                                                               "long": True}]
+    expected = {True: 3600.0, False: 0.4}
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), show_progress=False,
+                     deadline=time.time() + 0.6, expected_seconds=lambda c: expected[bool(c.get("long"))])
+        # x=0 fits (0.4 s of 0.6), x=1 would end after the deadline, and so would the hour-long x=9
+        assert (s.ran, s.failed, s.held_back) == (1, 0, 4)
+        assert "held back by the deadline" in str(s)
+        assert [r["config"]["x"] for r in store.rows("g")] == [0]
+        # a job with no estimate starts while the deadline is ahead, and finishes after it
+        s = run_grid(store, "g", configs[1:2], testing_jobs.logged_sleep, LocalExecutor(1), show_progress=False,
+                     deadline=time.time() + 0.1)
+        assert (s.ran, s.held_back) == (1, 0)
+        s = run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(2), show_progress=False,
+                     deadline=time.time() - 1)  # passed: nothing starts
+        assert (s.ran, s.skipped, s.held_back) == (0, 2, 3)
+        s = run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(2), show_progress=False)
+        assert (s.ran, s.skipped, s.held_back) == (3, 2, 0)
+        assert sorted(r["config"]["x"] for r in store.rows("g")) == [0, 1, 2, 3, 9]
+    starts = [line for line in log.read_text().splitlines() if line.startswith("start")]
+    assert sorted(starts) == sorted(f"start {x}" for x in (0, 1, 2, 3, 9))  # each ran once
+
+
+def test_evaluate_max_hours_past_starts_nothing_and_says_to_rerun(tmp_path):
+    """``selflearn evaluate --max-hours H`` with H already spent when the first cell would start (0.36 ms,
+    less than building the grid takes): no cell runs, the store stays empty, and it says what to do."""
+    from tests.clirun import run_cli
+
+    store = tmp_path / "e.sqlite"
+    code, out, err = run_cli(["evaluate", "--grid", "quick", "--workers", "1", "--store", str(store),
+                              "--max-hours", "0.0000001"])
+    assert code == 0, err
+    assert "0 run, 0 failed" in out and "cells not started: they would have ended after --max-hours 1e-07" in out
+    assert "rerun the same command" in out
+    with ResultsStore(store, readonly=True) as s:
+        assert s.count("partA") == 0
+
+
+def test_seconds_of_similar_jobs_is_the_mean_over_other_seeds_of_the_same_config(tmp_path):
+    from selflearn.runs.grid import seconds_of_similar_jobs
+
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        for seed, seconds in ((0, 2.0), (1, 4.0)):
+            store.put("ep", {"planner": "a", "sims": 10, "seed": seed}, {"ok": True}, seconds=seconds)
+        store.put("ep", {"planner": "a", "sims": 20, "seed": 0}, None, error="boom", seconds=99.0)  # failed: not counted
+        store.put("other", {"planner": "a", "sims": 10, "seed": 5}, {"ok": True}, seconds=50.0)  # another kind
+        expected = seconds_of_similar_jobs(store, "ep")
+    assert expected({"planner": "a", "sims": 10, "seed": 7}) == 3.0
+    assert expected({"planner": "a", "sims": 20, "seed": 7}) is None
+    assert expected({"planner": "b", "sims": 10, "seed": 0}) is None
+
+
+def test_plan_max_hours_past_starts_no_episode_and_says_so(tmp_path):
+    from tests.clirun import run_cli
+
+    store = tmp_path / "p.sqlite"
+    code, out, err = run_cli(["plan", "--domain", "lightdark", "--sims", "2", "--episodes", "3", "--store", str(store),
+                              "--max-hours", "0.0000001"])
+    assert code == 0, err
+    assert "0 run now; 3 not started: they would have ended after --max-hours 1e-07" in out
+    code, out, err = run_cli(["plan", "--domain", "lightdark", "--sims", "2", "--episodes", "3", "--store", str(store)])
+    assert code == 0 and "3 run now" in out, err

@@ -173,6 +173,24 @@ def test_the_estimate_of_paper_power_on_the_committed_store_fits_six_hours():
     assert "h of wall time on 2 workers" in G.estimate_text(e)
 
 
+def test_the_deadline_estimates_each_group_as_the_estimate_lists_it():
+    """``evaluate --max-hours``'s per-group estimate (``group_seconds_estimate``) is ``estimate``'s, group by
+    group, on the committed store's selection cells; a protocol with nothing recorded is unknown (None)."""
+    with ResultsStore(STORE, readonly=True) as store:
+        rows = [r for r in store.rows(P.KIND) if int(r["config"].get("seed", 0)) < P.SELECTION_SEEDS]
+    e = G.estimate("paper-power", P.CONFIRM_SEEDS, rows, workers=2)
+    more, _ = G.confirmation_configs("paper-power", P.CONFIRM_SEEDS, rows)
+    seconds = G.group_seconds_estimate("paper-power", rows)
+    listed = sorted(j["seconds"] for j in e["groups"] if j["phase"] == "confirmation")
+    ours = sorted(seconds({"cells": g}) for g in G.confirmation_groups(more))
+    assert not e["pending"] and len(ours) >= 20 and np.allclose(ours, listed)
+    bitflip = [r for r in rows if r["config"]["protocol"] == "bitflip"]
+    only_bitflip = G.group_seconds_estimate("paper-power", bitflip)
+    pendulum = next(g for g in G.confirmation_groups(more) if g[0]["protocol"] == "pendulum")
+    assert only_bitflip({"cells": pendulum}) is None and seconds({"cells": pendulum}) > 0
+    assert 0 < seconds(pendulum[0]) < seconds({"cells": pendulum})  # one cell's config alone (the one-by-one grids)
+
+
 def test_the_goal_pendulum_trains_her_in_a_lockstep_group():
     from selflearn.partA.cells import group_job
 

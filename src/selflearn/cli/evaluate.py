@@ -9,7 +9,7 @@ from typing import Optional
 
 import typer
 
-from selflearn.cli.app import app
+from selflearn.cli.app import app, deadline_from_hours
 from selflearn.core.errors import UserError
 
 
@@ -33,6 +33,11 @@ def evaluate(
     report: Optional[Path] = typer.Option(None, "--report", help="also write the report to this folder afterwards"),
     estimate: bool = typer.Option(False, "--estimate", help="run nothing: list the lockstep groups still to run and "
                                   "their wall time estimated from the per-cell wall times recorded in the store"),
+    max_hours: Optional[float] = typer.Option(None, "--max-hours", help="finish within this many hours from now: "
+                                              "start no cell or lockstep group that, by the wall times the store "
+                                              "records, would end later (the running ones finish and are stored; "
+                                              "rerun the same command to go on). Ctrl-C stops at once instead, "
+                                              "losing the running ones"),
 ) -> None:
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
@@ -49,15 +54,20 @@ def evaluate(
     if grid not in PRESETS:
         raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
     check_limit(PRESETS[grid], limit)
+    deadline = deadline_from_hours(max_hours)
     if estimate:
         _estimate(grid, seeds, store, workers)
         return
     check_store(store)  # every output path refused before any work: the store, then the report folder
     if report is not None:
         check_output_dir(report, "--report folder")
-    summary = run(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store, limit=limit)
+    summary = run(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store, limit=limit,
+                  deadline=deadline)
     print(f"{grid} grid: {summary.total} cells, {summary.skipped} already finished, {summary.ran} run, "
           f"{summary.failed} failed; store {store}")
+    if summary.held_back:
+        print(f"{summary.held_back} cells not started: they would have ended after --max-hours {max_hours:g}; "
+              f"rerun the same command to run them")
     if summary.failed:
         print(f"failed cells are kept with their error; rerun the same command to retry them", file=sys.stderr)
     if report is not None:

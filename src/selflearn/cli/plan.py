@@ -30,7 +30,7 @@ from pathlib import Path
 
 import typer
 
-from selflearn.cli.app import app
+from selflearn.cli.app import app, deadline_from_hours
 from selflearn.core.errors import UserError
 
 
@@ -119,6 +119,9 @@ def plan(
     world: str = typer.Option(None, "--world", help="where executed actions run: mujoco (fetch domains' default), "
                                                     "analytic (the model itself; light-dark's only world), or "
                                                     "module:Class, a world of your own (a real robot)"),
+    max_hours: float = typer.Option(None, "--max-hours", help="finish within this many hours from now: start no "
+                                    "episode that, by the stored times of the same planner and budget, would end "
+                                    "later (running ones finish and are stored; rerun the same command to go on)"),
 ) -> None:
     """Evaluate a planner: success rate, steps, return, planning time (paired seeds, results stored)."""
     from rich.console import Console
@@ -131,6 +134,7 @@ def plan(
     from selflearn.core.fileio import check_output_dir
 
     budgets = parse_sims(sims)
+    deadline = deadline_from_hours(max_hours)
     if plot is not None:
         check_output_dir(plot, "--plot")
     params = P.parse_params(P.domain_defaults(domain, planner) + list(param) + (["first_step_hint=1"] if hint else []))
@@ -138,7 +142,7 @@ def plan(
                              None if model is None else str(model), particles, world)
     executor = make_executor(workers, ray_address)
     with ResultsStore(store or P.DEFAULT_STORE) as st:
-        summary = P.evaluate(st, configs, executor)
+        summary = P.evaluate(st, configs, executor, deadline=deadline)
         rows = P.summarise(st, configs)
         endings = outcomes_section(st, configs, domain)          # fetching domains: how episodes ended
         traj_config = next(c for c in configs if c["params"]["sims"] == budgets[-1])
@@ -146,7 +150,9 @@ def plan(
     failed = summary.failed
     console = Console(stderr=as_json, soft_wrap=True)
     console.print(f"results store {st.path}: {summary.skipped} of {summary.total} episode(s) reused from earlier runs, "
-                  f"{summary.ran} run now" + (f", {summary.elsewhere} by another process" if summary.elsewhere else ""),
+                  f"{summary.ran} run now" + (f", {summary.elsewhere} by another process" if summary.elsewhere else "")
+                  + (f"; {summary.held_back} not started: they would have ended after --max-hours {max_hours:g} "
+                     f"(rerun the same command to run them)" if summary.held_back else ""),
                   markup=False, highlight=False)
     console.print(P.format_table(rows))
     if endings:

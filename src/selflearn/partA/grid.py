@@ -48,12 +48,15 @@ def check_limit(p: Preset, limit: int | None) -> None:
 
 
 def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray_address: str | None = None,
-             store_path: str | Path = DEFAULT_STORE, show_progress: bool | None = None, limit: int | None = None):
+             store_path: str | Path = DEFAULT_STORE, show_progress: bool | None = None, limit: int | None = None,
+             deadline: float | None = None):
     """Run a preset's grid into the store (skipping finished cells); returns the ``GridSummary`` (counts
     of cells). ``limit`` runs only the first cells of a grid whose cells run one by one. A ``confirm``
-    preset runs its selection cells, then its confirmation cells (module docstring)."""
+    preset runs its selection cells, then its confirmation cells (module docstring). ``deadline`` (a
+    ``time.time()`` instant): start no cell or lockstep group that, by the wall times the store records,
+    would end after it (``run_grid``); the running ones finish."""
     from selflearn.runs.executor import make_executor
-    from selflearn.runs.grid import GridSummary, run_grid
+    from selflearn.runs.grid import run_grid
     from selflearn.runs.store import ResultsStore
 
     p = preset(grid)
@@ -66,17 +69,21 @@ def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray
     executor = make_executor(workers, ray_address)
     try:
         with ResultsStore(store_path) as store:
+            expected = None
+            if deadline is not None:
+                expected = group_seconds_estimate(p, store.rows(KIND))
             summary = run_grid(store, KIND, jobs, fn, executor, description=f"part A {p.name} grid",
-                               show_progress=show_progress, members=members)
+                               show_progress=show_progress, members=members, deadline=deadline,
+                               expected_seconds=expected)
             if not p.confirm:
                 return summary
-            more, _ = confirmation_configs(p, seeds, store.rows(KIND))
+            rows = store.rows(KIND)
+            more, _ = confirmation_configs(p, seeds, rows)
             second = run_grid(store, KIND, [{"cells": g} for g in confirmation_groups(more)], group_job, executor,
                               description=f"part A {p.name} grid, confirmation seeds", show_progress=show_progress,
-                              members=group_members)
-            return GridSummary(summary.total + second.total, summary.skipped + second.skipped,
-                               summary.ran + second.ran, summary.failed + second.failed,
-                               summary.elsewhere + second.elsewhere)
+                              members=group_members, deadline=deadline,
+                              expected_seconds=None if deadline is None else group_seconds_estimate(p, rows))
+            return summary + second
     finally:
         close = getattr(executor, "close", None)
         if close:
@@ -238,13 +245,7 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
 
     p = preset(p)
     done = {r["key"] for r in rows}
-    known = _cell_seconds(rows)
-    factors: dict[tuple, list[float]] = {}
-    for r in rows:
-        c = r["config"]
-        if c.get("protocol") == "bitflip" and p.confirm_max_n:
-            factors.setdefault(_setting(c), []).append(
-                extension_factor(r["result"], p.confirm_max_n, int(c["attempts"]), int(c["episodes"]), int(c["flips"])))
+    known, factors = _cell_seconds(rows), _extension_factors(p, rows)
     first = grid_configs(p, seeds)
     jobs = [("selection", g) for g in groups(first)]
     pending: list[tuple] = []
@@ -266,14 +267,7 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
         todo = [c for c in g if config_key(c) not in done]
         if not todo:
             continue
-        seconds = 0.0
-        for c in todo:
-            sec, how = _analogue(_setting(c), known)
-            if how:
-                notes.add(f"{_setting(c)[:5]}: {how}")
-            if phase == "confirmation" and c["protocol"] == "bitflip":
-                sec *= float(np.mean(factors.get(_setting(c), [1.0])))
-            seconds += sec
+        seconds = _group_seconds(todo, phase == "confirmation", known, factors, notes)
         c = todo[0]
         label = f"timing, seed {c['seed']}" if c["protocol"] == "timing" else (
             f"{c['protocol']}, {c.get('method', c.get('name', ''))}, {c.get('memory', '')}"
@@ -286,6 +280,52 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
     total = sum(j["seconds"] for j in listed)
     return dict(grid=p.name, seeds=seeds, workers=workers, groups=listed, cells=sum(j["cells"] for j in listed),
                 group_hours=total / 3600, hours=max(loads) / 3600, pending=pending, notes=sorted(notes))
+
+
+def _extension_factors(p: Preset, rows: Sequence[dict[str, Any]]) -> dict[tuple, list[float]]:
+    """Per bit-flip setting, its recorded runs' ``extension_factor`` to the preset's ``confirm_max_n``."""
+    factors: dict[tuple, list[float]] = {}
+    for r in rows:
+        c = r["config"]
+        if c.get("protocol") == "bitflip" and p.confirm_max_n:
+            factors.setdefault(_setting(c), []).append(
+                extension_factor(r["result"], p.confirm_max_n, int(c["attempts"]), int(c["episodes"]), int(c["flips"])))
+    return factors
+
+
+def _group_seconds(todo: Sequence[dict[str, Any]], confirmation: bool, known: dict[tuple, list[float]],
+                   factors: dict[tuple, list[float]], notes: set[str] | None = None) -> float:
+    """A lockstep group's estimated wall seconds: its cells' recorded seconds per cell (``_analogue``) added
+    up, a bit-flip confirmation cell's scaled by its setting's mean extension factor."""
+    seconds = 0.0
+    for c in todo:
+        sec, how = _analogue(_setting(c), known)
+        if how and notes is not None:
+            notes.add(f"{_setting(c)[:5]}: {how}")
+        if confirmation and c["protocol"] == "bitflip":
+            sec *= float(np.mean(factors.get(_setting(c), [1.0])))
+        seconds += sec
+    return seconds
+
+
+def group_seconds_estimate(p: str | Preset, rows: Sequence[dict[str, Any]]):
+    """A function of a lockstep group job (``{"cells": [...]}``) or of one cell's config to its estimated wall
+    seconds from the store's ``rows`` (as ``estimate``; None where the store records no cell of the group's protocols yet),
+    for ``evaluate``'s deadline."""
+    p = preset(p)
+    known, factors = _cell_seconds(rows), _extension_factors(p, rows)
+
+    recorded = {k[0] for k in known}
+
+    def seconds(job: dict[str, Any]) -> float | None:
+        cells = job["cells"] if "cells" in job else [job]
+        if any(_setting(c)[0] not in recorded for c in cells):  # no cell of its protocol has run yet
+            return None
+        confirmation = any(c.get("seed", 0) >= SELECTION_SEEDS and c.get("protocol") in ("bitflip", "pendulum")
+                           for c in cells)
+        return _group_seconds(cells, confirmation, known, factors)
+
+    return seconds
 
 
 def estimate_text(e: dict[str, Any]) -> str:

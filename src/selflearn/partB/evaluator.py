@@ -419,14 +419,16 @@ def adopt_earlier_keys(store: ResultsStore, configs: Sequence[dict[str, Any]]) -
 
 
 def evaluate(store: ResultsStore, configs: Sequence[dict[str, Any]], executor: Any, show_progress: bool | None = None,
-             description: str = "planning episodes"):
+             description: str = "planning episodes", deadline: float | None = None):
     """Run the episode configs (skipping those already stored, under their key or their model's earlier
-    one: ``adopt_earlier_keys``) -> GridSummary."""
-    from selflearn.runs.grid import run_grid
+    one: ``adopt_earlier_keys``) -> GridSummary. ``deadline`` (a ``time.time()`` instant): start no episode
+    that, by the mean stored seconds of the same planner and budget on other seeds, would end after it."""
+    from selflearn.runs.grid import run_grid, seconds_of_similar_jobs
 
     adopt_earlier_keys(store, configs)
+    expected = seconds_of_similar_jobs(store, KIND) if deadline is not None else None
     return run_grid(store, KIND, configs, plan_episode_job, _WithModelDirs(executor), description=description,
-                    show_progress=show_progress)
+                    show_progress=show_progress, deadline=deadline, expected_seconds=expected)
 
 
 # ---- summaries --------------------------------------------------------------------------------------

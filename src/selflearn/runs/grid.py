@@ -9,6 +9,13 @@ Several drivers may run overlapping grids on one store at once. Each job is leas
 before it starts (:meth:`ResultsStore.try_lease`, renewed by a :class:`LeaseKeeper` thread while this
 driver lives); a job leased by another live driver is skipped, and once this driver has run everything
 else it waits for those jobs' rows, saying so. A job whose lease expired or whose owner died is run here.
+
+With a ``deadline`` (a wall-clock instant, ``time.time()`` seconds) a job starts only if it would end by
+then: before the executor takes the next job, the job is held back when the deadline has passed or when
+``expected_seconds(job)`` (the caller's estimate, None for unknown) says it would end after it. The jobs
+already running finish and are stored; the held-back ones are counted in the summary (``held_back``) and
+run on the next call. So a batch scheduler's time limit or the end of a working session stops a grid
+without losing a running job, which Ctrl-C or SIGTERM would lose.
 """
 
 from __future__ import annotations
@@ -38,19 +45,27 @@ class GridSummary:
     ran: int
     failed: int
     elsewhere: int = 0  # jobs another driver on the same store finished while this one ran
+    held_back: int = 0  # rows of the jobs not started because they would have ended after the deadline
 
     def __str__(self) -> str:
         text = f"{self.total} jobs: {self.skipped} already finished, {self.ran} ran, {self.failed} failed"
-        return text + (f", {self.elsewhere} finished by another process" if self.elsewhere else "")
+        text += f", {self.elsewhere} finished by another process" if self.elsewhere else ""
+        return text + (f", {self.held_back} held back by the deadline" if self.held_back else "")
+
+    def __add__(self, other: "GridSummary") -> "GridSummary":
+        return GridSummary(*(getattr(self, f) + getattr(other, f) for f in
+                             ("total", "skipped", "ran", "failed", "elsewhere", "held_back")))
 
 
 def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], fn: Job,
              executor: LocalExecutor | RayExecutor, description: str = "jobs", show_progress: bool | None = None,
              lease_seconds: float = LEASE_SECONDS, wait_poll_s: float = WAIT_POLL_S,
-             members: Members | None = None) -> GridSummary:
+             members: Members | None = None, deadline: float | None = None,
+             expected_seconds: Callable[[dict[str, Any]], float | None] | None = None) -> GridSummary:
     """Run the configs not yet stored with status ok; see the module docstring. ``show_progress=False``
     prints nothing; None or True print progress (a bar on a terminal, plain lines otherwise). With
-    ``members`` each config is a job of several stored rows (module docstring)."""
+    ``members`` each config is a job of several stored rows; with ``deadline`` (and ``expected_seconds``)
+    no job starts that would end after it (module docstring)."""
     finished = store.finished_keys(kind)
     unique: dict[str, dict[str, Any]] = {}
     for c in configs:
@@ -62,6 +77,7 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
     to_run = sum(len(rows_of[k]) for k in todo)
     skipped = total - to_run
     counts = {"ran": 0, "failed": 0, "elsewhere": 0}
+    held: set[str] = set()  # jobs held back by the deadline
     busy: dict[str, LeaseHolder] = {}  # job key -> the other driver computing it
     enabled = show_progress is not False and bool(todo)
     workers = getattr(executor, "workers", None) or getattr(executor, "max_in_flight", 1)
@@ -69,6 +85,9 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
     def leased(keys: list[str]) -> Iterator[dict[str, Any]]:
         """The jobs of ``keys`` this driver may run now, leased one by one as the executor takes them."""
         for k in keys:
+            if deadline is not None and not _fits(todo[k], deadline, expected_seconds):
+                held.add(k)
+                continue
             taken, holder, reclaimed, stored = [], None, False, 0
             for m in rows_of[k]:
                 answer = store.try_lease(kind, m, lease_seconds)
@@ -114,7 +133,7 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
         try:
             run(list(todo))
             announced = False
-            while busy:
+            while busy and not (deadline is not None and time.time() >= deadline):
                 waiting = list(busy)
                 busy.clear()
                 run(waiting)  # finished ones are counted, still-leased ones go back to ``busy``, dead ones run here
@@ -126,13 +145,46 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
                 if busy:
                     time.sleep(wait_poll_s)
                     bar.update(info=_info(counts) + f", waiting for {len(busy)} elsewhere")  # a plain line now and then
+            held.update(busy)  # the deadline came while other drivers still computed these
+            if held:
+                bar.print(f"{description}: {len(held)} job(s) not run here: they would have ended after the "
+                          f"deadline; rerun the same command to run them")
         finally:
             try:
                 store.release_leases()  # Ctrl-C or an error: nothing of ours stays leased
             except sqlite3.Error:  # the store failed (full disk): the leases expire by themselves
                 pass
     return GridSummary(total=total, skipped=skipped, ran=counts["ran"], failed=counts["failed"],
-                       elsewhere=counts["elsewhere"])
+                       elsewhere=counts["elsewhere"], held_back=sum(len(rows_of[k]) for k in held))
+
+
+def seconds_of_similar_jobs(store: ResultsStore, kind: str, ignore: Sequence[str] = ("seed",)
+                            ) -> Callable[[dict[str, Any]], float | None]:
+    """A job's expected seconds for ``run_grid``'s deadline: the mean stored seconds of the finished jobs of
+    ``kind`` whose config equals the job's but for the fields ``ignore`` (the same planner and budget on
+    other episode seeds); None when none is stored."""
+    import json
+
+    def same(config: dict[str, Any]) -> str:
+        return json.dumps({k: v for k, v in config.items() if k not in ignore}, sort_keys=True, default=str)
+
+    seconds: dict[str, list[float]] = {}
+    for r in store.rows(kind):
+        if r.get("seconds") is not None:
+            seconds.setdefault(same(r["config"]), []).append(float(r["seconds"]))
+    means = {k: sum(v) / len(v) for k, v in seconds.items()}
+    return lambda config: means.get(same(config))
+
+
+def _fits(job: dict[str, Any], deadline: float, expected_seconds: Callable[[dict[str, Any]], float | None] | None
+          ) -> bool:
+    """Whether ``job``, started now, ends by ``deadline``: now is before it and, where the estimate knows the
+    job, now plus its expected seconds is too."""
+    now = time.time()
+    if now >= deadline:
+        return False
+    expected = expected_seconds(job) if expected_seconds is not None else None
+    return expected is None or now + expected <= deadline
 
 
 def _rows(outcome: JobOutcome, members: Members) -> list[tuple[dict[str, Any], dict[str, Any] | None, str | None, float]]:
