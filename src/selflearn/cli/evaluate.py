@@ -98,8 +98,8 @@ def report_command(
     seeds: Optional[int] = typer.Option(None, "--seeds", help="with --grid: the seeds the grid ran with (default 1)"),
     note: Optional[str] = typer.Option(None, "--note", help="a paragraph to put under the title (e.g. the evaluate "
                                        "command and the machine that produced the store)"),
-    package_data: bool = typer.Option(False, "--package-data", help="with --grid paper-faithful: also write the "
-                                      "measured lookup table into the package (selflearn/data/lookup_table.json, "
+    package_data: bool = typer.Option(False, "--package-data", help="with a lockstep --grid (paper-faithful, "
+                                      "paper-power): also write the measured lookup table into the package (selflearn/data/lookup_table.json, "
                                       "what selflearn auto reads)"),
 ) -> None:
     """Write the Part A report: the lookup table (paper Table 1) computed from the store beside the paper's,
@@ -134,7 +134,8 @@ def _write(store: Path, out: Path, command: str, figures: bool = True, grid: str
         print(f"report written to {path}")
         return
     if package_data:
-        raise UserError("--package-data needs --grid paper-faithful (the lookup table that ships is that grid's)")
+        raise UserError("--package-data needs a lockstep --grid (paper-faithful or paper-power): the lookup table "
+                        "that ships is one of theirs")
     keys = None
     if grid is not None:
         if grid not in PRESETS:
