@@ -3,24 +3,28 @@
 ``with progress("grid", total=54) as bar: bar.advance(1, info="failed 0")``. On a terminal (stderr is a
 TTY) it draws a rich bar with elapsed time and ETA; otherwise it prints one plain line
 ``grid: 12/54 (22%) elapsed 0:01:10 eta 0:04:05 failed 0`` at most every ``every_s`` seconds (and at
-the end), so a run under a scheduler or ``nohup`` still says how far it is. ``enabled=False`` prints
-nothing at all.
+the end), so a run under a scheduler or ``nohup`` still says how far it is. While nothing finishes (a
+lockstep group of the paper grid runs for up to an hour), the same line comes again every
+``heartbeat_s`` seconds, so a quiet log still shows that the run is alive and for how long it has run.
+``enabled=False`` prints nothing at all.
 """
 
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from contextlib import contextmanager
 from datetime import timedelta
 from typing import Iterator, TextIO
 
 PLAIN_EVERY_S = 30.0  # seconds between plain progress lines when stderr is not a terminal
+HEARTBEAT_S = 300.0  # a plain line at least this often while nothing finishes
 
 
 class _Bar:
     def __init__(self, description: str, total: int, completed: int, enabled: bool, every_s: float,
-                 stream: TextIO, tty: bool):
+                 stream: TextIO, tty: bool, heartbeat_s: float = HEARTBEAT_S):
         self.description, self.total, self.completed = description, total, completed
         self.info = ""
         self.enabled, self.every_s, self.stream, self.tty = enabled, every_s, stream, tty
@@ -29,6 +33,17 @@ class _Bar:
         self._last_line = self._start
         self._rich = None
         self._task = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._heart = None
+        if enabled and not tty and heartbeat_s > 0:
+            def beat() -> None:
+                while not self._stop.wait(min(heartbeat_s, 5.0)):
+                    if time.monotonic() - self._last_line >= heartbeat_s:
+                        self._plain_line()
+
+            self._heart = threading.Thread(target=beat, name="progress-heartbeat", daemon=True)
+            self._heart.start()
         if enabled and tty:
             from rich.console import Console
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
@@ -73,6 +88,10 @@ class _Bar:
         return elapsed / done * max(self.total - self.completed, 0)
 
     def _plain_line(self) -> None:
+        with self._lock:
+            self._write_plain_line()
+
+    def _write_plain_line(self) -> None:
         self._last_line = time.monotonic()
         elapsed = timedelta(seconds=int(self._last_line - self._start))
         eta = self.eta_seconds()
@@ -84,6 +103,9 @@ class _Bar:
         print(line, file=self.stream, flush=True)
 
     def close(self) -> None:
+        if self._heart is not None:
+            self._stop.set()
+            self._heart.join()
         if not self.enabled:
             return
         if self._rich is not None:
@@ -94,15 +116,16 @@ class _Bar:
 
 @contextmanager
 def progress(description: str, total: int, *, completed: int = 0, enabled: bool = True,
-             every_s: float = PLAIN_EVERY_S, stream: TextIO | None = None) -> Iterator[_Bar]:
+             every_s: float = PLAIN_EVERY_S, stream: TextIO | None = None,
+             heartbeat_s: float = HEARTBEAT_S) -> Iterator[_Bar]:
     """A progress bar (terminal) or periodic plain lines (log) on stderr; see the module docstring."""
     stream = stream if stream is not None else sys.stderr
     tty = bool(getattr(stream, "isatty", lambda: False)())
-    bar = _Bar(description, int(total), int(completed), enabled, every_s, stream, tty)
+    bar = _Bar(description, int(total), int(completed), enabled, every_s, stream, tty, heartbeat_s)
     try:
         yield bar
     finally:
         bar.close()
 
 
-__all__ = ["PLAIN_EVERY_S", "progress"]
+__all__ = ["HEARTBEAT_S", "PLAIN_EVERY_S", "progress"]
