@@ -80,6 +80,17 @@ def test_each_verdict_is_reachable_through_the_report(tmp_path):
     assert wn["winner"]["memory"] == "EXPR" and wn["verdict"] == "within noise" and wn["within_noise"]
 
 
+def test_the_seeds_paragraph_says_how_many_confirmation_seeds_each_winner_has(tmp_path):
+    from selflearn.partA.paper_report import seeds_paragraph
+
+    _, done = verdict_via_report(tmp_path / "a", {("ddqn", "pprop", None): [12] * SEEDS, ("ddqn", "expr", None): [8] * SEEDS})
+    assert "10 confirmation seeds per winner; the smallest exact sign-flip p with 10 seeds is 0.002" in seeds_paragraph(done)
+    won = next(e for e in done["table"] if e["winner"] is not None)
+    doc = dict(done, table=[dict(won, confirmation_seeds=4), won])  # a second winner still being filled
+    text = seeds_paragraph(doc)
+    assert "from 4 to 10 (the store is not finished: 1 of 2 winners have 10)" in text and "p with 4 seeds is 0.12" in text
+
+
 def test_three_seeds_can_only_agree_or_be_within_noise(tmp_path):
     entry, doc = verdict_via_report(tmp_path, {("ddqn", "expr", None): [20, 21, 22], ("ddqn", "pprop", None): [1, 2, 3]})
     assert entry["verdict"] == "within noise" and entry["difference"]["sample"] == "selection"

@@ -91,8 +91,14 @@ def seeds_paragraph(doc: dict[str, Any]) -> str:
                        f"A verdict needs at least {need} seeds ({min_attainable_p(need):.3g}), 7 with Holm over a "
                        f"cell's two comparisons ({min_attainable_p(7):.3g} x 2); `--grid paper-power --seeds 13` "
                        f"adds 10 confirmation seeds ({min_attainable_p(10):.2g}).")
-    return text + (f"Confirmation seeds per winner: {min(conf)}-{max(conf)}; the smallest exact sign-flip p with "
-                   f"{min(conf)} seeds is {min_attainable_p(min(conf)):.2g}.")
+    least, most = min(conf), max(conf)
+    if least == most:
+        return text + (f"{most} confirmation seeds per winner; the smallest exact sign-flip p with {most} seeds is "
+                       f"{min_attainable_p(most):.2g}.")
+    full = sum(n == most for n in conf)
+    return text + (f"Confirmation seeds per winner: from {least} to {most} (the store is not finished: {full} of "
+                   f"{len(conf)} winners have {most}); the smallest exact sign-flip p with {least} seeds is "
+                   f"{min_attainable_p(least):.2g}.")
 
 
 def paper_keys(p: Any) -> set[str]:
