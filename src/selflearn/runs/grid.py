@@ -146,9 +146,6 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
                     time.sleep(wait_poll_s)
                     bar.update(info=_info(counts) + f", waiting for {len(busy)} elsewhere")  # a plain line now and then
             held.update(busy)  # the deadline came while other drivers still computed these
-            if held:
-                bar.print(f"{description}: {len(held)} job(s) not run here: they would have ended after the "
-                          f"deadline; rerun the same command to run them")
         finally:
             try:
                 store.release_leases()  # Ctrl-C or an error: nothing of ours stays leased
