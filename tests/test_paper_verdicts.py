@@ -202,6 +202,33 @@ def test_the_deadline_estimates_each_group_as_the_estimate_lists_it():
     assert 0 < seconds(pendulum[0]) < seconds({"cells": pendulum})  # one cell's config alone (the one-by-one grids)
 
 
+def test_finished_confirmation_groups_scale_the_estimate_of_the_rest(tmp_path):
+    """``confirmation_scale``: a finished confirmation group that ran twice its prediction from the selection
+    cells scales every confirmation group of its protocol by 2 (the other protocol too, having none of its
+    own), in ``estimate``, in ``--max-hours``' per-group figure and in the printed estimate."""
+    with ResultsStore(STORE, readonly=True) as store:
+        rows = [r for r in store.rows(P.KIND) if int(r["config"].get("seed", 0)) < P.SELECTION_SEEDS]
+    assert G.confirmation_scale("paper-power", rows)["all"] == (1.0, 0)
+    more, _ = G.confirmation_configs("paper-power", P.CONFIRM_SEEDS, rows)
+    groups = G.confirmation_groups(more)
+    before = G.group_seconds_estimate("paper-power", rows)
+    done, rest = groups[0], groups[1:]
+    wall = 2.0 * before({"cells": done})
+    finished = [dict(key=config_key(c), config=c, result=dict(bit_result(5), group_wall_seconds=wall,
+                                                              lockstep_cells=len(done)), seconds=wall / len(done))
+                for c in done]
+    scales = G.confirmation_scale("paper-power", rows + finished)
+    other = "pendulum" if done[0]["protocol"] == "bitflip" else "bitflip"
+    assert scales[done[0]["protocol"]] == pytest.approx((2.0, 1)) and scales[other] == pytest.approx((2.0, 1))
+    after = G.group_seconds_estimate("paper-power", rows + finished)
+    for g in rest[:5]:
+        assert after({"cells": g}) == pytest.approx(2.0 * before({"cells": g}))
+    e = G.estimate("paper-power", P.CONFIRM_SEEDS, rows + finished, workers=2)
+    listed = sorted(j["seconds"] for j in e["groups"] if j["phase"] == "confirmation")
+    assert np.allclose(listed, sorted(2.0 * before({"cells": g}) for g in rest))
+    assert f"{done[0]['protocol']} x2.00 (1 group)" in G.estimate_text(e)
+
+
 def test_the_goal_pendulum_trains_her_in_a_lockstep_group():
     from selflearn.partA.cells import group_job
 

@@ -239,13 +239,16 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
     times recorded in the store (``_cell_seconds``): per lockstep group its cells' seconds added up, the
     bit-flip confirmation cells of settings whose selection runs reached max n 30 scaled by their
     ``extension_factor`` (mean over the setting's recorded runs), a pending candidate's confirmation cells
-    at the costliest of its settings. Hours: the groups packed on ``workers`` workers, longest first
-    (a lockstep group runs on one worker). Recorded times are those of the loads the store ran under."""
+    at the costliest of its settings; once confirmation groups have finished, every confirmation group's
+    figure times ``confirmation_scale`` (how far the finished ones ran past theirs). Hours: the groups
+    packed on ``workers`` workers, longest first (a lockstep group runs on one worker). Recorded times are
+    those of the loads the store ran under."""
     from selflearn.runs.store import config_key
 
     p = preset(p)
     done = {r["key"] for r in rows}
     known, factors = _cell_seconds(rows), _extension_factors(p, rows)
+    scales = confirmation_scale(p, rows)
     first = grid_configs(p, seeds)
     jobs = [("selection", g) for g in groups(first)]
     pending: list[tuple] = []
@@ -268,6 +271,8 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
         if not todo:
             continue
         seconds = _group_seconds(todo, phase == "confirmation", known, factors, notes)
+        if phase == "confirmation":
+            seconds *= scales[todo[0]["protocol"]][0]
         c = todo[0]
         label = f"timing, seed {c['seed']}" if c["protocol"] == "timing" else (
             f"{c['protocol']}, {c.get('method', c.get('name', ''))}, {c.get('memory', '')}"
@@ -279,6 +284,7 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
         loads[loads.index(min(loads))] += j["seconds"]
     total = sum(j["seconds"] for j in listed)
     return dict(grid=p.name, seeds=seeds, workers=workers, groups=listed, cells=sum(j["cells"] for j in listed),
+                confirmation_scale=scales,
                 group_hours=total / 3600, hours=max(loads) / 3600, pending=pending, notes=sorted(notes))
 
 
@@ -308,22 +314,58 @@ def _group_seconds(todo: Sequence[dict[str, Any]], confirmation: bool, known: di
     return seconds
 
 
+def _is_confirmation(c: dict[str, Any]) -> bool:
+    return c.get("seed", 0) >= SELECTION_SEEDS and c.get("protocol") in ("bitflip", "pendulum")
+
+
+def confirmation_scale(p: str | Preset, rows: Sequence[dict[str, Any]]) -> dict[str, tuple[float, int]]:
+    """How far the finished confirmation groups ran past their prediction, per protocol (bit-flip,
+    pendulum): the median over them of the group's measured wall time over what ``_group_seconds``
+    predicts for it from the selection cells alone, and how many groups it is taken over; a protocol with
+    none finished takes the median over all (``"all"``; (1, 0) before any group has finished). A
+    confirmation group of 10 seeds runs until its slowest seed's curriculum ends, which the per-cell share
+    of a 3-seed selection group does not see, so that prediction runs low (measured 1.2-3.5x for
+    bit-flip on the paper-power grid)."""
+    p = preset(p)
+    selection = [r for r in rows if not _is_confirmation(r["config"])]
+    known, factors = _cell_seconds(selection), _extension_factors(p, selection)
+    groups: dict[tuple[float, int], list[dict[str, Any]]] = {}
+    for r in rows:
+        res = r.get("result") or {}
+        if _is_confirmation(r["config"]) and res.get("group_wall_seconds") is not None and res.get("lockstep_cells"):
+            # a lockstep group's clock is the same float in each of its members: it names the group
+            groups.setdefault((float(res["group_wall_seconds"]), int(res["lockstep_cells"])), []).append(r["config"])
+    ratios: dict[str, list[float]] = {}
+    for (wall, size), cells in groups.items():
+        if len(cells) != size or not all(_setting(c) in known for c in cells):
+            continue
+        predicted = _group_seconds(cells, True, known, factors)
+        if predicted > 0:
+            ratios.setdefault(cells[0]["protocol"], []).append(wall / predicted)
+    every = [x for xs in ratios.values() for x in xs]
+    out = {"all": (float(np.median(every)), len(every)) if every else (1.0, 0)}
+    for protocol in ("bitflip", "pendulum"):
+        xs = ratios.get(protocol)
+        out[protocol] = (float(np.median(xs)), len(xs)) if xs else out["all"]
+    return out
+
+
 def group_seconds_estimate(p: str | Preset, rows: Sequence[dict[str, Any]]):
     """A function of a lockstep group job (``{"cells": [...]}``) or of one cell's config to its estimated wall
     seconds from the store's ``rows`` (as ``estimate``; None where the store records no cell of the group's protocols yet),
     for ``evaluate``'s deadline."""
     p = preset(p)
     known, factors = _cell_seconds(rows), _extension_factors(p, rows)
-
+    scales = confirmation_scale(p, rows)
     recorded = {k[0] for k in known}
 
     def seconds(job: dict[str, Any]) -> float | None:
         cells = job["cells"] if "cells" in job else [job]
         if any(_setting(c)[0] not in recorded for c in cells):  # no cell of its protocol has run yet
             return None
-        confirmation = any(c.get("seed", 0) >= SELECTION_SEEDS and c.get("protocol") in ("bitflip", "pendulum")
-                           for c in cells)
-        return _group_seconds(cells, confirmation, known, factors)
+        confirmation = any(_is_confirmation(c) for c in cells)
+        scale = scales[cells[0]["protocol"]][0] if confirmation else 1.0
+        return _group_seconds(cells, confirmation, known, factors) * scale
 
     return seconds
 
@@ -336,6 +378,12 @@ def estimate_text(e: dict[str, Any]) -> str:
         lines.append(f"{j['phase']:<13} {j['cells']:>5} {j['seconds']:>7.0f}  {j['group']}")
     lines += ["", f"estimate: {e['group_hours']:.2f} group-hours; {e['hours']:.2f} h of wall time on {e['workers']} "
               f"workers (the groups packed longest first), at the per-cell wall times recorded in the store"]
+    scales = e.get("confirmation_scale") or {}
+    if scales.get("all", (1.0, 0))[1]:
+        lines.append("confirmation groups scaled by how far the finished ones ran past their prediction from the "
+                     "selection cells (the median of measured over predicted wall time): " + "; ".join(
+                         f"{protocol} x{x:.2f} ({n} group{'' if n == 1 else 's'})" for protocol, (x, n) in scales.items()
+                         if protocol != "all"))
     if e["pending"]:
         lines.append(f"{len(e['pending'])} candidates not chosen yet (selection cells to run first), estimated at "
                      f"their costliest setting: " + "; ".join("/".join(str(x) for x in c) for c in e["pending"]))
