@@ -173,13 +173,15 @@ def test_paper_power_builds_on_the_faithful_cells_and_confirms_at_the_chosen_set
     assert all(len(g) <= P.MAX_GROUP for g in G.confirmation_groups(again))
 
 
-def test_the_estimate_of_paper_power_on_the_committed_store_fits_six_hours():
+def test_the_estimate_of_paper_power_from_the_committed_selection_cells():
     """From the selection seeds' cells of the committed store (what the power run starts from, however
-    far the committed store has gone since): the whole confirmation fits six hours on two workers."""
+    far the committed store has gone since): every group of both phases listed, hours on two workers in
+    a sane range. (Its 3-6 h ran low: the finished confirmation groups took 1.2-3.5x their prediction,
+    which ``confirmation_scale`` now feeds back.)"""
     with ResultsStore(STORE, readonly=True) as store:
         rows = [r for r in store.rows(P.KIND) if int(r["config"].get("seed", 0)) < P.SELECTION_SEEDS]
     e = G.estimate("paper-power", P.CONFIRM_SEEDS, rows, workers=2)
-    assert e["cells"] > 500 and 3.0 < e["hours"] <= 6.0, e["hours"]
+    assert e["cells"] > 500 and 3.0 < e["hours"] <= 12.0, e["hours"]
     assert {j["phase"] for j in e["groups"]} == {"selection", "confirmation"}
     assert "h of wall time on 2 workers" in G.estimate_text(e)
 
