@@ -28,9 +28,9 @@ the runs in flight and ``--workers N`` runs N at once. The table is printed from
 
     python benchmarks/auto.py --quick                 # a few minutes: every env and side at 2000 steps, 2 seeds,
                                                       # race 1; checks the plumbing and prints the full run's hours
-    python benchmarks/auto.py --seeds 5 --workers 4   # the full suite (the hours --quick printed)
+    python benchmarks/auto.py --seeds 6 --workers 4   # the full suite (the hours --quick printed)
     python benchmarks/auto.py --table-only            # the table from the store, nothing run
-    python benchmarks/auto.py --sides auto --race-fraction 0.5 --seeds 5   # the race's share, measured against 0.3
+    python benchmarks/auto.py --sides auto --race-fraction 0.5 --seeds 6   # the race's share, measured against 0.3
 
 ``--quick`` writes to its own store (``results/bench-auto-quick``) and estimates the full run from the
 seconds per env step it measured for every (env, side), times 1.3 for the race's greedy tests (rung
@@ -130,7 +130,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--envs", default=",".join(SUITE), help=f"comma-separated, of {', '.join(SUITE)}")
     p.add_argument("--sides", default=",".join(MAIN_SIDES), help=f"of {', '.join(MAIN_SIDES + ABLATIONS)}")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=int, default=6, help="paired seeds per env and side (6 at least: with 5 the "
+                   "exact sign-flip p is never below 0.05, so no verdict but 'within noise' could be printed)")
     p.add_argument("--race", type=int, default=3)
     p.add_argument("--race-fraction", type=float, default=None,
                    help="the race's share of the budget (default: selflearn's, 0.3): to measure that choice")
@@ -142,7 +143,7 @@ def main() -> None:
     args = p.parse_args()
     if args.quick:
         args.budget = args.budget or QUICK_BUDGET
-        args.seeds = 2 if args.seeds == 5 else args.seeds
+        args.seeds = 2 if args.seeds == 6 else args.seeds
         args.race = 1 if args.race == 3 else args.race
     out = args.out or Path("results") / ("bench-auto-quick" if args.quick else "bench-auto")
     envs = [e.strip() for e in args.envs.split(",") if e.strip()]
@@ -232,6 +233,11 @@ def summarise(rows: dict, envs: list[str], sides: list[str], seeds: list[int], b
         winners = "; ".join(sorted({r.get("winner", "") for r in per.get("auto", {}).values()})) or "-"
         lines.append(f"| {env} ({budget_of[env]}) | {what} | " + " | ".join(cells) + " | " + " | ".join(diffs)
                      + f" | {walls} | {winners} |")
+    from selflearn.runs.stats import min_attainable_p
+
+    if len(seeds) and min_attainable_p(len(seeds)) >= 0.05:
+        lines.append(f"\nwith {len(seeds)} seeds the exact sign-flip p is never below {min_attainable_p(len(seeds)):.3g}: "
+                     f"no difference can be 'supported' or 'contradicted', so target 2 cannot fail; use --seeds 6 or more")
     if target["vs sb3"]:
         ahead = [e for e, ok in target["vs sb3"] if ok]
         worse = [e for e, bad in target["worse than sb3"] if bad]
@@ -258,10 +264,10 @@ def estimate(rows: dict, envs: list[str], sides: list[str], seeds: list[int], bu
                 continue
             per_step = float(np.mean([r["wall_s"] / max(1, r.get("env_steps") or budget_of[env]) for r in done]))
             factor = RACE_OVERHEAD if side.startswith("auto") else 1.0
-            secs = per_step * SUITE[env][1] * 5 * factor
+            secs = per_step * SUITE[env][1] * 6 * factor
             total += secs
             parts.append(f"{env}/{side} {secs / 3600:.2f} h")
-    return ["", f"estimated full run (--seeds 5 at the suite's budgets, race 3): {total / 3600:.1f} CPU-hours "
+    return ["", f"estimated full run (--seeds 6 at the suite's budgets, race 3): {total / 3600:.1f} CPU-hours "
                 f"(about {total / 3600 / 4:.1f} h with --workers 4 on 4 free cores); " + "; ".join(parts)]
 
 
