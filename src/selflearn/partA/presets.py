@@ -15,7 +15,7 @@ rewards and batch sizes, every seed.
 
 Presets (``PRESETS``):
 
-* ``quick``: 54 cells that cover every cell of the lookup table (about 4 minutes on 2 idle cores):
+* ``quick``: 54 cells that cover every cell of the lookup table (about 15 minutes on 2 idle cores; measured 2026-12-25):
   DQN, DDQN (EG) and DDPG (EGC, OU) x EXPR, PPROP, HER(EXPR), HERGD(PPROP) x both rewards at batch 64
   on bit-flip (curriculum of 3 attempts x 25 episodes x 100 flips up to n = 12), plus DDQN + PPROP at
   batch 16, 32 and 128; DDQN and DDPG x EXPR, PPROP on the pendulum (70 episodes of 300 steps, 5 test
