@@ -94,3 +94,28 @@ def test_cli_prints_adaptations_progress_and_the_table_and_saves_a_playable_agen
     assert code == 0, err
     code, _, err = run_cli(["auto", "--env", "bitflip", "--no-adapt", "gamma"])
     assert code == 2 and "unknown adaptation gamma" in err
+
+
+def test_the_final_test_seeds_are_never_used_to_choose(tmp_path, monkeypatch):
+    """Selection apart from evaluation: every greedy test that chooses (the rungs' judging, the winner's
+    best-of-K tests during its final training, its end-of-run test that the best is compared with) starts
+    from a seed that the final agent's own greedy test never uses, and the final test's seed is used once."""
+    from selflearn.rl import trainer as trainer_module
+
+    monkeypatch.setattr(auto, "plan_race", two_wave_plan)
+    seeds: list[tuple[int, int]] = []   # (first reset's seed, episodes) of every greedy test, in order
+    real = trainer_module.evaluate_greedy
+
+    def recorded(agent, env, episodes, max_steps, seed=None, stop=None):
+        seeds.append((seed, episodes))
+        return real(agent, env, episodes, max_steps, seed=seed, stop=stop)
+
+    monkeypatch.setattr(trainer_module, "evaluate_greedy", recorded)
+    summary = auto.run_auto(KEYS, tmp_path / "a", budget=6000, race=2, log=lambda m: None)
+    final_seed = trainer_module.eval_seed(summary["winner"]["seed"], -2)
+    assert seeds[-1] == (final_seed, auto.FINAL_TEST_EPISODES)      # the last test is the final agent's own
+    choosing = [s for s, _ in seeds[:-1]]
+    assert len(choosing) > auto.FINAL_TESTS and None not in choosing  # rungs, best-of-K and end-of-run tests
+    assert final_seed not in choosing
+    # only the first reset is seeded (the rest follow the env's generator), so distinct first seeds give
+    # distinct episode streams: the race's tags (episodes done, -1 at the end of a run) never reach -2
