@@ -69,7 +69,12 @@ COMBOS = {
     "DDPG+EXPR pendulum": dict(env="pendulum", method="ddpg", memory="expr", explore="egc"),
     "DDQN+PPROP bit-flip": dict(env="bitflip", method="ddqn", memory="pprop", explore="eg"),
     "DDQN+HER bit-flip": dict(env="bitflip", method="ddqn", memory="her", explore="eg"),
+    # a Gymnasium env (stepped one by one in the group) at the shape of an auto race's arm (selflearn auto)
+    "DDQN+EXPR CartPole-v1": dict(env="CartPole-v1", method="ddqn", memory="expr", explore="eg"),
+    "DDQN+PPROP CartPole-v1": dict(env="CartPole-v1", method="ddqn", memory="pprop", explore="eg"),
 }
+DEFAULT_COMBOS = [name for name in COMBOS if "CartPole" not in name]   # the tables of docs/benchmarks.md
+CARTPOLE_STEPS = 1000         # CartPole-v1: env steps per --episodes (its episodes run 10-500 steps)
 
 
 def configs(combo: dict, k: int, episodes: int, n_bits: int) -> list[RunConfig]:
@@ -77,6 +82,8 @@ def configs(combo: dict, k: int, episodes: int, n_bits: int) -> list[RunConfig]:
                   eval_episodes=1)
     if combo["env"] == "bitflip":
         common.update(n_bits=n_bits, max_episode_steps=200, reward="shaped")
+    elif combo["env"] == "CartPole-v1":   # as an auto race's arm: a step budget, one 10-episode test at the end
+        common.update(episodes=None, steps=CARTPOLE_STEPS * episodes, eval_every=0, eval_episodes=10)
     else:
         common.update(max_episode_steps=300, eval_episodes=2)
     return [RunConfig(**combo, **common, seed=s) for s in range(k)]
@@ -304,13 +311,14 @@ def combo_list(text: str) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--episodes", type=bench_args.positive_int, default=3,
-                    help="training episodes per agent (200 flips / 300 steps)")
+                    help="training episodes per agent (200 flips / 300 steps; CartPole-v1: "
+                         f"{CARTPOLE_STEPS} env steps each)")
     ap.add_argument("--n-bits", type=bench_args.positive_int, default=10)
     ap.add_argument("--ks", type=bench_args.positive_int_list, default=[1, 4, 8, 16],
                     help="group sizes, comma-separated (default 1,4,8,16)")
     ap.add_argument("--repeats", type=bench_args.positive_int, default=1,
                     help="interleaved passes per combination (median reported)")
-    ap.add_argument("--combos", type=combo_list, default=list(COMBOS),
+    ap.add_argument("--combos", type=combo_list, default=DEFAULT_COMBOS,
                     help="comma-separated names from: " + ", ".join(COMBOS))
     ap.add_argument("--budget", action="store_true",
                     help="add the group's update and matmul CPU time as fractions of the 4x budget (module docstring)")
@@ -343,7 +351,7 @@ def main() -> None:
     rows, checks = [], []
     for name in a.combos:
         cfgs = configs(COMBOS[name], max(ks), a.episodes, a.n_bits)
-        train(cfgs[0].replace(episodes=1))                          # warm-up (numba, torch)
+        train(cfgs[0].replace(episodes=1, steps=None))              # warm-up (numba, torch)
         native = a.native_update and COMBOS[name]["method"] == "ddqn"     # the native update is DDQN's
         passes = [measure(cfgs, ks, a.budget, a.numpy_matmuls, native) for _ in range(a.repeats)]
         for k in ks:

@@ -45,7 +45,11 @@ finishing order); a race that must resume to the same verdict judges every arm o
 Lockstep training (``rl.lockstep``) is not used: a lockstep group's agents may differ only in its
 ``FREE_FIELDS`` (seed, exploration settings, budget), not in gamma, tau, lr or width, so only the two
 seeds of one arm could share a group, and a group neither starts from nor saves per-agent checkpoints,
-which the rungs' continuation needs.
+which the rungs' continuation needs. Measured, it would pay little: a group of 2 on CartPole-v1 gives
+1.22-1.25x the aggregate steps per second of 2 sequential runs (``benchmarks/lockstep.py --combos
+"DDQN+EXPR CartPole-v1,DDQN+PPROP CartPole-v1" --ks 1,2,4``; 1.8-1.9x at 4), and the race is about a
+quarter of ``auto``'s training time at ``--budget 50000 --race 3`` (the winner's own run is the rest, one
+agent), so grouping each arm's seeds would save about 5 % of it (docs/benchmarks.md, "Lockstep in the race").
 
 Resuming: each run of a rung is one job of the existing executor (local processes or Ray), stored in the
 results store when it finishes (kind ``auto-run``, keyed by its config) with its checkpoint in the output
