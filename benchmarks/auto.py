@@ -30,6 +30,7 @@ the runs in flight and ``--workers N`` runs N at once. The table is printed from
                                                       # race 1; checks the plumbing and prints the full run's hours
     python benchmarks/auto.py --seeds 6 --workers 4   # the full suite (the hours --quick printed)
     python benchmarks/auto.py --table-only            # the table from the store, nothing run
+    python benchmarks/auto.py --seeds 6 --workers 2 --max-hours 2   # a sitting: no run starts that would end later
     python benchmarks/auto.py --sides auto --race-fraction 0.5 --seeds 6   # the race's share, measured against 0.3
 
 ``--quick`` writes to its own store (``results/bench-auto-quick``) and estimates the full run from the
@@ -140,6 +141,10 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--quick", action="store_true", help=f"every env and side at {QUICK_BUDGET} steps, 2 seeds, race 1")
     p.add_argument("--table-only", action="store_true", help="print the table from the store, run nothing")
+    p.add_argument("--max-hours", type=float, default=None,
+                   help="start only the runs that, by the mean stored wall time of the same env and side on other "
+                        "seeds, end within this many hours from now (a run with none stored yet starts); the "
+                        "running ones finish and are stored, and the same command goes on with the rest")
     args = p.parse_args()
     if args.quick:
         args.budget = args.budget or QUICK_BUDGET
@@ -165,18 +170,28 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     import torch
 
+    from selflearn.cli.app import deadline_from_hours
+    from selflearn.core.errors import UserError
     from selflearn.runs.executor import make_executor
-    from selflearn.runs.grid import run_grid
+    from selflearn.runs.grid import run_grid, seconds_of_similar_jobs
     from selflearn.runs.store import ResultsStore
 
+    try:
+        deadline = deadline_from_hours(args.max_hours)
+    except UserError as exc:
+        p.error(str(exc))
     torch.set_num_threads(1)
     with ResultsStore(out / "bench.sqlite") as store:
         if not args.table_only:
             executor = make_executor(args.workers)
             try:
-                run_grid(store, KIND, jobs, bench_job, executor, description="auto suite")
+                summary = run_grid(store, KIND, jobs, bench_job, executor, description="auto suite", deadline=deadline,
+                                   expected_seconds=seconds_of_similar_jobs(store, KIND, ignore=("seed",)))
             finally:
                 executor.close()
+            if summary.held_back:
+                print(f"{summary.held_back} runs not started: they would have ended after --max-hours "
+                      f"{args.max_hours:g}; the same command runs them", flush=True)
         rows = {(r["config"]["env"], r["config"]["side"], r["config"]["seed"], r["config"]["budget"],
                  r["config"]["race"]): r["result"] for r in store.rows(KIND)
                 if r["config"].get("race_fraction") == args.race_fraction}

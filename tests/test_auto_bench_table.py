@@ -43,3 +43,43 @@ def test_six_seeds_reach_a_verdict_and_five_say_they_cannot():
     row = next(line for line in lines if line.startswith("| cartpole"))
     assert "with 5 seeds the exact sign-flip p is never below 0.0625" in table
     assert "within noise" in row and "supported" not in row  # the same lead, unreachable as a verdict
+
+
+def test_max_hours_starts_no_run_that_its_stored_twin_says_would_end_too_late(tmp_path, monkeypatch, capsys):
+    """``--max-hours``: a run whose env and side took an hour on another seed is not started with 36 s left;
+    it is counted, nothing is trained, the stored row stays, and the table is still printed."""
+    bench = load()
+    from selflearn.runs.store import ResultsStore
+
+    out = tmp_path / "suite"
+    out.mkdir()
+    done = {"env": "cartpole", "side": "paper", "seed": 0, "budget": 50_000, "race": 3, "out": str(out)}
+    with ResultsStore(out / "bench.sqlite") as store:
+        store.put(bench.KIND, done, {"figure": 200.0, "mean_return": 200.0, "success_rate": None, "wall_s": 3600.0},
+                  seconds=3600.0)
+    trained = []
+    monkeypatch.setattr(bench, "bench_job", lambda job: trained.append(job) or {})
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "paper", "--seeds", "2",
+                                      "--out", str(out), "--max-hours", "0.01"])
+    sys.path.insert(0, str(BENCH))
+    try:
+        bench.main()
+    finally:
+        sys.path.remove(str(BENCH))
+    printed = capsys.readouterr().out
+    assert trained == []
+    assert "1 runs not started: they would have ended after --max-hours 0.01" in printed
+    assert "| cartpole" in printed   # the table of what is stored
+    with ResultsStore(out / "bench.sqlite") as store:
+        assert len(store.rows(bench.KIND)) == 1
+
+
+def test_max_hours_must_be_a_positive_number(monkeypatch, capsys):
+    bench = load()
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--max-hours", "-1", "--table-only"])
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        bench.main()
+    assert exc.value.code == 2
+    assert "--max-hours must be a positive number of hours" in capsys.readouterr().err
