@@ -128,6 +128,57 @@ def test_scaled_env_scales_training_rewards_and_observations_not_the_greedy_test
     assert code == 0, err
 
 
+def test_a_scaled_agent_takes_the_inner_envs_raw_observations_in_predict_evaluate_and_onnx(tmp_path):
+    """An agent of a ``scaled`` env (auto's observation scaling) faces its user as the inner env: predict takes
+    MountainCar's raw observation and acts as the trained policy does on the scaled one; evaluate and play
+    run on MountainCar-v0 itself; the ONNX graph takes the raw observation and gives predict's actions."""
+    import torch
+
+    from selflearn import Agent
+    from selflearn.rl.build import make_env
+    from selflearn.rl.config import RunConfig
+
+    torch.set_num_threads(1)
+    keys = dict(env="scaled", scaled_env="MountainCar-v0", obs_scale=[0.5, 0.07], obs_shift=[-0.3, 0.0],
+                method="ddqn", memory="expr", steps=400, seed=0)
+    Agent.train(**keys, save=tmp_path / "agent")
+    agent = Agent.load(tmp_path / "agent")
+    raw_env = gym.make("MountainCar-v0")
+    assert agent.observation_space == raw_env.observation_space
+    scaled_env = make_env(RunConfig(**keys), evaluation=True)
+    trainer = agent._trainer
+    for seed in range(5):
+        o_raw, _ = raw_env.reset(seed=seed)
+        o_scaled, _ = scaled_env.reset(seed=seed)
+        assert np.array_equal(agent.network_input(o_raw), trainer.memory.policy_input(o_scaled))
+        assert agent.predict(o_raw) == trainer.method.act(trainer.memory.policy_input(o_scaled))
+    assert agent.evaluate("MountainCar-v0", episodes=2, seed=4)["returns"] == agent.evaluate(episodes=2, seed=4)["returns"]
+    with pytest.raises(UserError, match="use the env it was trained on .'MountainCar-v0'."):
+        agent.evaluate("CartPole-v1", episodes=1)
+    pytest.importorskip("onnxruntime")
+    from selflearn.rl.export import export_onnx, onnx_inputs, session
+
+    # a Q network whose greedy action changes across the observation box (400 steps may leave it constant),
+    # so that the graph's actions can only match predict's if it scales the raw input the same way
+    weights, meta = trainer.method.state_dict()
+    generator = torch.Generator().manual_seed(0)
+    trainer.method.load_state_dict({k: torch.randn(v.shape, generator=generator) if k.startswith("q.") else v
+                                    for k, v in weights.items()}, meta)
+    path = export_onnx(agent, tmp_path / "p.onnx")
+    raw_env.observation_space.seed(0)
+    observations = [raw_env.reset(seed=s)[0] for s in range(20)] + [raw_env.observation_space.sample() for _ in range(80)]
+    got = session(path).run(None, onnx_inputs(agent, observations))[0]
+    want = [int(agent.predict(o)) for o in observations]
+    assert got.tolist() == want and len(set(want)) > 1
+    unscaled = session(path).run(None, onnx_inputs(agent, [((o - np.array([-0.3, 0.0])) / np.array([0.5, 0.07])).clip(
+        raw_env.observation_space.low, raw_env.observation_space.high).astype(np.float32) for o in observations]))[0]
+    assert unscaled.tolist() != want   # fed the scaled observation instead, the graph would act otherwise
+    code, out, err = run_cli(["export", "--load", str(tmp_path / "agent"), "--out", str(tmp_path / "q.onnx"),
+                              "--check", "200"])
+    assert code == 0, err
+    assert "on 200 of 200 random observations" in out
+
+
 def test_auto_json_is_strict_json_with_its_adaptations():
     import json
 

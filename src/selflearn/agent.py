@@ -40,7 +40,15 @@ class Agent:
         self.result = result  # the training result (``selflearn.rl.trainer.train``'s dict), None after load
         env = trainer.env
         self._convert = env.action if hasattr(env, "_convert") else None  # build.ActionAdapter: the paper's conversion
-        self._base_env_spaces = (_unwrap_adapter(env).observation_space, _unwrap_adapter(env).action_space)
+        from selflearn.envs.scaled import raw_interface, scale_observation
+
+        base = _unwrap_adapter(env)
+        # a ``scaled`` env (selflearn auto's adaptations) faces the user as its inner env: raw observations in,
+        # scaled here as the agent was trained (envs/scaled.py)
+        raw = raw_interface(base)
+        self._obs_affine = raw[1] if raw is not None else None
+        self._scale_observation = scale_observation
+        self._base_env_spaces = ((raw[0] if raw is not None else base).observation_space, base.action_space)
         self._check_observation = observation_checker(self._base_env_spaces[0])
         self._own_checkpoints: dict[str, str] = {}  # resolved folder -> checkpoint id this agent saved there or loaded
 
@@ -140,6 +148,8 @@ class Agent:
         """The flat float32 vector the network sees for ``obs`` (goal input included). ``obs`` must be one
         observation of ``observation_space`` (see ``predict``); anything else is a UserError."""
         self._check_observation(obs, "observation")
+        if self._obs_affine is not None:        # (obs - obs_shift) / obs_scale, as the scaled env gave it in training
+            obs = self._scale_observation(obs, self._obs_affine)
         return self._trainer.memory.policy_input(obs)
 
     def predict_raw(self, obs: Any) -> Any:
@@ -197,7 +207,13 @@ class Agent:
         config = self.config if same else self.config.replace(env=env_id)
         name = str(config.env)  # the env's name (a component spec prints as its name)
         if render_mode is None:
-            return make_base_env(config, evaluation=True)
+            from selflearn.envs.scaled import raw_interface
+
+            env = make_base_env(config, evaluation=True)
+            raw = raw_interface(env)
+            return env if raw is None else raw[0]   # a scaled env: its inner env, whose observations predict takes
+        if name == "scaled":
+            name = config.env.params.inner
         if name == "pendulum":
             from gymnasium.wrappers import TimeLimit
 
@@ -223,11 +239,12 @@ class Agent:
     def check_env(self, env: Any) -> None:
         """Refuse something that is not an env, or an env whose spaces differ from the ones the agent was
         trained on (one line)."""
-        _check_env_like(env, str(self.config.env))
+        own = self.config.env.params.inner if str(self.config.env) == "scaled" else str(self.config.env)
+        _check_env_like(env, own)
         obs_space, act_space = self.observation_space, self.action_space
         if not _same_space(env.observation_space, obs_space) or not _same_space(env.action_space, act_space):
             raise UserError(f"the env's spaces ({env.observation_space}, {env.action_space}) differ from the agent's "
-                            f"({obs_space}, {act_space}); use the env it was trained on ({str(self.config.env)!r})")
+                            f"({obs_space}, {act_space}); use the env it was trained on ({own!r})")
 
     def __repr__(self) -> str:
         c = self.config

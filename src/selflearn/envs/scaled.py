@@ -10,9 +10,10 @@ its rewards scaled, the adaptations ``selflearn auto`` derives from its probe (`
   gets the env's own reward, so every return selflearn reports (evaluations, ``selflearn play``) is in the
   env's units; only the training curve (the trainer's episode metrics) is in scaled units.
 
-The agent's env *is* the scaled env: a saved agent's config names it, so ``selflearn play`` and
-``Agent.load(...).predict`` see the observations it was trained on, and an exported graph takes the scaled
-observation. The inner env is made by ``gym.make`` (this layer sits below ``rl``, whose ``CheckedEnv``
+A saved agent's config names the scaled env, but the agent faces its user with the inner env's own
+observations: ``Agent.predict``, ``Agent.evaluate``, ``selflearn play`` and an exported ONNX graph take the
+inner env's raw observation and apply ``(obs - obs_shift) / obs_scale`` themselves (``raw_interface``),
+so a robot or a user's own copy of the env feeds what it observes. The inner env is made by ``gym.make`` (this layer sits below ``rl``, whose ``CheckedEnv``
 holds a user env to the Gymnasium protocol); ``selflearn auto`` has probed the same id through
 ``CheckedEnv`` before it names it here.
 """
@@ -69,11 +70,13 @@ class ScaledEnv(gym.Wrapper):
             self.observation_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), (n,), np.float32)
             self._affine = (shift, scale)
 
+    @property
+    def affine(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(obs_shift, obs_scale) as float64 arrays, or None when observations are not scaled."""
+        return self._affine
+
     def _obs(self, obs: Any) -> Any:
-        if self._affine is None:
-            return obs
-        shift, scale = self._affine
-        return ((np.asarray(obs, np.float64) - shift) / scale).astype(np.float32)
+        return obs if self._affine is None else scale_observation(obs, self._affine)
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
@@ -88,6 +91,23 @@ class ScaledEnv(gym.Wrapper):
     def compute_reward(self, achieved_goal: Any, desired_goal: Any, info: Any = None):
         r = self.env.get_wrapper_attr("compute_reward")(achieved_goal, desired_goal, info)
         return r * self.reward_scale if self.reward_scale != 1.0 else r
+
+
+def raw_interface(env: Any) -> tuple[Any, tuple[np.ndarray, np.ndarray] | None] | None:
+    """For an env that is or wraps a ``ScaledEnv``: (the inner env as the user has it, with its own
+    observations and rewards, and the scaling's (shift, scale) or None); None for any other env."""
+    e = env
+    while e is not None:
+        if isinstance(e, ScaledEnv):
+            return e.env, e.affine
+        e = getattr(e, "env", None)
+    return None
+
+
+def scale_observation(obs: Any, affine: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """``(obs - shift) / scale`` as float32: what ``ScaledEnv`` gives its agent for the inner env's ``obs``."""
+    shift, scale = affine
+    return ((np.asarray(obs, np.float64) - shift) / scale).astype(np.float32)
 
 
 if GYM_ID not in registry:

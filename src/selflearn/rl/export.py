@@ -7,6 +7,7 @@ The graph is the whole of ``Agent.predict``, batched:
     inputs   observation [N, *obs shape] float32 (int64 [N] for a Discrete observation);
              desired_goal [N, *goal shape] float32 too for a goal-conditioned (HER) agent
     flatten  reshape to [N, -1] (Discrete: one-hot), as ``gymnasium.spaces.flatten`` does
+    scale    a ``scaled`` env's (obs - obs_shift) / obs_scale (below)
     goal     HER: concat(observation, desired_goal); HERGD: concat(observation, discovered goal, known flag)
              with the discovered goal and flag as constants of the graph (zeros and 0 before discovery)
     network  Gemm + Relu per hidden layer (the MLP's own weights), then the output layer:
@@ -16,7 +17,9 @@ The graph is the whole of ``Agent.predict``, batched:
              Box's bounds (DDPG on a Box), + start of a Discrete action space
     output   action [N] int64 (Discrete env) or [N, *action shape] float32 (Box env)
 
-There is no observation normalisation in selflearn's agents, so the graph has none. Observations that
+For an agent of a ``scaled`` env (``selflearn auto``'s observation scaling) the graph takes the inner env's
+raw observation and applies ``(obs - obs_shift) / obs_scale`` (in float64, as ``Agent.predict``) before
+the network, so a robot feeds what it observes; no other agent normalises its input. Observations that
 cannot be flattened inside the graph (MultiDiscrete, Tuple, Dict other than a goal dict, ...) are refused
 with one line.
 """
@@ -146,6 +149,11 @@ def build_graph(agent: Any):
     else:
         vi, x = _flatten_input(g, "observation", obs_space, "observation")
         inputs.append(vi)
+        affine = getattr(agent, "_obs_affine", None)
+        if affine is not None:                                                  # scaled env: (obs - shift) / scale
+            shift, scale = (np.asarray(v, np.float64).reshape(1, -1) for v in affine)   # in float64, as Agent.predict
+            x = g.op("Cast", [g.op("Div", [g.op("Sub", [g.op("Cast", [x], to=T.DOUBLE), g.const(shift, "obs_shift")]),
+                                           g.const(scale, "obs_scale")])], to=T.FLOAT)
         if mem_name == "hergd":                                                 # HERGD: [observation, goal, known]
             extra = np.concatenate([np.asarray(memory.goal, np.float32), [np.float32(memory.known)]]).reshape(1, -1)
             batch = g.op("Slice", [g.op("Shape", [x]), g.const(np.array([0], np.int64)), g.const(np.array([1], np.int64))])
