@@ -91,6 +91,16 @@ def test_the_seeds_paragraph_says_how_many_confirmation_seeds_each_winner_has(tm
     assert "from 4 to 10 (the store is not finished: 1 of 2 winners have 10)" in text and "p with 4 seeds is 0.12" in text
 
 
+def test_the_headline_of_a_store_still_growing_says_which_winners_are_confirmed(tmp_path):
+    _, done = verdict_via_report(tmp_path / "a", {("ddqn", "pprop", None): [12] * SEEDS, ("ddqn", "expr", None): [8] * SEEDS})
+    won = next(e for e in done["table"] if e["winner"] is not None)
+    doc = dict(done, table=[dict(won, confirmation_seeds=0), won])       # one winner with no confirmation seed yet
+    text = L.headline(doc)
+    assert "1 of 2 have their leads measured on 10 confirmation seeds, and the other 1, with none yet" in text
+    assert "no confirmation seeds" not in text
+    assert "and their leads measured on 10 confirmation seeds" in L.headline(dict(done, table=[won, won]))
+
+
 def test_three_seeds_can_only_agree_or_be_within_noise(tmp_path):
     entry, doc = verdict_via_report(tmp_path, {("ddqn", "expr", None): [20, 21, 22], ("ddqn", "pprop", None): [1, 2, 3]})
     assert entry["verdict"] == "within noise" and entry["difference"]["sample"] == "selection"

@@ -701,6 +701,12 @@ def headline(doc: dict[str, Any]) -> str:
         span = f"{min(conf)}" if min(conf) == max(conf) else f"{min(conf)}-{max(conf)}"
         seeds = (f"Winners were chosen on seeds 0-{SELECTION_SEEDS - 1} and their leads measured on {span} "
                  f"confirmation seeds (smallest attainable sign-flip p {min_attainable_p(min(conf)):.2g}).")
+    elif conf and max(conf) > 0:   # a store still growing: some winners confirmed, some not yet
+        confirmed = [c for c in conf if c > 0]
+        span = f"{min(confirmed)}" if min(confirmed) == max(confirmed) else f"{min(confirmed)}-{max(confirmed)}"
+        seeds = (f"Winners were chosen on seeds 0-{SELECTION_SEEDS - 1}; {len(confirmed)} of {len(conf)} have their "
+                 f"leads measured on {span} confirmation seeds, and the other {len(conf) - len(confirmed)}, with "
+                 f"none yet, can be only agree or within noise (the store is not finished).")
     else:
         seeds = (f"With {sel} seeds and no confirmation seeds no verdict but agree or within noise is reachable (the "
                  f"smallest attainable sign-flip p is {min_attainable_p(sel):.2g}; a verdict needs p < {ALPHA:g}, "
