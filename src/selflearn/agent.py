@@ -137,6 +137,13 @@ class Agent:
         return self._trainer.config
 
     @property
+    def env_name(self) -> str:
+        """The env the agent faces its user with: the config's env, or for a ``scaled`` env its inner
+        Gymnasium id (the one whose observations ``predict`` takes)."""
+        env = self.config.env
+        return env.params.inner if str(env) == "scaled" else str(env)
+
+    @property
     def observation_space(self):
         return self._base_env_spaces[0]
 
@@ -239,7 +246,7 @@ class Agent:
     def check_env(self, env: Any) -> None:
         """Refuse something that is not an env, or an env whose spaces differ from the ones the agent was
         trained on (one line)."""
-        own = self.config.env.params.inner if str(self.config.env) == "scaled" else str(self.config.env)
+        own = self.env_name
         _check_env_like(env, own)
         obs_space, act_space = self.observation_space, self.action_space
         if not _same_space(env.observation_space, obs_space) or not _same_space(env.action_space, act_space):
@@ -248,7 +255,8 @@ class Agent:
 
     def __repr__(self) -> str:
         c = self.config
-        return f"Agent({c.method}+{c.memory}+{c.explore} on {c.env})"
+        scaled = " (scaled)" if str(c.env) == "scaled" else ""
+        return f"Agent({c.method}+{c.memory}+{c.explore} on {self.env_name}{scaled})"
 
 
 def make_config(config: Any = None, **kwargs: Any):

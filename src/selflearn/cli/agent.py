@@ -119,7 +119,7 @@ def play(
         sys.stdout.write(json.dumps(stats) + "\n")
         return
     sr = stats["success_rate"]
-    print(f"{agent} on {env or str(agent.config.env)}: {episodes} greedy episodes, return {stats['mean_return']:.3f} "
+    print(f"{agent} on {env or agent.env_name}: {episodes} greedy episodes, return {stats['mean_return']:.3f} "
           f"+- {stats['std_return']:.3f}, length {stats['mean_length']:.1f}"
           + ("" if sr is None else f", success rate {100 * sr:.0f}%"))
     for p in written:
