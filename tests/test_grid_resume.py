@@ -330,3 +330,31 @@ def test_plan_max_hours_past_starts_no_episode_and_says_so(tmp_path):
     assert "0 run now; 3 not started: they would have ended after --max-hours 1e-07" in out
     code, out, err = run_cli(["plan", "--domain", "lightdark", "--sims", "2", "--episodes", "3", "--store", str(store)])
     assert code == 0 and "3 run now" in out, err
+
+
+def test_the_progress_eta_comes_from_the_recorded_times_not_the_first_jobs_pace(tmp_path, capsys, monkeypatch):
+    """With ``expected_seconds`` the progress line's ETA is what those estimates leave (the jobs not stored,
+    spread over the workers, no less than the longest): after a quick first job, an hour-long one still to
+    run says about an hour, where the first job's pace would have said a second."""
+    import functools
+
+    import selflearn.runs.grid as grid_module
+
+    monkeypatch.setattr(grid_module, "progress", functools.partial(grid_module.progress, every_s=0.0))
+    monkeypatch.setattr(grid_module, "ETA_EVERY_S", 0.0)
+    configs = [{"x": 0, "sleep": 0.0, "log": str(tmp_path / "log.txt")},
+               {"x": 1, "sleep": 0.0, "log": str(tmp_path / "log.txt"), "long": True}]
+    expected = {True: 3600.0, False: 1.0}
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), description="jobs",
+                 expected_seconds=lambda c: expected[bool(c.get("long"))])
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("jobs: 1/2")]
+    assert lines and "(by recorded times)" in lines[0]
+    eta = lines[0].split(" eta ")[1].split(" (by")[0]
+    h, m, s = (int(v) for v in eta.split(":"))
+    assert 3590 <= 3600 * h + 60 * m + s <= 3600   # the long job's hour, less the moment it has run
+    # without estimates the line extrapolates, as before
+    with ResultsStore(tmp_path / "s.sqlite") as store:
+        run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), description="jobs")
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("jobs: 1/2")]
+    assert lines and "(by recorded times)" not in lines[0]

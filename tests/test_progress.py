@@ -41,3 +41,15 @@ def test_disabled_prints_nothing_and_starts_no_thread():
         bar.advance(2)
         assert "progress-heartbeat" not in [t.name for t in threading.enumerate()]
     assert out.getvalue() == ""
+
+
+def test_a_callers_eta_replaces_the_extrapolation_where_it_answers():
+    out = io.StringIO()
+    answer = [3723.0]
+    with progress("grid", total=4, stream=out, every_s=0.0, heartbeat_s=0, eta=lambda: answer[0]) as bar:
+        bar.advance(1)
+        answer[0] = None     # the caller does not know: back to elapsed per item x items left
+        bar.advance(1)
+    lines = out.getvalue().splitlines()
+    assert "eta 1:02:03 (by recorded times)" in lines[0]
+    assert " eta 0:00:0" in lines[1] and "recorded" not in lines[1]

@@ -7,6 +7,12 @@ the end), so a run under a scheduler or ``nohup`` still says how far it is. Whil
 lockstep group of the paper grid runs for up to an hour), the same line comes again every
 ``heartbeat_s`` seconds, so a quiet log still shows that the run is alive and for how long it has run.
 ``enabled=False`` prints nothing at all.
+
+The ETA is the elapsed time per finished item times the items left, unless the caller knows better:
+``eta=fn`` (``fn() -> seconds or None``) replaces it where ``fn`` answers, and the line says
+``eta ... (by recorded times)``. ``runs.grid.run_grid`` passes the stored wall times of similar jobs, so a
+grid of jobs of very different lengths (the paper grid's groups run 2 minutes to 2 hours) is not
+extrapolated from the first short ones.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from datetime import timedelta
 from typing import Iterator, TextIO
@@ -24,8 +31,10 @@ HEARTBEAT_S = 300.0  # a plain line at least this often while nothing finishes
 
 class _Bar:
     def __init__(self, description: str, total: int, completed: int, enabled: bool, every_s: float,
-                 stream: TextIO, tty: bool, heartbeat_s: float = HEARTBEAT_S):
+                 stream: TextIO, tty: bool, heartbeat_s: float = HEARTBEAT_S,
+                 eta: Callable[[], float | None] | None = None):
         self.description, self.total, self.completed = description, total, completed
+        self._eta = eta
         self.info = ""
         self.enabled, self.every_s, self.stream, self.tty = enabled, every_s, stream, tty
         self._start = time.monotonic()
@@ -49,11 +58,13 @@ class _Bar:
             from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
                                        TimeRemainingColumn)
 
+            remaining = TimeRemainingColumn() if eta is None else TextColumn("{task.fields[eta]}")
             self._rich = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                                   TextColumn("{task.fields[info]}"), TimeElapsedColumn(), TextColumn("eta"),
-                                  TimeRemainingColumn(), console=Console(file=stream), transient=False)
+                                  remaining, console=Console(file=stream), transient=False)
             self._rich.start()
-            self._task = self._rich.add_task(description, total=total, completed=completed, info="")
+            self._task = self._rich.add_task(description, total=total, completed=completed, info="",
+                                             eta=self._eta_text())
 
     def update(self, completed: int | None = None, *, advance: int = 0, info: str | None = None) -> None:
         if completed is not None:
@@ -64,7 +75,8 @@ class _Bar:
         if not self.enabled:
             return
         if self._rich is not None:
-            self._rich.update(self._task, completed=self.completed, info=self.info)
+            fields = {} if self._eta is None else {"eta": self._eta_text()}
+            self._rich.update(self._task, completed=self.completed, info=self.info, **fields)
         elif time.monotonic() - self._last_line >= self.every_s:
             self._plain_line()
 
@@ -81,6 +93,21 @@ class _Bar:
             print(message, file=self.stream, flush=True)
 
     def eta_seconds(self) -> float | None:
+        """The caller's estimate where it answers (``eta=``), else elapsed per finished item x items left."""
+        if self._eta is not None:
+            known = self._eta()
+            if known is not None:
+                return known
+        return self._linear_eta()
+
+    def _eta_text(self) -> str:
+        known = self._eta() if self._eta is not None else None
+        eta = known if known is not None else self._linear_eta()
+        if eta is None:
+            return "?"
+        return f"{timedelta(seconds=int(eta))}" + (" (by recorded times)" if known is not None else "")
+
+    def _linear_eta(self) -> float | None:
         done = self.completed - self._start_completed
         if done <= 0 or self.total <= 0:
             return None
@@ -94,10 +121,8 @@ class _Bar:
     def _write_plain_line(self) -> None:
         self._last_line = time.monotonic()
         elapsed = timedelta(seconds=int(self._last_line - self._start))
-        eta = self.eta_seconds()
         pct = f" ({100 * self.completed / self.total:.0f}%)" if self.total else ""
-        line = f"{self.description}: {self.completed}/{self.total}{pct} elapsed {elapsed}"
-        line += f" eta {timedelta(seconds=int(eta))}" if eta is not None else " eta ?"
+        line = f"{self.description}: {self.completed}/{self.total}{pct} elapsed {elapsed} eta {self._eta_text()}"
         if self.info:
             line += f" {self.info}"
         print(line, file=self.stream, flush=True)
@@ -117,11 +142,11 @@ class _Bar:
 @contextmanager
 def progress(description: str, total: int, *, completed: int = 0, enabled: bool = True,
              every_s: float = PLAIN_EVERY_S, stream: TextIO | None = None,
-             heartbeat_s: float = HEARTBEAT_S) -> Iterator[_Bar]:
+             heartbeat_s: float = HEARTBEAT_S, eta: Callable[[], float | None] | None = None) -> Iterator[_Bar]:
     """A progress bar (terminal) or periodic plain lines (log) on stderr; see the module docstring."""
     stream = stream if stream is not None else sys.stderr
     tty = bool(getattr(stream, "isatty", lambda: False)())
-    bar = _Bar(description, int(total), int(completed), enabled, every_s, stream, tty, heartbeat_s)
+    bar = _Bar(description, int(total), int(completed), enabled, every_s, stream, tty, heartbeat_s, eta)
     try:
         yield bar
     finally:

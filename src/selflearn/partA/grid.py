@@ -54,7 +54,8 @@ def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray
     of cells). ``limit`` runs only the first cells of a grid whose cells run one by one. A ``confirm``
     preset runs its selection cells, then its confirmation cells (module docstring). ``deadline`` (a
     ``time.time()`` instant): start no cell or lockstep group that, by the wall times the store records,
-    would end after it (``run_grid``); the running ones finish."""
+    would end after it (``run_grid``); the running ones finish. The same estimates give the progress
+    line's ETA."""
     from selflearn.runs.executor import make_executor
     from selflearn.runs.grid import run_grid
     from selflearn.runs.store import ResultsStore
@@ -69,9 +70,7 @@ def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray
     executor = make_executor(workers, ray_address)
     try:
         with ResultsStore(store_path) as store:
-            expected = None
-            if deadline is not None:
-                expected = group_seconds_estimate(p, store.rows(KIND))
+            expected = group_seconds_estimate(p, store.rows(KIND))   # the deadline's and the progress line's ETA
             summary = run_grid(store, KIND, jobs, fn, executor, description=f"part A {p.name} grid",
                                show_progress=show_progress, members=members, deadline=deadline,
                                expected_seconds=expected)
@@ -82,7 +81,7 @@ def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray
             second = run_grid(store, KIND, [{"cells": g} for g in confirmation_groups(more)], group_job, executor,
                               description=f"part A {p.name} grid, confirmation seeds", show_progress=show_progress,
                               members=group_members, deadline=deadline,
-                              expected_seconds=None if deadline is None else group_seconds_estimate(p, rows))
+                              expected_seconds=group_seconds_estimate(p, rows))
             return summary + second
     finally:
         close = getattr(executor, "close", None)

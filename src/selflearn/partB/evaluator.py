@@ -426,7 +426,7 @@ def evaluate(store: ResultsStore, configs: Sequence[dict[str, Any]], executor: A
     from selflearn.runs.grid import run_grid, seconds_of_similar_jobs
 
     adopt_earlier_keys(store, configs)
-    expected = seconds_of_similar_jobs(store, KIND) if deadline is not None else None
+    expected = seconds_of_similar_jobs(store, KIND)   # the deadline's estimates, and the progress line's ETA
     return run_grid(store, KIND, configs, plan_episode_job, _WithModelDirs(executor), description=description,
                     show_progress=show_progress, deadline=deadline, expected_seconds=expected)
 

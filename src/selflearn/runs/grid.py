@@ -15,7 +15,9 @@ then: before the executor takes the next job, the job is held back when the dead
 ``expected_seconds(job)`` (the caller's estimate, None for unknown) says it would end after it. The jobs
 already running finish and are stored; the held-back ones are counted in the summary (``held_back``) and
 run on the next call. So a batch scheduler's time limit or the end of a working session stops a grid
-without losing a running job, which Ctrl-C or SIGTERM would lose.
+without losing a running job, which Ctrl-C or SIGTERM would lose. With ``expected_seconds`` (deadline or
+not) the progress line's ETA is those estimates' (``remaining_seconds``), not an extrapolation of the
+first jobs' pace.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ WAIT_POLL_S = 2.0  # how often a driver looks whether the jobs another driver co
 
 
 Members = Callable[[dict[str, Any]], Sequence[dict[str, Any]]]
+
+
+ETA_EVERY_S = 1.0  # the progress line's ETA is recomputed at most this often
 
 
 @dataclass
@@ -78,6 +83,10 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
     skipped = total - to_run
     counts = {"ran": 0, "failed": 0, "elsewhere": 0}
     held: set[str] = set()  # jobs held back by the deadline
+    started: dict[str, float] = {}  # job key -> when this driver handed it to the executor
+    estimates: dict[str, float | None] = {}  # job key -> expected_seconds, asked once
+    eta_cache: dict[str, Any] = {"at": None, "value": None}
+    done: set[str] = set()  # jobs whose rows are stored (here or by another driver)
     busy: dict[str, LeaseHolder] = {}  # job key -> the other driver computing it
     enabled = show_progress is not False and bool(todo)
     workers = getattr(executor, "workers", None) or getattr(executor, "max_in_flight", 1)
@@ -104,15 +113,43 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
                     store.release_leases(set(taken))
                 busy[k] = holder
             elif stored == len(rows_of[k]):  # another driver stored it since we looked
+                done.add(k)
                 counts["elsewhere"] += stored
                 bar.advance(stored, info=_info(counts))
             else:
                 if reclaimed:
                     bar.print(f"{description}: taking over {k[:8]}, whose driver stopped renewing its lease")
+                started[k] = time.time()
                 yield todo[k]
+
+    def remaining_seconds() -> float | None:
+        """The wall time left by ``expected_seconds``: the jobs not stored nor held back (a running one less
+        the time it has run), spread over the workers but no less than the longest of them; None while
+        some job has no estimate."""
+        if expected_seconds is None:
+            return None
+        now = time.time()
+        if eta_cache["at"] is not None and now - eta_cache["at"] < ETA_EVERY_S:   # a bar redraws often
+            return None if eta_cache["value"] is None else max(0.0, eta_cache["value"] - (now - eta_cache["at"]))
+        if not estimates:
+            estimates.update({k: expected_seconds(job) for k, job in todo.items()})
+        left: list[float] = []
+        value: float | None = None
+        for k in todo:
+            if k in done or k in held:
+                continue
+            e = estimates[k]
+            if e is None:
+                break
+            left.append(max(0.0, e - (now - started[k])) if k in started else e)
+        else:
+            value = max(sum(left) / max(1, workers), max(left, default=0.0))
+        eta_cache.update(at=now, value=value)
+        return value
 
     def run(keys: list[str]) -> None:
         for outcome in executor.map_unordered(fn, leased(keys)):
+            done.add(config_key(outcome.config))
             rows = [(outcome.config, outcome.result, outcome.error, outcome.seconds)] if members is None else \
                 _rows(outcome, members)
             for config, result, error, seconds in rows:
@@ -125,7 +162,9 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
                 bar.print(f"failed {config_key(outcome.config)[:8]}{cells}: {errors[0].splitlines()[0]}")
             bar.advance(len(rows), info=_info(counts))
 
-    with progress(description, total=to_run, enabled=enabled) as bar, LeaseKeeper(store, lease_seconds):
+    with progress(description, total=to_run, enabled=enabled,
+                  eta=remaining_seconds if expected_seconds is not None else None) as bar, \
+            LeaseKeeper(store, lease_seconds):
         if todo:
             jobs = "" if members is None else f" ({len(unique)} jobs, {len(todo)} to run)"
             bar.print(f"{description}: {total} in all, {skipped} already finished, {to_run} to run{jobs} "
