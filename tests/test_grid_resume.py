@@ -314,10 +314,12 @@ def test_seconds_of_similar_jobs_is_the_mean_over_other_seeds_of_the_same_config
             store.put("ep", {"planner": "a", "sims": 10, "seed": seed}, {"ok": True}, seconds=seconds)
         store.put("ep", {"planner": "a", "sims": 20, "seed": 0}, None, error="boom", seconds=99.0)  # failed: not counted
         store.put("other", {"planner": "a", "sims": 10, "seed": 5}, {"ok": True}, seconds=50.0)  # another kind
-        expected = seconds_of_similar_jobs(store, "ep")
-    assert expected({"planner": "a", "sims": 10, "seed": 7}) == 3.0
-    assert expected({"planner": "a", "sims": 20, "seed": 7}) is None
-    assert expected({"planner": "b", "sims": 10, "seed": 0}) is None
+        expected = seconds_of_similar_jobs(store, "ep")   # reads the store when asked: while it is open
+        assert expected({"planner": "a", "sims": 10, "seed": 7}) == 3.0
+        assert expected({"planner": "a", "sims": 20, "seed": 7}) is None
+        assert expected({"planner": "b", "sims": 10, "seed": 0}) is None
+        store.put("ep", {"planner": "a", "sims": 20, "seed": 1}, {"ok": True}, seconds=6.0)
+        assert expected({"planner": "a", "sims": 20, "seed": 7}) == 6.0   # a row stored since counts
 
 
 def test_plan_max_hours_past_starts_no_episode_and_says_so(tmp_path):
@@ -358,3 +360,18 @@ def test_the_progress_eta_comes_from_the_recorded_times_not_the_first_jobs_pace(
         run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), description="jobs")
     lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("jobs: 1/2")]
     assert lines and "(by recorded times)" not in lines[0]
+
+
+def test_a_deadline_learns_from_the_jobs_stored_by_the_same_call(tmp_path):
+    """``seconds_of_similar_jobs`` reads the store again once it holds more rows: in a fresh store the first
+    job (no estimate yet) starts, and its 0.5 s then holds back the similar jobs that would end after the
+    deadline, within the same call."""
+    from selflearn.runs.grid import seconds_of_similar_jobs
+
+    log = tmp_path / "log.txt"
+    configs = [{"x": i, "sleep": 0.5, "log": str(log)} for i in range(3)]
+    with ResultsStore(tmp_path / "r.sqlite") as store:
+        s = run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), show_progress=False,
+                     deadline=time.time() + 0.8, expected_seconds=seconds_of_similar_jobs(store, "g", ignore=("x",)))
+        assert (s.ran, s.held_back) == (1, 2)
+        assert [r["config"]["x"] for r in store.rows("g")] == [0]

@@ -22,6 +22,7 @@ first jobs' pace.
 
 from __future__ import annotations
 
+import math
 import sqlite3
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -38,7 +39,8 @@ WAIT_POLL_S = 2.0  # how often a driver looks whether the jobs another driver co
 Members = Callable[[dict[str, Any]], Sequence[dict[str, Any]]]
 
 
-ETA_EVERY_S = 1.0  # the progress line's ETA is recomputed at most this often
+ETA_EVERY_S = 1.0  # the progress line's ETA is recomputed at most this often ...
+ASK_EVERY_S = 10.0  # ... and the jobs' estimates asked again at most this often (a grid of many short jobs)
 
 
 @dataclass
@@ -84,9 +86,22 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
     counts = {"ran": 0, "failed": 0, "elsewhere": 0}
     held: set[str] = set()  # jobs held back by the deadline
     started: dict[str, float] = {}  # job key -> when this driver handed it to the executor
-    estimates: dict[str, float | None] = {}  # job key -> expected_seconds, asked once
+    estimates: dict[str, float | None] = {}  # job key -> expected_seconds, asked in this (the driver's) thread
+
+    asked = [-math.inf]
+
+    def ask_estimates(force: bool = False) -> None:
+        """``estimates`` again, at most every ``ASK_EVERY_S`` (a store-based estimate learns from the jobs
+        this call has stored); only the driver's thread asks, as the store's connection is its own, and the
+        progress thread only reads."""
+        if expected_seconds is None or (not force and time.monotonic() - asked[0] < ASK_EVERY_S):
+            return
+        asked[0] = time.monotonic()
+        estimates.update({k: expected_seconds(job) for k, job in todo.items() if k not in done})
+
     eta_cache: dict[str, Any] = {"at": None, "value": None}
     done: set[str] = set()  # jobs whose rows are stored (here or by another driver)
+    ask_estimates(force=True)
     busy: dict[str, LeaseHolder] = {}  # job key -> the other driver computing it
     enabled = show_progress is not False and bool(todo)
     workers = getattr(executor, "workers", None) or getattr(executor, "max_in_flight", 1)
@@ -131,8 +146,6 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
         now = time.time()
         if eta_cache["at"] is not None and now - eta_cache["at"] < ETA_EVERY_S:   # a bar redraws often
             return None if eta_cache["value"] is None else max(0.0, eta_cache["value"] - (now - eta_cache["at"]))
-        if not estimates:
-            estimates.update({k: expected_seconds(job) for k, job in todo.items()})
         left: list[float] = []
         value: float | None = None
         for k in todo:
@@ -154,6 +167,7 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
                 _rows(outcome, members)
             for config, result, error, seconds in rows:
                 store.put(kind, config, result, error, seconds)
+            ask_estimates()
             errors = [error for _, _, error, _ in rows if error is not None]
             counts["ran"] += len(rows)
             if errors:
@@ -198,18 +212,26 @@ def seconds_of_similar_jobs(store: ResultsStore, kind: str, ignore: Sequence[str
                             ) -> Callable[[dict[str, Any]], float | None]:
     """A job's expected seconds for ``run_grid``'s deadline: the mean stored seconds of the finished jobs of
     ``kind`` whose config equals the job's but for the fields ``ignore`` (the same planner and budget on
-    other episode seeds); None when none is stored."""
+    other episode seeds); None when none is stored. The means are read again whenever the store holds
+    more rows of ``kind`` than at the last reading, so jobs stored by the same grid call count."""
     import json
 
     def same(config: dict[str, Any]) -> str:
         return json.dumps({k: v for k, v in config.items() if k not in ignore}, sort_keys=True, default=str)
 
-    seconds: dict[str, list[float]] = {}
-    for r in store.rows(kind):
-        if r.get("seconds") is not None:
-            seconds.setdefault(same(r["config"]), []).append(float(r["seconds"]))
-    means = {k: sum(v) / len(v) for k, v in seconds.items()}
-    return lambda config: means.get(same(config))
+    state: dict[str, Any] = {"count": None, "means": {}}
+
+    def expected(config: dict[str, Any]) -> float | None:
+        count = store.count(kind)
+        if count != state["count"]:
+            seconds: dict[str, list[float]] = {}
+            for r in store.rows(kind):
+                if r.get("seconds") is not None:
+                    seconds.setdefault(same(r["config"]), []).append(float(r["seconds"]))
+            state.update(count=count, means={k: sum(v) / len(v) for k, v in seconds.items()})
+        return state["means"].get(same(config))
+
+    return expected
 
 
 def _fits(job: dict[str, Any], deadline: float, expected_seconds: Callable[[dict[str, Any]], float | None] | None
