@@ -355,6 +355,16 @@ def test_the_progress_eta_comes_from_the_recorded_times_not_the_first_jobs_pace(
     eta = lines[0].split(" eta ")[1].split(" (by")[0]
     h, m, s = (int(v) for v in eta.split(":"))
     assert 3590 <= 3600 * h + 60 * m + s <= 3600   # the long job's hour, less the moment it has run
+    # with a deadline, a job not started that would end after it is not counted: only the short one is left
+    log = str(tmp_path / "log.txt")
+    jobs = [{"x": 20, "sleep": 0.0, "log": log}, {"x": 21, "sleep": 0.0, "log": log},
+            {"x": 22, "sleep": 0.0, "log": log, "long": True}]
+    with ResultsStore(tmp_path / "d.sqlite") as store:
+        s = run_grid(store, "g", jobs, testing_jobs.logged_sleep, LocalExecutor(1), description="jobs",
+                     deadline=time.time() + 600, expected_seconds=lambda c: expected[bool(c.get("long"))])
+    assert s.held_back == 1
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("jobs: 1/3")]
+    assert lines and " eta 0:00:01 (by recorded times)" in lines[0]   # 1 s left, not the held hour
     # without estimates the line extrapolates, as before
     with ResultsStore(tmp_path / "s.sqlite") as store:
         run_grid(store, "g", configs, testing_jobs.logged_sleep, LocalExecutor(1), description="jobs")

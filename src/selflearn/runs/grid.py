@@ -139,8 +139,8 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
 
     def remaining_seconds() -> float | None:
         """The wall time left by ``expected_seconds``: the jobs not stored nor held back (a running one less
-        the time it has run), spread over the workers but no less than the longest of them; None while
-        some job has no estimate."""
+        the time it has run; one not started that would end after the deadline left out), spread over the
+        workers but no less than the longest of them; None while some job has no estimate."""
         if expected_seconds is None:
             return None
         now = time.time()
@@ -154,6 +154,8 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
             e = estimates[k]
             if e is None:
                 break
+            if k not in started and deadline is not None and now + e > deadline:
+                continue   # the deadline will hold it back when its turn comes
             left.append(max(0.0, e - (now - started[k])) if k in started else e)
         else:
             value = max(sum(left) / max(1, workers), max(left, default=0.0))
