@@ -137,6 +137,11 @@ class Agent:
         return self._trainer.config
 
     @property
+    def observation_scaling(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(obs_shift, obs_scale) that ``predict`` applies to a raw observation (a ``scaled`` env), else None."""
+        return self._obs_affine
+
+    @property
     def env_name(self) -> str:
         """The env the agent faces its user with: the config's env, or for a ``scaled`` env its inner
         Gymnasium id (the one whose observations ``predict`` takes)."""

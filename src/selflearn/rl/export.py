@@ -149,7 +149,7 @@ def build_graph(agent: Any):
     else:
         vi, x = _flatten_input(g, "observation", obs_space, "observation")
         inputs.append(vi)
-        affine = getattr(agent, "_obs_affine", None)
+        affine = agent.observation_scaling
         if affine is not None:                                                  # scaled env: (obs - shift) / scale
             shift, scale = (np.asarray(v, np.float64).reshape(1, -1) for v in affine)   # in float64, as Agent.predict
             x = g.op("Cast", [g.op("Div", [g.op("Sub", [g.op("Cast", [x], to=T.DOUBLE), g.const(shift, "obs_shift")]),
