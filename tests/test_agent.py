@@ -72,6 +72,8 @@ def test_train_takes_a_config_and_keyword_overrides(tmp_path):
     toml.write_text('env = "bitflip"\nn_bits = 3\nmethod = "dqn"\nepisodes = 2\n')
     agent = Agent.train(toml, method="ddqn", eval_episodes=1)
     assert agent.config.method == "ddqn" and agent.config.n_bits == 3 and agent.result["episodes"] == 2
+    assert not agent.scaled and agent.observation_scaling is None and agent.env_name == "bitflip"
+    assert repr(agent) == "Agent(ddqn+expr+eg on bitflip)"
 
 
 def test_load_refuses_a_folder_that_is_not_an_agent(tmp_path):

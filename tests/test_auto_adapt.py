@@ -145,7 +145,8 @@ def test_a_scaled_agent_takes_the_inner_envs_raw_observations_in_predict_evaluat
     agent = Agent.load(tmp_path / "agent")
     raw_env = gym.make("MountainCar-v0")
     assert agent.observation_space == raw_env.observation_space
-    assert agent.env_name == "MountainCar-v0" and repr(agent) == "Agent(ddqn+expr+eg on MountainCar-v0 (scaled))"
+    assert agent.scaled and agent.env_name == "MountainCar-v0"
+    assert repr(agent) == "Agent(ddqn+expr+eg on MountainCar-v0 (scaled))"
     scaled_env = make_env(RunConfig(**keys), evaluation=True)
     trainer = agent._trainer
     for seed in range(5):

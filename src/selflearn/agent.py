@@ -142,11 +142,17 @@ class Agent:
         return self._obs_affine
 
     @property
+    def scaled(self) -> bool:
+        """Whether the agent was trained on a ``scaled`` env (``selflearn auto``'s adapted observations or
+        rewards): it then takes its inner Gymnasium env's raw observations."""
+        return str(self.config.env) == "scaled"
+
+    @property
     def env_name(self) -> str:
         """The env the agent faces its user with: the config's env, or for a ``scaled`` env its inner
         Gymnasium id (the one whose observations ``predict`` takes)."""
         env = self.config.env
-        return env.params.inner if str(env) == "scaled" else str(env)
+        return env.params.inner if self.scaled else str(env)
 
     @property
     def observation_space(self):
@@ -260,7 +266,7 @@ class Agent:
 
     def __repr__(self) -> str:
         c = self.config
-        scaled = " (scaled)" if str(c.env) == "scaled" else ""
+        scaled = " (scaled)" if self.scaled else ""
         return f"Agent({c.method}+{c.memory}+{c.explore} on {self.env_name}{scaled})"
 
 
