@@ -23,8 +23,12 @@ per seed. The issue's target: auto >= SB3 + Zoo on at least 4 of the 6 envs by i
 paired interval, and auto > paper defaults on every env; the last lines say which hold.
 
 Every finished run is a row of the results store ``OUT/bench.sqlite`` (kind ``bench-auto``, keyed by
-env, side, seed, budget, race); rerunning the same command skips them, so an interrupted run loses only
-the runs in flight and ``--workers N`` runs N at once. The table is printed from whatever is stored.
+env, side, seed, budget, race, and for auto's sides the race's ``CHOICE_RULES``); rerunning the same command
+skips them, so an interrupted run loses only the runs in flight and ``--workers N`` runs N at once. The
+table is printed from whatever is stored. When the rules by which the race chooses change, auto's rows
+are made again: each one reruns ``run_auto`` in its folder ``OUT/runs/...``, which keeps every finished
+rung, so only a final run whose winner changed trains anew, and the row's wall time still counts the
+reused runs' stored seconds.
 
     python benchmarks/auto.py --quick                 # a few minutes: every env and side at 2000 steps, 2 seeds,
                                                       # race 1; checks the plumbing and prints the full run's hours
@@ -93,6 +97,29 @@ def _single(env_id: str, budget: int, seed: int, adapted: bool) -> dict[str, Any
             **{k: test[k] for k in ("mean_return", "std_return", "success_rate")}}
 
 
+def _finished_jobs(folder: Path) -> set[str]:
+    """The keys of the runs an auto folder's store holds already (none for a new folder)."""
+    from selflearn.runs.store import ResultsStore
+
+    if not (folder / "auto.sqlite").is_file():
+        return set()
+    with ResultsStore(folder / "auto.sqlite") as store:
+        return store.finished_keys()
+
+
+def _reused_seconds(folder: Path, before: set[str], summary: dict[str, Any]) -> float:
+    """The stored wall seconds of the runs of this race that an earlier call made and this one reused (its
+    rungs, and its winner's final run where the winner is the same): a race rerun under new choice rules
+    (``CHOICE_RULES``) is charged its whole training time, not only what the rerun trained."""
+    from selflearn.runs.store import ResultsStore
+
+    race_id = summary["plan"]["race_id"]
+    with ResultsStore(folder / "auto.sqlite") as store:
+        return sum(float(r["seconds"] or 0.0) for r in store.rows() if r["key"] in before
+                   and r["config"].get("race") == race_id and r["kind"] in ("auto-run", "auto-final")
+                   and (r["kind"] == "auto-run" or r["config"]["run"] == summary["winner"]["run"]))
+
+
 def bench_job(job: dict[str, Any]) -> dict[str, Any]:
     """One (env, side, seed) of the suite: trains, tests, returns the figure and the wall time."""
     import torch
@@ -108,8 +135,10 @@ def bench_job(job: dict[str, Any]) -> dict[str, Any]:
 
         fraction = float(job.get("race_fraction", RACE_FRACTION))
         folder = Path(job["out"]) / "runs" / f"{job['env']}-{side}-s{seed}-b{budget}-r{job['race']}-f{fraction:g}"
+        before = _finished_jobs(folder)
         s = run_auto({"env": env_id}, folder, budget=budget, race=int(job["race"]), seeds=2, seed=seed,
                      disabled=disabled, log=lambda m: None, race_fraction=fraction)
+        t -= _reused_seconds(folder, before, s)   # runs of an earlier call (another CHOICE_RULES) count as spent
         final = s["final"]
         out = {"winner": s["winner"]["combination"], "params": s["winner"]["params"],
                "adaptations": [a["evidence"] for a in s["adaptations"]["items"] if a["applied"]],
@@ -165,8 +194,13 @@ def main() -> None:
     seeds = [100 * i for i in range(args.seeds)]   # the race uses seed and seed + 1 for its two seeds per arm
     budget_of = {e: args.budget or SUITE[e][1] for e in envs}
     fraction = {} if args.race_fraction is None else {"race_fraction": args.race_fraction}   # in the key only if given
-    jobs = [{"env": e, "side": s, "seed": seed, "budget": budget_of[e], "race": args.race, "out": str(out), **fraction}
-            for s in sides for seed in seeds for e in envs]
+    from selflearn.partA.auto.race import CHOICE_RULES
+
+    def rules(side: str) -> dict[str, int]:   # auto's rows are keyed by the rules its race chooses by
+        return {"choice": CHOICE_RULES} if side.startswith("auto") else {}
+
+    jobs = [{"env": e, "side": s, "seed": seed, "budget": budget_of[e], "race": args.race, "out": str(out), **fraction,
+             **rules(s)} for s in sides for seed in seeds for e in envs]
     out.mkdir(parents=True, exist_ok=True)
     import torch
 
@@ -194,7 +228,8 @@ def main() -> None:
                       f"{args.max_hours:g}; the same command runs them", flush=True)
         rows = {(r["config"]["env"], r["config"]["side"], r["config"]["seed"], r["config"]["budget"],
                  r["config"]["race"]): r["result"] for r in store.rows(KIND)
-                if r["config"].get("race_fraction") == args.race_fraction}
+                if r["config"].get("race_fraction") == args.race_fraction
+                and r["config"].get("choice") == rules(r["config"]["side"]).get("choice")}
     for line in summarise(rows, envs, sides, seeds, budget_of, args.race):
         print(line)
     if args.quick:

@@ -83,3 +83,44 @@ def test_max_hours_must_be_a_positive_number(monkeypatch, capsys):
         bench.main()
     assert exc.value.code == 2
     assert "--max-hours must be a positive number of hours" in capsys.readouterr().err
+
+
+def test_auto_rows_of_older_choice_rules_are_made_again_and_charged_the_runs_they_reuse(tmp_path, monkeypatch, capsys):
+    """A change to how the race chooses (``CHOICE_RULES``) makes auto's rows again: an auto row stored under
+    older rules is left out of the table and its job reruns, keyed by the new rules; the paper side's row
+    stays. The rerun's wall time counts the stored seconds of the runs it reused."""
+    bench = load()
+    from selflearn.partA.auto.race import CHOICE_RULES, run_auto
+    from selflearn.runs.store import ResultsStore
+
+    out = tmp_path / "suite"
+    out.mkdir()
+    base = {"env": "cartpole", "seed": 0, "budget": 50_000, "race": 3, "out": str(out)}
+    row = {"figure": 200.0, "mean_return": 200.0, "success_rate": None, "wall_s": 10.0, "winner": "DDQN+EXPR+EG/b64"}
+    with ResultsStore(out / "bench.sqlite") as store:
+        store.put(bench.KIND, {**base, "side": "auto"}, row, seconds=10.0)           # made under older rules
+        store.put(bench.KIND, {**base, "side": "paper"}, row, seconds=10.0)
+    trained = []
+    monkeypatch.setattr(bench, "bench_job", lambda job: trained.append(job) or {**row, "figure": 300.0})
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "auto,paper", "--seeds", "1",
+                                      "--out", str(out)])
+    sys.path.insert(0, str(BENCH))
+    try:
+        bench.main()
+    finally:
+        sys.path.remove(str(BENCH))
+    assert [(j["side"], j.get("choice")) for j in trained] == [("auto", CHOICE_RULES)]
+    table = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| cartpole"))
+    assert "| 300.00 (1) | 200.00 (1) |" in table
+
+    keys = {"env": "bitflip", "n_bits": 3, "reward": "shaped"}
+    folder = tmp_path / "race"
+    first = run_auto(keys, folder, budget=8000, race=2, log=lambda m: None)
+    assert bench._finished_jobs(tmp_path / "none") == set()
+    before = bench._finished_jobs(folder)
+    again = run_auto(keys, folder, budget=8000, race=2, log=lambda m: None)   # everything reused
+    assert again["final"] == first["final"]
+    with ResultsStore(folder / "auto.sqlite") as store:
+        spent = sum(r["seconds"] for r in store.rows() if r["kind"] in ("auto-run", "auto-final"))
+    assert spent > 0 and bench._reused_seconds(folder, before, again) == spent
+    assert bench._reused_seconds(folder, set(), again) == 0.0

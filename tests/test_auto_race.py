@@ -119,3 +119,53 @@ def test_the_final_test_seeds_are_never_used_to_choose(tmp_path, monkeypatch):
     assert final_seed not in choosing
     # only the first reset is seeded (the rest follow the env's generator), so distinct first seeds give
     # distinct episode streams: the race's tags (episodes done, -1 at the end of a run) never reach -2
+
+
+def test_training_return_counts_the_rungs_own_finished_episodes():
+    result = {"env_steps": 1000, "curve": [(400, -400.0), (800, -400.0), (900, -100.0), (1000, -100.0)]}
+    assert auto.training_return(result, 0) == pytest.approx(-300.0)      # the last episode, cut by the budget, left out
+    assert auto.training_return(result, 500) == pytest.approx(-250.0)    # only the episodes after the earlier rung
+    assert auto.training_return({"env_steps": 500, "curve": [(500, -500.0)]}, 0) is None
+    assert auto.training_return({"env_steps": 1000, "curve": [(999, -7.0)]}, 0) == -7.0
+
+
+def test_equal_greedy_scores_are_ranked_by_training_return_then_order():
+    ranked = sorted([(-500.0, None, 0), (-500.0, -480.0, 1), (-500.0, -495.0, 2), (-400.0, -500.0, 3), (-500.0, -480.0, 4)],
+                    key=lambda t: auto.rank_key(*t))
+    assert [t[2] for t in ranked] == [3, 1, 4, 2, 0]   # a better greedy score wins whatever its training return
+
+
+def test_a_race_whose_greedy_tests_all_tie_picks_the_arm_and_seed_that_reached_the_payoff(tmp_path, monkeypatch):
+    """Every rung-0 greedy test scores the floor (as on Acrobot-v1 at 2,500 steps): the arm whose training
+    reached the payoff wins over the table's first combination, and its seed that did continues; an episode
+    the budget cut short (a partial return that looks good) is not taken as evidence."""
+    from pathlib import Path
+
+    def one_rung(budget, combinations, seeds, episode_limit=None, race_fraction=auto.RACE_FRACTION, **_):
+        return auto.RacePlan(combinations, 1, seeds, 300, [combinations], seeds * 300 * combinations, budget)
+
+    monkeypatch.setattr(auto, "plan_race", one_rung)
+    curves = {"arm00-s0": [(150, -150.0), (300, -150.0)], "arm00-s1": [(150, -150.0), (300, -150.0)],
+              "arm01-s0": [(150, -150.0), (300, -150.0)], "arm01-s1": [(100, -100.0), (250, -150.0), (300, -50.0)],
+              "arm02-s0": [(150, -150.0), (290, -140.0), (300, -10.0)], "arm02-s1": [(150, -150.0), (300, -150.0)]}
+    jobs: list[dict] = []
+
+    def fake(job):
+        jobs.append(job)
+        steps = int(job["run"]["steps"])
+        curve = [] if job.get("final") else curves[Path(job["checkpoint"]).name]
+        return {"mean_return": -150.0, "std_return": 0.0, "success_rate": None, "env_steps": steps, "episodes": len(curve),
+                "seconds": 0.0, "score": -150.0, "curve": curve, "kept": "last", "kept_env_steps": steps,
+                "last_policy_score": -150.0, "best_tested_score": None}
+
+    monkeypatch.setattr(auto, "race_job", fake)
+    summary = auto.run_auto({"env": "bitflip", "n_bits": 3, "reward": "non-shaped"}, tmp_path / "a", budget=6000,
+                            race=3, log=lambda m: None)
+    assert summary["plan"]["arms"] == 3
+    assert summary["winner"]["arm"] == 1 and summary["winner"]["seed"] == 1
+    assert jobs[-1]["start_from"].endswith("arm01-s1")
+    assert "tied on the greedy tests, so ranked by the rung's mean training return: -137.500 against -147.500" \
+        in summary["winner"]["why"]
+    assert [a["status"] for a in summary["race"]] == ["dropped at rung 0", "winner", "dropped at rung 0"]
+    report = (tmp_path / "a" / "report.md").read_text()
+    assert "rung 0 score (training return)" in report and "| -150.000 (-137.5) | winner |" in report

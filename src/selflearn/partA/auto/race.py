@@ -16,7 +16,11 @@ the interfaces to the environment are unknown at design time". Four steps:
    arm trains r0 env steps, is judged by its greedy evaluation (success rate where the env reports one,
    else mean return; mean over seeds), the better half goes on to twice the steps (continuing its
    checkpoints), and so on until one arm is left. The winner's best seed then **continues from its race
-   checkpoint** to the end of the budget and is saved: its race steps are not thrown away.
+   checkpoint** to the end of the budget and is saved: its race steps are not thrown away. Arms (and the
+   winner's seeds) whose greedy scores are equal are ranked by their mean training return over the rung
+   (``rank_key``), then by the table's order: on a sparse reward a short rung's greedy tests often all
+   score the floor (Acrobot-v1's -500 at 2,500 steps), and an arm whose exploration reached the payoff
+   in training is the one that has shown something.
 
 How the budget is spent (``plan_race``): the race gets ``RACE_FRACTION`` = 30% of the budget (at the
 smallest budgets, where one set per combination needs more, up to ``MAX_RACE_FRACTION`` = 50%), and H
@@ -75,6 +79,9 @@ from selflearn.core.errors import NonFiniteError, UserError
 from selflearn.partA.auto.characterise import Characterisation, characterise
 
 TABLES = ("measured", "paper")
+#: how the race ranks arms and the winner's seeds (``rank_key``): 1, by greedy score then the table's order;
+#: 2, equal greedy scores by the rung's training return first. Benchmarks key auto's results by it.
+CHOICE_RULES = 2
 MAX_SETS_PER_COMBINATION = 4
 MIN_SEEDS = 2
 RACE_FRACTION = 0.3           # share of the budget the race may spend; the rest continues the winner
@@ -437,6 +444,24 @@ def score_of(result: dict[str, Any]) -> float:
     return float(result["success_rate"]) if result.get("success_rate") is not None else float(result["mean_return"])
 
 
+def training_return(result: dict[str, Any], since_steps: int) -> float | None:
+    """The mean return of a run's training episodes that ended after ``since_steps`` env steps (a rung's own
+    episodes, when the run continues an earlier rung's checkpoint), leaving out the last one where it ends at
+    the run's last step (the budget cut it short); None when none is left."""
+    returns = [r for s, r in result.get("curve", []) if s > since_steps]
+    if returns and result["curve"][-1][0] >= result["env_steps"]:
+        returns = returns[:-1]
+    return float(np.mean(returns)) if returns else None
+
+
+def rank_key(score: float, train_return: float | None, index: int) -> tuple[float, float, int]:
+    """Sort key of an arm in a rung (or of a seed of the winner), best first: its greedy score; among equal
+    scores its training return over the rung, the only evidence left when every greedy test scored the
+    same (on Acrobot-v1 at 2,500 steps most arms' greedy tests all end at -500, while an arm whose
+    exploration reached the goal in training shows it there); then the lower index."""
+    return (-score, -(train_return if train_return is not None else -math.inf), index)
+
+
 def race_job(job: dict[str, Any]) -> dict[str, Any]:
     """Executor job: train (or continue) one run to ``job["run"]["steps"]`` and checkpoint it.
 
@@ -503,12 +528,19 @@ class Arm:
     wave: int = 0
     scores: dict[int, float] = field(default_factory=dict)      # rung -> mean score over seeds
     seed_scores: dict[int, list[float]] = field(default_factory=dict)
+    train_returns: dict[int, float | None] = field(default_factory=dict)   # rung -> mean over seeds (tie-break)
+    seed_train_returns: dict[int, list[float | None]] = field(default_factory=dict)
     status: str = "racing"    # racing | dropped at rung i | winner
+
+    def key(self, rung: int) -> tuple[float, float, int]:
+        """``rank_key`` of this arm in ``rung``."""
+        return rank_key(self.scores[rung], self.train_returns.get(rung), self.index)
 
     def to_dict(self) -> dict[str, Any]:
         return {"arm": self.index, "combination": self.candidate.label, "params": self.params, "wave": self.wave,
                 "source": self.source, "scores": {str(k): v for k, v in self.scores.items()},
-                "seed_scores": {str(k): v for k, v in self.seed_scores.items()}, "status": self.status}
+                "seed_scores": {str(k): v for k, v in self.seed_scores.items()},
+                "train_returns": {str(k): v for k, v in self.train_returns.items()}, "status": self.status}
 
 
 def _arm_name(arm: Arm, seed: int) -> str:
@@ -631,7 +663,8 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
         summary["plan"] = {"combinations": k, "sets_per_combination": plan.sets, "arms": plan.arms, "seeds": plan.seeds,
                            "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
                            "final_steps": plan.final_steps, "winner_steps": plan.winner_steps,
-                           "race_fraction": race_fraction, "adapted_gamma": gamma0, "race_id": race_id}
+                           "race_fraction": race_fraction, "adapted_gamma": gamma0, "race_id": race_id,
+                           "choice_rules": CHOICE_RULES}
         log(f"race: {plan_text(plan)}")
         executor = make_executor(workers, ray_address)
         seed_list = [seed + i for i in range(plan.seeds)]
@@ -659,11 +692,15 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                             continue
                         a.seed_scores[rung] = [r["result"]["score"] for r in rows]
                         a.scores[rung] = float(np.mean(a.seed_scores[rung]))
+                        since = steps // 2 if rung > 0 else 0     # the rung's own episodes
+                        a.seed_train_returns[rung] = [training_return(r["result"], since) for r in rows]
+                        known = [t for t in a.seed_train_returns[rung] if t is not None]
+                        a.train_returns[rung] = float(np.mean(known)) if known else None
                     if failed:
                         raise UserError(f"{len(failed)} run(s) of rung {rung} failed (see the store {store_path}); "
                                         f"rerun the same command to retry them")
                     spent += len(batch) * len(seed_list) * (steps if rung == 0 else steps // 2)
-                    best = max(batch, key=lambda a: (a.scores[rung], -a.index))
+                    best = min(batch, key=lambda a: a.key(rung))
                     log(f"{what} done: {len(batch)} arms x {len(seed_list)} seeds to {steps} steps; best arm {best.index} "
                         f"{best.candidate.label} ({_params_text(best.params)}) score {best.scores[rung]:.3f}; race "
                         f"{spent}/{plan.race_steps} steps, {time.perf_counter() - started:.0f}s")
@@ -680,7 +717,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                     if rung > 0:
                         run_rung(alive, rung, f"rung {rung}")
                     keep = max(1, len(alive) // 2)
-                    ranked = sorted(alive, key=lambda a: (-a.scores[rung], a.index))
+                    ranked = sorted(alive, key=lambda a: a.key(rung))
                     for a in ranked[keep:]:
                         a.status = f"dropped at rung {rung}"
                     alive = ranked[:keep]
@@ -690,7 +727,8 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                 winner.status = "winner"
                 last = len(plan.rungs) - 1
                 if last >= 0:
-                    best_seed = seed_list[int(np.argmax(winner.seed_scores[last]))]
+                    best_seed = seed_list[min(range(len(seed_list)), key=lambda i: rank_key(
+                        winner.seed_scores[last][i], winner.seed_train_returns[last][i], i))]
                     start_steps = plan.last_rung_steps
                 else:
                     best_seed, start_steps = seed_list[0], 0
@@ -741,13 +779,20 @@ def _why(winner: Arm, arms: list[Arm], plan: RacePlan) -> str:
     if not plan.rungs:
         return "the only arm (the budget leaves no room for a race): trained on the whole budget"
     last = len(plan.rungs) - 1
-    rivals = sorted((a for a in arms if last in a.scores and a is not winner), key=lambda a: (-a.scores[last], a.index))
+    rivals = sorted((a for a in arms if last in a.scores and a is not winner), key=lambda a: a.key(last))
     seeds = ", ".join(f"{s:.3f}" for s in winner.seed_scores[last])
     text = (f"best mean greedy score in rung {last} ({plan.r0 * 2 ** last} steps): {winner.scores[last]:.3f} "
             f"(seeds {seeds})")
     if rivals:
         r = rivals[0]
         text += f" against arm {r.index} {r.candidate.label}'s {r.scores[last]:.3f}"
+        if r.scores[last] == winner.scores[last]:
+            w_train, r_train = winner.train_returns.get(last), r.train_returns.get(last)
+            if w_train is not None and (r_train is None or w_train > r_train):
+                text += (f"; tied on the greedy tests, so ranked by the rung's mean training return: {w_train:.3f} "
+                         f"against {'none' if r_train is None else f'{r_train:.3f}'}")
+            else:
+                text += "; tied on the greedy tests and on the training return too, so ranked by the table's order"
     return text
 
 
@@ -870,14 +915,16 @@ def write_auto_report(out: Path, summary: dict[str, Any], arms: list[Arm], store
               f"{plan['seeds']} seeds each; successive halving over rungs {plan['rungs']} from {plan['rung0_steps']} steps "
               f"(doubling); rung 0 in {plan['sets_per_combination']} wave(s), each after the first proposed by TPE told "
               f"the rung-0 scores before it; judged by greedy evaluation ({RACE_EVAL_EPISODES} episodes: success rate if "
-              f"the env reports it, else mean return). Race: {plan['race_steps']} env steps; the winner's best seed "
+              f"the env reports it, else mean return; equal scores ranked by the rung's mean training return). "
+              f"Race: {plan['race_steps']} env steps; the winner's best seed "
               f"continues from its race checkpoint to {plan['winner_steps']} steps.", "",
               "| arm | combination | from | gamma | tau | lr | width | " +
-              " | ".join(f"rung {i} score" for i in range(len(plan["rungs"]))) + " | status |",
+              " | ".join(f"rung {i} score (training return)" for i in range(len(plan["rungs"]))) + " | status |",
               "|" + "---|" * (8 + len(plan["rungs"]))]
     for a in arms:
         p = a.params
-        cells = [f"{a.scores[i]:.3f}" if i in a.scores else "" for i in range(len(plan["rungs"]))]
+        cells = [(f"{a.scores[i]:.3f}" + ("" if a.train_returns.get(i) is None else f" ({a.train_returns[i]:.1f})"))
+                 if i in a.scores else "" for i in range(len(plan["rungs"]))]
         lines.append(f"| {a.index} | {a.candidate.label} | {a.source} | {p['gamma']:.4f} | {p['tau']:.4f} | {p['lr']:.2e} | "
                      f"{p['width']} | " + " | ".join(cells) + f" | {a.status} |")
     lines += ["", f"Why the winner: {summary['winner']['why']}."]
