@@ -14,7 +14,9 @@ Sides:
   ``bench`` extra), the whole budget;
 * ablations (``--sides``): ``adapted`` (the recommended combination with every adaptation, no race: what
   the race adds), ``auto-no-discount`` / ``auto-no-reward`` / ``auto-no-observation`` /
-  ``auto-no-exploration`` (auto with one adaptation left at the paper's default: what each one adds).
+  ``auto-no-exploration`` (auto with one adaptation left at the paper's default: what each one adds),
+  ``auto-order-ties`` (auto whose race breaks equal greedy scores by the table's order, ``CHOICE_RULES`` 1:
+  what ranking them by training return adds).
 
 Every side ends with a greedy test of 20 episodes; the figure is the greedy success rate where the env
 reports one (PointReach), else the mean return. Per env: the paired difference auto - paper and
@@ -64,7 +66,8 @@ SUITE: dict[str, tuple[str, int]] = {
     "reach": (REACH, 50_000),
 }
 MAIN_SIDES = ("auto", "paper", "sb3-zoo")
-ABLATIONS = ("adapted", "auto-no-discount", "auto-no-reward", "auto-no-observation", "auto-no-exploration")
+ABLATIONS = ("adapted", "auto-no-discount", "auto-no-reward", "auto-no-observation", "auto-no-exploration",
+             "auto-order-ties")
 QUICK_BUDGET = 2000
 RACE_OVERHEAD = 1.3          # the full race's greedy tests, beyond the quick run's seconds per step
 KIND = "bench-auto"
@@ -127,17 +130,18 @@ def bench_job(job: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)
     env_id, side, seed, budget = SUITE[job["env"]][0], job["side"], int(job["seed"]), int(job["budget"])
     t = time.perf_counter()
-    if side == "auto" or side.startswith("auto-no-"):
+    if side.startswith("auto"):
         from selflearn.partA.auto.race import run_auto
 
-        disabled = (side.removeprefix("auto-no-"),) if side != "auto" else ()
-        from selflearn.partA.auto.race import RACE_FRACTION
+        disabled = (side.removeprefix("auto-no-"),) if side.startswith("auto-no-") else ()
+        from selflearn.partA.auto.race import CHOICE_RULES, RACE_FRACTION
 
         fraction = float(job.get("race_fraction", RACE_FRACTION))
         folder = Path(job["out"]) / "runs" / f"{job['env']}-{side}-s{seed}-b{budget}-r{job['race']}-f{fraction:g}"
         before = _finished_jobs(folder)
         s = run_auto({"env": env_id}, folder, budget=budget, race=int(job["race"]), seeds=2, seed=seed,
-                     disabled=disabled, log=lambda m: None, race_fraction=fraction)
+                     disabled=disabled, log=lambda m: None, race_fraction=fraction,
+                     choice_rules=1 if side == "auto-order-ties" else CHOICE_RULES)
         t -= _reused_seconds(folder, before, s)   # runs of an earlier call (another CHOICE_RULES) count as spent
         final = s["final"]
         out = {"winner": s["winner"]["combination"], "params": s["winner"]["params"],
@@ -162,6 +166,9 @@ def main() -> None:
     p.add_argument("--sides", default=",".join(MAIN_SIDES), help=f"of {', '.join(MAIN_SIDES + ABLATIONS)}")
     p.add_argument("--seeds", type=int, default=6, help="paired seeds per env and side (6 at least: with 5 the "
                    "exact sign-flip p is never below 0.05, so no verdict but 'within noise' could be printed)")
+    p.add_argument("--seed-start", type=int, default=0,
+                   help="the first seed (seeds S, S + 100, ...): 0 for the report's seeds; validation runs, which "
+                        "choose a setting, take others (10000 on) and their own --out")
     p.add_argument("--race", type=int, default=3)
     p.add_argument("--race-fraction", type=float, default=None,
                    help="the race's share of the budget (default: selflearn's, 0.3): to measure that choice")
@@ -191,13 +198,14 @@ def main() -> None:
         print("sb3-zoo: stable-baselines3 is not installed (pip install 'selflearn[bench]'); that side is skipped",
               flush=True)
         sides.remove("sb3-zoo")
-    seeds = [100 * i for i in range(args.seeds)]   # the race uses seed and seed + 1 for its two seeds per arm
+    # the race uses seed and seed + 1 for its two seeds per arm
+    seeds = [args.seed_start + 100 * i for i in range(args.seeds)]
     budget_of = {e: args.budget or SUITE[e][1] for e in envs}
     fraction = {} if args.race_fraction is None else {"race_fraction": args.race_fraction}   # in the key only if given
     from selflearn.partA.auto.race import CHOICE_RULES
 
     def rules(side: str) -> dict[str, int]:   # auto's rows are keyed by the rules its race chooses by
-        return {"choice": CHOICE_RULES} if side.startswith("auto") else {}
+        return {"choice": 1 if side == "auto-order-ties" else CHOICE_RULES} if side.startswith("auto") else {}
 
     jobs = [{"env": e, "side": s, "seed": seed, "budget": budget_of[e], "race": args.race, "out": str(out), **fraction,
              **rules(s)} for s in sides for seed in seeds for e in envs]

@@ -102,16 +102,25 @@ def test_auto_rows_of_older_choice_rules_are_made_again_and_charged_the_runs_the
         store.put(bench.KIND, {**base, "side": "paper"}, row, seconds=10.0)
     trained = []
     monkeypatch.setattr(bench, "bench_job", lambda job: trained.append(job) or {**row, "figure": 300.0})
-    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "auto,paper", "--seeds", "1",
-                                      "--out", str(out)])
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "auto,paper,auto-order-ties",
+                                      "--seeds", "1", "--out", str(out)])
     sys.path.insert(0, str(BENCH))
     try:
         bench.main()
     finally:
         sys.path.remove(str(BENCH))
-    assert [(j["side"], j.get("choice")) for j in trained] == [("auto", CHOICE_RULES)]
+    assert [(j["side"], j.get("choice")) for j in trained] == [("auto", CHOICE_RULES), ("auto-order-ties", 1)]
     table = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("| cartpole"))
-    assert "| 300.00 (1) | 200.00 (1) |" in table
+    assert "| 300.00 (1) | 200.00 (1) | 300.00 (1) |" in table
+    trained.clear()
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "paper", "--seeds", "2",
+                                      "--seed-start", "10000", "--out", str(out)])   # validation seeds
+    sys.path.insert(0, str(BENCH))
+    try:
+        bench.main()
+    finally:
+        sys.path.remove(str(BENCH))
+    assert [j["seed"] for j in trained] == [10000, 10100]
 
     keys = {"env": "bitflip", "n_bits": 3, "reward": "shaped"}
     folder = tmp_path / "race"

@@ -133,6 +133,8 @@ def test_equal_greedy_scores_are_ranked_by_training_return_then_order():
     ranked = sorted([(-500.0, None, 0), (-500.0, -480.0, 1), (-500.0, -495.0, 2), (-400.0, -500.0, 3), (-500.0, -480.0, 4)],
                     key=lambda t: auto.rank_key(*t))
     assert [t[2] for t in ranked] == [3, 1, 4, 2, 0]   # a better greedy score wins whatever its training return
+    earlier = sorted([(-500.0, None, 0), (-500.0, -480.0, 1), (-400.0, -500.0, 3)], key=lambda t: auto.rank_key(*t, rules=1))
+    assert [t[2] for t in earlier] == [3, 0, 1]
 
 
 def test_a_race_whose_greedy_tests_all_tie_picks_the_arm_and_seed_that_reached_the_payoff(tmp_path, monkeypatch):
@@ -169,3 +171,7 @@ def test_a_race_whose_greedy_tests_all_tie_picks_the_arm_and_seed_that_reached_t
     assert [a["status"] for a in summary["race"]] == ["dropped at rung 0", "winner", "dropped at rung 0"]
     report = (tmp_path / "a" / "report.md").read_text()
     assert "rung 0 score (training return)" in report and "| -150.000 (-137.5) | winner |" in report
+    earlier = auto.run_auto({"env": "bitflip", "n_bits": 3, "reward": "non-shaped"}, tmp_path / "b", budget=6000,
+                            race=3, log=lambda m: None, choice_rules=1)   # the earlier rules: the table's order
+    assert earlier["winner"]["arm"] == 0 and earlier["winner"]["seed"] == 0 and earlier["plan"]["choice_rules"] == 1
+    assert earlier["winner"]["why"].endswith("tied on the greedy tests, so ranked by the table's order (choice rules 1)")

@@ -454,12 +454,16 @@ def training_return(result: dict[str, Any], since_steps: int) -> float | None:
     return float(np.mean(returns)) if returns else None
 
 
-def rank_key(score: float, train_return: float | None, index: int) -> tuple[float, float, int]:
+def rank_key(score: float, train_return: float | None, index: int,
+             rules: int = CHOICE_RULES) -> tuple[float, float, int]:
     """Sort key of an arm in a rung (or of a seed of the winner), best first: its greedy score; among equal
     scores its training return over the rung, the only evidence left when every greedy test scored the
     same (on Acrobot-v1 at 2,500 steps most arms' greedy tests all end at -500, while an arm whose
-    exploration reached the goal in training shows it there); then the lower index."""
-    return (-score, -(train_return if train_return is not None else -math.inf), index)
+    exploration reached the goal in training shows it there); then the lower index. ``rules`` 1 (the
+    earlier rules, kept to measure against): the training return is not looked at."""
+    if rules < 2 or train_return is None:
+        train_return = -math.inf
+    return (-score, -train_return, index)
 
 
 def race_job(job: dict[str, Any]) -> dict[str, Any]:
@@ -532,9 +536,9 @@ class Arm:
     seed_train_returns: dict[int, list[float | None]] = field(default_factory=dict)
     status: str = "racing"    # racing | dropped at rung i | winner
 
-    def key(self, rung: int) -> tuple[float, float, int]:
+    def key(self, rung: int, rules: int = CHOICE_RULES) -> tuple[float, float, int]:
         """``rank_key`` of this arm in ``rung``."""
-        return rank_key(self.scores[rung], self.train_returns.get(rung), self.index)
+        return rank_key(self.scores[rung], self.train_returns.get(rung), self.index, rules)
 
     def to_dict(self) -> dict[str, Any]:
         return {"arm": self.index, "combination": self.candidate.label, "params": self.params, "wave": self.wave,
@@ -628,10 +632,11 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
              seeds: int = MIN_SEEDS, table: str = "measured", workers: int = 1, ray_address: str | None = None,
              save: str | Path | None = None, seed: int = 0, log: Callable[[str], Any] = print,
              decision: Decision | None = None, disabled: tuple[str, ...] = (),
-             race_fraction: float = RACE_FRACTION) -> dict[str, Any]:
+             race_fraction: float = RACE_FRACTION, choice_rules: int = CHOICE_RULES) -> dict[str, Any]:
     """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary.
     ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already;
-    ``disabled``: adaptations (``adapt.ADAPTATIONS``) left at the paper's defaults."""
+    ``disabled``: adaptations (``adapt.ADAPTATIONS``) left at the paper's defaults; ``choice_rules``:
+    ``rank_key``'s (1, the earlier rules, to measure the current ones against)."""
     from selflearn.partA.auto.adapt import adapt
 
     if budget is not None:
@@ -664,7 +669,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                            "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
                            "final_steps": plan.final_steps, "winner_steps": plan.winner_steps,
                            "race_fraction": race_fraction, "adapted_gamma": gamma0, "race_id": race_id,
-                           "choice_rules": CHOICE_RULES}
+                           "choice_rules": choice_rules}
         log(f"race: {plan_text(plan)}")
         executor = make_executor(workers, ray_address)
         seed_list = [seed + i for i in range(plan.seeds)]
@@ -700,7 +705,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                         raise UserError(f"{len(failed)} run(s) of rung {rung} failed (see the store {store_path}); "
                                         f"rerun the same command to retry them")
                     spent += len(batch) * len(seed_list) * (steps if rung == 0 else steps // 2)
-                    best = min(batch, key=lambda a: a.key(rung))
+                    best = min(batch, key=lambda a: a.key(rung, choice_rules))
                     log(f"{what} done: {len(batch)} arms x {len(seed_list)} seeds to {steps} steps; best arm {best.index} "
                         f"{best.candidate.label} ({_params_text(best.params)}) score {best.scores[rung]:.3f}; race "
                         f"{spent}/{plan.race_steps} steps, {time.perf_counter() - started:.0f}s")
@@ -717,7 +722,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                     if rung > 0:
                         run_rung(alive, rung, f"rung {rung}")
                     keep = max(1, len(alive) // 2)
-                    ranked = sorted(alive, key=lambda a: a.key(rung))
+                    ranked = sorted(alive, key=lambda a: a.key(rung, choice_rules))
                     for a in ranked[keep:]:
                         a.status = f"dropped at rung {rung}"
                     alive = ranked[:keep]
@@ -728,7 +733,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                 last = len(plan.rungs) - 1
                 if last >= 0:
                     best_seed = seed_list[min(range(len(seed_list)), key=lambda i: rank_key(
-                        winner.seed_scores[last][i], winner.seed_train_returns[last][i], i))]
+                        winner.seed_scores[last][i], winner.seed_train_returns[last][i], i, choice_rules))]
                     start_steps = plan.last_rung_steps
                 else:
                     best_seed, start_steps = seed_list[0], 0
@@ -763,7 +768,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
             if save.resolve() != (out / "final").resolve():
                 replace_folder(out / "final", save)
     summary["race"] = [a.to_dict() for a in arms]
-    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"], "why": _why(winner, arms, plan)}
+    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"], "why": _why(winner, arms, plan, choice_rules)}
     summary["final"] = {k: v for k, v in final.items() if k != "curve"}
     summary["final"]["total_env_steps"] = plan.race_steps + plan.final_steps
     summary["saved"] = str(save) if save is not None else str(out / "final")
@@ -774,12 +779,12 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
     return summary
 
 
-def _why(winner: Arm, arms: list[Arm], plan: RacePlan) -> str:
+def _why(winner: Arm, arms: list[Arm], plan: RacePlan, rules: int = CHOICE_RULES) -> str:
     """Why the winner won, in one sentence: its score in the last rung against the runner-up's."""
     if not plan.rungs:
         return "the only arm (the budget leaves no room for a race): trained on the whole budget"
     last = len(plan.rungs) - 1
-    rivals = sorted((a for a in arms if last in a.scores and a is not winner), key=lambda a: a.key(last))
+    rivals = sorted((a for a in arms if last in a.scores and a is not winner), key=lambda a: a.key(last, rules))
     seeds = ", ".join(f"{s:.3f}" for s in winner.seed_scores[last])
     text = (f"best mean greedy score in rung {last} ({plan.r0 * 2 ** last} steps): {winner.scores[last]:.3f} "
             f"(seeds {seeds})")
@@ -788,9 +793,11 @@ def _why(winner: Arm, arms: list[Arm], plan: RacePlan) -> str:
         text += f" against arm {r.index} {r.candidate.label}'s {r.scores[last]:.3f}"
         if r.scores[last] == winner.scores[last]:
             w_train, r_train = winner.train_returns.get(last), r.train_returns.get(last)
-            if w_train is not None and (r_train is None or w_train > r_train):
+            if rules >= 2 and w_train is not None and (r_train is None or w_train > r_train):
                 text += (f"; tied on the greedy tests, so ranked by the rung's mean training return: {w_train:.3f} "
                          f"against {'none' if r_train is None else f'{r_train:.3f}'}")
+            elif rules < 2:
+                text += "; tied on the greedy tests, so ranked by the table's order (choice rules 1)"
             else:
                 text += "; tied on the greedy tests and on the training return too, so ranked by the table's order"
     return text
