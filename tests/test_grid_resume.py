@@ -372,6 +372,21 @@ def test_the_progress_eta_comes_from_the_recorded_times_not_the_first_jobs_pace(
     assert lines and "(by recorded times)" not in lines[0]
 
 
+def test_the_eta_packs_the_jobs_onto_the_workers_and_leaves_out_what_the_deadline_holds_back():
+    from selflearn.runs.grid import packed_seconds
+
+    assert packed_seconds([], [], 2) == 0.0
+    assert packed_seconds([], [3.0, 3.0, 3.0], 1) == 9.0
+    assert packed_seconds([], [3.0, 3.0, 3.0], 2) == 6.0          # not 9/2: a job is not split across workers
+    assert packed_seconds([5.0], [1.0, 1.0, 1.0], 2) == 5.0       # the short ones go to the free worker
+    assert packed_seconds([5.0, 2.0], [4.0, 1.0], 2) == 6.0       # 4 after the 2, then 1 after the 5
+    # a deadline 5 s away: the 4 would end at 6 behind the 2 and is held back; the 1 still fits
+    assert packed_seconds([5.0, 2.0], [4.0, 1.0], 2, until=5.0) == 5.0
+    # the paper-power grid's shape: two long groups running, shorter ones waiting, 1.6 h left to the deadline
+    assert packed_seconds([5300.0, 1800.0], [3656.0, 2002.0, 2124.0, 1899.0], 2, until=5760.0) == 5456.0
+    assert packed_seconds([5300.0], [], 2, until=10.0) == 5300.0   # a running job is never held back
+
+
 def test_a_deadline_learns_from_the_jobs_stored_by_the_same_call(tmp_path):
     """``seconds_of_similar_jobs`` reads the store again once it holds more rows: in a fresh store the first
     job (no estimate yet) starts, and its 0.5 s then holds back the similar jobs that would end after the

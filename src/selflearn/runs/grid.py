@@ -17,7 +17,9 @@ already running finish and are stored; the held-back ones are counted in the sum
 run on the next call. So a batch scheduler's time limit or the end of a working session stops a grid
 without losing a running job, which Ctrl-C or SIGTERM would lose. With ``expected_seconds`` (deadline or
 not) the progress line's ETA is those estimates' (``remaining_seconds``), not an extrapolation of the
-first jobs' pace.
+first jobs' pace: the jobs left are packed onto the workers in the order they are handed out, and those
+the deadline will hold back are left out (``packed_seconds``), so with a deadline the ETA is when this call
+will end.
 """
 
 from __future__ import annotations
@@ -139,14 +141,16 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
 
     def remaining_seconds() -> float | None:
         """The wall time left by ``expected_seconds``: the jobs not stored nor held back (a running one less
-        the time it has run; one not started that would end after the deadline left out), spread over the
-        workers but no less than the longest of them; None while some job has no estimate."""
+        the time it has run) packed onto the workers as they will be (``packed_seconds``: each in turn to the
+        first worker free, one that would end after the deadline held back); None while some job has no
+        estimate."""
         if expected_seconds is None:
             return None
         now = time.time()
         if eta_cache["at"] is not None and now - eta_cache["at"] < ETA_EVERY_S:   # a bar redraws often
             return None if eta_cache["value"] is None else max(0.0, eta_cache["value"] - (now - eta_cache["at"]))
-        left: list[float] = []
+        running: list[float] = []
+        pending: list[float] = []
         value: float | None = None
         for k in todo:
             if k in done or k in held:
@@ -154,11 +158,12 @@ def run_grid(store: ResultsStore, kind: str, configs: Sequence[dict[str, Any]], 
             e = estimates[k]
             if e is None:
                 break
-            if k not in started and deadline is not None and now + e > deadline:
-                continue   # the deadline will hold it back when its turn comes
-            left.append(max(0.0, e - (now - started[k])) if k in started else e)
+            if k in started:
+                running.append(max(0.0, e - (now - started[k])))
+            else:
+                pending.append(e)
         else:
-            value = max(sum(left) / max(1, workers), max(left, default=0.0))
+            value = packed_seconds(running, pending, workers, None if deadline is None else deadline - now)
         eta_cache.update(at=now, value=value)
         return value
 
@@ -234,6 +239,21 @@ def seconds_of_similar_jobs(store: ResultsStore, kind: str, ignore: Sequence[str
         return state["means"].get(same(config))
 
     return expected
+
+
+def packed_seconds(running: Sequence[float], pending: Sequence[float], workers: int,
+                   until: float | None = None) -> float:
+    """Seconds from now until the last job ends: the ``running`` jobs' remaining seconds on their workers,
+    then each of the ``pending`` jobs' expected seconds, in the order they will be handed out, on the first
+    worker free (list scheduling, as the executor takes them); a pending job that would end more than
+    ``until`` seconds from now is held back, as ``run_grid``'s deadline does, and its worker stays free."""
+    free = [0.0] * max(1, workers)   # seconds from now until each worker is free
+    for seconds, may_hold in [(r, False) for r in running] + [(p, True) for p in pending]:
+        i = min(range(len(free)), key=free.__getitem__)
+        if may_hold and until is not None and free[i] + seconds > until:
+            continue
+        free[i] += seconds
+    return max(free)
 
 
 def _fits(job: dict[str, Any], deadline: float, expected_seconds: Callable[[dict[str, Any]], float | None] | None
