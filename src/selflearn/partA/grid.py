@@ -30,7 +30,7 @@ from typing import Any
 from selflearn.core.errors import UserError
 from selflearn.partA.cells import cell, group_job, group_members
 from selflearn.partA.presets import (KIND, LOCKSTEP, MAX_GROUP, SELECTION_SEEDS, Preset, grid_configs, grid_keys,
-                                     groups, preset)
+                                     groups, is_selection_seed, preset)
 
 DEFAULT_STORE = Path("results") / "partA.sqlite"
 
@@ -314,7 +314,7 @@ def _group_seconds(todo: Sequence[dict[str, Any]], confirmation: bool, known: di
 
 
 def _is_confirmation(c: dict[str, Any]) -> bool:
-    return c.get("seed", 0) >= SELECTION_SEEDS and c.get("protocol") in ("bitflip", "pendulum")
+    return not is_selection_seed(c.get("seed", 0)) and c.get("protocol") in ("bitflip", "pendulum")
 
 
 def confirmation_scale(p: str | Preset, rows: Sequence[dict[str, Any]]) -> dict[str, tuple[float, int]]:

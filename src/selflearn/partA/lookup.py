@@ -85,7 +85,7 @@ from typing import Any
 import numpy as np
 
 from selflearn.envs.registry import ENVS
-from selflearn.partA.presets import REWARDS, SELECTION_SEEDS, lookup_selection
+from selflearn.partA.presets import REWARDS, SELECTION_SEEDS, is_selection_seed, lookup_selection
 from selflearn.rl.memory import MEMORIES
 from selflearn.rl.methods import method_actions
 
@@ -193,11 +193,6 @@ def training_rows(rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
 
 # ------------------------------------------------------------------------------------------------------
 # the table: candidates, each at the setting chosen on the selection seeds
-def is_selection_seed(seed: int) -> bool:
-    """Seeds ``0 .. SELECTION_SEEDS - 1`` choose (settings, winners); every other seed confirms."""
-    return int(seed) < SELECTION_SEEDS
-
-
 def combo_stats(members: list[dict[str, Any]]) -> dict[str, Any]:
     """One setting's rows (one per seed) scored by the rule: per-seed figures, the mean score and its ``key``."""
     env = members[0]["config"]["protocol"]

@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from selflearn.partA.presets import KIND, SELECTION_SEEDS, grid_configs, group_of, groups, preset
+from selflearn.partA.presets import KIND, SELECTION_SEEDS, grid_configs, group_of, groups, is_selection_seed, preset
 
 #: the issue's time target for the whole paper-faithful preset with 3 seeds, on two local workers
 TARGET_HOURS = 4.0
@@ -168,7 +168,8 @@ def write_paper_report(store_path: str | Path, out_dir: str | Path, grid: str = 
         if len(finished_groups) == len(all_groups):
             if p.confirm:
                 added = sum(w for (label, n, w), g in zip(walls, finished_groups)
-                            if any(c.get("seed", 0) >= SELECTION_SEEDS or config_key(c) not in paper_keys(p) for c in g))
+                            if any(not is_selection_seed(c.get("seed", 0)) or config_key(c) not in paper_keys(p)
+                                   for c in g))
                 lines += [time_target_line(added, seeds, CONFIRM_TARGET_HOURS, "what this preset adds to paper-faithful"),
                           ""]
             else:

@@ -86,6 +86,13 @@ TIMING_STEPS = 4000
 TIMING_BITS = 8
 TIMING_SEEDS = 8  # whatever --seeds says: with 3 seeds no paired verdict is possible (sign-flip p >= 0.25)
 SELECTION_SEEDS = 3  # seeds 0-2 choose each lookup candidate's setting and each cell's winner; the others confirm
+
+
+def is_selection_seed(seed: int) -> bool:
+    """Seeds ``0 .. SELECTION_SEEDS - 1`` choose (settings, winners); every other seed confirms."""
+    return int(seed) < SELECTION_SEEDS
+
+
 CONFIRM_SEEDS = 13  # paper-power: every lookup candidate at 13 seeds, 3 selection + 10 confirmation
 CONFIRM_MAX_N = 60  # paper-power: the bit-flip curriculum's end (a compute bound) on the confirmation seeds
 POWER_TIMING_SEEDS = 16  # paper-power: the training-time study at 16 seeds (0-7 are paper-faithful's)
