@@ -182,6 +182,8 @@ def main() -> None:
                         "seeds, end within this many hours from now (a run with none stored yet starts); the "
                         "running ones finish and are stored, and the same command goes on with the rest")
     args = p.parse_args()
+    if args.seed_start < 0:
+        p.error(f"--seed-start must be >= 0, got {args.seed_start}")
     if args.quick:
         args.budget = args.budget or QUICK_BUDGET
         args.seeds = 2 if args.seeds == 6 else args.seeds

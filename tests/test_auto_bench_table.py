@@ -133,3 +133,13 @@ def test_auto_rows_of_older_choice_rules_are_made_again_and_charged_the_runs_the
         spent = sum(r["seconds"] for r in store.rows() if r["kind"] in ("auto-run", "auto-final"))
     assert spent > 0 and bench._reused_seconds(folder, before, again) == spent
     assert bench._reused_seconds(folder, set(), again) == 0.0
+
+
+def test_seed_start_must_not_be_negative(monkeypatch, capsys):
+    bench = load()
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--seed-start", "-5", "--table-only"])
+    import pytest
+
+    with pytest.raises(SystemExit) as exc:
+        bench.main()
+    assert exc.value.code == 2 and "--seed-start must be >= 0, got -5" in capsys.readouterr().err

@@ -768,7 +768,8 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
             if save.resolve() != (out / "final").resolve():
                 replace_folder(out / "final", save)
     summary["race"] = [a.to_dict() for a in arms]
-    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"], "why": _why(winner, arms, plan, choice_rules)}
+    summary["winner"] = {**winner.to_dict(), "seed": best_seed, "run": final_job["run"],
+                         "why": _why(winner, arms, plan, choice_rules)}
     summary["final"] = {k: v for k, v in final.items() if k != "curve"}
     summary["final"]["total_env_steps"] = plan.race_steps + plan.final_steps
     summary["saved"] = str(save) if save is not None else str(out / "final")
