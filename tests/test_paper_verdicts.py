@@ -241,6 +241,33 @@ def test_finished_confirmation_groups_scale_the_estimate_of_the_rest(tmp_path):
     assert f"{done[0]['protocol']} x2.00 (1 group)" in G.estimate_text(e)
 
 
+def test_a_smaller_max_group_cuts_the_confirmation_groups_and_the_report_adds_up_their_jobs(tmp_path):
+    """``--max-group``: the confirmation groups of the committed selection cells cut into jobs of at most 5
+    cells, the same cells in all, listed so by ``estimate`` with the same total; the report's wall time of a
+    group run as two jobs is the two jobs' clocks added; a size below 1, one line and exit 2."""
+    from selflearn.partA.paper_report import group_seconds
+    from tests.clirun import run_cli
+
+    with ResultsStore(STORE, readonly=True) as store:
+        rows = [r for r in store.rows(P.KIND) if int(r["config"].get("seed", 0)) < P.SELECTION_SEEDS]
+    more, _ = G.confirmation_configs("paper-power", P.CONFIRM_SEEDS, rows)
+    whole, small = G.confirmation_groups(more), G.confirmation_groups(more, max_group=5)
+    assert max(len(g) for g in whole) == 20 and max(len(g) for g in small) == 5 and len(small) > len(whole)
+    assert sorted(config_key(c) for g in small for c in g) == sorted(config_key(c) for g in whole for c in g)
+    e, e5 = (G.estimate("paper-power", P.CONFIRM_SEEDS, rows, workers=2, max_group=k) for k in (P.MAX_GROUP, 5))
+    assert len(e5["groups"]) > len(e["groups"]) and e5["group_hours"] == pytest.approx(e["group_hours"])
+    assert max(j["cells"] for j in e5["groups"] if j["phase"] == "confirmation") == 5
+    # a group of 10 cells run as two jobs of 5: the report adds the two clocks
+    members = [dict(config={}, result=dict(group_wall_seconds=100.0 if i < 5 else 70.0, lockstep_cells=5), seconds=9.0)
+               for i in range(10)]
+    assert group_seconds(members) == pytest.approx(170.0)
+    assert group_seconds(members[:5]) == pytest.approx(100.0)
+    code, out, err = run_cli(["evaluate", "--grid", "paper-power", "--seeds", "13", "--max-group", "0",
+                              "--store", str(tmp_path / "s.sqlite")])
+    assert code == 2 and "--max-group must be >= 1 (default 20), got 0" in err + out
+    assert not (tmp_path / "s.sqlite").exists()
+
+
 def test_the_goal_pendulum_trains_her_in_a_lockstep_group():
     from selflearn.partA.cells import group_job
 

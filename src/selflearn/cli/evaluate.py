@@ -38,11 +38,14 @@ def evaluate(
                                               "records, would end later (the running ones finish and are stored; "
                                               "rerun the same command to go on). Ctrl-C stops at once instead, "
                                               "losing the running ones"),
+    max_group: int = typer.Option(20, "--max-group", help="paper-power: a confirmation lockstep group holds at most "
+                                  "this many cells; a group runs until its slowest cell ends, so smaller groups fit "
+                                  "a shorter --max-hours, at some aggregate throughput"),
 ) -> None:
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
     to finish the rest."""
-    from selflearn.partA.grid import check_limit, evaluate as run
+    from selflearn.partA.grid import check_limit, check_max_group, evaluate as run
     from selflearn.partA.presets import PRESETS
 
     from selflearn.runs.store import check_store
@@ -54,15 +57,16 @@ def evaluate(
     if grid not in PRESETS:
         raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
     check_limit(PRESETS[grid], limit)
+    check_max_group(max_group)
     deadline = deadline_from_hours(max_hours)
     if estimate:
-        _estimate(grid, seeds, store, workers)
+        _estimate(grid, seeds, store, workers, max_group)
         return
     check_store(store)  # every output path refused before any work: the store, then the report folder
     if report is not None:
         check_output_dir(report, "--report folder")
     summary = run(grid, seeds=seeds, workers=workers, ray_address=ray_address, store_path=store, limit=limit,
-                  deadline=deadline)
+                  deadline=deadline, max_group=max_group)
     print(f"{grid} grid: {summary.total} cells, {summary.skipped} already finished, {summary.ran} run, "
           f"{summary.failed} failed; store {store}")
     if summary.held_back:
@@ -74,7 +78,7 @@ def evaluate(
         _write(store, report, "selflearn " + " ".join(shlex.quote(a) for a in sys.argv[1:]), grid=grid, seeds=seeds)
 
 
-def _estimate(grid: str, seeds: int, store: Path, workers: int) -> None:
+def _estimate(grid: str, seeds: int, store: Path, workers: int, max_group: int) -> None:
     from selflearn.partA.grid import estimate, estimate_text
     from selflearn.partA.presets import KIND, LOCKSTEP, PRESETS
     from selflearn.runs.store import ResultsStore, inspect_store
@@ -85,7 +89,7 @@ def _estimate(grid: str, seeds: int, store: Path, workers: int) -> None:
     if inspect_store(store):
         with ResultsStore(store, readonly=True) as s:
             rows = s.rows(KIND)
-    print(estimate_text(estimate(grid, seeds, rows, workers=max(1, workers))))
+    print(estimate_text(estimate(grid, seeds, rows, workers=max(1, workers), max_group=max_group)))
 
 
 @app.command("report")

@@ -47,21 +47,28 @@ def check_limit(p: Preset, limit: int | None) -> None:
         raise UserError(f"--limit must be >= 1, got {limit}")
 
 
+def check_max_group(max_group: int) -> None:
+    """Refuse a confirmation group size below one cell."""
+    if max_group < 1:
+        raise UserError(f"--max-group must be >= 1 (default {MAX_GROUP}), got {max_group}")
+
+
 def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray_address: str | None = None,
              store_path: str | Path = DEFAULT_STORE, show_progress: bool | None = None, limit: int | None = None,
-             deadline: float | None = None):
+             deadline: float | None = None, max_group: int = MAX_GROUP):
     """Run a preset's grid into the store (skipping finished cells); returns the ``GridSummary`` (counts
     of cells). ``limit`` runs only the first cells of a grid whose cells run one by one. A ``confirm``
     preset runs its selection cells, then its confirmation cells (module docstring). ``deadline`` (a
     ``time.time()`` instant): start no cell or lockstep group that, by the wall times the store records,
     would end after it (``run_grid``); the running ones finish. The same estimates give the progress
-    line's ETA."""
+    line's ETA. ``max_group``: a confirmation lockstep group's most cells (``confirmation_groups``)."""
     from selflearn.runs.executor import make_executor
     from selflearn.runs.grid import run_grid
     from selflearn.runs.store import ResultsStore
 
     p = preset(grid)
     check_limit(p, limit)
+    check_max_group(max_group)
     configs = grid_configs(p, seeds)
     if p.engine == LOCKSTEP:
         jobs, fn, members = [{"cells": g} for g in groups(configs)], group_job, group_members
@@ -78,7 +85,8 @@ def evaluate(grid: str | Preset = "quick", seeds: int = 1, workers: int = 1, ray
                 return summary
             rows = store.rows(KIND)
             more, _ = confirmation_configs(p, seeds, rows)
-            second = run_grid(store, KIND, [{"cells": g} for g in confirmation_groups(more)], group_job, executor,
+            second = run_grid(store, KIND, [{"cells": g} for g in confirmation_groups(more, max_group)],
+                              group_job, executor,
                               description=f"part A {p.name} grid, confirmation seeds", show_progress=show_progress,
                               members=group_members, deadline=deadline,
                               expected_seconds=group_seconds_estimate(p, rows))
@@ -139,12 +147,17 @@ def confirmation_configs(p: str | Preset, seeds: int, rows: Sequence[dict[str, A
     return list(unique.values()), pending
 
 
-def confirmation_groups(configs: Sequence[dict[str, Any]]) -> list[list[dict[str, Any]]]:
+def confirmation_groups(configs: Sequence[dict[str, Any]], max_group: int = MAX_GROUP
+                        ) -> list[list[dict[str, Any]]]:
     """The confirmation cells' lockstep groups (``presets.groups``), each cut into groups of at most
-    ``MAX_GROUP`` cells (a DDPG pendulum group holds 2 rewards x 3 explorations x 10 seeds)."""
+    ``max_group`` cells (by default ``MAX_GROUP``: a DDPG pendulum group holds 2 rewards x 3 explorations x
+    10 seeds). A lockstep group runs until its slowest member ends, so a smaller ``max_group`` makes jobs
+    short enough for a sitting under a deadline, at some aggregate throughput; what each cell draws does
+    not depend on its group (``tests/test_lockstep.py``)."""
+    check_max_group(max_group)
     out = []
     for g in groups(configs):
-        out += [g[i:i + MAX_GROUP] for i in range(0, len(g), MAX_GROUP)]
+        out += [g[i:i + max_group] for i in range(0, len(g), max_group)]
     return out
 
 
@@ -233,7 +246,8 @@ def _analogue(setting: tuple, known: dict[tuple, list[float]]) -> tuple[float, s
     return (float(np.mean(same)) if same else 60.0), "protocol mean"
 
 
-def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], workers: int = 2) -> dict[str, Any]:
+def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], workers: int = 2,
+             max_group: int = MAX_GROUP) -> dict[str, Any]:
     """What ``evaluate`` still has to run for this grid and store, and its wall time estimated from the wall
     times recorded in the store (``_cell_seconds``): per lockstep group its cells' seconds added up, the
     bit-flip confirmation cells of settings whose selection runs reached max n 30 scaled by their
@@ -263,7 +277,7 @@ def estimate(p: str | Preset, seeds: int, rows: Sequence[dict[str, Any]], worker
                 if c["protocol"] == "bitflip" and p.confirm_max_n is not None:
                     c["max_n"] = p.confirm_max_n
                 more.append(c)
-        jobs += [("confirmation", g) for g in confirmation_groups(more)]
+        jobs += [("confirmation", g) for g in confirmation_groups(more, max_group)]
     listed, notes = [], set()
     for phase, g in jobs:
         todo = [c for c in g if config_key(c) not in done]

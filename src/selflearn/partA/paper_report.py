@@ -36,12 +36,16 @@ LOCAL_WORKERS = 2
 
 
 def group_seconds(members: Sequence[dict[str, Any]]) -> float:
-    """Wall seconds of one group's job from its stored rows: the lockstep group's own clock
-    (``group_wall_seconds``, the same in every member), else the members' stored seconds added up (the
-    timing study's cells run one after another in one job; an OU-study group is one cell)."""
+    """Wall seconds of one group's jobs from its stored rows: the lockstep jobs' own clocks
+    (``group_wall_seconds``, the same float in every member of a job, so it names the job) added up over
+    the distinct jobs (a group run with a smaller ``--max-group`` is several jobs), else the members'
+    stored seconds added up (the timing study's cells run one after another in one job; an OU-study group
+    is one cell)."""
     walls = [r["result"].get("group_wall_seconds") for r in members]
     if walls and walls[0] is not None:
-        return float(walls[0])
+        jobs = {(float(r["result"]["group_wall_seconds"]), int(r["result"].get("lockstep_cells") or 0))
+                for r in members}
+        return float(sum(wall for wall, _ in jobs))
     return float(sum(r.get("seconds") or 0.0 for r in members))
 
 
