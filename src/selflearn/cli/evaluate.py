@@ -19,7 +19,7 @@ MAX_GRID_SEEDS = 1000
 
 @app.command()
 def evaluate(
-    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~15 min on 2 idle cores), paper (the full grid), "
+    grid: str = typer.Option("quick", "--grid", help="quick (a subset, ~22 min on 2 cores), paper (the full grid), "
                              "paper-faithful / paper-extra (exactly the paper's combinations / the rest, trained "
                              "in lockstep groups), or paper-power (paper-faithful plus pendulum HER on seeds 0-2, then "
                              "every lookup candidate at its chosen setting on seeds 3 .. --seeds - 1)"),
