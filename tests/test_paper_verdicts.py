@@ -266,6 +266,9 @@ def test_a_smaller_max_group_cuts_the_confirmation_groups_and_the_report_adds_up
                               "--store", str(tmp_path / "s.sqlite")])
     assert code == 2 and "--max-group must be >= 1 (default 20), got 0" in err + out
     assert not (tmp_path / "s.sqlite").exists()
+    code, out, err = run_cli(["evaluate", "--grid", "quick", "--max-group", "5", "--store", str(tmp_path / "q.sqlite")])
+    assert code == 2 and "--max-group cuts the confirmation groups" in err + out and "quick has none" in err + out
+    assert not (tmp_path / "q.sqlite").exists()
 
 
 def test_the_goal_pendulum_trains_her_in_a_lockstep_group():

@@ -38,15 +38,16 @@ def evaluate(
                                               "records, would end later (the running ones finish and are stored; "
                                               "rerun the same command to go on). Ctrl-C stops at once instead, "
                                               "losing the running ones"),
-    max_group: int = typer.Option(20, "--max-group", help="paper-power: a confirmation lockstep group holds at most "
-                                  "this many cells; a group runs until its slowest cell ends, so smaller groups fit "
-                                  "a shorter --max-hours, at some aggregate throughput"),
+    max_group: Optional[int] = typer.Option(None, "--max-group", help="paper-power: a confirmation lockstep group "
+                                            "holds at most this many cells (default: presets.MAX_GROUP); a group runs "
+                                            "until its slowest cell ends, so smaller groups fit a shorter --max-hours, "
+                                            "at some aggregate throughput"),
 ) -> None:
     """Run Part A's grid (paper section 5.3): every valid method x memory x exploration x reward x batch size x
     seed on bit-flip and pendulum, plus the OU study. Finished cells are skipped: rerun after a crash or Ctrl-C
     to finish the rest."""
     from selflearn.partA.grid import check_limit, check_max_group, evaluate as run
-    from selflearn.partA.presets import PRESETS
+    from selflearn.partA.presets import MAX_GROUP, PRESETS
 
     from selflearn.runs.store import check_store
     from selflearn.core.fileio import check_output_dir
@@ -57,6 +58,10 @@ def evaluate(
     if grid not in PRESETS:
         raise UserError(f"unknown grid {grid!r}; choose one of: {', '.join(PRESETS)}")
     check_limit(PRESETS[grid], limit)
+    if max_group is not None and not PRESETS[grid].confirm:
+        raise UserError(f"--max-group cuts the confirmation groups of a select-then-confirm grid (paper-power); "
+                        f"{grid} has none")
+    max_group = MAX_GROUP if max_group is None else max_group
     check_max_group(max_group)
     deadline = deadline_from_hours(max_hours)
     if estimate:
