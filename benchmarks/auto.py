@@ -16,7 +16,8 @@ Sides:
   the race adds), ``auto-no-discount`` / ``auto-no-reward`` / ``auto-no-observation`` /
   ``auto-no-exploration`` (auto with one adaptation left at the paper's default: what each one adds),
   ``auto-order-ties`` (auto whose race breaks equal greedy scores by the table's order, ``CHOICE_RULES`` 1:
-  what ranking them by training return adds).
+  what ranking them by training return adds), ``auto-wide`` (auto whose race also runs the top combination
+  at a wide network, ``run_auto(wide=True)``: what that arm adds).
 
 Every side ends with a greedy test of 20 episodes; the figure is the greedy success rate where the env
 reports one (PointReach), else the mean return. Per env: the paired difference auto - paper and
@@ -25,7 +26,8 @@ per seed. The issue's target: auto >= SB3 + Zoo on at least 4 of the 6 envs by i
 paired interval, and auto > paper defaults on every env; the last lines say which hold.
 
 Every finished run is a row of the results store ``OUT/bench.sqlite`` (kind ``bench-auto``, keyed by
-env, side, seed, budget, race, and for auto's sides the race's ``CHOICE_RULES``); rerunning the same command
+env, side, seed, budget, race, and for auto's sides the race's ``CHOICE_RULES`` and, for ``auto-wide``,
+``wide``); rerunning the same command
 skips them, so an interrupted run loses only the runs in flight and ``--workers N`` runs N at once. The
 table is printed from whatever is stored. When the rules by which the race chooses change, auto's rows
 are made again: each one reruns ``run_auto`` in its folder ``OUT/runs/...``, which keeps every finished
@@ -67,7 +69,7 @@ SUITE: dict[str, tuple[str, int]] = {
 }
 MAIN_SIDES = ("auto", "paper", "sb3-zoo")
 ABLATIONS = ("adapted", "auto-no-discount", "auto-no-reward", "auto-no-observation", "auto-no-exploration",
-             "auto-order-ties")
+             "auto-order-ties", "auto-wide")
 QUICK_BUDGET = 2000
 RACE_OVERHEAD = 1.3          # the full race's greedy tests, beyond the quick run's seconds per step
 KIND = "bench-auto"
@@ -138,10 +140,11 @@ def bench_job(job: dict[str, Any]) -> dict[str, Any]:
 
         fraction = float(job.get("race_fraction", RACE_FRACTION))
         folder = Path(job["out"]) / "runs" / f"{job['env']}-{side}-s{seed}-b{budget}-r{job['race']}-f{fraction:g}"
+        wide = bool(job.get("wide"))   # auto-wide's runs are stored as side auto with the key
         before = _finished_jobs(folder)
         s = run_auto({"env": env_id}, folder, budget=budget, race=int(job["race"]), seeds=2, seed=seed,
                      disabled=disabled, log=lambda m: None, race_fraction=fraction,
-                     choice_rules=1 if side == "auto-order-ties" else CHOICE_RULES)
+                     choice_rules=1 if side == "auto-order-ties" else CHOICE_RULES, wide=wide)
         t -= _reused_seconds(folder, before, s)   # runs of an earlier call (another CHOICE_RULES) count as spent
         final = s["final"]
         out = {"winner": s["winner"]["combination"], "params": s["winner"]["params"],
@@ -206,10 +209,19 @@ def main() -> None:
     fraction = {} if args.race_fraction is None else {"race_fraction": args.race_fraction}   # in the key only if given
     from selflearn.partA.auto.race import CHOICE_RULES
 
-    def rules(side: str) -> dict[str, int]:   # auto's rows are keyed by the rules its race chooses by
-        return {"choice": 1 if side == "auto-order-ties" else CHOICE_RULES} if side.startswith("auto") else {}
+    def rules(side: str) -> dict[str, Any]:
+        """The stored keys of a side's runs: auto's are keyed by the rules its race chooses by; ``auto-wide``
+        is auto's race with the wide-network arm, stored as side ``auto`` with ``wide`` 1."""
+        if not side.startswith("auto"):
+            return {"side": side}
+        if side == "auto-wide":
+            return {"side": "auto", "choice": CHOICE_RULES, "wide": 1}
+        return {"side": side, "choice": 1 if side == "auto-order-ties" else CHOICE_RULES}
 
-    jobs = [{"env": e, "side": s, "seed": seed, "budget": budget_of[e], "race": args.race, "out": str(out), **fraction,
+    def side_of(config: dict[str, Any]) -> str:
+        return "auto-wide" if config["side"] == "auto" and config.get("wide") else config["side"]
+
+    jobs = [{"env": e, "seed": seed, "budget": budget_of[e], "race": args.race, "out": str(out), **fraction,
              **rules(s)} for s in sides for seed in seeds for e in envs]
     out.mkdir(parents=True, exist_ok=True)
     import torch
@@ -236,10 +248,11 @@ def main() -> None:
             if summary.held_back:
                 print(f"{summary.held_back} runs not started: they would have ended after --max-hours "
                       f"{args.max_hours:g}; the same command runs them", flush=True)
-        rows = {(r["config"]["env"], r["config"]["side"], r["config"]["seed"], r["config"]["budget"],
+        rows = {(r["config"]["env"], side_of(r["config"]), r["config"]["seed"], r["config"]["budget"],
                  r["config"]["race"]): r["result"] for r in store.rows(KIND)
                 if r["config"].get("race_fraction") == args.race_fraction
-                and r["config"].get("choice") == rules(r["config"]["side"]).get("choice")}
+                and all(r["config"].get(k) == v for k, v in rules(side_of(r["config"])).items())
+                and r["config"].get("wide") == rules(side_of(r["config"])).get("wide")}
     for line in summarise(rows, envs, sides, seeds, budget_of, args.race):
         print(line)
     if args.quick:

@@ -115,11 +115,21 @@ def test_plan_race_halves_and_fits_the_budget():
     assert plan.race_steps <= 15_000 and plan.r0 >= 1000 and plan.race_steps + plan.final_steps == 50_000
     # the saved agent's own run (its race rungs, continued) gets most of the budget
     assert plan.winner_steps == plan.last_rung_steps + plan.final_steps and plan.winner_steps >= 0.7 * 50_000
-    assert (plan.arms, plan.r0, plan.rungs, plan.race_steps, plan.winner_steps) == (3, 2500, [3], 15_000, 37_500)
+    assert (plan.arms, plan.wide, plan.r0, plan.rungs, plan.race_steps, plan.winner_steps) == (3, 0, 2500, [3], 15_000,
+                                                                                             37_500)
+    # with the wide-network arm: 3 combinations and the top one at width 256, 4 arms of 1250 steps, the best 2 to 2500
+    wide = auto.plan_race(50_000, 3, 2, episode_limit=500, wide=True)
+    assert (wide.arms, wide.wide, wide.r0, wide.rungs, wide.race_steps, wide.winner_steps) == (
+        4, 1, 1250, [4, 2], 15_000, 37_500)
     big = auto.plan_race(100_000, 3, 2, episode_limit=200)   # room for one wave of TPE proposals
-    assert (big.sets, big.rungs, big.r0) == (2, [6, 3], 1666) and big.winner_steps >= 0.7 * 100_000
+    assert (big.sets, big.wide, big.rungs, big.r0) == (2, 0, [6, 3], 1666) and big.winner_steps >= 0.7 * 100_000
+    assert auto.plan_race(100_000, 3, 2, episode_limit=200, wide=True).rungs == [7, 3]
     small = auto.plan_race(8000, 2, 2, episode_limit=200)    # the smallest budgets: the race may take up to half
     assert small.sets == 1 and small.r0 == 1000 and small.race_steps == 4000
+    # the wide arm is left out where it does not fit, and a single combination (its sets race) gets none
+    assert auto.plan_race(8000, 2, 2, episode_limit=200, wide=True).arms == 2
+    assert auto.plan_race(12_000, 2, 2, episode_limit=200, wide=True).wide == 1
+    assert auto.plan_race(50_000, 1, 2, episode_limit=500, wide=True).wide == 0
     with pytest.raises(UserError, match="too small"):
         auto.plan_race(3000, 3, 2, episode_limit=200)
 

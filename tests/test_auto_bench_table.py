@@ -7,6 +7,8 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
@@ -143,3 +145,33 @@ def test_seed_start_must_not_be_negative(monkeypatch, capsys):
     with pytest.raises(SystemExit) as exc:
         bench.main()
     assert exc.value.code == 2 and "--seed-start must be >= 0, got -5" in capsys.readouterr().err
+
+
+def test_the_wide_arm_rows_are_auto_wide_and_not_auto(tmp_path, monkeypatch, capsys):
+    """A row of auto's race with the wide-network arm (side ``auto``, ``wide`` 1) is the ``auto-wide`` side's,
+    one without (``choice`` 2) is auto's, one of other choice rules is neither; nothing is trained to print
+    the table."""
+    bench = load()
+    from selflearn.runs.store import ResultsStore
+
+    out = tmp_path / "suite"
+    out.mkdir()
+    common = {"env": "cartpole", "seed": 0, "budget": 50_000, "race": 3, "out": str(out), "side": "auto", "choice": 2}
+    with ResultsStore(out / "bench.sqlite") as store:
+        for extra, value in (({}, 111.0), ({"wide": 1}, 333.0)):
+            store.put(bench.KIND, {**common, **extra}, {"figure": value, "mean_return": value, "success_rate": None,
+                                                       "wall_s": 1.0, "winner": "DDQN+EXPR+EG/b64"}, seconds=1.0)
+        store.put(bench.KIND, {**common, "choice": 1}, {"figure": 555.0, "mean_return": 555.0, "success_rate": None,
+                                                      "wall_s": 1.0, "winner": "DDQN+EXPR+EG/b64"}, seconds=1.0)
+    monkeypatch.setattr(bench, "bench_job", lambda job: pytest.fail("nothing is trained"))
+    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "auto,auto-wide", "--seeds", "1",
+                                      "--out", str(out), "--table-only"])
+    sys.path.insert(0, str(BENCH))
+    try:
+        bench.main()
+    finally:
+        sys.path.remove(str(BENCH))
+    printed = capsys.readouterr().out
+    row = next(line for line in printed.splitlines() if line.startswith("| cartpole"))
+    cells = [c.strip() for c in row.split("|")]
+    assert cells[3] == "111.00 (1)" and cells[4] == "333.00 (1)" and "555" not in row

@@ -175,3 +175,46 @@ def test_a_race_whose_greedy_tests_all_tie_picks_the_arm_and_seed_that_reached_t
                             race=3, log=lambda m: None, choice_rules=1)   # the earlier rules: the table's order
     assert earlier["winner"]["arm"] == 0 and earlier["winner"]["seed"] == 0 and earlier["plan"]["choice_rules"] == 1
     assert earlier["winner"]["why"].endswith("tied on the greedy tests, so ranked by the table's order (choice rules 1)")
+
+
+def test_the_first_wave_adds_the_top_combination_at_a_wide_network_and_each_race_keeps_its_own_checkpoints(
+        tmp_path, monkeypatch):
+    """With ``wide`` and two or more combinations, rung 0's first wave runs each at the adapted defaults and
+    the top one also at ``WIDE_PARAMS``; the wide arm can win and its seed continues. Each race's checkpoints
+    lie in a folder of its own id, so a race with other settings in the same --out folder never continues
+    another race's runs; the default (no wide arm) is another race, with its own id."""
+    from pathlib import Path
+
+    jobs: list[dict] = []
+
+    def fake(job):   # the wide arm's seed 1 scores best at every rung
+        jobs.append(job)
+        steps, run = int(job["run"]["steps"]), job["run"]
+        score = -1.0 if run["hidden"] == [256, 256] and run["seed"] == 1 else -3.0
+        return {"mean_return": score, "std_return": 0.0, "success_rate": None, "env_steps": steps, "episodes": 2,
+                "seconds": 0.0, "score": score, "curve": [(steps // 2, score), (steps, score)], "kept": "last",
+                "kept_env_steps": steps, "last_policy_score": score, "best_tested_score": None}
+
+    monkeypatch.setattr(auto, "race_job", fake)
+    keys = {"env": "bitflip", "n_bits": 3, "reward": "shaped"}
+    summary = auto.run_auto(keys, tmp_path / "a", budget=20_000, race=2, log=lambda m: None, wide=True)
+    plan = summary["plan"]
+    assert plan["wide_arms"] == 1 and plan["arms"] == 3 and plan["rungs"][0] == 3
+    wave0 = [a for a in summary["race"] if a["wave"] == 0]
+    assert [a["source"] for a in wave0] == ["adapted defaults", "adapted defaults", "wide network"]
+    assert wave0[2]["combination"] == wave0[0]["combination"]            # the top combination, wide
+    assert {k: wave0[2]["params"][k] for k in auto.WIDE_PARAMS} == auto.WIDE_PARAMS
+    assert wave0[0]["params"]["width"] == auto.DEFAULT_PARAMS["width"]
+    assert summary["winner"]["arm"] == 2 and summary["winner"]["seed"] == 1
+    final = jobs[-1]
+    assert final["final"] and final["run"]["hidden"] == [256, 256]
+    race_runs = tmp_path / "a" / "runs" / plan["race_id"]
+    assert Path(final["start_from"]) == race_runs / "arm02-s1"
+    assert all(Path(j["checkpoint"]).parent == race_runs for j in jobs if not j.get("final"))
+    jobs.clear()
+    before = auto.run_auto(keys, tmp_path / "a", budget=20_000, race=2, log=lambda m: None)
+    assert before["plan"]["wide_arms"] == 0 and before["plan"]["arms"] == 2
+    assert before["plan"]["race_id"] != plan["race_id"]
+    assert all(Path(j["checkpoint"]).parent == tmp_path / "a" / "runs" / before["plan"]["race_id"]
+               for j in jobs if not j.get("final"))
+    assert before["winner"]["params"]["width"] == auto.DEFAULT_PARAMS["width"]

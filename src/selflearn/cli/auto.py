@@ -50,6 +50,9 @@ def auto(
     n_bits: Optional[int] = typer.Option(None, help="bit-flip length n"),
     table: str = typer.Option("measured", help="lookup table: measured (from the grid's store) or paper (Table 1)"),
     race: Optional[int] = typer.Option(None, help="race the cell's top K combinations (with --budget; default 3)"),
+    wide: bool = typer.Option(False, "--wide/--no-wide", help="with --race 2 or more, also race the top combination "
+                              "at a wide network (256 units per layer): one more arm in rung 0; off by default, "
+                              "since on Acrobot-v1 at 50000 steps it never won (docs/benchmarks.md)"),
     budget: Optional[str] = typer.Option(None, metavar="STEPS", help="total env steps for the race and the winner's "
                                          "training (5e4 is 50000; at most 10**12)"),
     seeds: Optional[int] = typer.Option(None, help="seeds per arm of the race (with --budget; >= 2, default 2)"),
@@ -100,11 +103,12 @@ def auto(
         workers = 1 if workers is None else workers
         check_race_request(budget, race, seeds, workers, out, seed, save)   # every setting, before the env is probed
         decision = decide_env(env_keys, table, seed=seed)
-        plan_race(budget, min(race, len(decision.ranking)), seeds, decision.characterisation.episode_limit)
+        plan_race(budget, min(race, len(decision.ranking)), seeds, decision.characterisation.episode_limit, wide=wide)
         if not json_out:
             _print_decision({"env": env_keys, **_decision_only(decision)})
         summary = run_auto(env_keys, out, budget=budget, race=race, seeds=seeds, table=table, workers=workers,
-                           ray_address=ray_address, save=save, seed=seed, log=log, decision=decision, disabled=disabled)
+                           ray_address=ray_address, save=save, seed=seed, log=log, decision=decision, disabled=disabled,
+                           wide=wide)
     if json_out:
         sys.stdout.write(json.dumps(summary, default=float) + "\n")
         return

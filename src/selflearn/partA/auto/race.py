@@ -12,7 +12,8 @@ the interfaces to the environment are unknown at design time". Four steps:
    reward scale from the probe's rewards, observation scaling of off-scale dimensions, the exploration
    schedule from the winner's run; each printed with its evidence, each can be left out (``--no-adapt``).
 4. **Race** (``--race K --budget STEPS``): the cell's top K combinations, each with H hyperparameter sets
-   (gamma, tau, learning rate, network width), on >= 2 seeds, by synchronous successive halving: every
+   (gamma, tau, learning rate, network width) (with ``--wide`` and K >= 2, the top combination once more at
+   a wide network, ``WIDE_PARAMS``), on >= 2 seeds, by synchronous successive halving: every
    arm trains r0 env steps, is judged by its greedy evaluation (success rate where the env reports one,
    else mean return; mean over seeds), the better half goes on to twice the steps (continuing its
    checkpoints), and so on until one arm is left. The winner's best seed then **continues from its race
@@ -26,14 +27,22 @@ How the budget is spent (``plan_race``): the race gets ``RACE_FRACTION`` = 30% o
 smallest budgets, where one set per combination needs more, up to ``MAX_RACE_FRACTION`` = 50%), and H
 is the largest (at most 4) whose rung-0 runs still get ``MIN_RUNG_STEPS`` = 1000 steps and two
 episodes. The saved agent's own run is its last rung plus the rest of the budget: with ``--budget 50000
---race 3`` on a 500-step env, 3 arms x 2 seeds x 2500 steps (15000 race steps), then the winner's seed
-on from 2500 to 37500 steps (75% of the budget on the saved agent; the race of before, with half the
-budget and 6 arms of 1388 steps, left it 27792 steps, 56%). At 100000 steps there is room for H = 2
-(6 arms, rungs [6, 3] from 1666 steps, 73% on the winner). A rung of a few thousand steps is a noisy
-judge; fewer, longer rungs and a long continued winner were chosen over many short arms. Which share is
+--race 3`` on a 500-step env, 3 arms x 2 seeds x 2500 steps (15000 race steps), then the winner's seed on
+from 2500 to 37500 steps (75% of the budget on the saved agent; the race of before, with half the budget
+and 6 arms of 1388 steps, left it 27792 steps, 56%). At 100000 steps there is room for H = 2 (6 arms,
+rungs [6, 3] from 1666 steps, 73% on the winner). A rung of a few thousand steps is a noisy judge; fewer, longer rungs and a long continued winner were chosen over many short arms. Which share is
 best is a measurement still to make: ``run_auto(race_fraction=...)`` takes another share, and
 ``benchmarks/auto.py``'s ablation side ``adapted`` (the same adaptations, no race) measures what the race
 adds.
+
+The wide-network arm (``wide``, ``--wide``; off by default): rung 0's first wave also runs the top
+combination at ``WIDE_PARAMS`` (256 units per layer, auto's own lr and batch), where it fits (4 arms of 1250
+steps, the best 2 on to 2500, at ``--budget 50000 --race 3`` on a 500-step env). Why it was tried: on
+Acrobot-v1 at the winner's 37,500 steps DDQN+EXPR with the RL Zoo's network ([256, 256], lr 6.3e-4, batch
+128) scored -82.6 against -106.8 for auto's [64, 64] (3 validation seeds, every one ahead). Why it is off:
+raced on 6 validation seeds of the suite it never won: its 1250- and 2500-step rungs end at the -500 floor
+for every arm, so they cannot see what the width gives at 37,500 steps, and the extra arm halves every
+rung (docs/benchmarks.md, "The wide-network arm").
 
 Proposals that learn (``propose``): the first set of each combination is the adapted defaults (the
 adapted discount, tau 0.005, lr 0.001, width 64); rung 0 runs in H waves, and the sets of wave w > 0 are
@@ -305,10 +314,11 @@ class RacePlan:
     rungs: list[int]          # arms trained in each rung (halved after each)
     race_steps: int           # env steps the race spends
     budget: int
+    wide: int = 0             # arms of the top combination at ``WIDE_PARAMS`` in rung 0's first wave (0 or 1)
 
     @property
     def arms(self) -> int:
-        return self.combinations * self.sets
+        return self.combinations * self.sets + self.wide
 
     @property
     def final_steps(self) -> int:
@@ -340,10 +350,13 @@ def _race_cost(arms: int, seeds: int, r0: int) -> int:
 
 
 def plan_race(budget: int, combinations: int, seeds: int = MIN_SEEDS, episode_limit: int | None = None,
-              max_sets: int = MAX_SETS_PER_COMBINATION, race_fraction: float = RACE_FRACTION) -> RacePlan:
+              max_sets: int = MAX_SETS_PER_COMBINATION, race_fraction: float = RACE_FRACTION,
+              wide: bool = False) -> RacePlan:
     """The largest number of hyperparameter sets per combination whose rung-0 runs still get
     ``MIN_RUNG_STEPS`` (and two episodes) within ``race_fraction`` of the budget; UserError when even one
-    set per combination does not fit."""
+    set per combination does not fit. ``wide``: a race of two or more combinations also runs the top one at
+    ``WIDE_PARAMS`` (one more arm in rung 0's first wave) where that still fits the budget (a single
+    combination gets no wide arm: its sets are what it races)."""
     if seeds < MIN_SEEDS:
         raise UserError(f"a race needs at least {MIN_SEEDS} seeds per arm, got --seeds {seeds}")
     if combinations < 1:
@@ -351,17 +364,18 @@ def plan_race(budget: int, combinations: int, seeds: int = MIN_SEEDS, episode_li
     if not 0.0 < race_fraction < 1.0:
         raise UserError(f"the race's share of the budget must be in (0, 1), got {race_fraction}")
     r_min = max(MIN_RUNG_STEPS, 2 * (episode_limit or 0))
-    for sets in range(max_sets, 0, -1):
-        arms = combinations * sets
-        unit = _race_cost(arms, seeds, 1)
-        if unit == 0:  # one arm: nothing to race, the whole budget trains it
-            return RacePlan(combinations, sets, seeds, 0, [], 0, budget)
-        r0 = int(budget * race_fraction // unit)
-        if r0 >= r_min:
-            return RacePlan(combinations, sets, seeds, r0, _rungs(arms), _race_cost(arms, seeds, r0), budget)
-    smallest = _race_cost(combinations, seeds, r_min)   # one set per combination, rung-0 runs of r_min steps
-    if smallest <= MAX_RACE_FRACTION * budget:   # a small budget: the race takes more than race_fraction, not more than half
-        return RacePlan(combinations, 1, seeds, r_min, _rungs(combinations), smallest, budget)
+    for extra in ((1, 0) if wide and combinations >= 2 else (0,)):
+        for sets in range(max_sets, 0, -1):
+            arms = combinations * sets + extra
+            unit = _race_cost(arms, seeds, 1)
+            if unit == 0:  # one arm: nothing to race, the whole budget trains it
+                return RacePlan(combinations, sets, seeds, 0, [], 0, budget)
+            r0 = int(budget * race_fraction // unit)
+            if r0 >= r_min:
+                return RacePlan(combinations, sets, seeds, r0, _rungs(arms), _race_cost(arms, seeds, r0), budget, extra)
+        smallest = _race_cost(combinations + extra, seeds, r_min)   # one set per combination, rung-0 runs of r_min steps
+        if smallest <= MAX_RACE_FRACTION * budget:   # a small budget: the race takes more than race_fraction, not more than half
+            return RacePlan(combinations, 1, seeds, r_min, _rungs(combinations + extra), smallest, budget, extra)
     need = math.ceil(smallest / max(race_fraction, MAX_RACE_FRACTION))
     raise UserError(f"budget {budget} steps is too small for a race of {combinations} combinations x {seeds} seeds "
                     f"(each run needs at least {r_min} steps): give --budget {need} or more, or a smaller --race")
@@ -373,7 +387,8 @@ def plan_text(plan: RacePlan) -> str:
         return f"one arm, no race: it trains all {plan.budget} steps"
     waves = (f"; rung 0 in {plan.sets} waves (the adapted defaults, then {plan.sets - 1} x {plan.combinations} "
              f"TPE proposals, each wave told the rung-0 scores before it)" if plan.sets > 1 else "")
-    return (f"{plan.combinations} combinations x {plan.sets} hyperparameter sets = {plan.arms} arms, {plan.seeds} seeds; "
+    wide = f" + the top one at width {WIDE_PARAMS['width']}" if plan.wide else ""
+    return (f"{plan.combinations} combinations x {plan.sets} hyperparameter sets{wide} = {plan.arms} arms, {plan.seeds} seeds; "
             f"rungs {plan.rungs} from {plan.r0} steps (doubling){waves}; {plan.race_steps} race steps "
             f"({100 * plan.race_steps / plan.budget:.0f}% of the budget); the winner's best seed continues from its "
             f"{plan.last_rung_steps}-step checkpoint to {plan.winner_steps} steps "
@@ -552,24 +567,28 @@ def _arm_name(arm: Arm, seed: int) -> str:
 
 
 DEFAULT_PARAMS = {"tau": 0.005, "lr": 1e-3, "width": 64}   # with the adapted discount: the first arm of each combination
+#: the one more arm of rung 0's first wave with ``plan_race(wide=True)``: the top combination at a wide network
+WIDE_PARAMS = {"tau": 0.005, "lr": 1e-3, "width": 256}
 
 
 def _wave_arms(store: Any, race_id: str, wave: int, combos: list[Candidate], gamma0: float, seed: int,
-               history: list[tuple[str, dict[str, Any], float]]) -> list[Arm]:
-    """The arms of one wave of rung 0: wave 0 the adapted defaults of every combination, wave w > 0 one TPE
-    proposal per combination told ``history``. Stored (kind ``auto-plan``) once made, reloaded on resume."""
+               history: list[tuple[str, dict[str, Any], float]], wide: int = 0) -> list[Arm]:
+    """The arms of one wave of rung 0: wave 0 the adapted defaults of every combination (and, with ``wide``,
+    the top combination at ``WIDE_PARAMS``), wave w > 0 one TPE proposal per combination told ``history``.
+    Stored (kind ``auto-plan``) once made, reloaded on resume."""
     key = {"race": race_id, "wave": wave}
     stored = [r for r in store.rows("auto-plan") if r["config"] == key]
     if stored:
         return [Arm(a["index"], Candidate(**{k: v for k, v in a["candidate"].items() if k != "label"}), a["params"],
                     a["source"], wave) for a in stored[0]["result"]["arms"]]
     if wave == 0:
-        sets = [{"gamma": gamma0, **DEFAULT_PARAMS} for _ in combos]
-        source = "adapted defaults"
+        arms = [Arm(j, c, {"gamma": gamma0, **DEFAULT_PARAMS}, "adapted defaults", 0) for j, c in enumerate(combos)]
+        arms += [Arm(len(combos) + j, combos[0], {"gamma": gamma0, **WIDE_PARAMS}, "wide network", 0)
+                 for j in range(wide)]
     else:
         sets = propose(history, [c.label for c in combos], seed, wave)
         source = f"TPE wave {wave}, told {len(history)} scores"
-    arms = [Arm(wave * len(combos) + j, c, p, source, wave) for j, (c, p) in enumerate(zip(combos, sets))]
+        arms = [Arm(wide + wave * len(combos) + j, c, p, source, wave) for j, (c, p) in enumerate(zip(combos, sets))]
     store.put("auto-plan", key, {"arms": [{"index": a.index, "candidate": a.candidate.to_dict(), "params": a.params,
                                            "source": a.source} for a in arms]})
     return arms
@@ -632,11 +651,12 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
              seeds: int = MIN_SEEDS, table: str = "measured", workers: int = 1, ray_address: str | None = None,
              save: str | Path | None = None, seed: int = 0, log: Callable[[str], Any] = print,
              decision: Decision | None = None, disabled: tuple[str, ...] = (),
-             race_fraction: float = RACE_FRACTION, choice_rules: int = CHOICE_RULES) -> dict[str, Any]:
+             race_fraction: float = RACE_FRACTION, choice_rules: int = CHOICE_RULES, wide: bool = False) -> dict[str, Any]:
     """Characterise, decide and (with ``budget``) race and train; returns the JSON-able summary.
     ``decision``: ``decide_env``'s for these env keys, table and seed, when the caller has it already;
     ``disabled``: adaptations (``adapt.ADAPTATIONS``) left at the paper's defaults; ``choice_rules``:
-    ``rank_key``'s (1, the earlier rules, to measure the current ones against)."""
+    ``rank_key``'s (1, the earlier rules, to measure the current ones against); ``wide``: ``plan_race``'s
+    (True adds the wide-network arm, measured and off by default: module docstring)."""
     from selflearn.partA.auto.adapt import adapt
 
     if budget is not None:
@@ -653,7 +673,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
     from selflearn.runs.store import ResultsStore, config_key
 
     k = min(race, len(decision.ranking))
-    plan = plan_race(budget, k, seeds, ch.episode_limit, race_fraction=race_fraction)
+    plan = plan_race(budget, k, seeds, ch.episode_limit, race_fraction=race_fraction, wide=wide)
     adapted = adapt(ch, env_keys, plan.winner_steps, tuple(disabled))
     summary["adaptations"] = adapted.to_dict()
     run_env, run_keys, gamma0 = adapted.env_keys, adapted.run_keys, adapted.gamma
@@ -664,12 +684,13 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
         store_path = out / "auto.sqlite"
         race_id = "auto-" + config_key({"env": env_keys, "budget": budget, "race": k, "seeds": seeds, "seed": seed,
                                         "ranking": [c.label for c in decision.ranking[:k]], "version": 2,
-                                        "race_fraction": race_fraction, "adapted": adapted.to_dict()})[:16]
+                                        "race_fraction": race_fraction, "adapted": adapted.to_dict(),
+                                        **({"wide": WIDE_PARAMS} if plan.wide else {})})[:16]
         summary["plan"] = {"combinations": k, "sets_per_combination": plan.sets, "arms": plan.arms, "seeds": plan.seeds,
                            "rung0_steps": plan.r0, "rungs": plan.rungs, "race_steps": plan.race_steps,
                            "final_steps": plan.final_steps, "winner_steps": plan.winner_steps,
                            "race_fraction": race_fraction, "adapted_gamma": gamma0, "race_id": race_id,
-                           "choice_rules": choice_rules}
+                           "choice_rules": choice_rules, "wide_arms": plan.wide}
         log(f"race: {plan_text(plan)}")
         executor = make_executor(workers, ray_address)
         seed_list = [seed + i for i in range(plan.seeds)]
@@ -686,7 +707,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                     steps = plan.r0 * 2 ** rung
                     jobs = {(a.index, s): {"race": race_id, "run": arm_run_config(run_env, a.candidate, a.params, s, steps,
                                                                                   run_keys),
-                                           "checkpoint": str(out / "runs" / _arm_name(a, s))} for a in batch for s in seed_list}
+                                           "checkpoint": str(out / "runs" / race_id / _arm_name(a, s))} for a in batch for s in seed_list}
                     run_grid(store, "auto-run", list(jobs.values()), race_job, executor, description=f"auto {what}")
                     results = {r["key"]: r for r in store.rows("auto-run")}
                     failed = []
@@ -712,7 +733,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
 
                 history: list[tuple[str, dict[str, Any], float]] = []
                 for wave in range(plan.sets):
-                    batch = _wave_arms(store, race_id, wave, combos, gamma0, seed, history)
+                    batch = _wave_arms(store, race_id, wave, combos, gamma0, seed, history, plan.wide)
                     arms += batch
                     if plan.rungs:
                         run_rung(batch, 0, "rung 0" + (f" wave {wave} ({batch[0].source})" if plan.sets > 1 else ""))
@@ -743,7 +764,7 @@ def run_auto(env_keys: dict[str, Any], out: str | Path, budget: int | None = Non
                                                    run_keys),
                              "test_episodes": FINAL_TEST_EPISODES, "keep_best": FINAL_TESTS,
                              "checkpoint": str(out / "final"),
-                             "start_from": str(out / "runs" / _arm_name(winner, best_seed)) if last >= 0 else None}
+                             "start_from": str(out / "runs" / race_id / _arm_name(winner, best_seed)) if last >= 0 else None}
                 diverged = _diverged(store, final_job)   # an earlier run's final training diverged: not again
                 if diverged is not None:
                     final_job = _kept_as_raced(final_job, diverged, winner, start_steps, log)
