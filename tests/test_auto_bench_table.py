@@ -23,6 +23,16 @@ def load():
         sys.path.remove(str(BENCH))
 
 
+def run_main(bench, monkeypatch, *argv):
+    """``benchmarks/auto.py``'s main with these arguments (its peers folder on the import path)."""
+    monkeypatch.setattr(sys, "argv", ["auto.py", *argv])
+    sys.path.insert(0, str(BENCH))
+    try:
+        bench.main()
+    finally:
+        sys.path.remove(str(BENCH))
+
+
 def rows_for(seeds, lead):
     rows = {}
     for i, s in enumerate(seeds):
@@ -61,13 +71,8 @@ def test_max_hours_starts_no_run_that_its_stored_twin_says_would_end_too_late(tm
                   seconds=3600.0)
     trained = []
     monkeypatch.setattr(bench, "bench_job", lambda job: trained.append(job) or {})
-    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "paper", "--seeds", "2",
-                                      "--out", str(out), "--max-hours", "0.01"])
-    sys.path.insert(0, str(BENCH))
-    try:
-        bench.main()
-    finally:
-        sys.path.remove(str(BENCH))
+    run_main(bench, monkeypatch, "--envs", "cartpole", "--sides", "paper", "--seeds", "2", "--out", str(out),
+             "--max-hours", "0.01")
     printed = capsys.readouterr().out
     assert trained == []
     assert "1 runs not started: they would have ended after --max-hours 0.01" in printed
@@ -164,13 +169,8 @@ def test_the_wide_arm_rows_are_auto_wide_and_not_auto(tmp_path, monkeypatch, cap
         store.put(bench.KIND, {**common, "choice": 1}, {"figure": 555.0, "mean_return": 555.0, "success_rate": None,
                                                       "wall_s": 1.0, "winner": "DDQN+EXPR+EG/b64"}, seconds=1.0)
     monkeypatch.setattr(bench, "bench_job", lambda job: pytest.fail("nothing is trained"))
-    monkeypatch.setattr(sys, "argv", ["auto.py", "--envs", "cartpole", "--sides", "auto,auto-wide", "--seeds", "1",
-                                      "--out", str(out), "--table-only"])
-    sys.path.insert(0, str(BENCH))
-    try:
-        bench.main()
-    finally:
-        sys.path.remove(str(BENCH))
+    run_main(bench, monkeypatch, "--envs", "cartpole", "--sides", "auto,auto-wide", "--seeds", "1", "--out", str(out),
+             "--table-only")
     printed = capsys.readouterr().out
     row = next(line for line in printed.splitlines() if line.startswith("| cartpole"))
     cells = [c.strip() for c in row.split("|")]
