@@ -218,3 +218,20 @@ def test_the_first_wave_adds_the_top_combination_at_a_wide_network_and_each_race
     assert all(Path(j["checkpoint"]).parent == tmp_path / "a" / "runs" / before["plan"]["race_id"]
                for j in jobs if not j.get("final"))
     assert before["winner"]["params"]["width"] == auto.DEFAULT_PARAMS["width"]
+
+
+def test_cli_wide_flag_reaches_the_race_and_is_off_by_default(tmp_path, monkeypatch):
+    """``selflearn auto --wide`` races the wide-network arm; without the flag the race has none."""
+    seen: list[bool] = []
+
+    def fake_run_auto(env_keys, out, **kw):
+        seen.append(kw["wide"])
+        raise auto.UserError("stopped by the test")
+
+    monkeypatch.setattr(auto, "run_auto", fake_run_auto)
+    monkeypatch.chdir(tmp_path)
+    for flags in ([], ["--wide"], ["--no-wide"]):
+        code, _, err = run_cli(["auto", "--env", "bitflip", "--n-bits", "3", "--reward", "shaped", "--budget", "12000",
+                                "--race", "2", "--out", "au", *flags])
+        assert code == 2 and "stopped by the test" in err
+    assert seen == [False, True, False]
