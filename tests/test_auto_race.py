@@ -235,3 +235,5 @@ def test_cli_wide_flag_reaches_the_race_and_is_off_by_default(tmp_path, monkeypa
                                 "--race", "2", "--out", "au", *flags])
         assert code == 2 and "stopped by the test" in err
     assert seen == [False, True, False]
+    code, _, err = run_cli(["auto", "--env", "bitflip", "--wide"])   # no race: the flag is refused, not ignored
+    assert code == 2 and "--wide applies only to a race: add --budget STEPS" in err

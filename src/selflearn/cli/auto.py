@@ -88,7 +88,8 @@ def auto(
     log = (lambda msg: print(msg, file=sys.stderr)) if json_out else print
     if budget is None:
         race_flags = [flag for flag, value in (("--race", race), ("--seeds", seeds), ("--workers", workers),
-                                               ("--out", out_given), ("--save", save), ("--ray-address", ray_address))
+                                               ("--out", out_given), ("--save", save), ("--ray-address", ray_address),
+                                               ("--wide", True if wide else None))
                       if value is not None]
         if race_flags:
             one = len(race_flags) == 1
